@@ -1,0 +1,124 @@
+"""Actuator models between the commanded input and the plant.
+
+An actuator is a strategy object passed to the simulator (``actuator=...``).
+
+* :class:`IdealActuator` (default): the plant receives the commanded u.
+* :class:`SaturatingActuator`: magnitude and rate limits per input.
+
+Rate limiting is a continuous-time limiter refreshed once per integration step:
+with ``a_{k-1}`` the input applied at ``t_{k-1}``, the input applied at ``t_k``
+is ``a_k = sat(clip(u_cmd(t_k), a_{k-1} - R dt, a_{k-1} + R dt))``, and inside the
+step (RK4 stages at ``t_k + h``) the plant sees
+``sat(clip(u_cmd(t_k + h), a_k - R h, a_k + R h))``.  So the applied input never
+moves faster than R, and with infinite limits the model is exactly the ideal
+actuator.  The sign of rate saturation (+1, -1, 0) and of magnitude saturation
+are recorded at every step; the rate-informed LSTM reads the former.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import equinox as eqx
+import numpy as np
+
+from ._errors import ConfigError
+from ._jax import Array, jnp
+from .plant import ActuatorLimits
+
+__all__ = ["Actuator", "IdealActuator", "SaturatingActuator"]
+
+
+class Actuator(eqx.Module):
+    """Interface of actuator models."""
+
+    def sample(self, u_cmd: Array, previous: Array, dt: float) -> tuple[Array, Array, Array]:
+        """Input applied at a step start.
+
+        Arguments:
+            u_cmd: commanded input at t_k (m,).
+            previous: input applied at t_{k-1} (m,).
+            dt: step size.
+
+        Returns:
+            ``(applied, rate_flag, magnitude_flag)``; flags are -1, 0 or +1 per input.
+        """
+        raise NotImplementedError
+
+    def stage(self, u_cmd: Array, anchor: Array, h: float) -> Array:
+        """Input applied at ``t_k + h`` inside a step, given the applied input at t_k."""
+        raise NotImplementedError
+
+    def summary(self) -> dict:
+        return {"kind": type(self).__name__}
+
+
+class IdealActuator(Actuator):
+    """No limits: applied = commanded."""
+
+    def sample(self, u_cmd: Array, previous: Array, dt: float) -> tuple[Array, Array, Array]:
+        zero = jnp.zeros_like(u_cmd)
+        return u_cmd, zero, zero
+
+    def stage(self, u_cmd: Array, anchor: Array, h: float) -> Array:
+        return u_cmd
+
+
+def _limit_vec(name: str, value: float | Sequence[float] | None, m: int, default: float) -> Array:
+    arr = np.full(m, default) if value is None else np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.shape == (1,) and m > 1:
+        arr = np.repeat(arr, m)
+    if arr.shape != (m,):
+        raise ConfigError(f"actuator {name} needs one value per input ({m}), got shape {arr.shape}")
+    if np.isnan(arr).any():
+        raise ConfigError(f"actuator {name} contains NaN")
+    return jnp.asarray(arr)
+
+
+class SaturatingActuator(Actuator):
+    """Magnitude limits ``[u_min, u_max]`` and a rate limit ``|du/dt| <= rate_max`` per input (SI).
+
+    Arguments:
+        u_min, u_max: magnitude limits (m,); ``None`` for none.
+        rate_max: rate limit (m,), units per second; ``None`` for none.
+        m: number of inputs.
+    """
+
+    u_min: Array
+    u_max: Array
+    rate_max: Array
+
+    def __init__(self, u_min: float | Sequence[float] | None = None, u_max: float | Sequence[float] | None = None,
+                 rate_max: float | Sequence[float] | None = None, m: int = 1) -> None:
+        self.u_min = _limit_vec("u_min", u_min, m, -np.inf)
+        self.u_max = _limit_vec("u_max", u_max, m, np.inf)
+        self.rate_max = _limit_vec("rate_max", rate_max, m, np.inf)
+        if np.any(np.asarray(self.u_min) >= np.asarray(self.u_max)):
+            raise ConfigError(f"actuator needs u_min < u_max, got {np.asarray(self.u_min)} and {np.asarray(self.u_max)}")
+        if np.any(np.asarray(self.rate_max) <= 0):
+            raise ConfigError(f"actuator rate_max must be positive, got {np.asarray(self.rate_max)}")
+
+    @classmethod
+    def from_limits(cls, limits: ActuatorLimits) -> SaturatingActuator:
+        """The actuator of a plant preset (e.g. the b747 elevator)."""
+        return cls(limits.u_min, limits.u_max, limits.rate_max, m=limits.u_min.shape[0])
+
+    def sample(self, u_cmd: Array, previous: Array, dt: float) -> tuple[Array, Array, Array]:
+        lo = previous - self.rate_max * dt
+        hi = previous + self.rate_max * dt
+        rate_flag = jnp.where(u_cmd > hi, 1.0, jnp.where(u_cmd < lo, -1.0, 0.0))
+        limited = jnp.clip(u_cmd, lo, hi)
+        mag_flag = jnp.where(limited > self.u_max, 1.0, jnp.where(limited < self.u_min, -1.0, 0.0))
+        return jnp.clip(limited, self.u_min, self.u_max), rate_flag, mag_flag
+
+    def stage(self, u_cmd: Array, anchor: Array, h: float) -> Array:
+        limited = jnp.clip(u_cmd, anchor - self.rate_max * h, anchor + self.rate_max * h)
+        return jnp.clip(limited, self.u_min, self.u_max)
+
+    def summary(self) -> dict:
+        return {
+            "kind": "SaturatingActuator",
+            "u_min": np.asarray(self.u_min).tolist(),
+            "u_max": np.asarray(self.u_max).tolist(),
+            "rate_max": np.asarray(self.rate_max).tolist(),
+        }

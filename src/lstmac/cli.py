@@ -1,0 +1,156 @@
+"""Command line: ``lstmac simulate``, ``lstmac bench`` (and the training commands).
+
+Every user error (bad config, bad expression, diverged simulation, ...) is
+reported in one line (or a short list) and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ._errors import LstmacError
+
+__all__ = ["main"]
+
+
+def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Turn the simulate/train flags that were given into a config layer."""
+    over: dict[str, Any] = {}
+
+    def put(path: str, value: Any) -> None:
+        node = over
+        keys = path.split(".")
+        for key in keys[:-1]:
+            node = node.setdefault(key, {})
+        node[keys[-1]] = value
+
+    if getattr(args, "plant", None) is not None:
+        put("plant.preset", args.plant)
+    if getattr(args, "controller", None) is not None:
+        put("controller.kind", args.controller)
+    if getattr(args, "uncertainty", None) is not None:
+        put("uncertainty.preset", args.uncertainty)
+    if getattr(args, "scale", None) is not None:
+        put("uncertainty.scale", args.scale)
+    if getattr(args, "duration", None) is not None:
+        put("simulation.duration", args.duration)
+    if getattr(args, "dt", None) is not None:
+        put("simulation.dt", args.dt)
+    if getattr(args, "method", None) is not None:
+        put("simulation.method", args.method)
+    if getattr(args, "seed", None) is not None:
+        put("seed", args.seed)
+    if getattr(args, "saturation", False):
+        put("actuator.saturation", True)
+    if getattr(args, "model", None) is not None:
+        put("controller.model", str(args.model))
+    return over
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    return "n/a" if x is None else f"{x:.{digits}g}"
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .config import build, config_to_dict, experiment_defaults, load_config  # noqa: PLC0415
+
+    cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
+    extra: tuple = ()
+    if cfg.controller.kind == "ann+lstm":
+        from .training import lstm_component_from_model  # noqa: PLC0415
+
+        extra = (lstm_component_from_model(cfg),)
+    exp = build(cfg, extra_components=extra)
+    t0 = time.perf_counter()
+    res = exp.simulator.run(exp.uncertainty, duration=exp.duration, seed=cfg.seed, config=config_to_dict(cfg))
+    elapsed = time.perf_counter() - t0
+    res.label = {"baseline": "baseline", "ann": "ANN only", "ann+lstm": "ANN + LSTM"}[cfg.controller.kind]
+    met = res.metrics(cfg.metrics.windows, band=cfg.metrics.band, cutoff_hz=cfg.metrics.cutoff_hz)
+    out = res.save(args.out, figures=not args.no_figures, metrics=met)
+    plant = exp.plant
+    print(f"simulated {exp.duration:g} s of {plant.name} / {cfg.controller.kind} / {exp.uncertainty.name} "
+          f"x{exp.uncertainty.scale:g} in {elapsed:.2f} s (including compilation)")
+    for label, win in met["windows"].items():
+        parts = []
+        for name, unit in zip(plant.error_names[: plant.n_p], plant.error_units):
+            key = f"peak_e_{name}_deg" if unit.startswith("rad") else f"peak_e_{name}"
+            rkey = key.replace("peak", "rms")
+            u = "deg" + unit[3:] if unit.startswith("rad") else unit
+            parts.append(f"e_{name}: peak {_fmt(win[key])} rms {_fmt(win[rkey])} {u}")
+        print(f"  {label} s: " + "; ".join(parts))
+    print(f"wrote {out}/metrics.json, trajectory.csv" + ("" if args.no_figures else ", figures"))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run_benchmarks  # noqa: PLC0415
+    from .io import write_json  # noqa: PLC0415
+
+    records = run_benchmarks(args.only or None, full=args.full,
+                             progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
+    for rec in records:
+        ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x NumPy)"
+        print(f"{rec['name']:40s} {rec['value']:12.4g} {rec['unit']}{ratio}")
+    if args.out:
+        write_json(args.out, records)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lstmac", description="LSTM-augmented neural-network adaptive control.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser(
+        "simulate", help="simulate one closed loop and write metrics, trajectory and figures",
+        description="Simulate one closed loop. Defaults: the paper's b747 ANN-only test on paper-test "
+                    "(lstmac/experiments/simulate.toml). A config file sets everything the flags set, and more; "
+                    "flags override the file.",
+    )
+    sim.add_argument("--config", type=Path, help="TOML config file (see docs/configuration.md)")
+    sim.add_argument("--plant", help="plant preset (default b747)")
+    sim.add_argument("--controller", choices=["baseline", "ann", "ann+lstm"], help="controller (default ann)")
+    sim.add_argument("--uncertainty", help="uncertainty preset: paper-train, paper-test (default) or none")
+    sim.add_argument("--scale", type=float, help="uncertainty scale (default 1.0)")
+    sim.add_argument("--duration", type=float, help="seconds (default: the end of the schedule, 110 s for paper-test)")
+    sim.add_argument("--dt", type=float, help="step size (default 0.01 s)")
+    sim.add_argument("--method", choices=["rk4", "euler"], help="solver (default rk4)")
+    sim.add_argument("--seed", type=int, help="seed of the ANN's initial weights (default 0)")
+    sim.add_argument("--saturation", action="store_true", help="turn on the plant preset's actuator limits")
+    sim.add_argument("--model", type=Path, help="trained LSTM model folder (for --controller ann+lstm)")
+    sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    sim.add_argument("--out", type=Path, required=True, help="output folder")
+    sim.set_defaults(func=cmd_simulate)
+
+    bench = sub.add_parser("bench", help="measure speed against a plain NumPy loop",
+                           description="Benchmarks: us per closed-loop step, rollouts per second, seconds per "
+                                       "training episode, each with its ratio to a NumPy loop of the same model.")
+    bench.add_argument("--out", type=Path, help="write the records as JSON")
+    bench.add_argument("--full", action="store_true", help="also run the long benchmarks (full reproduction)")
+    bench.add_argument("--only", nargs="*", help="run only these benchmarks")
+    bench.set_defaults(func=cmd_bench)
+
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except LstmacError as exc:
+        print(f"lstmac {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"lstmac {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,431 @@
+"""Configuration: pydantic models, TOML loading and writing, and building the objects.
+
+A config file can set everything the command-line flags set, and more; flags
+override the file.  Unknown keys are errors (so typos do not pass silently).
+All values are SI (radians).  Every default is the paper's value as fixed by
+SPEC.md, and each field's description says so.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ._errors import ConfigError, LstmacError
+from .actuator import Actuator, IdealActuator, SaturatingActuator
+from .baseline import ClosedLoopDesign
+from .controllers import AdaptiveNN, Component
+from .io import atomic_write_text
+from .plant import ActuatorLimits, LinearPlant, get_plant, matching_gain
+from .reference import CustomReference, Doublet, Reference, SquareWave, Step
+from .simulator import Simulator
+from .solvers import SOLVERS
+from .uncertainty import Uncertainty, get_uncertainty
+
+__all__ = ["Config", "load_config", "dump_config", "build", "Experiment", "experiment_defaults", "resolve_config"]
+
+Matrix = list[list[float]]
+Vector = list[float]
+Gain = float | Vector | Matrix
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class LimitsConfig(_Model):
+    u_min: float | Vector = Field(description="lower magnitude limit per input (SI)")
+    u_max: float | Vector = Field(description="upper magnitude limit per input (SI)")
+    rate_max: float | Vector = Field(description="rate limit per input (SI units per second)")
+
+
+class PlantConfig(_Model):
+    preset: str | None = Field("b747", description="plant preset (default b747, SPEC section 2); set to null to give matrices")
+    A_p: Matrix | None = Field(None, description="state matrix (n_p x n_p)")
+    B_p: Matrix | None = Field(None, description="input matrix (n_p x m)")
+    C_p: Matrix | None = Field(None, description="output matrix, paper convention y = C_p^T x_p (n_p x s)")
+    state_names: list[str] | None = None
+    state_units: list[str] | None = None
+    input_names: list[str] | None = None
+    input_units: list[str] | None = None
+    output_names: list[str] | None = None
+    limits: LimitsConfig | None = Field(None, description="actuator limits (default: the preset's)")
+    A_true: Matrix | None = Field(
+        None, description="Remark 1: the true, unknown state matrix A_u; K_u with A_p = A_u - B_p K_u is folded into f"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _matrices_replace_preset(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "A_p" in data and "preset" not in data:
+            data = {**data, "preset": None}
+        return data
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PlantConfig:
+        given = [self.A_p is not None, self.B_p is not None, self.C_p is not None]
+        if self.preset is None and not all(given):
+            raise ValueError("give either a preset or all of A_p, B_p and C_p")
+        if self.preset is not None and any(given):
+            raise ValueError("give either a preset or the matrices A_p, B_p, C_p, not both")
+        return self
+
+
+class BaselineConfig(_Model):
+    Q_lqr: Gain = Field(1.0, description="LQR state weight (scalar times I, diagonal, or matrix); default I (paper)")
+    R_lqr: Gain = Field(1.0, description="LQR input weight; default 1 (paper)")
+    Q_lyap: Gain = Field(1.0, description="Lyapunov weight Q in A_m^T P + P A_m = -Q; default I (paper)")
+    K: Matrix | None = Field(None, description="baseline gain to use instead of LQR (m x n)")
+
+
+class ANNConfig(_Model):
+    n_hidden: int = Field(4, ge=1, description="hidden neurons n_h (default 4, paper)")
+    activation: Literal["sigmoid", "tanh"] = Field("sigmoid", description="sigmoid (default; matches the paper's figures) or tanh")
+    F: Gain = Field(10.0, description="learning rate F (default 10 I, paper)")
+    G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
+    kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
+    k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
+    W_M: float = Field(1.0, ge=0, description="bound on the ideal outer weights (robustifying term)")
+    V_M: float = Field(1.0, ge=0, description="bound on the ideal inner weights (robustifying term)")
+    V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
+    V0_high: float = Field(1.0, description="see V0_low")
+
+    @model_validator(mode="after")
+    def _range(self) -> ANNConfig:
+        if self.V0_high < self.V0_low:
+            raise ValueError("V0_high must be >= V0_low")
+        return self
+
+
+class ControllerConfig(_Model):
+    kind: Literal["baseline", "ann", "ann+lstm"] = Field("ann", description="baseline, ann (default) or ann+lstm")
+    ann: ANNConfig = Field(default_factory=ANNConfig)
+    model: str | None = Field(None, description="trained LSTM model folder (for ann+lstm)")
+
+
+class SegmentConfig(_Model):
+    start: float
+    end: float
+    expr: str | list[str] = Field(description="expression of the state names, x1..x_np and t (one per input)")
+
+
+class UncertaintyConfig(_Model):
+    preset: str | None = Field("paper-test", description="paper-train, paper-test (default) or none")
+    segments: list[SegmentConfig] | None = Field(None, description="a user-defined schedule instead of a preset")
+    scale: float = Field(1.0, description="scaling factor of f (default 1)")
+    name: str | None = None
+
+    @field_validator("scale")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("scale must be finite")
+        return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _segments_replace_preset(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "segments" in data and "preset" not in data:
+            data = {**data, "preset": None}
+        return data
+
+    @model_validator(mode="after")
+    def _one_source(self) -> UncertaintyConfig:
+        if self.segments is not None and self.preset is not None:
+            raise ValueError("give either a preset or segments, not both")
+        if self.segments is None and self.preset is None:
+            raise ValueError("give a preset or segments")
+        return self
+
+
+class ReferenceConfig(_Model):
+    kind: Literal["step", "square", "doublet", "custom"] = Field("step", description="command shape (default step)")
+    amplitude: float | Vector | None = Field(0.1, description="amplitude per output (default 0.1 rad/s)")
+    t_start: float = Field(1.0, description="start time (default 1 s)")
+    period: float = Field(20.0, gt=0, description="square-wave period")
+    width: float = Field(2.0, gt=0, description="doublet half-width")
+    expr: str | list[str] | None = Field(None, description="custom command: expression(s) of t")
+
+    @model_validator(mode="after")
+    def _custom(self) -> ReferenceConfig:
+        if self.kind == "custom" and self.expr is None:
+            raise ValueError("a custom reference needs expr")
+        return self
+
+
+class ActuatorConfig(_Model):
+    saturation: bool = Field(False, description="apply the actuator limits (off by default; Section IV-C)")
+    u_min: float | Vector | None = Field(None, description="override the lower magnitude limit (SI)")
+    u_max: float | Vector | None = Field(None, description="override the upper magnitude limit (SI)")
+    rate_max: float | Vector | None = Field(None, description="override the rate limit (SI per second)")
+
+
+class SimulationConfig(_Model):
+    dt: float = Field(0.01, gt=0, description="fixed step (default 0.01 s)")
+    duration: float | None = Field(None, gt=0, description="seconds (default: the end of the uncertainty schedule, 60 s for none)")
+    method: Literal["rk4", "euler"] = Field("rk4", description="rk4 (default) or euler")
+
+
+class MetricsConfig(_Model):
+    windows: list[tuple[float, float]] | None = Field(None, description="time windows (default 0-60 s and the whole run)")
+    band: float = Field(0.02, gt=0, description="settling band, fraction of the command amplitude (default 2 %)")
+    cutoff_hz: float | None = Field(None, gt=0, description="low/high cut-off (default: reference-model bandwidth)")
+
+
+class Config(_Model):
+    """The whole configuration of a simulation (training settings live in ``train``)."""
+
+    seed: int = Field(0, description="seed of the ANN's V(0) and of training")
+    plant: PlantConfig = Field(default_factory=PlantConfig)
+    baseline: BaselineConfig = Field(default_factory=BaselineConfig)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    uncertainty: UncertaintyConfig = Field(default_factory=UncertaintyConfig)
+    reference: ReferenceConfig = Field(default_factory=ReferenceConfig)
+    actuator: ActuatorConfig = Field(default_factory=ActuatorConfig)
+    simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    train: dict[str, Any] | None = Field(None, description="training settings (see lstmac train --help)")
+
+
+# ----------------------------------------------------------------- loading
+def _format_validation(exc: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration in {source}:"]
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML (or JSON) file into a dict, with a clear error on malformed files."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from None
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(raw.decode())
+        else:
+            data = tomllib.loads(raw.decode())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"malformed config file {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a table at the top level")
+    return data
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """Merge nested dicts; values of ``override`` win.  Setting a preset drops the other source and vice versa."""
+    out = copy.deepcopy(base)
+    for key, val in override.items():
+        if isinstance(val, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], val)
+        else:
+            out[key] = copy.deepcopy(val)
+    return out
+
+
+def _reconcile(data: dict[str, Any], override: dict[str, Any]) -> None:
+    """A file that gives matrices or segments replaces the base's preset (and the reverse)."""
+    plant_o, plant_d = override.get("plant", {}), data.get("plant", {})
+    if isinstance(plant_o, dict) and isinstance(plant_d, dict):
+        if "A_p" in plant_o and "preset" not in plant_o:
+            plant_d.pop("preset", None)
+        if plant_o.get("preset"):
+            for k in ("A_p", "B_p", "C_p"):
+                plant_d.pop(k, None)
+    unc_o, unc_d = override.get("uncertainty", {}), data.get("uncertainty", {})
+    if isinstance(unc_o, dict) and isinstance(unc_d, dict):
+        if "segments" in unc_o and "preset" not in unc_o:
+            unc_d.pop("preset", None)
+        if unc_o.get("preset"):
+            unc_d.pop("segments", None)
+
+
+def _strip_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _strip_none(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list):
+        return [_strip_none(v) for v in obj]
+    return obj
+
+
+def resolve_config(*layers: dict[str, Any], source: str = "config") -> Config:
+    """Validate the merge of several dict layers (later ones win)."""
+    data: dict[str, Any] = {}
+    for layer in layers:
+        if not layer:
+            continue
+        merged = deep_merge(data, layer)
+        _reconcile(merged, layer)
+        data = merged
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation(exc, source)) from None
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                base: dict[str, Any] | None = None) -> Config:
+    """Load a config: ``base`` (experiment defaults), then the file, then ``overrides`` (CLI flags)."""
+    layers = [base or {}]
+    source = "defaults"
+    if path is not None:
+        layers.append(read_config_file(path))
+        source = str(path)
+    if overrides:
+        layers.append(overrides)
+    return resolve_config(*layers, source=source)
+
+
+def experiment_defaults(name: str) -> dict[str, Any]:
+    """The defaults of an experiment, from ``lstmac/experiments/<name>.toml``."""
+    try:
+        text = resources.files("lstmac").joinpath("experiments", f"{name}.toml").read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"unknown experiment {name!r}") from None
+    return tomllib.loads(text)
+
+
+def config_to_dict(config: Config | dict[str, Any]) -> dict[str, Any]:
+    data = config.model_dump(mode="json") if isinstance(config, Config) else config
+    return _strip_none(data)
+
+
+def dump_config(config: Config | dict[str, Any], path: str | Path) -> Path:
+    """Write the resolved config as TOML (atomically); it loads back with ``--config``."""
+    return atomic_write_text(path, tomli_w.dumps(config_to_dict(config)))
+
+
+# ---------------------------------------------------------------- building
+@dataclass
+class Experiment:
+    """The objects a config describes."""
+
+    config: Config
+    plant: LinearPlant
+    design: ClosedLoopDesign
+    components: tuple[Component, ...]
+    actuator: Actuator
+    reference: Reference
+    uncertainty: Uncertainty
+    simulator: Simulator
+    duration: float
+    K_u: np.ndarray | None = None
+
+    def run(self) -> Any:
+        return self.simulator.run(self.uncertainty, duration=self.duration, seed=self.config.seed,
+                                  config=config_to_dict(self.config))
+
+
+def build_plant(cfg: PlantConfig) -> LinearPlant:
+    if cfg.preset is not None:
+        plant = get_plant(cfg.preset)
+        kw: dict[str, Any] = {}
+    else:
+        plant = None
+        kw = {"A_p": np.asarray(cfg.A_p), "B_p": np.asarray(cfg.B_p), "C_p": np.asarray(cfg.C_p), "name": "custom"}
+    for key in ("state_names", "state_units", "input_names", "input_units", "output_names"):
+        val = getattr(cfg, key)
+        if val is not None:
+            kw[key] = tuple(val)
+    if cfg.limits is not None:
+        lim = cfg.limits
+        kw["limits"] = ActuatorLimits(np.atleast_1d(lim.u_min), np.atleast_1d(lim.u_max), np.atleast_1d(lim.rate_max))
+    if plant is None:
+        return LinearPlant(**kw)
+    if not kw:
+        return plant
+    from dataclasses import replace  # noqa: PLC0415
+
+    return replace(plant, **kw)
+
+
+def build_uncertainty(cfg: UncertaintyConfig, plant: LinearPlant) -> Uncertainty:
+    if cfg.segments is not None:
+        pieces = [(s.start, s.end, s.expr) for s in cfg.segments]
+        return Uncertainty.from_expressions(pieces, plant.state_names, m=plant.m, scale=cfg.scale,
+                                            name=cfg.name or "custom")
+    return get_uncertainty(str(cfg.preset), plant.state_names, scale=cfg.scale, m=plant.m)
+
+
+def build_reference(cfg: ReferenceConfig, s: int) -> Reference:
+    amp = 0.1 if cfg.amplitude is None else cfg.amplitude
+    if cfg.kind == "step":
+        return Step(amp, cfg.t_start, s=s)
+    if cfg.kind == "square":
+        return SquareWave(amp, cfg.period, cfg.t_start, s=s)
+    if cfg.kind == "doublet":
+        return Doublet(amp, cfg.t_start, cfg.width, s=s)
+    return CustomReference(cfg.expr, s=s, amplitude=cfg.amplitude if cfg.amplitude is not None else None)
+
+
+def build_actuator(cfg: ActuatorConfig, plant: LinearPlant) -> Actuator:
+    if not cfg.saturation:
+        return IdealActuator()
+    lim = plant.limits
+    u_min = cfg.u_min if cfg.u_min is not None else (None if lim is None else lim.u_min)
+    u_max = cfg.u_max if cfg.u_max is not None else (None if lim is None else lim.u_max)
+    rate = cfg.rate_max if cfg.rate_max is not None else (None if lim is None else lim.rate_max)
+    if u_min is None and u_max is None and rate is None:
+        raise ConfigError("saturation is on but the plant has no actuator limits; set actuator.u_min/u_max/rate_max")
+    return SaturatingActuator(u_min, u_max, rate, m=plant.m)
+
+
+def build_ann(cfg: ANNConfig, design: ClosedLoopDesign) -> AdaptiveNN:
+    def gain(g: Gain) -> Any:
+        return np.asarray(g, dtype=float)
+
+    return AdaptiveNN(design, n_hidden=cfg.n_hidden, activation=cfg.activation, F=gain(cfg.F), G=gain(cfg.G),
+                      kappa=cfg.kappa, k_z=cfg.k_z, W_M=cfg.W_M, V_M=cfg.V_M, V0_range=(cfg.V0_low, cfg.V0_high))
+
+
+def default_duration(unc: Uncertainty) -> float:
+    end = unc.segments[-1].end
+    return float(end) if math.isfinite(end) else 60.0
+
+
+def build(config: Config, *, extra_components: tuple[Component, ...] = ()) -> Experiment:
+    """Build plant, design, controllers, actuator, command, uncertainty and simulator from a config.
+
+    ``controller.kind = "ann+lstm"`` is completed by :func:`lstmac.training.attach_model`
+    (it needs a trained model folder); here it builds the ANN part.
+    """
+    try:
+        plant = build_plant(config.plant)
+        b = config.baseline
+        design = ClosedLoopDesign.from_plant(plant, Q_lqr=np.asarray(b.Q_lqr), R_lqr=np.asarray(b.R_lqr),
+                                             Q=np.asarray(b.Q_lyap), K=None if b.K is None else np.asarray(b.K))
+        comps: tuple[Component, ...] = ()
+        if config.controller.kind in ("ann", "ann+lstm"):
+            comps = (build_ann(config.controller.ann, design),)
+        comps = comps + tuple(extra_components)
+        actuator = build_actuator(config.actuator, plant)
+        reference = build_reference(config.reference, plant.s)
+        unc = build_uncertainty(config.uncertainty, plant)
+        K_u = None
+        if config.plant.A_true is not None:
+            K_u = matching_gain(plant, np.asarray(config.plant.A_true))
+            unc = unc.plus_linear(K_u)
+        sim = Simulator(design, comps, actuator=actuator, reference=reference, dt=config.simulation.dt,
+                        solver=SOLVERS[config.simulation.method]())
+        duration = config.simulation.duration or default_duration(unc)
+    except LstmacError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"invalid configuration: {exc}") from None
+    return Experiment(config, plant, design, comps, actuator, reference, unc, sim, float(duration), K_u)

@@ -1,0 +1,168 @@
+"""Adaptive two-layer neural network (paper eqs 14-17, SPEC section 1).
+
+With the bias terms kept explicit:
+
+    xb = [x_p; 1]                       (n_p+1)
+    z  = V^T xb                         V: (n_p+1) x n_h
+    sb = [sigma(z); 1]                  (n_h+1)
+    f_hat = W^T sb,   u_ad = -f_hat     W: (n_h+1) x m
+    S' = d sb / d z                     (n_h+1) x n_h, last row zero
+    W' = F (sb - S' V^T xb) e^T P B - F kappa |e| W
+    V' = G xb e^T P B W^T S'          - G kappa |e| V
+
+Paper settings (the defaults): n_h = 4, sigmoid, F = G = 10 I, W(0) = 0,
+V(0) ~ U(0, 1) (biases included), kappa = 0, k_z = 0.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import equinox as eqx
+import numpy as np
+
+from .._errors import ConfigError
+from .._jax import Array, jax, jnp
+from ..baseline import ClosedLoopDesign
+from ._base import Component, Context
+from .robust import RobustifyingTerm
+
+__all__ = ["AdaptiveNN", "ACTIVATIONS"]
+
+
+def _sigmoid(z: Array) -> tuple[Array, Array]:
+    s = jax.nn.sigmoid(z)
+    return s, s * (1.0 - s)
+
+
+def _tanh(z: Array) -> tuple[Array, Array]:
+    s = jnp.tanh(z)
+    return s, 1.0 - s * s
+
+
+ACTIVATIONS = {"sigmoid": _sigmoid, "tanh": _tanh}
+# Known bounds |sigma| <= C_sigma, |sigma'| <= C_sigma' used by the stability tools.
+ACTIVATION_BOUNDS = {"sigmoid": (1.0, 0.25), "tanh": (1.0, 1.0)}
+
+
+def _gain(name: str, value: Any, size: int) -> Array:
+    """A learning rate as given: a positive scalar (times I) or an SPD matrix."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        if not arr > 0:
+            raise ConfigError(f"ANN learning rate {name} must be positive, got {float(arr)}")
+        return jnp.asarray(arr)
+    if arr.shape != (size, size):
+        raise ConfigError(f"ANN learning rate {name} must be a scalar or a {size}x{size} matrix, got shape {arr.shape}")
+    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(arr).min() <= 0:
+        raise ConfigError(f"ANN learning rate {name} must be symmetric positive definite")
+    return jnp.asarray(arr)
+
+
+class AdaptiveNN(Component):
+    """The ANN controller with Lyapunov-based update laws and an optional robustifying term.
+
+    Arguments:
+        design: the closed-loop design (for P B and the sizes).
+        n_hidden: hidden neurons n_h (default 4).
+        activation: ``"sigmoid"`` (default, matches the paper's figures) or ``"tanh"``.
+        F, G: learning rates, scalars (meaning that times I) or SPD matrices of size n_h+1 and
+            n_p+1 (default 10).
+        kappa: e-modification gain (default 0).
+        k_z: robustifying gain (default 0: no robustifying term).
+        W_M, V_M: bounds on the ideal weights used by the robustifying term (default 1).
+        V0_range: V(0) is drawn from U(low, high) (default (0, 1)).
+    """
+
+    signals: ClassVar[tuple[str, ...]] = ("u_ad", "f_hat", "v")
+
+    PB: Array
+    F: Array
+    G: Array
+    kappa: Array
+    robust: RobustifyingTerm
+    use_emod: bool = eqx.field(static=True)
+    n_p: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    n_hidden: int = eqx.field(static=True)
+    activation: str = eqx.field(static=True)
+    V0_range: tuple[float, float] = eqx.field(static=True)
+
+    def __init__(
+        self,
+        design: ClosedLoopDesign,
+        *,
+        n_hidden: int = 4,
+        activation: str = "sigmoid",
+        F: Any = 10.0,
+        G: Any = 10.0,
+        kappa: float = 0.0,
+        k_z: float = 0.0,
+        W_M: float = 1.0,
+        V_M: float = 1.0,
+        V0_range: tuple[float, float] = (0.0, 1.0),
+    ) -> None:
+        if activation not in ACTIVATIONS:
+            raise ConfigError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
+        if int(n_hidden) < 1:
+            raise ConfigError(f"n_hidden must be >= 1, got {n_hidden}")
+        if kappa < 0 or k_z < 0 or W_M < 0 or V_M < 0:
+            raise ConfigError("kappa, k_z, W_M and V_M must be >= 0")
+        self.n_p = design.plant.n_p
+        self.m = design.plant.m
+        self.n_hidden = int(n_hidden)
+        self.activation = activation
+        self.PB = jnp.asarray(design.P @ design.B)
+        self.F = _gain("F", F, self.n_hidden + 1)
+        self.G = _gain("G", G, self.n_p + 1)
+        self.kappa = jnp.asarray(float(kappa))
+        self.use_emod = float(kappa) != 0.0  # kappa = 0 drops the e-modification terms exactly
+        self.robust = RobustifyingTerm(self.PB, k_z, W_M, V_M)
+        self.V0_range = (float(V0_range[0]), float(V0_range[1]))
+
+    def init(self, key: Array) -> tuple[tuple[Array, Array], None]:
+        W0 = jnp.zeros((self.n_hidden + 1, self.m))
+        lo, hi = self.V0_range
+        V0 = jax.random.uniform(key, (self.n_p + 1, self.n_hidden), minval=lo, maxval=hi, dtype=jnp.float64)
+        return (W0, V0), None
+
+    def estimate(self, W: Array, V: Array, x_p: Array) -> Array:
+        """f_hat = W^T [sigma(V^T [x_p; 1]); 1]."""
+        xb = jnp.append(x_p, 1.0)
+        sig, _ = ACTIVATIONS[self.activation](V.T @ xb)
+        return W.T @ jnp.append(sig, 1.0)
+
+    def evaluate(self, cont: tuple[Array, Array], disc: None, ctx: Context) -> tuple[dict[str, Array], tuple[Array, Array]]:
+        W, V = cont
+        e = ctx.e
+        xb = jnp.append(ctx.x_p, 1.0)                 # [x_p; 1]
+        z = V.T @ xb                                   # V^T xb
+        sig, dsig = ACTIVATIONS[self.activation](z)
+        sb = jnp.append(sig, 1.0)                      # [sigma(z); 1]
+        f_hat = W.T @ sb
+        ePB = e @ self.PB                              # e^T P B, (m,)
+        Sp_z = jnp.append(dsig * z, 0.0)               # S' V^T xb  (S' = [diag(sigma'); 0])
+        WtSp = W[:-1, :].T * dsig                      # W^T S', (m, n_h)
+        dW = jnp.outer(sb - Sp_z, ePB)
+        dV = jnp.outer(xb, ePB @ WtSp)
+        if self.use_emod:
+            norm_e = jnp.sqrt(jnp.sum(e * e))
+            dW = dW - self.kappa * norm_e * W
+            dV = dV - self.kappa * norm_e * V
+        dW = self.F * dW if self.F.ndim == 0 else self.F @ dW
+        dV = self.G * dV if self.G.ndim == 0 else self.G @ dV
+        v = self.robust(e, W, V)
+        return {"u_ad": -f_hat, "f_hat": f_hat, "v": v}, (dW, dV)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "kind": "ann",
+            "n_hidden": self.n_hidden,
+            "activation": self.activation,
+            "F": np.asarray(self.F).tolist(),  # scalar means F * I
+            "G": np.asarray(self.G).tolist(),
+            "kappa": float(self.kappa),
+            "k_z": float(self.robust.k_z),
+            "Z_M": float(self.robust.Z_M),
+            "V0_range": list(self.V0_range),
+        }

@@ -1,0 +1,247 @@
+"""Figures in the style of the paper's Figs 4-12 (matplotlib; computation lives elsewhere).
+
+Every function takes a mapping ``{label: SimulationResult}`` so that ANN only,
+ANN + LSTM and other variants are drawn on the same axes, converts angles to
+degrees, and can add a zoomed inset (``zoom=(t0, t1)``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from .result import SimulationResult
+
+__all__ = ["plot_tracking", "plot_errors", "plot_controls", "plot_lstm_contribution", "plot_spectra",
+           "plot_learning_curves", "plot_lyapunov"]
+
+RAD2DEG = 180.0 / math.pi
+PART_LABELS = {"u_bl": r"$u_{bl}$", "u_ad": r"$u_{ad}$", "u_lstm": r"$u_{lstm}$", "v": r"$v$", "u": r"$u$ (applied)"}
+
+
+def _deg(unit: str) -> tuple[float, str]:
+    if unit.startswith("rad"):
+        return RAD2DEG, "deg" + unit[3:]
+    return 1.0, unit
+
+
+def _window(res: SimulationResult, window: tuple[float, float] | None) -> np.ndarray:
+    t = res.t
+    if window is None:
+        return np.ones_like(t, dtype=bool)
+    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+
+
+def _inset(ax: Any, zoom: tuple[float, float] | None, lines: Sequence[tuple[np.ndarray, np.ndarray, dict]]) -> None:
+    if zoom is None:
+        return
+    axins = ax.inset_axes([0.58, 0.52, 0.4, 0.44])
+    lo, hi = np.inf, -np.inf
+    for t, y, style in lines:
+        sel = (t >= zoom[0]) & (t <= zoom[1])
+        if sel.any():
+            axins.plot(t[sel], y[sel], **style)
+            lo, hi = min(lo, float(np.min(y[sel]))), max(hi, float(np.max(y[sel])))
+    if math.isfinite(lo) and math.isfinite(hi):
+        pad = 0.08 * (hi - lo) if hi > lo else 1e-6 + 0.05 * abs(hi)
+        axins.set_ylim(lo - pad, hi + pad)
+    axins.set_xlim(*zoom)
+    axins.tick_params(labelsize=6)
+    axins.grid(alpha=0.3)
+    ax.indicate_inset_zoom(axins, edgecolor="0.4")
+
+
+def _styles(n: int) -> list[dict]:
+    colors = ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown"]
+    return [{"color": colors[i % len(colors)], "lw": 1.0} for i in range(n)]
+
+
+def plot_tracking(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
+                  zoom: tuple[float, float] | None = None, title: str | None = None) -> Figure:
+    """States against the reference model (paper Figs 4, 7, 11), in degrees."""
+    first = next(iter(runs.values()))
+    plant = first.design.plant
+    fig, axes = plt.subplots(plant.n_p, 1, figsize=(8, 2.6 * plant.n_p), sharex=True, squeeze=False)
+    styles = _styles(len(runs))
+    for i, name in enumerate(plant.state_names):
+        ax = axes[i, 0]
+        factor, unit = _deg(plant.state_units[i])
+        lines = []
+        for (label, res), st in zip(runs.items(), styles):
+            sel = _window(res, window)
+            y = res.signals["x"][sel, i] * factor
+            ax.plot(res.t[sel], y, label=label, **st)
+            lines.append((res.t[sel], y, st))
+        res = first
+        sel = _window(res, window)
+        ym = res.signals["x_m"][sel, i] * factor
+        ref_style = {"color": "k", "lw": 1.0, "ls": "--"}
+        ax.plot(res.t[sel], ym, label=f"{name}_m (reference model)", **ref_style)
+        lines.append((res.t[sel], ym, ref_style))
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.grid(alpha=0.3)
+        _inset(ax, zoom, lines)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title or "Tracking")
+    fig.tight_layout()
+    return fig
+
+
+def plot_errors(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
+                zoom: tuple[float, float] | None = None, title: str | None = None, include_integral: bool = False) -> Figure:
+    """Tracking errors (paper Figs 5, 8, 12), in degrees."""
+    first = next(iter(runs.values()))
+    plant = first.design.plant
+    count = plant.n_p + (plant.s if include_integral else 0)
+    names, units = plant.error_names[:count], plant.error_units[:count]
+    fig, axes = plt.subplots(count, 1, figsize=(8, 2.4 * count), sharex=True, squeeze=False)
+    styles = _styles(len(runs))
+    for i, (name, unit0) in enumerate(zip(names, units)):
+        ax = axes[i, 0]
+        factor, unit = _deg(unit0)
+        lines = []
+        for (label, res), st in zip(runs.items(), styles):
+            sel = _window(res, window)
+            y = res.signals["e"][sel, i] * factor
+            ax.plot(res.t[sel], y, label=label, **st)
+            lines.append((res.t[sel], y, st))
+        ax.set_ylabel(f"e_{name} [{unit}]")
+        ax.grid(alpha=0.3)
+        _inset(ax, zoom, lines)
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title or "Tracking errors")
+    fig.tight_layout()
+    return fig
+
+
+def plot_controls(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
+                  zoom: tuple[float, float] | None = None, title: str | None = None, input_index: int = 0) -> Figure:
+    """Control inputs (paper Figs 6, 9): total applied input, then the parts of each run."""
+    first = next(iter(runs.values()))
+    plant = first.design.plant
+    factor, unit = _deg(plant.input_units[input_index])
+    fig, axes = plt.subplots(1 + len(runs), 1, figsize=(8, 2.4 * (1 + len(runs))), sharex=True, squeeze=False)
+    styles = _styles(len(runs))
+    ax = axes[0, 0]
+    lines = []
+    for (label, res), st in zip(runs.items(), styles):
+        sel = _window(res, window)
+        y = res.signals["u"][sel, input_index] * factor
+        ax.plot(res.t[sel], y, label=label, **st)
+        lines.append((res.t[sel], y, st))
+    ax.set_ylabel(f"u [{unit}]")
+    ax.set_title("total control input (applied)", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.grid(alpha=0.3)
+    _inset(ax, zoom, lines)
+    part_styles = {"u_bl": "tab:gray", "u_ad": "tab:orange", "u_lstm": "tab:blue", "v": "tab:green"}
+    for row, (label, res) in enumerate(runs.items(), start=1):
+        ax = axes[row, 0]
+        sel = _window(res, window)
+        lines = []
+        for part, color in part_styles.items():
+            y = res.signals[part][sel, input_index] * factor
+            if part in ("u_lstm", "v") and not np.any(y):
+                continue
+            st = {"color": color, "lw": 1.0}
+            ax.plot(res.t[sel], y, label=PART_LABELS[part], **st)
+            lines.append((res.t[sel], y, st))
+        ax.set_ylabel(f"parts [{unit}]")
+        ax.set_title(label, fontsize=9)
+        ax.legend(fontsize=7, loc="lower left", ncol=4)
+        ax.grid(alpha=0.3)
+        _inset(ax, zoom, lines)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title or "Control inputs")
+    fig.tight_layout()
+    return fig
+
+
+def plot_lstm_contribution(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
+                           zoom: tuple[float, float] | None = None, title: str | None = None) -> Figure:
+    """Total applied input and the LSTM contribution (paper Fig 10)."""
+    first = next(iter(runs.values()))
+    factor, unit = _deg(first.design.plant.input_units[0])
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    styles = _styles(len(runs))
+    for ax, key, ylabel in ((axes[0], "u", f"u [{unit}]"), (axes[1], "u_lstm", f"u_lstm [{unit}]")):
+        lines = []
+        for (label, res), st in zip(runs.items(), styles):
+            sel = _window(res, window)
+            y = res.signals[key][sel, 0] * factor
+            ax.plot(res.t[sel], y, label=label, **st)
+            lines.append((res.t[sel], y, st))
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        _inset(ax, zoom, lines)
+    axes[0].legend(fontsize=7, loc="lower left")
+    axes[1].set_xlabel("time [s]")
+    fig.suptitle(title or "Total control and LSTM contribution")
+    fig.tight_layout()
+    return fig
+
+
+def plot_spectra(spectra: Mapping[str, tuple[np.ndarray, np.ndarray]], *, cutoff_hz: float, title: str | None = None) -> Figure:
+    """Welch power spectra of control parts with the low/high cut-off marked."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, (freqs, psd) in spectra.items():
+        keep = freqs > 0
+        ax.loglog(freqs[keep], psd[keep], label=label, lw=1.0)
+    ax.axvline(cutoff_hz, color="k", ls="--", lw=0.8, label=f"cut-off {cutoff_hz:.3g} Hz")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [deg^2/Hz]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "Spectra of the control parts")
+    fig.tight_layout()
+    return fig
+
+
+def plot_learning_curves(curves: Mapping[str, Mapping[str, np.ndarray]], *, title: str | None = None) -> Figure:
+    """Training loss and validation score per episode, one line per seed."""
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for label, log in curves.items():
+        ep = np.asarray(log["episode"])
+        axes[0].semilogy(ep, np.asarray(log["loss"]), lw=0.8, label=label)
+        val = np.asarray(log["val_score"], dtype=float)
+        keep = np.isfinite(val)
+        axes[1].semilogy(ep[keep], val[keep], lw=1.0, marker=".", ms=3, label=label)
+        if "val_ann_only" in log:
+            ref = np.asarray(log["val_ann_only"], dtype=float)
+            if np.isfinite(ref).any():
+                axes[1].axhline(float(np.nanmax(ref)), color="k", ls="--", lw=0.8)
+    axes[0].set_ylabel("training loss (MSE)")
+    axes[1].set_ylabel("validation score")
+    axes[1].set_xlabel("episode")
+    for ax in axes:
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle(title or "Learning curves (dashed: ANN only)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_lyapunov(t: np.ndarray, parts: Mapping[str, np.ndarray], *, title: str | None = None) -> Figure:
+    """The Lyapunov function V(t) and its terms."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for label, val in parts.items():
+        ax.semilogy(t, np.maximum(val, 1e-16), label=label, lw=1.0)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("V")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "Lyapunov function along the trajectory")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,153 @@
+"""Reference commands r(t) for the outputs y = C_p^T x_p.
+
+The paper does not state r(t); its Figs 4, 7 and 11 show a 0.1 rad/s step on
+the pitch rate at t = 1 s, which is the default (SPEC section 2).
+
+Every command is an equinox module with ``__call__(t) -> (s,)`` and an
+``amplitude`` (s,), the size used for the 2 % settling band of the metrics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import equinox as eqx
+import numpy as np
+
+from ._errors import ConfigError
+from ._jax import Array, jnp
+from .expressions import compile_expression
+
+__all__ = ["Reference", "Step", "SquareWave", "Doublet", "CustomReference"]
+
+
+def _vec(name: str, value: float | Sequence[float], s: int) -> Array:
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.shape == (1,) and s > 1:
+        arr = np.repeat(arr, s)
+    if arr.shape != (s,):
+        raise ConfigError(f"reference {name} must be a number or a list of {s}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"reference {name} must be finite")
+    return jnp.asarray(arr)
+
+
+class Reference(eqx.Module):
+    """Base class of reference commands."""
+
+    amplitude: Array
+
+    def __call__(self, t: Array) -> Array:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def band_amplitude(self) -> np.ndarray:
+        """The command size per output used for settling bands."""
+        return np.abs(np.asarray(self.amplitude))
+
+
+class Step(Reference):
+    """``r = amplitude`` for ``t >= t_start``, else 0.
+
+    Arguments:
+        amplitude: step size per output (SI units). Default 0.1 (rad/s for b747).
+        t_start: step time (s). Default 1.
+        s: number of outputs.
+    """
+
+    t_start: Array
+
+    def __init__(self, amplitude: float | Sequence[float] = 0.1, t_start: float = 1.0, s: int = 1) -> None:
+        self.amplitude = _vec("amplitude", amplitude, s)
+        self.t_start = jnp.asarray(float(t_start))
+
+    def __call__(self, t: Array) -> Array:
+        return jnp.where(t >= self.t_start, self.amplitude, 0.0 * self.amplitude)
+
+
+class SquareWave(Reference):
+    """A square wave of ``+-amplitude`` with a period, starting (at +amplitude) at ``t_start``."""
+
+    period: Array
+    t_start: Array
+
+    def __init__(self, amplitude: float | Sequence[float] = 0.1, period: float = 20.0, t_start: float = 1.0, s: int = 1) -> None:
+        if not period > 0:
+            raise ConfigError(f"square-wave period must be positive, got {period}")
+        self.amplitude = _vec("amplitude", amplitude, s)
+        self.period = jnp.asarray(float(period))
+        self.t_start = jnp.asarray(float(t_start))
+
+    def __call__(self, t: Array) -> Array:
+        phase = jnp.mod((t - self.t_start) / self.period, 1.0)
+        wave = jnp.where(phase < 0.5, self.amplitude, -self.amplitude)
+        return jnp.where(t >= self.t_start, wave, 0.0 * self.amplitude)
+
+
+class Doublet(Reference):
+    """``+amplitude`` on ``[t_start, t_start + width)``, ``-amplitude`` on the next ``width``, else 0."""
+
+    t_start: Array
+    width: Array
+
+    def __init__(self, amplitude: float | Sequence[float] = 0.1, t_start: float = 1.0, width: float = 2.0, s: int = 1) -> None:
+        if not width > 0:
+            raise ConfigError(f"doublet width must be positive, got {width}")
+        self.amplitude = _vec("amplitude", amplitude, s)
+        self.t_start = jnp.asarray(float(t_start))
+        self.width = jnp.asarray(float(width))
+
+    def __call__(self, t: Array) -> Array:
+        tau = t - self.t_start
+        up = (tau >= 0) & (tau < self.width)
+        down = (tau >= self.width) & (tau < 2 * self.width)
+        zero = 0.0 * self.amplitude
+        return jnp.where(up, self.amplitude, jnp.where(down, -self.amplitude, zero))
+
+
+class CustomReference(Reference):
+    """A user-defined command: a jnp-traceable ``fn(t) -> (s,)`` or expression strings in ``t``.
+
+    Arguments:
+        fn: a callable of t, or one expression string per output (e.g. ``"0.1*sin(0.5*t)"``).
+        s: number of outputs.
+        amplitude: size for the settling band; by default the largest |r| on [0, duration]
+            sampled at 1000 points of [0, 100] s.
+    """
+
+    fn: Callable[[Array], Array] = eqx.field(static=True)
+
+    def __init__(self, fn: Callable[[Array], Array] | str | Sequence[str], s: int = 1,
+                 amplitude: float | Sequence[float] | None = None) -> None:
+        if isinstance(fn, str) or (isinstance(fn, Sequence) and all(isinstance(f, str) for f in fn)):
+            sources = (fn,) if isinstance(fn, str) else tuple(fn)
+            if len(sources) != s:
+                raise ConfigError(f"custom reference needs {s} expression(s), got {len(sources)}")
+            exprs = tuple(compile_expression(src, ("t",), f"reference output {i + 1}") for i, src in enumerate(sources))
+            fn = _ExprRef(exprs)
+        if not callable(fn):
+            raise ConfigError("custom reference fn must be callable or expression strings")
+        self.fn = fn
+        if amplitude is None:
+            ts = jnp.linspace(0.0, 100.0, 1001)
+            vals = np.asarray(jnp.stack([jnp.reshape(fn(tk), (-1,)) for tk in ts]))
+            if vals.shape[1] != s:
+                raise ConfigError(f"custom reference returns {vals.shape[1]} values, the plant has {s} outputs")
+            amplitude = np.abs(vals).max(axis=0)
+        self.amplitude = _vec("amplitude", amplitude, s)
+
+    def __call__(self, t: Array) -> Array:
+        return jnp.reshape(jnp.asarray(self.fn(t), dtype=jnp.float64), self.amplitude.shape) + 0.0 * t
+
+
+class _ExprRef:
+    def __init__(self, exprs: tuple) -> None:
+        self.exprs = exprs
+
+    def __call__(self, t: Array) -> Array:
+        return jnp.stack([jnp.asarray(e(t=t), dtype=jnp.float64) + 0.0 * t for e in self.exprs])
+
+    def __hash__(self) -> int:
+        return hash(tuple(e.source for e in self.exprs))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _ExprRef) and [e.source for e in self.exprs] == [e.source for e in other.exprs]

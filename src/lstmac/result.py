@@ -1,0 +1,210 @@
+"""Simulation results: named signals with ``.metrics()``, ``.to_dataframe()``, ``.plot()``, ``.save()``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .baseline import ClosedLoopDesign
+from .io import atomic_write, run_metadata, write_json
+from .metrics import compute_metrics, window_label
+from .reference import Reference
+from .uncertainty import Uncertainty
+
+__all__ = ["SimulationResult", "BatchResult"]
+
+
+@dataclass
+class SimulationResult:
+    """One closed-loop run.
+
+    Attributes:
+        signals: ``t`` (N+1,), ``x``, ``x_m``, ``e`` (N+1, n), ``r`` (N+1, s), the control
+            parts ``u_bl``, ``u_ad``, ``v``, ``u_lstm``, the commanded ``u_cmd`` and applied
+            ``u``, ``f``, ``f_hat`` (N+1, m), the saturation signs ``rate_sat``, ``mag_sat``
+            (N+1, m) and the active ``segment`` (N+1,).  SI units.
+        design: the closed-loop design.
+        uncertainty: the schedule that was simulated.
+        reference: the command.
+        dt: step size.
+        seed: the seed of the components' initial states.
+        config: the resolved configuration, when the run came from one.
+    """
+
+    signals: dict[str, np.ndarray]
+    design: ClosedLoopDesign
+    uncertainty: Uncertainty
+    reference: Reference
+    dt: float
+    seed: int | None = None
+    config: dict | None = None
+    label: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_records(cls, recs: Mapping[str, np.ndarray], *, design: ClosedLoopDesign, uncertainty: Uncertainty,
+                     reference: Reference, dt: float, seed: int | None = None, config: dict | None = None) -> SimulationResult:
+        return cls({k: np.asarray(v) for k, v in recs.items()}, design, uncertainty, reference, dt, seed, config)
+
+    # ------------------------------------------------------------- accessors
+    @property
+    def t(self) -> np.ndarray:
+        return self.signals["t"]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def error(self, name: str) -> np.ndarray:
+        """One error component by name (``alpha``, ``q``, ``xi``...)."""
+        names = self.design.plant.error_names
+        if name not in names:
+            raise KeyError(f"unknown error component {name!r}; available: {names}")
+        return self.signals["e"][:, names.index(name)]
+
+    # --------------------------------------------------------------- metrics
+    def default_windows(self) -> list[tuple[float, float]]:
+        """The whole run, plus 0-60 s when the run is longer (the paper's figures show 0-60 s)."""
+        windows = [(0.0, self.duration)]
+        if self.duration > 60.0 + 1e-9:
+            windows.insert(0, (0.0, 60.0))
+        return windows
+
+    def metrics(self, windows: Sequence[tuple[float, float]] | None = None, *, band: float = 0.02,
+                cutoff_hz: float | None = None) -> dict[str, Any]:
+        """Metrics of SPEC section 4 (see :mod:`lstmac.metrics`).
+
+        The top level holds the whole-run values (``rms_e_alpha``, ``peak_e_q``...,
+        SI units); ``windows`` maps ``"t0-t1"`` to the same metrics over each window.
+
+        Arguments:
+            windows: time windows (default: 0-60 s and the whole run).
+            band: settling band as a fraction of the command amplitude (default 0.02).
+            cutoff_hz: cut-off of the energy shares (default: the reference model's bandwidth).
+        """
+        plant = self.design.plant
+        cutoff = self.design.bandwidth_hz() if cutoff_hz is None else float(cutoff_hz)
+        C_out = np.vstack([plant.C_p, np.zeros((plant.s, plant.s))])
+        common = dict(
+            dt=self.dt, error_names=plant.error_names, error_units=plant.error_units,
+            output_names=plant.output_names, input_names=plant.input_names, input_units=plant.input_units,
+            C_out=C_out, amplitude=self.reference.band_amplitude(),
+            switch_times=self.uncertainty.switch_times,
+            switch_labels=[self.uncertainty.describe_segment(i + 1) for i in range(len(self.uncertainty.switch_times))],
+            band=band, cutoff_hz=cutoff,
+        )
+        out = compute_metrics(self.signals, window=None, **common)
+        wins = self.default_windows() if windows is None else [tuple(map(float, w)) for w in windows]
+        out["windows"] = {window_label(w): compute_metrics(self.signals, window=w, **common) for w in wins}
+        return out
+
+    # ------------------------------------------------------------- exports
+    def to_dataframe(self) -> Any:
+        """All signals as a pandas DataFrame, one column per named component (SI units)."""
+        import pandas as pd  # noqa: PLC0415
+
+        plant = self.design.plant
+        names_for = {
+            "x": plant.error_names, "x_m": plant.error_names, "e": plant.error_names, "r": plant.output_names,
+        }
+        from .simulator import SIGNALS  # noqa: PLC0415
+
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        order = [k for k in SIGNALS if k in self.signals] + sorted(k for k in self.signals if k not in SIGNALS)
+        for key in order:
+            val = self.signals[key]
+            if key == "t":
+                continue
+            arr = np.asarray(val)
+            if arr.ndim == 1:
+                cols[key] = arr
+                continue
+            comp = names_for.get(key, plant.input_names)
+            if len(comp) != arr.shape[1]:
+                comp = tuple(str(i) for i in range(arr.shape[1]))
+            for i, cname in enumerate(comp):
+                cols[f"{key}_{cname}"] = arr[:, i]
+        return pd.DataFrame(cols)
+
+    def plot(self, kind: str = "all", *, compare: Mapping[str, SimulationResult] | None = None,
+             window: tuple[float, float] | None = None, zoom: tuple[float, float] | None = None) -> Any:
+        """Figures in the style of the paper's Figs 4-6.
+
+        Arguments:
+            kind: ``"tracking"``, ``"errors"``, ``"controls"`` or ``"all"`` (a dict of the three).
+            compare: other results to draw on the same axes, by label.
+            window: time window to show; zoom: a zoomed inset ``(t0, t1)``.
+        """
+        from . import plots  # noqa: PLC0415
+
+        runs = {self.label or "run": self}
+        if compare:
+            runs.update(compare)
+        makers = {"tracking": plots.plot_tracking, "errors": plots.plot_errors, "controls": plots.plot_controls}
+        if kind == "all":
+            return {k: fn(runs, window=window, zoom=zoom) for k, fn in makers.items()}
+        if kind not in makers:
+            raise ValueError(f"unknown plot kind {kind!r}; choose from {sorted(makers)} or 'all'")
+        return makers[kind](runs, window=window, zoom=zoom)
+
+    def save(self, out_dir: str | Path, *, figures: bool = True, metrics: dict | None = None,
+             windows: Sequence[tuple[float, float]] | None = None) -> Path:
+        """Write metrics.json, trajectory.csv, the figures, config.toml (when known) and run.json."""
+        import matplotlib.pyplot as plt  # noqa: PLC0415
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        met = metrics if metrics is not None else self.metrics(windows)
+        write_json(out / "metrics.json", met)
+        df = self.to_dataframe()
+        atomic_write(out / "trajectory.csv", lambda fh: df.to_csv(fh, index=False, float_format="%.10g"))
+        if self.config is not None:
+            from .config import dump_config  # noqa: PLC0415
+
+            dump_config(self.config, out / "config.toml")
+        write_json(out / "run.json", run_metadata(self.seed, plant=self.design.plant.summary(),
+                                                  design=self.design.summary(),
+                                                  uncertainty=self.uncertainty.summary()))
+        if figures:
+            figs = self.plot("all")
+            for name, fig in figs.items():
+                atomic_write(out / f"{name}.png", lambda fh, f=fig: f.savefig(fh, format="png", dpi=120), mode="wb")
+                plt.close(fig)
+        return out
+
+
+@dataclass
+class BatchResult:
+    """A batch of runs with a leading run axis on every signal; index it for one run."""
+
+    signals: dict[str, np.ndarray]
+    design: ClosedLoopDesign
+    uncertainties: list[Uncertainty]
+    reference: Reference
+    dt: float
+    seeds: list[int]
+
+    @classmethod
+    def from_records(cls, recs: Mapping[str, np.ndarray], *, design: ClosedLoopDesign, uncertainties: Sequence[Uncertainty],
+                     reference: Reference, dt: float, seeds: Sequence[int]) -> BatchResult:
+        return cls({k: np.asarray(v) for k, v in recs.items()}, design, list(uncertainties), reference, dt, list(seeds))
+
+    def __len__(self) -> int:
+        return len(self.uncertainties)
+
+    def __getitem__(self, i: int) -> SimulationResult:
+        sig = {k: v[i] for k, v in self.signals.items()}
+        return SimulationResult(sig, self.design, self.uncertainties[i], self.reference, self.dt, self.seeds[i])
+
+    def __iter__(self) -> Iterator[SimulationResult]:
+        return (self[i] for i in range(len(self)))
+
+    def metrics(self, windows: Sequence[tuple[float, float]] | None = None, **kwargs: Any) -> list[dict[str, Any]]:
+        return [run.metrics(windows, **kwargs) for run in self]

@@ -1,0 +1,460 @@
+"""The closed-loop simulator: one jitted ``lax.scan`` over fixed steps, batched with ``vmap``.
+
+Closed loop (SPEC section 1):
+
+    x' = A x + B_m r + B (u + f),    x_m' = A_m x_m + B_m r,    e = x - x_m
+    u  = u_bl + (sum of the components' u_* signals),   u_bl = -K x
+
+and the actuator maps the commanded u to the applied u.
+
+Each step ``[t_k, t_k + dt]``:
+
+1. every component's discrete state is sampled (e.g. the LSTM, every T seconds);
+2. the active uncertainty segment is chosen once, at the step midpoint (so a
+   switch on the time grid acts exactly at that grid point), and a ``lax.switch``
+   runs the solver step with that segment's function (one conditional per step,
+   which keeps a single rollout at about 1 us per step);
+3. stage 1 of the solver is evaluated first: it fixes the applied input and the
+   saturation flags and gives every recorded signal at ``t_k``;
+4. the solver advances x, x_m and the components' continuous states together;
+5. a non-finite state marks the step, and the run raises
+   :class:`~lstmac.SimulationDiverged` naming the time and the segment.
+
+The recorded trajectory has ``N + 1`` samples ``t_k = k dt``, ``k = 0..N``,
+``N = duration / dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import numpy as np
+
+from ._errors import ConfigError, SimulationDiverged
+from ._jax import Array, jax, jnp
+from .actuator import Actuator, IdealActuator
+from .baseline import ClosedLoopDesign
+from .controllers._base import Component, Context
+from .reference import Reference, Step
+from .solvers import RK4, Solver
+from .uncertainty import Uncertainty
+
+__all__ = ["ClosedLoop", "Simulator", "STANDARD_SIGNALS", "SIGNALS"]
+
+PyTree = Any
+
+#: Control parts always recorded (zero when no component emits them).
+STANDARD_SIGNALS = ("u_ad", "v", "u_lstm", "f_hat")
+#: Every recorded signal of a rollout (components may add more).
+SIGNALS = ("t", "x", "x_m", "e", "r", "u_bl", *STANDARD_SIGNALS, "u_cmd", "u", "f", "rate_sat", "mag_sat", "segment")
+
+
+class ClosedLoop(eqx.Module):
+    """The fixed part of a rollout: matrices, components, actuator, command, uncertainty table."""
+
+    A: Array
+    B: Array
+    B_m: Array
+    A_m: Array
+    K: Array
+    components: tuple[Component, ...]
+    actuator: Actuator
+    reference: Reference
+    table: tuple[Any, ...] = eqx.field(static=True)
+    n_p: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    has_linear: bool = eqx.field(static=True, default=False)
+
+
+class RunInputs(NamedTuple):
+    """What may differ between runs of a batch."""
+
+    starts: Array      # (S,) segment start times (padded with +inf)
+    fn_ids: Array      # (S,) index into the function table
+    gains: Array       # (S,) per-segment gain
+    scale: Array       # () global scale
+    K_lin: Array       # (m, n_p) matched linear term (Remark 1)
+    x_p0: Array        # (n_p,) initial plant state
+    u0: Array          # (m,) actuator position before t = 0
+    init: tuple        # per component (continuous, discrete) initial states
+
+
+def _rollout(
+    loop: ClosedLoop,
+    run: RunInputs,
+    n_steps: int,
+    dt: float,
+    solver: Solver,
+    record: tuple[str, ...] | None,
+    extrema: tuple[str, ...],
+) -> tuple[Array, dict[str, Array], Array]:
+    n_p, m = loop.n_p, loop.m
+    s = loop.B_m.shape[1]
+    comps = loop.components
+    n = n_p + s
+    x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
+    conts0 = tuple(st[0] for st in run.init)
+    discs0 = tuple(st[1] for st in run.init)
+    zeros_m = jnp.zeros(m)
+
+    def evaluate(y: PyTree, discs: tuple, tau: Array, k: Array, flags: tuple[Array, Array], fn: Any, gain: Array):
+        x, x_m, conts = y
+        e = x - x_m
+        x_p = x[:n_p]
+        r = loop.reference(tau)
+        ctx = Context(tau, x, x_m, e, x_p, r, k, flags[0], flags[1])
+        sig: dict[str, Array] = {}
+        dconts = []
+        for comp, cs, ds in zip(comps, conts, discs):
+            out, dc = comp.evaluate(cs, ds, ctx)
+            sig.update(out)
+            dconts.append(dc)
+        u_bl = -(loop.K @ x)
+        u_cmd = u_bl
+        for name, val in sig.items():
+            if name.startswith("u_"):
+                u_cmd = u_cmd + val
+        f = gain * jnp.reshape(fn(x_p, tau), (m,))
+        if loop.has_linear:
+            f = f + run.K_lin @ x_p
+        return x, x_m, e, r, u_bl, u_cmd, f, sig, tuple(dconts)
+
+    def derivative(x: Array, x_m: Array, r: Array, u: Array, f: Array, dconts: tuple) -> PyTree:
+        dx = loop.A @ x + loop.B_m @ r + loop.B @ (u + f)
+        dxm = loop.A_m @ x_m + loop.B_m @ r
+        return dx, dxm, dconts
+
+    def make_branch(fn: Any):
+        def branch(ops: tuple) -> tuple:
+            y, discs, t, k, a_prev, flags, gain = ops
+            x, x_m, e, r, u_bl, u_cmd, f, sig, dconts = evaluate(y, discs, t, k, flags, fn, gain)
+            a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd, a_prev, dt)
+            k1 = derivative(x, x_m, r, a_k, f, dconts)
+
+            def stage(yc: PyTree, c: float) -> PyTree:
+                xc, xmc, _, rc, _, uc, fc, _, dc = evaluate(yc, discs, t + c * dt, k, flags, fn, gain)
+                return derivative(xc, xmc, rc, loop.actuator.stage(uc, a_k, c * dt), fc, dc)
+
+            y_new = solver.advance(stage, y, k1, dt)
+            rec = {"x": x, "x_m": x_m, "e": e, "r": r, "u_bl": u_bl, "u_cmd": u_cmd, "u": a_k, "f": f,
+                   "rate_sat": rate_flag, "mag_sat": mag_flag}
+            for name in STANDARD_SIGNALS:
+                rec[name] = sig.get(name, zeros_m)
+            for name, val in sig.items():
+                rec.setdefault(name, val)
+            return y_new, a_k, (rate_flag, mag_flag), rec
+
+        return branch
+
+    branches = [make_branch(fn) for fn in loop.table]
+
+    def step(carry: tuple, k: Array) -> tuple[tuple, dict[str, Array]]:
+        y, discs, a_prev, flags, bad, ext = carry
+        t = k * dt
+        x, x_m, conts = y
+        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t), k, flags[0], flags[1])
+        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
+        seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
+        gain = run.scale * run.gains[seg]
+        ops = (y, discs, t, k, a_prev, flags, gain)
+        if len(branches) == 1:
+            y_new, a_k, new_flags, rec = branches[0](ops)
+        else:
+            y_new, a_k, new_flags, rec = jax.lax.switch(run.fn_ids[seg], branches, ops)
+        rec["t"] = t
+        rec["segment"] = seg
+        # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
+        finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
+        bad = jnp.where((bad < 0) & ~finite, k, bad)
+        ext = {name: (jnp.minimum(lo, rec[name]), jnp.maximum(hi, rec[name])) for name, (lo, hi) in ext.items()}
+        names = sorted(rec) if record is None else record
+        # One packed row per step: a single write per step is much cheaper than one per signal.
+        row = jnp.concatenate([jnp.ravel(rec[name]).astype(jnp.float64) for name in names])
+        return (y_new, discs, a_k, new_flags, bad, ext), row
+
+    # Extremes start from the values at t = 0 so that every sample counts.
+    ext0 = {name: (jnp.full(_signal_shape(name, n, m, s), jnp.inf), jnp.full(_signal_shape(name, n, m, s), -jnp.inf))
+            for name in extrema}
+    carry0 = ((x0, x0, conts0), discs0, run.u0, (zeros_m, zeros_m), jnp.asarray(-1), ext0)
+    carry, rows = jax.lax.scan(step, carry0, jnp.arange(n_steps + 1))
+    _, _, _, _, bad, ext = carry
+    ext_out = {f"{name}_min": lo for name, (lo, _) in ext.items()}
+    ext_out.update({f"{name}_max": hi for name, (_, hi) in ext.items()})
+    return rows, ext_out, bad
+
+
+def _signal_shape(name: str, n: int, m: int, s: int) -> tuple[int, ...]:
+    if name in ("x", "x_m", "e"):
+        return (n,)
+    if name == "r":
+        return (s,)
+    if name in ("t", "segment"):
+        return ()
+    return (m,)
+
+
+def _layout(loop: ClosedLoop, record: tuple[str, ...] | None) -> list[tuple[str, tuple[int, ...]]]:
+    """Names and shapes of the packed columns of a rollout (same order as ``_rollout``)."""
+    n_p, m, s = loop.n_p, loop.m, loop.B_m.shape[1]
+    n = n_p + s
+    names = set(SIGNALS)
+    shapes = {name: _signal_shape(name, n, m, s) for name in SIGNALS}
+    for comp in loop.components:
+        for sig in comp.signals:
+            if sig not in names:
+                names.add(sig)
+                shapes[sig] = comp.signal_shape(sig, m) if hasattr(comp, "signal_shape") else (m,)
+    order = sorted(names) if record is None else list(record)
+    return [(name, shapes[name]) for name in order]
+
+
+def _unpack(rows: np.ndarray, layout: list[tuple[str, tuple[int, ...]]]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    col = 0
+    for name, shape in layout:
+        width = int(np.prod(shape)) if shape else 1
+        block = rows[..., col:col + width]
+        out[name] = block.reshape(rows.shape[:-1] + shape) if shape else block[..., 0]
+        if name in ("segment",):
+            out[name] = out[name].astype(np.int64)
+        col += width
+    return out
+
+
+_rollout_jit = eqx.filter_jit(_rollout)
+
+
+@eqx.filter_jit
+def _rollout_batch(loop: ClosedLoop, run: RunInputs, axes: RunInputs, n_steps: int, dt: float, solver: Solver,
+                   record: tuple[str, ...] | None, extrema: tuple[str, ...]):
+    return jax.vmap(lambda r: _rollout(loop, r, n_steps, dt, solver, record, extrema), in_axes=(axes,))(run)
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Number of steps N = duration / dt (must be a whole number)."""
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ConfigError(f"dt must be a positive number, got {dt}")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"duration must be a positive number, got {duration}")
+    n = round(duration / dt)
+    if abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+        raise ConfigError(f"duration {duration} s is not a whole number of steps of dt = {dt} s")
+    return int(n)
+
+
+class _Schedule(NamedTuple):
+    starts: np.ndarray
+    fn_ids: np.ndarray
+    gains: np.ndarray
+
+
+class Simulator:
+    """Runs the closed loop for one design, set of components, actuator and command.
+
+    Arguments:
+        design: the baseline design (:class:`~lstmac.ClosedLoopDesign`).
+        components: controller components, e.g. ``[AdaptiveNN(design)]``; none for the baseline alone.
+        actuator: an actuator model (default :class:`~lstmac.IdealActuator`).
+        reference: the command (default: 0.1 step at t = 1 s on every output).
+        dt: fixed step (default 0.01 s).
+        solver: :class:`~lstmac.RK4` (default) or :class:`~lstmac.Euler`.
+
+    Example:
+        >>> design = ClosedLoopDesign.from_plant("b747")
+        >>> sim = Simulator(design, [AdaptiveNN(design)])
+        >>> res = sim.run(get_uncertainty("paper-test"), duration=60.0, seed=0)
+    """
+
+    def __init__(
+        self,
+        design: ClosedLoopDesign,
+        components: Sequence[Component] = (),
+        *,
+        actuator: Actuator | None = None,
+        reference: Reference | None = None,
+        dt: float = 0.01,
+        solver: Solver | None = None,
+    ) -> None:
+        self.design = design
+        self.components = tuple(components)
+        self.actuator = actuator if actuator is not None else IdealActuator()
+        self.reference = reference if reference is not None else Step(0.1, 1.0, s=design.plant.s)
+        self.dt = float(dt)
+        self.solver = solver if solver is not None else RK4()
+        steps_for(self.dt, self.dt)
+        if self.reference.amplitude.shape != (design.plant.s,):
+            raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
+        names: dict[str, str] = {}
+        for comp in self.components:
+            for sig in comp.signals:
+                if sig in names:
+                    raise ConfigError(f"components {names[sig]} and {type(comp).__name__} both emit {sig!r}")
+                names[sig] = type(comp).__name__
+
+    # ----------------------------------------------------------------- pieces
+    def _loop(self, table: tuple[Any, ...], has_linear: bool = False) -> ClosedLoop:
+        d = self.design
+        return ClosedLoop(
+            A=jnp.asarray(d.A), B=jnp.asarray(d.B), B_m=jnp.asarray(d.B_m), A_m=jnp.asarray(d.A_m),
+            K=jnp.asarray(d.K), components=self.components, actuator=self.actuator, reference=self.reference,
+            table=table, n_p=d.plant.n_p, m=d.plant.m, has_linear=has_linear,
+        )
+
+    def _check_uncertainty(self, unc: Uncertainty) -> None:
+        if unc.m != self.design.plant.m:
+            raise ConfigError(f"the uncertainty has {unc.m} output(s), the plant has {self.design.plant.m} input(s)")
+
+    def init_states(self, key: Array) -> tuple:
+        """Initial states of the components for one PRNG key."""
+        keys = jax.random.split(key, max(1, len(self.components)))
+        return tuple(comp.init(k) for comp, k in zip(self.components, keys))
+
+    def _inputs(self, uncertainties: Sequence[Uncertainty], keys: Sequence[Array], x_p0: np.ndarray | None,
+                u0: np.ndarray | None) -> tuple[ClosedLoop, RunInputs, RunInputs]:
+        table: dict[Any, int] = {}
+        schedules = []
+        for unc in uncertainties:
+            self._check_uncertainty(unc)
+            ids = [table.setdefault(seg.fn, len(table)) for seg in unc.segments]
+            schedules.append(_Schedule(unc.starts, np.asarray(ids), np.array([seg.gain for seg in unc.segments])))
+        n_p, m = self.design.plant.n_p, self.design.plant.m
+        width = max(len(sc.starts) for sc in schedules)
+
+        def pad(a: np.ndarray, value: float) -> np.ndarray:
+            return np.concatenate([a, np.full(width - len(a), value)])
+
+        same = all(
+            len(sc.starts) == len(schedules[0].starts)
+            and np.array_equal(sc.starts, schedules[0].starts)
+            and np.array_equal(sc.fn_ids, schedules[0].fn_ids)
+            and np.array_equal(sc.gains, schedules[0].gains)
+            for sc in schedules
+        )
+        lin = [np.zeros((m, n_p)) if u.linear is None else u.linear for u in uncertainties]
+        for L in lin:
+            if L.shape != (m, n_p):
+                raise ConfigError(f"the uncertainty's K_u must have shape ({m}, {n_p}), got {L.shape}")
+        x0 = np.zeros(n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(n_p)
+        a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
+        inits = [self.init_states(k) for k in keys]
+        batched = len(uncertainties) > 1
+        if not batched:
+            sc = schedules[0]
+            run = RunInputs(jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains),
+                            jnp.asarray(uncertainties[0].scale), jnp.asarray(lin[0]), jnp.asarray(x0), jnp.asarray(a0),
+                            inits[0])
+            axes = RunInputs(None, None, None, None, None, None, None, None)
+        else:
+            if same:
+                sc = schedules[0]
+                starts, ids, gains = jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains)
+            else:
+                starts = jnp.asarray(np.stack([pad(sc.starts, np.inf) for sc in schedules]))
+                ids = jnp.asarray(np.stack([pad(sc.fn_ids, 0) for sc in schedules]).astype(int))
+                gains = jnp.asarray(np.stack([pad(sc.gains, 0.0) for sc in schedules]))
+            run = RunInputs(starts, ids, gains, jnp.asarray([u.scale for u in uncertainties]),
+                            jnp.asarray(np.stack(lin)), jnp.asarray(x0), jnp.asarray(a0),
+                            jax.tree.map(lambda *xs: jnp.stack(xs), *inits))
+            ax = None if same else 0
+            axes = RunInputs(ax, ax, ax, 0, 0, None, None, 0)
+        return self._loop(tuple(table), any(u.linear is not None for u in uncertainties)), run, axes
+
+    # ------------------------------------------------------------------- runs
+    def rollout(
+        self,
+        uncertainty: Uncertainty | Sequence[Uncertainty],
+        *,
+        duration: float,
+        keys: Sequence[Array] | None = None,
+        seeds: Sequence[int] | None = None,
+        record: Sequence[str] | None = None,
+        extrema: Sequence[str] = (),
+        x_p0: np.ndarray | None = None,
+        u0: np.ndarray | None = None,
+        check: bool = True,
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Low-level run returning raw arrays (batched when several uncertainties are given).
+
+        Arguments:
+            uncertainty: one schedule, or one per run of a batch.
+            duration: seconds to simulate.
+            keys / seeds: PRNG keys or integer seeds for the components' initial
+                states, one per run (or one for all).
+            record: names of the signals to keep per step (default: all).
+            extrema: names of signals whose running min and max are returned.
+            check: raise :class:`SimulationDiverged` on a non-finite state.
+
+        Returns:
+            ``(records, extremes)``: arrays with a leading run axis when batched.
+        """
+        uncs = [uncertainty] if isinstance(uncertainty, Uncertainty) else list(uncertainty)
+        if not uncs:
+            raise ConfigError("no uncertainty given")
+        n_steps = steps_for(duration, self.dt)
+        if keys is None:
+            seeds = [0] if seeds is None else list(seeds)
+            keys = [jax.random.PRNGKey(int(sd)) for sd in seeds]
+        keys = list(keys)
+        if len(keys) == 1 and len(uncs) > 1:
+            keys = keys * len(uncs)
+        if len(uncs) == 1 and len(keys) > 1:
+            uncs = uncs * len(keys)
+        if len(keys) != len(uncs):
+            raise ConfigError(f"got {len(keys)} seeds for {len(uncs)} runs")
+        rec_names = None if record is None else tuple(dict.fromkeys(record))
+        for name in (rec_names or ()) + tuple(extrema):
+            if name not in SIGNALS and not any(name in c.signals for c in self.components):
+                raise ConfigError(f"unknown signal {name!r}; recorded signals: {', '.join(SIGNALS)}")
+        loop, run, axes = self._inputs(uncs, keys, x_p0, u0)
+        if len(uncs) == 1:
+            recs, ext, bad = _rollout_jit(loop, run, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
+            bad_np = np.asarray(bad).reshape(1)
+        else:
+            recs, ext, bad = _rollout_batch(loop, run, axes, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
+            bad_np = np.asarray(bad)
+        if check:
+            self._raise_if_diverged(bad_np, uncs, len(uncs) > 1)
+        return _unpack(np.asarray(recs), _layout(loop, rec_names)), jax.tree.map(np.asarray, ext)
+
+    def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool) -> None:
+        failed = np.nonzero(bad >= 0)[0]
+        if failed.size == 0:
+            return
+        i = int(failed[0])
+        k = int(bad[i])
+        t0 = k * self.dt
+        unc = uncs[i]
+        seg = unc.segment_index(t0 + 0.5 * self.dt)
+        where = f"run {i} of the batch ({failed.size} failed), " if batched else ""
+        raise SimulationDiverged(
+            f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step "
+            f"from t = {t0:.4f} s to {t0 + self.dt:.4f} s, in uncertainty '{unc.name}' "
+            f"{unc.describe_segment(seg)}",
+            time=t0, step=k, segment=seg, segment_label=unc.segments[seg].label, run=i if batched else None,
+        )
+
+    def run(self, uncertainty: Uncertainty, *, duration: float, seed: int = 0, key: Array | None = None,
+            x_p0: np.ndarray | None = None, config: dict | None = None) -> Any:
+        """Simulate one run and return a :class:`~lstmac.SimulationResult`."""
+        from .result import SimulationResult  # noqa: PLC0415
+
+        keys = [key] if key is not None else [jax.random.PRNGKey(int(seed))]
+        recs, _ = self.rollout(uncertainty, duration=duration, keys=keys, x_p0=x_p0)
+        return SimulationResult.from_records(recs, design=self.design, uncertainty=uncertainty,
+                                             reference=self.reference, dt=self.dt, seed=seed, config=config)
+
+    def run_batch(self, uncertainties: Sequence[Uncertainty], *, duration: float, seeds: Sequence[int] | None = None,
+                  record: Sequence[str] | None = None) -> Any:
+        """Simulate a batch (one run per uncertainty) and return a :class:`~lstmac.BatchResult`."""
+        from .result import BatchResult  # noqa: PLC0415
+
+        uncs = list(uncertainties)
+        seeds = [0] * len(uncs) if seeds is None else list(seeds)
+        if len(seeds) == 1:
+            seeds = seeds * len(uncs)
+        recs, _ = self.rollout(uncs, duration=duration, seeds=seeds, record=record)
+        return BatchResult.from_records(recs, design=self.design, uncertainties=uncs, reference=self.reference,
+                                        dt=self.dt, seeds=seeds)

@@ -1,0 +1,297 @@
+"""Matched uncertainties f(x_p, t): piecewise-in-time schedules of state functions.
+
+An :class:`Uncertainty` is a list of contiguous :class:`Segment` objects, each
+active on ``[start, end)``, times a global ``scale``.  The last segment stays
+active after its end.  Segment functions take ``(x_p, t)`` and return ``(m,)``;
+they must be jnp-traceable.
+
+Presets (SPEC section 2): ``paper-train`` (eq 38, 60 s), ``paper-test`` (eq 40,
+110 s) and ``none``.  The paper's defective pieces are read as SPEC fixes them:
+
+* f_train on [45, 55) is ``-x1 x2 (2 tan(2 x1 x2) + x2^2)`` (balanced brackets);
+* f_test on [60, 67) is ``0.1 |x2|^x1`` as written (the simulator stops with a
+  clear error if it becomes non-finite);
+* ``-0.1 sqrt(cos(x2)^2)`` is ``-0.1 |cos(x2)|``.
+
+Inside the simulator a schedule is a table of distinct functions plus arrays
+(segment start times, function index and gain per segment), so that runs with
+different schedules can be batched with ``vmap``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._errors import ConfigError
+from ._jax import Array, jnp
+from .expressions import compile_expression, expression_names
+
+__all__ = [
+    "ExpressionFunction",
+    "Segment",
+    "Uncertainty",
+    "UNCERTAINTY_PRESETS",
+    "get_uncertainty",
+    "PAPER_TRAIN",
+    "PAPER_TEST",
+]
+
+SegmentFn = Callable[[Array, Array], Array]
+
+
+@dataclass(frozen=True)
+class ExpressionFunction:
+    """A segment function given by expression strings (one per input).
+
+    Equal sources give equal (and equally hashed) functions, so JAX reuses compiled
+    code for configs that repeat an expression.
+    """
+
+    sources: tuple[str, ...]
+    state_names: tuple[str, ...]
+    where: str = field(default="uncertainty expression", compare=False)
+
+    def __post_init__(self) -> None:
+        names = expression_names(self.state_names)
+        for i, src in enumerate(self.sources):
+            label = self.where if len(self.sources) == 1 else f"{self.where}, input {i + 1}"
+            compile_expression(src, names, label)
+
+    def __call__(self, x_p: Array, t: Array) -> Array:
+        names = expression_names(self.state_names)
+        env: dict[str, Array] = {"t": t}
+        for i, name in enumerate(self.state_names):
+            env[name] = x_p[i]
+            env[f"x{i + 1}"] = x_p[i]
+        outs = [compile_expression(src, names, self.where)(**env) for src in self.sources]
+        return jnp.stack([jnp.asarray(o, dtype=jnp.float64) + 0.0 * t for o in outs])
+
+    def numpy(self, x_p: np.ndarray, t: float) -> np.ndarray:
+        """NumPy evaluation; ``x_p`` may carry leading batch axes (..., n_p). Returns (..., m)."""
+        names = expression_names(self.state_names)
+        env: dict[str, Any] = {"t": t}
+        for i, name in enumerate(self.state_names):
+            env[name] = x_p[..., i]
+            env[f"x{i + 1}"] = x_p[..., i]
+        outs = [np.asarray(compile_expression(src, names, self.where, "numpy")(**env), dtype=float)
+                + np.zeros(x_p.shape[:-1]) for src in self.sources]
+        return np.stack(outs, axis=-1)
+
+    @property
+    def label(self) -> str:
+        return self.sources[0] if len(self.sources) == 1 else "[" + ", ".join(self.sources) + "]"
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a schedule: ``gain * fn(x_p, t)`` on ``[start, end)``.
+
+    Arguments:
+        start, end: the interval (s).
+        fn: a jnp-traceable function of ``(x_p, t)`` returning ``(m,)`` (or a scalar when m = 1).
+        label: a readable description (the expression for expression segments).
+        gain: a constant factor.
+    """
+
+    start: float
+    end: float
+    fn: SegmentFn
+    label: str = ""
+    gain: float = 1.0
+
+
+def _zero(x_p: Array, t: Array) -> Array:
+    return jnp.zeros((1,), dtype=jnp.float64) + 0.0 * t
+
+
+class Uncertainty:
+    """A piecewise-in-time matched uncertainty ``f(x_p, t) = scale * gain_i * fn_i(x_p, t)``.
+
+    Arguments:
+        segments: contiguous segments, the first starting at 0.
+        scale: a global factor (the paper's 0.1 / 1 test scales, 0.2 / 2 training scales).
+        name: a label (the preset name for presets).
+        m: number of plant inputs (the output size of each segment function).
+
+    Raises:
+        ConfigError: when the segments are not sorted and contiguous from t = 0.
+    """
+
+    def __init__(
+        self,
+        segments: Sequence[Segment],
+        *,
+        scale: float = 1.0,
+        name: str = "custom",
+        m: int = 1,
+        linear: np.ndarray | None = None,
+    ) -> None:
+        segs = tuple(segments)
+        if not segs:
+            raise ConfigError("an uncertainty needs at least one segment")
+        if abs(segs[0].start) > 1e-12:
+            raise ConfigError(f"the first uncertainty segment must start at t = 0, got {segs[0].start}")
+        for i, seg in enumerate(segs):
+            if not callable(seg.fn):
+                raise ConfigError(f"uncertainty segment {i}: fn is not callable")
+            if not seg.end > seg.start:
+                raise ConfigError(f"uncertainty segment {i}: end {seg.end} must exceed start {seg.start}")
+            if i + 1 < len(segs) and abs(segs[i + 1].start - seg.end) > 1e-9:
+                raise ConfigError(
+                    f"uncertainty segments {i} and {i + 1} are not contiguous: "
+                    f"[{seg.start}, {seg.end}) is followed by [{segs[i + 1].start}, {segs[i + 1].end})"
+                )
+        if not math.isfinite(scale):
+            raise ConfigError(f"uncertainty scale must be finite, got {scale}")
+        self.segments = segs
+        self.scale = float(scale)
+        self.name = name
+        self.m = int(m)
+        self.linear = None if linear is None else np.atleast_2d(np.asarray(linear, dtype=float))
+
+    # --------------------------------------------------------------- builders
+    @classmethod
+    def from_expressions(
+        cls,
+        pieces: Sequence[tuple[float, float, str | Sequence[str]]],
+        state_names: Sequence[str],
+        *,
+        m: int = 1,
+        scale: float = 1.0,
+        name: str = "custom",
+    ) -> Uncertainty:
+        """Build a schedule from ``(start, end, expression)`` triples.
+
+        An expression may use the state names, ``x1..x_np`` and ``t``; for m > 1
+        give a list of m expressions.
+        """
+        segs = []
+        for i, (start, end, expr) in enumerate(pieces):
+            sources = (expr,) if isinstance(expr, str) else tuple(expr)
+            if len(sources) != m:
+                raise ConfigError(f"uncertainty segment {i}: expected {m} expression(s), got {len(sources)}")
+            fn = ExpressionFunction(sources, tuple(state_names), where=f"uncertainty segment {i} [{start}, {end})")
+            segs.append(Segment(float(start), float(end), fn, fn.label))
+        return cls(segs, scale=scale, name=name, m=m)
+
+    @classmethod
+    def none(cls, m: int = 1) -> Uncertainty:
+        """No uncertainty."""
+        fn = _zero if m == 1 else (lambda x_p, t: jnp.zeros((m,), dtype=jnp.float64) + 0.0 * t)
+        return cls([Segment(0.0, math.inf, fn, "0")], name="none", m=m)
+
+    def with_scale(self, scale: float) -> Uncertainty:
+        """The same schedule with another scale."""
+        return Uncertainty(self.segments, scale=scale, name=self.name, m=self.m, linear=self.linear)
+
+    def plus_linear(self, K_u: Any) -> Uncertainty:
+        """Add a matched linear term: ``f(x_p, t) + K_u x_p`` (paper Remark 1).
+
+        The linear part is not multiplied by ``scale``.  ``K_u`` has shape (m, n_p).
+        """
+        K = np.atleast_2d(np.asarray(K_u, dtype=float))
+        if K.shape[0] != self.m:
+            raise ConfigError(f"K_u must have {self.m} row(s) (one per input), got shape {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise ConfigError("K_u contains non-finite entries")
+        total = K if self.linear is None else self.linear + K
+        return Uncertainty(self.segments, scale=self.scale, name=self.name, m=self.m, linear=total)
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def starts(self) -> np.ndarray:
+        return np.array([seg.start for seg in self.segments])
+
+    @property
+    def switch_times(self) -> np.ndarray:
+        """Times at which the active segment changes (all starts after t = 0)."""
+        return self.starts[1:]
+
+    def segment_index(self, t: float) -> int:
+        """Index of the segment active at time t (the last one after its end)."""
+        return int(np.sum(t >= self.starts[1:]))
+
+    def describe_segment(self, i: int) -> str:
+        seg = self.segments[i]
+        return f"segment {i} [{seg.start:g}, {seg.end:g}) s: {seg.label}"
+
+    def __call__(self, x_p: Array, t: float) -> Array:
+        """Evaluate f at a state and a (concrete) time, on the host."""
+        seg = self.segments[self.segment_index(float(t))]
+        x_p = jnp.asarray(x_p, dtype=jnp.float64)
+        out = self.scale * seg.gain * jnp.reshape(seg.fn(x_p, jnp.asarray(t, dtype=jnp.float64)), (-1,))
+        if self.linear is not None:
+            out = out + jnp.asarray(self.linear) @ x_p
+        return out
+
+    def __repr__(self) -> str:
+        return f"Uncertainty(name={self.name!r}, segments={len(self.segments)}, scale={self.scale})"
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "scale": self.scale,
+            "K_u": None if self.linear is None else self.linear.tolist(),
+            "segments": [
+                {"start": s.start, "end": (s.end if math.isfinite(s.end) else None), "expr": s.label, "gain": s.gain}
+                for s in self.segments
+            ],
+        }
+
+
+# --------------------------------------------------------------------- presets
+# Paper eq 38 (f_train, 60 s), with SPEC's reading of the [45, 55) piece.
+PAPER_TRAIN: tuple[tuple[float, float, str], ...] = (
+    (0, 5, "0.1*x1*x2"),
+    (5, 10, "exp(x2)"),
+    (10, 15, "2*x1*x2"),
+    (15, 20, "-0.1*cos(x1)"),
+    (20, 25, "0.5*(x1*x2)"),
+    (25, 30, "0.1*x1*x2"),
+    (30, 35, "-x1*x2*(sin(5*x1*x2) + 5*sin(x2))"),
+    (35, 45, "x1*x2*(3*sin(2*x1*x2) + 2*x1)"),
+    (45, 55, "-x1*x2*(2*tan(2*x1*x2) + x2^2)"),
+    (55, 60, "x1*x2*(x1 + x2)"),
+)
+
+# Paper eq 40 (f_test, 110 s); sqrt(cos(x2)^2) written as |cos(x2)|.
+PAPER_TEST: tuple[tuple[float, float, str], ...] = (
+    (0, 2, "0"),
+    (2, 8, "-0.1*exp(x1*x2)"),
+    (8, 12, "0.5*x2^2"),
+    (12, 20, "0.05*exp(x1 + 2*x2)"),
+    (20, 28, "-0.1*sin(0.05*x1*x2)"),
+    (28, 34, "0.1*(x1^2 + x2^3)"),
+    (34, 40, "-0.1*abs(cos(x2))"),
+    (40, 49, "-0.2*sin(x1*x2)"),
+    (49, 53, "0.1*(x1*x2)^2"),
+    (53, 60, "0.5*x2"),
+    (60, 67, "0.1*abs(x2)^x1"),
+    (67, 79, "-0.5*sin(x2)"),
+    (79, 86, "0.01*exp(x1)"),
+    (86, 98, "-0.4*x1^2"),
+    (98, 110, "0.2*x2^2"),
+)
+
+UNCERTAINTY_PRESETS = ("paper-train", "paper-test", "none")
+
+
+def get_uncertainty(name: str, state_names: Sequence[str] = ("alpha", "q"), *, scale: float = 1.0, m: int = 1) -> Uncertainty:
+    """A preset schedule by name: ``paper-train``, ``paper-test`` or ``none``.
+
+    The paper presets use ``x1``, ``x2`` and need a plant with at least two states
+    and one input.
+    """
+    if name == "none":
+        return Uncertainty.none(m).with_scale(scale)
+    table = {"paper-train": PAPER_TRAIN, "paper-test": PAPER_TEST}.get(name)
+    if table is None:
+        raise ConfigError(f"unknown uncertainty preset {name!r}; available: {list(UNCERTAINTY_PRESETS)}")
+    if len(state_names) < 2 or m != 1:
+        raise ConfigError(f"the {name} preset needs a plant with >= 2 states and 1 input (x1, x2, scalar u)")
+    return Uncertainty.from_expressions(table, state_names, m=m, scale=scale, name=name)
