@@ -61,10 +61,10 @@ def numpy_ann_rollout(
             raise TypeError("the NumPy reference needs expression segments")
     starts = uncertainty.starts
 
-    def deriv(x, xm, W, V, tau, fn, gain):
+    def deriv(x, xm, W, V, tau, fn, gain, t_mid):
         e = x - xm
         x_p = x[:, :n_p]
-        r = np.where(tau >= t_step, amplitude, 0.0) * np.ones((batch, 1))
+        r = np.where(t_mid >= t_step, amplitude, 0.0) * np.ones((batch, 1))  # step level fixed per step
         xb = np.concatenate([x_p, np.ones((batch, 1))], axis=1)
         z = np.einsum("bij,bi->bj", V, xb)
         sig, dsig = _sigmoid(z)
@@ -93,12 +93,13 @@ def numpy_ann_rollout(
         fn = fns[seg]
         gain = sc * uncertainty.segments[seg].gain
         y = (x, xm, W, V)
-        k1 = deriv(*y, t, fn, gain)
+        tm = t + 0.5 * dt
+        k1 = deriv(*y, t, fn, gain, tm)
         y2 = tuple(a + 0.5 * dt * b for a, b in zip(y, k1))
-        k2 = deriv(*y2, t + 0.5 * dt, fn, gain)
+        k2 = deriv(*y2, t + 0.5 * dt, fn, gain, tm)
         y3 = tuple(a + 0.5 * dt * b for a, b in zip(y, k2))
-        k3 = deriv(*y3, t + 0.5 * dt, fn, gain)
+        k3 = deriv(*y3, t + 0.5 * dt, fn, gain, tm)
         y4 = tuple(a + dt * b for a, b in zip(y, k3))
-        k4 = deriv(*y4, t + dt, fn, gain)
+        k4 = deriv(*y4, t + dt, fn, gain, tm)
         x, xm, W, V = (a + dt / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
     return {"e": es, "e_min": es.min(axis=1), "e_max": es.max(axis=1)}

@@ -76,7 +76,7 @@ def bench_batch_normalisation(runs: int = 1000, repeats: int = 3, numpy_steps: i
     go()
     first = time.perf_counter() - t0
     best = _best(go, repeats)
-    V0 = np.stack([np.asarray(st[0][1]) for st in (sim.init_states(jax.random.PRNGKey(s)) for s in seeds)])
+    V0 = np.stack([np.asarray(st[0][0][1]) for st in (sim.init_states(jax.random.PRNGKey(s)) for s in seeds)])
     t0 = time.perf_counter()
     numpy_ann_rollout(design, base, V0, n_steps=numpy_steps - 1, dt=sim.dt, scales=scales)
     np_s = (time.perf_counter() - t0) / numpy_steps * 6001

@@ -3,9 +3,10 @@
 Uncertainty segments and reference commands in TOML configs are written as
 strings such as ``"-0.1*exp(x1*x2)"`` or ``"0.1*abs(q)^alpha"``.  They are parsed
 with :mod:`ast` and only a whitelist of nodes is accepted: numbers, the allowed
-names, ``+ - * / **`` (``^`` is read as a power, as in the paper), unary ``+/-``
-and calls of the functions in :data:`FUNCTIONS`.  Nothing is ever passed to
-``eval``.
+names, ``+ - * / **``, unary ``+/-`` and calls of the functions in
+:data:`FUNCTIONS`.  ``^`` is a power, as in the paper, with the mathematical
+precedence (``0.1*abs(x2)^x1`` is ``0.1*(abs(x2)**x1)``).  Nothing is ever passed
+to ``eval``.
 """
 
 from __future__ import annotations
@@ -50,9 +51,7 @@ _BINOPS: dict[type, Callable[[Array, Array], Array]] = {
     ast.Mult: lambda a, b: a * b,
     ast.Div: lambda a, b: a / b,
     ast.Pow: lambda a, b: a**b,
-    ast.BitXor: lambda a, b: a**b,  # '^' means power in the paper's notation
 }
-_SYMBOL = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**", ast.BitXor: "^"}
 
 Env = dict[str, Array]
 Node = Callable[[Env], Array]
@@ -103,17 +102,30 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
     text = source.strip()
     if not text:
         raise ExpressionError(f"{where}: the expression is empty")
+    # '^' is a power as in the paper (x2^2); rewriting it as '**' also gives it the
+    # mathematical precedence (0.1*abs(x2)^x1 is 0.1*(abs(x2)**x1)).  col_map maps
+    # columns of the rewritten text back to the original for error messages.
+    parsed, col_map = [], []
+    for i, ch in enumerate(text):
+        parsed.append("**" if ch == "^" else ch)
+        col_map.extend([i, i] if ch == "^" else [i])
+    col_map.append(len(text))
+    parsed_text = "".join(parsed)
+
+    def orig(col: int | None) -> int | None:
+        return None if col is None else col_map[min(max(col, 0), len(col_map) - 1)]
+
     try:
-        tree = ast.parse(text, mode="eval")
+        tree = ast.parse(parsed_text, mode="eval")
     except SyntaxError as exc:
         col = (exc.offset - 1) if exc.offset else None
-        raise _fail(text, where, f"invalid syntax ({exc.msg})", col) from None
+        raise _fail(text, where, f"invalid syntax ({exc.msg})", orig(col)) from None
     allowed = set(names)
     used: set[str] = set()
     xp = _BACKENDS[backend]
 
     def build(node: ast.AST) -> Node:
-        col = getattr(node, "col_offset", None)
+        col = orig(getattr(node, "col_offset", None))
         if isinstance(node, ast.Expression):
             return build(node.body)
         if isinstance(node, ast.Constant):
@@ -138,7 +150,7 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
         if isinstance(node, ast.BinOp):
             op = _BINOPS.get(type(node.op))
             if op is None:
-                raise _fail(text, where, f"operator {type(node.op).__name__} is not allowed; use + - * / ** ^", col)
+                raise _fail(text, where, f"operator {type(node.op).__name__} is not allowed; use + - * / ** or ^", col)
             left, right = build(node.left), build(node.right)
             return lambda env: op(left(env), right(env))
         if isinstance(node, ast.UnaryOp):

@@ -3,8 +3,13 @@
 The paper does not state r(t); its Figs 4, 7 and 11 show a 0.1 rad/s step on
 the pitch rate at t = 1 s, which is the default (SPEC section 2).
 
-Every command is an equinox module with ``__call__(t) -> (s,)`` and an
-``amplitude`` (s,), the size used for the 2 % settling band of the metrics.
+Every command is an equinox module with ``__call__(t, t_mid=None) -> (s,)`` and
+an ``amplitude`` (s,), the size used for the 2 % settling band of the metrics.
+
+Discontinuities are resolved per integration step: the simulator passes the
+step midpoint as ``t_mid``, and piecewise-constant commands decide their level
+from it.  A step at a grid time therefore acts exactly at that grid point in every
+solver stage (RK4 keeps its 4th order), while smooth custom commands use ``t``.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ class Reference(eqx.Module):
 
     amplitude: Array
 
-    def __call__(self, t: Array) -> Array:  # pragma: no cover - interface
+    def __call__(self, t: Array, t_mid: Array | None = None) -> Array:  # pragma: no cover - interface
         raise NotImplementedError
 
     def band_amplitude(self) -> np.ndarray:
@@ -60,8 +65,9 @@ class Step(Reference):
         self.amplitude = _vec("amplitude", amplitude, s)
         self.t_start = jnp.asarray(float(t_start))
 
-    def __call__(self, t: Array) -> Array:
-        return jnp.where(t >= self.t_start, self.amplitude, 0.0 * self.amplitude)
+    def __call__(self, t: Array, t_mid: Array | None = None) -> Array:
+        tm = t if t_mid is None else t_mid
+        return jnp.where(tm >= self.t_start, self.amplitude, 0.0 * self.amplitude)
 
 
 class SquareWave(Reference):
@@ -77,10 +83,11 @@ class SquareWave(Reference):
         self.period = jnp.asarray(float(period))
         self.t_start = jnp.asarray(float(t_start))
 
-    def __call__(self, t: Array) -> Array:
-        phase = jnp.mod((t - self.t_start) / self.period, 1.0)
+    def __call__(self, t: Array, t_mid: Array | None = None) -> Array:
+        tm = t if t_mid is None else t_mid
+        phase = jnp.mod((tm - self.t_start) / self.period, 1.0)
         wave = jnp.where(phase < 0.5, self.amplitude, -self.amplitude)
-        return jnp.where(t >= self.t_start, wave, 0.0 * self.amplitude)
+        return jnp.where(tm >= self.t_start, wave, 0.0 * self.amplitude)
 
 
 class Doublet(Reference):
@@ -96,8 +103,8 @@ class Doublet(Reference):
         self.t_start = jnp.asarray(float(t_start))
         self.width = jnp.asarray(float(width))
 
-    def __call__(self, t: Array) -> Array:
-        tau = t - self.t_start
+    def __call__(self, t: Array, t_mid: Array | None = None) -> Array:
+        tau = (t if t_mid is None else t_mid) - self.t_start
         up = (tau >= 0) & (tau < self.width)
         down = (tau >= self.width) & (tau < 2 * self.width)
         zero = 0.0 * self.amplitude
@@ -135,7 +142,7 @@ class CustomReference(Reference):
             amplitude = np.abs(vals).max(axis=0)
         self.amplitude = _vec("amplitude", amplitude, s)
 
-    def __call__(self, t: Array) -> Array:
+    def __call__(self, t: Array, t_mid: Array | None = None) -> Array:
         return jnp.reshape(jnp.asarray(self.fn(t), dtype=jnp.float64), self.amplitude.shape) + 0.0 * t
 
 

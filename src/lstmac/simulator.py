@@ -11,7 +11,8 @@ Each step ``[t_k, t_k + dt]``:
 
 1. every component's discrete state is sampled (e.g. the LSTM, every T seconds);
 2. the active uncertainty segment is chosen once, at the step midpoint (so a
-   switch on the time grid acts exactly at that grid point), and a ``lax.switch``
+   switch on the time grid acts exactly at that grid point; piecewise-constant
+   commands are resolved the same way), and a ``lax.switch``
    runs the solver step with that segment's function (one conditional per step,
    which keeps a single rollout at about 1 us per step);
 3. stage 1 of the solver is evaluated first: it fixes the applied input and the
@@ -34,7 +35,7 @@ import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError, SimulationDiverged
-from ._jax import Array, jax, jnp
+from ._jax import Array, jax, jnp, shard_batch
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
@@ -90,6 +91,7 @@ def _rollout(
     solver: Solver,
     record: tuple[str, ...] | None,
     extrema: tuple[str, ...],
+    batched: bool = False,
 ) -> tuple[Array, dict[str, Array], Array]:
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
@@ -100,11 +102,12 @@ def _rollout(
     discs0 = tuple(st[1] for st in run.init)
     zeros_m = jnp.zeros(m)
 
-    def evaluate(y: PyTree, discs: tuple, tau: Array, k: Array, flags: tuple[Array, Array], fn: Any, gain: Array):
+    def evaluate(y: PyTree, discs: tuple, tau: Array, t_mid: Array, k: Array, flags: tuple[Array, Array], fn: Any,
+                 gain: Array):
         x, x_m, conts = y
         e = x - x_m
         x_p = x[:n_p]
-        r = loop.reference(tau)
+        r = loop.reference(tau, t_mid)
         ctx = Context(tau, x, x_m, e, x_p, r, k, flags[0], flags[1])
         sig: dict[str, Array] = {}
         dconts = []
@@ -122,57 +125,65 @@ def _rollout(
             f = f + run.K_lin @ x_p
         return x, x_m, e, r, u_bl, u_cmd, f, sig, tuple(dconts)
 
+    # One run: one small product per derivative with [A, B, B_m] (fewer XLA:CPU kernels).
+    # A batch: three products, which vectorise better over the batch axis.
+    ABBm = jnp.concatenate([loop.A, loop.B, loop.B_m], axis=1)
+    AmBm = jnp.concatenate([loop.A_m, loop.B_m], axis=1)
+
     def derivative(x: Array, x_m: Array, r: Array, u: Array, f: Array, dconts: tuple) -> PyTree:
-        dx = loop.A @ x + loop.B_m @ r + loop.B @ (u + f)
-        dxm = loop.A_m @ x_m + loop.B_m @ r
+        if batched:
+            Bmr = loop.B_m @ r
+            return loop.A @ x + loop.B @ (u + f) + Bmr, loop.A_m @ x_m + Bmr, dconts
+        dx = ABBm @ jnp.concatenate([x, u + f, r])      # A x + B (u + f) + B_m r
+        dxm = AmBm @ jnp.concatenate([x_m, r])          # A_m x_m + B_m r
         return dx, dxm, dconts
 
     def make_branch(fn: Any):
         def branch(ops: tuple) -> tuple:
-            y, discs, t, k, a_prev, flags, gain = ops
-            x, x_m, e, r, u_bl, u_cmd, f, sig, dconts = evaluate(y, discs, t, k, flags, fn, gain)
+            y, discs, t, k, seg, a_prev, flags, gain = ops
+            t_mid = t + 0.5 * dt
+            x, x_m, e, r, u_bl, u_cmd, f, sig, dconts = evaluate(y, discs, t, t_mid, k, flags, fn, gain)
             a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd, a_prev, dt)
             k1 = derivative(x, x_m, r, a_k, f, dconts)
 
             def stage(yc: PyTree, c: float) -> PyTree:
-                xc, xmc, _, rc, _, uc, fc, _, dc = evaluate(yc, discs, t + c * dt, k, flags, fn, gain)
+                xc, xmc, _, rc, _, uc, fc, _, dc = evaluate(yc, discs, t + c * dt, t_mid, k, flags, fn, gain)
                 return derivative(xc, xmc, rc, loop.actuator.stage(uc, a_k, c * dt), fc, dc)
 
             y_new = solver.advance(stage, y, k1, dt)
-            rec = {"x": x, "x_m": x_m, "e": e, "r": r, "u_bl": u_bl, "u_cmd": u_cmd, "u": a_k, "f": f,
-                   "rate_sat": rate_flag, "mag_sat": mag_flag}
+            rec = {"t": t, "segment": seg, "x": x, "x_m": x_m, "e": e, "r": r, "u_bl": u_bl, "u_cmd": u_cmd,
+                   "u": a_k, "f": f, "rate_sat": rate_flag, "mag_sat": mag_flag}
             for name in STANDARD_SIGNALS:
                 rec[name] = sig.get(name, zeros_m)
             for name, val in sig.items():
                 rec.setdefault(name, val)
-            return y_new, a_k, (rate_flag, mag_flag), rec
+            # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
+            finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
+            names = sorted(rec) if record is None else record
+            # One packed row per step: one write per step is much cheaper than one per signal.
+            row = jnp.concatenate([jnp.ravel(rec[nm]).astype(jnp.float64) for nm in names]) if names else None
+            return y_new, a_k, (rate_flag, mag_flag), finite, row, {nm: rec[nm] for nm in extrema}
 
         return branch
 
     branches = [make_branch(fn) for fn in loop.table]
+    # Even a single function goes through a conditional: XLA:CPU compiles a step
+    # isolated in a branch about 3x faster than the same step inlined in the loop.
+    if len(branches) == 1:
+        branches = branches * 2
 
-    def step(carry: tuple, k: Array) -> tuple[tuple, dict[str, Array]]:
+    def step(carry: tuple, k: Array) -> tuple[tuple, Array | None]:
         y, discs, a_prev, flags, bad, ext = carry
         t = k * dt
         x, x_m, conts = y
-        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t), k, flags[0], flags[1])
+        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, flags[0], flags[1])
         discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
         gain = run.scale * run.gains[seg]
-        ops = (y, discs, t, k, a_prev, flags, gain)
-        if len(branches) == 1:
-            y_new, a_k, new_flags, rec = branches[0](ops)
-        else:
-            y_new, a_k, new_flags, rec = jax.lax.switch(run.fn_ids[seg], branches, ops)
-        rec["t"] = t
-        rec["segment"] = seg
-        # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
-        finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
+        ops = (y, discs, t, k, seg, a_prev, flags, gain)
+        y_new, a_k, new_flags, finite, row, ext_now = jax.lax.switch(run.fn_ids[seg], branches, ops)
         bad = jnp.where((bad < 0) & ~finite, k, bad)
-        ext = {name: (jnp.minimum(lo, rec[name]), jnp.maximum(hi, rec[name])) for name, (lo, hi) in ext.items()}
-        names = sorted(rec) if record is None else record
-        # One packed row per step: a single write per step is much cheaper than one per signal.
-        row = jnp.concatenate([jnp.ravel(rec[name]).astype(jnp.float64) for name in names])
+        ext = {nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in ext.items()}
         return (y_new, discs, a_k, new_flags, bad, ext), row
 
     # Extremes start from the values at t = 0 so that every sample counts.
@@ -230,7 +241,7 @@ _rollout_jit = eqx.filter_jit(_rollout)
 @eqx.filter_jit
 def _rollout_batch(loop: ClosedLoop, run: RunInputs, axes: RunInputs, n_steps: int, dt: float, solver: Solver,
                    record: tuple[str, ...] | None, extrema: tuple[str, ...]):
-    return jax.vmap(lambda r: _rollout(loop, r, n_steps, dt, solver, record, extrema), in_axes=(axes,))(run)
+    return jax.vmap(lambda r: _rollout(loop, r, n_steps, dt, solver, record, extrema, True), in_axes=(axes,))(run)
 
 
 def steps_for(duration: float, dt: float) -> int:
@@ -284,6 +295,7 @@ class Simulator:
         self.reference = reference if reference is not None else Step(0.1, 1.0, s=design.plant.s)
         self.dt = float(dt)
         self.solver = solver if solver is not None else RK4()
+        self._loops: dict[tuple, ClosedLoop] = {}
         steps_for(self.dt, self.dt)
         if self.reference.amplitude.shape != (design.plant.s,):
             raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
@@ -296,12 +308,17 @@ class Simulator:
 
     # ----------------------------------------------------------------- pieces
     def _loop(self, table: tuple[Any, ...], has_linear: bool = False) -> ClosedLoop:
+        cached = self._loops.get((table, has_linear))
+        if cached is not None:
+            return cached
         d = self.design
-        return ClosedLoop(
+        loop = ClosedLoop(
             A=jnp.asarray(d.A), B=jnp.asarray(d.B), B_m=jnp.asarray(d.B_m), A_m=jnp.asarray(d.A_m),
             K=jnp.asarray(d.K), components=self.components, actuator=self.actuator, reference=self.reference,
             table=table, n_p=d.plant.n_p, m=d.plant.m, has_linear=has_linear,
         )
+        self._loops[(table, has_linear)] = loop
+        return loop
 
     def _check_uncertainty(self, unc: Uncertainty) -> None:
         if unc.m != self.design.plant.m:
@@ -413,11 +430,16 @@ class Simulator:
             recs, ext, bad = _rollout_jit(loop, run, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
             bad_np = np.asarray(bad).reshape(1)
         else:
+            size = len(uncs)
+            run, padded = shard_batch(run, axes, size)
             recs, ext, bad = _rollout_batch(loop, run, axes, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
+            if padded > size:
+                recs, ext, bad = jax.tree.map(lambda a: a[:size], (recs, ext, bad))
             bad_np = np.asarray(bad)
         if check:
             self._raise_if_diverged(bad_np, uncs, len(uncs) > 1)
-        return _unpack(np.asarray(recs), _layout(loop, rec_names)), jax.tree.map(np.asarray, ext)
+        records = {} if recs is None else _unpack(np.asarray(recs), _layout(loop, rec_names))
+        return records, jax.tree.map(np.asarray, ext)
 
     def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool) -> None:
         failed = np.nonzero(bad >= 0)[0]

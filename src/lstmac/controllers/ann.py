@@ -144,7 +144,10 @@ class AdaptiveNN(Component):
         Sp_z = jnp.append(dsig * z, 0.0)               # S' V^T xb  (S' = [diag(sigma'); 0])
         WtSp = W[:-1, :].T * dsig                      # W^T S', (m, n_h)
         dW = jnp.outer(sb - Sp_z, ePB)
-        dV = jnp.outer(xb, ePB @ WtSp)
+        ePB_WtSp = ePB[0] * WtSp[0]                    # e^T P B W^T S' (n_h,), summed over inputs
+        for j in range(1, self.m):
+            ePB_WtSp = ePB_WtSp + ePB[j] * WtSp[j]
+        dV = jnp.outer(xb, ePB_WtSp)
         if self.use_emod:
             norm_e = jnp.sqrt(jnp.sum(e * e))
             dW = dW - self.kappa * norm_e * W

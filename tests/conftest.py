@@ -1,0 +1,25 @@
+"""Shared fixtures.  Simulations here are short: the real numbers live in benchmarks/ and reproduce."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import lstmac as L
+
+
+@pytest.fixture(scope="session")
+def b747_design() -> L.ClosedLoopDesign:
+    return L.ClosedLoopDesign.from_plant("b747")
+
+
+@pytest.fixture(scope="session")
+def short_schedule() -> L.Uncertainty:
+    """A 3-segment schedule (cheap to compile) with a switch at 2 s and 4 s."""
+    return L.Uncertainty.from_expressions(
+        [(0, 2, "0"), (2, 4, "-0.5*exp(x1*x2)"), (4, 8, "0.5*x2 + 2*x1*x2")], ("alpha", "q"), name="short"
+    )
+
+
+def rel_err(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(1e-300, np.max(np.abs(b))))

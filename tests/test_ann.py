@@ -1,0 +1,98 @@
+"""The ANN update laws and the robustifying term against a hand computation (SPEC section 1)."""
+
+import math
+
+import numpy as np
+import pytest
+
+import lstmac as L
+from lstmac.controllers import Context
+
+import jax.numpy as jnp  # noqa: E402
+
+
+def hand_ann(W, V, x_p, e, PB, F, G, kappa, k_z, Z_M):
+    xb = np.append(x_p, 1.0)
+    z = V.T @ xb
+    sig = 1.0 / (1.0 + np.exp(-z))
+    sb = np.append(sig, 1.0)
+    n_h = len(z)
+    Sp = np.vstack([np.diag(sig * (1 - sig)), np.zeros((1, n_h))])  # (n_h+1) x n_h, last row zero
+    ePB = (e @ PB).reshape(1, -1)                                     # e^T P B
+    ne = np.linalg.norm(e)
+    dW = F @ (np.outer(sb - Sp @ V.T @ xb, ePB) - kappa * ne * W)
+    dV = G @ (xb.reshape(-1, 1) @ ePB @ W.T @ Sp - kappa * ne * V)
+    f_hat = W.T @ sb
+    bpe = PB.T @ e
+    Zhat = math.sqrt(np.sum(W**2) + np.sum(V**2))
+    v = -(bpe / np.linalg.norm(bpe)) * k_z * ne * (Zhat + Z_M) if np.linalg.norm(bpe) > 0 else np.zeros_like(bpe)
+    return f_hat, dW, dV, v
+
+
+def _ctx(x_p, e):
+    import jax.numpy as jnp
+
+    x = jnp.asarray(np.append(x_p, 0.2))
+    return Context(jnp.asarray(0.0), x, x - jnp.asarray(e), jnp.asarray(e), jnp.asarray(x_p), jnp.zeros(1),
+                   jnp.asarray(0), jnp.zeros(1), jnp.zeros(1))
+
+
+@pytest.mark.parametrize("kappa, k_z, matrix_gains", [(0.0, 0.0, False), (0.7, 0.3, False), (1.0, 0.5, True)])
+def test_update_law_matches_hand_computation(b747_design, kappa, k_z, matrix_gains):
+    rng = np.random.default_rng(0)
+    n_h = 3
+    F = np.diag([10.0, 8.0, 6.0, 4.0]) if matrix_gains else 10.0 * np.eye(n_h + 1)
+    G = np.array([[5.0, 1.0, 0.0], [1.0, 4.0, 0.5], [0.0, 0.5, 3.0]]) if matrix_gains else 10.0 * np.eye(3)
+    ann = L.AdaptiveNN(b747_design, n_hidden=n_h, F=F if matrix_gains else 10.0, G=G if matrix_gains else 10.0,
+                       kappa=kappa, k_z=k_z, W_M=2.0, V_M=3.0)
+    W = rng.normal(size=(n_h + 1, 1))
+    V = rng.normal(size=(3, n_h))
+    x_p = np.array([0.2, -0.1])
+    e = np.array([0.01, -0.03, 0.02])
+    sig, (dW, dV) = ann.evaluate((jnp.asarray(W), jnp.asarray(V)), None, _ctx(x_p, e))
+    PB = b747_design.P @ b747_design.B
+    f_hat, dW_h, dV_h, v_h = hand_ann(W, V, x_p, e, PB, F, G, kappa, k_z, math.sqrt(13.0))
+    assert np.allclose(sig["f_hat"], f_hat, rtol=1e-13) and np.allclose(sig["u_ad"], -f_hat, rtol=1e-13)
+    assert np.allclose(dW, dW_h, rtol=1e-12, atol=1e-15)
+    assert np.allclose(dV, dV_h, rtol=1e-12, atol=1e-15)
+    assert np.allclose(sig["v"], v_h, rtol=1e-12, atol=1e-15)
+    if k_z > 0:
+        # the robustifying term opposes B^T P e, so e^T P B v <= 0 (it removes energy)
+        assert float(e @ PB @ np.asarray(sig["v"])) < 0
+
+
+def test_robustifying_term_is_zero_where_BtPe_is_zero():
+    term = L.RobustifyingTerm(np.array([[1.0], [0.0], [0.0]]), k_z=1.0, W_M=1.0, V_M=1.0)
+    W, V = jnp.ones((5, 1)), jnp.ones((3, 4))
+    assert float(term(jnp.asarray([0.0, 0.3, 0.1]), W, V)[0]) == 0.0  # B^T P e = 0 exactly, |e| > 0
+    v = float(term(jnp.asarray([0.1, 0.3, 0.1]), W, V)[0])
+    assert v == pytest.approx(-1.0 * math.sqrt(0.11) * (math.sqrt(17.0) + math.sqrt(2.0)), rel=1e-12)
+
+
+def test_tanh_option_and_paper_initialisation(b747_design):
+    import jax
+
+    ann = L.AdaptiveNN(b747_design)
+    (W0, V0), _ = ann.init(jax.random.PRNGKey(0))
+    assert W0.shape == (5, 1) and np.all(np.asarray(W0) == 0)
+    assert V0.shape == (3, 4) and 0 <= float(V0.min()) and float(V0.max()) <= 1
+    t = L.AdaptiveNN(b747_design, activation="tanh")
+    V = jnp.asarray(np.full((3, 4), 0.3))
+    W = jnp.ones((5, 1))
+    xb = np.array([0.1, 0.2, 1.0])
+    expected = np.tanh(V.T @ xb).sum() + 1.0
+    assert float(t.estimate(W, V, jnp.asarray([0.1, 0.2]))[0]) == pytest.approx(float(expected), rel=1e-13)
+    with pytest.raises(L.ConfigError, match="unknown activation"):
+        L.AdaptiveNN(b747_design, activation="relu")
+    with pytest.raises(L.ConfigError, match="positive"):
+        L.AdaptiveNN(b747_design, F=-1.0)
+
+
+def test_kappa_and_kz_paths_in_closed_loop(b747_design, short_schedule):
+    plain = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)]).run(short_schedule, duration=8.0)
+    robust = L.Simulator(b747_design, [L.AdaptiveNN(b747_design, kappa=1.0, k_z=0.05)]).run(short_schedule, duration=8.0)
+    assert np.all(np.isfinite(robust["e"]))
+    assert np.max(np.abs(robust["v"])) > 0 and np.max(np.abs(plain["v"])) == 0
+    assert not np.allclose(robust["e"], plain["e"])
+    # e-modification keeps the weights smaller
+    assert robust.metrics()["rms_u_ad"] != pytest.approx(plain.metrics()["rms_u_ad"])
