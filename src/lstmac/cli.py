@@ -63,7 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
     extra: tuple = ()
     if cfg.controller.kind == "ann+lstm":
-        from .training import lstm_component_from_model  # noqa: PLC0415
+        from .pipeline import lstm_component_from_model  # noqa: PLC0415
 
         extra = (lstm_component_from_model(cfg),)
     exp = build(cfg, extra_components=extra)
@@ -103,6 +103,44 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    over = _overrides_from_args(args)
+    train: dict[str, Any] = {}
+    if getattr(args, "episodes", None) is not None:
+        train["episodes"] = args.episodes
+    if getattr(args, "rate_info", False):
+        train["rate_info"] = True
+    if getattr(args, "method", None) is not None:
+        train["method"] = args.method
+    if train:
+        over["train"] = train
+    return over
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .config import experiment_defaults, load_config  # noqa: PLC0415
+    from .pipeline import run_training  # noqa: PLC0415
+
+    cfg = load_config(args.config, _train_overrides(args), base=experiment_defaults("train"))
+    run = run_training(cfg, args.out, resume=args.resume, progress=not args.quiet)
+    sd = run.seeds[0]
+    print(f"trained seed {sd}: {run.episodes_run} episode(s) in {run.seconds:.1f} s; "
+          f"best validation score {run.best_score[0]:.4g} at episode {run.best_episode[0]} "
+          "(1 = ANN only; lower is better)")
+    if run.model_dirs:
+        print(f"model: {run.model_dirs[0]}   log: {Path(args.out) / 'training_log.csv'}")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce  # noqa: PLC0415
+
+    report = reproduce(args.out, quick=args.quick, seeds=args.seeds, resume=args.resume, progress=not args.quiet,
+                       config=args.config, saturation=not args.no_saturation)
+    print(f"wrote {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lstmac", description="LSTM-augmented neural-network adaptive control.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -135,6 +173,37 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--full", action="store_true", help="also run the long benchmarks (full reproduction)")
     bench.add_argument("--only", nargs="*", help="run only these benchmarks")
     bench.set_defaults(func=cmd_bench)
+
+    tr = sub.add_parser(
+        "train", help="train the LSTM compensator in closed loop",
+        description="Normalise, then train the LSTM in the closed loop on f_train (scales alternating 0.2 / 2, "
+                    "k_lstm ramp, Adam with the paper's settings). Defaults: lstmac/experiments/train.toml and "
+                    "docs/training.md. Writes DIR/model/, training_log.csv, learning_curve.png, checkpoints.",
+    )
+    tr.add_argument("--config", type=Path, help="TOML config file (its [train] table sets the training)")
+    tr.add_argument("--episodes", type=int, help="training episodes (default 300)")
+    tr.add_argument("--seed", type=int, help="training seed (default 0)")
+    tr.add_argument("--method", choices=["recipe", "paper"], help="recipe (default) or the paper's plain method")
+    tr.add_argument("--saturation", action="store_true", help="train with the plant's actuator limits")
+    tr.add_argument("--rate-info", action="store_true", help="feed the rate-saturation flag to the LSTM")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--out", type=Path, required=True, help="output folder")
+    tr.set_defaults(func=cmd_train)
+
+    rep = sub.add_parser(
+        "reproduce", help="reproduce the paper: normalisation, training, every evaluation and figure, report.md",
+        description="Run the whole paper: normalisation, training of N seeds, the small/large f_test evaluations, "
+                    "the saturation study, the frequency roles and the stability report; write DIR/report.md.",
+    )
+    rep.add_argument("--out", type=Path, required=True, help="output folder")
+    rep.add_argument("--quick", action="store_true", help="a small version (few episodes, 2 seeds) for smoke tests")
+    rep.add_argument("--seeds", type=int, default=None, help="training seeds (default 3; 2 with --quick)")
+    rep.add_argument("--config", type=Path, help="config overriding lstmac/experiments/reproduce.toml")
+    rep.add_argument("--resume", action="store_true", help="continue interrupted training in --out")
+    rep.add_argument("--no-saturation", action="store_true", help="skip the saturation study")
+    rep.add_argument("--quiet", action="store_true", help="no progress bars")
+    rep.set_defaults(func=cmd_reproduce)
 
     return parser
 

@@ -182,8 +182,43 @@ class MetricsConfig(_Model):
     cutoff_hz: float | None = Field(None, gt=0, description="low/high cut-off (default: reference-model bandwidth)")
 
 
+class TrainConfig(_Model):
+    """LSTM training (``lstmac train``).  Paper values where the paper gives them; the rest
+    are lstmac's choices, documented in docs/training.md."""
+
+    method: Literal["recipe", "paper"] = Field(
+        "recipe", description="recipe (default: zero-error offset + best-validation checkpoint) or paper (plain)")
+    episodes: int = Field(300, ge=1, description="training episodes (paper: not given; default 300)")
+    ramp_episodes: int = Field(60, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes")
+    grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
+    scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
+    uncertainty: str = Field("paper-train", description="training schedule preset (default paper-train)")
+    duration: float = Field(60.0, gt=0, description="seconds per episode (default 60, the length of f_train)")
+    hidden_size: int = Field(128, ge=1, description="LSTM hidden units (default 128, paper)")
+    T: float | None = Field(None, gt=0, description="LSTM sampling time in s (default dt)")
+    lr: float = Field(1e-3, gt=0, description="Adam learning rate (default 1e-3, paper)")
+    l2: float = Field(1e-4, ge=0, description="coupled L2 on the weights (default 1e-4, paper)")
+    beta1: float = Field(0.9, gt=0, lt=1, description="Adam gradient decay (default 0.9, paper)")
+    beta2: float = Field(0.999, gt=0, lt=1, description="Adam squared-gradient decay (default 0.999, paper)")
+    clip: float = Field(1.0, gt=0, description="gradient clipping threshold (default 1, paper)")
+    clip_mode: Literal["per-parameter", "global", "none"] = Field(
+        "per-parameter", description="per-parameter L2 norm (MATLAB's default, used by the paper) or global")
+    zero_offset: bool | None = Field(None, description="subtract the zero-error output (default: on for recipe)")
+    keep_best: bool | None = Field(None, description="keep the best-validation parameters (default: on for recipe)")
+    output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
+    relative_loss: bool = Field(False, description="divide each episode's MSE by its target power")
+    ema: float = Field(0.0, ge=0, lt=1, description="moving average of the parameters (0 = off); the average is validated")
+    offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
+    val_every: int = Field(10, ge=1, description="validate every N episodes")
+    val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
+    val_random: int = Field(4, ge=0, description="random schedules in the validation set")
+    checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
+    normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
+    rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
+
+
 class Config(_Model):
-    """The whole configuration of a simulation (training settings live in ``train``)."""
+    """The whole configuration of a simulation, and of training (``train``)."""
 
     seed: int = Field(0, description="seed of the ANN's V(0) and of training")
     plant: PlantConfig = Field(default_factory=PlantConfig)
@@ -194,7 +229,7 @@ class Config(_Model):
     actuator: ActuatorConfig = Field(default_factory=ActuatorConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
-    train: dict[str, Any] | None = Field(None, description="training settings (see lstmac train --help)")
+    train: TrainConfig = Field(default_factory=TrainConfig, description="training settings (lstmac train)")
 
 
 # ----------------------------------------------------------------- loading

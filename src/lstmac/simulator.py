@@ -35,7 +35,7 @@ import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError, SimulationDiverged
-from ._jax import Array, jax, jnp, shard_batch
+from ._jax import Array, batch_devices, jax, jnp, shard_batch
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
@@ -95,7 +95,7 @@ def _rollout(
 ) -> tuple[Array, dict[str, Array], Array]:
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
-    comps = loop.components
+    comps = tuple(comp.prepare(n_steps) for comp in loop.components)
     n = n_p + s
     x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
     conts0 = tuple(st[0] for st in run.init)
@@ -217,7 +217,7 @@ def _layout(loop: ClosedLoop, record: tuple[str, ...] | None) -> list[tuple[str,
         for sig in comp.signals:
             if sig not in names:
                 names.add(sig)
-                shapes[sig] = comp.signal_shape(sig, m) if hasattr(comp, "signal_shape") else (m,)
+                shapes[sig] = comp.signal_shape(sig, m)
     order = sorted(names) if record is None else list(record)
     return [(name, shapes[name]) for name in order]
 
@@ -236,6 +236,41 @@ def _unpack(rows: np.ndarray, layout: list[tuple[str, tuple[int, ...]]]) -> dict
 
 
 _rollout_jit = eqx.filter_jit(_rollout)
+
+
+@eqx.filter_jit
+def _rollout_map(loop: ClosedLoop, run: RunInputs, n_steps: int, dt: float, solver: Solver,
+                 record: tuple[str, ...] | None, extrema: tuple[str, ...]):
+    """Runs with different schedules, one after the other (the segment switch stays a real
+    conditional; under ``vmap`` it would evaluate every function of the table)."""
+    return jax.lax.map(lambda r: _rollout(loop, r, n_steps, dt, solver, record, extrema), run)
+
+
+def full_batch(run: RunInputs, axes: RunInputs, size: int) -> RunInputs:
+    """Broadcast the shared (axis None) fields of batched inputs to a leading batch axis."""
+    def expand(ax: Any, sub: Any) -> Any:
+        if ax == 0:
+            return sub
+        return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (size,) + jnp.shape(x)), sub)
+
+    return jax.tree.map(expand, axes, run, is_leaf=lambda a: a is None or isinstance(a, int))
+
+
+def map_rollouts(loop: ClosedLoop, run: RunInputs, size: int, n_steps: int, dt: float, solver: Solver,
+                 record: tuple[str, ...] | None, extrema: tuple[str, ...]) -> tuple:
+    """Heterogeneous batch: split the runs into one chunk per CPU device, run the chunks
+    concurrently (each a ``lax.map``), and concatenate in order."""
+    devices = batch_devices()
+    n_chunks = max(1, min(len(devices), size))
+    per = -(-size // n_chunks)
+    outs = []
+    for c in range(n_chunks):
+        idx = np.arange(c * per, (c + 1) * per)
+        idx = np.minimum(idx, size - 1)  # pad the last chunk by repeating the last run
+        chunk = jax.tree.map(lambda x: jax.device_put(x[idx], devices[c]), run)
+        outs.append(_rollout_map(loop, chunk, n_steps, dt, solver, record, extrema))
+    joined = jax.tree.map(lambda *xs: jnp.concatenate([jax.device_put(x, devices[0]) for x in xs]), *outs)
+    return jax.tree.map(lambda a: a[:size], joined)
 
 
 @eqx.filter_jit
@@ -325,12 +360,17 @@ class Simulator:
             raise ConfigError(f"the uncertainty has {unc.m} output(s), the plant has {self.design.plant.m} input(s)")
 
     def init_states(self, key: Array) -> tuple:
-        """Initial states of the components for one PRNG key."""
-        keys = jax.random.split(key, max(1, len(self.components)))
-        return tuple(comp.init(k) for comp, k in zip(self.components, keys))
+        """Initial states of the components for one PRNG key.
+
+        Component i draws from ``fold_in(key, i)``, so adding a component after the
+        ANN (the LSTM) leaves the ANN's initial weights of a seed unchanged.
+        """
+        return tuple(comp.init(jax.random.fold_in(key, i)) for i, comp in enumerate(self.components))
 
     def _inputs(self, uncertainties: Sequence[Uncertainty], keys: Sequence[Array], x_p0: np.ndarray | None,
                 u0: np.ndarray | None) -> tuple[ClosedLoop, RunInputs, RunInputs]:
+        """Loop and per-run inputs.  ``axes`` marks the batched fields (0) of a batch;
+        the schedule fields are shared (None) when every run has the same schedule."""
         table: dict[Any, int] = {}
         schedules = []
         for unc in uncertainties:
@@ -429,12 +469,18 @@ class Simulator:
         if len(uncs) == 1:
             recs, ext, bad = _rollout_jit(loop, run, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
             bad_np = np.asarray(bad).reshape(1)
-        else:
+        elif axes.starts is None:
+            # one schedule, different scales or seeds: vectorise, split over the cores
             size = len(uncs)
             run, padded = shard_batch(run, axes, size)
             recs, ext, bad = _rollout_batch(loop, run, axes, n_steps, self.dt, self.solver, rec_names, tuple(extrema))
             if padded > size:
                 recs, ext, bad = jax.tree.map(lambda a: a[:size], (recs, ext, bad))
+            bad_np = np.asarray(bad)
+        else:
+            size = len(uncs)
+            recs, ext, bad = map_rollouts(loop, full_batch(run, axes, size), size, n_steps, self.dt, self.solver,
+                                          rec_names, tuple(extrema))
             bad_np = np.asarray(bad)
         if check:
             self._raise_if_diverged(bad_np, uncs, len(uncs) > 1)

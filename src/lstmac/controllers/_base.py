@@ -59,6 +59,14 @@ class Component(eqx.Module):
         """Initial ``(continuous, discrete)`` states (``None`` for none)."""
         return None, None
 
+    def signal_shape(self, name: str, m: int) -> tuple[int, ...]:
+        """Shape of one of this component's signals (default: one value per input)."""
+        return (m,)
+
+    def prepare(self, n_steps: int) -> Component:
+        """Hook run before a rollout of ``n_steps`` steps (e.g. to precompute a sequence)."""
+        return self
+
     def sample(self, cont: PyTree, disc: PyTree, ctx: Context) -> PyTree:
         """Discrete update at the start of each step; returns the new discrete state."""
         return disc

@@ -1,0 +1,202 @@
+"""Workflows behind the CLI: training runs with folders, checkpoints and resume.
+
+``run_training`` writes into its output folder:
+
+* ``normalisation.json``: the LSTM input constants (reused on ``--resume``);
+* ``checkpoint/``: the training state every ``checkpoint_every`` episodes (atomic);
+* per seed: ``model/`` (or ``seed-<s>/model/``), ``training_log.csv`` and
+  ``learning_curve.png``;
+* ``config.toml`` (resolved) and ``run.json`` (seed, version, git revision).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._errors import CheckpointError, ConfigError
+from .config import Config, Experiment, TrainConfig, build, config_to_dict, dump_config
+from .controllers.lstm import LSTMCompensator
+from .io import atomic_write, atomic_write_text, read_json, run_metadata, write_json
+from .model import LoadedModel, load_checkpoint, load_model, save_checkpoint, save_model
+from .normalisation import Normalisation, normalisation_constants
+from .simulator import Simulator
+from .training import Trainer, TrainSettings
+from .uncertainty import get_uncertainty
+
+__all__ = ["run_training", "TrainingRun", "settings_from_config", "lstm_component_from_model"]
+
+
+def settings_from_config(train: TrainConfig, dt: float) -> TrainSettings:
+    """Resolve the pydantic training config into :class:`TrainSettings` (T in steps of dt)."""
+    recipe = train.method == "recipe"
+    T = dt if train.T is None else train.T
+    period = round(T / dt)
+    if period < 1 or abs(period * dt - T) > 1e-9:
+        raise ConfigError(f"the LSTM sampling time T = {T} s must be a whole multiple of dt = {dt} s")
+    return TrainSettings(
+        episodes=train.episodes, ramp_episodes=train.ramp_episodes, grad_steps=train.grad_steps,
+        scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
+        lr=train.lr, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
+        zero_offset=recipe if train.zero_offset is None else train.zero_offset,
+        keep_best=recipe if train.keep_best is None else train.keep_best,
+        output_penalty=train.output_penalty, relative_loss=train.relative_loss, ema=train.ema,
+        offset_samples=train.offset_samples,
+        val_every=train.val_every, val_scales=tuple(train.val_scales), val_random=train.val_random,
+        checkpoint_every=train.checkpoint_every, rate_info=train.rate_info,
+    )
+
+
+@dataclass
+class TrainingRun:
+    """What :func:`run_training` produced."""
+
+    out: Path
+    seeds: list[int]
+    model_dirs: list[Path]
+    logs: dict[int, list[dict]]
+    normalisation: Normalisation
+    seconds: float
+    episodes_run: int
+    best_episode: list[int]
+    best_score: list[float]
+
+
+def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[str, Any]:
+    data = config_to_dict(cfg)
+    data.get("train", {}).pop("episodes", None)  # a resumed run may be extended
+    data.get("train", {}).pop("checkpoint_every", None)
+    data.pop("seed", None)
+    return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
+
+
+def _write_log(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(rows[0])
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def _learning_curve(path: Path, logs: dict[int, list[dict]], title: str) -> None:
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    from .plots import plot_learning_curves  # noqa: PLC0415
+
+    curves = {f"seed {sd}": {k: np.array([r[k] for r in rows], dtype=float) for k in ("episode", "loss", "val_score")}
+              for sd, rows in logs.items() if rows}
+    if not curves:
+        return
+    fig = plot_learning_curves(curves, title=title)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110), mode="wb")
+    plt.close(fig)
+
+
+def experiment_for_training(cfg: Config) -> Experiment:
+    """The design, ANN and actuator of a training config (the controller kind is ignored)."""
+    return build(cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"kind": "ann"})}))
+
+
+def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = None, resume: bool = False,
+                 progress: bool = True, stop_after: int | None = None, seed_folders: bool | None = None,
+                 normalisation: Normalisation | None = None) -> TrainingRun:
+    """Normalise, train (all seeds concurrently), checkpoint, and write the model folders.
+
+    Arguments:
+        cfg: the resolved config (``cfg.train`` holds the training settings).
+        out: output folder.
+        seeds: training seeds (default ``[cfg.seed]``).
+        resume: continue from ``out/checkpoint`` (the result equals an uninterrupted run).
+        progress: show the progress bar.
+        stop_after: stop after this many episodes (used to test resume).
+        seed_folders: write ``seed-<s>/`` sub-folders (default: when there are several seeds).
+        normalisation: reuse these constants instead of computing them.
+
+    Raises:
+        CheckpointError: ``out`` already holds a run and ``resume`` is off, or the checkpoint
+            does not match this configuration.
+    """
+    t_start = time.perf_counter()
+    out = Path(out)
+    seeds = [cfg.seed] if seeds is None else [int(s) for s in seeds]
+    seed_folders = len(seeds) > 1 if seed_folders is None else seed_folders
+    ckpt = out / "checkpoint"
+    if (ckpt / "state.json").exists() and not resume:
+        raise CheckpointError(f"{out} already holds a training run; pass --resume to continue it, or choose another --out")
+    if resume and not (ckpt / "state.json").exists():
+        raise CheckpointError(f"nothing to resume: {ckpt / 'state.json'} does not exist")
+    out.mkdir(parents=True, exist_ok=True)
+    exp = experiment_for_training(cfg)
+    dt = cfg.simulation.dt
+    settings = settings_from_config(cfg.train, dt)
+    train_unc = get_uncertainty(cfg.train.uncertainty, exp.plant.state_names, m=exp.plant.m)
+    ann = exp.components[0]
+    nrm_path = out / "normalisation.json"
+    if normalisation is None and nrm_path.exists():
+        normalisation = Normalisation.from_dict(read_json(nrm_path))
+    if normalisation is None:
+        ann_sim = Simulator(exp.design, [ann], actuator=exp.actuator, dt=dt)
+        normalisation = normalisation_constants(ann_sim, train_unc, runs=cfg.train.normalisation_runs,
+                                                duration=settings.duration, seed=cfg.seed)
+    write_json(nrm_path, normalisation.to_dict())
+    dump_config(cfg, out / "config.toml")
+    trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, settings, seeds,
+                      actuator=exp.actuator, dt=dt)
+    fingerprint = _fingerprint(cfg, seeds, normalisation)
+    state = trainer.init_state()
+    if resume:
+        state = load_checkpoint(ckpt, state, fingerprint=fingerprint)
+        state.params = [trainer.place(p, i) for i, p in enumerate(state.params)]
+        state.opt_state = [trainer.place(o, i) for i, o in enumerate(state.opt_state)]
+        state.best_params = [trainer.place(p, i) for i, p in enumerate(state.best_params)]
+        state.average = [trainer.place(p, i) for i, p in enumerate(state.average)]
+    start_episode = state.episode
+
+    def on_checkpoint(st: Any) -> None:
+        save_checkpoint(ckpt, st, fingerprint=fingerprint)
+
+    state = trainer.train(state, progress=progress, on_checkpoint=on_checkpoint, stop_after=stop_after)
+    save_checkpoint(ckpt, state, fingerprint=fingerprint)
+    logs = {sd: [r for r in state.log if r["seed"] == sd] for sd in seeds}
+    model_dirs = []
+    finished = state.episode >= settings.episodes
+    for i, sd in enumerate(seeds):
+        folder = out / f"seed-{sd}" if seed_folders else out
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_log(folder / "training_log.csv", logs[sd])
+        _learning_curve(folder / "learning_curve.png", {sd: logs[sd]}, f"Learning curve, seed {sd}")
+        if finished:
+            comp = trainer.component(trainer.final_params(state)[i], 1.0)
+            training = {"episodes": state.episode, "best_episode": int(state.best_episode[i]),
+                        "best_val_score": float(state.best_score[i]), "method": cfg.train.method,
+                        "settings": settings.__dict__}
+            save_model(folder / "model", comp, design=exp.design, dt=dt, seed=sd,
+                       normalisation=normalisation.to_dict(), config=config_to_dict(cfg), training=training)
+            model_dirs.append(folder / "model")
+    write_json(out / "run.json", run_metadata(seeds[0] if len(seeds) == 1 else None, seeds=seeds,
+                                              episodes=state.episode, resumed_from=start_episode if resume else None))
+    return TrainingRun(out, seeds, model_dirs, logs, normalisation, time.perf_counter() - t_start,
+                       state.episode - start_episode, [int(x) for x in state.best_episode],
+                       [float(x) for x in state.best_score])
+
+
+def lstm_component_from_model(cfg: Config, design: Any = None) -> LSTMCompensator:
+    """The LSTM of ``cfg.controller.model`` for ``--controller ann+lstm``, checked against the plant."""
+    if cfg.controller.model is None:
+        raise ConfigError("--controller ann+lstm needs --model DIR (a trained model folder)")
+    if design is None:
+        design = experiment_for_training(cfg).design
+    loaded: LoadedModel = load_model(cfg.controller.model, design=design, dt=cfg.simulation.dt)
+    if loaded.component.rate_input and not cfg.actuator.saturation:
+        pass  # a rate-informed LSTM sees u_r = 0 without limits; allowed
+    return loaded.component
