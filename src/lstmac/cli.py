@@ -121,7 +121,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .config import experiment_defaults, load_config  # noqa: PLC0415
     from .pipeline import run_training  # noqa: PLC0415
 
-    cfg = load_config(args.config, _train_overrides(args), base=experiment_defaults("train"))
+    base = experiment_defaults("train_saturation" if args.saturation else "train")
+    cfg = load_config(args.config, _train_overrides(args), base=base)
     run = run_training(cfg, args.out, resume=args.resume, progress=not args.quiet)
     sd = run.seeds[0]
     print(f"trained seed {sd}: {run.episodes_run} episode(s) in {run.seconds:.1f} s; "

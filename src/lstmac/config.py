@@ -188,8 +188,8 @@ class TrainConfig(_Model):
 
     method: Literal["recipe", "paper"] = Field(
         "recipe", description="recipe (default: zero-error offset + best-validation checkpoint) or paper (plain)")
-    episodes: int = Field(300, ge=1, description="training episodes (paper: not given; default 300)")
-    ramp_episodes: int = Field(60, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes")
+    episodes: int = Field(500, ge=1, description="training episodes (paper: not given; default 500)")
+    ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
     scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
     uncertainty: str = Field("paper-train", description="training schedule preset (default paper-train)")
@@ -206,12 +206,15 @@ class TrainConfig(_Model):
     zero_offset: bool | None = Field(None, description="subtract the zero-error output (default: on for recipe)")
     keep_best: bool | None = Field(None, description="keep the best-validation parameters (default: on for recipe)")
     output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
-    relative_loss: bool = Field(False, description="divide each episode's MSE by its target power")
-    ema: float = Field(0.0, ge=0, lt=1, description="moving average of the parameters (0 = off); the average is validated")
+    relative_loss: bool | None = Field(
+        None, description="divide each episode's MSE by its target power (default: on for recipe)")
+    ema: float | None = Field(
+        None, ge=0, lt=1, description="moving average of the parameters, validated and kept (default: 0.9 for recipe, 0 = off)")
     offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
     val_every: int = Field(10, ge=1, description="validate every N episodes")
     val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
     val_random: int = Field(4, ge=0, description="random schedules in the validation set")
+    val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")
     checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
     normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")

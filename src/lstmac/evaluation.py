@@ -66,9 +66,16 @@ def oscillation_count(res: SimulationResult, *, output: int = 0, band: float | N
     return counts
 
 
-def segment_table(ann: SimulationResult, lstm: SimulationResult, *, output: int = 0) -> list[dict[str, Any]]:
-    """Per uncertainty segment: RMS and peak of the output error, ANN only vs ANN + LSTM, and the ratios."""
+def segment_table(ann: SimulationResult, lstm: SimulationResult, *, output: int = 0,
+                  floor: float | None = None) -> list[dict[str, Any]]:
+    """Per uncertainty segment: RMS and peak of the output error, ANN only vs ANN + LSTM, and the ratios.
+
+    A ratio divides by ``max(ANN-only value, floor)``; the floor (default the 2 % settling
+    band) keeps segments where both errors are at rounding level (f = 0) from producing
+    meaningless ratios.
+    """
     plant = ann.design.plant
+    floor = 0.02 * float(ann.reference.band_amplitude()[output]) if floor is None else floor
     C = np.vstack([plant.C_p, np.zeros((plant.s, plant.s))])
     ya = ann.signals["e"] @ C[:, output]
     yl = lstm.signals["e"] @ C[:, output]
@@ -83,8 +90,8 @@ def segment_table(ann: SimulationResult, lstm: SimulationResult, *, output: int 
         ra, rl = float(np.sqrt(np.mean(ya[sel] ** 2))), float(np.sqrt(np.mean(yl[sel] ** 2)))
         pa, pl = float(np.max(np.abs(ya[sel]))), float(np.max(np.abs(yl[sel])))
         rows.append({"segment": i, "start": seg.start, "end": seg.end, "expr": seg.label,
-                     "rms_ann": ra, "rms_lstm": rl, "rms_ratio": rl / ra if ra > 0 else (0.0 if rl == 0 else math.inf),
-                     "peak_ann": pa, "peak_lstm": pl, "peak_ratio": pl / pa if pa > 0 else (0.0 if pl == 0 else math.inf)})
+                     "rms_ann": ra, "rms_lstm": rl, "rms_ratio": rl / max(ra, floor),
+                     "peak_ann": pa, "peak_lstm": pl, "peak_ratio": pl / max(pa, floor)})
     return rows
 
 

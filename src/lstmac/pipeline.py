@@ -47,9 +47,12 @@ def settings_from_config(train: TrainConfig, dt: float) -> TrainSettings:
         lr=train.lr, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
         zero_offset=recipe if train.zero_offset is None else train.zero_offset,
         keep_best=recipe if train.keep_best is None else train.keep_best,
-        output_penalty=train.output_penalty, relative_loss=train.relative_loss, ema=train.ema,
+        output_penalty=train.output_penalty,
+        relative_loss=recipe if train.relative_loss is None else train.relative_loss,
+        ema=(0.9 if recipe else 0.0) if train.ema is None else train.ema,
         offset_samples=train.offset_samples,
         val_every=train.val_every, val_scales=tuple(train.val_scales), val_random=train.val_random,
+        val_random_gain=train.val_random_gain,
         checkpoint_every=train.checkpoint_every, rate_info=train.rate_info,
     )
 
@@ -145,7 +148,8 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
     if normalisation is None and nrm_path.exists():
         normalisation = Normalisation.from_dict(read_json(nrm_path))
     if normalisation is None:
-        ann_sim = Simulator(exp.design, [ann], actuator=exp.actuator, dt=dt)
+        # without actuator limits in every variant: the error ranges of the ANN loop on f_train
+        ann_sim = Simulator(exp.design, [ann], dt=dt)
         normalisation = normalisation_constants(ann_sim, train_unc, runs=cfg.train.normalisation_runs,
                                                 duration=settings.duration, seed=cfg.seed)
     write_json(nrm_path, normalisation.to_dict())

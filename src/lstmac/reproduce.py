@@ -9,8 +9,8 @@ Steps (each writes into the output folder):
 4. figures in the style of Figs 4-9 and the learning curves;
 5. ``comparison.json`` / ``comparison.md`` and ``report.md``.
 
-The saturation study, the frequency roles and the stability report are added by
-:mod:`lstmac.studies` when available.
+6. the saturation study, the frequency roles and the stability report
+   (:mod:`lstmac.studies`).
 """
 
 from __future__ import annotations
@@ -181,18 +181,13 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     table = comparison_markdown(summary, ev.metrics, labels)
     atomic_write_text(out / "comparison.md", table)
 
-    extra_sections: list[str] = []
-    studies_json: dict[str, Any] = {}
-    try:
-        from .studies import run_studies  # noqa: PLC0415
-    except ImportError:  # pragma: no cover - the studies land with issue 4
-        run_studies = None
-    if run_studies is not None:
-        t = time.perf_counter()
-        extra_sections, studies_json = run_studies(cfg, out, ev=ev, models=models, labels=labels, seed_list=seed_list,
-                                                   normalisation=run.normalisation, quick=quick, resume=resume,
-                                                   progress=progress, saturation=saturation, median_label=median_label)
-        timings["studies_s"] = time.perf_counter() - t
+    from .studies import run_studies  # noqa: PLC0415  (imports reproduce's helpers)
+
+    t = time.perf_counter()
+    extra_sections, studies_json = run_studies(cfg, out, ev=ev, models=models, labels=labels, seed_list=seed_list,
+                                               normalisation=run.normalisation, quick=quick, resume=resume,
+                                               progress=progress, saturation=saturation, median_label=median_label)
+    timings["studies_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t0
     write_json(out / "run.json", run_metadata(cfg.seed, seeds=seed_list, quick=quick, timings=timings))
     report = _report(cfg, run, ev, summary, targets, segs, table, figs, labels, median_label, timings, quick,
@@ -232,7 +227,8 @@ def _report(cfg: Config, run: Any, ev: Evaluation, summary: dict, targets: list,
              f"{'yes' if kick else 'no'} | {'yes' if kick else '**no**'} |")
     seg_ok = all(v["pass"] for v in segs.values())
     worst = max(max(v["worst_rms_ratio"], v["worst_peak_ratio"]) for v in segs.values())
-    L.append(f"| 0-110 s, large: no segment worse than ANN only by > 10 % (RMS and peak e_q per segment) | <= 1.10 | "
+    L.append(f"| 0-110 s, large: no segment worse than ANN only by > 10 % (RMS and peak e_q per segment, "
+             f"ANN values floored at the 2 % band) | <= 1.10 | "
              f"{worst:.3f} | {'yes' if seg_ok else '**no**'} |")
     L.append("")
     L.append("## Comparison tables\n")

@@ -52,8 +52,8 @@ class TrainSettings:
     lstmac's choices (the paper does not give them), documented in docs/training.md.
     """
 
-    episodes: int = 300
-    ramp_episodes: int = 60
+    episodes: int = 500
+    ramp_episodes: int = 30
     grad_steps: int = 1
     scales: tuple[float, ...] = (0.2, 2.0)
     duration: float = 60.0
@@ -68,12 +68,13 @@ class TrainSettings:
     zero_offset: bool = True
     keep_best: bool = True
     output_penalty: float = 0.0
-    relative_loss: bool = False
-    ema: float = 0.0
+    relative_loss: bool = True
+    ema: float = 0.9
     offset_samples: int = 1000
     val_every: int = 10
     val_scales: tuple[float, ...] = (0.5, 1.0)
     val_random: int = 4
+    val_random_gain: float = 2.0
     checkpoint_every: int = 20
     rate_info: bool = False
 
@@ -160,7 +161,8 @@ def random_schedules(count: int, *, seed: int, duration: float, state_names: Seq
 def validation_set(train_unc: Uncertainty, s: TrainSettings, *, seed: int, state_names: Sequence[str]) -> list[Uncertainty]:
     """f_train at the validation scales plus random schedules (f_test is never used)."""
     uncs = [train_unc.with_scale(k) for k in s.val_scales]
-    uncs += random_schedules(s.val_random, seed=10_000 + seed, duration=s.duration, state_names=state_names)
+    uncs += random_schedules(s.val_random, seed=10_000 + seed, duration=s.duration, state_names=state_names,
+                             gain=s.val_random_gain)
     return uncs
 
 

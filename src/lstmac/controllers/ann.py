@@ -16,7 +16,7 @@ V(0) ~ U(0, 1) (biases included), kappa = 0, k_z = 0.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import equinox as eqx
 import numpy as np
@@ -72,9 +72,8 @@ class AdaptiveNN(Component):
         k_z: robustifying gain (default 0: no robustifying term).
         W_M, V_M: bounds on the ideal weights used by the robustifying term (default 1).
         V0_range: V(0) is drawn from U(low, high) (default (0, 1)).
+        record_weights: also record W and V at every step (for the Lyapunov monitor).
     """
-
-    signals: ClassVar[tuple[str, ...]] = ("u_ad", "f_hat", "v")
 
     PB: Array
     F: Array
@@ -87,6 +86,7 @@ class AdaptiveNN(Component):
     n_hidden: int = eqx.field(static=True)
     activation: str = eqx.field(static=True)
     V0_range: tuple[float, float] = eqx.field(static=True)
+    record_weights: bool = eqx.field(static=True)
 
     def __init__(
         self,
@@ -101,6 +101,7 @@ class AdaptiveNN(Component):
         W_M: float = 1.0,
         V_M: float = 1.0,
         V0_range: tuple[float, float] = (0.0, 1.0),
+        record_weights: bool = False,
     ) -> None:
         if activation not in ACTIVATIONS:
             raise ConfigError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
@@ -119,6 +120,15 @@ class AdaptiveNN(Component):
         self.use_emod = float(kappa) != 0.0  # kappa = 0 drops the e-modification terms exactly
         self.robust = RobustifyingTerm(self.PB, k_z, W_M, V_M)
         self.V0_range = (float(V0_range[0]), float(V0_range[1]))
+        self.record_weights = bool(record_weights)
+
+    @property
+    def signals(self) -> tuple[str, ...]:  # type: ignore[override]
+        """``u_ad``, ``f_hat``, ``v``; with ``record_weights`` also the weights (flattened, row-major)."""
+        return ("u_ad", "f_hat", "v", "ann_W", "ann_V") if self.record_weights else ("u_ad", "f_hat", "v")
+
+    def signal_shape(self, name: str, m: int) -> tuple[int, ...]:
+        return {"ann_W": ((self.n_hidden + 1) * self.m,), "ann_V": ((self.n_p + 1) * self.n_hidden,)}.get(name, (m,))
 
     def init(self, key: Array) -> tuple[tuple[Array, Array], None]:
         W0 = jnp.zeros((self.n_hidden + 1, self.m))
@@ -155,7 +165,11 @@ class AdaptiveNN(Component):
         dW = self.F * dW if self.F.ndim == 0 else self.F @ dW
         dV = self.G * dV if self.G.ndim == 0 else self.G @ dV
         v = self.robust(e, W, V)
-        return {"u_ad": -f_hat, "f_hat": f_hat, "v": v}, (dW, dV)
+        out = {"u_ad": -f_hat, "f_hat": f_hat, "v": v}
+        if self.record_weights:
+            out["ann_W"] = W.reshape(-1)
+            out["ann_V"] = V.reshape(-1)
+        return out, (dW, dV)
 
     def summary(self) -> dict[str, Any]:
         return {
