@@ -36,6 +36,7 @@ def numpy_ann_rollout(
     F: float = 10.0,
     G: float = 10.0,
     use_ann: bool = True,
+    lstm: dict[str, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate ``n_steps`` steps; return ``e`` (B, n_steps+1, n) and the running min/max of e.
 
@@ -45,6 +46,9 @@ def numpy_ann_rollout(
         V0: initial inner weights, (n_p+1, n_h) or batched (B, n_p+1, n_h).
         scales: per-run uncertainty scale (B,), default the uncertainty's scale.
         use_ann: False for the baseline alone.
+        lstm: optional LSTM in the loop (one run only): the ``torch.nn.LSTM`` state dict of
+            :func:`lstmac.controllers.lstm.to_torch_state_dict` plus ``e_min``, ``e_max``;
+            sampled every step, zero-error offset over 1000 samples, k_lstm = 1.
     """
     V0 = np.asarray(V0, dtype=float)
     if V0.ndim == 2:
@@ -70,7 +74,7 @@ def numpy_ann_rollout(
         sig, dsig = _sigmoid(z)
         sb = np.concatenate([sig, np.ones((batch, 1))], axis=1)
         f_hat = np.einsum("bij,bi->bj", W, sb)
-        u = -(x @ K.T) - (f_hat if use_ann else 0.0)
+        u = -(x @ K.T) - (f_hat if use_ann else 0.0) + u_lstm
         f = gain[:, None] * fn.numpy(x_p, tau)
         dx = x @ A.T + r @ B_m.T + (u + f) @ B.T
         dxm = xm @ A_m.T + r @ B_m.T
@@ -86,9 +90,35 @@ def numpy_ann_rollout(
     W = np.zeros((batch, n_h + 1, m))
     V = V0.copy()
     es = np.empty((batch, n_steps + 1, n))
+    u_lstm = np.zeros((batch, m))
+    if lstm is not None:
+        W_ih, W_hh = lstm["lstm.weight_ih_l0"], lstm["lstm.weight_hh_l0"]
+        b_l = lstm["lstm.bias_ih_l0"] + lstm["lstm.bias_hh_l0"]
+        W_fc, b_fc = lstm["fc.weight"], lstm["fc.bias"]
+        e_min, e_rng = lstm["e_min"], lstm["e_max"] - lstm["e_min"]
+        hs = W_hh.shape[1]
+
+        def cell(xin, h, c):
+            z = W_ih @ xin + W_hh @ h + b_l
+            i, f, g, o = (_sigmoid(z[:hs])[0], _sigmoid(z[hs:2 * hs])[0], np.tanh(z[2 * hs:3 * hs]),
+                          _sigmoid(z[3 * hs:])[0])
+            c = f * c + i * g
+            h = o * np.tanh(c)
+            return h, c
+
+        x0 = -e_min / e_rng
+        h0 = c0 = np.zeros(hs)
+        offset = []
+        for _ in range(1000):
+            h0, c0 = cell(x0, h0, c0)
+            offset.append(W_fc @ h0 + b_fc)
+        h_l = c_l = np.zeros(hs)
     for k in range(n_steps + 1):
         t = k * dt
         es[:, k] = x - xm
+        if lstm is not None:
+            h_l, c_l = cell(((x - xm)[0] - e_min) / e_rng, h_l, c_l)
+            u_lstm = (W_fc @ h_l + b_fc - offset[min(k, 999)])[None]
         seg = int(np.sum(t + 0.5 * dt >= starts[1:]))
         fn = fns[seg]
         gain = sc * uncertainty.segments[seg].gain

@@ -87,11 +87,123 @@ def bench_batch_normalisation(runs: int = 1000, repeats: int = 3, numpy_steps: i
     ]
 
 
+def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]:
+    """b747 ANN + the 128-unit LSTM (zero offset, T = dt), paper-test, 60 s, every signal recorded."""
+    from .controllers.lstm import LSTMCompensator, LSTMNet, to_torch_state_dict  # noqa: PLC0415
+
+    design = ClosedLoopDesign.from_plant("b747")
+    ann = AdaptiveNN(design)
+    e_min, e_max = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])
+    net = LSTMNet(3, 128, 1, key=jax.random.PRNGKey(0))
+    sim = Simulator(design, [ann, LSTMCompensator(net, e_min, e_max)])
+    unc = get_uncertainty("paper-test")
+    duration = 60.0
+    n = round(duration / sim.dt) + 1
+    t0 = time.perf_counter()
+    sim.rollout(unc, duration=duration, seeds=[0])
+    first = time.perf_counter() - t0
+    best = _best(lambda: sim.rollout(unc, duration=duration, seeds=[0]), repeats)
+    us = best / n * 1e6
+    V0 = np.asarray(sim.init_states(jax.random.PRNGKey(0))[0][0][1])
+    sd = {**to_torch_state_dict(net), "e_min": e_min, "e_max": e_max}
+    t0 = time.perf_counter()
+    numpy_ann_rollout(design, unc, V0, n_steps=numpy_steps - 1, dt=sim.dt, lstm=sd)
+    us_np = (time.perf_counter() - t0) / numpy_steps * 1e6
+    return [
+        {"name": "rollout_lstm_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us},
+        {"name": "rollout_lstm_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
+    ]
+
+
+def bench_train_episode(repeats: int = 5) -> list[Record]:
+    """One training episode for one seed: 60 s rollout of f_train with the LSTM, then the Adam update.
+
+    ``numpy_ratio`` here is the time of the same episode with JAX's own autodiff through
+    the LSTM scan (no hand-written BPTT, no reuse of the loop's forward pass) divided by
+    lstmac's: there is no NumPy BPTT to compare with.
+    """
+    from .normalisation import Normalisation  # noqa: PLC0415
+    from .training import Trainer, TrainSettings  # noqa: PLC0415
+
+    design = ClosedLoopDesign.from_plant("b747")
+    ann = AdaptiveNN(design)
+    nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
+    trainer = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), TrainSettings(), [0])
+    state = trainer.init_state()
+    t0 = time.perf_counter()
+    trainer.run_episode(state)
+    first = time.perf_counter() - t0
+    best = min(_timed(lambda: trainer.run_episode(state)) for _ in range(repeats))
+    naive = _naive_episode_time(trainer, state, repeats)
+    return [
+        {"name": "train_episode_s", "value": best, "unit": "s/episode", "numpy_ratio": naive / best},
+        {"name": "train_episode_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
+    ]
+
+
+def _timed(fn: Callable[[], Any]) -> float:
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t0
+
+
+def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
+    """The same rollout + loss, differentiated by plain JAX autodiff through an lax.scan LSTM."""
+    import equinox as eqx  # noqa: PLC0415
+
+    from ._jax import jnp  # noqa: PLC0415
+    from .simulator import _rollout  # noqa: PLC0415
+
+    tmpl = trainer.template
+    loop0, run0 = trainer._loop, trainer._run
+    params = state.params[0]
+
+    def plain_sequence(p: Any, xs: Any) -> Any:
+        def body(carry: Any, x: Any) -> Any:
+            h, c = p.cell(x, carry)
+            return (h, c), h
+        zeros = jnp.zeros(p.hidden_size)
+        _, H = jax.lax.scan(body, (zeros, zeros), xs)
+        return H @ p.head.weight.T + p.head.bias
+
+    @eqx.filter_jit
+    def episode(p: Any) -> Any:
+        loop = trainer._with_lstm(loop0, p, jnp.asarray(1.0))
+        rows, _, _ = _rollout(loop, run0, trainer.n_steps, trainer.sim.dt, trainer.sim.solver, ("e", "f", "f_hat"), ())
+        e, target = rows[:, :3], rows[:, 4:5] - rows[:, 3:4]
+
+        def loss(q: Any) -> Any:
+            x = tmpl.inputs(e)
+            out = plain_sequence(q, x) - plain_sequence(q, jnp.broadcast_to(tmpl.zero_input(), x.shape))
+            return jnp.mean((out - target) ** 2)
+
+        return jax.grad(loss)(p)
+
+    episode(params)
+    return min(_timed(lambda: episode(params)) for _ in range(max(2, repeats // 2)))
+
+
+def bench_reproduce(seeds: int = 3) -> list[Record]:
+    """The full default ``lstmac reproduce`` with 3 seeds, in a temporary folder."""
+    import tempfile  # noqa: PLC0415
+
+    from .reproduce import reproduce  # noqa: PLC0415
+
+    with tempfile.TemporaryDirectory(prefix="lstmac-bench-") as tmp:
+        t0 = time.perf_counter()
+        reproduce(tmp, seeds=seeds, progress=False)
+        total = time.perf_counter() - t0
+    return [{"name": "reproduce_3seeds_s", "value": total, "unit": "s", "numpy_ratio": None}]
+
+
 BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
     "rollout_ann": bench_rollout_ann,
     "batch_normalisation": bench_batch_normalisation,
+    "rollout_lstm": bench_rollout_lstm,
+    "train_episode": bench_train_episode,
+    "reproduce": bench_reproduce,
 }
-FULL_ONLY: set[str] = set()
+FULL_ONLY: set[str] = {"reproduce"}
 
 
 def run_benchmarks(names: list[str] | None = None, *, full: bool = False,

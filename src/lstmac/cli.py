@@ -112,6 +112,8 @@ def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
         train["rate_info"] = True
     if getattr(args, "method", None) is not None:
         train["method"] = args.method
+    if getattr(args, "init_model", None) is not None:
+        train["init_model"] = str(args.init_model)
     if train:
         over["train"] = train
     return over
@@ -139,6 +141,36 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     report = reproduce(args.out, quick=args.quick, seeds=args.seeds, resume=args.resume, progress=not args.quiet,
                        config=args.config, saturation=not args.no_saturation)
     print(f"wrote {report}")
+    return 0
+
+
+def cmd_stability(args: argparse.Namespace) -> int:
+    from .config import experiment_defaults, load_config  # noqa: PLC0415
+    from .io import write_json  # noqa: PLC0415
+    from .model import load_model  # noqa: PLC0415
+    from .pipeline import experiment_for_training  # noqa: PLC0415
+    from .stability import StabilityConstants, analyse  # noqa: PLC0415
+
+    cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
+    exp = experiment_for_training(cfg)
+    u_bar = None
+    if args.model is not None:
+        comp = load_model(args.model, design=exp.design, dt=cfg.simulation.dt).component
+        u_bar = comp.net.output_bound() * (2.0 if comp.zero_offset else 1.0)
+    ann = cfg.controller.ann
+    report = analyse(exp.design, kappa=ann.kappa, k_z=ann.k_z, activation=ann.activation, n_hidden=ann.n_hidden,
+                     constants=StabilityConstants.from_config(cfg), amplitude=exp.reference.band_amplitude(),
+                     u_lstm_bound=u_bar)
+    print(report.text())
+    out = Path(args.out)
+    data = report.to_dict()
+    if args.lyapunov:
+        from .studies import lyapunov_figure  # noqa: PLC0415
+
+        data["lyapunov"] = lyapunov_figure(cfg, out / "lyapunov.png")
+        print(f"wrote {out / 'lyapunov.png'}")
+    write_json(out / "stability.json", data)
+    print(f"wrote {out / 'stability.json'}")
     return 0
 
 
@@ -187,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--method", choices=["recipe", "paper"], help="recipe (default) or the paper's plain method")
     tr.add_argument("--saturation", action="store_true", help="train with the plant's actuator limits")
     tr.add_argument("--rate-info", action="store_true", help="feed the rate-saturation flag to the LSTM")
+    tr.add_argument("--init-model", type=Path, help="warm start from a trained model folder (e.g. the LSTM trained "
+                                                   "without limits, for --saturation --rate-info)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", type=Path, required=True, help="output folder")
@@ -205,6 +239,19 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-saturation", action="store_true", help="skip the saturation study")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
     rep.set_defaults(func=cmd_reproduce)
+
+    st = sub.add_parser(
+        "stability", help="Theorem 1: constants, ultimate bounds and whether the assumptions hold",
+        description="Compute P, lambda_min(Q), C_0, C_1, C_2, q_0, q_1, the ultimate bounds on |e| and |Z_tilde|_F, "
+                    "and check k_z > C_2 and the lambda_min(Q) condition, for a configuration (default: the paper's "
+                    "b747 settings, with the documented b747 constants of docs/stability.md). Known constants: "
+                    "[stability] eps_N, b_x, C_m and [controller.ann] W_M, V_M in the config.",
+    )
+    st.add_argument("--config", type=Path, help="TOML config file")
+    st.add_argument("--model", type=Path, help="trained LSTM model folder (for the bound u_bar_lstm of Remark 8)")
+    st.add_argument("--lyapunov", action="store_true", help="also plot V(t) along the ANN-only large test")
+    st.add_argument("--out", type=Path, required=True, help="output folder")
+    st.set_defaults(func=cmd_stability)
 
     return parser
 

@@ -95,8 +95,9 @@ class ANNConfig(_Model):
     G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
     kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
     k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
-    W_M: float = Field(1.0, ge=0, description="bound on the ideal outer weights (robustifying term)")
-    V_M: float = Field(1.0, ge=0, description="bound on the ideal inner weights (robustifying term)")
+    W_M: float = Field(3.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
+                       "default 3, the b747 value of docs/stability.md")
+    V_M: float = Field(4.0, ge=0, description="bound on the ideal inner weights |V|_F; default 4 (b747)")
     V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
     V0_high: float = Field(1.0, description="see V0_low")
 
@@ -218,6 +219,15 @@ class TrainConfig(_Model):
     checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
     normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
+    init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
+
+
+class StabilityConfig(_Model):
+    """Known constants of Theorem 1 (W_M and V_M are the ANN's, under controller.ann)."""
+
+    eps_N: float = Field(0.02, ge=0, description="bound on the NN approximation error (default 0.02, b747)")
+    b_x: float = Field(1.0, gt=0, description="radius of the set S_p where the approximation holds (default 1, b747)")
+    C_m: float | None = Field(None, ge=0, description="bound on |x_m| (default: computed from A_m and the command)")
 
 
 class Config(_Model):
@@ -233,6 +243,7 @@ class Config(_Model):
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     train: TrainConfig = Field(default_factory=TrainConfig, description="training settings (lstmac train)")
+    stability: StabilityConfig = Field(default_factory=StabilityConfig, description="known constants (lstmac stability)")
 
 
 # ----------------------------------------------------------------- loading

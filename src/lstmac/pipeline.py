@@ -80,6 +80,20 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
 
+def _net_digest(nets: Sequence[Any] | None) -> str | None:
+    if nets is None:
+        return None
+    import hashlib  # noqa: PLC0415
+
+    import jax  # noqa: PLC0415
+
+    h = hashlib.sha256()
+    for net in nets:
+        for leaf in jax.tree.leaves(net):
+            h.update(np.asarray(leaf).tobytes())
+    return h.hexdigest()
+
+
 def _write_log(path: Path, rows: list[dict]) -> None:
     if not rows:
         return
@@ -112,7 +126,7 @@ def experiment_for_training(cfg: Config) -> Experiment:
 
 def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = None, resume: bool = False,
                  progress: bool = True, stop_after: int | None = None, seed_folders: bool | None = None,
-                 normalisation: Normalisation | None = None) -> TrainingRun:
+                 normalisation: Normalisation | None = None, init_from: Sequence[Any] | None = None) -> TrainingRun:
     """Normalise, train (all seeds concurrently), checkpoint, and write the model folders.
 
     Arguments:
@@ -124,6 +138,7 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
         stop_after: stop after this many episodes (used to test resume).
         seed_folders: write ``seed-<s>/`` sub-folders (default: when there are several seeds).
         normalisation: reuse these constants instead of computing them.
+        init_from: warm-start networks, one per seed (default: ``cfg.train.init_model``, or Glorot).
 
     Raises:
         CheckpointError: ``out`` already holds a run and ``resume`` is off, or the checkpoint
@@ -154,9 +169,11 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
                                                 duration=settings.duration, seed=cfg.seed)
     write_json(nrm_path, normalisation.to_dict())
     dump_config(cfg, out / "config.toml")
+    if init_from is None and cfg.train.init_model is not None:
+        init_from = [load_model(cfg.train.init_model, design=exp.design, dt=dt).component.net] * len(seeds)
     trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, settings, seeds,
-                      actuator=exp.actuator, dt=dt)
-    fingerprint = _fingerprint(cfg, seeds, normalisation)
+                      actuator=exp.actuator, dt=dt, init_from=init_from)
+    fingerprint = {**_fingerprint(cfg, seeds, normalisation), "init_from": _net_digest(init_from)}
     state = trainer.init_state()
     if resume:
         state = load_checkpoint(ckpt, state, fingerprint=fingerprint)

@@ -62,6 +62,12 @@ class StabilityConstants:
     b_x: float = 1.0
     C_m: float | None = None
 
+    @classmethod
+    def from_config(cls, cfg: Any) -> StabilityConstants:
+        """From a :class:`lstmac.config.Config`: W_M, V_M of the ANN, the rest from ``[stability]``."""
+        return cls(eps_N=cfg.stability.eps_N, W_M=cfg.controller.ann.W_M, V_M=cfg.controller.ann.V_M,
+                   b_x=cfg.stability.b_x, C_m=cfg.stability.C_m)
+
     def __post_init__(self) -> None:
         for name in ("eps_N", "W_M", "V_M", "b_x"):
             val = getattr(self, name)

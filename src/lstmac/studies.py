@@ -16,7 +16,7 @@ import numpy as np
 from scipy import signal as sps
 
 from .actuator import SaturatingActuator
-from .config import Config, experiment_defaults, load_config, config_to_dict
+from .config import Config, experiment_defaults, load_config
 from .controllers.ann import AdaptiveNN
 from .controllers.lstm import LSTMCompensator
 from .evaluation import Evaluation, evaluate_models, oscillation_count
@@ -25,7 +25,7 @@ from .model import load_model
 from .pipeline import experiment_for_training, run_training
 from .plots import plot_errors, plot_lstm_contribution, plot_lyapunov, plot_spectra, plot_tracking
 from .simulator import Simulator
-from .stability import B747_CONSTANTS, StabilityConstants, analyse, lyapunov_function
+from .stability import StabilityConstants, analyse, lyapunov_function
 from .uncertainty import get_uncertainty
 
 __all__ = ["run_studies", "frequency_roles", "saturation_study", "stability_study", "welch"]
@@ -77,22 +77,30 @@ def frequency_roles(ev: Evaluation, labels: Sequence[str], median_label: str, fi
     hi_ad = np.median([rows[f"{lb}: u_ad"][cutoff]["high"] for lb in labels])
     hi_ad_fast = np.median([rows[f"{lb}: u_ad"][fastest]["high"] for lb in labels])
     hi_lstm_fast = np.median([rows[f"{lb}: u_lstm"][fastest]["high"] for lb in labels])
+    hi_ann_only = rows["ANN only: u_ad"][cutoff]["high"]
     supports = hi_lstm > 2 * hi_ad and hi_lstm_fast > 2 * hi_ad_fast
+    if supports:
+        majority = ("most of the LSTM's energy lies above the cut-off" if hi_lstm > 0.5 else
+                    f"most of the LSTM's energy is still below the cut-off (its output also has slow parts), but its "
+                    f"high-frequency share ({hi_lstm:.2f}) is {hi_lstm / max(hi_ad, 1e-12):.0f} times the ANN's "
+                    f"({hi_ad:.3f})")
+        verdict = (f"The numbers **support** the paper's claim, in relative terms: {majority}.  With the LSTM in the "
+                   f"loop the ANN's own high-frequency share falls from {hi_ann_only:.2f} (ANN only) to {hi_ad:.3f}: "
+                   "the LSTM takes over the fast transients after each switch and the ANN keeps the slow part.  The "
+                   f"same holds at the {fastest:.3f} Hz cut-off ({hi_lstm_fast:.2f} against {hi_ad_fast:.3f}).")
+    else:
+        verdict = (f"The numbers **do not support** the paper's claim plainly: the LSTM's high-frequency share "
+                   f"({hi_lstm:.2f}) is not clearly above the ANN's ({hi_ad:.3f}).")
     L = ["## Frequency roles of the ANN and the LSTM\n",
          f"Cut-off: the -3 dB bandwidth of the reference model from r to q, **{cutoff:.3f} Hz** "
          f"(`ClosedLoopDesign.bandwidth_hz`); as a check, also at the fastest reference-model mode, {fastest:.3f} Hz. "
-         "Welch periodograms (scipy, 4096-sample segments, no detrending) of each signal over 0-110 s of the large test.\n",
+         "Welch periodograms (scipy, 4096-sample segments, no detrending) of each signal over 0-110 s of the large "
+         "test (no actuator limits).\n",
          f"| signal | low share (< {cutoff:.3f} Hz) | high share | low share (< {fastest:.3f} Hz) | high share |",
          "| --- | --- | --- | --- | --- |"]
     for name, v in rows.items():
         L.append(f"| {name} | {v[cutoff]['low']:.3f} | {v[cutoff]['high']:.3f} | {v[fastest]['low']:.3f} | "
                  f"{v[fastest]['high']:.3f} |")
-    verdict = (f"The numbers **support** the paper's claim: the LSTM's energy lies mostly above the cut-off "
-               f"(median high share {hi_lstm:.2f}) while the ANN's lies below it (median high share {hi_ad:.3f}); "
-               "the ANN carries the slow, nearly constant part of the compensation and the LSTM the fast transients "
-               "after each switch." if supports else
-               f"The numbers **do not support** the paper's claim plainly: the LSTM's high-frequency share "
-               f"({hi_lstm:.2f}) is not clearly above the ANN's ({hi_ad:.3f}).")
     L += ["", verdict, "", f"![spectra](figures/{fig})", ""]
     data = {"cutoff_hz": cutoff, "fastest_mode_hz": fastest,
             "shares": {k: {f"{c:.4f}": v for c, v in d.items()} for k, d in rows.items()}, "supports_claim": bool(supports)}
@@ -112,8 +120,9 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
         over = {"train": {**quick_overrides()["train"], "rate_info": True, "val_scales": [0.08]}}
     scfg = load_config(None, over, base=base)
     scfg = scfg.model_copy(update={"seed": cfg.seed})
+    # warm start from each seed's LSTM trained without limits (its rate-flag weights start at 0)
     run = run_training(scfg, out / "train_rate_info", seeds=seed_list, resume=resume, progress=progress,
-                       seed_folders=True, normalisation=normalisation)
+                       seed_folders=True, normalisation=normalisation, init_from=[models[lb].net for lb in labels])
     exp = experiment_for_training(scfg)
     rate_models = {f"rate-informed {lb}": load_model(d, design=exp.design, dt=scfg.simulation.dt).component
                    for lb, d in zip(labels, run.model_dirs)}
@@ -163,9 +172,9 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
     L = ["## Saturation study (paper Section IV-C)\n",
          "All three controllers run f_test x 1 with the b747 elevator limits (+17/-23 deg, +-37 deg/s).  "
          "*No saturation info*: the LSTMs of the main study (trained without limits, 3 inputs).  *Rate-informed*: "
-         f"LSTMs trained with the limits and the rate-saturation flag u_r as a 4th input ({scfg.train.episodes} episodes, "
-         f"f_train scales {scfg.train.scales}: the paper's 0.2 / 2 make the aircraft depart under these limits, "
-         "see docs/saturation.md).  Medians over the seeds, 0-60 s.\n",
+         f"the same LSTMs, warm-started with a zero-weight 4th input u_r (the rate-saturation flag) and trained "
+         f"{scfg.train.episodes} more episodes with the limits (f_train scales {scfg.train.scales}: the paper's "
+         "0.2 / 2 make the aircraft depart under these limits, see docs/saturation.md).  Medians over the seeds, 0-60 s.\n",
          "| metric | ANN only | LSTM, no saturation info | rate-informed LSTM |", "| --- | --- | --- | --- |"]
     for k in keys:
         L.append(f"| {names[k]} | {table['ANN only'][k]:.4g} | {n_med[k]:.4g} | {r_med[k]:.4g} |")
@@ -194,31 +203,38 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
 
 
 # ------------------------------------------------------------------ stability
-def stability_study(cfg: Config, *, models: Mapping[str, LSTMCompensator], median_label: str, fig_dir: Path,
-                    constants: StabilityConstants = B747_CONSTANTS) -> tuple[str, dict]:
+def lyapunov_figure(cfg: Config, path: Path, *, duration: float = 60.0) -> dict[str, Any]:
+    """V(t) along the ANN-only large test (f_test x 1), plotted to ``path``; returns the fit summary."""
+    exp = experiment_for_training(cfg)
+    a = cfg.controller.ann
+    ann = AdaptiveNN(exp.design, n_hidden=a.n_hidden, activation=a.activation, F=a.F, G=a.G, kappa=a.kappa,
+                     k_z=a.k_z, W_M=a.W_M, V_M=a.V_M, record_weights=True)
+    sim = Simulator(exp.design, [ann], dt=cfg.simulation.dt)
+    res = sim.run(get_uncertainty("paper-test", exp.plant.state_names), duration=duration, seed=cfg.seed)
+    n_h, n_p, m = a.n_hidden, exp.plant.n_p, exp.plant.m
+    lyap = lyapunov_function(res, F=np.asarray(a.F, float), G=np.asarray(a.G, float), n_hidden=n_h,
+                             activation=a.activation, W_traj=res["ann_W"].reshape(-1, n_h + 1, m),
+                             V_traj=res["ann_V"].reshape(-1, n_p + 1, n_h))
+    name = _save(plot_lyapunov(lyap["t"], {"V": lyap["V"], "e^T P e": lyap["e_term"], "W term": lyap["W_term"],
+                                           "V term": lyap["V_term"]},
+                               title="Lyapunov function, ANN only, f_test x 1 (stand-in ideal weights per segment)"),
+                 Path(path))
+    return {"figure": name, "fits": lyap["fits"]}
+
+
+def stability_study(cfg: Config, *, models: Mapping[str, LSTMCompensator], median_label: str,
+                    fig_dir: Path) -> tuple[str, dict]:
     """The Theorem-1 report for the paper's settings and for a configuration that satisfies it,
     and the Lyapunov function along the ANN-only large test."""
     exp = experiment_for_training(cfg)
     ann_cfg = cfg.controller.ann
+    constants = StabilityConstants.from_config(cfg)
     comp = models[median_label]
     u_bar = comp.net.output_bound() * (2.0 if comp.zero_offset else 1.0)
     paper = analyse(exp.design, kappa=ann_cfg.kappa, k_z=ann_cfg.k_z, activation=ann_cfg.activation,
                     n_hidden=ann_cfg.n_hidden, constants=constants, u_lstm_bound=u_bar)
     ok_cfg = theorem_configuration(exp.design, ann_cfg.activation, ann_cfg.n_hidden, u_bar, constants)
-    # Lyapunov function along the ANN-only large test (0-60 s)
-    ann = AdaptiveNN(exp.design, n_hidden=ann_cfg.n_hidden, activation=ann_cfg.activation, F=ann_cfg.F, G=ann_cfg.G,
-                     record_weights=True)
-    sim = Simulator(exp.design, [ann], dt=cfg.simulation.dt)
-    res = sim.run(get_uncertainty("paper-test", exp.plant.state_names), duration=60.0, seed=cfg.seed)
-    n_h, n_p, m = ann_cfg.n_hidden, exp.plant.n_p, exp.plant.m
-    W_traj = res["ann_W"].reshape(-1, n_h + 1, m)
-    V_traj = res["ann_V"].reshape(-1, n_p + 1, n_h)
-    lyap = lyapunov_function(res, F=float(np.asarray(ann_cfg.F)), G=float(np.asarray(ann_cfg.G)), n_hidden=n_h,
-                             activation=ann_cfg.activation, W_traj=W_traj, V_traj=V_traj)
-    fig = _save(plot_lyapunov(lyap["t"], {"V": lyap["V"], "e^T P e": lyap["e_term"], "W term": lyap["W_term"],
-                                          "V term": lyap["V_term"]},
-                              title="Lyapunov function, ANN only, f_test x 1 (stand-in ideal weights per segment)"),
-                fig_dir / "lyapunov.png")
+    lyap = lyapunov_figure(cfg, fig_dir / "lyapunov.png")
     L = ["## Stability (Theorem 1, Remark 8, Appendix)\n",
          f"Known constants (b747 defaults, docs/stability.md): eps_N = {constants.eps_N}, W_M = {constants.W_M}, "
          f"V_M = {constants.V_M}, b_x = {constants.b_x}; C_m from the reference model and the 0.1 rad/s command.  "
@@ -227,11 +243,15 @@ def stability_study(cfg: Config, *, models: Mapping[str, LSTMCompensator], media
          "### The paper's settings (kappa = 0, k_z = 0)\n", "```", paper.text(), "```\n",
          f"### A configuration inside the theorem (kappa = {ok_cfg['kappa']}, k_z = {ok_cfg['k_z']:.3g}, "
          f"b_x = {ok_cfg['constants'].b_x:.4g})\n", "```", ok_cfg["report"].text(), "```\n",
+         "The guarantee is very conservative: it needs the approximation to hold on a set of radius "
+         f"{ok_cfg['constants'].b_x:.4g}, and bounds |e| by {ok_cfg['report'].e_bound:.3g}, while the errors seen in "
+         "the simulations are of order 1e-2.\n",
          "### Lyapunov function along the large test\n",
          "The ideal weights are unknown; the stand-in for each uncertainty segment is the weights of an n_h = "
-         f"{n_h} network fitted offline to f on the states that segment visits (`lstmac.stability.fit_ideal_weights`).  "
-         "V(t) therefore jumps at the switches; between them it decreases as the ANN adapts.\n",
-         f"![lyapunov](figures/{fig})", ""]
+         f"{ann_cfg.n_hidden} network fitted offline to f on the states that segment visits "
+         "(`lstmac.stability.fit_ideal_weights`).  V(t) therefore jumps at the switches; between them it decreases "
+         "as the ANN adapts.\n",
+         f"![lyapunov](figures/{lyap['figure']})", ""]
     data = {"paper_settings": paper.to_dict(), "theorem_configuration": {**ok_cfg["report"].to_dict(),
             "kappa": ok_cfg["kappa"], "k_z": ok_cfg["k_z"]},
             "lyapunov_fits": lyap["fits"], "u_lstm_bound": u_bar}

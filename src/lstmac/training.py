@@ -191,12 +191,15 @@ class Trainer:
 
     def __init__(self, design: ClosedLoopDesign, ann: AdaptiveNN, normalisation: tuple[np.ndarray, np.ndarray],
                  train_uncertainty: Uncertainty, settings: TrainSettings, seeds: Sequence[int], *,
-                 actuator: Any = None, dt: float = 0.01) -> None:
+                 actuator: Any = None, dt: float = 0.01, init_from: Sequence[LSTMNet] | None = None) -> None:
         self.design = design
         self.settings = s = settings
         self.seeds = [int(x) for x in seeds]
         if not self.seeds:
             raise ConfigError("give at least one seed")
+        if init_from is not None and len(init_from) != len(self.seeds):
+            raise ConfigError(f"init_from has {len(init_from)} networks for {len(self.seeds)} seeds")
+        self.init_from = None if init_from is None else list(init_from)
         self.train_uncertainty = train_uncertainty
         self.n_steps = steps_for(s.duration, dt)
         if self.n_steps % s.period:
@@ -224,10 +227,13 @@ class Trainer:
         self.val_reference = self._ann_only_reference()
 
     # --------------------------------------------------------- model pieces
-    def init_params(self, seed: int) -> LSTMNet:
-        """Glorot-initialised network for a seed."""
-        return LSTMNet(self.template.net.input_size, self.settings.hidden_size, self.design.plant.m,
-                       key=jax.random.fold_in(jax.random.PRNGKey(seed), 1))
+    def init_params(self, seed: int, i: int | None = None) -> LSTMNet:
+        """Glorot-initialised network for a seed, or the warm start ``init_from[i]``."""
+        fresh = LSTMNet(self.template.net.input_size, self.settings.hidden_size, self.design.plant.m,
+                        key=jax.random.fold_in(jax.random.PRNGKey(seed), 1))
+        if self.init_from is None or i is None:
+            return fresh
+        return warm_start(self.init_from[i], fresh)
 
     def component(self, params: LSTMNet, k_lstm: float | Array = 1.0) -> LSTMCompensator:
         """The compensator with these weights (as used in evaluation and saved in model folders)."""
@@ -340,7 +346,7 @@ class Trainer:
         return jax.device_put(tree, self._device(i))
 
     def init_state(self) -> TrainState:
-        params = [jax.device_put(self.init_params(sd), self._device(i)) for i, sd in enumerate(self.seeds)]
+        params = [jax.device_put(self.init_params(sd, i), self._device(i)) for i, sd in enumerate(self.seeds)]
         opt = [jax.device_put(self.optimizer.init(p), self._device(i)) for i, p in enumerate(params)]
         S = len(self.seeds)
         return TrainState(episode=0, params=params, opt_state=opt, best_params=list(params),
@@ -460,6 +466,23 @@ class Trainer:
         if self.settings.keep_best:
             return list(state.best_params)
         return list(state.average if self.settings.ema else state.params)
+
+
+def warm_start(source: LSTMNet, target: LSTMNet) -> LSTMNet:
+    """``target`` (the shapes to train) initialised from a trained ``source``.
+
+    Same hidden and output sizes are required; extra inputs of ``target`` (the rate flag
+    of the saturation study) start with zero weights, so the warm-started network first
+    behaves exactly like ``source``.
+    """
+    if (source.hidden_size, source.output_size) != (target.hidden_size, target.output_size):
+        raise ConfigError(f"cannot warm start a {target.hidden_size}-unit LSTM from a {source.hidden_size}-unit one")
+    extra = target.input_size - source.input_size
+    if extra < 0:
+        raise ConfigError(f"cannot warm start a {target.input_size}-input LSTM from a {source.input_size}-input one")
+    W_ih = jnp.concatenate([source.cell.weight_ih, jnp.zeros((source.cell.weight_ih.shape[0], extra))], axis=1)
+    return eqx.tree_at(lambda n: (n.cell.weight_ih, n.cell.weight_hh, n.cell.bias, n.head.weight, n.head.bias), target,
+                       (W_ih, source.cell.weight_hh, source.cell.bias, source.head.weight, source.head.bias))
 
 
 @dataclass

@@ -1,0 +1,151 @@
+"""Closed-loop training: determinism, resume, the k_lstm ramp, the optimiser, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+import jax
+
+import lstmac as L
+from lstmac.cli import main
+from lstmac.config import experiment_defaults, load_config
+from lstmac.model import load_model
+from lstmac.pipeline import run_training
+from lstmac.training import Trainer, TrainSettings, make_optimizer, ramp
+
+TINY = dict(episodes=4, ramp_episodes=2, duration=6.0, hidden_size=8, val_every=2, val_scales=(0.5,), val_random=1,
+            checkpoint_every=2, offset_samples=50)
+
+
+@pytest.fixture(scope="module")
+def tiny_trainer(b747_design, short_schedule):
+    unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
+    return Trainer(b747_design, L.AdaptiveNN(b747_design), (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
+                   unc, TrainSettings(**TINY), [0, 1])
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def test_ramp():
+    assert [ramp(e, 4) for e in range(6)] == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0]
+    assert ramp(0, 0) == 1.0
+
+
+def test_same_seed_same_model_and_seeds_differ(tiny_trainer):
+    a = tiny_trainer.train(progress=False)
+    b = tiny_trainer.train(progress=False)
+    for x, y in zip(_leaves(a.best_params), _leaves(b.best_params)):
+        assert np.array_equal(x, y)
+    assert not np.array_equal(_leaves(a.params[0])[0], _leaves(a.params[1])[0])
+    assert len(a.log) == 8 and {r["seed"] for r in a.log} == {0, 1}
+    assert [r["k_lstm"] for r in a.log if r["seed"] == 0] == [0.0, 0.5, 1.0, 1.0]
+    assert [r["scale"] for r in a.log if r["seed"] == 0] == [0.2, 2.0, 0.2, 2.0]
+    assert all(np.isfinite(r["loss"]) and r["loss"] > 0 for r in a.log)
+    assert np.all(np.isfinite(a.best_score))
+
+
+def test_interrupted_and_resumed_equals_uninterrupted(tiny_trainer):
+    full = tiny_trainer.train(progress=False)
+    part = tiny_trainer.train(progress=False, stop_after=2)
+    assert part.episode == 2
+    resumed = tiny_trainer.train(part, progress=False)
+    for x, y in zip(_leaves([full.params, full.opt_state, full.best_params]),
+                    _leaves([resumed.params, resumed.opt_state, resumed.best_params])):
+        assert np.array_equal(x, y)
+    assert np.array_equal(full.best_score, resumed.best_score)
+
+
+def test_in_loop_forward_equals_offline_forward_for_the_gradient(tiny_trainer):
+    """The loss reuses the loop's recorded gates; the gradient equals recomputing the forward pass."""
+    import jax.numpy as jnp
+
+    comp = tiny_trainer.train_template
+    params = tiny_trainer.init_params(3)
+    loop = tiny_trainer._with_lstm(tiny_trainer._loop, params, jnp.asarray(1.0))
+    from lstmac.simulator import _layout, _rollout
+
+    record = ("e", "f", "f_hat", "lstm_gates", "lstm_c")
+    rows, _, _ = _rollout(loop, tiny_trainer._run, tiny_trainer.n_steps, 0.01, tiny_trainer.sim.solver, record, ())
+    e, gates, cells = rows[:, :3], rows[:, 5:5 + 32], rows[:, 37:45]
+    target = rows[:, 4:5] - rows[:, 3:4]
+
+    def loss(p, rec):
+        return jnp.mean((comp.offline_outputs(p, e, None, rec) - target) ** 2)
+
+    g1, g2 = jax.grad(loss)(params, (gates, cells)), jax.grad(loss)(params, None)
+    for a, b in zip(_leaves(g1), _leaves(g2)):
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-15)
+    assert [name for name, _ in _layout(loop, record)] == list(record)
+
+
+def test_optimizer_is_coupled_l2_then_clip_then_adam():
+    import jax.numpy as jnp
+
+    from lstmac.controllers.lstm import LSTMNet
+
+    p = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
+    s = TrainSettings(lr=1e-3, l2=0.5, clip=1e9)
+    opt = make_optimizer(s, p)
+    zero = jax.tree.map(jnp.zeros_like, p)
+    upd, _ = opt.update(zero, opt.init(p), p)
+    # zero loss gradient: the update is Adam's first step on l2 * w (weights only, not biases)
+    W = np.asarray(p.cell.weight_hh)
+    assert np.allclose(np.asarray(upd.cell.weight_hh), -1e-3 * np.sign(W), atol=1e-9)
+    assert np.allclose(np.asarray(upd.cell.bias), 0.0) and np.allclose(np.asarray(upd.head.bias), 0.0)
+    big = jax.tree.map(lambda x: 1e6 * jnp.ones_like(x), p)
+    clipped = make_optimizer(TrainSettings(l2=0.0, clip=1.0, lr=1.0), p)
+    from lstmac.training import _clip_per_parameter
+
+    c, _ = _clip_per_parameter(1.0).update(big, None)
+    assert all(np.linalg.norm(x) == pytest.approx(1.0) for x in _leaves(c))
+    assert clipped is not None
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg():
+    over = {"train": {**{k: (list(v) if isinstance(v, tuple) else v) for k, v in TINY.items()},
+                      "normalisation_runs": 4}}
+    return load_config(overrides=over, base=experiment_defaults("train"))
+
+
+def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
+    out = tmp_path / "run"
+    part = run_training(tiny_cfg, out, progress=False, stop_after=2)
+    assert part.model_dirs == [] and (out / "checkpoint" / "state.json").exists()
+    with pytest.raises(L.CheckpointError, match="already holds a training run"):
+        run_training(tiny_cfg, out, progress=False)
+    done = run_training(tiny_cfg, out, resume=True, progress=False)
+    assert done.episodes_run == 2 and done.model_dirs == [out / "model"]
+    loaded = load_model(out, design=b747_design, dt=0.01)
+    assert loaded.meta["training"]["episodes"] == 4 and loaded.component.net.hidden_size == 8
+    full = run_training(tiny_cfg, tmp_path / "straight", progress=False)
+    a = load_model(full.model_dirs[0]).component.net
+    b = loaded.component.net
+    for x, y in zip(_leaves(a), _leaves(b)):
+        assert np.array_equal(x, y)
+    assert (out / "training_log.csv").read_text().count("\n") == 5
+    assert (out / "learning_curve.png").exists() and (out / "normalisation.json").exists()
+    other = tiny_cfg.model_copy(update={"train": tiny_cfg.train.model_copy(update={"hidden_size": 6})})
+    with pytest.raises(L.CheckpointError, match="different training set-up"):
+        run_training(other, out, resume=True, progress=False)
+    with pytest.raises(L.CheckpointError, match="nothing to resume"):
+        run_training(tiny_cfg, tmp_path / "empty", resume=True, progress=False)
+
+
+def test_cli_train_and_simulate_with_model(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[train]\nepisodes = 2\nramp_episodes = 1\nduration = 6.0\nhidden_size = 8\nval_every = 2\n"
+                   "val_scales = [0.5]\nval_random = 0\nnormalisation_runs = 4\noffset_samples = 50\n")
+    assert main(["train", "--config", str(cfg), "--seed", "5", "--quiet", "--out", str(tmp_path / "t")]) == 0
+    assert "trained seed 5" in capsys.readouterr().out
+    assert main(["simulate", "--controller", "ann+lstm", "--model", str(tmp_path / "t"), "--duration", "8",
+                 "--no-figures", "--out", str(tmp_path / "s")]) == 0
+    met = json.loads((tmp_path / "s" / "metrics.json").read_text())
+    assert met["rms_u_lstm"] > 0
+    assert main(["simulate", "--controller", "ann+lstm", "--duration", "8", "--out", str(tmp_path / "x")]) == 2
+    assert "needs --model" in capsys.readouterr().err
+    assert main(["train", "--config", str(cfg), "--quiet", "--resume", "--out", str(tmp_path / "none")]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
