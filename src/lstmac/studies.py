@@ -144,6 +144,7 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
         switch_peaks[g] = np.median([[sw["peak_e_q_deg"] for sw in win["lstm"][mb]["switches"]] for mb in members],
                                     axis=0).tolist()
     times = [sw["t"] for sw in win["ann_switches"]]
+    switch_peaks["rate-limit floor"] = rate_limit_floor(ev.ann["large"], actuator, times)
     r_med = table["rate-informed"]
     n_med = table["no saturation info"]
     target_ok = r_med["peak_e_q_deg"] <= 0.5 and r_med["peak_e_alpha_deg"] <= 0.2
@@ -183,6 +184,12 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
           "| --- | " + " | ".join("---" for _ in times_str) + " |"]
     for g, vals in switch_peaks.items():
         L.append(f"| {g} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+    floor = switch_peaks["rate-limit floor"]
+    worst_floor = int(np.argmax(floor))
+    L += ["", "The *rate-limit floor* row is the smallest peak an actuator limited to R can reach after a jump "
+              "Delta f of the uncertainty if it starts moving at the switch, |b_q| Delta f^2 / (2 R) (b_q the pitch row "
+              "of B_p, Delta f read off the ANN-only run); no causal controller can do better.  "
+              f"At the {times[worst_floor]:g} s switch it is {floor[worst_floor]:.3f} deg/s.", ""]
     L += ["", f"- Rate-informed LSTM at the paper's Fig. 12 level (peak |e_q| <= 0.5 deg/s, peak |e_alpha| <= 0.2 deg, "
               f"median): **{'yes' if target_ok else 'no'}** ({r_med['peak_e_q_deg']:.3f} deg/s, "
               f"{r_med['peak_e_alpha_deg']:.3f} deg).",
@@ -200,6 +207,29 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
             "training": {"seeds": list(seed_list), "best_val_score": run.best_score, "best_episode": run.best_episode,
                          "seconds": run.seconds, "scales": scfg.train.scales}}
     return "\n".join(L), data
+
+
+def rate_limit_floor(ann_only: Any, actuator: SaturatingActuator, times: Sequence[float]) -> list[float]:
+    """Lower bound on the peak |e_y| after each switch for a rate-limited actuator (deg/s for b747).
+
+    After a jump Delta f of the matched uncertainty, an actuator that ramps at its rate
+    limit R from the switch leaves the residual ``Delta f - R t`` for ``t < |Delta f| / R``;
+    its integral through the output row of B gives ``|b_y| Delta f^2 / (2 R)``.
+    """
+    plant = ann_only.design.plant
+    t = ann_only.t
+    f = ann_only["f"][:, 0]
+    R = float(np.asarray(actuator.rate_max)[0])
+    b_y = float(abs((plant.C_p.T @ plant.B_p)[0, 0]))
+    out = []
+    for ts in times:
+        k = int(np.searchsorted(t, ts - 1e-9))
+        if k == 0 or k >= t.size:
+            out.append(0.0)
+            continue
+        df = float(f[k] - f[k - 1])
+        out.append(b_y * df * df / (2.0 * R) * RAD2DEG)
+    return out
 
 
 # ------------------------------------------------------------------ stability

@@ -307,7 +307,16 @@ class LSTMCompensator(Component):
         """Precompute the zero-error response (it does not depend on the loop)."""
         if not self.zero_offset:
             return self
-        return eqx.tree_at(lambda c: c.offset, self, self.zero_response(self.net), is_leaf=lambda x: x is None)
+        # the loop's own per-sample arithmetic, so that u_lstm is exactly 0 while e is exactly 0
+        x0 = self.zero_input()
+
+        def body(state: tuple[Array, Array], _: Any) -> tuple:
+            u, state, _ = self.net.step_gates(x0, state)
+            return state, u
+
+        zeros = jnp.zeros(self.net.hidden_size)
+        _, offset = jax.lax.scan(body, (zeros, zeros), None, length=self.offset_samples)
+        return eqx.tree_at(lambda c: c.offset, self, offset, is_leaf=lambda x: x is None)
 
     def zero_response(self, params: LSTMNet) -> Array:
         """The network's outputs for the zero-error input over ``offset_samples`` samples.

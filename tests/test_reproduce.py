@@ -1,0 +1,33 @@
+"""End to end: `lstmac reproduce --quick` (a handful of episodes; the real numbers are in report.md of a full run)."""
+
+import json
+
+import pytest
+
+from lstmac.cli import main
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_the_report(tmp_path):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--quick", "--quiet", "--out", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    for heading in ("## Headline", "## Comparison tables", "## Oscillation after the switches",
+                    "## Per-segment comparison", "## Training stability", "## Frequency roles",
+                    "## Saturation study", "## Stability (Theorem 1"):
+        assert heading in report
+    figs = {p.name for p in (out / "figures").iterdir()}
+    assert {"tracking_large.png", "errors_small.png", "controls_large.png", "learning_curves.png", "spectra.png",
+            "saturation_controls.png", "saturation_errors.png", "lyapunov.png"} <= figs
+    for fig in figs:
+        assert f"figures/{fig}" in report or fig.startswith("errors_small_110")
+    comp = json.loads((out / "comparison.json").read_text())
+    assert set(comp["summary"]) == {"small", "large"} and set(comp["summary"]["large"]) == {"0-60", "0-110"}
+    assert len(comp["training"]["seeds"]) == 2
+    stab = json.loads((out / "stability.json").read_text())
+    assert stab["paper_settings"]["assumptions_hold"] is False
+    assert stab["theorem_configuration"]["assumptions_hold"] is True
+    assert (out / "train" / "seed-0" / "model" / "model.json").exists()
+    assert (out / "train_rate_info" / "seed-1" / "model" / "model.json").exists()
+    run = json.loads((out / "run.json").read_text())
+    assert run["quick"] is True and "git_revision" in run and run["timings"]["total_s"] > 0
