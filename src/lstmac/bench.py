@@ -1,9 +1,11 @@
 """Benchmarks behind ``lstmac bench`` (and ``benchmarks/run.py``).
 
 Each record is ``{"name", "value", "unit", "numpy_ratio"}``; ``numpy_ratio`` is the
-time of a plain NumPy loop of the same model, measured in the same run, divided
-by lstmac's time (``null`` where there is no NumPy counterpart).  Times are the
-best of several repeats after compilation; compile times are reported separately.
+time of a naive reference, measured in the same run, divided by lstmac's time:
+a plain NumPy loop of the same model for the rollouts (`lstmac._numpy_reference`),
+and plain JAX autodiff through a scanned LSTM (no hand-written BPTT, no reuse of the
+loop's forward pass) for the training episode; ``null`` for compile times and the
+full reproduction.  Times are the best of several repeats after compilation.
 """
 
 from __future__ import annotations

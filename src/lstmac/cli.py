@@ -95,7 +95,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     records = run_benchmarks(args.only or None, full=args.full,
                              progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
     for rec in records:
-        ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x NumPy)"
+        ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x the naive reference)"
         print(f"{rec['name']:40s} {rec['value']:12.4g} {rec['unit']}{ratio}")
     if args.out:
         write_json(args.out, records)
