@@ -71,7 +71,7 @@ def test_cli_stability_json(tmp_path, capsys):
         assert key in data
     assert data["u_lstm_bound"] is None and data["assumptions_hold"] is False
     cfg = tmp_path / "ok.toml"
-    cfg.write_text("[controller.ann]\nkappa = 1.0\nk_z = 3.0\n[stability]\nb_x = 1000.0\n")
+    cfg.write_text("[controller.ann]\nkappa = 1.0\nk_z = 15.0\n[stability]\nb_x = 10000.0\n")
     assert main(["stability", "--config", str(cfg), "--out", str(tmp_path / "ok")]) == 0
     ok = json.loads((tmp_path / "ok" / "stability.json").read_text())
     assert ok["assumptions_hold"] is True and ok["e_bound"] > 0

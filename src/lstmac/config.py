@@ -95,9 +95,9 @@ class ANNConfig(_Model):
     G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
     kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
     k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
-    W_M: float = Field(3.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
-                       "default 3, the b747 value of docs/stability.md")
-    V_M: float = Field(4.0, ge=0, description="bound on the ideal inner weights |V|_F; default 4 (b747)")
+    W_M: float = Field(5.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
+                       "default 5, the b747 value of docs/stability.md")
+    V_M: float = Field(25.0, ge=0, description="bound on the ideal inner weights |V|_F; default 25 (b747)")
     V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
     V0_high: float = Field(1.0, description="see V0_low")
 

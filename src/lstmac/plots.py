@@ -61,6 +61,26 @@ def _inset(ax: Any, zoom: tuple[float, float] | None, lines: Sequence[tuple[np.n
     ax.indicate_inset_zoom(axins, edgecolor="0.4")
 
 
+def _draw(ax: Any, runs: Mapping[str, SimulationResult], signal: str, index: int, factor: float,
+          window: tuple[float, float] | None, styles: Sequence[dict]) -> list[tuple[np.ndarray, np.ndarray, dict]]:
+    """One line per run of ``signal[:, index] * factor``; returns the lines for the zoomed inset."""
+    lines = []
+    for (label, res), st in zip(runs.items(), styles):
+        sel = _window(res, window)
+        y = res.signals[signal][sel, index] * factor
+        ax.plot(res.t[sel], y, label=label, **st)
+        lines.append((res.t[sel], y, st))
+    return lines
+
+
+def _finish(fig: Any, axes: Any, title: str, legend_ax: Any | None = None) -> Any:
+    (legend_ax if legend_ax is not None else axes[0, 0]).legend(fontsize=7, loc="lower left")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def _styles(n: int) -> list[dict]:
     colors = ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown"]
     return [{"color": colors[i % len(colors)], "lw": 1.0} for i in range(n)]
@@ -76,26 +96,16 @@ def plot_tracking(runs: Mapping[str, SimulationResult], *, window: tuple[float, 
     for i, name in enumerate(plant.state_names):
         ax = axes[i, 0]
         factor, unit = _deg(plant.state_units[i])
-        lines = []
-        for (label, res), st in zip(runs.items(), styles):
-            sel = _window(res, window)
-            y = res.signals["x"][sel, i] * factor
-            ax.plot(res.t[sel], y, label=label, **st)
-            lines.append((res.t[sel], y, st))
-        res = first
-        sel = _window(res, window)
-        ym = res.signals["x_m"][sel, i] * factor
+        lines = _draw(ax, runs, "x", i, factor, window, styles)
+        sel = _window(first, window)
+        ym = first.signals["x_m"][sel, i] * factor
         ref_style = {"color": "k", "lw": 1.0, "ls": "--"}
-        ax.plot(res.t[sel], ym, label=f"{name}_m (reference model)", **ref_style)
-        lines.append((res.t[sel], ym, ref_style))
+        ax.plot(first.t[sel], ym, label=f"{name}_m (reference model)", **ref_style)
+        lines.append((first.t[sel], ym, ref_style))
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
         _inset(ax, zoom, lines)
-    axes[0, 0].legend(fontsize=7, loc="lower left")
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(title or "Tracking")
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title or "Tracking")
 
 
 def plot_errors(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
@@ -110,20 +120,11 @@ def plot_errors(runs: Mapping[str, SimulationResult], *, window: tuple[float, fl
     for i, (name, unit0) in enumerate(zip(names, units)):
         ax = axes[i, 0]
         factor, unit = _deg(unit0)
-        lines = []
-        for (label, res), st in zip(runs.items(), styles):
-            sel = _window(res, window)
-            y = res.signals["e"][sel, i] * factor
-            ax.plot(res.t[sel], y, label=label, **st)
-            lines.append((res.t[sel], y, st))
+        lines = _draw(ax, runs, "e", i, factor, window, styles)
         ax.set_ylabel(f"e_{name} [{unit}]")
         ax.grid(alpha=0.3)
         _inset(ax, zoom, lines)
-    axes[0, 0].legend(fontsize=7, loc="lower left")
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(title or "Tracking errors")
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title or "Tracking errors")
 
 
 def plot_controls(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
@@ -135,12 +136,7 @@ def plot_controls(runs: Mapping[str, SimulationResult], *, window: tuple[float, 
     fig, axes = plt.subplots(1 + len(runs), 1, figsize=(8, 2.4 * (1 + len(runs))), sharex=True, squeeze=False)
     styles = _styles(len(runs))
     ax = axes[0, 0]
-    lines = []
-    for (label, res), st in zip(runs.items(), styles):
-        sel = _window(res, window)
-        y = res.signals["u"][sel, input_index] * factor
-        ax.plot(res.t[sel], y, label=label, **st)
-        lines.append((res.t[sel], y, st))
+    lines = _draw(ax, runs, "u", input_index, factor, window, styles)
     ax.set_ylabel(f"u [{unit}]")
     ax.set_title("total control input (applied)", fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
@@ -174,23 +170,14 @@ def plot_lstm_contribution(runs: Mapping[str, SimulationResult], *, window: tupl
     """Total applied input and the LSTM contribution (paper Fig 10)."""
     first = next(iter(runs.values()))
     factor, unit = _deg(first.design.plant.input_units[0])
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True, squeeze=False)
     styles = _styles(len(runs))
-    for ax, key, ylabel in ((axes[0], "u", f"u [{unit}]"), (axes[1], "u_lstm", f"u_lstm [{unit}]")):
-        lines = []
-        for (label, res), st in zip(runs.items(), styles):
-            sel = _window(res, window)
-            y = res.signals[key][sel, 0] * factor
-            ax.plot(res.t[sel], y, label=label, **st)
-            lines.append((res.t[sel], y, st))
+    for ax, key, ylabel in ((axes[0, 0], "u", f"u [{unit}]"), (axes[1, 0], "u_lstm", f"u_lstm [{unit}]")):
+        lines = _draw(ax, runs, key, 0, factor, window, styles)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         _inset(ax, zoom, lines)
-    axes[0].legend(fontsize=7, loc="lower left")
-    axes[1].set_xlabel("time [s]")
-    fig.suptitle(title or "Total control and LSTM contribution")
-    fig.tight_layout()
-    return fig
+    return _finish(fig, axes, title or "Total control and LSTM contribution")
 
 
 def plot_spectra(spectra: Mapping[str, tuple[np.ndarray, np.ndarray]], *, cutoff_hz: float, title: str | None = None) -> Figure:

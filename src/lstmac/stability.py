@@ -50,15 +50,15 @@ __all__ = ["StabilityConstants", "StabilityReport", "analyse", "reference_bound"
 class StabilityConstants:
     """The user's known constants (Assumptions 1-2).
 
-    Defaults are the b747 values documented in docs/stability.md: an NN with
-    ``|W|_F <= 3`` and ``|V|_F <= 4`` reproduces every f_train / f_test piece on the
-    visited states to within ``eps_N = 0.02`` (fitted offline), and ``b_x = 1`` bounds
-    the states (rad, rad/s) where that holds.
+    Defaults are the b747 values documented in docs/stability.md and measured by
+    ``benchmarks/stability_constants.py``: an n_h = 4 network with ``|W|_F <= 5`` and
+    ``|V|_F <= 25`` reproduces every f_train / f_test piece on the visited states to
+    within ``eps_N = 0.02`` (fitted offline), and the states stay inside ``b_x = 1``.
     """
 
     eps_N: float = 0.02
-    W_M: float = 3.0
-    V_M: float = 4.0
+    W_M: float = 5.0
+    V_M: float = 25.0
     b_x: float = 1.0
     C_m: float | None = None
 
@@ -224,11 +224,14 @@ def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: s
 
 # ----------------------------------------------------------- Lyapunov monitor
 def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activation: str = "sigmoid",
-                      init_V: np.ndarray | None = None, steps: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+                      init_V: np.ndarray | None = None, steps: int = 400, seed: int = 0,
+                      ridge: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float]:
     """Stand-in ideal weights: fit ``W^T [sigma(V^T [x_p; 1]); 1]`` to f on visited states.
 
-    V is optimised by Adam (optax); for each V the outer weights W are the exact
-    least-squares solution.  Returns ``(W, V, rms_residual)``.
+    V is optimised by Adam (optax); for each V the outer weights W are the ridge
+    least-squares solution ``(S^T S + ridge N I)^-1 S^T f``.  The ridge picks, among the
+    many weights that fit f on a small set of states equally well (the hidden outputs
+    are nearly collinear there), ones of moderate norm.  Returns ``(W, V, rms_residual)``.
     """
     import optax  # noqa: PLC0415
 
@@ -243,7 +246,7 @@ def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activati
 
     def outer(V: Any) -> tuple[Any, Any]:
         S = jnp.concatenate([act(X @ V)[0], jnp.ones((X.shape[0], 1))], axis=1)
-        W = jnp.linalg.lstsq(S, F)[0]
+        W = jnp.linalg.solve(S.T @ S + ridge * S.shape[0] * jnp.eye(S.shape[1]), S.T @ F)
         return W, S
 
     def loss(V: Any) -> Any:

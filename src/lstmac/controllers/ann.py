@@ -70,7 +70,7 @@ class AdaptiveNN(Component):
             n_p+1 (default 10).
         kappa: e-modification gain (default 0).
         k_z: robustifying gain (default 0: no robustifying term).
-        W_M, V_M: bounds on the ideal weights used by the robustifying term (defaults 3 and 4,
+        W_M, V_M: bounds on the ideal weights used by the robustifying term (defaults 5 and 25,
             the b747 values of docs/stability.md).
         V0_range: V(0) is drawn from U(low, high) (default (0, 1)).
         record_weights: also record W and V at every step (for the Lyapunov monitor).
@@ -99,8 +99,8 @@ class AdaptiveNN(Component):
         G: Any = 10.0,
         kappa: float = 0.0,
         k_z: float = 0.0,
-        W_M: float = 3.0,
-        V_M: float = 4.0,
+        W_M: float = 5.0,
+        V_M: float = 25.0,
         V0_range: tuple[float, float] = (0.0, 1.0),
         record_weights: bool = False,
     ) -> None:

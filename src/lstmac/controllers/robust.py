@@ -31,7 +31,7 @@ class RobustifyingTerm(eqx.Module):
     Z_M: Array
     active: bool = eqx.field(static=True)
 
-    def __init__(self, PB: Array, k_z: float = 0.0, W_M: float = 3.0, V_M: float = 4.0) -> None:
+    def __init__(self, PB: Array, k_z: float = 0.0, W_M: float = 5.0, V_M: float = 25.0) -> None:
         self.PB = jnp.asarray(PB)
         self.k_z = jnp.asarray(float(k_z))
         self.Z_M = jnp.asarray(math.sqrt(W_M**2 + V_M**2))
