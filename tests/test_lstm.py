@@ -36,8 +36,8 @@ def test_torch_state_dict_layout():
     torch = pytest.importorskip("torch")
     lstm = torch.nn.LSTM(3, 8, batch_first=True).double()
     fc = torch.nn.Linear(8, 1).double()
-    lstm.load_state_dict({k[5:]: torch.from_numpy(v) for k, v in sd.items() if k.startswith("lstm.")})
-    fc.load_state_dict({k[3:]: torch.from_numpy(v) for k, v in sd.items() if k.startswith("fc.")})
+    lstm.load_state_dict({k[5:]: torch.tensor(v) for k, v in sd.items() if k.startswith("lstm.")})
+    fc.load_state_dict({k[3:]: torch.tensor(v) for k, v in sd.items() if k.startswith("fc.")})
     xs = np.random.default_rng(0).normal(size=(1, 20, 3))
     out = fc(lstm(torch.from_numpy(xs))[0]).detach().numpy()[0]
     assert np.allclose(out, np.asarray(net.sequence(jnp.asarray(xs[0]))), atol=1e-12)
