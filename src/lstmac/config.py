@@ -189,7 +189,7 @@ class TrainConfig(_Model):
 
     method: Literal["recipe", "paper"] = Field(
         "recipe", description="recipe (default: zero-error offset + best-validation checkpoint) or paper (plain)")
-    episodes: int = Field(500, ge=1, description="training episodes (paper: not given; default 500)")
+    episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
     ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
     scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
@@ -212,7 +212,7 @@ class TrainConfig(_Model):
     ema: float | None = Field(
         None, ge=0, lt=1, description="moving average of the parameters, validated and kept (default: 0.9 for recipe, 0 = off)")
     offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
-    val_every: int = Field(10, ge=1, description="validate every N episodes")
+    val_every: int = Field(5, ge=1, description="validate every N episodes (default 5)")
     val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
     val_random: int = Field(4, ge=0, description="random schedules in the validation set")
     val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")

@@ -217,7 +217,6 @@ def lstm_component_from_model(cfg: Config, design: Any = None) -> LSTMCompensato
         raise ConfigError("--controller ann+lstm needs --model DIR (a trained model folder)")
     if design is None:
         design = experiment_for_training(cfg).design
+    # (a rate-informed LSTM also runs without actuator limits: its flag input is then 0)
     loaded: LoadedModel = load_model(cfg.controller.model, design=design, dt=cfg.simulation.dt)
-    if loaded.component.rate_input and not cfg.actuator.saturation:
-        pass  # a rate-informed LSTM sees u_r = 0 without limits; allowed
     return loaded.component

@@ -52,7 +52,7 @@ class TrainSettings:
     lstmac's choices (the paper does not give them), documented in docs/training.md.
     """
 
-    episodes: int = 500
+    episodes: int = 600
     ramp_episodes: int = 30
     grad_steps: int = 1
     scales: tuple[float, ...] = (0.2, 2.0)
@@ -71,7 +71,7 @@ class TrainSettings:
     relative_loss: bool = True
     ema: float = 0.9
     offset_samples: int = 1000
-    val_every: int = 10
+    val_every: int = 5
     val_scales: tuple[float, ...] = (0.5, 1.0)
     val_random: int = 4
     val_random_gain: float = 2.0
