@@ -209,7 +209,7 @@ def plot_learning_curves(curves: Mapping[str, Mapping[str, np.ndarray]], *, titl
             ref = np.asarray(log["val_ann_only"], dtype=float)
             if np.isfinite(ref).any():
                 axes[1].axhline(float(np.nanmax(ref)), color="k", ls="--", lw=0.8)
-    axes[0].set_ylabel("training loss (MSE)")
+    axes[0].set_ylabel("training loss")
     axes[1].set_ylabel("validation score")
     axes[1].set_xlabel("episode")
     for ax in axes:

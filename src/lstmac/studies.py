@@ -186,10 +186,11 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
         L.append(f"| {g} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
     floor = switch_peaks["rate-limit floor"]
     worst_floor = int(np.argmax(floor))
-    L += ["", "The *rate-limit floor* row is the smallest peak an actuator limited to R can reach after a jump "
-              "Delta f of the uncertainty if it starts moving at the switch, |b_q| Delta f^2 / (2 R) (b_q the pitch row "
-              "of B_p, Delta f read off the ANN-only run); no causal controller can do better.  "
-              f"At the {times[worst_floor]:g} s switch it is {floor[worst_floor]:.3f} deg/s.", ""]
+    L += ["", "The *rate-limit floor* row estimates the smallest peak an actuator limited to R can reach after a "
+              "jump Delta f of the uncertainty, if it starts moving at the switch: |b_q| Delta f^2 / (2 R) (b_q the pitch "
+              "row of B_p, Delta f read off the ANN-only run).  It is a first-order estimate (it ignores the plant's own "
+              "damping during the ramp, which lowers it by a few per cent); no causal controller can do much better.  "
+              f"At the {times[worst_floor]:g} s switch it is {floor[worst_floor]:.3f} deg/s, above the paper's 0.5.", ""]
     L += ["", f"- Rate-informed LSTM at the paper's Fig. 12 level (peak |e_q| <= 0.5 deg/s, peak |e_alpha| <= 0.2 deg, "
               f"median): **{'yes' if target_ok else 'no'}** ({r_med['peak_e_q_deg']:.3f} deg/s, "
               f"{r_med['peak_e_alpha_deg']:.3f} deg).",
