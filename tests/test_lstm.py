@@ -79,7 +79,10 @@ def test_zero_offset_removes_the_start_up_kick(b747_design, loop_setup):
     none = L.Uncertainty.none()
     with_offset = L.Simulator(b747_design, [L.AdaptiveNN(b747_design), LSTMCompensator(net, e_min, e_max)])
     recs, _ = with_offset.rollout(none, duration=3.0, record=("u_lstm", "e"))
-    assert np.max(np.abs(recs["e"])) < 1e-12 and np.all(recs["u_lstm"] == 0.0)
+    # e is exactly 0 until the command step at 1 s, then ~1e-17 (rounding of the two models)
+    exact = np.cumsum(np.any(recs["e"] != 0.0, axis=1)) == 0
+    assert exact.sum() >= 100 and np.all(recs["u_lstm"][exact] == 0.0)
+    assert np.max(np.abs(recs["e"])) < 1e-12 and np.max(np.abs(recs["u_lstm"])) < 1e-12
     plain = L.Simulator(b747_design, [L.AdaptiveNN(b747_design), LSTMCompensator(net, e_min, e_max, zero_offset=False)])
     recs, _ = plain.rollout(none, duration=3.0, record=("u_lstm", "e"))
     assert abs(recs["u_lstm"][0, 0]) > 1e-4 and np.max(np.abs(recs["e"])) > 1e-5  # the kick

@@ -199,12 +199,19 @@ class LSTMNet(eqx.Module):
             H = lstm_sequence_recorded(cell.weight_ih, cell.weight_hh, cell.bias, xs, zeros, zeros, *record)
         return H @ self.head.weight.T + self.head.bias
 
-    def step_gates(self, x: Array, state: tuple[Array, Array]) -> tuple[Array, tuple[Array, Array], Array]:
-        """One sample, also returning the activated gates [i, f, g, o] (4h,)."""
+    def step_gates(self, x: Array | None, state: tuple[Array, Array], proj: Array | None = None,
+                   ) -> tuple[Array, tuple[Array, Array], Array]:
+        """One sample, also returning the activated gates [i, f, g, o] (4h,).
+
+        ``proj``: the input projection ``weight_ih @ x + bias`` (4h,) when the caller
+        has it already (then ``x`` is ignored).
+        """
         h, c = state
         cell = self.cell
         hs = self.hidden_size
-        lin = cell.weight_ih @ x + cell.weight_hh @ h + cell.bias
+        if proj is None:
+            proj = cell.weight_ih @ x + cell.bias
+        lin = cell.weight_hh @ h + proj
         i = jax.nn.sigmoid(lin[:hs])
         f = jax.nn.sigmoid(lin[hs:2 * hs])
         g = jnp.tanh(lin[2 * hs:3 * hs])
@@ -238,6 +245,8 @@ class LSTMCompensator(Component):
     e_range: Array
     k_lstm: Array
     offset: Array | None
+    proj0: Array | None
+    w_delta: Array | None
     period: int = eqx.field(static=True)
     offset_samples: int = eqx.field(static=True)
     rate_input: bool = eqx.field(static=True)
@@ -269,6 +278,8 @@ class LSTMCompensator(Component):
         self.rate_input = bool(rate_input)
         self.zero_offset = bool(zero_offset)
         self.offset = None
+        self.proj0 = None
+        self.w_delta = None
         if int(offset_samples) < 2:
             raise ConfigError(f"offset_samples must be >= 2, got {offset_samples}")
         self.offset_samples = int(offset_samples)
@@ -304,19 +315,48 @@ class LSTMCompensator(Component):
         return None, (*state, jnp.zeros(4 * hs)) if self.record_internal else state
 
     def prepare(self, n_steps: int) -> LSTMCompensator:
-        """Precompute the zero-error response (it does not depend on the loop)."""
+        """Precompute what does not depend on the loop.
+
+        The input projection is split as ``W_ih x + b = proj0 + w_delta^T d`` with
+        ``proj0 = W_ih x(e=0) + b`` and ``d = [e, u_r]`` the raw error and rate flag
+        (the normalisation scales are folded into ``w_delta``, one row per input).
+        Inside the scan, ``w_delta^T d`` is then a sum of a few scaled contiguous rows
+        that XLA:CPU fuses with the recurrent product's output: about 0.5 us per step
+        cheaper than a second matrix-vector kernel (``lstmac bench --only
+        rollout_lstm``).  While ``d = 0`` the projection is exactly ``proj0``, so the
+        zero-error response below is the loop's own arithmetic and ``u_lstm`` is
+        exactly 0 while ``e`` is exactly 0.
+        """
+        cell = self.net.cell
+        scale = 1.0 / self.e_range
+        if self.rate_input:
+            scale = jnp.concatenate([scale, jnp.full(cell.input_size - scale.shape[0], RATE_FLAG_SCALE)])
+        proj0 = cell.weight_ih @ self.zero_input() + cell.bias
+        w_delta = cell.weight_ih.T * scale[:, None]
+        prepared = eqx.tree_at(lambda c: (c.proj0, c.w_delta), self, (proj0, w_delta),
+                               is_leaf=lambda x: x is None)
         if not self.zero_offset:
-            return self
-        # the loop's own per-sample arithmetic, so that u_lstm is exactly 0 while e is exactly 0
-        x0 = self.zero_input()
+            return prepared
 
         def body(state: tuple[Array, Array], _: Any) -> tuple:
-            u, state, _ = self.net.step_gates(x0, state)
+            u, state, _ = self.net.step_gates(None, state, proj0)
             return state, u
 
         zeros = jnp.zeros(self.net.hidden_size)
         _, offset = jax.lax.scan(body, (zeros, zeros), None, length=self.offset_samples)
-        return eqx.tree_at(lambda c: c.offset, self, offset, is_leaf=lambda x: x is None)
+        return eqx.tree_at(lambda c: c.offset, prepared, offset, is_leaf=lambda x: x is None)
+
+    def _projection(self, e: Array, rate_flag: Array) -> Array:
+        """``W_ih x + b`` for the network input of ``e`` and the rate flag, from the prepared split."""
+        if self.proj0 is None or self.w_delta is None:
+            raise RuntimeError("LSTMCompensator.prepare(n_steps) must run before a rollout")
+        d = jnp.concatenate([e, rate_flag[:1]]) if self.rate_input else e
+        if d.shape[0] > 8:
+            return self.proj0 + d @ self.w_delta
+        proj = self.proj0
+        for j in range(d.shape[0]):
+            proj = proj + d[j] * self.w_delta[j]
+        return proj
 
     def zero_response(self, params: LSTMNet) -> Array:
         """The network's outputs for the zero-error input over ``offset_samples`` samples.
@@ -337,8 +377,7 @@ class LSTMCompensator(Component):
         h, c, held = disc[:3]
 
         def update(_: Any) -> tuple:
-            x = self.inputs(ctx.e, ctx.rate_flag)
-            u, (hn, cn), gates = self.net.step_gates(x, (h, c))
+            u, (hn, cn), gates = self.net.step_gates(None, (h, c), self._projection(ctx.e, ctx.rate_flag))
             if self.zero_offset:
                 if self.offset is None:
                     raise RuntimeError("LSTMCompensator.prepare(n_steps) must run before a rollout")
