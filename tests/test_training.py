@@ -47,6 +47,29 @@ def test_same_seed_same_model_and_seeds_differ(tiny_trainer):
     assert np.all(np.isfinite(a.best_score))
 
 
+def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
+    # validation every episode; the default rule may keep only episodes >= ramp_episodes (2)
+    settings = TrainSettings(**{**TINY, "val_every": 1})
+    trainer = Trainer(b747_design, tiny_trainer.ann, (tiny_trainer.template.e_min,
+                      tiny_trainer.template.e_min + tiny_trainer.template.e_range), tiny_trainer.train_uncertainty,
+                      settings, [0, 1])
+    assert trainer.keep_best_start == 2
+    state = trainer.train(progress=False)
+    assert np.all(state.best_episode >= 2)
+    scores = {(r["seed"], r["episode"]): r["val_score"] for r in state.log}
+    for i, sd in enumerate(trainer.seeds):
+        eligible = [scores[(sd, ep)] for ep in range(2, 5)]
+        assert state.best_score[i] == min(eligible)
+    anywhere = Trainer(b747_design, trainer.ann, (trainer.template.e_min, trainer.template.e_min + trainer.template.e_range),
+                       trainer.train_uncertainty, TrainSettings(**{**TINY, "val_every": 1, "keep_best_from": 0}), [0, 1])
+    assert anywhere.keep_best_start == 0
+    free = anywhere.train(progress=False)
+    for i, sd in enumerate(anywhere.seeds):
+        assert free.best_score[i] == min(scores[(sd, ep)] for ep in range(1, 5))
+    with pytest.raises(L.ConfigError, match="keep_best_from"):
+        TrainSettings(keep_best_from=-1)
+
+
 def test_interrupted_and_resumed_equals_uninterrupted(tiny_trainer):
     full = tiny_trainer.train(progress=False)
     part = tiny_trainer.train(progress=False, stop_after=2)

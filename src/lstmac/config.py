@@ -206,6 +206,8 @@ class TrainConfig(_Model):
         "per-parameter", description="per-parameter L2 norm (MATLAB's default, used by the paper) or global")
     zero_offset: bool | None = Field(None, description="subtract the zero-error output (default: on for recipe)")
     keep_best: bool | None = Field(None, description="keep the best-validation parameters (default: on for recipe)")
+    keep_best_from: int | None = Field(
+        None, ge=0, description="first episode that may be kept as the best (default: ramp_episodes, the end of the ramp)")
     output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
     relative_loss: bool | None = Field(
         None, description="divide each episode's MSE by its target power (default: on for recipe)")

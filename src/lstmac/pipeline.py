@@ -46,7 +46,7 @@ def settings_from_config(train: TrainConfig, dt: float) -> TrainSettings:
         scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
         lr=train.lr, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
         zero_offset=recipe if train.zero_offset is None else train.zero_offset,
-        keep_best=recipe if train.keep_best is None else train.keep_best,
+        keep_best=recipe if train.keep_best is None else train.keep_best, keep_best_from=train.keep_best_from,
         output_penalty=train.output_penalty,
         relative_loss=recipe if train.relative_loss is None else train.relative_loss,
         ema=(0.9 if recipe else 0.0) if train.ema is None else train.ema,

@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import equinox as eqx
 import matplotlib.pyplot as plt
 import numpy as np
 from scipy import signal as sps
@@ -128,13 +129,21 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
                    for lb, d in zip(labels, run.model_dirs)}
     actuator = SaturatingActuator.from_limits(exp.plant.limits)
     plain = {f"no saturation info {lb}": comp for lb, comp in models.items()}
-    ev = evaluate_models(exp.design, exp.components[0], {**plain, **rate_models}, actuator=actuator,
+    # ablation: the same rate-informed networks with their u_r weights set to zero
+    n_err = exp.design.n
+    flag_norm = {lb: float(np.linalg.norm(np.asarray(rate_models[f"rate-informed {lb}"].net.cell.weight_ih)[:, n_err:]))
+                 for lb in labels}
+    blind = {f"u_r zeroed {lb}": eqx.tree_at(lambda c: c.net.cell.weight_ih, comp,
+                                              comp.net.cell.weight_ih.at[:, n_err:].set(0.0))
+             for lb, comp in zip(labels, rate_models.values())}
+    ev = evaluate_models(exp.design, exp.components[0], {**plain, **rate_models, **blind}, actuator=actuator,
                          scales={"large": 1.0}, seed=cfg.seed, dt=scfg.simulation.dt)
     keys = ("peak_e_q_deg", "rms_e_q_deg", "peak_e_alpha_deg", "total_variation_u_deg", "frac_rate_sat",
             "frac_mag_sat", "peak_rate_u_deg")
     win = ev.metrics["large"]["windows"]["0-60"]
     groups = {"no saturation info": [f"no saturation info {lb}" for lb in labels],
-              "rate-informed": [f"rate-informed {lb}" for lb in labels]}
+              "rate-informed": [f"rate-informed {lb}" for lb in labels],
+              "rate-informed, u_r zeroed": [f"u_r zeroed {lb}" for lb in labels]}
     table: dict[str, dict[str, Any]] = {"ANN only": {k: win["ann"][k] for k in keys}}
     for g, members in groups.items():
         table[g] = {k: float(np.median([win["lstm"][mb][k] for mb in members])) for k in keys}
@@ -147,6 +156,7 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
     switch_peaks["rate-limit floor"] = rate_limit_floor(ev.ann["large"], actuator, times)
     r_med = table["rate-informed"]
     n_med = table["no saturation info"]
+    z_med = table["rate-informed, u_r zeroed"]
     target_ok = r_med["peak_e_q_deg"] <= 0.5 and r_med["peak_e_alpha_deg"] <= 0.2
     tv_better = r_med["total_variation_u_deg"] < n_med["total_variation_u_deg"]
     rate_better = r_med["frac_rate_sat"] < n_med["frac_rate_sat"]
@@ -175,10 +185,16 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
          "*No saturation info*: the LSTMs of the main study (trained without limits, 3 inputs).  *Rate-informed*: "
          f"the same LSTMs, warm-started with a zero-weight 4th input u_r (the rate-saturation flag) and trained "
          f"{scfg.train.episodes} more episodes with the limits (f_train scales {scfg.train.scales}: the paper's "
-         "0.2 / 2 make the aircraft depart under these limits, see docs/saturation.md).  Medians over the seeds, 0-60 s.\n",
-         "| metric | ANN only | LSTM, no saturation info | rate-informed LSTM |", "| --- | --- | --- | --- |"]
+         "0.2 / 2 make the aircraft depart under these limits, see docs/saturation.md).  *u_r zeroed*: an ablation, "
+         "the rate-informed networks with their u_r input weights set to zero, to show what the flag itself does.  "
+         "Medians over the seeds, 0-60 s.\n",
+         "| metric | ANN only | LSTM, no saturation info | rate-informed LSTM | rate-informed, u_r zeroed |",
+         "| --- | --- | --- | --- | --- |"]
     for k in keys:
-        L.append(f"| {names[k]} | {table['ANN only'][k]:.4g} | {n_med[k]:.4g} | {r_med[k]:.4g} |")
+        L.append(f"| {names[k]} | {table['ANN only'][k]:.4g} | {n_med[k]:.4g} | {r_med[k]:.4g} | {z_med[k]:.4g} |")
+    L += ["", "Norm of the u_r input weights of the kept rate-informed networks: "
+          + ", ".join(f"{lb} {v:.3f}" for lb, v in flag_norm.items())
+          + f" (best-validation episodes {run.best_episode}; the kept model is chosen after the k_lstm ramp).", ""]
     L += ["", "Peak |e_q| after each switch [deg/s] (medians):", "",
           "| switch t [s] | " + " | ".join(times_str := [f"{t:g}" for t in times]) + " |",
           "| --- | " + " | ".join("---" for _ in times_str) + " |"]
@@ -198,6 +214,12 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
           f"{n_med['total_variation_u_deg']:.1f} deg: **{'lower' if tv_better else 'not lower'}**.",
           f"- Time in rate saturation: {r_med['frac_rate_sat']:.4f} vs {n_med['frac_rate_sat']:.4f}: "
           f"**{'lower' if rate_better else 'not lower'}**.",
+          f"- What the flag itself does (rate-informed vs u_r zeroed): total variation {r_med['total_variation_u_deg']:.1f} "
+          f"vs {z_med['total_variation_u_deg']:.1f} deg, time in rate saturation {r_med['frac_rate_sat']:.4f} vs "
+          f"{z_med['frac_rate_sat']:.4f}, peak |e_q| {r_med['peak_e_q_deg']:.3f} vs {z_med['peak_e_q_deg']:.3f} deg/s.  "
+          + (f"Of the reduction in total variation from the LSTM without information to the rate-informed one, "
+             f"{100 * share:.0f} % is already there with u_r zeroed (training under the limits), the rest is the flag's."
+             if (share := _share(n_med, z_med, r_med, "total_variation_u_deg")) is not None else ""),
           f"- Oscillation counts after the switches (sign changes above the 2 % band): "
           + "; ".join(f"{k}: {sum(v)}" for k, v in osc.items()), ""]
     for key, title in (("fig10", "Fig. 10: control signals with and without rate-limit information"),
@@ -205,9 +227,18 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, LSTMCompens
         L.append(f"### {title}\n\n![{key}](figures/{figs[key]})\n")
     data = {"table": table, "switch_peaks": switch_peaks, "switch_times": times, "target_fig12": target_ok,
             "total_variation_lower": tv_better, "rate_saturation_lower": rate_better, "oscillations": osc,
+            "u_r_weight_norm": flag_norm,
             "training": {"seeds": list(seed_list), "best_val_score": run.best_score, "best_episode": run.best_episode,
                          "seconds": run.seconds, "scales": scfg.train.scales}}
     return "\n".join(L), data
+
+
+def _share(none: Mapping[str, float], blind: Mapping[str, float], informed: Mapping[str, float], key: str) -> float | None:
+    """Fraction of the change none -> informed of ``key`` that ``blind`` already achieves."""
+    total = none[key] - informed[key]
+    if not math.isfinite(total) or abs(total) < 1e-12:
+        return None
+    return (none[key] - blind[key]) / total
 
 
 def rate_limit_floor(ann_only: Any, actuator: SaturatingActuator, times: Sequence[float]) -> list[float]:

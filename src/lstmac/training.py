@@ -67,6 +67,7 @@ class TrainSettings:
     clip_mode: str = "per-parameter"
     zero_offset: bool = True
     keep_best: bool = True
+    keep_best_from: int | None = None
     output_penalty: float = 0.0
     relative_loss: bool = True
     ema: float = 0.9
@@ -81,6 +82,8 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.ramp_episodes < 0 or self.grad_steps < 1:
             raise ConfigError("episodes and grad_steps must be >= 1 and ramp_episodes >= 0")
+        if self.keep_best_from is not None and self.keep_best_from < 0:
+            raise ConfigError(f"keep_best_from must be >= 0, got {self.keep_best_from}")
         if self.val_every < 1 or self.checkpoint_every < 1:
             raise ConfigError("val_every and checkpoint_every must be >= 1")
         if not self.scales:
@@ -430,7 +433,7 @@ class Trainer:
             if state.episode % s.val_every == 0 or state.episode == s.episodes:
                 candidate = state.average if s.ema else state.params
                 val = self.validation_scores(candidate)
-                improved = val < state.best_score
+                improved = (val < state.best_score) & (state.episode >= self.keep_best_start)
                 state.best_params = [new if (better or not s.keep_best) else old
                                      for new, old, better in zip(candidate, state.best_params, improved)]
                 state.best_episode = np.where(improved, ep + 1, state.best_episode)
@@ -459,6 +462,15 @@ class Trainer:
                 break
         bar.close()
         return state
+
+    @property
+    def keep_best_start(self) -> int:
+        """First episode whose weights may be kept as the best: by default the end of the
+        k_lstm ramp (a model validated at k_lstm = 1 must also have been trained at full
+        gain), never after the last episode."""
+        s = self.settings
+        start = s.ramp_episodes if s.keep_best_from is None else s.keep_best_from
+        return min(start, s.episodes)
 
     def final_params(self, state: TrainState) -> list[LSTMNet]:
         """The kept parameters per seed: the best-validation ones with ``keep_best``, else the last
