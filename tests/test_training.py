@@ -64,8 +64,11 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
                        trainer.train_uncertainty, TrainSettings(**{**TINY, "val_every": 1, "keep_best_from": 0}), [0, 1])
     assert anywhere.keep_best_start == 0
     free = anywhere.train(progress=False)
+    free_scores = {(r["seed"], r["episode"]): r["val_score"] for r in free.log}
     for i, sd in enumerate(anywhere.seeds):
-        assert free.best_score[i] == min(scores[(sd, ep)] for ep in range(1, 5))
+        assert all(np.isnan(scores[(sd, 1)]) for sd in trainer.seeds)  # no validation before the ramp ends
+        assert free_scores[(sd, 2)] == scores[(sd, 2)]  # validation does not change the training
+        assert free.best_score[i] == min(free_scores[(sd, ep)] for ep in range(1, 5))
     with pytest.raises(L.ConfigError, match="keep_best_from"):
         TrainSettings(keep_best_from=-1)
 

@@ -226,6 +226,7 @@ class Trainer:
         self._vloop, self._vrun, self._vaxes = vloop, vrun, vaxes
         self.optimizer = make_optimizer(s, self.template.net)
         self._pool: ThreadPoolExecutor | None = None
+        self._vchunks: list[Any] | None = None
         self._kernels = self._build()
         self.val_reference = self._ann_only_reference()
 
@@ -324,13 +325,12 @@ class Trainer:
             return params, opt_state, avg, stats
 
         vloop0 = self._vloop
-        vrun_all = full_batch(self._vrun, self._vaxes, len(self.val_uncs))
 
-        def validate(params: LSTMNet) -> tuple[Array, Array]:
+        def validate(params: LSTMNet, vruns: Any) -> tuple[Array, Array]:
             # Same seeds as the ANN-only reference runs, hence the same ANN V(0).  The runs
             # go one after the other (lax.map) so that each schedule switch stays a conditional.
             loop = self._with_lstm(vloop0, params, jnp.asarray(1.0))
-            rows, _, bad = jax.lax.map(lambda r: _rollout(loop, r, n_steps, dt, solver, ("e",), ()), vrun_all)
+            rows, _, bad = jax.lax.map(lambda r: _rollout(loop, r, n_steps, dt, solver, ("e",), ()), vruns)
             return rows, bad
 
         return _Kernels(episode=eqx.filter_jit(episode), validate=eqx.filter_jit(validate))
@@ -361,12 +361,15 @@ class Trainer:
     def _parallel(self, fn: Callable[[int], Any]) -> list[Any]:
         """Run ``fn(i)`` for every seed, one Python thread per device (JAX releases the GIL while
         it computes, so the seeds' computations overlap on the cores); results in seed order."""
-        n = len(self.seeds)
+        return self._parallel_tasks(fn, len(self.seeds))
+
+    def _parallel_tasks(self, fn: Callable[[int], Any], n: int) -> list[Any]:
+        """Run ``fn(k)`` for k < n on a pool of one thread per device; results in order."""
         workers = min(n, len(self.devices()))
         if workers <= 1:
             return [fn(i) for i in range(n)]
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(workers, thread_name_prefix="lstmac-seed")
+            self._pool = ThreadPoolExecutor(len(self.devices()), thread_name_prefix="lstmac-seed")
         return list(self._pool.map(fn, range(n)))
 
     def run_episode(self, state: TrainState) -> dict[str, np.ndarray]:
@@ -393,10 +396,35 @@ class Trainer:
         stats["k_lstm"] = np.full(len(self.seeds), k)
         return stats
 
+    def _validation_chunks(self) -> list[Any]:
+        """The validation runs split into one group per device (each seed's runs are spread
+        over all the cores, so that 3 seeds on 2 cores keep both busy)."""
+        if self._vchunks is None:
+            size = len(self.val_uncs)
+            vrun_all = full_batch(self._vrun, self._vaxes, size)
+            bounds = np.array_split(np.arange(size), min(len(self.devices()), size))
+            self._vchunks = [jax.tree.map(lambda a, b=b: a[b[0]:b[-1] + 1], vrun_all) for b in bounds if len(b)]
+        return self._vchunks
+
     def validation_scores(self, params: Sequence[LSTMNet]) -> np.ndarray:
         """Score per seed: mean over validation runs and plant states of RMS and peak |e|,
         each divided by its ANN-only value (1 = as good as the ANN alone; lower is better)."""
-        results = self._parallel(lambda i: jax.block_until_ready(self._kernels.validate(params[i])))
+        chunks = self._validation_chunks()
+        devs = self.devices()
+        tasks = [(i, c) for i in range(len(self.seeds)) for c in range(len(chunks))]
+
+        def one(k: int) -> tuple:
+            i, c = tasks[k]
+            dev = devs[k % len(devs)]
+            out = self._kernels.validate(jax.device_put(params[i], dev), jax.device_put(chunks[c], dev))
+            return jax.block_until_ready(out)
+
+        outs = self._parallel_tasks(one, len(tasks))
+        results = []
+        for i in range(len(self.seeds)):
+            mine = [outs[k] for k, (j, _) in enumerate(tasks) if j == i]
+            results.append((np.concatenate([np.asarray(r) for r, _ in mine]),
+                            np.concatenate([np.asarray(b).reshape(-1) for _, b in mine])))
         scores = []
         for rows, bad in results:
             parts = self._score_parts(np.asarray(rows))  # (V, 2 n_p)
@@ -430,7 +458,8 @@ class Trainer:
             stats = self.run_episode(state)
             ep = state.episode - 1
             val = None
-            if state.episode % s.val_every == 0 or state.episode == s.episodes:
+            # validation from the end of the ramp on (earlier weights cannot be kept)
+            if (state.episode % s.val_every == 0 and state.episode >= self.keep_best_start) or state.episode == s.episodes:
                 candidate = state.average if s.ema else state.params
                 val = self.validation_scores(candidate)
                 improved = (val < state.best_score) & (state.episode >= self.keep_best_start)
