@@ -197,6 +197,23 @@ def _rollout(
     return rows, ext_out, bad
 
 
+@eqx.filter_jit
+def _init_states(components: tuple, key: Array) -> tuple:
+    # component i draws from fold_in(key, i): one compiled call instead of eager dispatches
+    return tuple(comp.init(jax.random.fold_in(key, i)) for i, comp in enumerate(components))
+
+
+@eqx.filter_jit
+def _init_states_batch(components: tuple, keys: Array) -> tuple:
+    return jax.vmap(lambda k: _init_states(components, k))(keys)
+
+
+@jax.jit
+def _keys(seeds: Array) -> Array:
+    """``PRNGKey(seed)`` for each seed, in one compiled call."""
+    return jax.vmap(jax.random.PRNGKey)(seeds)
+
+
 def _signal_shape(name: str, n: int, m: int, s: int) -> tuple[int, ...]:
     if name in ("x", "x_m", "e"):
         return (n,)
@@ -365,7 +382,7 @@ class Simulator:
         Component i draws from ``fold_in(key, i)``, so adding a component after the
         ANN (the LSTM) leaves the ANN's initial weights of a seed unchanged.
         """
-        return tuple(comp.init(jax.random.fold_in(key, i)) for i, comp in enumerate(self.components))
+        return _init_states(self.components, key)
 
     def _inputs(self, uncertainties: Sequence[Uncertainty], keys: Sequence[Array], x_p0: np.ndarray | None,
                 u0: np.ndarray | None) -> tuple[ClosedLoop, RunInputs, RunInputs]:
@@ -396,8 +413,8 @@ class Simulator:
                 raise ConfigError(f"the uncertainty's K_u must have shape ({m}, {n_p}), got {L.shape}")
         x0 = np.zeros(n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(n_p)
         a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
-        inits = [self.init_states(k) for k in keys]
         batched = len(uncertainties) > 1
+        inits = [self.init_states(keys[0])] if not batched else None
         if not batched:
             sc = schedules[0]
             run = RunInputs(jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains),
@@ -414,7 +431,7 @@ class Simulator:
                 gains = jnp.asarray(np.stack([pad(sc.gains, 0.0) for sc in schedules]))
             run = RunInputs(starts, ids, gains, jnp.asarray([u.scale for u in uncertainties]),
                             jnp.asarray(np.stack(lin)), jnp.asarray(x0), jnp.asarray(a0),
-                            jax.tree.map(lambda *xs: jnp.stack(xs), *inits))
+                            _init_states_batch(self.components, jnp.asarray(np.stack([np.asarray(k) for k in keys]))))
             ax = None if same else 0
             axes = RunInputs(ax, ax, ax, 0, 0, None, None, 0)
         return self._loop(tuple(table), any(u.linear is not None for u in uncertainties)), run, axes
@@ -453,7 +470,7 @@ class Simulator:
         n_steps = steps_for(duration, self.dt)
         if keys is None:
             seeds = [0] if seeds is None else list(seeds)
-            keys = [jax.random.PRNGKey(int(sd)) for sd in seeds]
+            keys = list(np.asarray(_keys(np.asarray([int(sd) for sd in seeds]))))
         keys = list(keys)
         if len(keys) == 1 and len(uncs) > 1:
             keys = keys * len(uncs)
@@ -509,7 +526,7 @@ class Simulator:
         """Simulate one run and return a :class:`~lstmac.SimulationResult`."""
         from .result import SimulationResult  # noqa: PLC0415
 
-        keys = [key] if key is not None else [jax.random.PRNGKey(int(seed))]
+        keys = [key] if key is not None else list(np.asarray(_keys(np.asarray([int(seed)]))))
         recs, _ = self.rollout(uncertainty, duration=duration, keys=keys, x_p0=x_p0)
         return SimulationResult.from_records(recs, design=self.design, uncertainty=uncertainty,
                                              reference=self.reference, dt=self.dt, seed=seed, config=config)
