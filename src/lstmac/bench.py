@@ -37,23 +37,31 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
     return min(times)
 
 
-def bench_rollout_ann(repeats: int = 7, numpy_steps: int = 1500) -> list[Record]:
-    """b747 ANN only, paper-test, 110 s at dt = 0.01, every signal recorded."""
-    design = ClosedLoopDesign.from_plant("b747")
-    sim = Simulator(design, [AdaptiveNN(design)])
+def _time_rollout(sim: Simulator, duration: float, repeats: int, numpy_steps: int,
+                  lstm: dict[str, np.ndarray] | None = None) -> tuple[float, float, float]:
+    """One paper-test rollout of seed 0, every signal recorded, and the NumPy loop of the same model.
+
+    Returns:
+        ``(us_per_step, compile_s, numpy_us_per_step)``.
+    """
     unc = get_uncertainty("paper-test")
-    duration = 110.0
     n = round(duration / sim.dt) + 1
     t0 = time.perf_counter()
     sim.rollout(unc, duration=duration, seeds=[0])
     first = time.perf_counter() - t0
     best = _best(lambda: sim.rollout(unc, duration=duration, seeds=[0]), repeats)
-    compile_s = max(first - best, 0.0)
-    us = best / n * 1e6
     V0 = np.asarray(sim.init_states(jax.random.PRNGKey(0))[0][0][1])
     t0 = time.perf_counter()
-    numpy_ann_rollout(design, unc, V0, n_steps=numpy_steps - 1, dt=sim.dt)
+    numpy_ann_rollout(sim.design, unc, V0, n_steps=numpy_steps - 1, dt=sim.dt, lstm=lstm)
     us_np = (time.perf_counter() - t0) / numpy_steps * 1e6
+    return best / n * 1e6, max(first - best, 0.0), us_np
+
+
+def bench_rollout_ann(repeats: int = 7, numpy_steps: int = 1500) -> list[Record]:
+    """b747 ANN only, paper-test, 110 s at dt = 0.01, every signal recorded."""
+    design = ClosedLoopDesign.from_plant("b747")
+    sim = Simulator(design, [AdaptiveNN(design)])
+    us, compile_s, us_np = _time_rollout(sim, 110.0, repeats, numpy_steps)
     return [
         {"name": "rollout_ann_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us},
         {"name": "rollout_ann_compile_s", "value": compile_s, "unit": "s", "numpy_ratio": None},
@@ -98,22 +106,11 @@ def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]
     e_min, e_max = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])
     net = LSTMNet(3, 128, 1, key=jax.random.PRNGKey(0))
     sim = Simulator(design, [ann, LSTMCompensator(net, e_min, e_max)])
-    unc = get_uncertainty("paper-test")
-    duration = 60.0
-    n = round(duration / sim.dt) + 1
-    t0 = time.perf_counter()
-    sim.rollout(unc, duration=duration, seeds=[0])
-    first = time.perf_counter() - t0
-    best = _best(lambda: sim.rollout(unc, duration=duration, seeds=[0]), repeats)
-    us = best / n * 1e6
-    V0 = np.asarray(sim.init_states(jax.random.PRNGKey(0))[0][0][1])
     sd = {**to_torch_state_dict(net), "e_min": e_min, "e_max": e_max}
-    t0 = time.perf_counter()
-    numpy_ann_rollout(design, unc, V0, n_steps=numpy_steps - 1, dt=sim.dt, lstm=sd)
-    us_np = (time.perf_counter() - t0) / numpy_steps * 1e6
+    us, compile_s, us_np = _time_rollout(sim, 60.0, repeats, numpy_steps, lstm=sd)
     return [
         {"name": "rollout_lstm_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us},
-        {"name": "rollout_lstm_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
+        {"name": "rollout_lstm_compile_s", "value": compile_s, "unit": "s", "numpy_ratio": None},
     ]
 
 

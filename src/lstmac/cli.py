@@ -214,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "docs/training.md. Writes DIR/model/, training_log.csv, learning_curve.png, checkpoints.",
     )
     tr.add_argument("--config", type=Path, help="TOML config file (its [train] table sets the training)")
-    tr.add_argument("--episodes", type=int, help="training episodes (default 300)")
+    tr.add_argument("--episodes", type=int, help="training episodes (default 600; 120 with --saturation)")
     tr.add_argument("--seed", type=int, help="training seed (default 0)")
     tr.add_argument("--method", choices=["recipe", "paper"], help="recipe (default) or the paper's plain method")
     tr.add_argument("--saturation", action="store_true", help="train with the plant's actuator limits")

@@ -414,12 +414,11 @@ class Simulator:
         x0 = np.zeros(n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(n_p)
         a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
         batched = len(uncertainties) > 1
-        inits = [self.init_states(keys[0])] if not batched else None
         if not batched:
             sc = schedules[0]
             run = RunInputs(jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains),
                             jnp.asarray(uncertainties[0].scale), jnp.asarray(lin[0]), jnp.asarray(x0), jnp.asarray(a0),
-                            inits[0])
+                            self.init_states(keys[0]))
             axes = RunInputs(None, None, None, None, None, None, None, None)
         else:
             if same:
@@ -526,8 +525,8 @@ class Simulator:
         """Simulate one run and return a :class:`~lstmac.SimulationResult`."""
         from .result import SimulationResult  # noqa: PLC0415
 
-        keys = [key] if key is not None else list(np.asarray(_keys(np.asarray([int(seed)]))))
-        recs, _ = self.rollout(uncertainty, duration=duration, keys=keys, x_p0=x_p0)
+        recs, _ = self.rollout(uncertainty, duration=duration, keys=None if key is None else [key], seeds=[int(seed)],
+                               x_p0=x_p0)
         return SimulationResult.from_records(recs, design=self.design, uncertainty=uncertainty,
                                              reference=self.reference, dt=self.dt, seed=seed, config=config)
 
