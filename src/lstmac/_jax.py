@@ -10,6 +10,10 @@ call it too, before JAX first touches a device.
 from __future__ import annotations
 
 import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import jax
 
@@ -46,6 +50,31 @@ def batch_devices() -> list:
     if devices[0].platform != "cpu":
         return devices[:1]
     return devices
+
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def run_concurrently(tasks: Sequence[Callable[[], Any]]) -> list[Any]:
+    """Run ``tasks`` concurrently, one Python thread per batch device, and return their results in order.
+
+    A computation dispatched to a CPU device runs on the calling thread: calls to two
+    devices made one after the other from one thread run one after the other (measured:
+    two chunks of validation runs took 0.30 s from one thread, 0.15 s from two).  JAX
+    releases the GIL while it computes, so one thread per device keeps every core busy.
+    Each task should end with ``jax.block_until_ready``.  The pool is shared by the whole
+    process; a task must not wait on another task of the pool.
+    """
+    global _POOL
+    tasks = list(tasks)
+    workers = len(batch_devices())
+    if len(tasks) <= 1 or workers <= 1:
+        return [task() for task in tasks]
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(workers, thread_name_prefix="lstmac-device")
+    return [f.result() for f in [_POOL.submit(task) for task in tasks]]
 
 
 def shard_batch(tree, axes, size: int):
@@ -86,4 +115,4 @@ def shard_batch(tree, axes, size: int):
     return placed, padded
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "shard_batch"]
+__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "run_concurrently", "shard_batch"]
