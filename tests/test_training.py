@@ -73,6 +73,28 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
         TrainSettings.defaults(keep_best_from=-1)
 
 
+def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer):
+    """3 seeds share the devices (each device takes the seed furthest behind, validations on one
+    device); seed 1 trained alone (its validations spread over the devices) gives the same numbers."""
+    nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
+    settings = TrainSettings.defaults(**{**TINY, "episodes": 5, "val_every": 1, "checkpoint_every": 3})
+    three = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [0, 1, 2])
+    alone = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [1])
+    seen = []
+    a = three.train(progress=False, on_checkpoint=lambda st: seen.append((st.episode, len(st.log))))
+    b = alone.train(progress=False)
+    assert seen == [(3, 9), (5, 15)]  # every seed has done the same episodes at a checkpoint
+    assert [(r["episode"], r["seed"]) for r in a.log] == [(ep, sd) for ep in range(1, 6) for sd in (0, 1, 2)]
+    for x, y in zip(_leaves([a.params[1], a.opt_state[1], a.best_params[1]]),
+                    _leaves([b.params[0], b.opt_state[0], b.best_params[0]])):
+        assert np.array_equal(x, y)
+    rows_a = [r for r in a.log if r["seed"] == 1]
+    for ra, rb in zip(rows_a, b.log, strict=True):
+        for key in ("loss", "val_score", "best_score", "rms_e_q"):
+            assert ra[key] == rb[key] or (np.isnan(ra[key]) and np.isnan(rb[key])), key
+    assert a.best_score[1] == b.best_score[0] and a.best_episode[1] == b.best_episode[0]
+
+
 def test_interrupted_and_resumed_equals_uninterrupted(tiny_trainer):
     full = tiny_trainer.train(progress=False)
     part = tiny_trainer.train(progress=False, stop_after=2)

@@ -429,24 +429,30 @@ def _take(runs: Runs, axes: Any, idx: np.ndarray) -> Runs:
     return jax.tree.map(pick, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
 
 
-def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None) -> Trajectory:
+def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *,
+            device: Any = None) -> Trajectory:
     """Run a rollout function (jitted), spreading a batch over the devices.
 
     The one batching strategy of lstmac: a single run runs as it is; a batch with one
     shared schedule is split along its run axis over the devices and vectorised
     (``vmap``); a batch of different schedules is cut into one chunk per device, the
-    chunks run concurrently, one thread per device (each a ``lax.map``), and are joined in order.  Training,
-    normalisation, evaluation and ``bench`` all go through here or through ``fn`` itself.
+    chunks run concurrently, one thread per device (each a ``lax.map``), and are joined
+    in order.  Training, normalisation, evaluation and ``bench`` all go through here or
+    through ``fn`` itself.  Each run's numbers do not depend on how the batch is cut.
 
     Arguments:
         fn: from :meth:`Simulator.rollout_fn`.
         runs: its inputs (batched when ``fn.batched``).
         components: replacement components (see :class:`RolloutFn`).
+        device: run the whole batch on this one device, in the calling thread (training
+            runs one seed's validation per device this way, while the other devices train).
 
     Returns:
         The :class:`Trajectory` (not yet copied to the host).
     """
     comps = None if components is None else tuple(components)
+    if device is not None:
+        return _call(fn, jax.device_put(runs, device), None if comps is None else jax.device_put(comps, device))
     if fn.mode == "single":
         return _call(fn, runs, comps)
     size = int(jnp.shape(runs.scale)[0])

@@ -24,6 +24,7 @@ method (``method = "paper"``), see docs/training.md:
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -461,27 +462,38 @@ class Trainer:
         stats["k_lstm"] = np.full(len(self.seeds), k)
         return stats
 
-    def validation_scores(self, params: Sequence[RecurrentNetwork]) -> np.ndarray:
-        """Score per seed: mean over validation runs and plant states of RMS and peak |e|,
-        each divided by its ANN-only value (1 = as good as the ANN alone; lower is better).
+    def validation_score(self, params: RecurrentNetwork, *, device: Any = None) -> float:
+        """One seed's validation score: the mean over validation runs and plant states of RMS and
+        peak |e|, each divided by its ANN-only value (1 = as good as the ANN alone; lower is
+        better; inf if a run diverged).
 
-        The runs have the same seeds as the ANN-only reference runs, hence the same ANN V(0);
-        each seed's runs are spread over the devices by :func:`lstmac.simulator.execute`.
+        The runs have the same seeds as the ANN-only reference runs, hence the same ANN V(0).
+        They are spread over the devices by :func:`lstmac.simulator.execute`, or all run on
+        ``device`` (in the calling thread).
         """
-        trajs = [execute(self.val_fn, self.val_runs, (self.ann, self.template.with_network(p, 1.0))) for p in params]
-        scores = []
-        for traj in trajs:
-            parts = self._score_parts(np.asarray(traj["e"]))  # (V, 2 n_p)
-            ratio = parts / np.maximum(self.val_reference, 1e-300)
-            score = float(ratio.mean())
-            diverged = bool((np.asarray(traj.diverged_step) >= 0).any()) or not math.isfinite(score)
-            scores.append(math.inf if diverged else score)
-        return np.asarray(scores)
+        traj = execute(self.val_fn, self.val_runs, (self.ann, self.template.with_network(params, 1.0)), device=device)
+        parts = self._score_parts(np.asarray(traj["e"]))  # (V, 2 n_p)
+        ratio = parts / np.maximum(self.val_reference, 1e-300)
+        score = float(ratio.mean())
+        diverged = bool((np.asarray(traj.diverged_step) >= 0).any()) or not math.isfinite(score)
+        return math.inf if diverged else score
+
+    def validation_scores(self, params: Sequence[RecurrentNetwork]) -> np.ndarray:
+        """:meth:`validation_score` of each seed's parameters."""
+        return np.asarray([self.validation_score(p) for p in params])
 
     def train(self, state: TrainState | None = None, *, progress: bool = True,
               on_checkpoint: Callable[[TrainState], None] | None = None,
               stop_after: int | None = None) -> TrainState:
         """Run (or continue) training to ``settings.episodes``.
+
+        The seeds train independently between checkpoints: each CPU device runs one seed's
+        next episode (and its validation when due) at a time, always taking the seed that is
+        furthest behind, so 3 seeds on 2 cores keep both cores busy (a lock-step episode of
+        3 seeds took two rounds of the slowest seed).  A seed's numbers do not depend on
+        where or beside which seeds it runs: the same seed gives the same model.  At every
+        checkpoint (``checkpoint_every``), at ``stop_after`` and at the end all seeds have
+        done the same episodes, and ``on_checkpoint`` sees that state.
 
         Arguments:
             state: a state to continue (from a checkpoint); default a fresh one.
@@ -495,46 +507,116 @@ class Trainer:
         state = state or self.init_state()
         bar = tqdm(total=s.episodes, initial=state.episode, disable=not progress, desc="training",
                    unit="ep", dynamic_ncols=True)
-        done = 0
-        last_val = state.log[-1].get("val_score") if state.log else None
+        first = state.episode
         while state.episode < s.episodes:
-            t0 = time.perf_counter()
-            stats = self.run_episode(state)
-            ep = state.episode - 1
-            val = None
-            # validation from the end of the ramp on (earlier weights cannot be kept)
-            if (state.episode % s.val_every == 0 and state.episode >= self.keep_best_start) or state.episode == s.episodes:
-                candidate = state.average if s.ema else state.params
-                val = self.validation_scores(candidate)
-                improved = (val < state.best_score) & (state.episode >= self.keep_best_start)
-                state.best_params = [new if (better or not s.keep_best) else old
-                                     for new, old, better in zip(candidate, state.best_params, improved)]
-                state.best_episode = np.where(improved, ep + 1, state.best_episode)
-                state.best_score = np.where(improved, val, state.best_score)
-                last_val = val
-            elapsed = time.perf_counter() - t0
-            for i, sd in enumerate(self.seeds):
-                row = {"seed": sd, "episode": ep + 1, "scale": float(stats["scale"][i]),
-                       "k_lstm": float(stats["k_lstm"][i]), "loss": float(stats["loss"][i]),
-                       "diverged": bool(stats["diverged"][i]), "seconds": elapsed}
-                for j, name in enumerate(self.design.plant.state_names):
-                    row[f"rms_e_{name}"] = float(stats["rms_e"][i][j])
-                    row[f"peak_e_{name}"] = float(stats["peak_e"][i][j])
-                row["val_score"] = float(val[i]) if val is not None else math.nan
-                row["best_score"] = float(state.best_score[i])
-                state.log.append(row)
-            bar.update(1)
-            shown = {"loss": f"{np.median(stats['loss']):.3g}"}
-            if last_val is not None:
-                shown["val"] = f"{np.median(last_val):.3g}"
-            bar.set_postfix(shown)
-            done += 1
+            stop = min(s.episodes, (state.episode // s.checkpoint_every + 1) * s.checkpoint_every)
+            if stop_after is not None:
+                stop = min(stop, first + stop_after)
+            self._run_block(state, stop, bar)
+            state.episode = stop
             if on_checkpoint and (state.episode % s.checkpoint_every == 0 or state.episode == s.episodes):
                 on_checkpoint(state)
-            if stop_after is not None and done >= stop_after:
+            if stop_after is not None and state.episode - first >= stop_after:
                 break
         bar.close()
         return state
+
+    def _run_block(self, state: TrainState, stop: int, bar: Any) -> None:
+        """Train every seed from ``state.episode`` to ``stop``; one worker thread per device, each
+        taking the seed furthest behind; the log rows are appended in (episode, seed) order."""
+        n_seeds = len(self.seeds)
+        devices = self.devices()
+        workers = min(n_seeds, len(devices))
+        done = [state.episode] * n_seeds
+        busy = [False] * n_seeds
+        rows: list[dict] = []
+        errors: list[BaseException] = []
+        lock = threading.Lock()
+        shown: dict[str, Any] = {"min": state.episode, "loss": {}, "val": {}}
+
+        def finished(i: int, ep: int, row: dict) -> None:
+            with lock:
+                done[i] = ep + 1
+                busy[i] = False
+                rows.append(row)
+                shown["loss"][i] = row["loss"]
+                if not math.isnan(row["val_score"]):
+                    shown["val"][i] = row["val_score"]
+                low = min(done)
+                if low > shown["min"]:
+                    bar.update(low - shown["min"])
+                    shown["min"] = low
+                    post = {"loss": f"{np.median(list(shown['loss'].values())):.3g}"}
+                    if shown["val"]:
+                        post["val"] = f"{np.median(list(shown['val'].values())):.3g}"
+                    bar.set_postfix(post)
+
+        if workers <= 1:  # one device: the seeds in turn, each validation spread over the devices
+            for ep in range(state.episode, stop):
+                for i in range(n_seeds):
+                    finished(i, ep, self._seed_episode(state, i, ep, None))
+        else:
+            def worker(w: int) -> None:
+                while True:
+                    with lock:
+                        free = [i for i in range(n_seeds) if not busy[i] and done[i] < stop]
+                        if errors or not free:
+                            return
+                        i = min(free, key=lambda j: (done[j], j))
+                        busy[i] = True
+                        ep = done[i]
+                    try:
+                        row = self._seed_episode(state, i, ep, devices[w])
+                    except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                        with lock:
+                            errors.append(exc)
+                        return
+                    finished(i, ep, row)
+
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(len(devices), thread_name_prefix="lstmac-seed")
+            for fut in [self._pool.submit(worker, w) for w in range(workers)]:
+                fut.result()
+            if errors:
+                raise errors[0]
+        rows.sort(key=lambda r: (r["episode"], self.seeds.index(r["seed"])))
+        state.log.extend(rows)
+
+    def _seed_episode(self, state: TrainState, i: int, ep: int, device: Any) -> dict:
+        """Episode ``ep`` of seed i (and its validation when due) on ``device`` (None: seed i's own
+        device, the validation spread over all); updates seed i's entries of ``state`` and
+        returns its log row."""
+        s = self.settings
+        t0 = time.perf_counter()
+        dev = self._device(i) if device is None else device
+        scale = s.scales[ep % len(s.scales)]
+        k = ramp(ep, s.ramp_episodes)
+        fault_point("episode")
+        inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
+                                 jnp.asarray(scale), jnp.asarray(k)), dev)
+        out = jax.block_until_ready(self._kernels.episode(*inputs))
+        fault_point("update")
+        state.params[i], state.opt_state[i], state.average[i] = out[0], out[1], out[2]
+        stats = jax.tree.map(np.asarray, out[3])
+        n_ep = ep + 1
+        val = math.nan
+        # validation from the end of the ramp on (earlier weights cannot be kept)
+        if (n_ep % s.val_every == 0 and n_ep >= self.keep_best_start) or n_ep == s.episodes:
+            candidate = state.average[i] if s.ema else state.params[i]
+            val = self.validation_score(candidate, device=device)
+            if val < state.best_score[i] and n_ep >= self.keep_best_start:
+                state.best_params[i], state.best_score[i], state.best_episode[i] = candidate, val, n_ep
+            elif not s.keep_best:
+                state.best_params[i] = candidate
+        row = {"seed": self.seeds[i], "episode": n_ep, "scale": float(scale), "k_lstm": float(k),
+               "loss": float(stats["loss"]), "diverged": bool(stats["diverged"]),
+               "seconds": time.perf_counter() - t0}
+        for j, name in enumerate(self.design.plant.state_names):
+            row[f"rms_e_{name}"] = float(stats["rms_e"][j])
+            row[f"peak_e_{name}"] = float(stats["peak_e"][j])
+        row["val_score"] = val
+        row["best_score"] = float(state.best_score[i])
+        return row
 
     @property
     def keep_best_start(self) -> int:
