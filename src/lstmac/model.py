@@ -4,7 +4,9 @@ A model folder holds
 
 * ``weights.eqx``: the network (equinox serialisation);
 * ``model.json``: the network's kind and hyper-parameters (``network``), the normalisation
-  constants, sampling period, variant flags, the plant and design it was trained for, dt,
+  constants, sampling period, variant flags, the network's ``precision`` in the loop
+  (``"float64"`` or ``"float32"``; absent in older folders, which load as float64; the weights
+  themselves are always stored in float64), the plant and design it was trained for, dt,
   seed, package version, git revision, training summary and the SHA-256 of ``weights.eqx``;
 * ``config.toml``: the resolved training configuration.
 
@@ -30,7 +32,7 @@ from ._errors import CheckpointError, ConfigError
 from ._faults import fault_point
 from ._jax import jax
 from .baseline import ClosedLoopDesign
-from .controllers.compensator import Compensator
+from .controllers.compensator import Compensator, cast_floating, check_precision
 from .controllers.networks import NETWORKS
 from .io import atomic_write, run_metadata, to_jsonable, write_json, write_toml
 
@@ -76,7 +78,10 @@ def save_model(path: str | Path, comp: Compensator, *, design: ClosedLoopDesign,
     """Write a model folder (atomically, ``model.json`` last)."""
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
-    data = _serialise(comp.net)
+    net = comp.net
+    if any(eqx.is_inexact_array(leaf) and leaf.dtype != np.float64 for leaf in jax.tree.leaves(net)):
+        net = cast_floating(net, np.float64)   # the folder holds float64 weights in every precision
+    data = _serialise(net)
     atomic_write(out / "weights.eqx", lambda fh: fh.write(data), mode="wb")
     if config is not None:
         write_toml(out / "config.toml", config)
@@ -95,6 +100,7 @@ def save_model(path: str | Path, comp: Compensator, *, design: ClosedLoopDesign,
         "rate_input": comp.rate_input,
         "zero_offset": comp.zero_offset,
         "offset_samples": comp.offset_samples,
+        "precision": comp.precision,
         "e_min": np.asarray(comp.e_min).tolist(),
         "e_max": (np.asarray(comp.e_min) + np.asarray(comp.e_range)).tolist(),
         "normalisation": normalisation,
@@ -181,9 +187,10 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
     if not all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves(net)):
         raise CheckpointError(f"{weights} contains non-finite weights")
     try:
+        precision = check_precision(meta.get("precision", "float64"))   # absent before issue 11: float64
         comp = Compensator(net, meta["e_min"], meta["e_max"], k_lstm=1.0, period=int(meta["period_steps"]),
-                               rate_input=bool(meta["rate_input"]), zero_offset=bool(meta["zero_offset"]),
-                               offset_samples=int(meta["offset_samples"]))
+                           rate_input=bool(meta["rate_input"]), zero_offset=bool(meta["zero_offset"]),
+                           offset_samples=int(meta["offset_samples"]), precision=precision)
     except ConfigError as exc:
         raise CheckpointError(f"{meta_path}: {exc}") from None
     if design is not None:

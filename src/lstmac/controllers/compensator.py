@@ -10,7 +10,13 @@ Everything that is not the network lives here, once:
 * the zero-error offset (``zero_offset=True``, the default recipe, docs/training.md): the
   output the network gives for the constant input of ``e = 0`` is subtracted, so the
   compensator is exactly 0 while the error has stayed 0;
-* the output bound of Remark 8 (:meth:`Compensator.output_bound`).
+* the output bound of Remark 8 (:meth:`Compensator.output_bound`);
+* the network's precision (``precision="float32"``, :meth:`Compensator.with_precision`): the
+  weights, the recurrent state and the recorded internals in float32 while the plant, the
+  reference model, the adaptive laws and the compensator's output ``u_lstm`` stay float64.
+  The float32 network is a cast of the float64 (master) weights made once per rollout in
+  :meth:`Compensator.prepare` and in :meth:`Compensator.offline_outputs` (differentiable, so
+  training keeps float64 weights and optimiser state).  ``"float64"`` (the default) casts nothing.
 
 The network (an LSTM now, a GRU next) is a strategy passed in
 (:class:`~lstmac.controllers.networks.RecurrentNetwork`).
@@ -18,7 +24,8 @@ The network (an LSTM now, a GRU next) is a strategy passed in
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+import copy
+from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
@@ -30,9 +37,25 @@ from ..signals import Role
 from ._base import BuildContext, Component, Context
 from .networks import RecurrentNetwork
 
-__all__ = ["Compensator", "CompensatorSettings", "RATE_FLAG_SCALE"]
+__all__ = ["Compensator", "CompensatorSettings", "RATE_FLAG_SCALE", "PRECISIONS", "check_precision", "cast_floating"]
 
 RATE_FLAG_SCALE = 0.1  # u_r = +-0.1 when the rate saturates (paper eq 41)
+
+#: The precisions a compensator's network can compute in.
+PRECISIONS = ("float64", "float32")
+
+
+def check_precision(precision: Any) -> str:
+    """``precision`` if it is one of :data:`PRECISIONS`, else a :class:`~lstmac.ConfigError`."""
+    if not isinstance(precision, str) or precision not in PRECISIONS:
+        raise ConfigError(f"the compensator's precision must be one of {list(PRECISIONS)}, got {precision!r}")
+    return precision
+
+
+def cast_floating(tree: Any, dtype: Any) -> Any:
+    """``tree`` with every floating-point array cast to ``dtype`` (differentiable: the cotangents
+    flow back to the original dtype); other leaves unchanged."""
+    return jax.tree.map(lambda a: jnp.asarray(a).astype(dtype) if eqx.is_inexact_array(a) else a, tree)
 
 
 class CompensatorSettings(BaseModel):
@@ -42,6 +65,8 @@ class CompensatorSettings(BaseModel):
 
     model: str | None = Field(None, description="the trained model folder (lstmac train --out DIR)")
     k_lstm: float = Field(1.0, ge=0, description="gain on the network output (default 1)")
+    precision: Literal["float64", "float32"] | None = Field(
+        None, description="the network's precision in the loop (default: the model folder's own)")
 
 
 class Compensator(Component):
@@ -57,6 +82,8 @@ class Compensator(Component):
         zero_offset: subtract the output for the constant zero-error input.
         offset_samples: samples of the zero-error response, then held (default 1000).
         record_internal: also record the network's internals (training reuses them).
+        precision: ``"float64"`` (default) or ``"float32"``: the dtype the network computes in
+            (weights, state, internals); its output and everything outside it stay float64.
     """
 
     kind: ClassVar[str] = "lstm"
@@ -74,10 +101,12 @@ class Compensator(Component):
     rate_input: bool = eqx.field(static=True)
     zero_offset: bool = eqx.field(static=True)
     record_internal: bool = eqx.field(static=True)
+    precision: str = eqx.field(static=True, default="float64")
 
     def __init__(self, net: RecurrentNetwork, e_min: Any, e_max: Any, *, k_lstm: float = 1.0, period: int = 1,
                  rate_input: bool = False, zero_offset: bool = True, offset_samples: int = 1000,
-                 record_internal: bool = False) -> None:
+                 record_internal: bool = False, precision: str = "float64") -> None:
+        precision = check_precision(precision)
         e_min = np.asarray(e_min, dtype=float)
         e_max = np.asarray(e_max, dtype=float)
         if e_min.shape != e_max.shape or e_min.ndim != 1:
@@ -106,6 +135,7 @@ class Compensator(Component):
         self.w_delta = None
         self.offset_samples = int(offset_samples)
         self.record_internal = bool(record_internal)
+        self.precision = precision
 
     @classmethod
     def from_settings(cls, settings: CompensatorSettings, build: BuildContext) -> Compensator:
@@ -119,7 +149,8 @@ class Compensator(Component):
         if comp.net.kind != cls.kind:
             raise ConfigError(f"the model folder {settings.model} holds a {comp.net.kind.upper()} compensator; "
                               f"use the controller kind {comp.net.kind!r} for it, not {cls.kind!r}")
-        return eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(settings.k_lstm)))
+        comp = eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(settings.k_lstm)))
+        return comp if settings.precision is None else comp.with_precision(settings.precision)
 
     def check(self, design: Any) -> None:
         if self.e_min.shape[0] != design.n or self.net.output_size != design.plant.m:
@@ -147,6 +178,35 @@ class Compensator(Component):
         k = self.k_lstm if k_lstm is None else jnp.asarray(k_lstm, jnp.float64)
         return eqx.tree_at(lambda c: (c.net, c.k_lstm), self, (net, k))
 
+    # --------------------------------------------------------- precision
+    @property
+    def dtype(self) -> Any:
+        """The dtype the network computes in (``jnp.float64`` or ``jnp.float32``)."""
+        return jnp.float32 if self.precision == "float32" else jnp.float64
+
+    def with_precision(self, precision: str) -> Compensator:
+        """A copy whose network computes in ``precision`` (``"float64"`` or ``"float32"``).
+
+        The weights given stay as they are (the float64 master weights); the cast happens in
+        :meth:`prepare` and :meth:`offline_outputs`.  Call it before :meth:`prepare`.
+        """
+        precision = check_precision(precision)
+        if precision == self.precision:
+            return self
+        if self.proj0 is not None:
+            raise RuntimeError("with_precision needs a compensator that is not prepared yet")
+        new = copy.copy(self)
+        object.__setattr__(new, "precision", precision)
+        return new
+
+    def _to_net(self, tree: Any) -> Any:
+        """``tree``'s floating arrays in the network's dtype (nothing at all in float64)."""
+        return tree if self.precision == "float64" else cast_floating(tree, self.dtype)
+
+    def _from_net(self, x: Array) -> Array:
+        """A network output back in float64 (nothing in float64)."""
+        return x if self.precision == "float64" else x.astype(jnp.float64)
+
     def output_bound(self) -> float:
         """Remark 8 bound on the compensator's output: the network's bound, twice with the zero
         offset (it subtracts a second output of the same network)."""
@@ -167,10 +227,10 @@ class Compensator(Component):
 
     # -------------------------------------------------------- component
     def init(self, key: Array) -> tuple[None, tuple]:
-        held = jnp.zeros(self.net.output_size)
-        internals = ({name: jnp.zeros(shape) for name, shape in self.net.internal_signals().items()}
+        held = jnp.zeros(self.net.output_size)   # the held output: float64 in every precision
+        internals = ({name: jnp.zeros(shape, dtype=self.dtype) for name, shape in self.net.internal_signals().items()}
                      if self.record_internal else None)
-        return None, (self.net.init_state(), held, internals)
+        return None, (self._to_net(self.net.init_state()), held, internals)
 
     def prepare(self, n_steps: int) -> Compensator:
         """Precompute what does not depend on the loop.
@@ -184,6 +244,10 @@ class Compensator(Component):
         rollout_lstm``).  While ``d = 0`` the projection is exactly ``proj0``, so the
         zero-error response below is the loop's own arithmetic and ``u_lstm`` is
         exactly 0 while ``e`` is exactly 0.
+
+        With ``precision="float32"``, ``proj0`` and ``w_delta`` are computed in float64 and then
+        cast, and the prepared compensator holds a float32 copy of the network: the offset scan
+        below and the loop then run the same float32 arithmetic.
         """
         W = self.net.input_weight
         scale = 1.0 / self.e_range
@@ -191,15 +255,22 @@ class Compensator(Component):
             scale = jnp.concatenate([scale, jnp.full(self.net.input_size - scale.shape[0], RATE_FLAG_SCALE)])
         proj0 = W @ self.zero_input() + self.net.input_bias
         w_delta = W.T * scale[:, None]
-        prepared = eqx.tree_at(lambda c: (c.proj0, c.w_delta), self, (proj0, w_delta), is_leaf=lambda x: x is None)
+        if self.precision == "float64":
+            prepared = eqx.tree_at(lambda c: (c.proj0, c.w_delta), self, (proj0, w_delta),
+                                   is_leaf=lambda x: x is None)
+        else:
+            proj0, w_delta = self._to_net((proj0, w_delta))
+            prepared = eqx.tree_at(lambda c: (c.net, c.proj0, c.w_delta), self,
+                                   (self._to_net(self.net), proj0, w_delta), is_leaf=lambda x: x is None)
         if not self.zero_offset:
             return prepared
+        net = prepared.net
 
         def body(state: Any, _: Any) -> tuple:
-            u, state, _ = self.net.step_projected(proj0, state)
+            u, state, _ = net.step_projected(proj0, state)
             return state, u
 
-        _, offset = jax.lax.scan(body, self.net.init_state(), None, length=self.offset_samples)
+        _, offset = jax.lax.scan(body, net.init_state(), None, length=self.offset_samples)
         return eqx.tree_at(lambda c: c.offset, prepared, offset, is_leaf=lambda x: x is None)
 
     def _projection(self, e: Array, rate_flag: Array) -> Array:
@@ -207,6 +278,8 @@ class Compensator(Component):
         if self.proj0 is None or self.w_delta is None:
             raise RuntimeError("Compensator.prepare(n_steps) must run before a rollout")
         d = jnp.concatenate([e, rate_flag[:1]]) if self.rate_input else e
+        if self.precision != "float64":
+            d = d.astype(self.dtype)
         if d.shape[0] > 8:
             return self.proj0 + d @ self.w_delta
         proj = self.proj0
@@ -220,9 +293,14 @@ class Compensator(Component):
         The offset subtracted at sample n is ``zero_response[min(n, offset_samples - 1)]``:
         the response settles to a fixed point within a few hundred samples, and holding
         its value after ``offset_samples`` keeps the loss and the loop identical and cheap.
+        Computed in the compensator's precision from ``params`` (float64 weights), returned in float64.
         """
-        x0 = jnp.broadcast_to(self.zero_input(), (self.offset_samples, params.input_size))
-        return params.sequence(x0)
+        return self._from_net(self._zero_sequence(self._to_net(params)))
+
+    def _zero_sequence(self, net: RecurrentNetwork) -> Array:
+        """:meth:`zero_response` of a network already in the compensator's precision, in that precision."""
+        x0 = jnp.broadcast_to(self._to_net(self.zero_input()), (self.offset_samples, net.input_size))
+        return net.sequence(x0)
 
     def offset_settled(self) -> float:
         """Change of the zero-error response over its last sample (0 when fully settled)."""
@@ -239,7 +317,7 @@ class Compensator(Component):
                     raise RuntimeError("Compensator.prepare(n_steps) must run before a rollout")
                 n = jnp.minimum(ctx.step // self.period, self.offset.shape[0] - 1)
                 u = u - self.offset[n]
-            return new_state, u, (inner if self.record_internal else None)
+            return new_state, self._from_net(u), (inner if self.record_internal else None)
 
         if self.period == 1:
             return update(None)
@@ -257,14 +335,18 @@ class Compensator(Component):
         """The held outputs for a recorded sequence of samples (N, n): what the loop applied / k_lstm.
 
         ``record``: the loop's recorded internals for these samples (skips the forward pass).
+        ``params`` are float64 (master) weights; with ``precision="float32"`` they, the inputs and
+        the record are cast to float32, the network runs in float32, and the outputs come back in
+        float64 (the gradients with respect to ``params`` flow through the casts, in float64).
         """
-        x = self.inputs(e, rate_flag)
-        out = params.sequence(x, record)
+        x = self._to_net(self.inputs(e, rate_flag))
+        net = self._to_net(params)
+        out = net.sequence(x, self._to_net(record))
         if self.zero_offset:
-            z = self.zero_response(params)
+            z = self._zero_sequence(net)
             idx = jnp.minimum(jnp.arange(x.shape[0]), self.offset_samples - 1)
             out = out - z[idx]
-        return out
+        return self._from_net(out)
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -275,6 +357,7 @@ class Compensator(Component):
             "zero_offset": self.zero_offset,
             "offset_samples": self.offset_samples,
             "k_lstm": float(self.k_lstm),
+            "precision": self.precision,
             "e_min": np.asarray(self.e_min).tolist(),
             "e_max": (np.asarray(self.e_min) + np.asarray(self.e_range)).tolist(),
         }

@@ -132,7 +132,7 @@ class RecurrentNetwork(eqx.Module):
             raise ConfigError(f"cannot warm start a {self.input_size}-input {self.kind.upper()} from a "
                               f"{source.input_size}-input one")
         W = source.input_weight
-        return jnp.concatenate([W, jnp.zeros((W.shape[0], extra))], axis=1)
+        return jnp.concatenate([W, jnp.zeros((W.shape[0], extra), dtype=W.dtype)], axis=1)
 
     def with_input_weights(self, weight: Array) -> RecurrentNetwork:
         """The same network with another input matrix (e.g. one input's column set to zero)."""

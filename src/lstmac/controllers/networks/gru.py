@@ -70,7 +70,7 @@ class GRUNet(RecurrentNetwork):
         return self.bias_ih
 
     def init_state(self) -> Array:
-        return jnp.zeros(self.hidden_size)
+        return jnp.zeros(self.hidden_size, dtype=self.weight_hh.dtype)
 
     def step_projected(self, proj: Array, state: Array) -> tuple[Array, Array, dict]:
         hs = self.hidden_size

@@ -63,11 +63,11 @@ def lstm_sequence(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: 
 
 def _lstm_sequence_fwd(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: Array) -> tuple:
     H, C, G, TC = _lstm_forward(W_ih, W_hh, b, xs, h0, c0)
-    return H, (W_ih, W_hh, xs, h0, c0, H, C, G, TC)
+    return H, (W_ih, W_hh, xs, h0, c0, H, C, G, TC, b)
 
 
 def _lstm_sequence_bwd(res: tuple, dH: Array) -> tuple:
-    W_ih, W_hh, xs, h0, c0, H, C, G, TC = res
+    W_ih, W_hh, xs, h0, c0, H, C, G, TC, b = res
     hs = W_hh.shape[1]
     C_prev = jnp.concatenate([c0[None], C[:-1]])
 
@@ -81,9 +81,12 @@ def _lstm_sequence_bwd(res: tuple, dH: Array) -> tuple:
                                 dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)])
         return (dlin @ W_hh, dc * f), dlin
 
-    (dh0, dc0), DL = jax.lax.scan(body, (jnp.zeros(hs), jnp.zeros(hs)), (dH, G, C_prev, TC), reverse=True)
+    zeros = jnp.zeros(hs, dtype=W_hh.dtype)   # the weights' dtype (float32 networks stay float32)
+    (dh0, dc0), DL = jax.lax.scan(body, (zeros, zeros), (dH, G, C_prev, TC), reverse=True)
     H_prev = jnp.concatenate([h0[None], H[:-1]])
-    return DL.T @ xs, DL.T @ H_prev, DL.sum(0), DL @ W_ih, dh0, dc0
+    # cotangents of the primals' dtypes (a no-op when every input has the weights' dtype)
+    return tuple(g.astype(p.dtype) for g, p in zip((DL.T @ xs, DL.T @ H_prev, DL.sum(0), DL @ W_ih, dh0, dc0),
+                                                   (W_ih, W_hh, b, xs, h0, c0)))
 
 
 lstm_sequence.defvjp(_lstm_sequence_fwd, _lstm_sequence_bwd)
@@ -108,7 +111,7 @@ def _recorded_fwd(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: 
     hs = W_hh.shape[1]
     TC = jnp.tanh(C)
     H = G[:, 3 * hs:] * TC
-    return H, (W_ih, W_hh, xs, h0, c0, H, C, G, TC)
+    return H, (W_ih, W_hh, xs, h0, c0, H, C, G, TC, b)
 
 
 def _recorded_bwd(res: tuple, dH: Array) -> tuple:
@@ -171,7 +174,7 @@ class LSTMNet(RecurrentNetwork):
         return self.cell.bias
 
     def init_state(self) -> tuple[Array, Array]:
-        zeros = jnp.zeros(self.hidden_size)
+        zeros = jnp.zeros(self.hidden_size, dtype=self.cell.weight_hh.dtype)
         return zeros, zeros
 
     def internal_signals(self) -> dict[str, tuple[int, ...]]:
@@ -204,7 +207,7 @@ class LSTMNet(RecurrentNetwork):
         is computed.
         """
         cell = self.cell
-        zeros = jnp.zeros(self.hidden_size)
+        zeros = jnp.zeros(self.hidden_size, dtype=cell.weight_hh.dtype)
         if record is None:
             H = lstm_sequence(cell.weight_ih, cell.weight_hh, cell.bias, xs, zeros, zeros)
         else:
