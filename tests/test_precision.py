@@ -210,3 +210,30 @@ def test_bad_precision_is_a_config_error():
     assert cfg.controller.settings("lstm").precision == "float32"
     with pytest.raises(L.ConfigError, match="precision"):
         resolve_config({"controller": {"kind": "ann+lstm", "lstm": {"precision": "float16"}}})
+
+
+def test_float32_training_result_within_one_percent_of_float64(b747_design):
+    """A short training in float32 (network forward, loss and BPTT) ends within 1 % of float64: the
+    losses of every episode, the validation scores and the kept model's score; the weights stay float64."""
+    from lstmac.training import Trainer, TrainSettings
+
+    unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 10, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="short")
+    states = {}
+    for precision in ("float64", "float32"):
+        settings = TrainSettings.defaults(episodes=6, ramp_episodes=2, duration=10.0, hidden_size=32, val_every=2,
+                                          val_scales=(0.5,), val_random=1, checkpoint_every=6, offset_samples=100,
+                                          precision=precision)
+        trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (E_MIN, E_MAX), unc, settings, [0])
+        states[precision] = trainer.train(progress=False)
+        assert trainer.component(states[precision].best_params[0]).precision == precision
+    s64, s32 = states["float64"], states["float32"]
+    assert all(leaf.dtype == jnp.float64 for leaf in jax.tree.leaves(s32.best_params[0]))
+    losses = [(r64["loss"], r32["loss"]) for r64, r32 in zip(s64.log, s32.log, strict=True)]
+    assert losses[-1][0] < losses[0][0]  # it trains
+    for l64, l32 in losses:
+        assert l32 == pytest.approx(l64, rel=0.01)
+    for r64, r32 in zip(s64.log, s32.log):
+        if not np.isnan(r64["val_score"]):
+            assert r32["val_score"] == pytest.approx(r64["val_score"], rel=0.01)
+    assert s32.best_score[0] == pytest.approx(s64.best_score[0], rel=0.01)
+    assert s32.best_episode[0] == s64.best_episode[0]

@@ -93,6 +93,9 @@ class TrainConfig(BaseModel):
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
+    precision: Literal["float64", "float32"] = Field(
+        "float64", description="the network's dtype in the loop and in the loss; the weights, the optimiser and "
+        "everything outside the network stay float64 (default float64; float32 is about 1.7x faster per LSTM step)")
 
     @field_validator("network")
     @classmethod
@@ -140,6 +143,7 @@ class TrainSettings:
     checkpoint_every: int
     rate_info: bool
     network: str
+    precision: str = "float64"
 
     @classmethod
     def from_config(cls, train: TrainConfig, dt: float) -> TrainSettings:
@@ -161,6 +165,7 @@ class TrainSettings:
             offset_samples=train.offset_samples, val_every=train.val_every, val_scales=tuple(train.val_scales),
             val_random=train.val_random, val_random_gain=train.val_random_gain,
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
+            precision=train.precision,
         )
 
     @classmethod
@@ -290,7 +295,8 @@ class Trainer:
         self.network = NETWORKS[s.network]
         net0 = self.network.create(design.n + (1 if s.rate_info else 0), s.hidden_size, design.plant.m,
                                    key=jax.random.PRNGKey(0))
-        opts = dict(period=s.period, rate_input=s.rate_info, zero_offset=s.zero_offset, offset_samples=s.offset_samples)
+        opts = dict(period=s.period, rate_input=s.rate_info, zero_offset=s.zero_offset, offset_samples=s.offset_samples,
+                    precision=s.precision)
         self.template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0, **opts)
         # the training loop also records the network's internals, so the loss skips a forward pass
         self.train_template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0,
