@@ -115,6 +115,7 @@ def test_bench_records_without_numba(monkeypatch):
     from lstmac import bench
 
     monkeypatch.setattr(bench, "numba_available", lambda: False)
+    monkeypatch.setattr(nr, "numba_available", lambda: False)  # the weight-stream timing asks it there
     rec = bench._weight_stream_record(np.random.default_rng(0).standard_normal((512, 128)))
     assert rec["method"] == "numpy" and rec["numba_us"] is None and "numba is not installed" in rec["note"]
     assert rec["value"] == rec["numpy_us"] > 0 and rec["bytes"] == 512 * 128 * 8

@@ -13,7 +13,11 @@ and, on the JAX records, ``compiled_ratio`` = JAX time / compiled time (above 1:
 slower than the floor).  Without numba those records are left out and the JAX records
 carry ``compiled_ratio: null`` and a ``note``.  ``lstm_weight_stream_us`` is the time of one
 product ``W_hh h`` of the 128-unit LSTM (512 x 128 float64, 0.5 MB) with the matrix in
-cache: the floor of one LSTM step.
+cache: the floor of one LSTM step; ``stream_ratio`` on the LSTM rollouts is their step time divided by it.
+
+The ``*_f32_*`` records run the network in float32 (``precision = "float32"``; the plant, reference
+model and adaptive laws stay float64).  ``train_3seeds_s_per_episode`` is the wall-clock time per
+episode of 3 seeds trained together (validation every 5 episodes), against the lock-step schedule.
 """
 
 from __future__ import annotations
@@ -149,12 +153,19 @@ def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]
     sim = Simulator(design, [ann, LSTMCompensator(net, e_min, e_max)])
     sd = {**to_torch_state_dict(net), "e_min": e_min, "e_max": e_max}
     us, compile_s, us_np, us_nb = _time_rollout(sim, 60.0, repeats, numpy_steps, lstm=sd)
+    stream = _weight_stream_record(sd["lstm.weight_hh_l0"])
+    sim32 = Simulator(design, [ann, LSTMCompensator(net, e_min, e_max, precision="float32")])
+    unc = get_uncertainty("paper-test")
+    sim32.rollout(unc, duration=60.0, seeds=[0])
+    us32 = _best(lambda: sim32.rollout(unc, duration=60.0, seeds=[0]), repeats) / (round(60.0 / sim.dt) + 1) * 1e6
     return [
         {"name": "rollout_lstm_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us,
-         **_compiled_fields(us, us_nb)},
+         **_compiled_fields(us, us_nb), "stream_ratio": us / stream["value"]},
         {"name": "rollout_lstm_compile_s", "value": compile_s, "unit": "s", "numpy_ratio": None},
         *_numba_record("rollout_lstm_numba_us_per_step", us_nb, us_np),
-        _weight_stream_record(sd["lstm.weight_hh_l0"]),
+        {"name": "rollout_lstm_f32_us_per_step", "value": us32, "unit": "us/step", "numpy_ratio": us_np / us32,
+         **_compiled_fields(us32, us_nb), "stream_ratio": us32 / stream["value"], "precision": "float32"},
+        stream,
     ]
 
 
@@ -194,10 +205,47 @@ def bench_train_episode(repeats: int = 5) -> list[Record]:
     first = time.perf_counter() - t0
     best = min(_timed(lambda: trainer.run_episode(state)) for _ in range(repeats))
     naive = _naive_episode_time(trainer, state, repeats)
+    t32 = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"),
+                  TrainSettings.defaults(precision="float32"), [0])
+    st32 = t32.init_state()
+    t32.run_episode(st32)
+    best32 = min(_timed(lambda: t32.run_episode(st32)) for _ in range(repeats))
     return [
         {"name": "train_episode_s", "value": best, "unit": "s/episode", "numpy_ratio": naive / best},
         {"name": "train_episode_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
+        {"name": "train_episode_f32_s", "value": best32, "unit": "s/episode", "numpy_ratio": naive / best32,
+         "precision": "float32"},
     ]
+
+
+def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
+    """3 seeds trained together as ``lstmac train`` does (validation every 5 episodes), after the
+    k_lstm ramp: wall-clock seconds per episode of all seeds.
+
+    ``numpy_ratio`` here is the time of the same work in lock step, the schedule before issue 11
+    (every seed's episode, one thread per device, then each seed's validation, one after the
+    other on one device), divided by lstmac's.
+    """
+    from .normalisation import Normalisation  # noqa: PLC0415
+    from .training import Trainer, TrainSettings  # noqa: PLC0415
+
+    design = ClosedLoopDesign.from_plant("b747")
+    nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
+    settings = TrainSettings.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
+    trainer = Trainer(design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), settings,
+                      list(range(seeds)))
+    state = trainer.train(progress=False, stop_after=5)  # compiles, ends the ramp
+    t0 = time.perf_counter()
+    state = trainer.train(state, progress=False, stop_after=episodes)
+    free = (time.perf_counter() - t0) / episodes
+    t0 = time.perf_counter()
+    for _ in range(episodes):  # the same work in lock step
+        trainer.run_episode(state)
+        if state.episode % settings.val_every == 0:
+            for p in state.average:
+                trainer.validation_score(p, device=trainer.devices()[0])
+    lockstep = (time.perf_counter() - t0) / episodes
+    return [{"name": "train_3seeds_s_per_episode", "value": free, "unit": "s/episode", "numpy_ratio": lockstep / free}]
 
 
 def _timed(fn: Callable[[], Any]) -> float:
@@ -258,6 +306,7 @@ BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
     "batch_normalisation": bench_batch_normalisation,
     "rollout_lstm": bench_rollout_lstm,
     "train_episode": bench_train_episode,
+    "train_seeds": bench_train_seeds,
     "reproduce": bench_reproduce,
 }
 FULL_ONLY: set[str] = {"reproduce"}

@@ -117,6 +117,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
                              progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
     for rec in records:
         ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x the naive reference)"
+        for key, what in (("compiled_ratio", "the compiled loop's time"), ("stream_ratio", "the weight stream")):
+            if rec.get(key) is not None and "numba" not in rec["name"]:
+                ratio += f" [{rec[key]:.2f}x {what}]"
         print(f"{rec['name']:40s} {rec['value']:12.4g} {rec['unit']}{ratio}")
     if args.out:
         write_json(args.out, records)

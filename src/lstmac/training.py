@@ -94,8 +94,9 @@ class TrainConfig(BaseModel):
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
     precision: Literal["float64", "float32"] = Field(
-        "float64", description="the network's dtype in the loop and in the loss; the weights, the optimiser and "
-        "everything outside the network stay float64 (default float64; float32 is about 1.7x faster per LSTM step)")
+        "float64", description="the network's dtype in the training and validation rollouts (and in the saved "
+        "model); the loss, its BPTT, the weights, the optimiser and everything outside the network stay float64 "
+        "(default float64)")
 
     @field_validator("network")
     @classmethod
@@ -355,7 +356,9 @@ class Trainer:
     def _build(self) -> _Kernels:
         s = self.settings
         period = s.period
-        template = self.template
+        # the loss and its BPTT run in float64 whatever the loop's precision: a float32 BPTT overflows
+        # (inf gradients) where float64 only grows large and is clipped (docs/performance.md)
+        template = self.template.with_precision("float64")
         optimizer = self.optimizer
         internals = self.internals
         n_p = self.design.plant.n_p
@@ -390,17 +393,21 @@ class Trainer:
                     lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, None))
                 updates, o_new = optimizer.update(grads, o, p)
                 p_new = optax.apply_updates(p, updates)
-                good = ok & jnp.isfinite(loss)
+                # an overflowed gradient (inf or NaN; float32 BPTT can overflow where float64 does not)
+                # would make the clipped update NaN: the step is skipped, as after a diverged rollout
+                finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+                good = ok & jnp.isfinite(loss) & finite
                 p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
                 o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
-                return (p_new, o_new), loss
+                return (p_new, o_new), (loss, ok & ~good)
 
-            (params, opt_state), losses = jax.lax.scan(one_step, (params, opt_state), jnp.arange(s.grad_steps))
+            (params, opt_state), (losses, skipped) = jax.lax.scan(one_step, (params, opt_state),
+                                                                  jnp.arange(s.grad_steps))
             # exponential moving average of the parameters (the validated, kept model when ema > 0)
             avg = jax.tree.map(lambda a, p: s.ema * a + (1.0 - s.ema) * p, avg, params) if s.ema else params
             e_p = e[:, :n_p]
-            stats = {"loss": losses[0], "diverged": ~ok, "rms_e": jnp.sqrt(jnp.mean(e_p**2, axis=0)),
-                     "peak_e": jnp.max(jnp.abs(e_p), axis=0)}
+            stats = {"loss": losses[0], "diverged": ~ok, "gradient_overflow": jnp.any(skipped),
+                     "rms_e": jnp.sqrt(jnp.mean(e_p**2, axis=0)), "peak_e": jnp.max(jnp.abs(e_p), axis=0)}
             return params, opt_state, avg, stats
 
         return _Kernels(episode=eqx.filter_jit(episode))
@@ -616,6 +623,7 @@ class Trainer:
                 state.best_params[i] = candidate
         row = {"seed": self.seeds[i], "episode": n_ep, "scale": float(scale), "k_lstm": float(k),
                "loss": float(stats["loss"]), "diverged": bool(stats["diverged"]),
+               "gradient_overflow": bool(stats["gradient_overflow"]),
                "seconds": time.perf_counter() - t0}
         for j, name in enumerate(self.design.plant.state_names):
             row[f"rms_e_{name}"] = float(stats["rms_e"][j])

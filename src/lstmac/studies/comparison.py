@@ -270,7 +270,8 @@ def paper_comparison(ev: Evaluation, *, setup: RunSetup, labels: Sequence[str], 
     median_label = sorted(large60, key=large60.get)[len(large60) // 2]
     per_seed = [{"seed": sd, "best_val_score": float(bs), "best_episode": int(be),
                  "last_val_score": _last_finite([float(r["val_score"]) for r in logs[sd]]),
-                 "diverged_episodes": int(sum(bool(r["diverged"]) for r in logs[sd]))}
+                 "diverged_episodes": int(sum(bool(r["diverged"]) for r in logs[sd])),
+                 "gradient_overflows": int(sum(bool(r.get("gradient_overflow", False)) for r in logs[sd]))}
                 for sd, be, bs in zip(setup.seeds, best_episode, best_score)]
     training = {"seeds": list(setup.seeds), "best_episode": list(best_episode), "best_val_score": list(best_score),
                 "episodes": episodes, "seconds": seconds, "per_seed": per_seed}

@@ -262,8 +262,9 @@ def saturation_study(cfg: Config, out: Path, *, models: Mapping[str, Compensator
             (``lstmac reproduce --quick`` passes its small budget).
     """
     base = experiment_defaults("train_saturation")
-    # the warm start needs the main study's network size
-    train = {"hidden_size": cfg.train.hidden_size, **dict(train_overrides or {}), "rate_info": True}
+    # the warm start needs the main study's network size (and computes in its precision)
+    train = {"hidden_size": cfg.train.hidden_size, "precision": cfg.train.precision, **dict(train_overrides or {}),
+             "rate_info": True}
     scfg = load_config(None, {"train": train}, base=base)
     # the main study's loop (plant, baseline, ANN) and seed, with the limits of the saturation config
     scfg = scfg.model_copy(update={"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline,
