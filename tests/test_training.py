@@ -93,6 +93,8 @@ def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer
         for key in ("loss", "val_score", "best_score", "rms_e_q"):
             assert ra[key] == rb[key] or (np.isnan(ra[key]) and np.isnan(rb[key])), key
     assert a.best_score[1] == b.best_score[0] and a.best_episode[1] == b.best_episode[0]
+    # the seeds' arrays are left on the devices that ran them; a lock-step episode takes them anywhere
+    assert np.all(np.isfinite(three.run_episode(a)["loss"])) and a.episode == 6
 
 
 def test_interrupted_and_resumed_equals_uninterrupted(tiny_trainer):

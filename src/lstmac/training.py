@@ -457,12 +457,11 @@ class Trainer:
         k = ramp(ep, s.ramp_episodes)
 
         def one(i: int) -> tuple:
-            dev = self._device(i)
             fault_point("episode")
-            out = self._kernels.episode(state.params[i], state.opt_state[i], state.average[i],
-                                        jax.device_put(self.episode_key(i, ep), dev),
-                                        jax.device_put(jnp.asarray(scale), dev), jax.device_put(jnp.asarray(k), dev))
-            return jax.block_until_ready(out)
+            # train() leaves a seed's arrays on the device that ran its last episode
+            inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
+                                     jnp.asarray(scale), jnp.asarray(k)), self._device(i))
+            return jax.block_until_ready(self._kernels.episode(*inputs))
 
         outs = self._parallel(one)
         fault_point("update")
