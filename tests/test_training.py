@@ -283,3 +283,28 @@ def test_cli_train_and_simulate_with_model(tmp_path, capsys):
     assert "needs a trained model folder: --model DIR" in capsys.readouterr().err
     assert main(["train", "--config", str(cfg), "--quiet", "--resume", "--out", str(tmp_path / "none")]) == 0
     assert "trained seed 0" in capsys.readouterr().out   # nothing to resume: a fresh run
+
+
+def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design, tiny_trainer, monkeypatch):
+    """A network whose outputs are right but whose gradient is NaN (0 * d sqrt(0)): every update is
+    skipped, the weights stay the initial ones, and the log says gradient_overflow."""
+    import jax.numpy as jnp
+
+    from lstmac.controllers.networks import NETWORKS, LSTMNet
+
+    class NanGradLSTM(LSTMNet):
+        def sequence(self, xs, record=None):
+            out = super().sequence(xs, record)
+            return out + 0.0 * jnp.sqrt(0.0 * out)  # the same values, a NaN gradient
+
+    monkeypatch.setitem(NETWORKS, "nan-grad", NanGradLSTM)
+    nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
+    trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty,
+                      TrainSettings.defaults(**{**TINY, "network": "nan-grad"}), [0])
+    state = trainer.train(progress=False)
+    assert [r["gradient_overflow"] for r in state.log] == [True] * 4
+    assert all(np.isfinite(r["loss"]) and not r["diverged"] for r in state.log)
+    for x, y in zip(_leaves(state.params[0]), _leaves(trainer.init_params(0, 0))):
+        assert np.array_equal(x, y)
+    plain = tiny_trainer.train(progress=False)
+    assert not any(r["gradient_overflow"] for r in plain.log)
