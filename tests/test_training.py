@@ -308,3 +308,33 @@ def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design,
         assert np.array_equal(x, y)
     plain = tiny_trainer.train(progress=False)
     assert not any(r["gradient_overflow"] for r in plain.log)
+
+
+@pytest.mark.parametrize("seeds", [[0], [0, 1, 2]])
+def test_an_error_mid_block_leaves_the_state_of_the_block_start(b747_design, tiny_trainer, monkeypatch, seeds):
+    """An exception in one seed's episode (here the 4th episode task of the block) stops the block and
+    puts every seed back to the block's start; training then goes on to the uninterrupted result."""
+    nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
+    settings = TrainSettings.defaults(**{**TINY, "checkpoint_every": 4})
+    trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, seeds)
+    full = trainer.train(progress=False)
+    state = trainer.init_state()
+    before = _leaves([state.params, state.opt_state, state.best_params])
+    real, calls = trainer._seed_episode, []
+
+    def flaky(*args):
+        calls.append(1)
+        if len(calls) == 4:
+            raise RuntimeError("injected")
+        return real(*args)
+
+    monkeypatch.setattr(trainer, "_seed_episode", flaky)
+    with pytest.raises(RuntimeError, match="injected"):
+        trainer.train(state, progress=False)
+    assert state.episode == 0 and state.log == []
+    for x, y in zip(before, _leaves([state.params, state.opt_state, state.best_params])):
+        assert np.array_equal(x, y)
+    monkeypatch.setattr(trainer, "_seed_episode", real)
+    again = trainer.train(state, progress=False)
+    for x, y in zip(_leaves([full.params, full.best_params]), _leaves([again.params, again.best_params])):
+        assert np.array_equal(x, y)

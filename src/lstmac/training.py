@@ -563,10 +563,23 @@ class Trainer:
                         post["val"] = f"{np.median(list(shown['val'].values())):.3g}"
                     bar.set_postfix(post)
 
+        # on an error or an interrupt the state goes back to the block's start (the last checkpoint's
+        # state), not a mix of seeds at different episodes
+        saved = (list(state.params), list(state.opt_state), list(state.average), list(state.best_params),
+                 state.best_score.copy(), state.best_episode.copy())
+
+        def restore() -> None:
+            state.params, state.opt_state, state.average, state.best_params = (list(x) for x in saved[:4])
+            state.best_score, state.best_episode = saved[4].copy(), saved[5].copy()
+
         if workers <= 1:  # one device: the seeds in turn, each validation spread over the devices
-            for ep in range(state.episode, stop):
-                for i in range(n_seeds):
-                    finished(i, ep, self._seed_episode(state, i, ep, None))
+            try:
+                for ep in range(state.episode, stop):
+                    for i in range(n_seeds):
+                        finished(i, ep, self._seed_episode(state, i, ep, None))
+            except BaseException:
+                restore()
+                raise
         else:
             def worker(w: int) -> None:
                 while True:
@@ -587,9 +600,23 @@ class Trainer:
 
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(len(devices), thread_name_prefix="lstmac-seed")
-            for fut in [self._pool.submit(worker, w) for w in range(workers)]:
-                fut.result()
+            futures = [self._pool.submit(worker, w) for w in range(workers)]
+            try:
+                for fut in futures:
+                    fut.result()
+            except BaseException as exc:  # Ctrl-C here: the workers stop after their current episode
+                with lock:
+                    errors.append(exc)
+                for fut in futures:
+                    while not fut.done():
+                        try:
+                            fut.result()
+                        except BaseException:  # noqa: BLE001, S110 - a second Ctrl-C while they finish
+                            pass
+                restore()
+                raise
             if errors:
+                restore()
                 raise errors[0]
         rows.sort(key=lambda r: (r["episode"], self.seeds.index(r["seed"])))
         state.log.extend(rows)
