@@ -184,7 +184,8 @@ def test_optimizer_is_coupled_l2_then_clip_then_adam(clip_mode):
     from lstmac.controllers.lstm import LSTMNet
 
     # an object with only the attributes make_optimizer reads (not TrainSettings: its defaults may go)
-    s = types.SimpleNamespace(l2=0.5, clip_mode=clip_mode, clip=1.0, beta1=0.8, beta2=0.95, lr=0.01)
+    s = types.SimpleNamespace(l2=0.5, clip_mode=clip_mode, clip=1.0, beta1=0.8, beta2=0.95, lr=0.01,
+                              lr_schedule="constant")
     template = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
     rng = np.random.default_rng(1)
     tree_of = lambda d: jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(d[n]) for n in _LEAVES])
@@ -338,3 +339,44 @@ def test_an_error_mid_block_leaves_the_state_of_the_block_start(b747_design, tin
     again = trainer.train(state, progress=False)
     for x, y in zip(_leaves([full.params, full.best_params]), _leaves([again.params, again.best_params])):
         assert np.array_equal(x, y)
+
+
+def test_cosine_learning_rate_schedule_goes_from_lr_to_lr_final():
+    """With the same gradient at every step, Adam's normalised step is 1, so the update is the rate:
+    lr at the first step, lr * lr_final at the last (episodes * grad_steps), cosine in between."""
+    import math
+
+    import jax.numpy as jnp
+
+    from lstmac.controllers.lstm import LSTMNet
+
+    net = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
+    s = TrainSettings.defaults(lr=2e-3, lr_schedule="cosine", lr_final=0.05, episodes=10, grad_steps=2, l2=0.0,
+                               clip_mode="none")
+    opt = make_optimizer(s, net)
+    state = opt.init(net)
+    grads = jax.tree.map(jnp.ones_like, net)
+    steps = []
+    for _ in range(21):
+        up, state = opt.update(grads, state, net)
+        steps.append(-float(up.head.bias[0]))
+    total = s.episodes * s.grad_steps
+    for k in (0, 5, 10, 20):
+        want = 2e-3 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(k, total) / total)))
+        assert steps[k] == pytest.approx(want, rel=1e-6)
+    with pytest.raises(L.ConfigError, match="lr_schedule"):
+        TrainSettings.defaults(lr_schedule="linear")
+
+
+def test_the_fast_reproduction_preset_loads():
+    """src/lstmac/experiments/reproduce_fast.toml (lstmac bench --full times it): the default
+    reproduction with 300 episodes, a cosine rate from 3e-3 and the float32 network."""
+    from importlib import resources
+
+    with resources.as_file(resources.files("lstmac") / "experiments" / "reproduce_fast.toml") as path:
+        cfg = load_config(path, {}, base=experiment_defaults("reproduce"))
+    tr = cfg.train
+    assert (tr.episodes, tr.lr, tr.lr_schedule, tr.precision) == (300, 3e-3, "cosine", "float32")
+    default = load_config(None, {}, base=experiment_defaults("reproduce")).train
+    assert tr.model_copy(update={"episodes": default.episodes, "lr": default.lr, "lr_schedule": default.lr_schedule,
+                                 "precision": default.precision}) == default

@@ -288,17 +288,33 @@ def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
     return min(_timed(lambda: episode(params)) for _ in range(max(2, repeats // 2)))
 
 
-def bench_reproduce(seeds: int = 3) -> list[Record]:
-    """The full default ``lstmac reproduce`` with 3 seeds, in a temporary folder."""
+def bench_reproduce(seeds: int = 3, preset: str | None = None) -> list[Record]:
+    """The full default ``lstmac reproduce`` with 3 seeds, in a temporary folder (or with the
+    experiment preset ``preset``, e.g. ``reproduce_fast``)."""
     import tempfile  # noqa: PLC0415
+    from importlib import resources  # noqa: PLC0415
 
     from .reproduce import reproduce  # noqa: PLC0415
 
     with tempfile.TemporaryDirectory(prefix="lstmac-bench-") as tmp:
         t0 = time.perf_counter()
-        reproduce(tmp, seeds=seeds, progress=False)
+        if preset is None:
+            reproduce(tmp, seeds=seeds, progress=False)
+        else:
+            with resources.as_file(resources.files("lstmac") / "experiments" / f"{preset}.toml") as cfg:
+                reproduce(tmp, seeds=seeds, progress=False, config=cfg)
         total = time.perf_counter() - t0
-    return [{"name": "reproduce_3seeds_s", "value": total, "unit": "s", "numpy_ratio": None}]
+    name = "reproduce_3seeds_s" if preset is None else f"{preset}_3seeds_s"
+    rec: Record = {"name": name, "value": total, "unit": "s", "numpy_ratio": None}
+    if preset is not None:
+        rec["config"] = f"src/lstmac/experiments/{preset}.toml"
+    return [rec]
+
+
+def bench_reproduce_fast(seeds: int = 3) -> list[Record]:
+    """``lstmac reproduce --config src/lstmac/experiments/reproduce_fast.toml``: 300 episodes with a
+    cosine learning rate, the network of the rollouts in float32 (docs/training.md)."""
+    return bench_reproduce(seeds, preset="reproduce_fast")
 
 
 BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
@@ -308,8 +324,9 @@ BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
     "train_episode": bench_train_episode,
     "train_seeds": bench_train_seeds,
     "reproduce": bench_reproduce,
+    "reproduce_fast": bench_reproduce_fast,
 }
-FULL_ONLY: set[str] = {"reproduce"}
+FULL_ONLY: set[str] = {"reproduce", "reproduce_fast"}
 
 
 def run_benchmarks(names: list[str] | None = None, *, full: bool = False,

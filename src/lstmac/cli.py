@@ -386,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Benchmarks: us per closed-loop step, rollouts per second, seconds per "
                                        "training episode, each with its ratio to a NumPy loop of the same model.")
     bench.add_argument("--out", type=Path, help="write the records as JSON")
-    bench.add_argument("--full", action="store_true", help="also run the long benchmarks (full reproduction)")
+    bench.add_argument("--full", action="store_true",
+                       help="also run the long benchmarks (the full reproduction, default and reproduce_fast)")
     bench.add_argument("--only", nargs="*", help="run only these benchmarks")
     bench.set_defaults(func=cmd_bench)
 

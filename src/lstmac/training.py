@@ -68,6 +68,9 @@ class TrainConfig(BaseModel):
     hidden_size: int = Field(128, ge=1, le=4096, description="LSTM hidden units (default 128, paper; at most 4096)")
     T: float | None = Field(None, gt=0, description="LSTM sampling time in s (default dt)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (default 1e-3, paper)")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        "constant", description="constant (default, paper) or cosine: from lr down to lr * lr_final over the episodes")
+    lr_final: float = Field(0.01, gt=0, le=1, description="the cosine schedule's last rate, a fraction of lr (default 0.01)")
     l2: float = Field(1e-4, ge=0, description="coupled L2 on the weights (default 1e-4, paper)")
     beta1: float = Field(0.9, gt=0, lt=1, description="Adam gradient decay (default 0.9, paper)")
     beta2: float = Field(0.999, gt=0, lt=1, description="Adam squared-gradient decay (default 0.999, paper)")
@@ -125,6 +128,8 @@ class TrainSettings:
     hidden_size: int
     period: int
     lr: float
+    lr_schedule: str
+    lr_final: float
     l2: float
     beta1: float
     beta2: float
@@ -157,7 +162,7 @@ class TrainSettings:
         return cls(
             episodes=train.episodes, ramp_episodes=train.ramp_episodes, grad_steps=train.grad_steps,
             scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
-            lr=train.lr, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
+            lr=train.lr, lr_schedule=train.lr_schedule, lr_final=train.lr_final, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
             zero_offset=recipe if train.zero_offset is None else train.zero_offset,
             keep_best=recipe if train.keep_best is None else train.keep_best, keep_best_from=train.keep_best_from,
             output_penalty=train.output_penalty,
@@ -207,7 +212,12 @@ def make_optimizer(s: TrainSettings, params: RecurrentNetwork) -> optax.Gradient
         parts.append(_clip_per_parameter(s.clip))
     elif s.clip_mode == "global":
         parts.append(optax.clip_by_global_norm(s.clip))
-    parts += [optax.scale_by_adam(b1=s.beta1, b2=s.beta2, eps=1e-8), optax.scale(-s.lr)]
+    parts.append(optax.scale_by_adam(b1=s.beta1, b2=s.beta2, eps=1e-8))
+    if s.lr_schedule == "cosine":  # one Adam step per grad step of every episode
+        decay = optax.cosine_decay_schedule(s.lr, s.episodes * s.grad_steps, alpha=s.lr_final)
+        parts.append(optax.scale_by_schedule(lambda count: -decay(count)))
+    else:
+        parts.append(optax.scale(-s.lr))
     return optax.chain(*parts)
 
 
