@@ -114,9 +114,9 @@ def _net_digest(nets: Sequence[Any] | None) -> str | None:
 def _write_log(path: Path, rows: list[dict]) -> None:
     if not rows:
         return
-    keys = list(rows[0])
+    keys = list(dict.fromkeys(k for row in rows for k in row))  # rows of a resumed older run may lack a column
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer = csv.DictWriter(buf, fieldnames=keys, restval="")
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())
