@@ -82,25 +82,22 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     write_json(out / "comparison.json", comparison.to_dict())
     atomic_write_text(out / "comparison.md", comparison.tables_markdown())
 
-    t = time.perf_counter()
-    ts = time.perf_counter()
-    studies: list[StudyResult] = [frequency_roles(ev, labels, comparison.median_label)]
-    timings["study_frequency_s"] = time.perf_counter() - ts
-    if saturation:
+    def timed(name: str, fn: Any) -> Any:
         ts = time.perf_counter()
-        studies.append(saturation_study(cfg, out, models=models, labels=labels, seed_list=seed_list,
-                                        normalisation=run.normalisation, resume=resume, progress=progress,
-                                        train_overrides=saturation_quick_overrides() if quick else None))
-        timings["study_saturation_s"] = time.perf_counter() - ts
+        out_ = fn()
+        timings[f"study_{name}_s"] = time.perf_counter() - ts
+        return out_
+
+    t = time.perf_counter()
+    studies: list[StudyResult] = [timed("frequency", lambda: frequency_roles(ev, labels, comparison.median_label))]
+    if saturation:
+        studies.append(timed("saturation", lambda: saturation_study(
+            cfg, out, models=models, labels=labels, seed_list=seed_list, normalisation=run.normalisation,
+            resume=resume, progress=progress, train_overrides=saturation_quick_overrides() if quick else None)))
     # quick: the theorem runs over 10 s (the divergence at dt = 0.01 s comes at 1.27 s)
-    ts = time.perf_counter()
-    studies.append(stability_study(cfg, models=models, median_label=comparison.median_label,
-                                   theorem_duration=10.0 if quick else 60.0))
-    timings["study_stability_s"] = time.perf_counter() - ts
-    ts = time.perf_counter()
-    for study in studies:
-        figures[study.key] = study.plot(fig_dir)
-    timings["study_figures_s"] = time.perf_counter() - ts
+    studies.append(timed("stability", lambda: stability_study(cfg, models=models, median_label=comparison.median_label,
+                                                               theorem_duration=10.0 if quick else 60.0)))
+    figures.update(timed("figures", lambda: {study.key: study.plot(fig_dir) for study in studies}))
     timings["studies_s"] = time.perf_counter() - t
     data = {study.key: study.to_dict() for study in studies}
     write_json(out / "stability.json", data["stability"])

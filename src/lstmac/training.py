@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ._errors import ConfigError
 from ._faults import fault_point
-from ._jax import Array, batch_devices, jax, jnp
+from ._jax import Array, batch_devices, jax, jnp, run_concurrently
 from .baseline import ClosedLoopDesign
 from .controllers.ann import AdaptiveNN
 from .controllers.compensator import Compensator
@@ -445,44 +445,28 @@ class Trainer:
     def episode_key(self, i: int, episode: int) -> Array:
         return jax.random.fold_in(jax.random.PRNGKey(self.seeds[i]), 1000 + episode)
 
-    def _parallel(self, fn: Callable[[int], Any]) -> list[Any]:
-        """Run ``fn(i)`` for every seed, one Python thread per device (JAX releases the GIL while
-        it computes, so the seeds' computations overlap on the cores); results in seed order."""
-        return self._parallel_tasks(fn, len(self.seeds))
-
-    def _parallel_tasks(self, fn: Callable[[int], Any], n: int) -> list[Any]:
-        """Run ``fn(k)`` for k < n on a pool of one thread per device; results in order."""
-        workers = min(n, len(self.devices()))
-        if workers <= 1:
-            return [fn(i) for i in range(n)]
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(len(self.devices()), thread_name_prefix="lstmac-seed")
-        return list(self._pool.map(fn, range(n)))
+    def _episode(self, state: TrainState, i: int, ep: int, device: Any) -> tuple:
+        """Seed i's episode ``ep`` on ``device``: ``(params, opt_state, average, stats)`` (stats as
+        NumPy); ``state`` is not changed.  A seed's arrays are moved to ``device`` (train() leaves
+        them on the device that ran the seed's last episode)."""
+        s = self.settings
+        scale, k = s.scales[ep % len(s.scales)], ramp(ep, s.ramp_episodes)
+        fault_point("episode")
+        inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
+                                 jnp.asarray(scale), jnp.asarray(k)), device)
+        p, o, a, stats = jax.block_until_ready(self._kernels.episode(*inputs))
+        return p, o, a, {**jax.tree.map(np.asarray, stats), "scale": scale, "k_lstm": k}
 
     def run_episode(self, state: TrainState) -> dict[str, np.ndarray]:
-        """One episode for every seed (run concurrently); updates ``state`` in place."""
-        s = self.settings
+        """One episode for every seed in lock step (one thread per device; no validation);
+        updates ``state`` in place and returns the seeds' stats stacked."""
         ep = state.episode
-        scale = s.scales[ep % len(s.scales)]
-        k = ramp(ep, s.ramp_episodes)
-
-        def one(i: int) -> tuple:
-            fault_point("episode")
-            # train() leaves a seed's arrays on the device that ran its last episode
-            inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
-                                     jnp.asarray(scale), jnp.asarray(k)), self._device(i))
-            return jax.block_until_ready(self._kernels.episode(*inputs))
-
-        outs = self._parallel(one)
+        outs = run_concurrently([lambda i=i: self._episode(state, i, ep, self._device(i))
+                                 for i in range(len(self.seeds))])
         fault_point("update")
-        state.params = [o[0] for o in outs]
-        state.opt_state = [o[1] for o in outs]
-        state.average = [o[2] for o in outs]
+        state.params, state.opt_state, state.average = ([o[j] for o in outs] for j in range(3))
         state.episode = ep + 1
-        stats = {key: np.stack([np.asarray(o[3][key]) for o in outs]) for key in outs[0][3]}
-        stats["scale"] = np.full(len(self.seeds), scale)
-        stats["k_lstm"] = np.full(len(self.seeds), k)
-        return stats
+        return {key: np.stack([np.asarray(o[3][key]) for o in outs]) for key in outs[0][3]}
 
     def validation_score(self, params: RecurrentNetwork, *, device: Any = None) -> float:
         """One seed's validation score: the mean over validation runs and plant states of RMS and
@@ -637,16 +621,9 @@ class Trainer:
         returns its log row."""
         s = self.settings
         t0 = time.perf_counter()
-        dev = self._device(i) if device is None else device
-        scale = s.scales[ep % len(s.scales)]
-        k = ramp(ep, s.ramp_episodes)
-        fault_point("episode")
-        inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
-                                 jnp.asarray(scale), jnp.asarray(k)), dev)
-        out = jax.block_until_ready(self._kernels.episode(*inputs))
+        *new, stats = self._episode(state, i, ep, self._device(i) if device is None else device)
         fault_point("update")
-        state.params[i], state.opt_state[i], state.average[i] = out[0], out[1], out[2]
-        stats = jax.tree.map(np.asarray, out[3])
+        state.params[i], state.opt_state[i], state.average[i] = new
         n_ep = ep + 1
         val = math.nan
         # validation from the end of the ramp on (earlier weights cannot be kept)
@@ -657,7 +634,8 @@ class Trainer:
                 state.best_params[i], state.best_score[i], state.best_episode[i] = candidate, val, n_ep
             elif not s.keep_best:
                 state.best_params[i] = candidate
-        row = {"seed": self.seeds[i], "episode": n_ep, "scale": float(scale), "k_lstm": float(k),
+        row = {"seed": self.seeds[i], "episode": n_ep, "scale": float(stats["scale"]),
+               "k_lstm": float(stats["k_lstm"]),
                "loss": float(stats["loss"]), "diverged": bool(stats["diverged"]),
                "gradient_overflow": bool(stats["gradient_overflow"]),
                "seconds": time.perf_counter() - t0}
