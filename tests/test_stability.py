@@ -75,3 +75,26 @@ def test_cli_stability_json(tmp_path, capsys):
     assert main(["stability", "--config", str(cfg), "--out", str(tmp_path / "ok")]) == 0
     ok = json.loads((tmp_path / "ok" / "stability.json").read_text())
     assert ok["assumptions_hold"] is True and ok["e_bound"] > 0
+
+
+def test_fit_ideal_weights_padding_rows_do_not_count():
+    """The fit pads its samples to a power of two with rows of weight 0: more padding gives the same fit."""
+    from lstmac.stability import _fit_kernel, fit_ideal_weights
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(37, 2))
+    f = (np.tanh(x @ np.array([0.7, -0.4])) + 0.1 * x[:, 0])[:, None]
+    V0 = rng.uniform(size=(3, 4))
+    W, V, resid = fit_ideal_weights(x, f, n_hidden=4, init_V=V0, steps=50)
+    assert resid < np.std(f)                      # it fits something
+    # the same samples padded to 128 rows instead of 64
+    X = np.zeros((128, 3))
+    X[:37, :2], X[:37, 2] = x, 1.0
+    F = np.zeros((128, 1))
+    F[:37] = f
+    w = np.zeros(128)
+    w[:37] = 1.0
+    W2, V2, resid2 = _fit_kernel("sigmoid", 50)(V0, X, F, w, 1e-4)
+    np.testing.assert_allclose(np.asarray(W2), W, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(V2), V, rtol=1e-8, atol=1e-10)
+    assert float(resid2) == pytest.approx(resid, rel=1e-8)

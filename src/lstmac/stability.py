@@ -31,6 +31,7 @@ so its bound is ``2 u_bar``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -223,6 +224,44 @@ def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: s
 
 
 # ----------------------------------------------------------- Lyapunov monitor
+@functools.lru_cache(maxsize=None)
+def _fit_kernel(activation: str, steps: int) -> Any:
+    """The jitted fit of :func:`fit_ideal_weights` (one per activation and step count; it
+    compiles once per padded row count, not once per call)."""
+    import optax  # noqa: PLC0415
+
+    from ._jax import jax, jnp  # noqa: PLC0415
+    from .controllers.ann import ACTIVATIONS  # noqa: PLC0415
+
+    act = ACTIVATIONS[activation]
+    opt = optax.adam(0.05)
+
+    def outer(V: Any, X: Any, F: Any, w: Any, ridge: Any) -> tuple[Any, Any]:
+        S = jnp.concatenate([act(X @ V)[0], jnp.ones((X.shape[0], 1))], axis=1)
+        Sw = S * w[:, None]                                   # padding rows weigh 0
+        n = jnp.sum(w)
+        W = jnp.linalg.solve(S.T @ Sw + ridge * n * jnp.eye(S.shape[1]), Sw.T @ F)
+        return W, S
+
+    def loss(V: Any, X: Any, F: Any, w: Any, ridge: Any) -> Any:
+        W, S = outer(V, X, F, w, ridge)
+        return jnp.sum(w[:, None] * (S @ W - F) ** 2) / (jnp.sum(w) * F.shape[1])
+
+    @jax.jit
+    def run(V: Any, X: Any, F: Any, w: Any, ridge: Any) -> tuple[Any, Any, Any]:
+        def body(carry: Any, _: Any) -> Any:
+            V, st = carry
+            g = jax.grad(loss)(V, X, F, w, ridge)
+            up, st = opt.update(g, st, V)
+            return (optax.apply_updates(V, up), st), None
+
+        (V, _), _ = jax.lax.scan(body, (V, opt.init(V)), None, length=steps)
+        W, _ = outer(V, X, F, w, ridge)
+        return W, V, jnp.sqrt(loss(V, X, F, w, ridge))
+
+    return run
+
+
 def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activation: str = "sigmoid",
                       init_V: np.ndarray | None = None, steps: int = 400, seed: int = 0,
                       ridge: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float]:
@@ -231,45 +270,27 @@ def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activati
     V is optimised by Adam (optax); for each V the outer weights W are the ridge
     least-squares solution ``(S^T S + ridge N I)^-1 S^T f``.  The ridge picks, among the
     many weights that fit f on a small set of states equally well (the hidden outputs
-    are nearly collinear there), ones of moderate norm.  Returns ``(W, V, rms_residual)``.
+    are nearly collinear there), ones of moderate norm.  The N samples are padded to the
+    next power of two with rows of weight 0, so that segments of different lengths share
+    one compiled fit.  Returns ``(W, V, rms_residual)``.
     """
-    import optax  # noqa: PLC0415
-
     from ._jax import jax, jnp  # noqa: PLC0415
-    from .controllers.ann import ACTIVATIONS  # noqa: PLC0415
 
-    act = ACTIVATIONS[activation]
-    X = jnp.concatenate([jnp.asarray(x_p), jnp.ones((x_p.shape[0], 1))], axis=1)
-    F = jnp.asarray(f)
+    x_p, f = np.asarray(x_p, float), np.asarray(f, float)
+    N = x_p.shape[0]
+    if N < 1:
+        raise ConfigError("fit_ideal_weights needs at least one sample")
+    size = 1 << max(N - 1, 1).bit_length()
+    X = np.zeros((size, x_p.shape[1] + 1))
+    X[:N, :-1], X[:N, -1] = x_p, 1.0
+    F = np.zeros((size,) + f.shape[1:])
+    F[:N] = f
+    w = np.zeros(size)
+    w[:N] = 1.0
     n_in = X.shape[1]
     V0 = jnp.asarray(init_V) if init_V is not None else jax.random.uniform(jax.random.PRNGKey(seed), (n_in, n_hidden))
-
-    def outer(V: Any) -> tuple[Any, Any]:
-        S = jnp.concatenate([act(X @ V)[0], jnp.ones((X.shape[0], 1))], axis=1)
-        W = jnp.linalg.solve(S.T @ S + ridge * S.shape[0] * jnp.eye(S.shape[1]), S.T @ F)
-        return W, S
-
-    def loss(V: Any) -> Any:
-        W, S = outer(V)
-        return jnp.mean((S @ W - F) ** 2)
-
-    opt = optax.adam(0.05)
-
-    @jax.jit
-    def run(V: Any) -> Any:
-        def body(carry: Any, _: Any) -> Any:
-            V, st = carry
-            g = jax.grad(loss)(V)
-            up, st = opt.update(g, st, V)
-            return (optax.apply_updates(V, up), st), None
-
-        (V, _), _ = jax.lax.scan(body, (V, opt.init(V)), None, length=steps)
-        return V
-
-    V = run(V0)
-    W, S = outer(V)
-    resid = float(jnp.sqrt(jnp.mean((S @ W - F) ** 2)))
-    return np.asarray(W), np.asarray(V), resid
+    W, V, resid = _fit_kernel(activation, int(steps))(V0, X, F, w, ridge)
+    return np.asarray(W), np.asarray(V), float(resid)
 
 
 def lyapunov_function(result: Any, *, F: float | np.ndarray = 10.0, G: float | np.ndarray = 10.0,
