@@ -147,7 +147,7 @@ def test_training_runs_its_loops_with_the_configs_sensors(tmp_path):
 
     tr = Trainer(exp.design, exp.components[0], (-np.ones(3), np.ones(3)), L.get_uncertainty("paper-train"),
                  TrainSettings.defaults(), [0], actuator=exp.actuator, sensors=exp.simulator.sensors)
-    assert all(sim.sensors is exp.simulator.sensors for sim in (tr.sim, tr.train_sim, tr.ann_sim))
+    assert all(sim.sensors is exp.simulator.sensors for sim in (tr.sim, tr.train_sim))
 
 
 def test_metrics_use_the_true_error_where_the_controllers_see_a_measured_one(b747_design):

@@ -45,11 +45,24 @@ def configure_cpu_devices(count: int | None = None) -> int:
 
 
 def batch_devices() -> list:
-    """The devices a batch is split across: all CPU devices when computing on the CPU, else one."""
+    """The devices a batch is split across: all CPU devices when computing on the CPU, else one.
+    Their number is also the number of threads that run tasks concurrently (:func:`run_concurrently`)."""
     devices = jax.devices()
     if devices[0].platform != "cpu":
         return devices[:1]
     return devices
+
+
+def task_device() -> Any:
+    """The one device that the concurrent tasks of :func:`run_concurrently` compute on.
+
+    XLA:CPU runs a computation on the thread that dispatches it, whichever CPU device it is
+    for, so the threads give the parallelism, not the devices (measured: two training episodes
+    from two threads take 0.241 s on one device and 0.242 s on two, with the same numbers).
+    A function called on two devices is compiled twice, and compilations do not overlap, so
+    every task computes on the first device: each function compiles once.
+    """
+    return batch_devices()[0]
 
 
 _POOL: ThreadPoolExecutor | None = None
@@ -115,4 +128,5 @@ def shard_batch(tree, axes, size: int):
     return placed, padded
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "run_concurrently", "shard_batch"]
+__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "run_concurrently", "shard_batch",
+           "task_device"]

@@ -41,7 +41,7 @@ import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError, SimulationDiverged
-from ._jax import Array, batch_devices, jax, jnp, run_concurrently, shard_batch
+from ._jax import Array, batch_devices, jax, jnp, run_concurrently, shard_batch, task_device
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
@@ -436,8 +436,9 @@ def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = 
     The one batching strategy of lstmac: a single run runs as it is; a batch with one
     shared schedule is split along its run axis over the devices and vectorised
     (``vmap``); a batch of different schedules is cut into one chunk per device, the
-    chunks run concurrently, one thread per device (each a ``lax.map``), and are joined
-    in order.  Training, normalisation, evaluation and ``bench`` all go through here or
+    chunks run concurrently, one thread per device, all on the one task device
+    (:func:`lstmac._jax.task_device`: so the loop compiles once), each a ``lax.map``, and are
+    joined in order.  Training, normalisation, evaluation and ``bench`` all go through here or
     through ``fn`` itself.  Each run's numbers do not depend on how the batch is cut.
 
     Arguments:
@@ -445,7 +446,8 @@ def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = 
         runs: its inputs (batched when ``fn.batched``).
         components: replacement components (see :class:`RolloutFn`).
         device: run the whole batch on this one device, in the calling thread (training
-            runs one seed's validation per device this way, while the other devices train).
+            runs one seed's validation in its worker thread this way, while the other workers
+            train).
 
     Returns:
         The :class:`Trajectory` (not yet copied to the host).
@@ -463,16 +465,18 @@ def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = 
         return traj if padded == size else jax.tree.map(lambda a: a[:size], traj)
     n_chunks = max(1, min(len(devices), size))
     per = -(-size // n_chunks)
+    # every chunk on the one task device, each from its own thread: calls made one after the other
+    # from one thread would run one after the other, and one device compiles the loop once
+    dev = task_device()
+    comps_d = None if comps is None else jax.device_put(comps, dev)
 
     def chunk(c: int) -> Any:
         idx = np.minimum(np.arange(c * per, (c + 1) * per), size - 1)  # pad the last chunk by repeating a run
-        runs_c = jax.device_put(_take(runs, fn.axes, idx), devices[c])
-        return lambda: jax.block_until_ready(
-            _call(fn, runs_c, None if comps is None else jax.device_put(comps, devices[c])))
+        runs_c = jax.device_put(_take(runs, fn.axes, idx), dev)
+        return lambda: jax.block_until_ready(_call(fn, runs_c, comps_d))
 
-    # one thread per device: calls made one after the other from one thread would run one after the other
     outs = run_concurrently([chunk(c) for c in range(n_chunks)])
-    joined = jax.tree.map(lambda *xs: jnp.concatenate([jax.device_put(x, devices[0]) for x in xs]), *outs)
+    joined = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
     return jax.tree.map(lambda a: a[:size], joined)
 
 

@@ -7,7 +7,8 @@ and takes Adam steps on the MSE between the network's outputs on that sequence a
 the target (minibatch 1: the episode's sequence).  The rollout (the simulator's public
 :meth:`~lstmac.Simulator.rollout_fn`), the backward pass through the sequence and the
 optimiser update are one jitted function; the seeds run concurrently, one Python thread
-per CPU device (JAX releases the GIL while it computes).
+per CPU device (JAX releases the GIL while it computes), all computing on one device so that
+each kernel compiles once (:func:`lstmac._jax.task_device`).
 
 The default recipe (``method = "recipe"``) adds four things to the paper's plain
 method (``method = "paper"``), see docs/training.md:
@@ -38,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ._errors import ConfigError
 from ._faults import fault_point
-from ._jax import Array, batch_devices, jax, jnp, run_concurrently
+from ._jax import Array, batch_devices, jax, jnp, run_concurrently, task_device
 from .baseline import ClosedLoopDesign
 from .controllers.ann import AdaptiveNN
 from .controllers.compensator import Compensator
@@ -314,7 +315,6 @@ class Trainer:
                                           record_internal=True, **opts)
         self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors)
         self.train_sim = Simulator(design, [ann, self.train_template], actuator=actuator, dt=dt, sensors=sensors)
-        self.ann_sim = Simulator(design, [ann], actuator=actuator, dt=dt, sensors=sensors)
         self.ann = ann
         self.val_uncs = validation_set(train_uncertainty, s, seed=0, state_names=design.plant.state_names)
         self.val_seeds = list(range(len(self.val_uncs)))
@@ -351,9 +351,12 @@ class Trainer:
         return self.train_fn(runs, (self.ann, comp))
 
     def _ann_only_reference(self) -> np.ndarray:
-        recs, _ = self.ann_sim.rollout(self.val_uncs, duration=self.settings.duration, seeds=self.val_seeds,
-                                       record=("e",), check=False)
-        return self._score_parts(recs["e"])
+        """The validation runs' score parts with the ANN alone: the validation loop itself with
+        k_lstm = 0, whose u_lstm adds exactly 0, so the numbers are those of a loop without the
+        compensator, and there is no second loop to compile."""
+        off = self.template.with_network(self.template.net, 0.0)
+        traj = execute(self.val_fn, self.val_runs, (self.ann, off))
+        return self._score_parts(np.asarray(traj["e"]))
 
     def _score_parts(self, e: np.ndarray) -> np.ndarray:
         n_p = self.design.plant.n_p
@@ -424,12 +427,13 @@ class Trainer:
 
     # ----------------------------------------------------------------- API
     def devices(self) -> list:
-        """Seeds are spread over the CPU devices (one per core) and run concurrently."""
+        """One worker thread per CPU device (one per core) trains the seeds concurrently."""
         return batch_devices()
 
     def _device(self, i: int) -> Any:
-        devs = self.devices()
-        return devs[i % len(devs)]
+        """Every seed computes on the one task device (its threads run concurrently whichever
+        device they compute on, and one device compiles each kernel once: ``task_device``)."""
+        return task_device()
 
     def place(self, tree: Any, i: int) -> Any:
         """Put seed i's arrays on its device."""
@@ -493,8 +497,8 @@ class Trainer:
               stop_after: int | None = None) -> TrainState:
         """Run (or continue) training to ``settings.episodes``.
 
-        The seeds train independently between checkpoints: each CPU device runs one seed's
-        next episode (and its validation when due) at a time, always taking the seed that is
+        The seeds train independently between checkpoints: each worker thread (one per CPU
+        device) runs one seed's next episode (and its validation when due) at a time, always taking the seed that is
         furthest behind, so 3 seeds on 2 cores keep both cores busy (a lock-step episode of
         3 seeds took two rounds of the slowest seed).  A seed's numbers do not depend on
         where or beside which seeds it runs: the same seed gives the same model.  At every
@@ -529,7 +533,8 @@ class Trainer:
 
     def _run_block(self, state: TrainState, stop: int, bar: Any) -> None:
         """Train every seed from ``state.episode`` to ``stop``; one worker thread per device, each
-        taking the seed furthest behind; the log rows are appended in (episode, seed) order."""
+        taking the seed furthest behind (all compute on the task device, ``_device``); the log rows
+        are appended in (episode, seed) order."""
         n_seeds = len(self.seeds)
         devices = self.devices()
         workers = min(n_seeds, len(devices))
@@ -575,7 +580,7 @@ class Trainer:
                 restore()
                 raise
         else:
-            def worker(w: int) -> None:
+            def worker() -> None:
                 while True:
                     with lock:
                         free = [i for i in range(n_seeds) if not busy[i] and done[i] < stop]
@@ -585,7 +590,7 @@ class Trainer:
                         busy[i] = True
                         ep = done[i]
                     try:
-                        row = self._seed_episode(state, i, ep, devices[w])
+                        row = self._seed_episode(state, i, ep, self._device(i))
                     except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
                         with lock:
                             errors.append(exc)
@@ -594,7 +599,7 @@ class Trainer:
 
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(len(devices), thread_name_prefix="lstmac-seed")
-            futures = [self._pool.submit(worker, w) for w in range(workers)]
+            futures = [self._pool.submit(worker) for _ in range(workers)]
             try:
                 for fut in futures:
                     fut.result()
