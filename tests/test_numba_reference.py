@@ -123,3 +123,19 @@ def test_bench_records_without_numba(monkeypatch):
     assert bench._numba_record("rollout_ann_numba_us_per_step", None, 100.0) == []
     ok = bench._numba_record("rollout_ann_numba_us_per_step", 0.5, 100.0)[0]
     assert ok["numpy_ratio"] == 200.0 and bench._compiled_fields(2.0, 0.5)["compiled_ratio"] == 4.0
+
+
+def test_bench_selection_full_and_on_request(monkeypatch):
+    """Plain ``lstmac bench`` skips the full reproductions, ``--full`` runs them, and the
+    600-episode reference reproduction runs only when named."""
+    from lstmac import bench
+
+    ran: list[str] = []
+    fake = {name: (lambda name=name: ran.append(name) or [{"name": name}]) for name in bench.BENCHMARKS}
+    monkeypatch.setattr(bench, "BENCHMARKS", fake)
+    quick = {r["name"] for r in bench.run_benchmarks()}
+    full = {r["name"] for r in bench.run_benchmarks(full=True)}
+    named = {r["name"] for r in bench.run_benchmarks(["reproduce_reference"])}
+    assert quick == set(fake) - bench.FULL_ONLY - bench.ON_REQUEST
+    assert full == set(fake) - bench.ON_REQUEST and "reproduce" in full
+    assert named == {"reproduce_reference"}

@@ -34,6 +34,17 @@ def test_ramp():
     assert ramp(0, 0) == 1.0
 
 
+def test_the_validation_reference_is_the_ann_alone_bit_for_bit(b747_design, tiny_trainer):
+    """The ANN-only reference of the validation score comes from the validation loop with
+    k_lstm = 0; it equals the runs of a loop without the compensator exactly."""
+    tr = tiny_trainer
+    ann_only = L.Simulator(b747_design, [tr.ann], dt=tr.sim.dt)
+    recs, _ = ann_only.rollout(tr.val_uncs, duration=tr.settings.duration, seeds=tr.val_seeds, record=("e",),
+                               check=False)
+    assert np.array_equal(tr.val_reference, tr._score_parts(recs["e"]))
+    assert np.all(tr.val_reference > 0)
+
+
 def test_same_seed_same_model_and_seeds_differ(tiny_trainer):
     a = tiny_trainer.train(progress=False)
     b = tiny_trainer.train(progress=False)
@@ -368,15 +379,24 @@ def test_cosine_learning_rate_schedule_goes_from_lr_to_lr_final():
         TrainSettings.defaults(lr_schedule="linear")
 
 
-def test_the_fast_reproduction_preset_loads():
-    """src/lstmac/experiments/reproduce_fast.toml (lstmac bench --full times it): the default
-    reproduction with 300 episodes, a cosine rate from 3e-3 and the float32 network."""
+def _preset_train(name: str | None) -> object:
+    """The [train] section of ``lstmac reproduce --config experiments/<name>.toml`` (None: no --config)."""
     from importlib import resources
 
-    with resources.as_file(resources.files("lstmac") / "experiments" / "reproduce_fast.toml") as path:
-        cfg = load_config(path, {}, base=experiment_defaults("reproduce"))
-    tr = cfg.train
-    assert (tr.episodes, tr.lr, tr.lr_schedule, tr.precision) == (300, 3e-3, "cosine", "float32")
-    default = load_config(None, {}, base=experiment_defaults("reproduce")).train
-    assert tr.model_copy(update={"episodes": default.episodes, "lr": default.lr, "lr_schedule": default.lr_schedule,
-                                 "precision": default.precision}) == default
+    if name is None:
+        return load_config(None, {}, base=experiment_defaults("reproduce")).train
+    with resources.as_file(resources.files("lstmac") / "experiments" / f"{name}.toml") as path:
+        return load_config(path, {}, base=experiment_defaults("reproduce")).train
+
+
+def test_the_reproduction_presets_differ_from_the_training_defaults_only_where_they_say():
+    """The default reproduction: 300 episodes, cosine from 3e-3, float64; reproduce_reference.toml:
+    exactly the defaults of ``lstmac train`` (the earlier default); reproduce_fast.toml: the default
+    reproduction with the float32 network (lstmac bench --full times both)."""
+    train = load_config(None, {}, base=experiment_defaults("train")).train
+    default, reference, fast = (_preset_train(n) for n in (None, "reproduce_reference", "reproduce_fast"))
+    assert (default.episodes, default.lr, default.lr_schedule, default.precision) == (300, 3e-3, "cosine", "float64")
+    assert (train.episodes, train.lr, train.lr_schedule) == (600, 1e-3, "constant")
+    assert default.model_copy(update={"episodes": 600, "lr": 1e-3, "lr_schedule": "constant"}) == train
+    assert reference == train
+    assert fast.precision == "float32" and fast.model_copy(update={"precision": "float64"}) == default

@@ -312,9 +312,15 @@ def bench_reproduce(seeds: int = 3, preset: str | None = None) -> list[Record]:
 
 
 def bench_reproduce_fast(seeds: int = 3) -> list[Record]:
-    """``lstmac reproduce --config src/lstmac/experiments/reproduce_fast.toml``: 300 episodes with a
-    cosine learning rate, the network of the rollouts in float32 (docs/training.md)."""
+    """``lstmac reproduce --config src/lstmac/experiments/reproduce_fast.toml``: the default
+    reproduction with the network of the rollouts in float32 (docs/training.md)."""
     return bench_reproduce(seeds, preset="reproduce_fast")
+
+
+def bench_reproduce_reference(seeds: int = 3) -> list[Record]:
+    """``lstmac reproduce --config src/lstmac/experiments/reproduce_reference.toml``: the earlier
+    default, 600 episodes at the paper's constant rate (``--only reproduce_reference``)."""
+    return bench_reproduce(seeds, preset="reproduce_reference")
 
 
 BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
@@ -325,14 +331,19 @@ BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
     "train_seeds": bench_train_seeds,
     "reproduce": bench_reproduce,
     "reproduce_fast": bench_reproduce_fast,
+    "reproduce_reference": bench_reproduce_reference,
 }
+#: run with ``--full`` only
 FULL_ONLY: set[str] = {"reproduce", "reproduce_fast"}
+#: run only when named (``--only``)
+ON_REQUEST: set[str] = {"reproduce_reference"}
 
 
 def run_benchmarks(names: list[str] | None = None, *, full: bool = False,
                    progress: Callable[[str], None] | None = None) -> list[Record]:
-    """Run the named benchmarks (default: all, the ``--full`` ones only with ``full``)."""
-    chosen = names or [k for k in BENCHMARKS if full or k not in FULL_ONLY]
+    """Run the named benchmarks (default: all but :data:`ON_REQUEST`, the :data:`FULL_ONLY` ones only
+    with ``full``)."""
+    chosen = names or [k for k in BENCHMARKS if k not in ON_REQUEST and (full or k not in FULL_ONLY)]
     unknown = [name for name in chosen if name not in BENCHMARKS]
     if unknown:  # before any benchmark runs
         raise ConfigError(f"unknown benchmark(s) {', '.join(map(repr, unknown))}; available: {', '.join(BENCHMARKS)}")

@@ -387,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "training episode, each with its ratio to a NumPy loop of the same model.")
     bench.add_argument("--out", type=Path, help="write the records as JSON")
     bench.add_argument("--full", action="store_true",
-                       help="also run the long benchmarks (the full reproduction, default and reproduce_fast)")
+                       help="also run the long benchmarks (the full reproduction, default and reproduce_fast; "
+                            "reproduce_reference, the 600-episode recipe, runs with --only)")
     bench.add_argument("--only", nargs="*", help="run only these benchmarks")
     bench.set_defaults(func=cmd_bench)
 
