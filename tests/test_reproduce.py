@@ -43,3 +43,12 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert (out / "train_rate_info" / "seed-1" / "model" / "model.json").exists()
     run = json.loads((out / "run.json").read_text())
     assert run["quick"] is True and "git_revision" in run and run["timings"]["total_s"] > 0
+
+
+def test_a_study_run_beside_hands_back_its_value_or_its_error():
+    """The saturation study runs in a thread beside the others: its result or its error reaches the caller."""
+    from lstmac.reproduce import _Beside
+
+    assert _Beside(lambda: 42).result() == 42
+    with pytest.raises(ZeroDivisionError):
+        _Beside(lambda: 1 / 0).result()

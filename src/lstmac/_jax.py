@@ -59,8 +59,9 @@ def task_device() -> Any:
     XLA:CPU runs a computation on the thread that dispatches it, whichever CPU device it is
     for, so the threads give the parallelism, not the devices (measured: two training episodes
     from two threads take 0.241 s on one device and 0.242 s on two, with the same numbers).
-    A function called on two devices is compiled twice, and compilations do not overlap, so
-    every task computes on the first device: each function compiles once.
+    A function called on two devices is compiled twice, and two compilations side by side take
+    as long as one after the other (measured: 1.10 s against 1.11 s; a compilation already uses
+    more than one core), so every task computes on the first device: each function compiles once.
     """
     return batch_devices()[0]
 

@@ -7,8 +7,8 @@ Steps (each writes into the output folder):
 3. f_test small (0.1) and large (1.0), ANN only against ANN + LSTM, same models for
    both, windows 0-60 s and 0-110 s;
 4. the studies (:mod:`lstmac.studies`): the main comparison, the frequency roles, the
-   saturation study (with its own fine-tuning in ``train_rate_info/``) and the stability
-   report;
+   saturation study (with its own fine-tuning in ``train_rate_info/``; it runs in a thread
+   beside step 3 and the other studies) and the stability report;
 5. their figures (``figures/``), ``comparison.json`` / ``comparison.md``, ``studies.json``,
    ``stability.json``, ``run.json`` and ``report.md`` (:mod:`lstmac.report`).
 
@@ -18,7 +18,9 @@ results.
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,29 @@ from .studies import (TARGETS, RunSetup, StudyResult, frequency_roles, paper_com
                       stability_study)
 
 __all__ = ["reproduce", "quick_overrides", "saturation_quick_overrides", "TARGETS"]
+
+
+class _Beside:
+    """Run ``fn`` in a daemon thread now; :meth:`result` waits for it and returns its value or
+    raises its error (a daemon, so that Ctrl-C ends the process: its training checkpoints)."""
+
+    def __init__(self, fn: Callable[[], Any]) -> None:
+        self._out: dict[str, Any] = {}
+
+        def run() -> None:
+            try:
+                self._out["value"] = fn()
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                self._out["error"] = exc
+
+        self._thread = threading.Thread(target=run, name="lstmac-beside", daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        self._thread.join()
+        if "error" in self._out:
+            raise self._out["error"]
+        return self._out["value"]
 
 
 def quick_overrides() -> dict[str, Any]:
@@ -63,6 +88,21 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     labels = [f"seed {sd}" for sd in seed_list]
     models = {lb: load_model(d, design=exp.design, dt=cfg.simulation.dt).component for lb, d in zip(labels, run.model_dirs)}
 
+    def timed(name: str, fn: Any) -> Any:
+        ts = time.perf_counter()
+        out_ = fn()
+        timings[f"study_{name}_s"] = time.perf_counter() - ts
+        return out_
+
+    # The saturation study (its fine-tuning keeps both cores busy) runs in a thread beside the
+    # evaluation and the stability study, which are mostly compilation (about 1.3 cores): their
+    # numbers do not depend on it, and the reproduction takes about 20 s less.
+    t_studies = time.perf_counter()
+    beside = _Beside(lambda: timed("saturation", lambda: saturation_study(
+        cfg, out, models=models, labels=labels, seed_list=seed_list, normalisation=run.normalisation,
+        resume=resume, progress=progress, train_overrides=saturation_quick_overrides() if quick else None))
+        ) if saturation else None
+
     t = time.perf_counter()
     ev = evaluate_models(exp.design, exp.components[0], models, dt=cfg.simulation.dt, seed=cfg.seed)
     timings["evaluation_s"] = time.perf_counter() - t
@@ -82,23 +122,15 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     write_json(out / "comparison.json", comparison.to_dict())
     atomic_write_text(out / "comparison.md", comparison.tables_markdown())
 
-    def timed(name: str, fn: Any) -> Any:
-        ts = time.perf_counter()
-        out_ = fn()
-        timings[f"study_{name}_s"] = time.perf_counter() - ts
-        return out_
-
-    t = time.perf_counter()
     studies: list[StudyResult] = [timed("frequency", lambda: frequency_roles(ev, labels, comparison.median_label))]
-    if saturation:
-        studies.append(timed("saturation", lambda: saturation_study(
-            cfg, out, models=models, labels=labels, seed_list=seed_list, normalisation=run.normalisation,
-            resume=resume, progress=progress, train_overrides=saturation_quick_overrides() if quick else None)))
     # quick: the theorem runs over 10 s (the divergence at dt = 0.01 s comes at 1.27 s)
-    studies.append(timed("stability", lambda: stability_study(cfg, models=models, median_label=comparison.median_label,
-                                                               theorem_duration=10.0 if quick else 60.0)))
+    stability = timed("stability", lambda: stability_study(cfg, models=models, median_label=comparison.median_label,
+                                                           theorem_duration=10.0 if quick else 60.0))
+    if beside is not None:
+        studies.append(beside.result())
+    studies.append(stability)
     figures.update(timed("figures", lambda: {study.key: study.plot(fig_dir) for study in studies}))
-    timings["studies_s"] = time.perf_counter() - t
+    timings["studies_s"] = time.perf_counter() - t_studies
     data = {study.key: study.to_dict() for study in studies}
     write_json(out / "stability.json", data["stability"])
     write_json(out / "studies.json", data)
