@@ -100,8 +100,13 @@ def test_rollout_fn_is_jittable_batched_and_differentiable(b747_design, short_sc
 
 
 def test_presets_hold_only_what_differs_from_the_defaults():
-    """One source of defaults: no preset TOML repeats a default of the config models."""
+    """One source of defaults: no preset TOML repeats a default of the config models, or, for
+    the presets of ``lstmac reproduce --config`` (``reproduce_*.toml``), of the reproduction
+    (``reproduce.toml`` over the config models)."""
+    from lstmac.config import experiment_defaults, load_config
+
     defaults = Config().model_dump(mode="json")
+    reproduction = load_config(None, {}, base=experiment_defaults("reproduce")).model_dump(mode="json")
 
     def walk(data, ref, where):
         for key, val in data.items():
@@ -116,7 +121,8 @@ def test_presets_hold_only_what_differs_from_the_defaults():
         if not entry.name.endswith(".toml"):
             continue
         data = tomllib.loads(entry.read_text())
-        for path, val, ref in walk(data, defaults, entry.name):
+        base = reproduction if entry.name.startswith("reproduce_") else defaults
+        for path, val, ref in walk(data, base, entry.name):
             checked += 1
             assert val != ref, f"{path} = {val!r} repeats the default"
     assert checked >= 5

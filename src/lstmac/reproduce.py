@@ -96,7 +96,8 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
 
     # The saturation study (its fine-tuning keeps both cores busy) runs in a thread beside the
     # evaluation and the stability study, which are mostly compilation (about 1.3 cores): their
-    # numbers do not depend on it, and the reproduction takes about 20 s less.
+    # numbers do not depend on it (measured: --quick 82.7 -> 66.2 s; the studies of the full
+    # reproduction about 120 -> 112 s).
     t_studies = time.perf_counter()
     beside = _Beside(lambda: timed("saturation", lambda: saturation_study(
         cfg, out, models=models, labels=labels, seed_list=seed_list, normalisation=run.normalisation,
