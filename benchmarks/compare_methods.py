@@ -20,7 +20,7 @@ import numpy as np
 from lstmac.config import experiment_defaults, load_config
 from lstmac.evaluation import evaluate_models
 from lstmac.model import load_model
-from lstmac.pipeline import experiment_for_training, run_training
+from lstmac.training.runs import experiment_for_training, run_training
 
 
 def main() -> None:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from lstmac._jax import configure_cpu_devices
 from lstmac.io import atomic_write_text, run_metadata, write_json
-from lstmac.settings import SETTINGS
+from lstmac.comparison_settings import SETTINGS
 from lstmac.studies.benchmark import BenchmarkResult, run_benchmark, save_benchmark, tuned_settings
 from lstmac.studies.tuning import gain_sweep
 from lstmac.uncertainty import get_uncertainty

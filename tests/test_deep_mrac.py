@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import lstmac as L
-from lstmac.controllers.deep_mrac import DeepMRAC, DeepMRACSettings
-from lstmac.controllers.registry import settings_for
+from lstmac.controllers.deep_mrac import DeepMRAC, DeepMRACConfig
+from lstmac.controllers.registry import config_for
 from lstmac.uncertainty import PAPER_TEST
 
 
@@ -95,7 +95,7 @@ def test_buffer_records_the_true_model_error_and_training_reduces_its_loss(b747_
 
 def test_builds_from_a_config_and_from_its_settings(tmp_path):
     assert "deep-mrac" in L.controller_kinds()
-    assert settings_for("deep-mrac") == DeepMRACSettings()
+    assert config_for("deep-mrac") == DeepMRACConfig()
     toml = tmp_path / "dmrac.toml"
     toml.write_text('[controller]\nkind = "deep-mrac"\n\n[controller.deep-mrac]\nhidden = [8, 4]\ngamma = 5.0\n'
                     'targets = "generative"\n\n[simulation]\nduration = 2.0\n')

@@ -85,10 +85,11 @@ def test_killed_at_every_moment_then_resumed_is_bit_identical(tiny):
 
 def test_failed_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch, b747_design):
     from lstmac import io as lio
-    from lstmac.training import TrainSettings, Trainer
+    from lstmac.training import TrainHyperparams
+    from lstmac.training.trainer import Trainer
 
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 4, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
-    settings = TrainSettings.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=4, val_random=0,
+    settings = TrainHyperparams.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=4, val_random=0,
                                       val_scales=[0.5], offset_samples=20)
     trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (np.array([-0.05, -0.2, -0.08]),
                       np.array([0.07, 0.19, 0.08])), unc, settings, [0])

@@ -11,7 +11,7 @@ import pytest
 
 import lstmac as L
 from lstmac.cli import main
-from lstmac.pipeline import run_training
+from lstmac.training.runs import run_training
 
 
 def _err(capsys) -> str:

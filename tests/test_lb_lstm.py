@@ -13,8 +13,8 @@ import pytest
 
 import lstmac as L
 from lstmac.cli import main
-from lstmac.controllers.lb_lstm import LbLSTMSettings, LyapunovLSTM
-from lstmac.controllers.registry import build_component, settings_for
+from lstmac.controllers.lb_lstm import LbLSTMConfig, LyapunovLSTM
+from lstmac.controllers.registry import build_component, config_for
 
 
 def _ctx(x_p, e, step=0):
@@ -107,8 +107,8 @@ def test_recurrent_state_is_sampled_once_per_step(b747_design):
 
 
 def test_builds_from_settings_and_a_toml_config(tmp_path, b747_design):
-    s = settings_for("lb-lstm")
-    assert isinstance(s, LbLSTMSettings) and s == LbLSTMSettings()
+    s = config_for("lb-lstm")
+    assert isinstance(s, LbLSTMConfig) and s == LbLSTMConfig()
     build = L.controllers.BuildContext(design=b747_design, dt=0.01)
     comp = build_component("lb-lstm", {"hidden_size": 4, "gamma": 20.0}, build)
     assert isinstance(comp, LyapunovLSTM) and comp.hidden_size == 4 and comp.n_theta == 4 * 4 * (2 + 4 + 1) + 4 + 1
@@ -144,5 +144,5 @@ def test_reduces_the_tracking_error_of_the_baseline_on_paper_test(b747_design):
     assert np.max(np.abs(res["e"][:, 1])) < np.max(np.abs(base["e"][:, 1]))
     assert np.allclose(res["f_hat"], res["f_hat_lblstm"]) and np.allclose(res["u_cmd"], res["u_bl"] + res["u_lblstm"],
                                                                            rtol=0, atol=1e-15)
-    assert res["theta_norm_lblstm"].max() <= LbLSTMSettings().theta_max
+    assert res["theta_norm_lblstm"].max() <= LbLSTMConfig().theta_max
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 import lstmac as L
 from lstmac.controllers.lstm import LSTMCompensator, LSTMNet, numpy_lstm_reference, to_torch_state_dict
-from lstmac.normalisation import Normalisation, normalisation_constants
+from lstmac.training.normalisation import Normalisation, normalisation_constants
 
 
 def test_equations_match_numpy_reference_of_eqs_22_28():

@@ -1,4 +1,4 @@
-"""The Numba-compiled reference loops of ``lstmac bench`` equal the NumPy reference (and so the simulator)."""
+"""The Numba-compiled reference loops of ``lstmac speed`` equal the NumPy reference (and so the simulator)."""
 
 from __future__ import annotations
 
@@ -110,9 +110,9 @@ def test_compiled_reference_refuses_other_schedules(b747_design):
         nr.numba_ann_rollout(b747_design, V0, n_steps=10, uncertainty=L.get_uncertainty("paper-train"))
 
 
-def test_bench_records_without_numba(monkeypatch):
+def test_speed_records_without_numba(monkeypatch):
     """Without numba the bench leaves the compiled records out and says so; nothing fails."""
-    from lstmac import bench
+    from lstmac import speed as bench
 
     monkeypatch.setattr(bench, "numba_available", lambda: False)
     monkeypatch.setattr(nr, "numba_available", lambda: False)  # the weight-stream timing asks it there
@@ -125,17 +125,17 @@ def test_bench_records_without_numba(monkeypatch):
     assert ok["numpy_ratio"] == 200.0 and bench._compiled_fields(2.0, 0.5)["compiled_ratio"] == 4.0
 
 
-def test_bench_selection_full_and_on_request(monkeypatch):
-    """Plain ``lstmac bench`` skips the full reproductions, ``--full`` runs them, and the
+def test_speed_selection_full_and_on_request(monkeypatch):
+    """Plain ``lstmac speed`` skips the full reproductions, ``--full`` runs them, and the
     600-episode reference reproduction runs only when named."""
-    from lstmac import bench
+    from lstmac import speed as bench
 
     ran: list[str] = []
     fake = {name: (lambda name=name: ran.append(name) or [{"name": name}]) for name in bench.BENCHMARKS}
     monkeypatch.setattr(bench, "BENCHMARKS", fake)
-    quick = {r["name"] for r in bench.run_benchmarks()}
-    full = {r["name"] for r in bench.run_benchmarks(full=True)}
-    named = {r["name"] for r in bench.run_benchmarks(["reproduce_reference"])}
+    quick = {r["name"] for r in bench.run_speed_benchmarks()}
+    full = {r["name"] for r in bench.run_speed_benchmarks(full=True)}
+    named = {r["name"] for r in bench.run_speed_benchmarks(["reproduce_reference"])}
     assert quick == set(fake) - bench.FULL_ONLY - bench.ON_REQUEST
     assert full == set(fake) - bench.ON_REQUEST and "reproduce" in full
     assert named == {"reproduce_reference"}

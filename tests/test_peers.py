@@ -81,9 +81,10 @@ def test_peers_are_registered_and_run_from_a_config(tmp_path):
 def test_gru_compensator_trains_runs_and_loads_by_the_same_recipe(tmp_path, b747_design, short_schedule):
     """(f) the GRU in place of the LSTM: the same trainer, loop and model folders."""
     from lstmac.controllers.networks import GRUNet
-    from lstmac.training import Trainer, TrainSettings
+    from lstmac.training import TrainHyperparams
+    from lstmac.training.trainer import Trainer
 
-    settings = TrainSettings.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=6, val_random=0,
+    settings = TrainHyperparams.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=6, val_random=0,
                                       val_scales=[0.5], offset_samples=20, network="gru")
     e_min, e_max = np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 4, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")

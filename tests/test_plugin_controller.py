@@ -26,12 +26,12 @@ class PitchDamper(L.Component):
     """``u_damp = -gain * x_p[1]`` (CONTROL)."""
 
     kind: ClassVar[str] = "test-damper"
-    Settings: ClassVar[type[BaseModel]] = DamperSettings
+    Config: ClassVar[type[BaseModel]] = DamperSettings
     gain: float
 
     @classmethod
-    def from_settings(cls, settings: DamperSettings, build) -> PitchDamper:
-        return cls(gain=settings.gain)
+    def from_config(cls, config: DamperSettings, build) -> PitchDamper:
+        return cls(gain=config.gain)
 
     def signal_roles(self):
         return {"u_damp": L.Role.CONTROL}

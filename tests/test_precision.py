@@ -12,12 +12,12 @@ import jax.numpy as jnp
 
 import lstmac as L
 from lstmac.config import resolve_config
-from lstmac.controllers import BuildContext, Compensator, CompensatorSettings
+from lstmac.controllers import BuildContext, Compensator, CompensatorConfig
 from lstmac.controllers.lstm import LSTMCompensator, LSTMNet
 from lstmac.controllers.networks import NETWORKS
 from lstmac.model import load_model, save_model
 
-E_MIN, E_MAX = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])   # as lstmac bench
+E_MIN, E_MAX = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])   # as lstmac speed
 METRICS = ("peak_e_q", "rms_e_q", "peak_e_alpha", "rms_e_alpha")
 
 
@@ -183,8 +183,8 @@ def test_model_folder_keeps_precision_and_old_folders_load_as_float64(tmp_path, 
     assert np.array_equal(np.asarray(loaded.net.cell.weight_hh), np.asarray(comp.net.cell.weight_hh))
     # [controller.lstm] precision overrides the folder's own; None keeps it
     build = BuildContext(b747_design, 0.01, load_model=lambda p: load_model(p).component)
-    assert Compensator.from_settings(CompensatorSettings(model=str(path)), build).precision == "float32"
-    assert Compensator.from_settings(CompensatorSettings(model=str(path), precision="float64"),
+    assert Compensator.from_config(CompensatorConfig(model=str(path)), build).precision == "float32"
+    assert Compensator.from_config(CompensatorConfig(model=str(path), precision="float64"),
                                      build).precision == "float64"
     # a folder written before the option: float64
     del meta["precision"]
@@ -207,7 +207,7 @@ def test_bad_precision_is_a_config_error():
     with pytest.raises(RuntimeError, match="not prepared"):
         comp.with_precision("float32").prepare(10).with_precision("float64")
     cfg = resolve_config({"controller": {"kind": "ann+lstm", "lstm": {"precision": "float32"}}})
-    assert cfg.controller.settings("lstm").precision == "float32"
+    assert cfg.controller.component_config("lstm").precision == "float32"
     with pytest.raises(L.ConfigError, match="precision"):
         resolve_config({"controller": {"kind": "ann+lstm", "lstm": {"precision": "float16"}}})
 
@@ -215,12 +215,13 @@ def test_bad_precision_is_a_config_error():
 def test_float32_training_result_within_one_percent_of_float64(b747_design):
     """A short training in float32 (network forward, loss and BPTT) ends within 1 % of float64: the
     losses of every episode, the validation scores and the kept model's score; the weights stay float64."""
-    from lstmac.training import Trainer, TrainSettings
+    from lstmac.training import TrainHyperparams
+    from lstmac.training.trainer import Trainer
 
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 10, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="short")
     states = {}
     for precision in ("float64", "float32"):
-        settings = TrainSettings.defaults(episodes=6, ramp_episodes=2, duration=10.0, hidden_size=32, val_every=2,
+        settings = TrainHyperparams.defaults(episodes=6, ramp_episodes=2, duration=10.0, hidden_size=32, val_every=2,
                                           val_scales=(0.5,), val_random=1, checkpoint_every=6, offset_samples=100,
                                           precision=precision)
         trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (E_MIN, E_MAX), unc, settings, [0])

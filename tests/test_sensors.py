@@ -8,7 +8,7 @@ import scipy.linalg as sla
 
 import lstmac as L
 from lstmac.config import build, load_config
-from lstmac.settings import setting_models
+from lstmac.comparison_settings import setting_models
 
 DEG = math.pi / 180
 
@@ -139,14 +139,15 @@ def test_the_three_settings_from_a_config(tmp_path):
 
 def test_training_runs_its_loops_with_the_configs_sensors(tmp_path):
     from lstmac.config import Config
-    from lstmac.pipeline import experiment_for_training
+    from lstmac.training.runs import experiment_for_training
 
     exp = experiment_for_training(Config(setting="real"))
     assert exp.simulator.sensors is not None and exp.actuator.lag > 0
-    from lstmac.training import Trainer, TrainSettings
+    from lstmac.training import TrainHyperparams
+    from lstmac.training.trainer import Trainer
 
     tr = Trainer(exp.design, exp.components[0], (-np.ones(3), np.ones(3)), L.get_uncertainty("paper-train"),
-                 TrainSettings.defaults(), [0], actuator=exp.actuator, sensors=exp.simulator.sensors)
+                 TrainHyperparams.defaults(), [0], actuator=exp.actuator, sensors=exp.simulator.sensors)
     assert all(sim.sensors is exp.simulator.sensors for sim in (tr.sim, tr.train_sim))
 
 

@@ -11,8 +11,10 @@ import lstmac as L
 from lstmac.cli import main
 from lstmac.config import experiment_defaults, load_config
 from lstmac.model import load_model
-from lstmac.pipeline import run_training
-from lstmac.training import Trainer, TrainSettings, make_optimizer, ramp
+from lstmac.training.runs import run_training
+from lstmac.training import TrainHyperparams
+from lstmac.training.optimiser import make_optimizer
+from lstmac.training.trainer import Trainer, ramp
 
 TINY = dict(episodes=4, ramp_episodes=2, duration=6.0, hidden_size=8, val_every=2, val_scales=(0.5,), val_random=1,
             checkpoint_every=2, offset_samples=50)
@@ -22,7 +24,7 @@ TINY = dict(episodes=4, ramp_episodes=2, duration=6.0, hidden_size=8, val_every=
 def tiny_trainer(b747_design, short_schedule):
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
     return Trainer(b747_design, L.AdaptiveNN(b747_design), (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
-                   unc, TrainSettings.defaults(**TINY), [0, 1])
+                   unc, TrainHyperparams.defaults(**TINY), [0, 1])
 
 
 def _leaves(tree):
@@ -60,7 +62,7 @@ def test_same_seed_same_model_and_seeds_differ(tiny_trainer):
 
 def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
     # validation every episode; the default rule may keep only episodes >= ramp_episodes (2)
-    settings = TrainSettings.defaults(**{**TINY, "val_every": 1})
+    settings = TrainHyperparams.defaults(**{**TINY, "val_every": 1})
     trainer = Trainer(b747_design, tiny_trainer.ann, (tiny_trainer.template.e_min,
                       tiny_trainer.template.e_min + tiny_trainer.template.e_range), tiny_trainer.train_uncertainty,
                       settings, [0, 1])
@@ -72,7 +74,7 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
         eligible = [scores[(sd, ep)] for ep in range(2, 5)]
         assert state.best_score[i] == min(eligible)
     anywhere = Trainer(b747_design, trainer.ann, (trainer.template.e_min, trainer.template.e_min + trainer.template.e_range),
-                       trainer.train_uncertainty, TrainSettings.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0}), [0, 1])
+                       trainer.train_uncertainty, TrainHyperparams.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0}), [0, 1])
     assert anywhere.keep_best_start == 0
     free = anywhere.train(progress=False)
     free_scores = {(r["seed"], r["episode"]): r["val_score"] for r in free.log}
@@ -81,14 +83,14 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
         assert free_scores[(sd, 2)] == scores[(sd, 2)]  # validation does not change the training
         assert free.best_score[i] == min(free_scores[(sd, ep)] for ep in range(1, 5))
     with pytest.raises(L.ConfigError, match="keep_best_from"):
-        TrainSettings.defaults(keep_best_from=-1)
+        TrainHyperparams.defaults(keep_best_from=-1)
 
 
 def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer):
     """3 seeds share the devices (each device takes the seed furthest behind, validations on one
     device); seed 1 trained alone (its validations spread over the devices) gives the same numbers."""
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
-    settings = TrainSettings.defaults(**{**TINY, "episodes": 5, "val_every": 1, "checkpoint_every": 3})
+    settings = TrainHyperparams.defaults(**{**TINY, "episodes": 5, "val_every": 1, "checkpoint_every": 3})
     three = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [0, 1, 2])
     alone = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [1])
     seen = []
@@ -194,7 +196,7 @@ def test_optimizer_is_coupled_l2_then_clip_then_adam(clip_mode):
 
     from lstmac.controllers.lstm import LSTMNet
 
-    # an object with only the attributes make_optimizer reads (not TrainSettings: its defaults may go)
+    # an object with only the attributes make_optimizer reads (not TrainHyperparams: its defaults may go)
     s = types.SimpleNamespace(l2=0.5, clip_mode=clip_mode, clip=1.0, beta1=0.8, beta2=0.95, lr=0.01,
                               lr_schedule="constant")
     template = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
@@ -312,7 +314,7 @@ def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design,
     monkeypatch.setitem(NETWORKS, "nan-grad", NanGradLSTM)
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
     trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty,
-                      TrainSettings.defaults(**{**TINY, "network": "nan-grad"}), [0])
+                      TrainHyperparams.defaults(**{**TINY, "network": "nan-grad"}), [0])
     state = trainer.train(progress=False)
     assert [r["gradient_overflow"] for r in state.log] == [True] * 4
     assert all(np.isfinite(r["loss"]) and not r["diverged"] for r in state.log)
@@ -327,12 +329,12 @@ def test_an_error_mid_block_leaves_the_state_of_the_block_start(b747_design, tin
     """An exception in one seed's episode (here the 4th episode task of the block) stops the block and
     puts every seed back to the block's start; training then goes on to the uninterrupted result."""
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
-    settings = TrainSettings.defaults(**{**TINY, "checkpoint_every": 4})
+    settings = TrainHyperparams.defaults(**{**TINY, "checkpoint_every": 4})
     trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, seeds)
     full = trainer.train(progress=False)
     state = trainer.init_state()
     before = _leaves([state.params, state.opt_state, state.best_params])
-    real, calls = trainer._seed_episode, []
+    real, calls = trainer.seed_episode, []
 
     def flaky(*args):
         calls.append(1)
@@ -340,13 +342,13 @@ def test_an_error_mid_block_leaves_the_state_of_the_block_start(b747_design, tin
             raise RuntimeError("injected")
         return real(*args)
 
-    monkeypatch.setattr(trainer, "_seed_episode", flaky)
+    monkeypatch.setattr(trainer, "seed_episode", flaky)
     with pytest.raises(RuntimeError, match="injected"):
         trainer.train(state, progress=False)
     assert state.episode == 0 and state.log == []
     for x, y in zip(before, _leaves([state.params, state.opt_state, state.best_params])):
         assert np.array_equal(x, y)
-    monkeypatch.setattr(trainer, "_seed_episode", real)
+    monkeypatch.setattr(trainer, "seed_episode", real)
     again = trainer.train(state, progress=False)
     for x, y in zip(_leaves([full.params, full.best_params]), _leaves([again.params, again.best_params])):
         assert np.array_equal(x, y)
@@ -362,7 +364,7 @@ def test_cosine_learning_rate_schedule_goes_from_lr_to_lr_final():
     from lstmac.controllers.lstm import LSTMNet
 
     net = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
-    s = TrainSettings.defaults(lr=2e-3, lr_schedule="cosine", lr_final=0.05, episodes=10, grad_steps=2, l2=0.0,
+    s = TrainHyperparams.defaults(lr=2e-3, lr_schedule="cosine", lr_final=0.05, episodes=10, grad_steps=2, l2=0.0,
                                clip_mode="none")
     opt = make_optimizer(s, net)
     state = opt.init(net)
@@ -376,7 +378,7 @@ def test_cosine_learning_rate_schedule_goes_from_lr_to_lr_final():
         want = 2e-3 * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(k, total) / total)))
         assert steps[k] == pytest.approx(want, rel=1e-6)
     with pytest.raises(L.ConfigError, match="lr_schedule"):
-        TrainSettings.defaults(lr_schedule="linear")
+        TrainHyperparams.defaults(lr_schedule="linear")
 
 
 def _preset_train(name: str | None) -> object:
@@ -392,7 +394,7 @@ def _preset_train(name: str | None) -> object:
 def test_the_reproduction_presets_differ_from_the_training_defaults_only_where_they_say():
     """The default reproduction: 300 episodes, cosine from 3e-3, float64; reproduce_reference.toml:
     exactly the defaults of ``lstmac train`` (the earlier default); reproduce_fast.toml: the default
-    reproduction with the float32 network (lstmac bench --full times both)."""
+    reproduction with the float32 network (lstmac speed --full times both)."""
     train = load_config(None, {}, base=experiment_defaults("train")).train
     default, reference, fast = (_preset_train(n) for n in (None, "reproduce_reference", "reproduce_fast"))
     assert (default.episodes, default.lr, default.lr_schedule, default.precision) == (300, 3e-3, "cosine", "float64")

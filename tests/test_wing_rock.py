@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import lstmac as L
-import lstmac.pipeline as pipeline
+import lstmac.training.runs as pipeline
 from lstmac.cli import main
 from lstmac.config import Config, build, experiment_defaults, load_config
 from lstmac.uncertainty import (

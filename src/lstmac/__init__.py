@@ -14,7 +14,7 @@ Public API (see README.md and docs/):
 * simulation: :class:`Simulator` (``.run``, ``.rollout``, ``.rollout_fn``), :func:`execute`,
   :class:`Trajectory`, :class:`Runs`, :class:`RK4`, :class:`Euler`, :class:`SimulationResult`
 * training: :func:`normalisation_constants`, :class:`Normalisation`, :class:`Trainer`,
-  :class:`TrainConfig`, :class:`TrainSettings`, :func:`run_training`, :class:`TrainingRun`
+  :class:`TrainConfig`, :class:`TrainHyperparams`, :func:`run_training`, :class:`TrainingRun`
 * model folders: :func:`save_model`, :func:`load_model`, :class:`LoadedModel`
 * evaluation: :func:`evaluate_models`, :class:`Evaluation`
 * configs: :class:`Config`, :func:`load_config`, :func:`build`
@@ -26,7 +26,7 @@ batches over one XLA CPU device per core.
 
 from ._jax import configure_cpu_devices  # (enables float64 first)
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: F401  (lstmac.__version__)
 
 from ._errors import (
     CheckpointError,
@@ -50,12 +50,13 @@ from .signals import Role
 from .simulator import SIGNALS, RolloutFn, Runs, Simulator, Trajectory, execute
 from .solvers import RK4, Euler, Solver
 from .uncertainty import Segment, Uncertainty, get_uncertainty
-from .normalisation import Normalisation, normalisation_constants
-from .training import TrainConfig, Trainer, TrainSettings
+from .training import TrainConfig, TrainHyperparams
+from .training.trainer import Trainer
 from .model import LoadedModel, load_model, save_model
 from .config import Config, build, load_config
 from .evaluation import Evaluation, evaluate_models
-from .pipeline import TrainingRun, run_training
+from .training.normalisation import Normalisation, normalisation_constants
+from .training.runs import TrainingRun, run_training
 
 __all__ = [
     "Actuator", "ActuatorLimits", "AdaptiveNN", "BatchResult", "CheckpointError", "ClosedLoopDesign", "Compensator",
@@ -63,7 +64,7 @@ __all__ = [
     "ExpressionError", "IdealActuator", "LSTMCompensator", "LSTMNet", "LinearPlant", "LoadedModel", "LstmacError",
     "Normalisation", "Oracle", "PlantError", "RK4", "Reference", "RobustifyingTerm", "Role", "RolloutFn", "Runs",
     "SIGNALS", "SaturatingActuator", "Sensors", "Segment", "SimulationDiverged", "SimulationResult", "Simulator", "Solver",
-    "SquareWave", "Step", "TrainConfig", "TrainSettings", "Trainer", "TrainingRun", "Trajectory", "Uncertainty",
+    "SquareWave", "Step", "TrainConfig", "TrainHyperparams", "Trainer", "TrainingRun", "Trajectory", "Uncertainty",
     "b747", "build", "configure_cpu_devices", "controller_kinds", "evaluate_models", "execute", "get_plant",
     "get_uncertainty", "load_config", "load_model", "matching_gain", "normalisation_constants", "register",
     "run_training", "save_model",

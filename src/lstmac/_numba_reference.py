@@ -1,4 +1,4 @@
-"""Numba-compiled loops of the NumPy reference model: the practical floor of ``lstmac bench``.
+"""Numba-compiled loops of the NumPy reference model: the practical floor of ``lstmac speed``.
 
 The same model and step semantics as :func:`lstmac._numpy_reference.numpy_ann_rollout`
 (and so as :mod:`lstmac.simulator`): RK4 with the control law evaluated at every

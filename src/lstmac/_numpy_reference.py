@@ -1,6 +1,6 @@
 """A plain NumPy loop of the baseline + ANN closed loop.
 
-It is the naive reference of the benchmarks (``lstmac bench`` reports the JAX
+It is the naive reference of the benchmarks (``lstmac speed`` reports the JAX
 simulator's speed as a ratio to it) and an independent check of the simulator
 in the tests.  Same model and step semantics as :mod:`lstmac.simulator`: RK4 with
 the control law evaluated at every stage, the uncertainty segment fixed at the

@@ -1,4 +1,4 @@
-"""Command line: ``lstmac simulate``, ``lstmac bench`` (and the training commands).
+"""Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``stability`` and ``speed``.
 
 Every user error (bad config, bad expression, diverged simulation, ...) is
 reported in one line (or a short list) and exits with status 2.
@@ -109,11 +109,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_benchmarks  # noqa: PLC0415
+def cmd_speed(args: argparse.Namespace) -> int:
+    from .speed import run_speed_benchmarks  # noqa: PLC0415
     from .io import write_json  # noqa: PLC0415
 
-    records = run_benchmarks(args.only or None, full=args.full,
+    records = run_speed_benchmarks(args.only or None, full=args.full,
                              progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
     for rec in records:
         ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x the naive reference)"
@@ -147,7 +147,7 @@ def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from .config import experiment_defaults, load_config  # noqa: PLC0415
-    from .pipeline import run_training  # noqa: PLC0415
+    from .training.runs import run_training  # noqa: PLC0415
 
     base = experiment_defaults("train_saturation" if args.saturation else "train")
     cfg = load_config(args.config, _train_overrides(args), base=base)
@@ -185,7 +185,7 @@ def _models(pairs: Sequence[str] | None) -> dict[str, str]:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    from .settings import SETTINGS  # noqa: PLC0415
+    from .comparison_settings import SETTINGS  # noqa: PLC0415
     from .studies.benchmark import run_benchmark, save_benchmark, tuned_settings  # noqa: PLC0415
     from .uncertainty import get_uncertainty  # noqa: PLC0415
 
@@ -251,7 +251,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     import tomllib  # noqa: PLC0415
 
     from .io import atomic_write_text, run_metadata, write_json, write_toml  # noqa: PLC0415
-    from .settings import SETTINGS  # noqa: PLC0415
+    from .comparison_settings import SETTINGS  # noqa: PLC0415
     from .studies.tuning import SPACES, tune  # noqa: PLC0415
 
     settings = list(SETTINGS) if args.setting == "all" else [args.setting]
@@ -310,7 +310,7 @@ def cmd_stability(args: argparse.Namespace) -> int:
     from .config import experiment_defaults, load_config  # noqa: PLC0415
     from .io import write_json  # noqa: PLC0415
     from .model import load_model  # noqa: PLC0415
-    from .pipeline import experiment_for_training  # noqa: PLC0415
+    from .training.runs import experiment_for_training  # noqa: PLC0415
     from .stability import StabilityConstants, analyse  # noqa: PLC0415
 
     cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
@@ -382,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, required=True, help="output folder")
     sim.set_defaults(func=cmd_simulate)
 
-    bench = add("bench", help="measure speed against a plain NumPy loop",
+    bench = add("speed", aliases=["bench"], help="measure speed against a plain NumPy loop (alias: bench)",
                            description="Benchmarks: us per closed-loop step, rollouts per second, seconds per "
                                        "training episode, each with its ratio to a NumPy loop of the same model.")
     bench.add_argument("--out", type=Path, help="write the records as JSON")
@@ -390,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also run the long benchmarks (the full reproduction, default and reproduce_fast; "
                             "reproduce_reference, the 600-episode recipe, runs with --only)")
     bench.add_argument("--only", nargs="*", help="run only these benchmarks")
-    bench.set_defaults(func=cmd_bench)
+    bench.set_defaults(func=cmd_speed)
 
     tr = add(
         "train", help="train the LSTM compensator in closed loop",
@@ -494,9 +494,9 @@ def _check_out(args: argparse.Namespace) -> None:
     if out is None:
         return
     out = Path(out)
-    if args.command == "bench":
+    if args.command in ("speed", "bench"):
         if out.is_dir():
-            raise ConfigError(f"--out {out} is a folder; bench writes one JSON file")
+            raise ConfigError(f"--out {out} is a folder; speed writes one JSON file")
         folder = out.parent if str(out.parent) else Path(".")
     else:
         if out.exists() and not out.is_dir():

@@ -13,7 +13,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
+
+from ._version import __version__
 
 __all__ = ["atomic_write", "atomic_write_text", "write_json", "read_json", "run_metadata", "to_jsonable"]
 
@@ -107,9 +110,6 @@ def git_revision() -> str | None:
 
 def run_metadata(seed: int | None = None, **extra: Any) -> dict[str, Any]:
     """What a run folder records about how it was produced."""
-    from . import __version__  # noqa: PLC0415
-    import jax  # noqa: PLC0415
-
     meta = {
         "lstmac_version": __version__,
         "git_revision": git_revision(),

@@ -28,7 +28,7 @@ from .config import Config, experiment_defaults, load_config
 from .evaluation import evaluate_models
 from .io import atomic_write_text, run_metadata, write_json
 from .model import load_model
-from .pipeline import experiment_for_training, run_training
+from .training.runs import experiment_for_training, run_training
 from .report import assemble_report
 from .studies import (TARGETS, RunSetup, StudyResult, frequency_roles, paper_comparison, saturation_study,
                       stability_study)

@@ -42,6 +42,7 @@ import numpy as np
 
 from ._errors import ConfigError, SimulationDiverged
 from ._jax import Array, batch_devices, jax, jnp, run_concurrently, shard_batch, task_device
+from .limits import check_seed, gib, memory_budget
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
@@ -518,33 +519,6 @@ def steps_for(duration: float, dt: float) -> int:
     return int(n)
 
 
-#: The largest seed (seeds become 64-bit signed integers and JAX PRNG keys).
-MAX_SEED = 2**63 - 1
-
-
-def check_seed(seed: Any) -> int:
-    """An integer seed in [0, 2^63 - 1], or a ConfigError naming what is wrong."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ConfigError(f"a seed must be an integer, got {seed!r}")
-    if not 0 <= int(seed) <= MAX_SEED:
-        raise ConfigError(f"a seed must be between 0 and 2^63 - 1, got {seed}")
-    return int(seed)
-
-
-def memory_budget() -> int:
-    """Bytes a single rollout call may record: ``LSTMAC_MAX_BYTES``, else half of this machine's memory."""
-    import os  # noqa: PLC0415
-
-    env = os.environ.get("LSTMAC_MAX_BYTES")
-    if env:
-        return int(float(env))
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        total = 8 * 2**30
-    return int(total // 2)
-
-
 def _vector(name: str, value: Any, size: int) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float).reshape(size)
@@ -553,10 +527,6 @@ def _vector(name: str, value: Any, size: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
     return arr
-
-
-def _gib(n: float) -> str:
-    return f"{n / 2**30:.3g} GiB" if n >= 2**27 else f"{n / 2**20:.3g} MiB"
 
 
 class _Schedule(NamedTuple):
@@ -724,8 +694,8 @@ class Simulator:
         budget = memory_budget()
         if need > budget:
             raise ConfigError(
-                f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {_gib(need)}, "
-                f"more than the {_gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
+                f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {gib(need)}, "
+                f"more than the {gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
                 "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch")
 
     def _check_names(self, names: Sequence[str]) -> None:

@@ -5,13 +5,13 @@ Built in: the adaptive NN (``ann``) with its robustifying term, the recurrent co
 """
 
 from ._base import BuildContext, Component, Context
-from .ann import AdaptiveNN, ANNSettings
-from .compensator import Compensator, CompensatorSettings, LSTMCompensator
+from .ann import AdaptiveNN, ANNConfig
+from .compensator import Compensator, CompensatorConfig, LSTMCompensator
 from .networks import NETWORKS, LSTMNet, RecurrentNetwork
 from .oracle import Oracle
-from .registry import build_component, kinds, parse_kind, register, settings_for
+from .registry import build_component, kinds, parse_kind, register, config_for
 from .robust import RobustifyingTerm
 
-__all__ = ["ANNSettings", "AdaptiveNN", "BuildContext", "Compensator", "CompensatorSettings", "Component", "Context",
+__all__ = ["ANNConfig", "AdaptiveNN", "BuildContext", "Compensator", "CompensatorConfig", "Component", "Context",
            "LSTMCompensator", "LSTMNet", "NETWORKS", "Oracle", "RecurrentNetwork", "RobustifyingTerm",
-           "build_component", "kinds", "parse_kind", "register", "settings_for"]
+           "build_component", "kinds", "parse_kind", "register", "config_for"]

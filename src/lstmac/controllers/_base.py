@@ -13,7 +13,7 @@ The metrics, the residual, the energy shares and the plots iterate over the role
 A component owns a continuous state (integrated by the solver together with the
 plant, e.g. the ANN weights) and a discrete state (updated once per step before
 integration, e.g. an LSTM sampled every T seconds).  A new controller subclasses
-:class:`Component`, sets ``kind`` and ``Settings`` (its pydantic settings), and is
+:class:`Component`, sets ``kind`` and ``Config`` (the pydantic model of its config table), and is
 registered with :func:`lstmac.controllers.register` (see ``docs/controllers.md``).
 """
 
@@ -71,7 +71,7 @@ class Context(NamedTuple):
 
 
 class BuildContext(NamedTuple):
-    """What a component's factory gets besides its settings.
+    """What a component's factory gets besides its config.
 
     Attributes:
         design: the closed-loop design (plant, K, A_m, P).
@@ -90,14 +90,14 @@ class BuildContext(NamedTuple):
 class Component(eqx.Module):
     """Base class of controller components.
 
-    Subclasses set the class attributes ``kind`` (the registry key) and ``Settings`` (a
+    Subclasses set the class attributes ``kind`` (the registry key) and ``Config`` (a
     pydantic model whose defaults are the component's defaults), implement
-    :meth:`signal_roles`, :meth:`evaluate` and :meth:`from_settings`, and may override
+    :meth:`signal_roles`, :meth:`evaluate` and :meth:`from_config`, and may override
     :meth:`init`, :meth:`sample` and :meth:`prepare`.
     """
 
     kind: ClassVar[str] = ""
-    Settings: ClassVar[type[BaseModel] | None] = None
+    Config: ClassVar[type[BaseModel] | None] = None
 
     # ---------------------------------------------------------- signals
     def signal_roles(self) -> Mapping[str, Role]:
@@ -136,9 +136,9 @@ class Component(eqx.Module):
 
     # ---------------------------------------------------------- factory
     @classmethod
-    def from_settings(cls, settings: Any, build: BuildContext) -> Component:
-        """Build the component from its validated settings (see :mod:`lstmac.controllers.registry`)."""
-        raise NotImplementedError(f"{cls.__name__} has no from_settings")
+    def from_config(cls, config: Any, build: BuildContext) -> Component:
+        """Build the component from its validated config (see :mod:`lstmac.controllers.registry`)."""
+        raise NotImplementedError(f"{cls.__name__} has no from_config")
 
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind or type(self).__name__}

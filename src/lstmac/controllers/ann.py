@@ -29,14 +29,14 @@ from ..signals import Role
 from ._base import BuildContext, Component, Context
 from .robust import RobustifyingTerm
 
-__all__ = ["AdaptiveNN", "ANNSettings", "ACTIVATIONS"]
+__all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
 
 Gain = float | list[float] | list[list[float]]
 #: The largest ANN: beyond this a rollout takes minutes per simulated minute on a CPU.
 MAX_HIDDEN = 4096
 
 
-class ANNSettings(BaseModel):
+class ANNConfig(BaseModel):
     """Settings of the adaptive NN (``[controller.ann]``); every default is the paper's (SPEC section 2)."""
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
@@ -54,7 +54,7 @@ class ANNSettings(BaseModel):
     V0_high: float = Field(1.0, description="see V0_low")
 
     @model_validator(mode="after")
-    def _range(self) -> ANNSettings:
+    def _range(self) -> ANNConfig:
         if self.V0_high < self.V0_low:
             raise ValueError("V0_high must be >= V0_low")
         return self
@@ -110,7 +110,7 @@ class AdaptiveNN(Component):
     """
 
     kind: ClassVar[str] = "ann"
-    Settings: ClassVar[type[BaseModel]] = ANNSettings
+    Config: ClassVar[type[BaseModel]] = ANNConfig
 
     PB: Array
     F: Array
@@ -168,11 +168,11 @@ class AdaptiveNN(Component):
         self.record_weights = bool(record_weights)
 
     @classmethod
-    def from_settings(cls, settings: ANNSettings, build: BuildContext, *, record_weights: bool = False) -> AdaptiveNN:
+    def from_config(cls, config: ANNConfig, build: BuildContext, *, record_weights: bool = False) -> AdaptiveNN:
         """The ANN of validated settings (the one factory used by the config, training and the studies)."""
-        return cls(build.design, n_hidden=settings.n_hidden, activation=settings.activation,
-                   F=np.asarray(settings.F, dtype=float), G=np.asarray(settings.G, dtype=float), kappa=settings.kappa,
-                   k_z=settings.k_z, W_M=settings.W_M, V_M=settings.V_M, V0_range=(settings.V0_low, settings.V0_high),
+        return cls(build.design, n_hidden=config.n_hidden, activation=config.activation,
+                   F=np.asarray(config.F, dtype=float), G=np.asarray(config.G, dtype=float), kappa=config.kappa,
+                   k_z=config.k_z, W_M=config.W_M, V_M=config.V_M, V0_range=(config.V0_low, config.V0_high),
                    record_weights=record_weights)
 
     def check(self, design: ClosedLoopDesign) -> None:

@@ -30,12 +30,12 @@ from pydantic import BaseModel, Field
 from .._errors import ConfigError
 from .._jax import Array, jnp
 from ._base import BuildContext, Context
-from .mrac import MRAC, MRACSettings, projection
+from .mrac import MRAC, MRACConfig, projection
 
-__all__ = ["ConcurrentLearningMRAC", "CLMRACSettings"]
+__all__ = ["ConcurrentLearningMRAC", "CLMRACConfig"]
 
 
-class CLMRACSettings(MRACSettings):
+class CLMRACConfig(MRACConfig):
     """Settings of the concurrent-learning MRAC (``[controller.cl-mrac]``)."""
 
     gamma_c: float = Field(1.0, ge=0, description="weight of the recorded data in the update (default 1)")
@@ -49,7 +49,7 @@ class ConcurrentLearningMRAC(MRAC):
     """MRAC with concurrent learning (see the module docstring)."""
 
     kind: ClassVar[str] = "cl-mrac"
-    Settings: ClassVar[type[BaseModel]] = CLMRACSettings
+    Config: ClassVar[type[BaseModel]] = CLMRACConfig
 
     A: Array
     B: Array
@@ -79,10 +79,10 @@ class ConcurrentLearningMRAC(MRAC):
         self.min_change = float(min_change)
 
     @classmethod
-    def from_settings(cls, settings: CLMRACSettings, build: BuildContext) -> ConcurrentLearningMRAC:
-        return cls(build.design, dt=build.dt, gamma=settings.gamma, features=settings.features,
-                   theta_max=settings.theta_max, epsilon=settings.epsilon, gamma_c=settings.gamma_c,
-                   stack_size=settings.stack_size, record_every=settings.record_every, min_change=settings.min_change)
+    def from_config(cls, config: CLMRACConfig, build: BuildContext) -> ConcurrentLearningMRAC:
+        return cls(build.design, dt=build.dt, gamma=config.gamma, features=config.features,
+                   theta_max=config.theta_max, epsilon=config.epsilon, gamma_c=config.gamma_c,
+                   stack_size=config.stack_size, record_every=config.record_every, min_change=config.min_change)
 
     def init(self, key: Array) -> tuple[Array, tuple]:
         n = self.A.shape[0]

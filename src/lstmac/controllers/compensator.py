@@ -37,7 +37,7 @@ from ..signals import Role
 from ._base import BuildContext, Component, Context
 from .networks import RecurrentNetwork
 
-__all__ = ["Compensator", "CompensatorSettings", "RATE_FLAG_SCALE", "PRECISIONS", "check_precision", "cast_floating"]
+__all__ = ["Compensator", "CompensatorConfig", "RATE_FLAG_SCALE", "PRECISIONS", "check_precision", "cast_floating"]
 
 RATE_FLAG_SCALE = 0.1  # u_r = +-0.1 when the rate saturates (paper eq 41)
 
@@ -58,7 +58,7 @@ def cast_floating(tree: Any, dtype: Any) -> Any:
     return jax.tree.map(lambda a: jnp.asarray(a).astype(dtype) if eqx.is_inexact_array(a) else a, tree)
 
 
-class CompensatorSettings(BaseModel):
+class CompensatorConfig(BaseModel):
     """Settings of the trained compensator in a loop (``[controller.lstm]``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -87,7 +87,7 @@ class Compensator(Component):
     """
 
     kind: ClassVar[str] = "lstm"
-    Settings: ClassVar[type[BaseModel]] = CompensatorSettings
+    Config: ClassVar[type[BaseModel]] = CompensatorConfig
 
     net: RecurrentNetwork
     e_min: Array
@@ -138,19 +138,19 @@ class Compensator(Component):
         self.precision = precision
 
     @classmethod
-    def from_settings(cls, settings: CompensatorSettings, build: BuildContext) -> Compensator:
-        """Load the trained model folder ``settings.model`` (checked against the design and dt)."""
-        if settings.model is None:
+    def from_config(cls, config: CompensatorConfig, build: BuildContext) -> Compensator:
+        """Load the trained model folder ``config.model`` (checked against the design and dt)."""
+        if config.model is None:
             raise ConfigError(f"the {cls.kind} compensator needs a trained model folder: --model DIR "
                               f"or [controller.{cls.kind}] model = \"DIR\"")
         if build.load_model is None:
             raise ConfigError("no model loader given to build the compensator")
-        comp = build.load_model(settings.model)
+        comp = build.load_model(config.model)
         if comp.net.kind != cls.kind:
-            raise ConfigError(f"the model folder {settings.model} holds a {comp.net.kind.upper()} compensator; "
+            raise ConfigError(f"the model folder {config.model} holds a {comp.net.kind.upper()} compensator; "
                               f"use the controller kind {comp.net.kind!r} for it, not {cls.kind!r}")
-        comp = eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(settings.k_lstm)))
-        return comp if settings.precision is None else comp.with_precision(settings.precision)
+        comp = eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(config.k_lstm)))
+        return comp if config.precision is None else comp.with_precision(config.precision)
 
     def check(self, design: Any) -> None:
         if self.e_min.shape[0] != design.n or self.net.output_size != design.plant.m:
@@ -240,7 +240,7 @@ class Compensator(Component):
         (the normalisation scales are folded into ``w_delta``, one row per input).
         Inside the scan, ``w_delta^T d`` is then a sum of a few scaled contiguous rows
         that XLA:CPU fuses with the recurrent product's output: about 0.5 us per step
-        cheaper than a second matrix-vector kernel (``lstmac bench --only
+        cheaper than a second matrix-vector kernel (``lstmac speed --only
         rollout_lstm``).  While ``d = 0`` the projection is exactly ``proj0``, so the
         zero-error response below is the loop's own arithmetic and ``u_lstm`` is
         exactly 0 while ``e`` is exactly 0.

@@ -64,12 +64,12 @@ from .cl_mrac import ConcurrentLearningMRAC
 from .mrac import projection
 from .networks._base import glorot
 
-__all__ = ["DeepMRAC", "DeepMRACSettings", "features"]
+__all__ = ["DeepMRAC", "DeepMRACConfig", "features"]
 
 PyTree = Any
 
 
-class DeepMRACSettings(BaseModel):
+class DeepMRACConfig(BaseModel):
     """Settings of the deep MRAC (``[controller.deep-mrac]``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -112,11 +112,11 @@ class DeepMRAC(Component):
     Arguments:
         design: the closed-loop design (P B, A, B, B_m and the sizes).
         dt: the simulation step (for the model error).
-        the rest: as in :class:`DeepMRACSettings`.
+        the rest: as in :class:`DeepMRACConfig`.
     """
 
     kind: ClassVar[str] = "deep-mrac"
-    Settings: ClassVar[type[BaseModel]] = DeepMRACSettings
+    Config: ClassVar[type[BaseModel]] = DeepMRACConfig
 
     PB: Array
     A: Array
@@ -149,7 +149,7 @@ class DeepMRAC(Component):
 
     def __init__(self, design: Any, *, dt: float = 0.01, **values: Any) -> None:
         try:
-            s = DeepMRACSettings(**values)
+            s = DeepMRACConfig(**values)
         except ValidationError as exc:
             errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
             raise ConfigError(f"invalid deep-mrac settings: {errors}") from None
@@ -175,8 +175,8 @@ class DeepMRAC(Component):
         self.n_phi = self.hidden[-1] + 1
 
     @classmethod
-    def from_settings(cls, settings: DeepMRACSettings, build: BuildContext) -> DeepMRAC:
-        return cls(build.design, dt=build.dt, **settings.model_dump())
+    def from_config(cls, config: DeepMRACConfig, build: BuildContext) -> DeepMRAC:
+        return cls(build.design, dt=build.dt, **config.model_dump())
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(

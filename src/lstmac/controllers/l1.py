@@ -30,10 +30,10 @@ from .._jax import Array, jnp
 from ..signals import Role
 from ._base import BuildContext, Component, Context
 
-__all__ = ["L1Adaptive", "L1Settings", "adaptation_gain"]
+__all__ = ["L1Adaptive", "L1Config", "adaptation_gain"]
 
 
-class L1Settings(BaseModel):
+class L1Config(BaseModel):
     """Settings of the L1 controller (``[controller.l1]``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -58,7 +58,7 @@ class L1Adaptive(Component):
     """
 
     kind: ClassVar[str] = "l1"
-    Settings: ClassVar[type[BaseModel]] = L1Settings
+    Config: ClassVar[type[BaseModel]] = L1Config
 
     A_m: Array
     B: Array
@@ -82,8 +82,8 @@ class L1Adaptive(Component):
         self.dt = float(dt)
 
     @classmethod
-    def from_settings(cls, settings: L1Settings, build: BuildContext) -> L1Adaptive:
-        return cls(build.design, dt=build.dt, omega=settings.omega)
+    def from_config(cls, config: L1Config, build: BuildContext) -> L1Adaptive:
+        return cls(build.design, dt=build.dt, omega=config.omega)
 
     def check(self, design: Any) -> None:
         if self.A_m.shape != design.A_m.shape or not np.allclose(np.asarray(self.A_m), design.A_m, rtol=1e-12):

@@ -35,7 +35,7 @@ projection is applied to ``Gamma y`` as a whole, which still keeps the bound but
 Gamma-weighted operator of the Lyapunov argument).  There is no sigma- or e-modification:
 the weights are bounded by the projection alone.
 
-Defaults (``LbLSTMSettings``): 8 hidden units, ``gamma = 50``, ``input_scale = 20``,
+Defaults (``LbLSTMConfig``): 8 hidden units, ``gamma = 50``, ``input_scale = 20``,
 ``theta_max = 50``, ``epsilon = 0.1``, ``init_scale = 1``, ``gate_gain = 1``, tuned by hand on
 the b747 ``paper-train`` schedule (docs/peers.md).
 
@@ -76,13 +76,13 @@ from ._base import BuildContext, Component, Context
 from .mrac import projection
 from .networks.lstm import LSTMNet
 
-__all__ = ["LyapunovLSTM", "LbLSTMSettings"]
+__all__ = ["LyapunovLSTM", "LbLSTMConfig"]
 
 #: The largest Lb-LSTM: its Jacobian is evaluated at every solver stage.
 MAX_HIDDEN = 256
 
 
-class LbLSTMSettings(BaseModel):
+class LbLSTMConfig(BaseModel):
     """Settings of the Lyapunov-based LSTM (``[controller.lb-lstm]``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -123,7 +123,7 @@ class LyapunovLSTM(Component):
     """
 
     kind: ClassVar[str] = "lb-lstm"
-    Settings: ClassVar[type[BaseModel]] = LbLSTMSettings
+    Config: ClassVar[type[BaseModel]] = LbLSTMConfig
 
     PB: Array
     gain: Array                       # Gamma's diagonal over the flattened weights (p,)
@@ -174,10 +174,10 @@ class LyapunovLSTM(Component):
         self.gain = float(gamma) * jnp.where(is_cell > 0, float(gate_gain), 1.0)
 
     @classmethod
-    def from_settings(cls, settings: LbLSTMSettings, build: BuildContext) -> LyapunovLSTM:
-        return cls(build.design, hidden_size=settings.hidden_size, gamma=settings.gamma, gate_gain=settings.gate_gain,
-                   theta_max=settings.theta_max, epsilon=settings.epsilon, init_scale=settings.init_scale,
-                   input_scale=settings.input_scale)
+    def from_config(cls, config: LbLSTMConfig, build: BuildContext) -> LyapunovLSTM:
+        return cls(build.design, hidden_size=config.hidden_size, gamma=config.gamma, gate_gain=config.gate_gain,
+                   theta_max=config.theta_max, epsilon=config.epsilon, init_scale=config.init_scale,
+                   input_scale=config.input_scale)
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(

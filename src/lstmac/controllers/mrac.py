@@ -32,10 +32,10 @@ from ..signals import Role
 from ..uncertainty import ExpressionFunction
 from ._base import BuildContext, Component, Context
 
-__all__ = ["MRAC", "MRACSettings", "projection"]
+__all__ = ["MRAC", "MRACConfig", "projection"]
 
 
-class MRACSettings(BaseModel):
+class MRACConfig(BaseModel):
     """Settings of the MRAC (``[controller.mrac]``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -70,7 +70,7 @@ class MRAC(Component):
     """
 
     kind: ClassVar[str] = "mrac"
-    Settings: ClassVar[type[BaseModel]] = MRACSettings
+    Config: ClassVar[type[BaseModel]] = MRACConfig
 
     PB: Array
     gamma: Array
@@ -97,9 +97,9 @@ class MRAC(Component):
         self.n_phi = self.n_p + 1 + len(feats)
 
     @classmethod
-    def from_settings(cls, settings: MRACSettings, build: BuildContext) -> MRAC:
-        return cls(build.design, gamma=settings.gamma, features=settings.features, theta_max=settings.theta_max,
-                   epsilon=settings.epsilon)
+    def from_config(cls, config: MRACConfig, build: BuildContext) -> MRAC:
+        return cls(build.design, gamma=config.gamma, features=config.features, theta_max=config.theta_max,
+                   epsilon=config.epsilon)
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(

@@ -23,10 +23,10 @@ from .._jax import Array
 from ..signals import Role
 from ._base import BuildContext, Component, Context
 
-__all__ = ["Oracle", "OracleSettings"]
+__all__ = ["Oracle", "OracleConfig"]
 
 
-class OracleSettings(BaseModel):
+class OracleConfig(BaseModel):
     """The oracle has no settings."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -36,10 +36,10 @@ class Oracle(Component):
     """Cancels the true matched uncertainty: ``u_oracle = -f(x_p, t)`` (CONTROL), ``f_hat_oracle = f`` (ESTIMATE)."""
 
     kind: ClassVar[str] = "oracle"
-    Settings: ClassVar[type[BaseModel]] = OracleSettings
+    Config: ClassVar[type[BaseModel]] = OracleConfig
 
     @classmethod
-    def from_settings(cls, settings: OracleSettings, build: BuildContext) -> Oracle:
+    def from_config(cls, config: OracleConfig, build: BuildContext) -> Oracle:
         return cls()
 
     def signal_roles(self) -> dict[str, Role]:

@@ -1,10 +1,10 @@
-"""The controller registry: a kind maps to its component class, its pydantic settings and its
-default TOML beside its code.
+"""The controller registry: a kind maps to its component class, its pydantic config model and
+its default TOML beside its code.
 
 A controller kind is a key such as ``ann``, ``lstm`` or ``oracle``.  A loop is described by
 its components joined with ``+`` (``ann+lstm``); ``baseline`` is the LQR alone (no
-component).  Each kind's settings come from ``[controller.<kind>]`` in a config file,
-validated by the class's ``Settings`` model on top of the defaults in ``<kind>.toml``
+component).  Each kind's values come from the table ``[controller.<kind>]`` of a config file,
+validated by the class's ``Config`` model on top of the defaults in ``<kind>.toml``
 next to its module (which holds only what differs from the pydantic defaults).
 
 Adding a controller is one new file and one line in :data:`BUILTIN` (or a call to
@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib
 import sys
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from pydantic import BaseModel, ValidationError
 from .._errors import ConfigError
 from ._base import BuildContext, Component
 
-__all__ = ["BUILTIN", "register", "get", "kinds", "parse_kind", "settings_for", "build_component", "default_toml"]
+__all__ = ["BUILTIN", "register", "get", "kinds", "parse_kind", "config_for", "build_component", "default_toml"]
 
 #: kind -> "module:Class" of the built-in controllers (imported on first use).
 BUILTIN: dict[str, str] = {
@@ -48,14 +49,18 @@ BASELINE = "baseline"
 def register(cls: type[Component]) -> type[Component]:
     """Register a component class under ``cls.kind`` (usable as a class decorator).
 
-    The class needs ``kind``, ``Settings`` (a pydantic model) and ``from_settings``.
+    The class needs ``kind``, ``Config`` (a pydantic model: its ``[controller.<kind>]`` table)
+    and ``from_config``.  A class of lstmac 0.1 that names its model ``Settings`` is accepted.
     """
+    if not isinstance(cls, type) or not issubclass(cls, Component):
+        raise ConfigError(f"register() takes a Component subclass, got {cls!r}")
     kind = getattr(cls, "kind", "")
-    if not kind or "+" in kind or kind == BASELINE:
+    if not isinstance(kind, str) or not kind or "+" in kind or kind == BASELINE or kind != kind.strip():
         raise ConfigError(f"{cls.__name__} needs a kind name without '+' (and not {BASELINE!r}), got {kind!r}")
-    settings = getattr(cls, "Settings", None)
-    if not (isinstance(settings, type) and issubclass(settings, BaseModel)):
-        raise ConfigError(f"{cls.__name__}.Settings must be a pydantic model")
+    model = getattr(cls, "Config", None) or getattr(cls, "Settings", None)
+    if not (isinstance(model, type) and issubclass(model, BaseModel)):
+        raise ConfigError(f"{cls.__name__}.Config must be a pydantic model")
+    cls.Config = model
     _REGISTERED[kind] = cls
     return cls
 
@@ -79,7 +84,9 @@ def get(kind: str) -> type[Component]:
 
 def parse_kind(spec: str) -> tuple[str, ...]:
     """``"ann+lstm"`` -> ``("ann", "lstm")``; ``"baseline"`` -> ``()``.  Unknown kinds are errors."""
-    spec = str(spec).strip()
+    if not isinstance(spec, str):
+        raise ConfigError(f"a controller must be a string of kinds joined by '+' (e.g. ann+lstm), got {spec!r}")
+    spec = spec.strip()
     if spec == BASELINE:
         return ()
     parts = tuple(p.strip() for p in spec.split("+"))
@@ -93,7 +100,7 @@ def parse_kind(spec: str) -> tuple[str, ...]:
 
 
 def default_toml(kind: str) -> Path | None:
-    """The default-settings TOML beside the kind's module (``<kind>.toml``), if there is one."""
+    """The defaults TOML beside the kind's module (``<kind>.toml``), if there is one."""
     cls = get(kind)
     module = sys.modules.get(cls.__module__)
     path = getattr(module, "__file__", None)
@@ -110,24 +117,30 @@ def _defaults(kind: str) -> dict[str, Any]:
     try:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"malformed default settings {path}: {exc}") from None
+        raise ConfigError(f"malformed defaults {path}: {exc}") from None
     return data
 
 
-def settings_for(kind: str, values: dict[str, Any] | BaseModel | None = None) -> BaseModel:
-    """The validated settings of a kind: its TOML defaults, then ``values`` on top."""
+def config_for(kind: str, values: Mapping[str, Any] | BaseModel | None = None) -> BaseModel:
+    """The validated config of a kind (its ``[controller.<kind>]`` table): its TOML defaults, then
+    ``values`` (a mapping, or a model of the kind) on top."""
+    if not isinstance(kind, str):
+        raise ConfigError(f"a controller kind must be a string, got {kind!r}")
     cls = get(kind)
-    if isinstance(values, cls.Settings):
+    if isinstance(values, cls.Config):
         return values
-    data = {**_defaults(kind), **(values.model_dump() if isinstance(values, BaseModel) else (values or {}))}
+    if values is not None and not isinstance(values, (Mapping, BaseModel)):
+        raise ConfigError(f"the values of [controller.{kind}] must be a table (a mapping of names to values), "
+                          f"got {type(values).__name__ if not isinstance(values, type) else values!r}")
+    data = {**_defaults(kind), **(values.model_dump() if isinstance(values, BaseModel) else dict(values or {}))}
     try:
-        return cls.Settings.model_validate(data)
+        return cls.Config.model_validate(data)
     except ValidationError as exc:
         errors = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(table)'}: "
                            f"{'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}" for e in exc.errors())
-        raise ConfigError(f"invalid [controller.{kind}] settings: {errors}") from None
+        raise ConfigError(f"invalid [controller.{kind}]: {errors}") from None
 
 
-def build_component(kind: str, values: dict[str, Any] | BaseModel | None, build: BuildContext) -> Component:
-    """Build one component of a kind from its settings."""
-    return get(kind).from_settings(settings_for(kind, values), build)
+def build_component(kind: str, values: Mapping[str, Any] | BaseModel | None, build: BuildContext) -> Component:
+    """Build one component of a kind from its config values."""
+    return get(kind).from_config(config_for(kind, values), build)

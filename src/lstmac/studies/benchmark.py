@@ -435,7 +435,7 @@ def run_benchmark(
         traj = execute(fn, rruns)
         sig, _ = traj.to_numpy()
         met = run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt)
-        settings = {k: cfg.controller.settings(k).model_dump(mode="json") for k in cfg.controller.components()}
+        settings = {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
         runs.append(ControllerRuns(kind, met, time.perf_counter() - t0, settings))
         del traj, sig, fn, rruns, exp
         jax.clear_caches()      # no other controller reuses this one's compiled loop: free it

@@ -19,7 +19,7 @@ from ..baseline import ClosedLoopDesign
 from .._errors import SimulationDiverged
 from ..config import Config, build_ann
 from ..controllers import Compensator
-from ..pipeline import experiment_for_training
+from ..training.runs import experiment_for_training
 from ..plots import plot_lyapunov, save_figure
 from ..result import SimulationResult
 from ..simulator import Simulator

@@ -242,7 +242,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
 
 def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
     """The kind's default settings as a first trial (clipped into the space)."""
-    from ..controllers.registry import settings_for  # noqa: PLC0415
+    from ..controllers.registry import config_for  # noqa: PLC0415
 
     out: dict[str, Any] = {}
     for name, rng in SPACES[kind].items():
@@ -250,7 +250,7 @@ def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
             out[name] = "linear"
             continue
         comp, _, par = name.partition(".")
-        value = getattr(settings_for(comp), par)
+        value = getattr(config_for(comp), par)
         if isinstance(value, (int, float)):
             out[name] = float(min(max(value, rng[0]), rng[1]))
     return out

@@ -6,9 +6,8 @@ network's inputs and the target ``-f_tilde = f_hat - f`` at its sampling instant
 and takes Adam steps on the MSE between the network's outputs on that sequence and
 the target (minibatch 1: the episode's sequence).  The rollout (the simulator's public
 :meth:`~lstmac.Simulator.rollout_fn`), the backward pass through the sequence and the
-optimiser update are one jitted function; the seeds run concurrently, one Python thread
-per CPU device (JAX releases the GIL while it computes), all computing on one device so that
-each kernel compiles once (:func:`lstmac._jax.task_device`).
+optimiser update are one jitted function; the seeds run concurrently in the worker pool of
+:mod:`lstmac.training.seeds`.
 
 The default recipe (``method = "recipe"``) adds four things to the paper's plain
 method (``method = "paper"``), see docs/training.md:
@@ -19,170 +18,37 @@ method (``method = "paper"``), see docs/training.md:
 * keeping the parameters with the best validation score (never f_test), from the end of
   the k_lstm ramp on.
 
-:class:`TrainConfig` holds every default; :class:`TrainSettings` is its resolved form.
+:class:`~lstmac.training.config.TrainConfig` holds every default; :class:`~lstmac.training.config.TrainHyperparams`
+is its resolved form (:mod:`lstmac.training.config`).
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import equinox as eqx
 import numpy as np
 import optax
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from ._errors import ConfigError
-from ._faults import fault_point
-from ._jax import Array, batch_devices, jax, jnp, run_concurrently, task_device
-from .baseline import ClosedLoopDesign
-from .controllers.ann import AdaptiveNN
-from .controllers.compensator import Compensator
-from .controllers.networks import NETWORKS, RecurrentNetwork
-from .simulator import Simulator, execute, steps_for
-from .uncertainty import Segment, Uncertainty
+from .._errors import ConfigError
+from .._faults import fault_point
+from .._jax import Array, batch_devices, jax, jnp, run_concurrently, task_device
+from ..baseline import ClosedLoopDesign
+from ..controllers.ann import AdaptiveNN
+from ..controllers.compensator import Compensator
+from ..controllers.networks import NETWORKS, RecurrentNetwork
+from ..simulator import Simulator, execute, steps_for
+from ..uncertainty import Uncertainty
+from .config import TrainHyperparams
+from .optimiser import make_optimizer
+from .seeds import SeedPool
+from .validation import validation_set
 
-__all__ = ["TrainSettings", "Trainer", "make_optimizer", "validation_set", "random_schedules", "ramp"]
-
-
-# ------------------------------------------------------------------ settings
-class TrainConfig(BaseModel):
-    """Compensator training (``lstmac train``, ``[train]``).  Paper values where the paper gives
-    them; the rest are lstmac's choices, documented in docs/training.md.  These are the only
-    defaults of training: :class:`TrainSettings` resolves them."""
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
-
-    method: Literal["recipe", "paper"] = Field(
-        "recipe", description="recipe (default: zero-error offset, relative loss, EMA 0.9 of the weights, best validation after the k_lstm ramp) or paper (plain)")
-    episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
-    ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
-    grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
-    scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
-    uncertainty: str = Field("paper-train", description="training schedule preset (default paper-train)")
-    duration: float = Field(60.0, gt=0, description="seconds per episode (default 60, the length of f_train)")
-    hidden_size: int = Field(128, ge=1, le=4096, description="LSTM hidden units (default 128, paper; at most 4096)")
-    T: float | None = Field(None, gt=0, description="LSTM sampling time in s (default dt)")
-    lr: float = Field(1e-3, gt=0, description="Adam learning rate (default 1e-3, paper)")
-    lr_schedule: Literal["constant", "cosine"] = Field(
-        "constant", description="constant (default, paper) or cosine: from lr down to lr * lr_final over the episodes")
-    lr_final: float = Field(0.01, gt=0, le=1, description="the cosine schedule's last rate, a fraction of lr (default 0.01)")
-    l2: float = Field(1e-4, ge=0, description="coupled L2 on the weights (default 1e-4, paper)")
-    beta1: float = Field(0.9, gt=0, lt=1, description="Adam gradient decay (default 0.9, paper)")
-    beta2: float = Field(0.999, gt=0, lt=1, description="Adam squared-gradient decay (default 0.999, paper)")
-    clip: float = Field(1.0, gt=0, description="gradient clipping threshold (default 1, paper)")
-    clip_mode: Literal["per-parameter", "global", "none"] = Field(
-        "per-parameter", description="per-parameter L2 norm (MATLAB's default, used by the paper), global or none")
-    zero_offset: bool | None = Field(None, description="subtract the zero-error output (default: on for recipe)")
-    keep_best: bool | None = Field(None, description="keep the best-validation parameters (default: on for recipe)")
-    keep_best_from: int | None = Field(
-        None, ge=0, description="first episode that may be kept as the best (default: ramp_episodes, the end of the ramp)")
-    output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
-    relative_loss: bool | None = Field(
-        None, description="divide each episode's MSE by its target power (default: on for recipe)")
-    ema: float | None = Field(
-        None, ge=0, lt=1, description="moving average of the parameters, validated and kept (default: 0.9 for recipe, 0 = off)")
-    offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
-    val_every: int = Field(5, ge=1, description="validate every N episodes (default 5)")
-    val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
-    val_random: int = Field(4, ge=0, description="random schedules in the validation set")
-    val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")
-    checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
-    normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
-    rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
-    init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
-    network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
-    precision: Literal["float64", "float32"] = Field(
-        "float64", description="the network's dtype in the training and validation rollouts (and in the saved "
-        "model); the loss, its BPTT, the weights, the optimiser and everything outside the network stay float64 "
-        "(default float64)")
-
-    @field_validator("network")
-    @classmethod
-    def _known_network(cls, v: str) -> str:
-        if v not in NETWORKS:
-            raise ValueError(f"unknown network {v!r}; known: {sorted(NETWORKS)}")
-        return v
-
-
-
-@dataclass(frozen=True)
-class TrainSettings:
-    """Training hyper-parameters resolved from a :class:`TrainConfig` (which holds the defaults).
-
-    The method's switches are resolved (``recipe`` turns on the zero offset, the relative
-    loss, the EMA 0.9 and the best-validation checkpoint; ``paper`` leaves them off unless
-    set), and T is converted to ``period`` steps of dt.  Build it with
-    :meth:`from_config` or :meth:`defaults`.
-    """
-
-    episodes: int
-    ramp_episodes: int
-    grad_steps: int
-    scales: tuple[float, ...]
-    duration: float
-    hidden_size: int
-    period: int
-    lr: float
-    lr_schedule: str
-    lr_final: float
-    l2: float
-    beta1: float
-    beta2: float
-    clip: float
-    clip_mode: str
-    zero_offset: bool
-    keep_best: bool
-    keep_best_from: int | None
-    output_penalty: float
-    relative_loss: bool
-    ema: float
-    offset_samples: int
-    val_every: int
-    val_scales: tuple[float, ...]
-    val_random: int
-    val_random_gain: float
-    checkpoint_every: int
-    rate_info: bool
-    network: str
-    precision: str = "float64"
-
-    @classmethod
-    def from_config(cls, train: TrainConfig, dt: float) -> TrainSettings:
-        """Resolve the pydantic training config (T in steps of dt, the method's switches)."""
-        recipe = train.method == "recipe"
-        T = dt if train.T is None else train.T
-        period = round(T / dt)
-        if period < 1 or abs(period * dt - T) > 1e-9:
-            raise ConfigError(f"the sampling time T = {T} s must be a whole multiple of dt = {dt} s")
-        return cls(
-            episodes=train.episodes, ramp_episodes=train.ramp_episodes, grad_steps=train.grad_steps,
-            scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
-            lr=train.lr, lr_schedule=train.lr_schedule, lr_final=train.lr_final, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
-            zero_offset=recipe if train.zero_offset is None else train.zero_offset,
-            keep_best=recipe if train.keep_best is None else train.keep_best, keep_best_from=train.keep_best_from,
-            output_penalty=train.output_penalty,
-            relative_loss=recipe if train.relative_loss is None else train.relative_loss,
-            ema=(0.9 if recipe else 0.0) if train.ema is None else train.ema,
-            offset_samples=train.offset_samples, val_every=train.val_every, val_scales=tuple(train.val_scales),
-            val_random=train.val_random, val_random_gain=train.val_random_gain,
-            checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
-            precision=train.precision,
-        )
-
-    @classmethod
-    def defaults(cls, dt: float = 0.01, **overrides: Any) -> TrainSettings:
-        """The defaults of :class:`TrainConfig` with some fields changed (validated)."""
-        try:
-            return cls.from_config(TrainConfig(**overrides), dt)
-        except ValidationError as exc:
-            errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise ConfigError(f"invalid training settings: {errors}") from None
+__all__ = ["Trainer", "TrainState", "ramp"]
 
 
 def ramp(episode: int, ramp_episodes: int) -> float:
@@ -192,75 +58,6 @@ def ramp(episode: int, ramp_episodes: int) -> float:
     return min(1.0, episode / ramp_episodes)
 
 
-def _clip_per_parameter(max_norm: float) -> optax.GradientTransformation:
-    """Scale each parameter's gradient to L2 norm <= max_norm (MATLAB's 'l2norm' method)."""
-
-    def fn(updates: Any, params: Any = None) -> Any:
-        def clip(g: Array) -> Array:
-            norm = jnp.sqrt(jnp.sum(g * g))
-            return g * jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-300))
-
-        return jax.tree.map(clip, updates)
-
-    return optax.stateless(fn)
-
-
-def make_optimizer(s: TrainSettings, params: RecurrentNetwork) -> optax.GradientTransformation:
-    """Coupled L2 on the weight matrices (added to the gradient, as MATLAB's L2Regularization),
-    then clipping, then Adam, then the learning rate."""
-    parts = [optax.add_decayed_weights(s.l2, mask=params.weight_mask())]
-    if s.clip_mode == "per-parameter":
-        parts.append(_clip_per_parameter(s.clip))
-    elif s.clip_mode == "global":
-        parts.append(optax.clip_by_global_norm(s.clip))
-    parts.append(optax.scale_by_adam(b1=s.beta1, b2=s.beta2, eps=1e-8))
-    if s.lr_schedule == "cosine":  # one Adam step per grad step of every episode
-        decay = optax.cosine_decay_schedule(s.lr, s.episodes * s.grad_steps, alpha=s.lr_final)
-        parts.append(optax.scale_by_schedule(lambda count: -decay(count)))
-    else:
-        parts.append(optax.scale(-s.lr))
-    return optax.chain(*parts)
-
-
-# --------------------------------------------------------------- validation
-_TERMS = ("x1*x2", "exp(x2) - 1", "cos(x1) - 1", "x1*x2*sin(5*x1*x2)", "x2^2", "x1^2", "sin(x2)", "x2", "x1",
-          "x1*x2*(x1 + x2)")
-
-
-def random_schedules(count: int, *, seed: int, duration: float, state_names: Sequence[str] = ("alpha", "q"),
-                     gain: float = 2.0, min_len: float = 3.0, max_len: float = 9.0) -> list[Uncertainty]:
-    """Random piecewise schedules of generic terms (never f_test's), for validation.
-
-    Each segment lasts U[min_len, max_len] s (the first is uncertainty-free for 2 s)
-    and is ``c * term`` with a term of :data:`_TERMS` and ``c ~ U[-gain, gain]``.
-    All schedules share one function table, so they batch well.
-    """
-    rng = np.random.default_rng(seed)
-    base = Uncertainty.from_expressions([(i, i + 1, t) for i, t in enumerate(("0", *_TERMS))], state_names)
-    fns = [seg.fn for seg in base.segments]
-    out = []
-    for i in range(count):
-        segs = [Segment(0.0, 2.0, fns[0], "0")]
-        t = 2.0
-        while t < duration:
-            end = min(duration, t + float(rng.uniform(min_len, max_len)))
-            j = int(rng.integers(1, len(fns)))
-            c = float(rng.uniform(-gain, gain))
-            segs.append(Segment(t, end, fns[j], f"{c:+.3f}*({_TERMS[j - 1]})", c))
-            t = end
-        out.append(Uncertainty(segs, name=f"random-{seed}-{i}"))
-    return out
-
-
-def validation_set(train_unc: Uncertainty, s: TrainSettings, *, seed: int, state_names: Sequence[str]) -> list[Uncertainty]:
-    """f_train at the validation scales plus random schedules (f_test is never used)."""
-    uncs = [train_unc.with_scale(k) for k in s.val_scales]
-    uncs += random_schedules(s.val_random, seed=10_000 + seed, duration=s.duration, state_names=state_names,
-                             gain=s.val_random_gain)
-    return uncs
-
-
-# -------------------------------------------------------------------- kernels
 @dataclass
 class _Kernels:
     """Jitted functions of one training set-up (shared by all seeds)."""
@@ -276,7 +73,7 @@ class Trainer:
         ann: the ANN component.
         normalisation: ``(e_min, e_max)`` per error component.
         train_uncertainty: the training schedule (f_train: ``get_uncertainty("paper-train")``).
-        settings: :class:`TrainSettings`.
+        settings: :class:`TrainHyperparams`.
         seeds: training seeds (one model each).
         actuator: actuator model in the training loop (saturation study; its lag too).
         sensors: sensor noise and transport delay in the training loop (the real setting;
@@ -289,7 +86,7 @@ class Trainer:
     """
 
     def __init__(self, design: ClosedLoopDesign, ann: AdaptiveNN, normalisation: tuple[np.ndarray, np.ndarray],
-                 train_uncertainty: Uncertainty, settings: TrainSettings, seeds: Sequence[int], *,
+                 train_uncertainty: Uncertainty, settings: TrainHyperparams, seeds: Sequence[int], *,
                  actuator: Any = None, dt: float = 0.01, init_from: Sequence[RecurrentNetwork] | None = None,
                  sensors: Any = None) -> None:
         self.design = design
@@ -326,7 +123,7 @@ class Trainer:
                                                          keys=[jax.random.PRNGKey(k) for k in self.val_seeds],
                                                          record=("e",))
         self.optimizer = make_optimizer(s, self.template.net)
-        self._pool: ThreadPoolExecutor | None = None
+        self._seeds = SeedPool(len(batch_devices()))
         self._kernels = self._build()
         self.val_reference = self._ann_only_reference()
 
@@ -430,18 +227,18 @@ class Trainer:
         """One worker thread per CPU device (one per core) trains the seeds concurrently."""
         return batch_devices()
 
-    def _device(self, i: int) -> Any:
+    def device_for(self, i: int) -> Any:
         """Every seed computes on the one task device (its threads run concurrently whichever
         device they compute on, and one device compiles each kernel once: ``task_device``)."""
         return task_device()
 
     def place(self, tree: Any, i: int) -> Any:
         """Put seed i's arrays on its device."""
-        return jax.device_put(tree, self._device(i))
+        return jax.device_put(tree, self.device_for(i))
 
     def init_state(self) -> TrainState:
-        params = [jax.device_put(self.init_params(sd, i), self._device(i)) for i, sd in enumerate(self.seeds)]
-        opt = [jax.device_put(self.optimizer.init(p), self._device(i)) for i, p in enumerate(params)]
+        params = [jax.device_put(self.init_params(sd, i), self.device_for(i)) for i, sd in enumerate(self.seeds)]
+        opt = [jax.device_put(self.optimizer.init(p), self.device_for(i)) for i, p in enumerate(params)]
         S = len(self.seeds)
         return TrainState(episode=0, params=params, opt_state=opt, best_params=list(params),
                           best_score=np.full(S, np.inf), best_episode=np.full(S, -1), log=[], average=list(params))
@@ -465,7 +262,7 @@ class Trainer:
         """One episode for every seed in lock step (one thread per device; no validation);
         updates ``state`` in place and returns the seeds' stats stacked."""
         ep = state.episode
-        outs = run_concurrently([lambda i=i: self._episode(state, i, ep, self._device(i))
+        outs = run_concurrently([lambda i=i: self._episode(state, i, ep, self.device_for(i))
                                  for i in range(len(self.seeds))])
         fault_point("update")
         state.params, state.opt_state, state.average = ([o[j] for o in outs] for j in range(3))
@@ -522,7 +319,7 @@ class Trainer:
             stop = min(s.episodes, (state.episode // s.checkpoint_every + 1) * s.checkpoint_every)
             if stop_after is not None:
                 stop = min(stop, first + stop_after)
-            self._run_block(state, stop, bar)
+            self._seeds.run_block(self, state, stop, bar)
             state.episode = stop
             if on_checkpoint and (state.episode % s.checkpoint_every == 0 or state.episode == s.episodes):
                 on_checkpoint(state)
@@ -531,102 +328,13 @@ class Trainer:
         bar.close()
         return state
 
-    def _run_block(self, state: TrainState, stop: int, bar: Any) -> None:
-        """Train every seed from ``state.episode`` to ``stop``; one worker thread per device, each
-        taking the seed furthest behind (all compute on the task device, ``_device``); the log rows
-        are appended in (episode, seed) order."""
-        n_seeds = len(self.seeds)
-        devices = self.devices()
-        workers = min(n_seeds, len(devices))
-        done = [state.episode] * n_seeds
-        busy = [False] * n_seeds
-        rows: list[dict] = []
-        errors: list[BaseException] = []
-        lock = threading.Lock()
-        shown: dict[str, Any] = {"min": state.episode, "loss": {}, "val": {}}
-
-        def finished(i: int, ep: int, row: dict) -> None:
-            with lock:
-                done[i] = ep + 1
-                busy[i] = False
-                rows.append(row)
-                shown["loss"][i] = row["loss"]
-                if not math.isnan(row["val_score"]):
-                    shown["val"][i] = row["val_score"]
-                low = min(done)
-                if low > shown["min"]:
-                    bar.update(low - shown["min"])
-                    shown["min"] = low
-                    post = {"loss": f"{np.median(list(shown['loss'].values())):.3g}"}
-                    if shown["val"]:
-                        post["val"] = f"{np.median(list(shown['val'].values())):.3g}"
-                    bar.set_postfix(post)
-
-        # on an error or an interrupt the state goes back to the block's start (the last checkpoint's
-        # state), not a mix of seeds at different episodes
-        saved = (list(state.params), list(state.opt_state), list(state.average), list(state.best_params),
-                 state.best_score.copy(), state.best_episode.copy())
-
-        def restore() -> None:
-            state.params, state.opt_state, state.average, state.best_params = (list(x) for x in saved[:4])
-            state.best_score, state.best_episode = saved[4].copy(), saved[5].copy()
-
-        if workers <= 1:  # one device: the seeds in turn, each validation spread over the devices
-            try:
-                for ep in range(state.episode, stop):
-                    for i in range(n_seeds):
-                        finished(i, ep, self._seed_episode(state, i, ep, None))
-            except BaseException:
-                restore()
-                raise
-        else:
-            def worker() -> None:
-                while True:
-                    with lock:
-                        free = [i for i in range(n_seeds) if not busy[i] and done[i] < stop]
-                        if errors or not free:
-                            return
-                        i = min(free, key=lambda j: (done[j], j))
-                        busy[i] = True
-                        ep = done[i]
-                    try:
-                        row = self._seed_episode(state, i, ep, self._device(i))
-                    except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
-                        with lock:
-                            errors.append(exc)
-                        return
-                    finished(i, ep, row)
-
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(len(devices), thread_name_prefix="lstmac-seed")
-            futures = [self._pool.submit(worker) for _ in range(workers)]
-            try:
-                for fut in futures:
-                    fut.result()
-            except BaseException as exc:  # Ctrl-C here: the workers stop after their current episode
-                with lock:
-                    errors.append(exc)
-                for fut in futures:
-                    while not fut.done():
-                        try:
-                            fut.result()
-                        except BaseException:  # noqa: BLE001, S110 - a second Ctrl-C while they finish
-                            pass
-                restore()
-                raise
-            if errors:
-                restore()
-                raise errors[0]
-        rows.sort(key=lambda r: (r["episode"], self.seeds.index(r["seed"])))
-        state.log.extend(rows)
-
-    def _seed_episode(self, state: TrainState, i: int, ep: int, device: Any) -> dict:
+    def seed_episode(self, state: TrainState, i: int, ep: int, device: Any) -> dict:
         """Episode ``ep`` of seed i (and its validation when due) on ``device`` (None: seed i's own
         device, the validation spread over all); updates seed i's entries of ``state`` and
         returns its log row."""
         s = self.settings
         t0 = time.perf_counter()
-        *new, stats = self._episode(state, i, ep, self._device(i) if device is None else device)
+        *new, stats = self._episode(state, i, ep, self.device_for(i) if device is None else device)
         fault_point("update")
         state.params[i], state.opt_state[i], state.average[i] = new
         n_ep = ep + 1

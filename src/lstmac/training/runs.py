@@ -1,4 +1,4 @@
-"""Workflows behind the CLI: training runs with folders, checkpoints and resume.
+"""Training runs with their folders, checkpoints and resume (``lstmac train``).
 
 ``run_training`` writes into its output folder:
 
@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import math
 import time
@@ -22,21 +23,25 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import CheckpointError
-from .config import Config, Experiment, build, config_to_dict, dump_config
-from .io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
-from .model import load_checkpoint, load_model, read_checkpoint_meta, save_checkpoint, save_model
+from .._errors import CheckpointError
+from .._jax import jax
+from ..assembly import Experiment, build
+from ..io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
+from ..model import load_checkpoint, load_model, read_checkpoint_meta, save_checkpoint, save_model
+from ..plots import plot_learning_curves, save_figure
+from ..schema import Config, config_to_dict, dump_config
+from ..simulator import Simulator
+from ..uncertainty import get_uncertainty
+from .config import TrainConfig, TrainHyperparams
 from .normalisation import Normalisation, normalisation_constants
-from .simulator import Simulator
-from .training import TrainConfig, Trainer, TrainSettings
-from .uncertainty import get_uncertainty
+from .trainer import Trainer
 
 __all__ = ["run_training", "TrainingRun", "settings_from_config", "experiment_for_training"]
 
 
-def settings_from_config(train: TrainConfig, dt: float) -> TrainSettings:
-    """Resolve the pydantic training config (:meth:`TrainSettings.from_config`)."""
-    return TrainSettings.from_config(train, dt)
+def settings_from_config(train: TrainConfig, dt: float) -> TrainHyperparams:
+    """Resolve the pydantic training config (:meth:`TrainHyperparams.from_config`)."""
+    return TrainHyperparams.from_config(train, dt)
 
 
 @dataclass
@@ -62,7 +67,7 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
 
-def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], settings: TrainSettings, seeds: Sequence[int],
+def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], settings: TrainHyperparams, seeds: Sequence[int],
               seed_folders: bool, normalisation: Normalisation, design: Any, dt: float,
               t_start: float) -> TrainingRun | None:
     """The run of a folder whose training finished (checkpoint at the last episode, every model
@@ -88,7 +93,7 @@ def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], settings: Trai
                        [float("inf") if x is None else float(x) for x in meta["best_score"]])
 
 
-def _normalisation_settings(cfg: Config, exp: Experiment, settings: TrainSettings) -> dict[str, Any]:
+def _normalisation_settings(cfg: Config, exp: Experiment, settings: TrainHyperparams) -> dict[str, Any]:
     """What the normalisation constants depend on: reused from a folder only when all of it matches."""
     d = exp.design
     return {"runs": cfg.train.normalisation_runs, "seed": cfg.seed, "uncertainty": cfg.train.uncertainty,
@@ -100,10 +105,6 @@ def _normalisation_settings(cfg: Config, exp: Experiment, settings: TrainSetting
 def _net_digest(nets: Sequence[Any] | None) -> str | None:
     if nets is None:
         return None
-    import hashlib  # noqa: PLC0415
-
-    import jax  # noqa: PLC0415
-
     h = hashlib.sha256()
     for net in nets:
         for leaf in jax.tree.leaves(net):
@@ -123,8 +124,6 @@ def _write_log(path: Path, rows: list[dict]) -> None:
 
 
 def _learning_curve(path: Path, logs: dict[int, list[dict]], title: str) -> None:
-    from .plots import plot_learning_curves, save_figure  # noqa: PLC0415
-
     curves = {f"seed {sd}": {k: np.array([r[k] for r in rows], dtype=float) for k in ("episode", "loss", "val_score")}
               for sd, rows in logs.items() if rows}
     if curves:

@@ -1,4 +1,4 @@
-"""Benchmarks behind ``lstmac bench`` (and ``benchmarks/run.py``).
+"""Benchmarks behind ``lstmac speed`` (and ``benchmarks/speed.py``).
 
 Each record is ``{"name", "value", "unit", "numpy_ratio"}``; ``numpy_ratio`` is the
 time of a naive reference, measured in the same run, divided by lstmac's time:
@@ -37,7 +37,7 @@ from .controllers import AdaptiveNN
 from .simulator import Simulator
 from .uncertainty import get_uncertainty
 
-__all__ = ["run_benchmarks", "BENCHMARKS"]
+__all__ = ["run_speed_benchmarks", "BENCHMARKS"]
 
 Record = dict[str, Any]
 
@@ -191,13 +191,14 @@ def bench_train_episode(repeats: int = 5) -> list[Record]:
     the LSTM scan (no hand-written BPTT, no reuse of the loop's forward pass) divided by
     lstmac's: there is no NumPy BPTT to compare with.
     """
-    from .normalisation import Normalisation  # noqa: PLC0415
-    from .training import Trainer, TrainSettings  # noqa: PLC0415
+    from .training import TrainHyperparams  # noqa: PLC0415
+    from .training.normalisation import Normalisation  # noqa: PLC0415
+    from .training.trainer import Trainer  # noqa: PLC0415
 
     design = ClosedLoopDesign.from_plant("b747")
     ann = AdaptiveNN(design)
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
-    trainer = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), TrainSettings.defaults(),
+    trainer = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), TrainHyperparams.defaults(),
                       [0])
     state = trainer.init_state()
     t0 = time.perf_counter()
@@ -206,7 +207,7 @@ def bench_train_episode(repeats: int = 5) -> list[Record]:
     best = min(_timed(lambda: trainer.run_episode(state)) for _ in range(repeats))
     naive = _naive_episode_time(trainer, state, repeats)
     t32 = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"),
-                  TrainSettings.defaults(precision="float32"), [0])
+                  TrainHyperparams.defaults(precision="float32"), [0])
     st32 = t32.init_state()
     t32.run_episode(st32)
     best32 = min(_timed(lambda: t32.run_episode(st32)) for _ in range(repeats))
@@ -226,12 +227,13 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
     (every seed's episode, one thread per device, then each seed's validation, one after the
     other on one device), divided by lstmac's.
     """
-    from .normalisation import Normalisation  # noqa: PLC0415
-    from .training import Trainer, TrainSettings  # noqa: PLC0415
+    from .training import TrainHyperparams  # noqa: PLC0415
+    from .training.normalisation import Normalisation  # noqa: PLC0415
+    from .training.trainer import Trainer  # noqa: PLC0415
 
     design = ClosedLoopDesign.from_plant("b747")
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
-    settings = TrainSettings.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
+    settings = TrainHyperparams.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
     trainer = Trainer(design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), settings,
                       list(range(seeds)))
     state = trainer.train(progress=False, stop_after=5)  # compiles, ends the ramp
@@ -339,7 +341,7 @@ FULL_ONLY: set[str] = {"reproduce", "reproduce_fast"}
 ON_REQUEST: set[str] = {"reproduce_reference"}
 
 
-def run_benchmarks(names: list[str] | None = None, *, full: bool = False,
+def run_speed_benchmarks(names: list[str] | None = None, *, full: bool = False,
                    progress: Callable[[str], None] | None = None) -> list[Record]:
     """Run the named benchmarks (default: all but :data:`ON_REQUEST`, the :data:`FULL_ONLY` ones only
     with ``full``)."""
