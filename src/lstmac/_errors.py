@@ -59,3 +59,7 @@ class SimulationDiverged(LstmacError, FloatingPointError):
 
 class CheckpointError(LstmacError, OSError):
     """A model folder or checkpoint is missing, corrupt, truncated or mismatched."""
+
+
+class RunFolderError(LstmacError, OSError):
+    """An output folder is locked by another process, holds another run, or cannot be written."""

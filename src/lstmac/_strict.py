@@ -15,9 +15,15 @@ import types
 import typing
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
-__all__ = ["StrictModel", "scalar_kinds"]
+__all__ = ["StrictModel", "scalar_kinds", "format_errors"]
+
+
+def format_errors(exc: ValidationError) -> str:
+    """A pydantic error as one line: ``field: message; other.field: message``."""
+    return "; ".join(f"{'.'.join(map(str, e['loc'])) or '(table)'}: "
+                     f"{'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}" for e in exc.errors())
 
 
 def scalar_kinds(annotation: Any) -> frozenset[type]:

@@ -1,13 +1,16 @@
 """Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``stability`` and ``speed``.
 
-Every user error (bad config, bad expression, diverged simulation, ...) is
-reported in one line (or a short list) and exits with status 2.
+Each command parses its flags, hands them to the library (the config layer, the studies, the
+training runs) and prints what came back; the work and its checks live in the library.  Every
+user error (bad config, bad expression, diverged simulation, a locked or foreign output
+folder...) is reported in one line and exits with status 2; every input is checked before any
+work.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import math
 import sys
 import time
 import traceback
@@ -15,11 +18,79 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+from tqdm import tqdm
+
 from ._errors import ConfigError, LstmacError
+from ._jax import configure_cpu_devices
+from .assembly import build
+from .comparison_settings import SETTINGS
+from .controllers.registry import kinds, parse_kind
+from .io import atomic_write_text, run_metadata, write_json, write_toml
+from .limits import MAX_SEED
+from .model import load_model
+from .reproduce import reproduce
+from .runfolder import RunFolder, lock_folder
+from .schema import config_to_dict, load_config
+from .speed import run_speed_benchmarks
+from .stability import StabilityConstants, analyse
+from .studies import lyapunov_figure
+from .studies.benchmark import (BENCHMARK_OUTPUTS, DEFAULT_PEERS, benchmark_files, parse_model_specs, plan_benchmark,
+                                run_benchmarks, save_benchmark)
+from .studies.tuned import DEFAULT_TUNED, merge_tuned
+from .studies.tuning import TUNE_OUTPUTS, plan_tuning, tune_all, tuned_from
+from .training.runs import experiment_for_training, run_training
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
 
 
+# ------------------------------------------------------------------ argument types
+def _int_type(low: int, high: int | None = None, what: str = "") -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer{what}, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            bound = f"from {low} to {high}" if high is not None else f"at least {low}"
+            raise argparse.ArgumentTypeError(f"must be an integer {bound}, got {value}")
+        return value
+
+    return parse
+
+
+_seed = _int_type(0, MAX_SEED)
+_positive_int = _int_type(1)
+
+
+def _float_type(*, positive: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(value) or (positive and value <= 0):
+            raise argparse.ArgumentTypeError(f"must be a {'positive' if positive else 'finite'} number, got {text}")
+        return value
+
+    return parse
+
+
+def _controller_kind(text: str) -> str:
+    """argparse type of --controller: registered kinds joined by '+', or baseline."""
+    try:
+        parse_kind(text)
+    except LstmacError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _controller_help() -> str:
+    return ("controller: baseline, or registered kinds joined by '+' (" + ", ".join(kinds())
+            + "); default ann; e.g. ann+lstm with --model")
+
+
+# ------------------------------------------------------------------ config layers
 def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """Turn the simulate/train flags that were given into a config layer."""
     over: dict[str, Any] = {}
@@ -31,28 +102,34 @@ def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
             node = node.setdefault(key, {})
         node[keys[-1]] = value
 
-    if getattr(args, "plant", None) is not None:
-        put("plant.preset", args.plant)
-    if getattr(args, "controller", None) is not None:
-        put("controller.kind", args.controller)
-    if getattr(args, "uncertainty", None) is not None:
-        put("uncertainty.preset", args.uncertainty)
-    if getattr(args, "scale", None) is not None:
-        put("uncertainty.scale", args.scale)
-    if getattr(args, "duration", None) is not None:
-        put("simulation.duration", args.duration)
-    if getattr(args, "dt", None) is not None:
-        put("simulation.dt", args.dt)
-    if getattr(args, "method", None) is not None:
-        put("simulation.method", args.method)
-    if getattr(args, "seed", None) is not None:
-        put("seed", args.seed)
+    for flag, path in (("plant", "plant.preset"), ("controller", "controller.kind"),
+                       ("uncertainty", "uncertainty.preset"), ("scale", "uncertainty.scale"),
+                       ("duration", "simulation.duration"), ("dt", "simulation.dt"), ("method", "simulation.method"),
+                       ("seed", "seed"), ("setting", "setting")):
+        if getattr(args, flag, None) is not None:
+            put(path, getattr(args, flag))
     if getattr(args, "saturation", False):
         put("actuator.saturation", True)
-    if getattr(args, "setting", None) is not None:
-        put("setting", args.setting)
     if getattr(args, "model", None) is not None:
         put("controller.model", str(args.model))
+    return over
+
+
+def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    over = _overrides_from_args(args)
+    over.get("simulation", {}).pop("method", None)        # train --method is the training method
+    if not over.get("simulation", True):
+        over.pop("simulation")
+    train: dict[str, Any] = {}
+    for flag, key in (("episodes", "episodes"), ("method", "method"), ("network", "network")):
+        if getattr(args, flag, None) is not None:
+            train[key] = getattr(args, flag)
+    if getattr(args, "rate_info", False):
+        train["rate_info"] = True
+    if getattr(args, "init_model", None) is not None:
+        train["init_model"] = str(args.init_model)
+    if train:
+        over["train"] = train
     return over
 
 
@@ -60,40 +137,22 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return "n/a" if x is None else f"{x:.{digits}g}"
 
 
-def _controller_kind(text: str) -> str:
-    """argparse type of --controller: registered kinds joined by '+', or baseline."""
-    from .controllers.registry import parse_kind  # noqa: PLC0415
-
-    try:
-        parse_kind(text)
-    except LstmacError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def _controller_help() -> str:
-    from .controllers.registry import kinds  # noqa: PLC0415
-
-    return ("controller: baseline, or registered kinds joined by '+' (" + ", ".join(kinds())
-            + "); default ann; e.g. ann+lstm with --model")
-
-
 def _label(kind: str) -> str:
     names = {"baseline": "baseline", "ann": "ANN only", "ann+lstm": "ANN + LSTM"}
     return names.get(kind, kind)
 
 
+# ------------------------------------------------------------------ commands
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .config import build, config_to_dict, experiment_defaults, load_config  # noqa: PLC0415
-
-    cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
+    cfg = load_config(args.config, _overrides_from_args(args), command="simulate")
     exp = build(cfg)
-    t0 = time.perf_counter()
-    res = exp.simulator.run(exp.uncertainty, duration=exp.duration, seed=cfg.seed, config=config_to_dict(cfg))
-    elapsed = time.perf_counter() - t0
-    res.label = _label(cfg.controller.kind)
-    met = res.metrics(cfg.metrics.windows, band=cfg.metrics.band, cutoff_hz=cfg.metrics.cutoff_hz)
-    out = res.save(args.out, figures=not args.no_figures, metrics=met)
+    with lock_folder(args.out):
+        t0 = time.perf_counter()
+        res = exp.simulator.run(exp.uncertainty, duration=exp.duration, seed=cfg.seed, config=config_to_dict(cfg))
+        elapsed = time.perf_counter() - t0
+        res.label = _label(cfg.controller.kind)
+        met = res.metrics(cfg.metrics.windows, band=cfg.metrics.band, cutoff_hz=cfg.metrics.cutoff_hz)
+        out = res.save(args.out, figures=not args.no_figures, metrics=met)
     plant = exp.plant
     print(f"simulated {exp.duration:g} s of {plant.name} / {cfg.controller.kind} / {exp.uncertainty.name} "
           f"x{exp.uncertainty.scale:g} in {elapsed:.2f} s (including compilation)")
@@ -110,11 +169,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_speed(args: argparse.Namespace) -> int:
-    from .speed import run_speed_benchmarks  # noqa: PLC0415
-    from .io import write_json  # noqa: PLC0415
-
     records = run_speed_benchmarks(args.only or None, full=args.full,
-                             progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
+                                   progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True))
     for rec in records:
         ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x the naive reference)"
         for key, what in (("compiled_ratio", "the compiled loop's time"), ("stream_ratio", "the weight stream")):
@@ -127,30 +183,9 @@ def cmd_speed(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    over = _overrides_from_args(args)
-    train: dict[str, Any] = {}
-    if getattr(args, "episodes", None) is not None:
-        train["episodes"] = args.episodes
-    if getattr(args, "rate_info", False):
-        train["rate_info"] = True
-    if getattr(args, "method", None) is not None:
-        train["method"] = args.method
-    if getattr(args, "init_model", None) is not None:
-        train["init_model"] = str(args.init_model)
-    if getattr(args, "network", None) is not None:
-        train["network"] = args.network
-    if train:
-        over["train"] = train
-    return over
-
-
 def cmd_train(args: argparse.Namespace) -> int:
-    from .config import experiment_defaults, load_config  # noqa: PLC0415
-    from .training.runs import run_training  # noqa: PLC0415
-
-    base = experiment_defaults("train_saturation" if args.saturation else "train")
-    cfg = load_config(args.config, _train_overrides(args), base=base)
+    cfg = load_config(args.config, _train_overrides(args),
+                      command="train_saturation" if args.saturation else "train")
     run = run_training(cfg, args.out, resume=args.resume, progress=not args.quiet)
     sd = run.seeds[0]
     print(f"trained seed {sd}: {run.episodes_run} episode(s) in {run.seconds:.1f} s; "
@@ -162,158 +197,104 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce  # noqa: PLC0415
-
     report = reproduce(args.out, quick=args.quick, seeds=args.seeds, resume=args.resume, progress=not args.quiet,
                        config=args.config, saturation=not args.no_saturation)
     print(f"wrote {report}")
     return 0
 
 
-#: the controllers of ``lstmac benchmark`` by default.
-DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "oracle")
-
-
-def _models(pairs: Sequence[str] | None) -> dict[str, str]:
-    out = {}
-    for pair in pairs or ():
-        kind, sep, path = pair.partition("=")
-        if not sep or not kind or not path:
-            raise ConfigError(f"--model takes KIND=DIR (e.g. lstm=runs/paper/train/seed-0/model), got {pair!r}")
-        out[kind] = path
-    return out
+def _interrupted(command: str, folder: RunFolder, total: int, what: str) -> int:
+    done = len(folder.units)
+    print(f"lstmac {command}: interrupted; {done} of {total} {what} finished and saved in {folder.path}: run the "
+          "same command with --resume to do the rest", file=sys.stderr)
+    return 130
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
-    from .comparison_settings import SETTINGS  # noqa: PLC0415
-    from .studies.benchmark import run_benchmark, save_benchmark, tuned_settings  # noqa: PLC0415
-    from .uncertainty import get_uncertainty  # noqa: PLC0415
+    plan = plan_benchmark(plant=args.plant, settings=list(SETTINGS) if args.setting == "all" else [args.setting],
+                          controllers=args.controllers, schedule=args.schedule, scale=args.scale, n=args.n,
+                          seed=args.seed, duration=args.duration, tuned=args.tuned,
+                          models=parse_model_specs(args.model))
+    bars: dict[str, Any] = {}
 
-    settings = list(SETTINGS) if args.setting == "all" else [args.setting]
-    models = _models(args.model)
-    controllers = list(args.controllers or DEFAULT_PEERS)
-    if args.controllers is None:       # the compensators whose models were given join the defaults
-        controllers[2:2] = [f"ann+{kind}" for kind in ("lstm", "gru") if kind in models]
-    args.controllers = controllers
-    schedules = None
-    label = "random schedules"
-    if args.schedule != "random":
-        from .plant import get_plant  # noqa: PLC0415
+    def progress(setting: str, kind: str, i: int, total: int) -> None:
+        if args.quiet:
+            return
+        bar = bars.get(setting)
+        if bar is None:
+            for other in bars.values():
+                other.close()
+            bar = bars[setting] = tqdm(total=total, desc=f"benchmark {plan.plant} {setting}", unit="controller")
+        bar.set_postfix_str(kind)
+        bar.n = i
+        bar.refresh()
 
-        pl = get_plant(args.plant)
-        unc = get_uncertainty(args.schedule, pl.state_names, scale=args.scale, m=pl.m)
-        n = args.n if args.n is not None else 1
-        if n < 1:
-            raise ConfigError(f"--n must be at least 1, got {n}")
-        schedules = [unc] * n
-        label = f"{args.schedule} x {args.scale:g}"
-        if args.duration is None:
-            from .config import default_duration  # noqa: PLC0415
-
-            args.duration = min(default_duration(unc), 110.0)
-    if args.schedule == "random" and args.n is not None and args.n < 1:
-        raise ConfigError(f"--n must be at least 1, got {args.n}")
-    if args.schedule == "random" and args.scale != 1.0:
-        raise ConfigError("--scale applies to a preset --schedule; random schedules draw their own sizes")
-    results = []
-    for setting in settings:
-        tuned = tuned_settings(args.plant, setting, args.tuned)
-        bar = None
-        if not args.quiet:
-            from tqdm import tqdm  # noqa: PLC0415
-
-            bar = tqdm(total=len(args.controllers), desc=f"benchmark {args.plant} {setting}", unit="controller")
-
-        def progress(kind: str, i: int, total: int, bar: Any = bar) -> None:
-            if bar is not None:
-                bar.set_postfix_str(kind)
-                if i:
-                    bar.update(1)
-
-        res = run_benchmark(plant=args.plant, controllers=args.controllers, setting=setting, schedules=schedules,
-                            schedule_name=label if args.schedule != "random" else "random schedules",
-                            n=args.n if args.n is not None else 200, seed=args.seed,
-                            duration=args.duration if args.duration is not None else 60.0,
-                            tuned=tuned, models=models, progress=progress)
-        if bar is not None:
-            bar.update(1)
-            bar.close()
-        results.append(res)
-        print(f"{args.plant} / {setting} / {label}: {res.n} runs per controller")
-        print(res.table_markdown())
-    report = save_benchmark(results, args.out, meta={"controllers": list(args.controllers), "models": models,
-                                                     "tuned": str(args.tuned or "lstmac/experiments/tuned.toml")})
+    with RunFolder(args.out, command="benchmark", identity=plan.identity(), resume=args.resume,
+                   overwrite=args.overwrite, outputs=BENCHMARK_OUTPUTS) as folder:
+        try:
+            results = run_benchmarks(plan, folder=folder, progress=progress)
+        except KeyboardInterrupt:
+            return _interrupted("benchmark", folder, len(plan.units()), "controller runs (a controller in a setting)")
+        finally:
+            for bar in bars.values():
+                bar.n = bar.total
+                bar.close()
+        for res in results:
+            print(f"{res.plant} / {res.setting} / {plan.label}: {res.n} runs per controller")
+            print(res.table_markdown())
+        report = save_benchmark(results, args.out, meta={"controllers": plan.controllers, "models": plan.models,
+                                                         "tuned": plan.tuned_source})
+        folder.finish(benchmark_files(results))
+    if folder.replaced:
+        print(f"replaced the earlier run in {args.out} ({len(folder.replaced)} file(s))")
     print(f"wrote {report}")
     return 0
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    import tomllib  # noqa: PLC0415
+    plan = plan_tuning(kinds=args.controllers, plant=args.plant,
+                       settings=list(SETTINGS) if args.setting == "all" else [args.setting], trials=args.trials,
+                       seed=args.seed, models=parse_model_specs(args.model),
+                       merge_into=None if args.merge_into is None else str(args.merge_into))
 
-    from .io import atomic_write_text, run_metadata, write_json, write_toml  # noqa: PLC0415
-    from .comparison_settings import SETTINGS  # noqa: PLC0415
-    from .studies.tuning import SPACES, tune  # noqa: PLC0415
+    def progress(setting: str, kind: str, i: int, n: int, best: float) -> None:
+        if not args.quiet:
+            end = "\n" if i == n else ""
+            print(f"\r{plan.plant} {setting} {kind}: trial {i}/{n}, best J {best:.4f}", end=end, file=sys.stderr,
+                  flush=True)
 
-    settings = list(SETTINGS) if args.setting == "all" else [args.setting]
-    models = _models(args.model)
-    bad = [k for k in args.controllers if k not in SPACES]
-    if bad:
-        raise ConfigError(f"no search space for {', '.join(bad)}; tunable kinds: {', '.join(SPACES)}")
-    if args.trials < 1:
-        raise ConfigError(f"--trials must be at least 1, got {args.trials}")
-    tuned: dict[str, Any] = {}
-    lines = [f"# lstmac tune: {args.plant}", ""]
     t0 = time.perf_counter()
-    for setting in settings:
-        for kind in args.controllers:
-            def progress(i: int, n: int, best: float, kind: str = kind, setting: str = setting) -> None:
-                if not args.quiet:
-                    print(f"\r{args.plant} {setting} {kind}: trial {i}/{n}, best J {best:.4f}", end="",
-                          file=sys.stderr, flush=True)
-
-            res = tune(kind, plant=args.plant, setting=setting, trials=args.trials, seed=args.seed, models=models,
-                       progress=progress)
+    with RunFolder(args.out, command="tune", identity=plan.identity(), resume=args.resume,
+                   overwrite=args.overwrite, outputs=TUNE_OUTPUTS) as folder:
+        try:
+            results = tune_all(plan, folder=folder, progress=progress)
+        except KeyboardInterrupt:
             if not args.quiet:
                 print(file=sys.stderr)
-            tuned.setdefault(args.plant, {}).setdefault(setting, {})[kind] = res.best
-            write_json(args.out / f"trials_{args.plant}_{setting}_{kind}.json", res.to_dict())
-            write_toml(args.out / "tuned.toml", tuned)       # after every kind: nothing finished is lost
+            return _interrupted("tune", folder, len(plan.units()), "searches (a kind in a setting)")
+        out = Path(args.out)
+        tuned = tuned_from(results)
+        files = ["tuned.toml", "report.md", "run.json"]
+        lines = [f"# lstmac tune: {plan.plant}", ""]
+        for res in results:
+            name = f"trials_{res.plant}_{res.setting}_{res.kind}.json"
+            write_json(out / name, res.to_dict())
+            files.append(name)
             lines.append(res.to_markdown())
             print(res.to_markdown())
-    write_toml(args.out / "tuned.toml", tuned)
-    atomic_write_text(args.out / "report.md", "\n".join(lines) + "\n")
-    write_json(args.out / "run.json", run_metadata(seed=args.seed, total_s=time.perf_counter() - t0,
-                                                   trials=args.trials))
+        write_toml(out / "tuned.toml", tuned)
+        atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+        write_json(out / "run.json", run_metadata(seed=plan.seed, total_s=time.perf_counter() - t0,
+                                                  trials=plan.trials, identity=plan.identity()))
+        folder.finish(files)
     if args.merge_into is not None:
-        target = Path(args.merge_into)
-        head = ""
-        old: dict[str, Any] = {}
-        if target.exists():
-            text = target.read_text()
-            head = "".join(line for line in text.splitlines(keepends=True) if line.startswith("#"))
-            try:
-                old = tomllib.loads(text)
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"--merge-into {target} is not valid TOML: {exc}") from None
-        for plant, per in tuned.items():
-            for setting, kinds in per.items():
-                old.setdefault(plant, {}).setdefault(setting, {}).update(kinds)
-        write_toml(target, old)
-        if head:
-            atomic_write_text(target, head + target.read_text())
-        print(f"merged into {target}")
+        print(f"merged into {merge_tuned(args.merge_into, tuned)}")
     print(f"wrote {args.out}/tuned.toml, trials_*.json, report.md")
     return 0
 
 
 def cmd_stability(args: argparse.Namespace) -> int:
-    from .config import experiment_defaults, load_config  # noqa: PLC0415
-    from .io import write_json  # noqa: PLC0415
-    from .model import load_model  # noqa: PLC0415
-    from .training.runs import experiment_for_training  # noqa: PLC0415
-    from .stability import StabilityConstants, analyse  # noqa: PLC0415
-
-    cfg = load_config(args.config, _overrides_from_args(args), base=experiment_defaults("simulate"))
+    cfg = load_config(args.config, _overrides_from_args(args), command="simulate")
     exp = experiment_for_training(cfg)
     u_bar = None
     if args.model is not None:
@@ -326,23 +307,28 @@ def cmd_stability(args: argparse.Namespace) -> int:
     print(report.text())
     out = Path(args.out)
     data = report.to_dict()
-    if args.lyapunov:
-        from .studies import lyapunov_figure  # noqa: PLC0415
-
-        data["lyapunov"] = lyapunov_figure(cfg, out / "lyapunov.png")
-        print(f"wrote {out / 'lyapunov.png'}")
-    write_json(out / "stability.json", data)
+    with lock_folder(out):
+        if args.lyapunov:
+            data["lyapunov"] = lyapunov_figure(cfg, out / "lyapunov.png")
+            print(f"wrote {out / 'lyapunov.png'}")
+        write_json(out / "stability.json", data)
     print(f"wrote {out / 'stability.json'}")
     return 0
 
 
+# ------------------------------------------------------------------ the parser
 def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> None:
     """The options that ``benchmark`` and ``tune`` share."""
     p.add_argument("--plant", default="b747", help="plant preset (default b747)")
-    p.add_argument("--setting", choices=["ideal", "limits", "real", "all"], default=setting_default,
+    p.add_argument("--setting", choices=[*SETTINGS, "all"], default=setting_default,
                    help=f"ideal, limits, real (limits, lag, delay, noise) or all three (default {setting_default})")
     p.add_argument("--model", action="append", metavar="KIND=DIR",
                    help="a trained model folder for a compensator kind (lstm=DIR, gru=DIR); repeatable")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out (its finished units are kept: the result is that of an "
+                        "uninterrupted run)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run that --out holds (its files are deleted first)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
@@ -360,21 +346,23 @@ def build_parser() -> argparse.ArgumentParser:
     sim = add(
         "simulate", help="simulate one closed loop and write metrics, trajectory and figures",
         description="Simulate one closed loop. Defaults: the paper's b747 ANN-only test on paper-test "
-                    "(lstmac/experiments/simulate.toml). A config file sets everything the flags set, and more; "
-                    "flags override the file.",
+                    "(lstmac/experiments/simulate.toml); a plant preset brings its own experiment (--plant "
+                    "wing-rock: lstmac/experiments/wing_rock.toml). A config file sets everything the flags set, "
+                    "and more; flags override the file.",
     )
     sim.add_argument("--config", type=Path, help="TOML config file (see docs/configuration.md)")
-    sim.add_argument("--plant", help="plant preset (default b747)")
+    sim.add_argument("--plant", help="plant preset: b747 (default) or wing-rock, each with its experiment")
     sim.add_argument("--controller", type=_controller_kind, help=_controller_help())
     sim.add_argument("--uncertainty", help="uncertainty preset: paper-train, paper-test (default), wing-rock-train, "
                                            "wing-rock-test or none")
-    sim.add_argument("--scale", type=float, help="uncertainty scale (default 1.0)")
-    sim.add_argument("--duration", type=float, help="seconds (default: the end of the schedule, 110 s for paper-test)")
-    sim.add_argument("--dt", type=float, help="step size (default 0.01 s)")
+    sim.add_argument("--scale", type=_float_type(), help="uncertainty scale (default 1.0)")
+    sim.add_argument("--duration", type=_float_type(positive=True),
+                     help="seconds (default: the end of the schedule, 110 s for paper-test)")
+    sim.add_argument("--dt", type=_float_type(positive=True), help="step size (default 0.01 s)")
     sim.add_argument("--method", choices=["rk4", "euler"], help="solver (default rk4)")
-    sim.add_argument("--seed", type=int, help="seed of the ANN's initial weights (default 0)")
+    sim.add_argument("--seed", type=_seed, help="seed of the ANN's initial weights (default 0)")
     sim.add_argument("--saturation", action="store_true", help="turn on the plant preset's actuator limits")
-    sim.add_argument("--setting", choices=["ideal", "limits", "real"],
+    sim.add_argument("--setting", choices=list(SETTINGS),
                      help="a comparison setting: ideal, limits, or real (limits plus the plant's actuator lag, "
                           "transport delay and sensor noise; docs/benchmark.md)")
     sim.add_argument("--model", type=Path, help="trained compensator model folder (for --controller ann+lstm or ann+gru)")
@@ -382,25 +370,27 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, required=True, help="output folder")
     sim.set_defaults(func=cmd_simulate)
 
-    bench = add("speed", aliases=["bench"], help="measure speed against a plain NumPy loop (alias: bench)",
-                           description="Benchmarks: us per closed-loop step, rollouts per second, seconds per "
-                                       "training episode, each with its ratio to a NumPy loop of the same model.")
-    bench.add_argument("--out", type=Path, help="write the records as JSON")
-    bench.add_argument("--full", action="store_true",
+    speed = add("speed", aliases=["bench"], help="measure speed against a plain NumPy loop (alias: bench)",
+                description="Speed benchmarks: us per closed-loop step, rollouts per second, seconds per training "
+                            "episode, each with its ratio to a NumPy loop of the same model.")
+    speed.add_argument("--out", type=Path, help="write the records as JSON")
+    speed.add_argument("--full", action="store_true",
                        help="also run the long benchmarks (the full reproduction, default and reproduce_fast; "
                             "reproduce_reference, the 600-episode recipe, runs with --only)")
-    bench.add_argument("--only", nargs="*", help="run only these benchmarks")
-    bench.set_defaults(func=cmd_speed)
+    speed.add_argument("--only", nargs="*", help="run only these benchmarks")
+    speed.set_defaults(func=cmd_speed)
 
     tr = add(
         "train", help="train the LSTM compensator in closed loop",
         description="Normalise, then train the LSTM in the closed loop on f_train (scales alternating 0.2 / 2, "
-                    "k_lstm ramp, Adam with the paper's settings). Defaults: lstmac/experiments/train.toml and "
-                    "docs/training.md. Writes DIR/model/, training_log.csv, learning_curve.png, checkpoints.",
+                    "k_lstm ramp, Adam with the paper's settings). Defaults: lstmac/experiments/train.toml (the "
+                    "plant's own preset with --plant: train_wing_rock.toml) and docs/training.md. Writes "
+                    "DIR/model/, training_log.csv, learning_curve.png, checkpoints.",
     )
     tr.add_argument("--config", type=Path, help="TOML config file (its [train] table sets the training)")
-    tr.add_argument("--episodes", type=int, help="training episodes (default 600; 120 with --saturation)")
-    tr.add_argument("--seed", type=int, help="training seed (default 0)")
+    tr.add_argument("--plant", help="plant preset: b747 (default) or wing-rock, each with its training preset")
+    tr.add_argument("--episodes", type=_positive_int, help="training episodes (default 600; 120 with --saturation)")
+    tr.add_argument("--seed", type=_seed, help="training seed (default 0)")
     tr.add_argument("--method", choices=["recipe", "paper"], help="recipe (default) or the paper's plain method")
     tr.add_argument("--saturation", action="store_true", help="train with the plant's actuator limits")
     tr.add_argument("--rate-info", action="store_true", help="feed the rate-saturation flag to the LSTM")
@@ -419,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--out", type=Path, required=True, help="output folder")
     rep.add_argument("--quick", action="store_true", help="a small version (few episodes, 2 seeds) for smoke tests")
-    rep.add_argument("--seeds", type=int, default=None, help="training seeds (default 3; 2 with --quick)")
+    rep.add_argument("--seeds", type=_int_type(1, 64), default=None, help="training seeds (default 3; 2 with --quick)")
     rep.add_argument("--config", type=Path, help="config overriding lstmac/experiments/reproduce.toml")
     rep.add_argument("--resume", action="store_true", help="continue interrupted training in --out")
     rep.add_argument("--no-saturation", action="store_true", help="skip the saturation study")
@@ -430,35 +420,38 @@ def build_parser() -> argparse.ArgumentParser:
         "benchmark", help="every controller on the same schedules and metrics, in one setting (Monte Carlo)",
         description="Run each controller on N random uncertainty schedules (the generator's test split; "
                     "docs/benchmark.md) or on a preset schedule, batched, in the ideal, limits or real setting; "
-                    "write the table (markdown, JSON, CSV), box plots, the peak error against peak |du/dt| figure "
-                    "and report.md. Tuned settings come from lstmac/experiments/tuned.toml (or --tuned).",
+                    "write the table (markdown, JSON, CSV), box plots, the peak error against the total variation "
+                    f"of u and report.md. Tuned values come from {DEFAULT_TUNED} (or --tuned). Each finished "
+                    "controller is saved as it finishes: --resume continues an interrupted benchmark.",
     )
     _comparison_args(bm, setting_default="limits")
     bm.add_argument("--controllers", nargs="+", type=_controller_kind,
                     help="controller kinds (default: " + " ".join(DEFAULT_PEERS) + ", and ann+lstm / ann+gru "
                          "when --model lstm=DIR / gru=DIR is given)")
-    bm.add_argument("--n", type=int, help="runs per controller (default 200 random schedules; 1 for a preset)")
-    bm.add_argument("--seed", type=int, default=0, help="the generator's seed (default 0)")
+    bm.add_argument("--n", type=_positive_int, help="runs per controller (default 200 random schedules; 1 for a preset)")
+    bm.add_argument("--seed", type=_seed, default=0, help="the generator's seed (default 0)")
     bm.add_argument("--schedule", default="random", help="random (default) or a preset: paper-test, wing-rock-test...")
-    bm.add_argument("--scale", type=float, default=1.0, help="scale of a preset schedule (default 1)")
-    bm.add_argument("--duration", type=float, help="seconds per run (default 60 for random schedules, the "
-                                                   "schedule's length for a preset)")
-    bm.add_argument("--tuned", type=Path, help="tuned settings TOML (default lstmac/experiments/tuned.toml)")
+    bm.add_argument("--scale", type=_float_type(), default=1.0, help="scale of a preset schedule (default 1)")
+    bm.add_argument("--duration", type=_float_type(positive=True),
+                    help="seconds per run (default 60 for random schedules, the schedule's length for a preset)")
+    bm.add_argument("--tuned", type=Path, help=f"tuned values TOML (default {DEFAULT_TUNED})")
     bm.set_defaults(func=cmd_benchmark)
 
     tu = add(
         "tune", help="tune the peer controllers on the training schedules (Optuna)",
         description="An Optuna search per controller kind, plant and setting, on the plant's training schedule at "
                     "the training scales only (lstmac.studies.tuning; docs/benchmark.md). Writes DIR/tuned.toml "
-                    "(the table lstmac benchmark --tuned reads), every trial as JSON, report.md, run.json.",
+                    "(the table lstmac benchmark --tuned reads), every trial as JSON, report.md, run.json. Each "
+                    "finished search is saved as it finishes: --resume continues an interrupted tune.",
     )
     _comparison_args(tu, setting_default="all")
     tu.add_argument("--controllers", nargs="+", default=["ann", "mrac", "cl-mrac", "l1"],
                     help="kinds to tune (default: ann mrac cl-mrac l1; also deep-mrac, lb-lstm)")
-    tu.add_argument("--trials", type=int, default=30, help="trials per kind and setting (default 30)")
-    tu.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
+    tu.add_argument("--trials", type=_int_type(1, 10_000), default=30,
+                    help="trials per kind and setting (default 30, at most 10000)")
+    tu.add_argument("--seed", type=_seed, default=0, help="the sampler's seed (default 0)")
     tu.add_argument("--merge-into", type=Path, help="also merge the results into this tuned TOML (e.g. "
-                                                    "src/lstmac/experiments/tuned.toml)")
+                                                    "src/lstmac/experiments/tuned.toml); checked before the search")
     tu.set_defaults(func=cmd_tune)
 
     st = add(
@@ -480,16 +473,12 @@ def build_parser() -> argparse.ArgumentParser:
 def _process_setup() -> None:
     """What the command line sets for its process (the library never does it on import):
     one XLA CPU device per core, and matplotlib's file-only backend."""
-    import matplotlib  # noqa: PLC0415
-
-    from ._jax import configure_cpu_devices  # noqa: PLC0415
-
     matplotlib.use("Agg")
     configure_cpu_devices()
 
 
 def _check_out(args: argparse.Namespace) -> None:
-    """Check ``--out`` before any work: a folder that is writable (``bench``: a writable file path)."""
+    """Check ``--out`` before any work: a folder that is writable (``speed``: a writable file path)."""
     out = getattr(args, "out", None)
     if out is None:
         return
@@ -504,7 +493,7 @@ def _check_out(args: argparse.Namespace) -> None:
         folder = out
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".lstmac-write-test-{os.getpid()}"
+        probe = folder / f".lstmac-write-test-{id(args)}"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:

@@ -15,10 +15,12 @@ from typing import Any
 
 import jax
 import numpy as np
+import tomli_w
 
 from ._version import __version__
 
-__all__ = ["atomic_write", "atomic_write_text", "write_json", "read_json", "run_metadata", "to_jsonable"]
+__all__ = ["atomic_write", "atomic_write_text", "write_json", "read_json", "run_metadata", "to_jsonable", "toml_text",
+           "write_toml"]
 
 
 def atomic_write(path: str | os.PathLike, writer: Callable[[Any], None], mode: str = "w") -> Path:
@@ -82,11 +84,14 @@ def strip_none(obj: Any) -> Any:
     return obj
 
 
+def toml_text(data: dict[str, Any]) -> str:
+    """A dict as TOML text (``None`` values are left out: TOML has no null)."""
+    return tomli_w.dumps(strip_none(to_jsonable(data)))
+
+
 def write_toml(path: str | os.PathLike, data: dict[str, Any]) -> Path:
     """Write a dict as TOML, atomically (``None`` values are left out: TOML has no null)."""
-    import tomli_w  # noqa: PLC0415
-
-    return atomic_write_text(path, tomli_w.dumps(strip_none(to_jsonable(data))))
+    return atomic_write_text(path, toml_text(data))
 
 
 def read_json(path: str | os.PathLike) -> Any:

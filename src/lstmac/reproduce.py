@@ -28,10 +28,18 @@ from .config import Config, experiment_defaults, load_config
 from .evaluation import evaluate_models
 from .io import atomic_write_text, run_metadata, write_json
 from .model import load_model
-from .training.runs import experiment_for_training, run_training
 from .report import assemble_report
-from .studies import (TARGETS, RunSetup, StudyResult, frequency_roles, paper_comparison, saturation_study,
-                      stability_study)
+from .runfolder import lock_folder
+from .studies import (
+    TARGETS,
+    RunSetup,
+    StudyResult,
+    frequency_roles,
+    paper_comparison,
+    saturation_study,
+    stability_study,
+)
+from .training.runs import experiment_for_training, run_training
 
 __all__ = ["reproduce", "quick_overrides", "saturation_quick_overrides", "TARGETS"]
 
@@ -73,9 +81,14 @@ def saturation_quick_overrides() -> dict[str, Any]:
 def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None, resume: bool = False,
               progress: bool = True, config: str | Path | None = None, saturation: bool = True) -> Path:
     """Run the paper's experiments and write ``out/report.md`` (see the module docstring)."""
+    with lock_folder(out):           # one writer at a time (a second process is refused at once)
+        return _reproduce(Path(out), quick=quick, seeds=seeds, resume=resume, progress=progress, config=config,
+                          saturation=saturation)
+
+
+def _reproduce(out: Path, *, quick: bool, seeds: int | None, resume: bool, progress: bool,
+               config: str | Path | None, saturation: bool) -> Path:
     t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cfg: Config = load_config(config, quick_overrides() if quick else {}, base=experiment_defaults("reproduce"))
     n_seeds = seeds if seeds is not None else (2 if quick else 3)
     seed_list = [cfg.seed + i for i in range(n_seeds)]

@@ -35,7 +35,7 @@ from .limits import MAX_SEED
 from .training.config import TrainConfig
 
 __all__ = ["Config", "load_config", "dump_config", "experiment_defaults", "resolve_config", "config_to_dict",
-           "read_config_file", "deep_merge", "MAX_SEED"]
+           "read_config_file", "deep_merge", "MAX_SEED", "PLANT_EXPERIMENTS", "plant_experiment", "chosen_plant"]
 
 Matrix = list[list[float]]
 Vector = list[float]
@@ -237,9 +237,9 @@ class MetricsConfig(_Model):
 class StabilityConfig(_Model):
     """Known constants of Theorem 1 (W_M and V_M are the ANN's, under controller.ann)."""
 
-    eps_N: float = Field(0.02, ge=0, description="bound on the NN approximation error (default 0.02, b747)")
-    b_x: float = Field(1.0, gt=0, description="radius of the set S_p where the approximation holds (default 1, b747)")
-    C_m: float | None = Field(None, ge=0, description="bound on |x_m| (default: computed from A_m and the command)")
+    eps_N: float = Field(0.02, ge=0, le=1e100, description="bound on the NN approximation error (default 0.02, b747)")
+    b_x: float = Field(1.0, gt=0, le=1e100, description="radius of the set S_p where the approximation holds (default 1, b747)")
+    C_m: float | None = Field(None, ge=0, le=1e100, description="bound on |x_m| (default: computed from A_m and the command)")
 
 
 class Config(_Model):
@@ -338,17 +338,59 @@ def resolve_config(*layers: dict[str, Any], source: str = "config") -> Config:
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None,
-                base: dict[str, Any] | None = None) -> Config:
-    """Load a config: ``base`` (experiment defaults), then the file, then ``overrides`` (CLI flags)."""
+                base: dict[str, Any] | None = None, *, command: str | None = None) -> Config:
+    """Load a config: ``base`` (experiment defaults), then the file, then ``overrides`` (CLI flags).
+
+    With ``command`` (``simulate``, ``train``, ``train_saturation``) and no ``base``, the base is
+    the experiment preset of the plant that the file and the flags choose
+    (:func:`plant_experiment`): a plant preset brings its own schedule, command, design and ANN.
+    """
+    file_layer = read_config_file(path) if path is not None else None
+    if base is None and command is not None:
+        base = plant_experiment(chosen_plant([file_layer or {}, overrides or {}]), command)
     layers = [base or {}]
     sources = ["the defaults"]
-    if path is not None:
-        layers.append(read_config_file(path))
+    if file_layer is not None:
+        layers.append(file_layer)
         sources.append(str(path))
     if overrides:
         layers.append(overrides)
         sources.append("the command-line options")
     return resolve_config(*layers, source=sources[-1] if len(sources) == 2 else " + ".join(sources))
+
+
+#: plant preset -> command -> its experiment preset (``lstmac/experiments/<name>.toml``): the
+#: schedule, command, LQR weights and ANN that the plant is studied with.  ``lstmac simulate``,
+#: ``train``, ``stability``, ``tune`` and ``benchmark`` all start from it, so that a plant preset
+#: brings its own experiment everywhere.  A plant given by its matrices gets the b747's presets
+#: (which set nothing for ``simulate`` and ``train``: the config models' defaults).
+PLANT_EXPERIMENTS: dict[str, dict[str, str]] = {
+    "b747": {"simulate": "simulate", "train": "train", "train_saturation": "train_saturation"},
+    "wing-rock": {"simulate": "wing_rock", "train": "train_wing_rock",
+                  "train_saturation": "train_wing_rock_saturation"},
+}
+
+
+def chosen_plant(layers: list[dict[str, Any]]) -> str | None:
+    """The plant preset that config layers choose (the last one that says wins): a preset name, or
+    None for a plant given by its matrices; ``"b747"`` (the default) when none says."""
+    plant: str | None = "b747"
+    for layer in layers:
+        table = layer.get("plant") if isinstance(layer, dict) else None
+        if isinstance(table, dict):
+            if "preset" in table:
+                plant = table["preset"] if isinstance(table["preset"], str) else None
+            elif "A_p" in table:
+                plant = None
+    return plant
+
+
+def plant_experiment(plant: str | None, command: str = "simulate") -> dict[str, Any]:
+    """The experiment defaults of a plant preset for a command (see :data:`PLANT_EXPERIMENTS`)."""
+    presets = PLANT_EXPERIMENTS.get(plant or "b747", PLANT_EXPERIMENTS["b747"])
+    if command not in presets:
+        raise ConfigError(f"unknown command {command!r} for the experiment presets; known: {', '.join(presets)}")
+    return experiment_defaults(presets[command])
 
 
 def experiment_defaults(name: str) -> dict[str, Any]:

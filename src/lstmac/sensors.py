@@ -67,7 +67,14 @@ class Sensors(eqx.Module):
     def __init__(self, noise_std: float | Sequence[float] | None = None, *, bandwidth_hz: float = 10.0,
                  delay: float = 0.0, delay_on: Literal["measurement", "command"] = "command", n_p: int | None = None
                  ) -> None:
-        std = np.zeros(n_p or 1) if noise_std is None else np.atleast_1d(np.asarray(noise_std, dtype=float))
+        if noise_std is not None and (isinstance(noise_std, (bool, str, bytes)) or (
+                isinstance(noise_std, (list, tuple)) and any(isinstance(v, (bool, str, bytes)) for v in noise_std))):
+            raise ConfigError(f"sensor noise_std must be a number or one number per plant state, got {noise_std!r}")
+        try:
+            std = np.zeros(n_p or 1) if noise_std is None else np.atleast_1d(np.asarray(noise_std, dtype=float))
+        except (TypeError, ValueError):
+            raise ConfigError(f"sensor noise_std must be a number or one number per plant state, "
+                              f"got {noise_std!r}") from None
         if n_p is not None and std.shape == (1,) and n_p > 1:
             std = np.repeat(std, n_p)
         if std.ndim != 1 or (n_p is not None and std.shape != (n_p,)):

@@ -34,15 +34,15 @@ The recorded trajectory has ``N + 1`` samples ``t_k = k dt``, ``k = 0..N``,
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
 
 import equinox as eqx
 import numpy as np
 
-from ._errors import ConfigError, SimulationDiverged
+from ._errors import ConfigError, LstmacError, SimulationDiverged
 from ._jax import Array, batch_devices, jax, jnp, run_concurrently, shard_batch, task_device
-from .limits import check_seed, gib, memory_budget
+from .limits import check_bytes, check_seed, check_steps, gib, memory_budget
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
@@ -481,10 +481,13 @@ def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = 
     return jax.tree.map(lambda a: a[:size], joined)
 
 
-@eqx.filter_jit
-def _init_states(components: tuple, key: Array) -> tuple:
-    # component i draws from fold_in(key, i): one compiled call instead of eager dispatches
+def _component_states(components: tuple, key: Array) -> tuple:
+    """Every component's initial states; component i draws from ``fold_in(key, i)``."""
     return tuple(comp.init(jax.random.fold_in(key, i)) for i, comp in enumerate(components))
+
+
+#: one compiled call instead of eager dispatches
+_init_states = eqx.filter_jit(_component_states)
 
 
 @eqx.filter_jit
@@ -574,6 +577,9 @@ class Simulator:
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
             raise ConfigError(f"dt must be a number of seconds, got {dt!r}")
+        if components is None or isinstance(components, (Component, str, bytes)) or not isinstance(components, Iterable):
+            raise ConfigError("components must be a list of lstmac Components (an empty list for the baseline "
+                              f"alone), got {components!r:.80}")
         self.design = design
         self.components = tuple(components)
         self.actuator = actuator if actuator is not None else IdealActuator()
@@ -589,6 +595,7 @@ class Simulator:
             sensors.check(design.plant.n_p)
             sensors.delay_steps(self.dt)
         self._loops: dict[tuple, ClosedLoop] = {}
+        self._probed: set[Any] = set()
         steps_for(self.dt, self.dt)
         if self.reference.amplitude.shape != (design.plant.s,):
             raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
@@ -597,6 +604,10 @@ class Simulator:
             if not isinstance(comp, Component):
                 raise ConfigError(f"components must be lstmac Components, got {type(comp).__name__}")
             comp.check(design)
+            built_for = comp.sample_time()
+            if built_for is not None and abs(float(built_for) - self.dt) > 1e-12 * max(1.0, self.dt):
+                raise ConfigError(f"{type(comp).__name__} was built for dt = {float(built_for):g} s, and this "
+                                  f"simulator steps dt = {self.dt:g} s: build it with dt={self.dt:g}")
             for sig in comp.signals:
                 if sig in names:
                     raise ConfigError(f"{names[sig]} and {type(comp).__name__} both emit {sig!r}")
@@ -640,6 +651,8 @@ class Simulator:
         schedules = []
         for unc in uncertainties:
             self._check_uncertainty(unc)
+            for i, seg in enumerate(unc.segments):
+                self._probe(unc, i, seg)
             ids = [table.setdefault(seg.fn, len(table)) for seg in unc.segments]
             schedules.append(_Schedule(unc.starts, np.asarray(ids), np.array([seg.gain for seg in unc.segments])))
         n_p, m = self.design.plant.n_p, self.design.plant.m
@@ -686,8 +699,66 @@ class Simulator:
             axes = Runs(ax, ax, ax, 0, 0, None, None, 0, None if sensor_keys is None else 0)
         return self._loop(tuple(table), any(u.linear is not None for u in uncertainties)), run, axes
 
+    def _probe(self, unc: Uncertainty, i: int, seg: Any) -> None:
+        """Trace a segment function once (shapes only, nothing is computed): a function that raises,
+        cannot be traced by JAX or returns the wrong shape is refused here, naming its segment,
+        instead of failing as a JAX error inside the compiled loop."""
+        try:
+            if seg.fn in self._probed:
+                return
+        except TypeError:
+            raise ConfigError(f"uncertainty '{unc.name}' {unc.describe_segment(i)}: its function must be hashable "
+                              f"(a plain function or an ExpressionFunction), got {type(seg.fn).__name__}") from None
+        n_p, m = self.design.plant.n_p, self.design.plant.m
+        where = f"uncertainty '{unc.name}' {unc.describe_segment(i)}"
+        if not callable(seg.fn):
+            raise ConfigError(f"{where}: its function is not callable ({type(seg.fn).__name__})")
+        try:
+            out = jax.eval_shape(seg.fn, jax.ShapeDtypeStruct((n_p,), jnp.float64), jax.ShapeDtypeStruct((), jnp.float64))
+        except LstmacError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a user's function: any error it raises is reported as its own
+            raise ConfigError(f"{where}: its function f(x_p, t) cannot be traced by JAX with x_p of shape ({n_p},) "
+                              f"and a scalar t ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); it must "
+                              "be written with jax.numpy and return one value per input") from None
+        leaves = jax.tree.leaves(out)
+        if len(leaves) != 1 or math.prod(leaves[0].shape) != m or not jnp.issubdtype(leaves[0].dtype, jnp.number):
+            got = "a " + type(out).__name__ if len(leaves) != 1 else f"shape {tuple(leaves[0].shape)} ({leaves[0].dtype})"
+            raise ConfigError(f"{where}: its function returns {got}; it must return {m} number(s), one per plant "
+                              f"input (shape ({m},){' or ()' if m == 1 else ''})")
+        self._probed.add(seg.fn)
+
+    def _state_bytes(self) -> int:
+        """Bytes of one run's carried state: the components' (their shapes, traced without computing)
+        and the transport delay's ring buffer."""
+        shapes = jax.eval_shape(lambda k: _component_states(self.components, k), jax.random.PRNGKey(0))
+        total = sum(math.prod(leaf.shape) * leaf.dtype.itemsize for leaf in jax.tree.leaves(shapes))
+        if self.sensors is not None:
+            n_p, m = self.design.plant.n_p, self.design.plant.m
+            total += 8 * (self.sensors.measurement_delay(self.dt) * n_p + self.sensors.command_delay(self.dt) * m)
+        return int(total)
+
     def _check_size(self, n_steps: int, n_runs: int, record: tuple[str, ...] | None) -> None:
-        """Refuse a rollout whose record cannot fit in memory, before anything is allocated."""
+        """Refuse a rollout whose record, state or loop count is too large, before anything is allocated:
+        the record and the state against :func:`lstmac.limits.memory_budget`, the steps of every run and
+        the components' inner loops against :func:`lstmac.limits.step_budget`."""
+        if self.sensors is not None and self.sensors.delay_steps(self.dt) > n_steps:
+            raise ConfigError(f"the transport delay of {self.sensors.delay:g} s is longer than the run "
+                              f"({n_steps * self.dt:g} s): nothing computed would reach the "
+                              f"{'controllers' if self.sensors.delay_on == 'measurement' else 'actuator'}")
+        extra_bytes = extra_iters = 0
+        for comp in self.components:
+            b, it = comp.footprint(n_steps)
+            extra_bytes, extra_iters = extra_bytes + int(b), extra_iters + int(it)
+        check_steps(n_runs * (n_steps + 1 + extra_iters),
+                    f"this rollout: {n_runs} run(s) x ({n_steps + 1} steps"
+                    + (f" + {extra_iters:.3g} inner iterations of the components" if extra_iters else "") + ")",
+                    hint="shorten the duration, raise dt, run fewer runs, or lower the components' inner loops")
+        per_run = self._state_bytes() + extra_bytes
+        delay = "" if self.sensors is None or not self.sensors.delay else (
+            f", with the {self.sensors.delay:g} s transport delay's buffer of {self.sensors.delay_steps(self.dt)} steps")
+        check_bytes(per_run * n_runs, f"the state of {n_runs} run(s) ({gib(per_run)} per run{delay})",
+                    hint="shorten the transport delay, shrink the components' buffers, or run fewer runs per batch")
         loop = self._loop((), False)
         width = sum(math.prod(shape) if shape else 1 for _, shape in _layout(loop, record))
         need = 8 * (n_steps + 1) * width * n_runs
@@ -793,10 +864,29 @@ class Simulator:
             uncs = uncs * int(jnp.shape(runs.scale)[0])
         traj = execute(fn, runs)
         if check:
-            self._raise_if_diverged(np.asarray(traj.diverged_step).reshape(-1), uncs, fn.batched)
+            run_keys = self._keys_for(len(uncs), keys, seeds)
+            if len(run_keys) == 1:
+                run_keys = run_keys * len(uncs)
+
+            def noise_free(i: int, n: int) -> bool:
+                return self._finite_without_noise(uncs[i], run_keys[i], n, x_p0, u0)
+
+            self._raise_if_diverged(np.asarray(traj.diverged_step).reshape(-1), uncs, fn.batched, noise_free)
         return traj.to_numpy()
 
-    def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool) -> None:
+    def _finite_without_noise(self, unc: Uncertainty, key: Array, n_steps: int, x_p0: Any, u0: Any) -> bool:
+        """Whether run ``key`` on ``unc`` stays finite for ``n_steps`` steps with the same loop, delay
+        included, but no sensor noise (to tell a divergence that the noise causes)."""
+        sens = self.sensors
+        quiet = None if not sens.delay else Sensors(None, delay=sens.delay, delay_on=sens.delay_on,
+                                                    n_p=self.design.plant.n_p)
+        sim = Simulator(self.design, self.components, actuator=self.actuator, reference=self.reference, dt=self.dt,
+                        solver=self.solver, sensors=quiet)
+        fn, runs = sim.rollout_fn(unc, duration=max(1, n_steps) * self.dt, keys=[key], record=(), x_p0=x_p0, u0=u0)
+        return int(execute(fn, runs).diverged_step) < 0
+
+    def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool,
+                           noise_free: Any = None) -> None:
         failed = np.nonzero(bad >= 0)[0]
         if failed.size == 0:
             return
@@ -814,6 +904,14 @@ class Simulator:
                 f"simulation diverged: {where}the command r(t) is not finite (inf or NaN) during the step from "
                 f"t = {t0:.4f} s to {t0 + self.dt:.4f} s: check the reference, not the uncertainty",
                 time=t0, step=k, segment=seg, segment_label="reference", run=i if batched else None)
+        # with noisy sensors, the same run without the noise tells whether the noise is the cause
+        if self.sensors is not None and self.sensors.noisy and noise_free is not None and noise_free(i, k + 1):
+            std = ", ".join(f"{v:.3g}" for v in np.asarray(self.sensors.noise_std))
+            raise SimulationDiverged(
+                f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step from "
+                f"t = {t0:.4f} s to {t0 + self.dt:.4f} s, and the same run without sensor noise stays finite there: "
+                f"the sensor noise (noise_std = [{std}]) is the cause, not the uncertainty; lower [sensors] noise_std",
+                time=t0, step=k, segment=seg, segment_label="sensor noise", run=i if batched else None)
         raise SimulationDiverged(
             f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step "
             f"from t = {t0:.4f} s to {t0 + self.dt:.4f} s, in uncertainty '{unc.name}' "

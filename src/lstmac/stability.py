@@ -198,11 +198,11 @@ def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: s
     q1 = e_bound = z_bound = need = need_paper = None
     if kappa > 0:
         q1 = C1 * BtP / kappa + Z_M
-        e_bound = (kappa * q1**2 + 4.0 * q0) / (2.0 * lam)
-        z_bound = q1 / 2.0 + math.sqrt(q1**2 / 4.0 + q0 / kappa)
+        e_bound = (kappa * q1 * q1 + 4.0 * q0) / (2.0 * lam)
+        z_bound = q1 / 2.0 + math.sqrt(q1 * q1 / 4.0 + q0 / kappa)
         if constants.b_x > C_m:
-            need = (kappa * q1**2 + 4.0 * q0) / (2.0 * (constants.b_x - C_m))
-        need_paper = (kappa * q1**2 + 4.0 * q0) / (2.0 * (constants.b_x + C_m))
+            need = (kappa * q1 * q1 + 4.0 * q0) / (2.0 * (constants.b_x - C_m))
+        need_paper = (kappa * q1 * q1 + 4.0 * q0) / (2.0 * (constants.b_x + C_m))
     else:
         violated.append(f"kappa = {kappa:g}: the theorem needs kappa > 0 (q_1 and the bound on Z_tilde divide by kappa)")
     if not k_z > C2:

@@ -19,20 +19,21 @@ registered with :func:`lstmac.controllers.register` (see ``docs/controllers.md``
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
+import numpy as np
+from pydantic import BaseModel, ValidationError
 
+from .._errors import ConfigError
 from .._jax import Array
+from .._strict import format_errors
+from ..baseline import ClosedLoopDesign
 from ..signals import Role
 
-if TYPE_CHECKING:
-    from pydantic import BaseModel
-
-    from ..baseline import ClosedLoopDesign
-
-__all__ = ["Component", "Context", "Role", "BuildContext"]
+__all__ = ["Component", "Context", "Role", "BuildContext", "require_design", "validated", "check_step"]
 
 PyTree = Any
 
@@ -117,6 +118,19 @@ class Component(eqx.Module):
         """Raise :class:`~lstmac.ConfigError` if this component does not fit ``design``
         (built for another plant or design); the simulator calls it."""
 
+    def sample_time(self) -> float | None:
+        """The step this component was built for (a discrete law sampled every step, a model
+        error from two states one step apart), or None if it works at any step.  The simulator
+        refuses a component built for another step than its own."""
+        return None
+
+    def footprint(self, n_steps: int) -> tuple[int, int]:
+        """``(bytes, loop iterations)`` that one rollout of ``n_steps`` steps costs this component
+        beyond its state (which the simulator sizes itself) and one evaluation per stage: for
+        example the minibatches and gradient steps of an inner training loop.  The simulator checks
+        them against :mod:`lstmac.limits` before any work; the default is nothing."""
+        return 0, 0
+
     # ------------------------------------------------------------- loop
     def init(self, key: Array) -> tuple[PyTree, PyTree]:
         """Initial ``(continuous, discrete)`` states (``None`` for none)."""
@@ -142,3 +156,29 @@ class Component(eqx.Module):
 
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind or type(self).__name__}
+
+
+# ------------------------------------------------------------------ argument checks
+def require_design(design: Any, owner: str) -> ClosedLoopDesign:
+    """``design`` itself, or a ConfigError naming ``owner`` if it is not a ClosedLoopDesign."""
+    if not isinstance(design, ClosedLoopDesign):
+        raise ConfigError(f"{owner} needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)) as its first "
+                          f"argument, got {type(design).__name__} {design!r:.60}")
+    return design
+
+
+def validated(model: type[BaseModel], owner: str, values: Mapping[str, Any]) -> Any:
+    """``values`` validated by a component's config model: the Python constructor refuses exactly
+    what the config file refuses, with the same one-line message."""
+    try:
+        return model.model_validate(dict(values))
+    except ValidationError as exc:
+        raise ConfigError(f"invalid {owner} arguments: {format_errors(exc)}") from None
+
+
+def check_step(dt: Any, owner: str) -> float:
+    """A positive, finite step in seconds, or a ConfigError naming ``owner``."""
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"{owner} needs a positive, finite step dt in seconds, got {dt!r}")
+    return float(dt)

@@ -20,13 +20,14 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jax, jnp
 from ..baseline import ClosedLoopDesign
 from ..signals import Role
-from ._base import BuildContext, Component, Context
+from ._base import BuildContext, Component, Context, require_design
 from .robust import RobustifyingTerm
 
 __all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
@@ -34,12 +35,12 @@ __all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
 Gain = float | list[float] | list[list[float]]
 #: The largest ANN: beyond this a rollout takes minutes per simulated minute on a CPU.
 MAX_HIDDEN = 4096
+#: The largest weight bound W_M, V_M: their squares and Theorem 1's products stay finite.
+MAX_BOUND = 1e100
 
 
-class ANNConfig(BaseModel):
+class ANNConfig(StrictModel):
     """Settings of the adaptive NN (``[controller.ann]``); every default is the paper's (SPEC section 2)."""
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
     n_hidden: int = Field(4, ge=1, le=MAX_HIDDEN, description=f"hidden neurons n_h (default 4, paper; at most {MAX_HIDDEN})")
     activation: Literal["sigmoid", "tanh"] = Field("sigmoid", description="sigmoid (default; matches the paper's figures) or tanh")
@@ -47,9 +48,10 @@ class ANNConfig(BaseModel):
     G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
     kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
     k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
-    W_M: float = Field(5.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
+    W_M: float = Field(5.0, ge=0, le=MAX_BOUND, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
                        "default 5, the b747 value of docs/stability.md")
-    V_M: float = Field(25.0, ge=0, description="bound on the ideal inner weights |V|_F; default 25 (b747)")
+    V_M: float = Field(25.0, ge=0, le=MAX_BOUND, description="bound on the ideal inner weights |V|_F; default 25 "
+                                                          "(b747)")
     V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
     V0_high: float = Field(1.0, description="see V0_low")
 
@@ -127,7 +129,7 @@ class AdaptiveNN(Component):
 
     def __init__(
         self,
-        design: ClosedLoopDesign,
+        design: ClosedLoopDesign | None = None,
         *,
         n_hidden: int = 4,
         activation: str = "sigmoid",
@@ -140,9 +142,11 @@ class AdaptiveNN(Component):
         V0_range: tuple[float, float] = (0.0, 1.0),
         record_weights: bool = False,
     ) -> None:
-        if not isinstance(design, ClosedLoopDesign):
-            raise ConfigError(f"AdaptiveNN needs a ClosedLoopDesign, got {type(design).__name__}")
-        if activation not in ACTIVATIONS:
+        require_design(design, "AdaptiveNN")
+        for name, value in (("kappa", kappa), ("k_z", k_z), ("W_M", W_M), ("V_M", V_M)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ConfigError(f"AdaptiveNN {name} must be a number, got {value!r}")
+        if not isinstance(activation, str) or activation not in ACTIVATIONS:
             raise ConfigError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
         if isinstance(n_hidden, bool) or not isinstance(n_hidden, (int, np.integer)) or not 1 <= n_hidden <= MAX_HIDDEN:
             raise ConfigError(f"n_hidden must be an integer from 1 to {MAX_HIDDEN}, got {n_hidden!r}")
@@ -154,6 +158,8 @@ class AdaptiveNN(Component):
             raise ConfigError(f"V0_range must be two finite numbers (low, high) with low <= high, got {V0_range!r}")
         if kappa < 0 or k_z < 0 or W_M < 0 or V_M < 0:
             raise ConfigError("kappa, k_z, W_M and V_M must be >= 0")
+        if W_M > MAX_BOUND or V_M > MAX_BOUND:
+            raise ConfigError(f"W_M and V_M must be at most {MAX_BOUND:g}, got {W_M:g} and {V_M:g}")
         self.n_p = design.plant.n_p
         self.m = design.plant.m
         self.n_hidden = int(n_hidden)

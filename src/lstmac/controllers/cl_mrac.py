@@ -27,10 +27,9 @@ import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
 from .._jax import Array, jnp
-from ._base import BuildContext, Context
-from .mrac import MRAC, MRACConfig, projection
+from ._base import BuildContext, Context, check_step, require_design, validated
+from .mrac import MAX_EVERY, MRAC, MRACConfig, projection
 
 __all__ = ["ConcurrentLearningMRAC", "CLMRACConfig"]
 
@@ -39,8 +38,9 @@ class CLMRACConfig(MRACConfig):
     """Settings of the concurrent-learning MRAC (``[controller.cl-mrac]``)."""
 
     gamma_c: float = Field(1.0, ge=0, description="weight of the recorded data in the update (default 1)")
-    stack_size: int = Field(20, ge=1, le=1000, description="recorded points p (default 20)")
-    record_every: int = Field(10, ge=1, description="look at a new point every N steps (default 10: 0.1 s at dt = 0.01)")
+    stack_size: int = Field(20, ge=1, le=1000, description="recorded points p (default 20, at most 1000)")
+    record_every: int = Field(10, ge=1, le=MAX_EVERY, description="look at a new point every N steps (default 10: "
+                                                                  "0.1 s at dt = 0.01)")
     min_change: float = Field(0.02, ge=0, description="record it only if |Phi - Phi_last| / |Phi| is at least this "
                                                       "(default 0.02)")
 
@@ -61,28 +61,33 @@ class ConcurrentLearningMRAC(MRAC):
     record_every: int = eqx.field(static=True)
     min_change: float = eqx.field(static=True)
 
-    def __init__(self, design: Any, *, dt: float = 0.01, gamma_c: float = 1.0, stack_size: int = 20,
+    def __init__(self, design: Any = None, *, dt: float = 0.01, gamma_c: float = 1.0, stack_size: int = 20,
                  record_every: int = 10, min_change: float = 0.02, **mrac: Any) -> None:
+        owner = type(self).__name__
+        require_design(design, owner)
+        c = validated(CLMRACConfig, owner, {"gamma_c": gamma_c, "stack_size": stack_size,
+                                            "record_every": record_every, "min_change": min_change, **mrac})
+        dt = check_step(dt, owner)
         super().__init__(design, **mrac)
-        if not (np.isfinite(gamma_c) and gamma_c >= 0):
-            raise ConfigError(f"cl-mrac gamma_c must be >= 0, got {gamma_c!r}")
-        if int(stack_size) < 1 or int(record_every) < 1:
-            raise ConfigError("cl-mrac stack_size and record_every must be >= 1")
         self.A = jnp.asarray(design.A)
         self.B = jnp.asarray(design.B)
         self.B_m = jnp.asarray(design.B_m)
         self.B_pinv = jnp.asarray(np.linalg.pinv(design.B))
-        self.gamma_c = jnp.asarray(float(gamma_c))
-        self.dt = float(dt)
-        self.stack_size = int(stack_size)
-        self.record_every = int(record_every)
-        self.min_change = float(min_change)
+        self.gamma_c = jnp.asarray(float(c.gamma_c))
+        self.dt = dt
+        self.stack_size = int(c.stack_size)
+        self.record_every = int(c.record_every)
+        self.min_change = float(c.min_change)
 
     @classmethod
     def from_config(cls, config: CLMRACConfig, build: BuildContext) -> ConcurrentLearningMRAC:
         return cls(build.design, dt=build.dt, gamma=config.gamma, features=config.features,
                    theta_max=config.theta_max, epsilon=config.epsilon, gamma_c=config.gamma_c,
                    stack_size=config.stack_size, record_every=config.record_every, min_change=config.min_change)
+
+    def sample_time(self) -> float:
+        """The step of the model error's finite difference."""
+        return self.dt
 
     def init(self, key: Array) -> tuple[Array, tuple]:
         n = self.A.shape[0]

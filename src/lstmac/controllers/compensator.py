@@ -29,9 +29,10 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jax, jnp
 from ..signals import Role
 from ._base import BuildContext, Component, Context
@@ -58,10 +59,8 @@ def cast_floating(tree: Any, dtype: Any) -> Any:
     return jax.tree.map(lambda a: jnp.asarray(a).astype(dtype) if eqx.is_inexact_array(a) else a, tree)
 
 
-class CompensatorConfig(BaseModel):
+class CompensatorConfig(StrictModel):
     """Settings of the trained compensator in a loop (``[controller.lstm]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     model: str | None = Field(None, description="the trained model folder (lstmac train --out DIR)")
     k_lstm: float = Field(1.0, ge=0, description="gain on the network output (default 1)")

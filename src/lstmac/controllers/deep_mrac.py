@@ -54,25 +54,27 @@ import equinox as eqx
 import jax
 import numpy as np
 import optax
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jnp
 from ..signals import Role
-from ._base import BuildContext, Component, Context
+from ._base import BuildContext, Component, Context, check_step, require_design, validated
 from .cl_mrac import ConcurrentLearningMRAC
-from .mrac import projection
+from .mrac import MAX_EVERY, projection
 from .networks._base import glorot
 
-__all__ = ["DeepMRAC", "DeepMRACConfig", "features"]
+__all__ = ["DeepMRAC", "DeepMRACConfig", "features", "MAX_SGD_STEPS"]
+
+#: The most gradient steps per update of the inner layers (each is a pass over the minibatch).
+MAX_SGD_STEPS = 10_000
 
 PyTree = Any
 
 
-class DeepMRACConfig(BaseModel):
+class DeepMRACConfig(StrictModel):
     """Settings of the deep MRAC (``[controller.deep-mrac]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     hidden: list[Annotated[int, Field(ge=1, le=1024)]] = Field(
         default_factory=lambda: [16, 16], min_length=1, max_length=8,
@@ -85,12 +87,14 @@ class DeepMRACConfig(BaseModel):
         "model-error", description="buffer targets: the measured model error (default) or the current "
                                    "estimate W^T phi (the paper's generative network)")
     buffer_size: int = Field(200, ge=1, le=100_000, description="replay buffer points (default 200)")
-    record_every: int = Field(5, ge=1, description="look at a new point every N steps (default 5)")
+    record_every: int = Field(5, ge=1, le=MAX_EVERY, description="look at a new point every N steps (default 5)")
     min_change: float = Field(0.0, ge=0, description="record it only if |x - x_last| / |x| is at least this "
                                                      "(default 0: always)")
-    update_every: int = Field(10, ge=1, description="train the inner layers every N steps (default 10)")
-    sgd_steps: int = Field(5, ge=0, description="gradient steps per update (default 5; 0 freezes the inner layers)")
-    batch_size: int = Field(0, ge=0, description="minibatch size; 0 = the whole buffer (default)")
+    update_every: int = Field(10, ge=1, le=MAX_EVERY, description="train the inner layers every N steps (default 10)")
+    sgd_steps: int = Field(5, ge=0, le=MAX_SGD_STEPS, description="gradient steps per update (default 5; 0 freezes "
+                                                                  f"the inner layers; at most {MAX_SGD_STEPS})")
+    batch_size: int = Field(0, ge=0, le=100_000, description="minibatch size; 0 = the whole buffer (default; at most "
+                                                             "100000, the largest buffer)")
     min_points: int = Field(20, ge=1, description="train only once the buffer holds this many points (default 20)")
     optimizer: Literal["sgd", "adam"] = Field("adam", description="optimiser of the inner layers (default adam)")
     learning_rate: float = Field(3e-4, gt=0, description="its learning rate (default 3e-4)")
@@ -147,14 +151,10 @@ class DeepMRAC(Component):
     #: the model error over the last step, from two measured states (the cl-mrac helper)
     model_error = ConcurrentLearningMRAC.model_error
 
-    def __init__(self, design: Any, *, dt: float = 0.01, **values: Any) -> None:
-        try:
-            s = DeepMRACConfig(**values)
-        except ValidationError as exc:
-            errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise ConfigError(f"invalid deep-mrac settings: {errors}") from None
-        if not (np.isfinite(dt) and dt > 0):
-            raise ConfigError(f"deep-mrac needs a positive step dt, got {dt!r}")
+    def __init__(self, design: Any = None, *, dt: float = 0.01, **values: Any) -> None:
+        require_design(design, "DeepMRAC")
+        s = validated(DeepMRACConfig, "DeepMRAC", values)
+        dt = check_step(dt, "DeepMRAC")
         self.PB = jnp.asarray(design.P @ design.B)
         self.A = jnp.asarray(design.A)
         self.B_m = jnp.asarray(design.B_m)
@@ -183,6 +183,22 @@ class DeepMRAC(Component):
                 np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15):
             raise ConfigError("this deep MRAC was built for another design: build it with DeepMRAC(design) "
                               "of the same design")
+
+    def sample_time(self) -> float:
+        """The step of the model error's finite difference."""
+        return self.dt
+
+    def footprint(self, n_steps: int) -> tuple[int, int]:
+        """The inner layers' training: ``sgd_steps`` gradient steps at every ``update_every``-th step,
+        each over a minibatch (or the whole buffer) through the layers, forwards and backwards.  A
+        gradient step over 4 points costs about one loop step (4 solver stages of every component),
+        so it counts as ``batch / 4`` loop iterations."""
+        if self.sgd_steps == 0:
+            return 0, 0
+        updates = n_steps // self.update_every
+        batch = self.batch_size or self.buffer_size
+        width = self.n_p + self.m + 4 * sum(self.hidden)         # inputs, targets, activations and their gradients
+        return 8 * batch * width, updates * self.sgd_steps * max(1, batch // 4)
 
     def signal_roles(self) -> dict[str, Role]:
         """``u_dmrac`` (CONTROL), ``f_hat_dmrac`` (ESTIMATE) and ``dmrac_loss`` (INTERNAL: the buffer

@@ -23,20 +23,19 @@ from typing import Any, ClassVar
 import equinox as eqx
 import numpy as np
 import scipy.linalg as sla
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jnp
 from ..signals import Role
-from ._base import BuildContext, Component, Context
+from ._base import BuildContext, Component, Context, check_step, require_design, validated
 
 __all__ = ["L1Adaptive", "L1Config", "adaptation_gain"]
 
 
-class L1Config(BaseModel):
+class L1Config(StrictModel):
     """Settings of the L1 controller (``[controller.l1]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     omega: float = Field(20.0, gt=0, description="bandwidth of the low-pass filter C(s) in rad/s (default 20)")
 
@@ -68,11 +67,10 @@ class L1Adaptive(Component):
     omega: Array
     dt: float = eqx.field(static=True)
 
-    def __init__(self, design: Any, *, dt: float = 0.01, omega: float = 20.0) -> None:
-        if not (np.isfinite(omega) and omega > 0):
-            raise ConfigError(f"L1 omega must be a positive bandwidth in rad/s, got {omega!r}")
-        if not (np.isfinite(dt) and dt > 0):
-            raise ConfigError(f"L1 sampling time must be positive, got {dt!r}")
+    def __init__(self, design: Any = None, *, dt: float = 0.01, omega: float = 20.0) -> None:
+        require_design(design, "L1Adaptive")
+        omega = validated(L1Config, "L1Adaptive", {"omega": omega}).omega
+        dt = check_step(dt, "L1Adaptive")
         self.A_m = jnp.asarray(design.A_m)
         self.B = jnp.asarray(design.B)
         self.B_m = jnp.asarray(design.B_m)
@@ -88,6 +86,10 @@ class L1Adaptive(Component):
     def check(self, design: Any) -> None:
         if self.A_m.shape != design.A_m.shape or not np.allclose(np.asarray(self.A_m), design.A_m, rtol=1e-12):
             raise ConfigError("this L1 controller was built for another design: build it with L1Adaptive(design)")
+
+    def sample_time(self) -> float:
+        """T_s: the adaptation law's gain is computed for this step."""
+        return self.dt
 
     def signal_roles(self) -> dict[str, Role]:
         return {"u_l1": Role.CONTROL, "f_hat_l1": Role.ESTIMATE}

@@ -67,12 +67,13 @@ from typing import Any, ClassVar
 import equinox as eqx
 import numpy as np
 from jax.flatten_util import ravel_pytree
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jax, jnp
 from ..signals import Role
-from ._base import BuildContext, Component, Context
+from ._base import BuildContext, Component, Context, require_design, validated
 from .mrac import projection
 from .networks.lstm import LSTMNet
 
@@ -82,10 +83,8 @@ __all__ = ["LyapunovLSTM", "LbLSTMConfig"]
 MAX_HIDDEN = 256
 
 
-class LbLSTMConfig(BaseModel):
+class LbLSTMConfig(StrictModel):
     """Settings of the Lyapunov-based LSTM (``[controller.lb-lstm]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     hidden_size: int = Field(8, ge=1, le=MAX_HIDDEN, description="LSTM hidden units (default 8)")
     gamma: float = Field(50.0, gt=0, description="adaptation rate Gamma on the read-out weights (times I; "
@@ -137,18 +136,16 @@ class LyapunovLSTM(Component):
     hidden_size: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
 
-    def __init__(self, design: Any, *, hidden_size: int = 8, gamma: float = 50.0, gate_gain: float = 1.0,
+    def __init__(self, design: Any = None, *, hidden_size: int = 8, gamma: float = 50.0, gate_gain: float = 1.0,
                  theta_max: float = 50.0, epsilon: float = 0.1, init_scale: float = 1.0,
                  input_scale: float | list[float] | tuple[float, ...] = 20.0) -> None:
-        if isinstance(hidden_size, bool) or not isinstance(hidden_size, (int, np.integer)) or not (
-                1 <= hidden_size <= MAX_HIDDEN):
-            raise ConfigError(f"lb-lstm hidden_size must be an integer from 1 to {MAX_HIDDEN}, got {hidden_size!r}")
-        for name, value in (("gamma", gamma), ("theta_max", theta_max), ("epsilon", epsilon)):
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"lb-lstm {name} must be a positive number, got {value!r}")
-        for name, value in (("gate_gain", gate_gain), ("init_scale", init_scale)):
-            if not (np.isfinite(value) and value >= 0):
-                raise ConfigError(f"lb-lstm {name} must be >= 0, got {value!r}")
+        require_design(design, "LyapunovLSTM")
+        c = validated(LbLSTMConfig, "LyapunovLSTM", {
+            "hidden_size": hidden_size, "gamma": gamma, "gate_gain": gate_gain, "theta_max": theta_max,
+            "epsilon": epsilon, "init_scale": init_scale,
+            "input_scale": list(input_scale) if isinstance(input_scale, (tuple, np.ndarray)) else input_scale})
+        hidden_size, gamma, gate_gain, theta_max = c.hidden_size, c.gamma, c.gate_gain, c.theta_max
+        epsilon, init_scale, input_scale = c.epsilon, c.init_scale, c.input_scale
         self.n_p, self.m = design.plant.n_p, design.plant.m
         scale = np.broadcast_to(np.asarray(input_scale, dtype=float), (self.n_p,)) if np.ndim(input_scale) == 0 \
             else np.asarray(input_scale, dtype=float)

@@ -24,21 +24,24 @@ from typing import Any, ClassVar
 
 import equinox as eqx
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
+from .._strict import StrictModel
 from .._jax import Array, jnp
 from ..signals import Role
 from ..uncertainty import ExpressionFunction
-from ._base import BuildContext, Component, Context
+from ._base import BuildContext, Component, Context, require_design, validated
 
-__all__ = ["MRAC", "MRACConfig", "projection"]
+__all__ = ["MRAC", "MRACConfig", "projection", "MAX_EVERY"]
+
+#: The largest "every N steps" of the discrete laws (cl-mrac, deep-mrac): 10^9 steps is 116 days
+#: at dt = 0.01 s, past any run; larger counts would overflow the loop's integer step counter.
+MAX_EVERY = 10**9
 
 
-class MRACConfig(BaseModel):
+class MRACConfig(StrictModel):
     """Settings of the MRAC (``[controller.mrac]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     gamma: float = Field(10.0, gt=0, description="adaptation rate Gamma (times I; default 10, the paper's ANN rate)")
     features: list[str] = Field(default_factory=list, description="nonlinear features of the state names added "
@@ -81,17 +84,20 @@ class MRAC(Component):
     m: int = eqx.field(static=True)
     n_phi: int = eqx.field(static=True)
 
-    def __init__(self, design: Any, *, gamma: float = 10.0, features: tuple[str, ...] | list[str] = (),
+    def __init__(self, design: Any = None, *, gamma: float = 10.0, features: tuple[str, ...] | list[str] = (),
                  theta_max: float = 10.0, epsilon: float = 0.1) -> None:
-        for name, value in (("gamma", gamma), ("theta_max", theta_max), ("epsilon", epsilon)):
-            if not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"MRAC {name} must be a positive number, got {value!r}")
+        owner = type(self).__name__
+        require_design(design, owner)
+        if isinstance(features, str):
+            raise ConfigError(f"{owner} features must be a list of expressions, got the string {features!r}")
+        c = validated(MRACConfig, owner, {"gamma": gamma, "features": features, "theta_max": theta_max,
+                                          "epsilon": epsilon})
         self.PB = jnp.asarray(design.P @ design.B)
-        self.gamma = jnp.asarray(float(gamma))
-        self.theta_max = float(theta_max)
-        self.epsilon = float(epsilon)
+        self.gamma = jnp.asarray(float(c.gamma))
+        self.theta_max = float(c.theta_max)
+        self.epsilon = float(c.epsilon)
         self.n_p, self.m = design.plant.n_p, design.plant.m
-        feats = tuple(features)
+        feats = tuple(c.features)
         self.features = (ExpressionFunction(feats, tuple(design.plant.state_names), where="MRAC feature")
                          if feats else None)
         self.n_phi = self.n_p + 1 + len(feats)

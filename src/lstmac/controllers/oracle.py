@@ -17,19 +17,18 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
 from .._jax import Array
+from .._strict import StrictModel
 from ..signals import Role
 from ._base import BuildContext, Component, Context
 
 __all__ = ["Oracle", "OracleConfig"]
 
 
-class OracleConfig(BaseModel):
+class OracleConfig(StrictModel):
     """The oracle has no settings."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Oracle(Component):

@@ -23,9 +23,10 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from .._errors import ConfigError
+from .._strict import format_errors
 from ._base import BuildContext, Component
 
-__all__ = ["BUILTIN", "register", "get", "kinds", "parse_kind", "config_for", "build_component", "default_toml"]
+__all__ = ["BUILTIN", "register", "get", "kinds", "model_kinds", "parse_kind", "config_for", "build_component", "default_toml"]
 
 #: kind -> "module:Class" of the built-in controllers (imported on first use).
 BUILTIN: dict[str, str] = {
@@ -82,6 +83,11 @@ def get(kind: str) -> type[Component]:
     return cls
 
 
+def model_kinds() -> list[str]:
+    """The kinds that run a trained model folder (their config has a ``model`` entry: ``lstm``, ``gru``)."""
+    return [k for k in kinds() if "model" in get(k).Config.model_fields]
+
+
 def parse_kind(spec: str) -> tuple[str, ...]:
     """``"ann+lstm"`` -> ``("ann", "lstm")``; ``"baseline"`` -> ``()``.  Unknown kinds are errors."""
     if not isinstance(spec, str):
@@ -136,9 +142,7 @@ def config_for(kind: str, values: Mapping[str, Any] | BaseModel | None = None) -
     try:
         return cls.Config.model_validate(data)
     except ValidationError as exc:
-        errors = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(table)'}: "
-                           f"{'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}" for e in exc.errors())
-        raise ConfigError(f"invalid [controller.{kind}]: {errors}") from None
+        raise ConfigError(f"invalid [controller.{kind}]: {format_errors(exc)}") from None
 
 
 def build_component(kind: str, values: Mapping[str, Any] | BaseModel | None, build: BuildContext) -> Component:

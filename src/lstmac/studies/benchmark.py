@@ -1,7 +1,7 @@
 """Every controller on the same plant, schedules and metrics, in one setting (``lstmac benchmark``).
 
 :func:`run_benchmark` builds each controller from a config (the plant's experiment preset,
-the setting, the tuned settings of :mod:`lstmac.studies.tuning` and the trained model
+the setting, the tuned values of :mod:`lstmac.studies.tuning` and the trained model
 folders), runs all its schedules as one batch through the public loop
 (:meth:`~lstmac.Simulator.rollout_fn` and :func:`~lstmac.simulator.execute`), and computes
 per run:
@@ -17,8 +17,13 @@ per run:
 :class:`BenchmarkResult` holds the per-run numbers and renders itself: the table of the
 median and the 90th percentile of each metric with the ratio of the medians to the
 perfect-knowledge canceller (``oracle``), markdown / JSON / CSV, box plots and the figure
-of peak error against peak ``|du/dt|``.  Nothing here writes prose from anything but the
-result's own numbers.
+of peak error against the total variation of u.  Nothing here writes prose from anything but
+the result's own numbers.
+
+:func:`plan_benchmark` checks every input of a benchmark (plant, settings, controllers, tuned
+file, model folders, schedule, sizes) before any work and returns a :class:`BenchmarkPlan`;
+:func:`run_benchmarks` runs a plan setting by setting, saving each finished controller as a
+unit of its :class:`~lstmac.runfolder.RunFolder`, so that an interrupted benchmark resumes.
 """
 
 from __future__ import annotations
@@ -32,116 +37,43 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-from .._errors import ConfigError
+from .._errors import ConfigError, LstmacError
 from .._jax import jax
-from ..metrics import tracking_error
+from ..assembly import build, default_duration
+from ..controllers.registry import model_kinds, parse_kind
+from ..io import atomic_write_text, run_metadata, to_jsonable, write_json
+from ..limits import check_seed, check_steps
+from ..model import load_model
+from ..plots import save_figure
+from ..runfolder import RunFolder
+from ..simulator import execute, steps_for
+from ..uncertainty import get_uncertainty
 from ..units import RAD2DEG
 from .common import fmt as _fmt
 from .common import markdown_table
+from .generator import ScheduleGenerator
+from .setup import METRIC_SIGNALS, batch_metrics, check_plant, check_setting, controller_config, run_metrics
+from .tuned import read_tuned, tuned_tables
 
 
 def fmt(x: Any, d: int = 3) -> str:
     """As :func:`lstmac.studies.common.fmt`, with ``inf`` for a diverged statistic."""
     return "inf" if isinstance(x, float) and math.isinf(x) else _fmt(x, d)
 
-__all__ = ["BenchmarkResult", "ControllerRuns", "METRICS", "run_benchmark", "experiment_for_plant",
-           "controller_config", "batch_metrics", "run_metrics"]
 
-#: plant preset -> the experiment preset whose command, design and ANN settings it uses.
-PLANT_EXPERIMENTS = {"b747": "simulate", "wing-rock": "wing_rock"}
+__all__ = ["BenchmarkResult", "BenchmarkPlan", "ControllerRuns", "METRICS", "run_benchmark", "run_benchmarks",
+           "plan_benchmark", "save_benchmark", "controller_config", "batch_metrics", "run_metrics", "tuned_tables",
+           "tradeoff_figure", "parse_model_specs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS"]
 
+#: the controllers of ``lstmac benchmark`` by default.
+DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "oracle")
 
-def experiment_for_plant(plant: str) -> dict[str, Any]:
-    """The experiment defaults of a plant preset (its command, LQR weights, ANN settings)."""
-    from ..config import experiment_defaults  # noqa: PLC0415
-
-    base = experiment_defaults(PLANT_EXPERIMENTS.get(plant, "simulate"))
-    base = {k: v for k, v in base.items() if k not in ("uncertainty", "simulation")}
-    base.setdefault("plant", {})["preset"] = plant
-    return base
-
-
-def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str, Any] | None = None,
-                      models: Mapping[str, str] | None = None, dt: float = 0.01, seed: int = 0) -> Any:
-    """The validated :class:`~lstmac.config.Config` of one controller in one setting.
-
-    Arguments:
-        plant: plant preset name.
-        kind: controller kind (``ann``, ``ann+lstm``, ``l1``...) or ``baseline``.
-        setting: ``ideal``, ``limits`` or ``real``.
-        tuned: ``{kind: {component kind: settings}}`` for this plant and setting.
-        models: ``{component kind: model folder}`` (``lstm``, ``gru``).
-    """
-    from ..config import load_config  # noqa: PLC0415
-    from ..controllers.registry import parse_kind  # noqa: PLC0415
-
-    data = experiment_for_plant(plant)
-    ctrl: dict[str, Any] = dict(data.get("controller", {}))
-    ctrl["kind"] = kind
-    for comp, values in ((tuned or {}).get(kind) or {}).items():
-        table = dict(ctrl.get(comp, {}))
-        table.update(values)
-        ctrl[comp] = table
-    for comp in parse_kind(kind):
-        if comp in (models or {}):
-            table = dict(ctrl.get(comp, {}))
-            table["model"] = str(models[comp])
-            ctrl[comp] = table
-        elif comp in ("lstm", "gru"):
-            raise ConfigError(f"controller {kind} needs a trained {comp} model: give --model {comp}=DIR")
-    data["controller"] = ctrl
-    data["setting"] = setting
-    data["seed"] = seed
-    data.setdefault("simulation", {})["dt"] = dt
-    return load_config(None, data, base={})
-
-
-def batch_metrics(sig: Mapping[str, np.ndarray], diverged: np.ndarray, *, dt: float, C_out: np.ndarray,
-                  state_names: Sequence[str], state_units: Sequence[str], input_unit: str) -> dict[str, np.ndarray]:
-    """Per-run metrics of a batch of records (arrays with a leading run axis).
-
-    The definitions are :func:`lstmac.metrics.compute_metrics`' (``peak_rate_u``,
-    ``total_variation_u``, ``frac_rate_sat``), vectorised over the runs.
-    """
-    e = tracking_error(sig)                 # x - x_m: with sensors, e is the measured error
-    u = np.asarray(sig["u"])[..., 0]
-    with np.errstate(invalid="ignore", over="ignore"):
-        y = e @ C_out[:, 0]
-    bad = np.asarray(diverged) >= 0
-    bad = bad | ~np.all(np.isfinite(e), axis=(1, 2)) | ~np.all(np.isfinite(u), axis=1)
-    out_unit = state_units[int(np.argmax(np.abs(C_out[: len(state_units), 0])))]
-    conv = lambda unit: RAD2DEG if unit.startswith("rad") else 1.0  # noqa: E731
-    with np.errstate(invalid="ignore", over="ignore"):
-        res: dict[str, np.ndarray] = {
-            "peak_e_y": np.max(np.abs(y), axis=1) * conv(out_unit),
-            "rms_e_y": np.sqrt(np.mean(y * y, axis=1)) * conv(out_unit),
-        }
-        for i, (name, unit) in enumerate(zip(state_names, state_units)):
-            res[f"peak_e_{name}"] = np.max(np.abs(e[..., i]), axis=1) * conv(unit)
-            res[f"rms_e_{name}"] = np.sqrt(np.mean(e[..., i] ** 2, axis=1)) * conv(unit)
-        du = np.diff(u, axis=1)
-        res["peak_dudt"] = np.max(np.abs(du), axis=1) / dt * conv(input_unit)
-        res["tv_u"] = np.sum(np.abs(du), axis=1) * conv(input_unit)
-        res["rate_sat"] = np.mean(np.asarray(sig["rate_sat"])[..., 0] != 0, axis=1)
-    for key in res:
-        res[key] = np.where(bad | ~np.isfinite(res[key]), np.inf, res[key])
-    res["diverged"] = bad.astype(float)
-    return res
-
-
-def run_metrics(sig: Mapping[str, np.ndarray], diverged: Any, *, design: Any, dt: float) -> dict[str, np.ndarray]:
-    """:func:`batch_metrics` of a design's plant (its output map, names and units); a single run's
-    records (no run axis) are given one."""
-    pl = design.plant
-    if np.ndim(sig["u"]) == 2:
-        sig = {k: np.asarray(v)[None] for k, v in sig.items()}
-    C_out = np.zeros((design.A.shape[0], pl.s))
-    C_out[: pl.n_p] = pl.C_p
-    return batch_metrics(sig, np.asarray(diverged).reshape(-1), dt=dt, C_out=C_out, state_names=pl.state_names,
-                         state_units=pl.state_units, input_unit=pl.input_units[0])
-
+#: the files a benchmark folder holds (to recognise one written before manifests).
+BENCHMARK_OUTPUTS = ("report.md", "run.json", "benchmark_*.json", "table_*.md", "table_*.csv", "runs_*.csv",
+                     "figures/boxes_*.png", "figures/tradeoff_*.png")
 
 #: below this (display units) the canceller's error is round-off, and no ratio to it is given.
 ORACLE_FLOOR = 1e-9
@@ -152,12 +84,22 @@ METRICS = ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")
 
 @dataclass
 class ControllerRuns:
-    """One controller's per-run metrics and its wall-clock time."""
+    """One controller's per-run metrics, its wall-clock time and the config of its components."""
 
     kind: str
     metrics: dict[str, np.ndarray]
     seconds: float
-    settings: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (a diverged run's inf is null; :meth:`from_dict` reads it back as inf)."""
+        return to_jsonable({"kind": self.kind, "seconds": self.seconds, "config": self.config,
+                            "metrics": {k: np.asarray(v).tolist() for k, v in self.metrics.items()}})
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ControllerRuns:
+        return cls(str(data["kind"]), {k: _floats(v) for k, v in data["metrics"].items()}, float(data["seconds"]),
+                   dict(data.get("config") or data.get("settings") or {}))
 
     def stat(self, key: str, q: float) -> float:
         vals = np.asarray(self.metrics[key], dtype=float)
@@ -222,19 +164,17 @@ class BenchmarkResult:
             "run_seeds": [self.run_seeds[0], self.run_seeds[-1]] if self.run_seeds else [],
             "duration": self.duration, "dt": self.dt, "output": self.output, "units": self.units,
             "rate_limit": self.rate_limit, "summary": self.summary(),
-            "settings": {c.kind: c.settings for c in self.controllers},
+            "config": {c.kind: c.config for c in self.controllers},
             "runs": {c.kind: {k: np.asarray(v).tolist() for k, v in c.metrics.items()} for c in self.controllers},
         })
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BenchmarkResult:
         """A result back from its :meth:`to_dict` (benchmark_*.json), to render it again."""
-        def arr(v: Any) -> np.ndarray:
-            return np.array([math.inf if x is None else x for x in v], dtype=float)
-
-        runs = [ControllerRuns(kind, {k: arr(v) for k, v in met.items()},
+        configs = data.get("config") or data.get("settings") or {}     # "settings" before lstmac 0.1's issue 17
+        runs = [ControllerRuns(kind, {k: _floats(v) for k, v in met.items()},
                                next(r["seconds"] for r in data["summary"] if r["controller"] == kind),
-                               data.get("settings", {}).get(kind, {}))
+                               configs.get(kind, {}))
                 for kind, met in data["runs"].items()]
         seeds = data.get("run_seeds") or []
         seeds = list(range(seeds[0], seeds[-1] + 1)) if seeds else []
@@ -305,27 +245,31 @@ class BenchmarkResult:
         return "\n".join(lines)
 
     def plot(self, fig_dir: Path) -> dict[str, str]:
-        import matplotlib.pyplot as plt  # noqa: PLC0415
-
-        from ..plots import save_figure  # noqa: PLC0415
-
+        """Write the box plots (peak and RMS error, total variation of u; the number of diverged runs
+        under each controller's label) and the trade-off figure; return their file names."""
         fig_dir = Path(fig_dir)
         fig_dir.mkdir(parents=True, exist_ok=True)
         tag = f"{self.plant}_{self.setting}"
-        names = [c.kind for c in self.controllers]
-        fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+        names = [f"{c.kind}\n({c.n_diverged} diverged)" if c.n_diverged else c.kind for c in self.controllers]
+        fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
         for ax, (key, label) in zip(axes, (("peak_e_y", f"peak |e_{self.output}| ({self.units['y']})"),
                                            ("rms_e_y", f"RMS e_{self.output} ({self.units['y']})"),
-                                           ("peak_dudt", f"peak |du/dt| ({self.units['u']}/s)"))):
+                                           ("tv_u", f"total variation of u ({self.units['u']})"))):
             data = [np.asarray(c.metrics[key])[np.isfinite(c.metrics[key])] for c in self.controllers]
-            ax.boxplot([d if d.size else [np.nan] for d in data], showfliers=True)
+            floor = _floor([v for d in data for v in d])
+            # an exact zero (the canceller without limits) is drawn on the floor line, marked
+            ax.boxplot([np.maximum(d, floor) if d.size else [np.nan] for d in data], showfliers=True)
+            if any(np.any(d <= ORACLE_FLOOR) for d in data):
+                ax.axhline(floor, color="0.5", ls=":", lw=0.8)
+                ax.annotate(f"exact (<= {ORACLE_FLOOR:g})", (0.01, floor), xycoords=("axes fraction", "data"),
+                            xytext=(0, 3), textcoords="offset points", fontsize=7, color="0.4")
             ax.set_xticks(range(1, len(names) + 1), names, rotation=45, ha="right", fontsize=8)
             ax.set_yscale("log")
             ax.set_title(label, fontsize=9)
-            if key == "peak_dudt" and self.rate_limit is not None:
-                ax.axhline(self.rate_limit, color="k", ls="--", lw=0.8)
-        fig.suptitle(f"{self.plant}, {self.setting}, {self.schedule} ({self.n} runs; diverged runs left out)",
-                     fontsize=10)
+        total = sum(c.n_diverged for c in self.controllers)
+        fig.suptitle(f"{self.plant}, {self.setting}, {self.schedule} ({self.n} runs per controller; "
+                     + (f"{total} diverged runs left out of the boxes, counted under the labels)" if total else
+                        "none diverged)"), fontsize=10)
         fig.tight_layout()
         boxes = save_figure(fig, fig_dir / f"boxes_{tag}.png")
         plt.close(fig)
@@ -335,37 +279,76 @@ class BenchmarkResult:
         return {"boxes": Path(boxes).name, "tradeoff": Path(trade).name}
 
 
+def _floor(values: Sequence[float]) -> float:
+    """Where an exact zero is drawn on a log axis: a third of the smallest value above
+    :data:`ORACLE_FLOOR` (1e-3 if there is none)."""
+    above = [v for v in values if math.isfinite(v) and v > ORACLE_FLOOR]
+    return min(above) / 3.0 if above else 1e-3
+
+
+#: one colour and marker per controller kind, the same in every panel and figure
+_STYLE_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p")
+
+
+def _styles(kinds: Sequence[str]) -> dict[str, tuple[Any, str]]:
+    cmap = plt.get_cmap("tab10" if len(kinds) <= 10 else "tab20")
+    return {k: (cmap(i % cmap.N), _STYLE_MARKERS[i % len(_STYLE_MARKERS)]) for i, k in enumerate(kinds)}
+
+
 def tradeoff_figure(results: Mapping[str, BenchmarkResult], *, extra: Sequence[dict[str, Any]] = (),
                     title: str = "") -> Any:
-    """Median peak error against median peak |du/dt|: one point per controller (and per tuning in ``extra``:
-    dicts with ``label``, ``peak_e_y``, ``peak_dudt``)."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    """Median peak error against the median total variation of u: one panel per setting, one point
+    per controller, in one colour and marker per controller named in one legend (no labels on the
+    points, so none overlap).
 
-    fig, ax = plt.subplots(figsize=(7, 5))
-    markers = {"ideal": "o", "limits": "s", "real": "^"}
-    rate = None
-    for setting, res in results.items():
-        for row in res.summary():
-            x, y = row["peak_dudt_median"], row["peak_e_y_median"]
+    Under the actuator limits every controller sits at the rate limit, so peak |du/dt| no longer
+    separates them; the total variation of u, the input's whole travel, still does.  A median at
+    or below :data:`ORACLE_FLOOR` (the exact canceller without limits) is drawn on a marked floor
+    line instead of at its round-off value; a diverged median is not drawn and is named in its
+    panel.  ``extra``: more points (dicts with ``label``, ``peak_e_y`` and ``tv_u``), in grey.
+    """
+    settings = list(results)
+    kinds = list(dict.fromkeys(c.kind for r in results.values() for c in r.controllers))
+    styles = _styles(kinds)
+    fig, axes = plt.subplots(1, len(settings), figsize=(4.6 * len(settings) + 1.8, 4.4), squeeze=False)
+    for ax, setting in zip(axes[0], settings):
+        res = results[setting]
+        rows = res.summary()
+        xs = [r["tv_u_median"] for r in rows]
+        ys = [r["peak_e_y_median"] for r in rows]
+        x_floor, y_floor = _floor(xs), _floor(ys)
+        hidden = []
+        for r, x, y in zip(rows, xs, ys):
             if not (math.isfinite(x) and math.isfinite(y)):
+                hidden.append(r["controller"])
                 continue
-            ax.scatter([x], [y], marker=markers.get(setting, "o"), s=36)
-            ax.annotate(f"{row['controller']}" + ("" if len(results) == 1 else f" ({setting})"), (x, y),
-                        fontsize=7, xytext=(3, 3), textcoords="offset points")
-        rate = rate or res.rate_limit
-        units = res.units
-    for pt in extra:
-        ax.scatter([pt["peak_dudt"]], [pt["peak_e_y"]], marker=".", color="0.6", s=14)
-    if rate is not None:
-        ax.axvline(rate, color="k", ls="--", lw=0.8, label="rate limit")
-        ax.legend(fontsize=8)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"median peak |du/dt| ({units['u']}/s)")
-    ax.set_ylabel(f"median peak |e_y| ({units['y']})")
-    ax.set_title(title, fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
+            colour, marker = styles[r["controller"]]
+            on_floor = y <= ORACLE_FLOOR or x <= ORACLE_FLOOR
+            ax.scatter([max(x, x_floor) if x <= ORACLE_FLOOR else x], [max(y, y_floor) if y <= ORACLE_FLOOR else y],
+                       color=colour, marker=marker, s=48, edgecolors="k" if on_floor else "none",
+                       linewidths=1.2 if on_floor else 0.0, zorder=3)
+        if any(y <= ORACLE_FLOOR for y in ys if math.isfinite(y)):
+            ax.axhline(y_floor, color="0.5", ls=":", lw=0.8)
+            ax.annotate(f"exact: peak error <= {ORACLE_FLOOR:g}", (0.01, y_floor), xycoords=("axes fraction", "data"),
+                        xytext=(0, 3), textcoords="offset points", fontsize=7, color="0.4")
+        for pt in extra:
+            if pt.get("setting", setting) == setting:
+                ax.scatter([pt["tv_u"]], [pt["peak_e_y"]], marker=".", color="0.6", s=14, zorder=2)
+        if hidden:
+            ax.annotate("median diverged: " + ", ".join(hidden), (0.01, 0.99), xycoords="axes fraction",
+                        va="top", fontsize=7, color="0.3")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(f"median total variation of u ({res.units['u']})")
+        ax.set_ylabel(f"median peak |e_{res.output}| ({res.units['y']})")
+        lim = "" if res.rate_limit is None else f", rate limit {res.rate_limit:.3g} {res.units['u']}/s"
+        ax.set_title(f"{setting}{lim}", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    handles = [plt.Line2D([], [], color=styles[k][0], marker=styles[k][1], ls="", markersize=7, label=k)
+               for k in kinds]
+    fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1 - 1.6 / fig.get_figwidth(), 1))
     return fig
 
 
@@ -384,6 +367,8 @@ def run_benchmark(
     models: Mapping[str, str] | None = None,
     run_seed_base: int = 10_000,
     progress: Callable[[str, int, int], None] | None = None,
+    done: Mapping[str, ControllerRuns] | None = None,
+    on_controller: Callable[[ControllerRuns], None] | None = None,
 ) -> BenchmarkResult:
     """Run every controller on the same schedules in one setting.
 
@@ -400,16 +385,15 @@ def run_benchmark(
         models: ``{component kind: model folder}``.
         run_seed_base: run ``i`` uses seed ``run_seed_base + i`` (initial weights, noise).
         progress: called with ``(controller, index, total)`` before each controller.
+        done: controllers already run (a resumed benchmark): taken as they are, not run again.
+        on_controller: called with each controller's runs as soon as they are finished.
 
     Returns:
         A :class:`BenchmarkResult`.
     """
-    from ..config import build  # noqa: PLC0415
-    from ..simulator import execute  # noqa: PLC0415
-    from .generator import ScheduleGenerator  # noqa: PLC0415
-
     if not controllers:
         raise ConfigError("no controllers given")
+    check_seed(seed, "the generator's seed")
     first = build(controller_config(plant, "baseline", setting, dt=dt))
     design = first.design
     if schedules is None:
@@ -426,17 +410,21 @@ def run_benchmark(
     for i, kind in enumerate(controllers):
         if progress is not None:
             progress(kind, i, len(controllers))
+        if done is not None and kind in done:
+            runs.append(done[kind])
+            continue
         t0 = time.perf_counter()
         cfg = controller_config(plant, kind, setting, tuned=tuned, models=models, dt=dt)
         exp = build(cfg)
         act = exp.actuator
-        fn, rruns = exp.simulator.rollout_fn(schedules, duration=duration, seeds=run_seeds,
-                                             record=("x", "x_m", "u", "rate_sat"))
+        fn, rruns = exp.simulator.rollout_fn(schedules, duration=duration, seeds=run_seeds, record=METRIC_SIGNALS)
         traj = execute(fn, rruns)
         sig, _ = traj.to_numpy()
         met = run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt)
-        settings = {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
-        runs.append(ControllerRuns(kind, met, time.perf_counter() - t0, settings))
+        config = {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
+        runs.append(ControllerRuns(kind, met, time.perf_counter() - t0, config))
+        if on_controller is not None:
+            on_controller(runs[-1])
         del traj, sig, fn, rruns, exp
         jax.clear_caches()      # no other controller reuses this one's compiled loop: free it
     rate_max = getattr(act, "rate_max", None)
@@ -452,47 +440,17 @@ def _display(unit: str) -> str:
 
 
 # ------------------------------------------------------------------ files
-def tuned_settings(plant: str, setting: str, path: str | Path | None = None) -> dict[str, Any]:
-    """The tuned settings ``{kind: {component: settings}}`` of a plant and setting.
-
-    From ``path`` (a TOML file written by ``lstmac tune``), else from the package's
-    ``lstmac/experiments/tuned.toml`` (the values measured in docs/benchmark.md); ``{}``
-    where nothing was tuned.
-    """
-    import tomllib  # noqa: PLC0415
-    from importlib import resources  # noqa: PLC0415
-
-    if path is None:
-        text = resources.files("lstmac").joinpath("experiments", "tuned.toml").read_text()
-        source = "lstmac/experiments/tuned.toml"
-    else:
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise ConfigError(f"cannot read the tuned settings {path}: {exc.strerror or exc}") from None
-        source = str(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"malformed tuned settings {source}: {exc}") from None
-    found = data.get(plant, {})
-    found = found.get(setting, {}) if isinstance(found, dict) else None
-    if not isinstance(found, dict) or not all(isinstance(t, dict) for t in found.values()):
-        raise ConfigError(f"{source}: [{plant}.{setting}] must be a table of controller kinds, each a table of "
-                          "component tables")
-    return {kind: {comp: dict(v) for comp, v in tables.items() if isinstance(v, dict)}
-            for kind, tables in found.items()}
+def _floats(v: Any) -> np.ndarray:
+    """A JSON list of floats back as an array, null (a diverged run's inf) as inf."""
+    return np.array([math.inf if x is None else x for x in v], dtype=float)
 
 
 def save_benchmark(results: Sequence[BenchmarkResult], out: str | Path, *, meta: Mapping[str, Any] | None = None,
                    run_json: bool = True) -> Path:
     """Write the tables (markdown, JSON, CSV), per-run CSV, figures, report.md and run.json into ``out``
-    (``run_json=False`` keeps an existing run.json: a re-render does not change what produced the numbers)."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    (``run_json=False`` keeps an existing run.json: a re-render does not change what produced the numbers).
 
-    from ..io import atomic_write_text, run_metadata, write_json  # noqa: PLC0415
-    from ..plots import save_figure  # noqa: PLC0415
-
+    Returns the report's path; :func:`benchmark_files` lists every file it writes."""
     out = Path(out)
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -509,7 +467,7 @@ def save_benchmark(results: Sequence[BenchmarkResult], out: str | Path, *, meta:
         fig = tradeoff_figure({r.setting: r for r in results}, title=f"{results[0].plant}, {results[0].schedule}")
         name = save_figure(fig, fig_dir / f"tradeoff_{results[0].plant}_all.png")
         plt.close(fig)
-        sections.append(f"![Peak error against peak |du/dt|, every setting](figures/{Path(name).name})\n")
+        sections.append(f"![Peak error against the total variation of u, every setting](figures/{Path(name).name})\n")
     total = sum(c.seconds for r in results for c in r.controllers)
     head = [f"# lstmac benchmark: {results[0].plant}, {results[0].schedule}", "",
             f"Settings: {', '.join(r.setting for r in results)}; wall-clock {total:.1f} s in all.", ""]
@@ -517,3 +475,205 @@ def save_benchmark(results: Sequence[BenchmarkResult], out: str | Path, *, meta:
     if run_json or not (out / "run.json").exists():
         write_json(out / "run.json", run_metadata(seed=results[0].seed, total_s=total, **dict(meta or {})))
     return out / "report.md"
+
+
+def benchmark_files(results: Sequence[BenchmarkResult]) -> list[str]:
+    """The files :func:`save_benchmark` writes for these results (names inside the folder)."""
+    names = ["report.md", "run.json"]
+    for res in results:
+        tag = f"{res.plant}_{res.setting}"
+        names += [f"table_{tag}.md", f"table_{tag}.csv", f"runs_{tag}.csv", f"benchmark_{tag}.json",
+                  f"figures/boxes_{tag}.png", f"figures/tradeoff_{tag}.png"]
+    if len(results) > 1:
+        names.append(f"figures/tradeoff_{results[0].plant}_all.png")
+    return names
+
+
+# ------------------------------------------------------------------ the job
+def parse_model_specs(specs: Sequence[str] | None) -> dict[str, str]:
+    """``["lstm=DIR", ...]`` -> ``{"lstm": "DIR"}``: each KIND must be a kind that runs a trained model
+    (``lstm``, ``gru``), named once."""
+    out: dict[str, str] = {}
+    known = model_kinds()
+    for spec in specs or ():
+        kind, sep, path = str(spec).partition("=")
+        if not sep or not kind or not path:
+            raise ConfigError(f"--model takes KIND=DIR (e.g. lstm=runs/paper/train/seed-0/model), got {spec!r}")
+        if kind not in known:
+            raise ConfigError(f"--model {spec}: {kind!r} is not a controller kind that runs a trained model; "
+                              f"those are: {', '.join(known)}")
+        if kind in out:
+            raise ConfigError(f"--model names {kind} twice ({out[kind]} and {path})")
+        out[kind] = path
+    return out
+
+
+@dataclass
+class BenchmarkPlan:
+    """A checked benchmark (:func:`plan_benchmark`): everything :func:`run_benchmarks` needs."""
+
+    plant: str
+    settings: list[str]
+    controllers: list[str]
+    schedule: str
+    scale: float
+    n: int
+    seed: int
+    duration: float
+    dt: float
+    tuned: dict[str, dict[str, Any]]           # setting -> {kind: {component: values}}
+    tuned_source: str
+    models: dict[str, str]
+    model_digests: dict[str, str]
+    schedules: list[Any] | None                 # a preset schedule's runs; None: the generator's
+    run_seed_base: int = 10_000
+
+    @property
+    def label(self) -> str:
+        return "random schedules" if self.schedules is None else f"{self.schedule} x {self.scale:g}"
+
+    def identity(self) -> dict[str, Any]:
+        """Every input that decides the numbers (a run folder refuses another benchmark's)."""
+        return {"plant": self.plant, "settings": self.settings, "controllers": self.controllers,
+                "schedule": self.schedule, "scale": self.scale, "n": self.n, "seed": self.seed,
+                "duration": self.duration, "dt": self.dt, "tuned": self.tuned,
+                "models": {k: {"path": str(v), "weights_sha256": self.model_digests.get(k)} for k, v in
+                           self.models.items()},
+                "run_seed_base": self.run_seed_base}
+
+    def units(self) -> list[str]:
+        return [f"{s}/{k}" for s in self.settings for k in self.controllers]
+
+
+def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",),
+                   controllers: Sequence[str] | None = None, schedule: str = "random", scale: float = 1.0,
+                   n: int | None = None, seed: int = 0, duration: float | None = None, dt: float = 0.01,
+                   tuned: str | Path | None = None, models: Mapping[str, str] | None = None) -> BenchmarkPlan:
+    """Check every input of a benchmark before any work, and return its plan.
+
+    Arguments:
+        plant: plant preset.
+        settings: comparison settings, in order.
+        controllers: controller kinds (default :data:`DEFAULT_PEERS`, with ``ann+lstm`` /
+            ``ann+gru`` when their models are given).
+        schedule: ``random`` (the generator's test split) or a preset schedule.
+        scale: the preset schedule's scale (random schedules draw their own sizes).
+        n: runs per controller (default 200 random schedules, 1 for a preset).
+        seed: the generator's seed.
+        duration: seconds per run (default 60 for random schedules, the preset's length up to 110 s).
+        dt: the step.
+        tuned: a tuned file (default the package's tuned.toml), checked whole.
+        models: ``{component kind: model folder}``.
+
+    Raises:
+        ConfigError: naming the first input that is refused (an unknown plant, setting or kind, a
+            controller named twice, a model no controller uses or of the wrong network, a bad tuned
+            table, a seed out of range, a size past :mod:`lstmac.limits`...).
+    """
+    check_plant(plant)
+    settings = [check_setting(s) for s in settings]
+    if len(set(settings)) != len(settings):
+        raise ConfigError(f"the settings {', '.join(settings)} name one twice")
+    models = dict(models or {})
+    bad = [k for k in models if k not in model_kinds()]
+    if bad:
+        raise ConfigError(f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
+                          f"those are: {', '.join(model_kinds())}")
+    if controllers is None:
+        ctrls = list(DEFAULT_PEERS)
+        ctrls[2:2] = [f"ann+{k}" for k in ("lstm", "gru") if k in models]   # the compensators whose models are given
+    else:
+        ctrls = [str(c) for c in controllers]
+    if not ctrls:
+        raise ConfigError("no controllers given")
+    dup = sorted({c for c in ctrls if ctrls.count(c) > 1})
+    if dup:
+        raise ConfigError(f"the controllers name {', '.join(dup)} twice: each would be one table row and one JSON "
+                          "entry")
+    for c in ctrls:
+        parse_kind(c)
+    used = {comp for c in ctrls for comp in parse_kind(c)}
+    unused = [k for k in models if k not in used]
+    if unused:
+        raise ConfigError(f"--model {', '.join(f'{k}={models[k]}' for k in unused)}: no controller of this benchmark "
+                          f"({', '.join(ctrls)}) uses a {'/'.join(unused)} model")
+    seed = check_seed(seed, "the generator's seed")
+    for name, value in (("scale", scale), ("dt", dt)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(value):
+            raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
+        raise ConfigError(f"--n must be a positive integer, got {n!r}")
+    all_tuned, source = read_tuned(tuned)
+    # the tuned values of the benchmarked controllers only (the run's identity holds them)
+    per_setting = {s: {k: v for k, v in all_tuned.get(plant, {}).get(s, {}).items() if k in ctrls} for s in settings}
+    schedules = None
+    if schedule == "random":
+        if scale != 1.0:
+            raise ConfigError("--scale applies to a preset --schedule; random schedules draw their own sizes")
+        n = 200 if n is None else int(n)
+        duration = 60.0 if duration is None else duration
+    else:
+        base = build(controller_config(plant, "baseline", settings[0], dt=dt))
+        unc = get_uncertainty(schedule, base.plant.state_names, scale=float(scale), m=base.plant.m)
+        n = 1 if n is None else int(n)
+        duration = min(default_duration(unc), 110.0) if duration is None else duration
+        schedules = [unc]
+    n_steps = steps_for(duration, dt)
+    check_steps(n * (n_steps + 1), f"{n} run(s) of {n_steps + 1} steps per controller",
+                hint="lower --n or --duration")
+    digests: dict[str, str] = {}
+    # every controller in every setting is built now: a bad tuned value, a missing or mismatched
+    # model folder, a GRU folder given as an LSTM... is refused before the first run
+    for s in settings:
+        for c in ctrls:
+            try:
+                exp = build(controller_config(plant, c, s, tuned=per_setting[s], models=models, dt=dt))
+            except LstmacError as exc:
+                raise type(exc)(f"{c} in the {s} setting: {exc}") from None
+            del exp
+    for k, path in models.items():
+        try:
+            digests[k] = str(load_model(path).meta.get("weights_sha256"))
+        except LstmacError as exc:
+            raise ConfigError(f"--model {k}={path}: {exc}") from None
+    return BenchmarkPlan(plant, settings, ctrls, schedule, float(scale), int(n), seed, float(duration), float(dt),
+                         per_setting, source, models, digests, None if schedules is None else schedules * int(n))
+
+
+def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
+                   progress: Callable[[str, str, int, int], None] | None = None) -> list[BenchmarkResult]:
+    """Run a plan, one setting after the other (see :func:`run_benchmark`).
+
+    With a ``folder``, each finished controller is saved there as a unit (``<setting>/<kind>``)
+    the moment it finishes, and the units a resumed folder already holds are taken back instead
+    of being run again: the numbers are those of an uninterrupted run.
+
+    Arguments:
+        plan: from :func:`plan_benchmark`.
+        folder: an open :class:`~lstmac.runfolder.RunFolder`, or None (nothing saved).
+        progress: called with ``(setting, controller, index, total)`` before each controller.
+    """
+    results = []
+    for setting in plan.settings:
+        done: dict[str, ControllerRuns] = {}
+        if folder is not None:
+            for kind in plan.controllers:
+                data = folder.unit(f"{setting}/{kind}")
+                if data is not None:
+                    done[kind] = ControllerRuns.from_dict(data)
+
+        def save(runs: ControllerRuns, setting: str = setting) -> None:
+            if folder is not None:
+                folder.save_unit(f"{setting}/{runs.kind}", runs.to_dict())
+
+        def step(kind: str, i: int, total: int, setting: str = setting) -> None:
+            if progress is not None:
+                progress(setting, kind, i, total)
+
+        results.append(run_benchmark(
+            plant=plan.plant, controllers=plan.controllers, setting=setting, schedules=plan.schedules,
+            schedule_name=plan.label, n=plan.n, seed=plan.seed, duration=plan.duration, dt=plan.dt,
+            tuned=plan.tuned[setting], models=plan.models, run_seed_base=plan.run_seed_base, progress=step,
+            done=done, on_controller=save))
+    return results

@@ -33,9 +33,27 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import ConfigError
+from .._errors import ConfigError, LstmacError
+from ..assembly import build
+from ..controllers.registry import config_for, model_kinds, parse_kind
+from ..limits import check_seed
+from ..metrics import energy_shares
+from ..model import load_model
+from ..runfolder import RunFolder
+from ..simulator import execute
+from ..uncertainty import get_uncertainty
+from .common import fmt, markdown_table
+from .setup import METRIC_SIGNALS, check_plant, check_setting, controller_config, run_metrics
+from .tuned import check_merge_target
 
-__all__ = ["SPACES", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets"]
+__all__ = ["SPACES", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",
+           "TuningPlan", "plan_tuning", "tune_all", "tuned_from", "MAX_TRIALS", "TUNE_OUTPUTS"]
+
+#: the most trials of one search (each is a batch of training runs).
+MAX_TRIALS = 10_000
+
+#: the files a tune folder holds (to recognise one written before manifests).
+TUNE_OUTPUTS = ("tuned.toml", "trials_*.json", "report.md", "run.json")
 
 #: the plant's training schedule (the LSTM's, and the tuning searches').
 TRAIN_SCHEDULES = {"b747": "paper-train", "wing-rock": "wing-rock-train"}
@@ -100,6 +118,12 @@ class TuningResult:
                 "best_value": self.best_value, "seconds": self.seconds, "schedule": self.schedule,
                 "scales": list(self.scales), "trials": self.trials}
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TuningResult:
+        """A result back from :meth:`to_dict` (a trials file, or a resumed tune folder's unit)."""
+        return cls(data["kind"], data["plant"], data["setting"], data["best"], float(data["best_value"]),
+                   list(data["trials"]), float(data["seconds"]), data["schedule"], tuple(data["scales"]))
+
     def to_markdown(self) -> str:
         best = "; ".join(f"{comp}: " + ", ".join(f"{k} = {_short(v)}" for k, v in vals.items())
                          for comp, vals in self.best.items())
@@ -121,13 +145,7 @@ class _Objective:
 
     def __init__(self, plant: str, kind: str, setting: str, *, dt: float, models: Mapping[str, str] | None,
                  duration: float) -> None:
-        from ..config import build  # noqa: PLC0415
-        from ..simulator import execute  # noqa: PLC0415
-        from ..uncertainty import get_uncertainty  # noqa: PLC0415
-        from .benchmark import controller_config, run_metrics  # noqa: PLC0415
-
         self.plant, self.kind, self.setting, self.dt, self.models = plant, kind, setting, dt, models
-        self._build, self._execute, self._metrics, self._config = build, execute, run_metrics, controller_config
         base = build(controller_config(plant, "baseline", setting, dt=dt))
         pl = base.plant
         if plant not in TRAIN_SCHEDULES:
@@ -150,21 +168,21 @@ class _Objective:
     def _run(self, exp: Any, fn_runs: Any = None) -> dict[str, np.ndarray]:
         if fn_runs is None:
             fn_runs = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=[0, 1],
-                                               record=("x", "x_m", "u", "rate_sat"))
+                                               record=METRIC_SIGNALS)
         fn, runs = fn_runs
-        traj = self._execute(fn, runs, exp.components if exp.components else None)
+        traj = execute(fn, runs, exp.components if exp.components else None)
         sig, _ = traj.to_numpy()
-        return self._metrics(sig, traj.diverged_step, design=self.design, dt=self.dt)
+        return run_metrics(sig, traj.diverged_step, design=self.design, dt=self.dt)
 
     def evaluate(self, tables: Mapping[str, Mapping[str, Any]]) -> tuple[float, dict[str, np.ndarray]]:
-        cfg = self._config(self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models,
-                           dt=self.dt)
-        exp = self._build(cfg)
+        cfg = controller_config(self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models,
+                                dt=self.dt)
+        exp = build(cfg)
         # one compiled loop per structure (e.g. per feature set); trials swap the components' values
         struct = tuple((type(c).__name__, getattr(c, "n_phi", None)) for c in exp.components)
         if struct not in self._fns:
             self._fns[struct] = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=[0, 1],
-                                                         record=("x", "x_m", "u", "rate_sat"))
+                                                         record=METRIC_SIGNALS)
         met = self._run(exp, self._fns[struct])
         if np.any(met["diverged"] > 0):
             return 1000.0, met
@@ -202,12 +220,14 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     Returns:
         A :class:`TuningResult`.
     """
-    try:
-        import optuna  # noqa: PLC0415
-    except ImportError:
-        raise ConfigError("tuning needs Optuna: pip install 'lstmac[tune]'") from None
+    optuna = _optuna()
     if kind not in SPACES:
         raise ConfigError(f"no search space for {kind!r}; tunable kinds: {', '.join(SPACES)}")
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+        raise ConfigError(f"trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r}")
+    seed = check_seed(seed, "the sampler's seed")
+    check_plant(plant)
+    check_setting(setting)
     t0 = time.perf_counter()
     obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration)
     space = SPACES[kind]
@@ -229,21 +249,35 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
             progress(len(records), trials, min(r["J"] for r in records))
         return value
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
-    defaults = _defaults(kind, feats)
-    if defaults:
-        study.enqueue_trial(defaults)
-    study.optimize(objective, n_trials=trials)
+    # Optuna logs each study at INFO and a failed trial (an error, or Ctrl-C) with its whole traceback
+    # at WARNING: the error itself reaches the caller, reported once (the CLI: in one line)
+    level = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    try:
+        study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
+        defaults = _defaults(kind, feats)
+        if defaults:
+            study.enqueue_trial(defaults)
+        study.optimize(objective, n_trials=trials)
+    finally:
+        optuna.logging.set_verbosity(level)
     best = _tables(kind, study.best_params, obj.pl)
     return TuningResult(kind, plant, setting, best, float(study.best_value), records, time.perf_counter() - t0,
                         obj.schedule, obj.scales)
 
 
-def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
-    """The kind's default settings as a first trial (clipped into the space)."""
-    from ..controllers.registry import config_for  # noqa: PLC0415
+def _optuna() -> Any:
+    """Optuna, an optional dependency (the ``tune`` extra): imported by the searches only, so that
+    the rest of lstmac (and its command line) neither needs it nor waits for it to load."""
+    try:
+        import optuna  # noqa: PLC0415 - optional extra
+    except ImportError:
+        raise ConfigError("tuning needs Optuna: pip install 'lstmac[tune]'") from None
+    return optuna
 
+
+def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
+    """The kind's default values as a first trial (clipped into the space)."""
     out: dict[str, Any] = {}
     for name, rng in SPACES[kind].items():
         if name == "features":
@@ -254,6 +288,125 @@ def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
         if isinstance(value, (int, float)):
             out[name] = float(min(max(value, rng[0]), rng[1]))
     return out
+
+
+# ------------------------------------------------------------------ the job
+@dataclass
+class TuningPlan:
+    """A checked set of searches (:func:`plan_tuning`): every kind in every setting of one plant."""
+
+    plant: str
+    settings: list[str]
+    kinds: list[str]
+    trials: int
+    seed: int
+    dt: float = 0.01
+    duration: float = 60.0
+    models: dict[str, str] = field(default_factory=dict)
+    model_digests: dict[str, str] = field(default_factory=dict)
+
+    def identity(self) -> dict[str, Any]:
+        """Every input that decides the searches (a run folder refuses another tune's)."""
+        return {"plant": self.plant, "settings": self.settings, "kinds": self.kinds, "trials": self.trials,
+                "seed": self.seed, "dt": self.dt, "duration": self.duration,
+                "models": {k: {"path": str(v), "weights_sha256": self.model_digests.get(k)} for k, v in
+                           self.models.items()}}
+
+    def units(self) -> list[tuple[str, str]]:
+        return [(s, k) for s in self.settings for k in self.kinds]
+
+
+def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence[str] = ("limits",),
+                trials: int = 30, seed: int = 0, models: Mapping[str, str] | None = None,
+                merge_into: str | None = None, dt: float = 0.01, duration: float = 60.0) -> TuningPlan:
+    """Check every input of a set of searches before any work (see :class:`TuningPlan`).
+
+    Raises:
+        ConfigError: an unknown plant or setting, a kind without a search space or named twice, a
+            trial count or seed out of range, a model no kind uses or that does not load, or a
+            ``merge_into`` target that is a folder or not a file of tuned tables.
+    """
+    _optuna()
+    check_plant(plant)
+    if plant not in TRAIN_SCHEDULES:
+        raise ConfigError(f"no training schedule is known for plant {plant!r}; known: {', '.join(TRAIN_SCHEDULES)}")
+    settings = [check_setting(s) for s in settings]
+    kinds = [str(k) for k in kinds]
+    if not kinds:
+        raise ConfigError("no controller kinds to tune")
+    bad = [k for k in kinds if k not in SPACES]
+    if bad:
+        raise ConfigError(f"no search space for {', '.join(bad)}; tunable kinds: {', '.join(SPACES)}")
+    dup = sorted({k for k in kinds if kinds.count(k) > 1})
+    if dup or len(set(settings)) != len(settings):
+        raise ConfigError(f"the kinds or settings name {', '.join(dup) or 'a setting'} twice")
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+        raise ConfigError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r}")
+    seed = check_seed(seed, "the sampler's seed")
+    models = dict(models or {})
+    bad = [k for k in models if k not in model_kinds()]
+    if bad:
+        raise ConfigError(f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
+                          f"those are: {', '.join(model_kinds())}")
+    used = {comp for k in kinds for comp in parse_kind(k)}
+    unused = [k for k in models if k not in used]
+    if unused:
+        raise ConfigError(f"--model {', '.join(f'{k}={models[k]}' for k in unused)}: none of the kinds to tune "
+                          f"({', '.join(kinds)}) uses a {'/'.join(unused)} model")
+    if merge_into is not None:
+        check_merge_target(merge_into)
+    digests = {}
+    for k, path in models.items():
+        try:
+            digests[k] = str(load_model(path).meta.get("weights_sha256"))
+        except LstmacError as exc:
+            raise ConfigError(f"--model {k}={path}: {exc}") from None
+    for s in settings:               # each search's controller, with its defaults, builds
+        for k in kinds:
+            build(controller_config(plant, k, s, models=models, dt=dt))
+    return TuningPlan(plant, settings, kinds, int(trials), seed, float(dt), float(duration), models, digests)
+
+
+def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
+             progress: Callable[[str, str, int, int, float], None] | None = None) -> list[TuningResult]:
+    """Run every search of a plan, setting by setting and kind by kind.
+
+    With a ``folder``, each finished search is saved there as a unit (``<setting>/<kind>``) the
+    moment it finishes, and a resumed folder's finished searches are taken back instead of run
+    again (a search is deterministic: the sampler is seeded, so a search that was cut short and
+    is run again gives the same trials).
+
+    Arguments:
+        plan: from :func:`plan_tuning`.
+        folder: an open :class:`~lstmac.runfolder.RunFolder`, or None.
+        progress: called with ``(setting, kind, trial, trials, best J so far)``.
+    """
+    out = []
+    for setting, kind in plan.units():
+        unit = f"{setting}/{kind}"
+        data = None if folder is None else folder.unit(unit)
+        if data is not None:
+            out.append(TuningResult.from_dict(data))
+            continue
+
+        def step(i: int, n: int, best: float, setting: str = setting, kind: str = kind) -> None:
+            if progress is not None:
+                progress(setting, kind, i, n, best)
+
+        res = tune(kind, plant=plan.plant, setting=setting, trials=plan.trials, seed=plan.seed, dt=plan.dt,
+                   duration=plan.duration, models=plan.models, progress=step)
+        if folder is not None:
+            folder.save_unit(unit, res.to_dict())
+        out.append(res)
+    return out
+
+
+def tuned_from(results: Sequence[TuningResult]) -> dict[str, Any]:
+    """The tuned tables ``{plant: {setting: {kind: best}}}`` of a set of searches."""
+    tuned: dict[str, Any] = {}
+    for res in results:
+        tuned.setdefault(res.plant, {}).setdefault(res.setting, {})[res.kind] = res.best
+    return tuned
 
 
 # ------------------------------------------------------------------ ANN high-gain sweep
@@ -291,8 +444,6 @@ class GainSweep:
                 "unstable_from": self.unstable_from}
 
     def to_markdown(self) -> str:
-        from .common import fmt, markdown_table  # noqa: PLC0415
-
         rows = [[f"{r['rate']:g}", "diverged" if r["diverged"] else fmt(r["peak_e_y"]),
                  "" if r["diverged"] else fmt(r["rms_e_y"]), "" if r["diverged"] else fmt(r["peak_dudt"], 1),
                  "" if r["diverged"] else fmt(r["tv_u"], 1), "" if r["diverged"] else fmt(r["hf_share"])]
@@ -318,11 +469,6 @@ def gain_sweep(rates: Sequence[float] = (1, 3, 10, 30, 100, 300, 1000, 3000, 100
     ``threshold`` (5 %; 0.1 % at the paper's F = G = 10).  A run is unstable when it
     diverges or its peak error exceeds 10 times that at F = G = 10.
     """
-    from ..config import build  # noqa: PLC0415
-    from ..metrics import energy_shares  # noqa: PLC0415
-    from ..uncertainty import get_uncertainty  # noqa: PLC0415
-    from .benchmark import controller_config, run_metrics  # noqa: PLC0415
-
     rows = []
     for rate in rates:
         cfg = controller_config(plant, "ann", setting, tuned={"ann": {"ann": {"F": float(rate), "G": float(rate)}}},

@@ -27,8 +27,16 @@ from .._errors import CheckpointError
 from .._jax import jax
 from ..assembly import Experiment, build
 from ..io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
-from ..model import load_checkpoint, load_model, read_checkpoint_meta, save_checkpoint, save_model
+from ..limits import check_seed
+from ..model import (
+    load_checkpoint,
+    load_model,
+    read_checkpoint_meta,
+    save_checkpoint,
+    save_model,
+)
 from ..plots import plot_learning_curves, save_figure
+from ..runfolder import lock_folder
 from ..schema import Config, config_to_dict, dump_config
 from ..simulator import Simulator
 from ..uncertainty import get_uncertainty
@@ -36,10 +44,10 @@ from .config import TrainConfig, TrainHyperparams
 from .normalisation import Normalisation, normalisation_constants
 from .trainer import Trainer
 
-__all__ = ["run_training", "TrainingRun", "settings_from_config", "experiment_for_training"]
+__all__ = ["run_training", "TrainingRun", "hyperparams_from_config", "experiment_for_training"]
 
 
-def settings_from_config(train: TrainConfig, dt: float) -> TrainHyperparams:
+def hyperparams_from_config(train: TrainConfig, dt: float) -> TrainHyperparams:
     """Resolve the pydantic training config (:meth:`TrainHyperparams.from_config`)."""
     return TrainHyperparams.from_config(train, dt)
 
@@ -67,13 +75,13 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
 
-def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], settings: TrainHyperparams, seeds: Sequence[int],
+def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], hp: TrainHyperparams, seeds: Sequence[int],
               seed_folders: bool, normalisation: Normalisation, design: Any, dt: float,
               t_start: float) -> TrainingRun | None:
     """The run of a folder whose training finished (checkpoint at the last episode, every model
     folder loads), or None when there is training left to do."""
     meta = read_checkpoint_meta(ckpt, fingerprint=fingerprint)
-    if int(meta.get("episode", 0)) < settings.episodes:
+    if int(meta.get("episode", 0)) < hp.episodes:
         return None
     dirs = [(out / f"seed-{sd}" if seed_folders else out) / "model" for sd in seeds]
     try:
@@ -93,11 +101,11 @@ def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], settings: Trai
                        [float("inf") if x is None else float(x) for x in meta["best_score"]])
 
 
-def _normalisation_settings(cfg: Config, exp: Experiment, settings: TrainHyperparams) -> dict[str, Any]:
+def _normalisation_settings(cfg: Config, exp: Experiment, hp: TrainHyperparams) -> dict[str, Any]:
     """What the normalisation constants depend on: reused from a folder only when all of it matches."""
     d = exp.design
     return {"runs": cfg.train.normalisation_runs, "seed": cfg.seed, "uncertainty": cfg.train.uncertainty,
-            "duration": settings.duration, "dt": cfg.simulation.dt, "ann": cfg.controller.ann.model_dump(mode="json"),
+            "duration": hp.duration, "dt": cfg.simulation.dt, "ann": cfg.controller.ann.model_dump(mode="json"),
             "plant": {"A_p": d.plant.A_p.tolist(), "B_p": d.plant.B_p.tolist(), "C_p": d.plant.C_p.tolist()},
             "K": d.K.tolist(), "reference": cfg.reference.model_dump(mode="json")}
 
@@ -155,9 +163,17 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
         CheckpointError: ``out`` already holds a run and ``resume`` is off, or the checkpoint
             does not match this configuration.
     """
+    with lock_folder(out):       # one writer at a time (a second process is refused at once)
+        return _run_training(cfg, Path(out), seeds=seeds, resume=resume, progress=progress, stop_after=stop_after,
+                             seed_folders=seed_folders, normalisation=normalisation, init_from=init_from)
+
+
+def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume: bool, progress: bool,
+                  stop_after: int | None, seed_folders: bool | None, normalisation: Normalisation | None,
+                  init_from: Sequence[Any] | None) -> TrainingRun:
     t_start = time.perf_counter()
     out = Path(out)
-    seeds = [cfg.seed] if seeds is None else [int(s) for s in seeds]
+    seeds = [cfg.seed] if seeds is None else [check_seed(s, "a training seed") for s in seeds]
     seed_folders = len(seeds) > 1 if seed_folders is None else seed_folders
     ckpt = out / "checkpoint"
     if (ckpt / "state.json").exists() and not resume:
@@ -165,14 +181,14 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
     resume = resume and (ckpt / "state.json").exists()   # --resume with nothing to resume starts fresh
     exp = experiment_for_training(cfg)
     dt = cfg.simulation.dt
-    settings = settings_from_config(cfg.train, dt)
+    hp = hyperparams_from_config(cfg.train, dt)
     train_unc = get_uncertainty(cfg.train.uncertainty, exp.plant.state_names, m=exp.plant.m)
     ann = exp.components[0]
     # everything that can be refused is checked before any work or any file is written
     if init_from is None and cfg.train.init_model is not None:
         init_from = [load_model(cfg.train.init_model, design=exp.design, dt=dt).component.net] * len(seeds)
     nrm_path = out / "normalisation.json"
-    nrm_settings = _normalisation_settings(cfg, exp, settings)
+    nrm_settings = _normalisation_settings(cfg, exp, hp)
     if normalisation is None and nrm_path.exists():
         stored = read_json(nrm_path)
         if to_jsonable(stored.get("settings")) == to_jsonable(nrm_settings):
@@ -185,13 +201,13 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
         # without actuator limits in every variant: the error ranges of the ANN loop on f_train
         ann_sim = Simulator(exp.design, [ann], dt=dt)
         normalisation = normalisation_constants(ann_sim, train_unc, runs=cfg.train.normalisation_runs,
-                                                duration=settings.duration, seed=cfg.seed)
+                                                duration=hp.duration, seed=cfg.seed)
     fingerprint = {**_fingerprint(cfg, seeds, normalisation), "init_from": _net_digest(init_from)}
     if resume:  # a finished run is not redone: its model folders are checked and returned
-        done = _finished(out, ckpt, fingerprint, settings, seeds, seed_folders, normalisation, exp.design, dt, t_start)
+        done = _finished(out, ckpt, fingerprint, hp, seeds, seed_folders, normalisation, exp.design, dt, t_start)
         if done is not None:
             return done
-    trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, settings, seeds,
+    trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, hp, seeds,
                       actuator=exp.actuator, dt=dt, init_from=init_from, sensors=exp.simulator.sensors)
     state = trainer.init_state()
     if resume:  # a refused resume writes nothing
@@ -211,7 +227,7 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
     save_checkpoint(ckpt, state, fingerprint=fingerprint)
     logs = {sd: [r for r in state.log if r["seed"] == sd] for sd in seeds}
     model_dirs = []
-    finished = state.episode >= settings.episodes
+    finished = state.episode >= hp.episodes
     for i, sd in enumerate(seeds):
         folder = out / f"seed-{sd}" if seed_folders else out
         folder.mkdir(parents=True, exist_ok=True)
@@ -221,7 +237,7 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
             comp = trainer.component(trainer.final_params(state)[i], 1.0)
             training = {"episodes": state.episode, "best_episode": int(state.best_episode[i]),
                         "best_val_score": float(state.best_score[i]), "method": cfg.train.method,
-                        "settings": settings.__dict__}
+                        "settings": hp.__dict__}
             save_model(folder / "model", comp, design=exp.design, dt=dt, seed=sd,
                        normalisation=normalisation.to_dict(), config=config_to_dict(cfg), training=training)
             model_dirs.append(folder / "model")
