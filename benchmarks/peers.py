@@ -32,7 +32,7 @@ from pathlib import Path
 from lstmac._jax import configure_cpu_devices
 from lstmac.io import atomic_write_text, run_metadata, write_json
 from lstmac.comparison_settings import SETTINGS
-from lstmac.studies.benchmark import BenchmarkResult, run_benchmark, save_benchmark, tuned_settings
+from lstmac.studies.benchmark import BenchmarkResult, run_benchmark, save_benchmark, tuned_tables
 from lstmac.studies.tuning import gain_sweep
 from lstmac.uncertainty import get_uncertainty
 
@@ -226,7 +226,7 @@ def main() -> int:
             t0 = time.perf_counter()
             if sched == "random":
                 res = run_benchmark(plant=plant, controllers=ctrls, setting=setting, n=n, seed=0,
-                                    tuned=tuned_settings(plant, setting), models=models,
+                                    tuned=tuned_tables(plant, setting), models=models,
                                     progress=lambda k, i, t: print(f"  {case} {setting} {k}", flush=True))
             else:
                 from lstmac.plant import get_plant
@@ -236,7 +236,7 @@ def main() -> int:
                 dur = 60.0 if plant == "b747" else 110.0
                 res = run_benchmark(plant=plant, controllers=ctrls, setting=setting, schedules=[unc] * n,
                                     schedule_name=f"{sched} x {scale:g}", duration=dur,
-                                    tuned=tuned_settings(plant, setting), models=models,
+                                    tuned=tuned_tables(plant, setting), models=models,
                                     progress=lambda k, i, t: print(f"  {case} {setting} {k}", flush=True))
             summary["timings"][f"{case}_{setting}"] = time.perf_counter() - t0
             if args.update and saved.exists():       # merge the new rows into the saved result

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import lstmac as L
-from lstmac.studies.benchmark import batch_metrics, run_benchmark, save_benchmark, tuned_settings
+from lstmac.studies.benchmark import batch_metrics, run_benchmark, save_benchmark, tuned_tables
 from lstmac.studies.generator import FAMILIES, ScheduleGenerator
 
 
@@ -108,16 +108,16 @@ def test_no_ratio_to_an_exact_canceller():
     assert res.summary()[0]["peak_e_y_x_oracle"] == pytest.approx(2.0)
 
 
-def test_tuned_settings_reach_the_controllers(tmp_path):
+def test_tuned_tables_reach_the_controllers(tmp_path):
     p = tmp_path / "t.toml"
     p.write_text('[b747.limits.l1.l1]\nomega = 55.0\n')
-    assert tuned_settings("b747", "limits", p) == {"l1": {"l1": {"omega": 55.0}}}
+    assert tuned_tables("b747", "limits", p) == {"l1": {"l1": {"omega": 55.0}}}
     res = run_benchmark(controllers=["l1"], setting="limits", n=1, seed=0, duration=2.0,
-                        tuned=tuned_settings("b747", "limits", p))
-    assert res.controllers[0].settings["l1"]["omega"] == 55.0
+                        tuned=tuned_tables("b747", "limits", p))
+    assert res.controllers[0].config["l1"]["omega"] == 55.0
     p.write_text("[b747\n")
     with pytest.raises(L.ConfigError, match="malformed"):
-        tuned_settings("b747", "limits", p)
+        tuned_tables("b747", "limits", p)
 
 
 def test_tuning_search_improves_on_the_defaults_on_training_schedules():

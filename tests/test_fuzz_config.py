@@ -1,5 +1,7 @@
-"""Fuzzing of TOML configs and model folders (hypothesis): every case ends in a valid result or an
-lstmac error that names the problem, never another exception."""
+"""Fuzzing (hypothesis) of what users hand lstmac: TOML configs (every section, the comparison
+settings, every component's table), model folders, tuned tables, ``--model`` specs and the
+components' Python constructors.  Every case ends in a valid result or an lstmac error that names
+the problem, never another exception."""
 
 from __future__ import annotations
 
@@ -16,14 +18,18 @@ from hypothesis import strategies as st
 
 import lstmac as L
 from lstmac.config import Config, build, resolve_config
+from lstmac.controllers.registry import config_for, get, kinds
+from lstmac.studies.benchmark import parse_model_specs
+from lstmac.studies.tuned import check_tuned
 
 SECTIONS = {
     "plant": ["preset", "A_p", "B_p", "C_p", "state_names", "limits", "A_true", "bogus"],
     "baseline": ["Q_lqr", "R_lqr", "Q_lyap", "K", "bogus"],
-    "controller": ["kind", "ann", "model", "lstm", "oracle", "bogus"],
+    "controller": ["kind", "ann", "model", "lstm", "oracle", "l1", "mrac", "cl-mrac", "deep-mrac", "lb-lstm", "bogus"],
     "uncertainty": ["preset", "segments", "scale", "name", "bogus"],
     "reference": ["kind", "amplitude", "t_start", "period", "width", "expr", "bogus"],
-    "actuator": ["saturation", "u_min", "u_max", "rate_max", "bogus"],
+    "actuator": ["saturation", "u_min", "u_max", "rate_max", "lag", "bogus"],
+    "sensors": ["noise_std", "bandwidth_hz", "delay", "delay_on", "bogus"],
     "simulation": ["dt", "duration", "method", "bogus"],
     "metrics": ["windows", "band", "cutoff_hz", "bogus"],
     "train": ["episodes", "scales", "hidden_size", "lr", "T", "method", "network", "bogus"],
@@ -31,7 +37,8 @@ SECTIONS = {
 }
 scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True, allow_infinity=True),
                     st.sampled_from(["b747", "paper-test", "ann", "ann+lstm", "oracle", "rk4", "step", "x1*x2", "nope",
-                                     "", "baseline", "recipe", "lstm", "none", "1/0"]))
+                                     "", "baseline", "recipe", "lstm", "none", "1/0", "limits", "real", "ideal",
+                                     "command", "measurement", "10", "true"]))
 values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
                                                       st.dictionaries(st.sampled_from(["a", "n_hidden", "F", "start",
                                                                                        "end", "expr", "model"]),
@@ -41,8 +48,8 @@ values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=
 @st.composite
 def configs(draw):
     data = {}
-    for section in draw(st.lists(st.sampled_from([*SECTIONS, "seed", "junk"]), max_size=4, unique=True)):
-        if section in ("seed", "junk"):
+    for section in draw(st.lists(st.sampled_from([*SECTIONS, "seed", "setting", "junk"]), max_size=4, unique=True)):
+        if section in ("seed", "setting", "junk"):
             data[section] = draw(scalars)
             continue
         keys = draw(st.lists(st.sampled_from(SECTIONS[section]), max_size=3, unique=True))
@@ -131,3 +138,101 @@ def test_fuzz_model_folders_load_or_fail_clearly(model_folder, tmp_path_factory,
     ref = L.load_model(model_folder)
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net),
                                                      jax.tree.leaves(ref.component.net)))
+
+
+# ------------------------------------------------------------------ component tables
+KINDS = [k for k in kinds() if k not in ("lstm", "gru")]          # the compensators need a model folder
+
+
+@st.composite
+def component_tables(draw):
+    kind = draw(st.sampled_from(kinds()))
+    fields = [*get(kind).Config.model_fields, "bogus"]
+    keys = draw(st.lists(st.sampled_from(fields), max_size=4, unique=True))
+    return kind, {k: draw(values) for k in keys}
+
+
+@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(component_tables())
+def test_fuzz_component_tables_validate_or_fail_clearly(case):
+    FOUND["component tables"] = FOUND.get("component tables", 0) + 1
+    kind, table = case
+    try:
+        cfg = config_for(kind, table)
+    except L.LstmacError as exc:
+        assert str(exc) and f"[controller.{kind}]" in str(exc)
+        return
+    assert isinstance(cfg, get(kind).Config)
+
+
+# ------------------------------------------------------------------ the components' constructors
+@st.composite
+def constructor_calls(draw):
+    kind = draw(st.sampled_from([*KINDS, "sensors"]))
+    if kind == "sensors":
+        names = ["noise_std", "bandwidth_hz", "delay", "delay_on", "n_p"]
+    else:
+        names = [n for n in get(kind).Config.model_fields if n != "model"] + ["dt", "bogus"]
+    keys = draw(st.lists(st.sampled_from(names), max_size=3, unique=True))
+    return kind, {k: draw(values) for k in keys}
+
+
+@settings(max_examples=200, deadline=5000, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(call=constructor_calls())
+def test_fuzz_component_constructors_build_or_fail_clearly(b747_design, call):
+    FOUND["constructors"] = FOUND.get("constructors", 0) + 1
+    kind, kwargs = call
+    try:
+        if kind == "sensors":
+            noise = kwargs.pop("noise_std", None)
+            L.Sensors(noise, **kwargs)
+        elif kind == "ann":
+            L.AdaptiveNN(b747_design, **{k: v for k, v in kwargs.items() if k not in ("V0_low", "V0_high", "dt")})
+        elif kind == "oracle":
+            get(kind)(**kwargs)
+        else:
+            get(kind)(b747_design, **kwargs)
+    except L.LstmacError as exc:
+        assert str(exc)
+    except TypeError as exc:       # an unknown keyword (e.g. "bogus"): Python's own error names it
+        assert "unexpected keyword argument" in str(exc) or "positional argument" in str(exc), exc
+
+
+# ------------------------------------------------------------------ tuned tables and --model specs
+names = st.sampled_from(["b747", "wing-rock", "b474", "limits", "ideal", "real", "all", "l1", "mrac", "ann",
+                         "ann+lstm", "cl-mrac", "lstm", "omega", "gamma", "F", "features", "bogus", ""])
+tuned_values = st.recursive(st.one_of(scalars, st.dictionaries(names, scalars, max_size=2)),
+                            lambda inner: st.dictionaries(names, inner, max_size=3), max_leaves=10)
+
+
+@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(tuned_values)
+def test_fuzz_tuned_tables_check_or_fail_clearly(data):
+    FOUND["tuned tables"] = FOUND.get("tuned tables", 0) + 1
+    try:
+        out = check_tuned(data, "fuzz.toml")
+    except L.LstmacError as exc:
+        assert str(exc).startswith("fuzz.toml: [")
+        return
+    for plant, per in out.items():        # what passes is a plant, a setting, a kind and its components
+        for setting, kinds_ in per.items():
+            assert plant in ("b747", "wing-rock") and setting in ("ideal", "limits", "real")
+            for kind, comps in kinds_.items():
+                assert set(comps) <= set(kind.split("+"))
+
+
+specs = st.lists(st.one_of(st.builds(lambda k, d: f"{k}={d}", names, st.sampled_from(["runs/m", "", "a=b", "x"])),
+                           names), max_size=3)
+
+
+@settings(max_examples=200, deadline=1000)
+@given(specs)
+def test_fuzz_model_specs_parse_or_fail_clearly(given_specs):
+    FOUND["model specs"] = FOUND.get("model specs", 0) + 1
+    try:
+        out = parse_model_specs(given_specs)
+    except L.LstmacError as exc:
+        assert "--model" in str(exc)
+        return
+    assert set(out) <= {"lstm", "gru"} and len(out) == len(given_specs)

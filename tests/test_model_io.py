@@ -1,9 +1,8 @@
 import json
 
+import jax
 import numpy as np
 import pytest
-
-import jax
 
 import lstmac as L
 from lstmac.controllers.lstm import LSTMCompensator, LSTMNet
@@ -58,3 +57,20 @@ def test_corrupt_truncated_and_mismatched(saved, b747_design, tmp_path):
         load_model(path)
     with pytest.raises(L.CheckpointError, match="does not exist"):
         load_model(tmp_path / "nope")
+
+
+def test_model_folder_of_format_1_still_loads(tmp_path, b747_design):
+    net = L.LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0))
+    comp = L.Compensator(net, [-0.05, -0.2, -0.08], [0.07, 0.19, 0.08], offset_samples=20)
+    folder = L.save_model(tmp_path / "m", comp, design=b747_design, dt=0.01, seed=0, normalisation={})
+    meta = json.loads((folder / "model.json").read_text())
+    assert meta["format"] == 2 and meta["network"] == {"kind": "lstm", "input_size": 3, "hidden_size": 8,
+                                                       "output_size": 1}
+    old = {k: v for k, v in meta.items() if k != "network"} | {"format": 1, "kind": "lstm"}   # what lstmac 0.1 wrote
+    (folder / "model.json").write_text(json.dumps(old))
+    loaded = L.load_model(folder, design=b747_design, dt=0.01)
+    assert isinstance(loaded.component.net, L.LSTMNet)
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net), jax.tree.leaves(net)))
+    (folder / "model.json").write_text(json.dumps(meta | {"network": {"kind": "transformer"}}))
+    with pytest.raises(L.CheckpointError, match="unknown network"):
+        L.load_model(folder)

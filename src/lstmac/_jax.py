@@ -10,9 +10,6 @@ call it too, before JAX first touches a device.
 from __future__ import annotations
 
 import os
-import threading
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -46,7 +43,7 @@ def configure_cpu_devices(count: int | None = None) -> int:
 
 def batch_devices() -> list:
     """The devices a batch is split across: all CPU devices when computing on the CPU, else one.
-    Their number is also the number of threads that run tasks concurrently (:func:`run_concurrently`)."""
+    Their number is also the number of threads that run tasks concurrently (:func:`lstmac._threads.run_concurrently`)."""
     devices = jax.devices()
     if devices[0].platform != "cpu":
         return devices[:1]
@@ -54,7 +51,7 @@ def batch_devices() -> list:
 
 
 def task_device() -> Any:
-    """The one device that the concurrent tasks of :func:`run_concurrently` compute on.
+    """The one device that the concurrent tasks of :func:`lstmac._threads.run_concurrently` compute on.
 
     XLA:CPU runs a computation on the thread that dispatches it, whichever CPU device it is
     for, so the threads give the parallelism, not the devices (measured: two training episodes
@@ -64,31 +61,6 @@ def task_device() -> Any:
     more than one core), so every task computes on the first device: each function compiles once.
     """
     return batch_devices()[0]
-
-
-_POOL: ThreadPoolExecutor | None = None
-_POOL_LOCK = threading.Lock()
-
-
-def run_concurrently(tasks: Sequence[Callable[[], Any]]) -> list[Any]:
-    """Run ``tasks`` concurrently, one Python thread per batch device, and return their results in order.
-
-    A computation dispatched to a CPU device runs on the calling thread: calls to two
-    devices made one after the other from one thread run one after the other (measured:
-    two chunks of validation runs took 0.30 s from one thread, 0.15 s from two).  JAX
-    releases the GIL while it computes, so one thread per device keeps every core busy.
-    Each task should end with ``jax.block_until_ready``.  The pool is shared by the whole
-    process; a task must not wait on another task of the pool.
-    """
-    global _POOL
-    tasks = list(tasks)
-    workers = len(batch_devices())
-    if len(tasks) <= 1 or workers <= 1:
-        return [task() for task in tasks]
-    with _POOL_LOCK:
-        if _POOL is None:
-            _POOL = ThreadPoolExecutor(workers, thread_name_prefix="lstmac-device")
-    return [f.result() for f in [_POOL.submit(task) for task in tasks]]
 
 
 def shard_batch(tree, axes, size: int):
@@ -129,5 +101,5 @@ def shard_batch(tree, axes, size: int):
     return placed, padded
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "run_concurrently", "shard_batch",
+__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "shard_batch",
            "task_device"]

@@ -317,6 +317,13 @@ def cmd_stability(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------ the parser
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line, like every other error of the command line."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> None:
     """The options that ``benchmark`` and ``tune`` share."""
     p.add_argument("--plant", default="b747", help="plant preset (default b747)")
@@ -334,10 +341,9 @@ def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> Non
 
 
 def build_parser() -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the traceback of an error")
-    parser = argparse.ArgumentParser(prog="lstmac", description="LSTM-augmented neural-network adaptive control.",
-                                     parents=[common])
+    parser = _Parser(prog="lstmac", description="LSTM-augmented neural-network adaptive control.", parents=[common])
     sub = parser.add_subparsers(dest="command", required=True)
 
     def add(*args: Any, **kwargs: Any) -> argparse.ArgumentParser:
@@ -512,7 +518,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     _process_setup()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:        # a bad flag (one line, status 2) or --help (status 0)
+        return int(exc.code or 0) if isinstance(exc.code, int) or exc.code is None else 2
     debug = bool(getattr(args, "debug", False))
     try:
         _check_out(args)

@@ -184,7 +184,7 @@ class SimulationResult:
         if kind == "all":
             return {k: fn(runs, window=window, zoom=zoom) for k, fn in makers.items()}
         if kind not in makers:
-            raise ValueError(f"unknown plot kind {kind!r}; choose from {sorted(makers)} or 'all'")
+            raise ConfigError(f"unknown plot kind {kind!r}; choose from {sorted(makers)} or 'all'")
         return makers[kind](runs, window=window, zoom=zoom)
 
     def save(self, out_dir: str | Path, *, figures: bool = True, metrics: dict | None = None,
@@ -198,7 +198,12 @@ class SimulationResult:
         from .plots import save_figure  # noqa: PLC0415
 
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"cannot save the result into {out}: it is a file, not a folder")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot make the folder {out}: {exc.strerror or exc}") from None
         previous = _previous_outputs(out)
         met = metrics if metrics is not None else self.metrics(windows)
         written = ["metrics.json", "trajectory.csv", "run.json"]

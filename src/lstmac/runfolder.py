@@ -2,10 +2,10 @@
 
 A :class:`RunFolder` is the ``--out`` folder of a command while it runs:
 
-* **a lock** (``.lstmac.lock``, an exclusive ``flock``): a second process that opens the same
-  folder is refused at once, with the first one's process id and command.  The lock goes with
-  the process that holds it, however it ends (even ``kill -9``); within one process a folder
-  can be opened again (a study inside a command), which shares the lock;
+* **a lock** (an exclusive ``flock`` on the folder itself, so that locking writes no file): a
+  second process that opens the same folder is refused at once.  The lock goes with the process
+  that holds it, however it ends (even ``kill -9``); within one process a folder can be opened
+  again (a study inside a command), which shares the lock;
 * **a manifest** (``manifest.json``): the command and its identity (every input that decides
   its numbers), the finished units, the files the run wrote, and whether it is complete.  A
   second run with another command or other inputs is refused, naming what differs, unless it
@@ -31,11 +31,9 @@ lstmac files, no manifest  refused         refused            delete, start
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import os
 import shutil
-import sys
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -50,10 +48,9 @@ try:  # POSIX; elsewhere the folder is not locked (the manifest checks still hol
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["RunFolder", "RunFolderError", "MANIFEST", "LOCK", "lock_folder"]
+__all__ = ["RunFolder", "RunFolderError", "MANIFEST", "lock_folder"]
 
 MANIFEST = "manifest.json"
-LOCK = ".lstmac.lock"
 UNITS = "units"
 MANIFEST_FORMAT = 1
 
@@ -68,21 +65,14 @@ def _acquire(folder: Path) -> None:
         if key in _HELD:
             _HELD[key][1] += 1
             return
-        path = folder / LOCK
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(folder, os.O_RDONLY)
         if fcntl is not None:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
-                try:
-                    holder = os.read(fd, 4096).decode(errors="replace").strip()
-                finally:
-                    os.close(fd)
-                raise RunFolderError(f"another lstmac process is writing to {folder} ({holder or 'unknown'}): wait "
-                                     "for it to finish, or choose another --out") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, (f"pid {os.getpid()}: {' '.join(sys.argv) or 'python'}, since "
-                      f"{_dt.datetime.now().isoformat(timespec='seconds')}").encode())
+                os.close(fd)
+                raise RunFolderError(f"another lstmac process is writing to {folder} (it holds the folder's lock): "
+                                     "wait for it to finish, or choose another --out") from None
         _HELD[key] = [fd, 1]
 
 

@@ -237,9 +237,16 @@ class MetricsConfig(_Model):
 class StabilityConfig(_Model):
     """Known constants of Theorem 1 (W_M and V_M are the ANN's, under controller.ann)."""
 
-    eps_N: float = Field(0.02, ge=0, le=1e100, description="bound on the NN approximation error (default 0.02, b747)")
-    b_x: float = Field(1.0, gt=0, le=1e100, description="radius of the set S_p where the approximation holds (default 1, b747)")
-    C_m: float | None = Field(None, ge=0, le=1e100, description="bound on |x_m| (default: computed from A_m and the command)")
+    eps_N: float = Field(0.02, ge=0, description="bound on the NN approximation error (default 0.02, b747)")
+    b_x: float = Field(1.0, gt=0, description="radius of the set S_p where the approximation holds (default 1, b747)")
+    C_m: float | None = Field(None, ge=0, description="bound on |x_m| (default: computed from A_m and the command)")
+
+    @field_validator("eps_N", "b_x", "C_m")
+    @classmethod
+    def _at_most_1e100(cls, v: float | None) -> float | None:
+        if v is not None and v > 1e100:
+            raise ValueError(f"must be at most 1e+100 (Theorem 1 squares it), got {v:g}")
+        return v
 
 
 class Config(_Model):

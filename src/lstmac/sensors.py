@@ -67,6 +67,8 @@ class Sensors(eqx.Module):
     def __init__(self, noise_std: float | Sequence[float] | None = None, *, bandwidth_hz: float = 10.0,
                  delay: float = 0.0, delay_on: Literal["measurement", "command"] = "command", n_p: int | None = None
                  ) -> None:
+        if n_p is not None and (isinstance(n_p, bool) or not isinstance(n_p, (int, np.integer)) or n_p < 1):
+            raise ConfigError(f"Sensors n_p (the plant's state count) must be a positive integer, got {n_p!r:.40}")
         if noise_std is not None and (isinstance(noise_std, (bool, str, bytes)) or (
                 isinstance(noise_std, (list, tuple)) and any(isinstance(v, (bool, str, bytes)) for v in noise_std))):
             raise ConfigError(f"sensor noise_std must be a number or one number per plant state, got {noise_std!r}")

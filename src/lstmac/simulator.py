@@ -41,7 +41,8 @@ import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError, LstmacError, SimulationDiverged
-from ._jax import Array, batch_devices, jax, jnp, run_concurrently, shard_batch, task_device
+from ._jax import Array, batch_devices, jax, jnp, shard_batch, task_device
+from ._threads import run_concurrently
 from .limits import check_bytes, check_seed, check_steps, gib, memory_budget
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
@@ -742,6 +743,15 @@ class Simulator:
         """Refuse a rollout whose record, state or loop count is too large, before anything is allocated:
         the record and the state against :func:`lstmac.limits.memory_budget`, the steps of every run and
         the components' inner loops against :func:`lstmac.limits.step_budget`."""
+        loop = self._loop((), False)
+        width = sum(math.prod(shape) if shape else 1 for _, shape in _layout(loop, record))
+        need = 8 * (n_steps + 1) * width * n_runs
+        budget = memory_budget()
+        if need > budget:
+            raise ConfigError(
+                f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {gib(need)}, "
+                f"more than the {gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
+                "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch")
         if self.sensors is not None and self.sensors.delay_steps(self.dt) > n_steps:
             raise ConfigError(f"the transport delay of {self.sensors.delay:g} s is longer than the run "
                               f"({n_steps * self.dt:g} s): nothing computed would reach the "
@@ -759,15 +769,6 @@ class Simulator:
             f", with the {self.sensors.delay:g} s transport delay's buffer of {self.sensors.delay_steps(self.dt)} steps")
         check_bytes(per_run * n_runs, f"the state of {n_runs} run(s) ({gib(per_run)} per run{delay})",
                     hint="shorten the transport delay, shrink the components' buffers, or run fewer runs per batch")
-        loop = self._loop((), False)
-        width = sum(math.prod(shape) if shape else 1 for _, shape in _layout(loop, record))
-        need = 8 * (n_steps + 1) * width * n_runs
-        budget = memory_budget()
-        if need > budget:
-            raise ConfigError(
-                f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {gib(need)}, "
-                f"more than the {gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
-                "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch")
 
     def _check_names(self, names: Sequence[str]) -> None:
         known = (*LOOP_SIGNALS, *self.signal_roles())

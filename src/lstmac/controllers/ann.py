@@ -20,14 +20,14 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
 from .._errors import ConfigError
 from .._strict import StrictModel
 from .._jax import Array, jax, jnp
 from ..baseline import ClosedLoopDesign
 from ..signals import Role
-from ._base import BuildContext, Component, Context, require_design
+from ._base import BuildContext, Component, Context, require_design, validated
 from .robust import RobustifyingTerm
 
 __all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
@@ -48,12 +48,20 @@ class ANNConfig(StrictModel):
     G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
     kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
     k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
-    W_M: float = Field(5.0, ge=0, le=MAX_BOUND, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
+    W_M: float = Field(5.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
                        "default 5, the b747 value of docs/stability.md")
-    V_M: float = Field(25.0, ge=0, le=MAX_BOUND, description="bound on the ideal inner weights |V|_F; default 25 "
+    V_M: float = Field(25.0, ge=0, description="bound on the ideal inner weights |V|_F; default 25 "
                                                           "(b747)")
     V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
     V0_high: float = Field(1.0, description="see V0_low")
+
+    @field_validator("W_M", "V_M")
+    @classmethod
+    def _bounded(cls, v: float) -> float:
+        if v > MAX_BOUND:
+            raise ValueError(f"must be at most {MAX_BOUND:g} (a bound on the ideal weights, whose square must stay "
+                             f"finite), got {v:g}")
+        return v
 
     @model_validator(mode="after")
     def _range(self) -> ANNConfig:
@@ -79,7 +87,17 @@ ACTIVATION_BOUNDS = {"sigmoid": (1.0, 0.25), "tanh": (1.0, 1.0)}
 
 def _gain(name: str, value: Any, size: int) -> Array:
     """A learning rate as given: a positive scalar (times I) or an SPD matrix."""
-    arr = np.asarray(value, dtype=float)
+    bad = isinstance(value, (bool, str, bytes, dict)) or (
+        isinstance(value, (list, tuple)) and any(isinstance(v, (bool, str, bytes, dict)) for v in np.ravel(
+            np.asarray(value, dtype=object))))
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        bad = True
+    if bad:
+        raise ConfigError(f"ANN learning rate {name} must be a positive number or an SPD matrix, got {value!r:.60}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"ANN learning rate {name} must be finite, got {value!r:.60}")
     if arr.ndim == 0:
         if not arr > 0:
             raise ConfigError(f"ANN learning rate {name} must be positive, got {float(arr)}")
@@ -143,23 +161,13 @@ class AdaptiveNN(Component):
         record_weights: bool = False,
     ) -> None:
         require_design(design, "AdaptiveNN")
-        for name, value in (("kappa", kappa), ("k_z", k_z), ("W_M", W_M), ("V_M", V_M)):
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ConfigError(f"AdaptiveNN {name} must be a number, got {value!r}")
-        if not isinstance(activation, str) or activation not in ACTIVATIONS:
-            raise ConfigError(f"unknown activation {activation!r}; choose from {sorted(ACTIVATIONS)}")
-        if isinstance(n_hidden, bool) or not isinstance(n_hidden, (int, np.integer)) or not 1 <= n_hidden <= MAX_HIDDEN:
-            raise ConfigError(f"n_hidden must be an integer from 1 to {MAX_HIDDEN}, got {n_hidden!r}")
-        for name, value in (("kappa", kappa), ("k_z", k_z), ("W_M", W_M), ("V_M", V_M)):
-            if not np.isfinite(value):
-                raise ConfigError(f"{name} must be finite, got {value}")
-        lo_hi = np.asarray(V0_range, dtype=float)
-        if lo_hi.shape != (2,) or not np.all(np.isfinite(lo_hi)) or lo_hi[1] < lo_hi[0]:
-            raise ConfigError(f"V0_range must be two finite numbers (low, high) with low <= high, got {V0_range!r}")
-        if kappa < 0 or k_z < 0 or W_M < 0 or V_M < 0:
-            raise ConfigError("kappa, k_z, W_M and V_M must be >= 0")
-        if W_M > MAX_BOUND or V_M > MAX_BOUND:
-            raise ConfigError(f"W_M and V_M must be at most {MAX_BOUND:g}, got {W_M:g} and {V_M:g}")
+        if not isinstance(V0_range, (tuple, list, np.ndarray)) or len(V0_range) != 2:
+            raise ConfigError(f"AdaptiveNN V0_range must be two numbers (low, high), got {V0_range!r:.60}")
+        c = validated(ANNConfig, "AdaptiveNN (ann)", {
+            "n_hidden": n_hidden, "activation": activation, "kappa": kappa, "k_z": k_z, "W_M": W_M, "V_M": V_M,
+            "V0_low": V0_range[0], "V0_high": V0_range[1]})
+        n_hidden, activation, kappa, k_z, W_M, V_M = c.n_hidden, c.activation, c.kappa, c.k_z, c.W_M, c.V_M
+        V0_range = (c.V0_low, c.V0_high)
         self.n_p = design.plant.n_p
         self.m = design.plant.m
         self.n_hidden = int(n_hidden)

@@ -65,7 +65,7 @@ class ConcurrentLearningMRAC(MRAC):
                  record_every: int = 10, min_change: float = 0.02, **mrac: Any) -> None:
         owner = type(self).__name__
         require_design(design, owner)
-        c = validated(CLMRACConfig, owner, {"gamma_c": gamma_c, "stack_size": stack_size,
+        c = validated(CLMRACConfig, f"{owner} ({self.kind})", {"gamma_c": gamma_c, "stack_size": stack_size,
                                             "record_every": record_every, "min_change": min_change, **mrac})
         dt = check_step(dt, owner)
         super().__init__(design, **mrac)

@@ -153,7 +153,7 @@ class DeepMRAC(Component):
 
     def __init__(self, design: Any = None, *, dt: float = 0.01, **values: Any) -> None:
         require_design(design, "DeepMRAC")
-        s = validated(DeepMRACConfig, "DeepMRAC", values)
+        s = validated(DeepMRACConfig, "DeepMRAC (deep-mrac)", values)
         dt = check_step(dt, "DeepMRAC")
         self.PB = jnp.asarray(design.P @ design.B)
         self.A = jnp.asarray(design.A)

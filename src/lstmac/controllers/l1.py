@@ -69,7 +69,7 @@ class L1Adaptive(Component):
 
     def __init__(self, design: Any = None, *, dt: float = 0.01, omega: float = 20.0) -> None:
         require_design(design, "L1Adaptive")
-        omega = validated(L1Config, "L1Adaptive", {"omega": omega}).omega
+        omega = validated(L1Config, "L1Adaptive (l1)", {"omega": omega}).omega
         dt = check_step(dt, "L1Adaptive")
         self.A_m = jnp.asarray(design.A_m)
         self.B = jnp.asarray(design.B)

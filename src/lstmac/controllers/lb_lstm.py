@@ -140,7 +140,7 @@ class LyapunovLSTM(Component):
                  theta_max: float = 50.0, epsilon: float = 0.1, init_scale: float = 1.0,
                  input_scale: float | list[float] | tuple[float, ...] = 20.0) -> None:
         require_design(design, "LyapunovLSTM")
-        c = validated(LbLSTMConfig, "LyapunovLSTM", {
+        c = validated(LbLSTMConfig, "LyapunovLSTM (lb-lstm)", {
             "hidden_size": hidden_size, "gamma": gamma, "gate_gain": gate_gain, "theta_max": theta_max,
             "epsilon": epsilon, "init_scale": init_scale,
             "input_scale": list(input_scale) if isinstance(input_scale, (tuple, np.ndarray)) else input_scale})

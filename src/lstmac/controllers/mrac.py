@@ -90,7 +90,7 @@ class MRAC(Component):
         require_design(design, owner)
         if isinstance(features, str):
             raise ConfigError(f"{owner} features must be a list of expressions, got the string {features!r}")
-        c = validated(MRACConfig, owner, {"gamma": gamma, "features": features, "theta_max": theta_max,
+        c = validated(MRACConfig, f"{owner} ({self.kind})", {"gamma": gamma, "features": features, "theta_max": theta_max,
                                           "epsilon": epsilon})
         self.PB = jnp.asarray(design.P @ design.B)
         self.gamma = jnp.asarray(float(c.gamma))

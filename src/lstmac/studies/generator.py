@@ -48,6 +48,7 @@ import numpy as np
 
 from .._errors import ConfigError
 from ..baseline import ClosedLoopDesign
+from ..limits import check_steps
 from ..reference import Reference
 from ..uncertainty import ExpressionFunction, Segment, Uncertainty
 
@@ -187,4 +188,7 @@ class ScheduleGenerator:
         """``n`` schedules (indices 0..n-1) of a seed and split."""
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ConfigError(f"the number of schedules must be a positive integer, got {n!r}")
+        segments = int(n) * (self.duration / self.min_len + 1)
+        check_steps(segments, f"the number of schedules {n} x up to {self.duration / self.min_len + 1:.0f} segments "
+                              "each", hint="draw fewer schedules")
         return [self.schedule(i, seed=seed, split=split) for i in range(int(n))]

@@ -112,6 +112,8 @@ def batch_metrics(sig: Mapping[str, np.ndarray], diverged: np.ndarray, *, dt: fl
     ``total_variation_u``, ``frac_rate_sat``), vectorised over the runs.
     """
     missing = [name for name in METRIC_SIGNALS if name not in sig]
+    if "e" in sig and "x" in missing and "x_m" in missing:        # the error itself stands in for x - x_m
+        missing = [name for name in missing if name not in ("x", "x_m")]
     if missing:
         raise ConfigError(f"the run metrics need the recorded signals {', '.join(METRIC_SIGNALS)}; missing: "
                           f"{', '.join(missing)} (record them: record=({', '.join(repr(n) for n in METRIC_SIGNALS)}))")

@@ -36,7 +36,8 @@ import optax
 
 from .._errors import ConfigError
 from .._faults import fault_point
-from .._jax import Array, batch_devices, jax, jnp, run_concurrently, task_device
+from .._jax import Array, batch_devices, jax, jnp, task_device
+from .._threads import run_concurrently
 from ..baseline import ClosedLoopDesign
 from ..controllers.ann import AdaptiveNN
 from ..controllers.compensator import Compensator

@@ -74,12 +74,12 @@ def test_stale_figures_of_an_earlier_run_are_removed(tmp_path, capsys):
 
 
 def test_internal_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
-    import lstmac.config as config_mod
+    import lstmac.cli as cli_mod
 
     def broken(*a, **k):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(config_mod, "build", broken)
+    monkeypatch.setattr(cli_mod, "build", broken)
     assert main(["simulate", "--out", str(tmp_path / "o")]) == 1
     err = _err(capsys)
     assert "internal error: RuntimeError: boom" in err and "--debug" in err

@@ -1,13 +1,8 @@
-"""Regression tests of issue 8: v reaches the plant, the rate flag means the rate clip binds, the
-oracle, the public differentiable loop, one source of defaults, and no process-wide state on import."""
+"""The closed loop's contract: the robustifying term v reaches the plant, the rate flag means the
+rate clip binds, the oracle cancels f exactly, and the public loop is jittable, batched and
+differentiable."""
 
 from __future__ import annotations
-
-import json
-import subprocess
-import sys
-import tomllib
-from importlib import resources
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +10,6 @@ import numpy as np
 import pytest
 
 import lstmac as L
-from lstmac.config import Config
 
 
 def test_robustifying_term_reaches_the_plant(b747_design, short_schedule):
@@ -97,61 +91,3 @@ def test_rollout_fn_is_jittable_batched_and_differentiable(b747_design, short_sc
     assert np.allclose(np.asarray(bt["e"][1]), recs["e"], rtol=0, atol=1e-13)
     with pytest.raises(L.ConfigError, match="same kinds"):
         fn(runs, (ann,))
-
-
-def test_presets_hold_only_what_differs_from_the_defaults():
-    """One source of defaults: no preset TOML repeats a default of the config models, or, for
-    the presets of ``lstmac reproduce --config`` (``reproduce_*.toml``), of the reproduction
-    (``reproduce.toml`` over the config models)."""
-    from lstmac.config import experiment_defaults, load_config
-
-    defaults = Config().model_dump(mode="json")
-    reproduction = load_config(None, {}, base=experiment_defaults("reproduce")).model_dump(mode="json")
-
-    def walk(data, ref, where):
-        for key, val in data.items():
-            if isinstance(val, dict) and isinstance(ref.get(key), dict):
-                yield from walk(val, ref[key], f"{where}.{key}")
-            elif key in ref:
-                yield f"{where}.{key}", val, ref[key]
-
-    folder = resources.files("lstmac").joinpath("experiments")
-    checked = 0
-    for entry in folder.iterdir():
-        if not entry.name.endswith(".toml"):
-            continue
-        data = tomllib.loads(entry.read_text())
-        base = reproduction if entry.name.startswith("reproduce_") else defaults
-        for path, val, ref in walk(data, base, entry.name):
-            checked += 1
-            assert val != ref, f"{path} = {val!r} repeats the default"
-    assert checked >= 5
-
-
-def test_import_changes_no_process_state():
-    """Importing lstmac sets float64 only: no XLA device flags, no matplotlib backend."""
-    import os
-
-    code = ("import os, lstmac, lstmac.plots, lstmac.reproduce, matplotlib, jax; "
-            "print(os.environ.get('XLA_FLAGS'), len(jax.devices('cpu')), jax.config.jax_enable_x64, "
-            "matplotlib.get_backend())")
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "LSTMAC_CPU_DEVICES")} | {"MPLBACKEND": "svg"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout.split()
-    assert out == ["None", "1", "True", "svg"]
-
-
-def test_model_folder_of_format_1_still_loads(tmp_path, b747_design):
-    net = L.LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0))
-    comp = L.Compensator(net, [-0.05, -0.2, -0.08], [0.07, 0.19, 0.08], offset_samples=20)
-    folder = L.save_model(tmp_path / "m", comp, design=b747_design, dt=0.01, seed=0, normalisation={})
-    meta = json.loads((folder / "model.json").read_text())
-    assert meta["format"] == 2 and meta["network"] == {"kind": "lstm", "input_size": 3, "hidden_size": 8,
-                                                       "output_size": 1}
-    old = {k: v for k, v in meta.items() if k != "network"} | {"format": 1, "kind": "lstm"}   # what lstmac 0.1 wrote
-    (folder / "model.json").write_text(json.dumps(old))
-    loaded = L.load_model(folder, design=b747_design, dt=0.01)
-    assert isinstance(loaded.component.net, L.LSTMNet)
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net), jax.tree.leaves(net)))
-    (folder / "model.json").write_text(json.dumps(meta | {"network": {"kind": "transformer"}}))
-    with pytest.raises(L.CheckpointError, match="unknown network"):
-        L.load_model(folder)
