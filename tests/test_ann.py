@@ -83,7 +83,7 @@ def test_tanh_option_and_paper_initialisation(b747_design):
     xb = np.array([0.1, 0.2, 1.0])
     expected = np.tanh(V.T @ xb).sum() + 1.0
     assert float(t.estimate(W, V, jnp.asarray([0.1, 0.2]))[0]) == pytest.approx(float(expected), rel=1e-13)
-    with pytest.raises(L.ConfigError, match="unknown activation"):
+    with pytest.raises(L.ConfigError, match="activation: Input should be 'sigmoid' or 'tanh'"):
         L.AdaptiveNN(b747_design, activation="relu")
     with pytest.raises(L.ConfigError, match="positive"):
         L.AdaptiveNN(b747_design, F=-1.0)

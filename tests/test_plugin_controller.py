@@ -69,8 +69,8 @@ def test_plugin_runs_from_toml_through_simulate_and_metrics(tmp_path, capsys):
 
 def test_unknown_kind_is_refused_with_the_registered_ones(capsys):
     assert "test-damper" in L.controller_kinds()
-    with pytest.raises(SystemExit) as exc:  # argparse refuses it before anything runs
-        main(["simulate", "--controller", "ann+nope", "--out", "/tmp/never"])
-    assert exc.value.code == 2
+    # argparse refuses it before anything runs, in one line
+    assert main(["simulate", "--controller", "ann+nope", "--out", "/tmp/never"]) == 2
     err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
     assert "nope" in err and "oracle" in err

@@ -18,6 +18,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 Array = jax.Array
 FLOAT = jnp.float64
@@ -79,8 +80,6 @@ def shard_batch(tree, axes, size: int):
     if n_dev == 1 or size < n_dev:
         return tree, size
     padded = -(-size // n_dev) * n_dev
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: PLC0415
-
     mesh = Mesh(np.array(devices), ("batch",))
     split = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())

@@ -21,6 +21,7 @@ reference, the simulator and the preset's expressions.
 from __future__ import annotations
 
 import math
+import time
 from types import SimpleNamespace
 from typing import Any
 
@@ -405,8 +406,6 @@ def matvec_stream_us(W: np.ndarray, *, reps: int = 2000, repeats: int = 5) -> di
     Returns ``{"numba_us", "numpy_us"}`` (``numba_us`` None without numba), each the best of
     ``repeats`` timings of ``reps`` products, divided by ``reps``.
     """
-    import time  # noqa: PLC0415
-
     W = np.ascontiguousarray(np.asarray(W, dtype=float))
     h = np.random.default_rng(0).uniform(-1.0, 1.0, W.shape[1])
     out: dict[str, Any] = {"numba_us": None}

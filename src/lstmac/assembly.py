@@ -15,15 +15,22 @@ import numpy as np
 from ._errors import ConfigError, LstmacError
 from .actuator import Actuator, IdealActuator, SaturatingActuator
 from .baseline import ClosedLoopDesign
+from .comparison_settings import setting_models
 from .controllers import AdaptiveNN, ANNConfig, BuildContext, Component
 from .controllers.registry import build_component
 from .model import load_model
 from .plant import ActuatorLimits, LinearPlant, get_plant, matching_gain
 from .reference import CustomReference, Doublet, Reference, SquareWave, Step
-from .schema import (ActuatorConfig, Config, PlantConfig, ReferenceConfig, SensorsConfig, UncertaintyConfig,
-                     config_to_dict)
+from .schema import (
+    ActuatorConfig,
+    Config,
+    PlantConfig,
+    ReferenceConfig,
+    SensorsConfig,
+    UncertaintyConfig,
+    config_to_dict,
+)
 from .sensors import Sensors
-from .comparison_settings import setting_models
 from .simulator import Simulator
 from .solvers import SOLVERS
 from .uncertainty import Uncertainty, get_uncertainty

@@ -35,8 +35,15 @@ from .schema import config_to_dict, load_config
 from .speed import run_speed_benchmarks
 from .stability import StabilityConstants, analyse
 from .studies import lyapunov_figure
-from .studies.benchmark import (BENCHMARK_OUTPUTS, DEFAULT_PEERS, benchmark_files, parse_model_specs, plan_benchmark,
-                                run_benchmarks, save_benchmark)
+from .studies.benchmark import (
+    BENCHMARK_OUTPUTS,
+    DEFAULT_PEERS,
+    benchmark_files,
+    parse_model_specs,
+    plan_benchmark,
+    run_benchmarks,
+    save_benchmark,
+)
 from .studies.tuned import DEFAULT_TUNED, merge_tuned
 from .studies.tuning import TUNE_OUTPUTS, plan_tuning, tune_all, tuned_from
 from .training.runs import experiment_for_training, run_training

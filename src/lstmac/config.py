@@ -5,12 +5,40 @@ Library code imports the part it needs; this module is the user-facing entry poi
 (``from lstmac.config import load_config, build``).
 """
 
-from .assembly import (Experiment, build, build_actuator, build_ann, build_plant, build_reference, build_sensors,
-                       build_uncertainty, default_duration)
-from .schema import (MAX_SEED, ActuatorConfig, BaselineConfig, Config, ControllerConfig, LimitsConfig, MetricsConfig,
-                     PlantConfig, ReferenceConfig, SegmentConfig, SensorsConfig, SimulationConfig, StabilityConfig,
-                     UncertaintyConfig, config_to_dict, deep_merge, dump_config, experiment_defaults, load_config,
-                     read_config_file, resolve_config)
+from .assembly import (
+                       Experiment,
+                       build,
+                       build_actuator,
+                       build_ann,
+                       build_plant,
+                       build_reference,
+                       build_sensors,
+                       build_uncertainty,
+                       default_duration,
+)
+from .schema import (
+                       MAX_SEED,
+                       ActuatorConfig,
+                       BaselineConfig,
+                       Config,
+                       ControllerConfig,
+                       LimitsConfig,
+                       MetricsConfig,
+                       PlantConfig,
+                       ReferenceConfig,
+                       SegmentConfig,
+                       SensorsConfig,
+                       SimulationConfig,
+                       StabilityConfig,
+                       UncertaintyConfig,
+                       config_to_dict,
+                       deep_merge,
+                       dump_config,
+                       experiment_defaults,
+                       load_config,
+                       read_config_file,
+                       resolve_config,
+)
 
 __all__ = ["ActuatorConfig", "BaselineConfig", "Config", "ControllerConfig", "Experiment", "LimitsConfig", "MAX_SEED",
            "MetricsConfig", "PlantConfig", "ReferenceConfig", "SegmentConfig", "SensorsConfig", "SimulationConfig",

@@ -9,11 +9,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
-from .baseline import ClosedLoopDesign
+from . import plots
 from ._errors import ConfigError
+from .baseline import ClosedLoopDesign
 from .io import atomic_write, run_metadata, write_json, write_toml
 from .metrics import compute_metrics, tracking_error, window_label
+from .plots import save_figure
 from .reference import Reference
 from .signals import LOOP_SIGNALS, Role
 from .uncertainty import Uncertainty
@@ -143,8 +146,6 @@ class SimulationResult:
     # ------------------------------------------------------------- exports
     def to_dataframe(self) -> Any:
         """All signals as a pandas DataFrame, one column per named component (SI units)."""
-        import pandas as pd  # noqa: PLC0415
-
         plant = self.design.plant
         names_for = {
             "x": plant.error_names, "x_m": plant.error_names, "e": plant.error_names, "r": plant.output_names,
@@ -175,8 +176,6 @@ class SimulationResult:
             compare: other results to draw on the same axes, by label.
             window: time window to show; zoom: a zoomed inset ``(t0, t1)``.
         """
-        from . import plots  # noqa: PLC0415
-
         runs = {self.label or "run": self}
         if compare:
             runs.update(compare)
@@ -195,8 +194,6 @@ class SimulationResult:
         folder wrote and this one does not (e.g. its figures, now with ``figures=False``)
         are removed, so a folder never mixes two runs.  Other files are left alone.
         """
-        from .plots import save_figure  # noqa: PLC0415
-
         out = Path(out_dir)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"cannot save the result into {out}: it is a file, not a folder")

@@ -23,12 +23,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from ._errors import ConfigError
 from ._strict import StrictModel
 from .controllers import ANNConfig
-from .controllers.registry import parse_kind, config_for
+from .controllers.registry import config_for, parse_kind
 from .controllers.registry import kinds as registered_kinds
 from .io import strip_none, write_toml
 from .limits import MAX_SEED

@@ -43,10 +43,10 @@ import numpy as np
 from ._errors import ConfigError, LstmacError, SimulationDiverged
 from ._jax import Array, batch_devices, jax, jnp, shard_batch, task_device
 from ._threads import run_concurrently
-from .limits import check_bytes, check_seed, check_steps, gib, memory_budget
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
 from .controllers._base import Component, Context
+from .limits import check_bytes, check_seed, check_steps, gib, memory_budget
 from .reference import Reference, Step
 from .result import BatchResult, SimulationResult
 from .sensors import NOISE_KEY, Sensors

@@ -22,19 +22,27 @@ episode of 3 seeds trained together (validation every 5 episodes), against the l
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections.abc import Callable
+from importlib import resources
 from typing import Any
 
+import equinox as eqx
 import numpy as np
 
-from ._numba_reference import matvec_stream_us, numba_ann_rollout, numba_available
 from ._errors import ConfigError
-from ._jax import jax
+from ._jax import jax, jnp
+from ._numba_reference import matvec_stream_us, numba_ann_rollout, numba_available
 from ._numpy_reference import numpy_ann_rollout
 from .baseline import ClosedLoopDesign
-from .controllers import AdaptiveNN
+from .controllers import AdaptiveNN, LSTMCompensator, LSTMNet
+from .controllers.networks import to_torch_state_dict
+from .reproduce import reproduce
 from .simulator import Simulator
+from .training import TrainHyperparams
+from .training.normalisation import Normalisation
+from .training.trainer import Trainer
 from .uncertainty import get_uncertainty
 
 __all__ = ["run_speed_benchmarks", "BENCHMARKS"]
@@ -143,8 +151,6 @@ def bench_batch_normalisation(runs: int = 1000, repeats: int = 3, numpy_steps: i
 
 def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]:
     """b747 ANN + the 128-unit LSTM (zero offset, T = dt), paper-test, 60 s, every signal recorded."""
-    from .controllers import LSTMCompensator, LSTMNet  # noqa: PLC0415
-    from .controllers.networks import to_torch_state_dict  # noqa: PLC0415
 
     design = ClosedLoopDesign.from_plant("b747")
     ann = AdaptiveNN(design)
@@ -191,9 +197,6 @@ def bench_train_episode(repeats: int = 5) -> list[Record]:
     the LSTM scan (no hand-written BPTT, no reuse of the loop's forward pass) divided by
     lstmac's: there is no NumPy BPTT to compare with.
     """
-    from .training import TrainHyperparams  # noqa: PLC0415
-    from .training.normalisation import Normalisation  # noqa: PLC0415
-    from .training.trainer import Trainer  # noqa: PLC0415
 
     design = ClosedLoopDesign.from_plant("b747")
     ann = AdaptiveNN(design)
@@ -227,9 +230,6 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
     (every seed's episode, one thread per device, then each seed's validation, one after the
     other on one device), divided by lstmac's.
     """
-    from .training import TrainHyperparams  # noqa: PLC0415
-    from .training.normalisation import Normalisation  # noqa: PLC0415
-    from .training.trainer import Trainer  # noqa: PLC0415
 
     design = ClosedLoopDesign.from_plant("b747")
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
@@ -258,9 +258,7 @@ def _timed(fn: Callable[[], Any]) -> float:
 
 def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
     """The same rollout + loss, differentiated by plain JAX autodiff through an lax.scan LSTM."""
-    import equinox as eqx  # noqa: PLC0415
 
-    from ._jax import jnp  # noqa: PLC0415
 
     tmpl = trainer.template
     params = state.params[0]
@@ -293,10 +291,7 @@ def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
 def bench_reproduce(seeds: int = 3, preset: str | None = None) -> list[Record]:
     """The full default ``lstmac reproduce`` with 3 seeds, in a temporary folder (or with the
     experiment preset ``preset``, e.g. ``reproduce_fast``)."""
-    import tempfile  # noqa: PLC0415
-    from importlib import resources  # noqa: PLC0415
 
-    from .reproduce import reproduce  # noqa: PLC0415
 
     with tempfile.TemporaryDirectory(prefix="lstmac-bench-") as tmp:
         t0 = time.perf_counter()

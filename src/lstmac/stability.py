@@ -37,11 +37,13 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+import optax
 import scipy.linalg as sla
 
 from ._errors import ConfigError
+from ._jax import jax, jnp
 from .baseline import ClosedLoopDesign
-from .controllers.ann import ACTIVATION_BOUNDS
+from .controllers.ann import ACTIVATION_BOUNDS, ACTIVATIONS
 
 __all__ = ["StabilityConstants", "StabilityReport", "analyse", "reference_bound", "B747_CONSTANTS",
            "lyapunov_function", "fit_ideal_weights"]
@@ -228,10 +230,7 @@ def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: s
 def _fit_kernel(activation: str, steps: int) -> Any:
     """The jitted fit of :func:`fit_ideal_weights` (one per activation and step count; it
     compiles once per padded row count, not once per call)."""
-    import optax  # noqa: PLC0415
 
-    from ._jax import jax, jnp  # noqa: PLC0415
-    from .controllers.ann import ACTIVATIONS  # noqa: PLC0415
 
     act = ACTIVATIONS[activation]
     opt = optax.adam(0.05)
@@ -274,7 +273,6 @@ def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activati
     next power of two with rows of weight 0, so that segments of different lengths share
     one compiled fit.  Returns ``(W, V, rms_residual)``.
     """
-    from ._jax import jax, jnp  # noqa: PLC0415
 
     x_p, f = np.asarray(x_p, float), np.asarray(f, float)
     N = x_p.shape[0]

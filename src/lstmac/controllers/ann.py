@@ -23,8 +23,8 @@ import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jax, jnp
+from .._strict import StrictModel
 from ..baseline import ClosedLoopDesign
 from ..signals import Role
 from ._base import BuildContext, Component, Context, require_design, validated

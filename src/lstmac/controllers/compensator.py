@@ -32,8 +32,8 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jax, jnp
+from .._strict import StrictModel
 from ..signals import Role
 from ._base import BuildContext, Component, Context
 from .networks import RecurrentNetwork

@@ -57,10 +57,17 @@ import optax
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jnp
+from .._strict import StrictModel
 from ..signals import Role
-from ._base import BuildContext, Component, Context, check_step, require_design, validated
+from ._base import (
+    BuildContext,
+    Component,
+    Context,
+    check_step,
+    require_design,
+    validated,
+)
 from .cl_mrac import ConcurrentLearningMRAC
 from .mrac import MAX_EVERY, projection
 from .networks._base import glorot

@@ -26,10 +26,17 @@ import scipy.linalg as sla
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jnp
+from .._strict import StrictModel
 from ..signals import Role
-from ._base import BuildContext, Component, Context, check_step, require_design, validated
+from ._base import (
+    BuildContext,
+    Component,
+    Context,
+    check_step,
+    require_design,
+    validated,
+)
 
 __all__ = ["L1Adaptive", "L1Config", "adaptation_gain"]
 

@@ -70,8 +70,8 @@ from jax.flatten_util import ravel_pytree
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jax, jnp
+from .._strict import StrictModel
 from ..signals import Role
 from ._base import BuildContext, Component, Context, require_design, validated
 from .mrac import projection

@@ -6,7 +6,12 @@ The compensator (normalisation, hold, zero offset, gain) is
 """
 
 from .compensator import RATE_FLAG_SCALE, Compensator, LSTMCompensator
-from .networks.lstm import LSTMNet, lstm_sequence, numpy_lstm_reference, to_torch_state_dict
+from .networks.lstm import (
+           LSTMNet,
+           lstm_sequence,
+           numpy_lstm_reference,
+           to_torch_state_dict,
+)
 
 __all__ = ["Compensator", "LSTMCompensator", "LSTMNet", "RATE_FLAG_SCALE", "lstm_sequence", "numpy_lstm_reference",
            "to_torch_state_dict"]

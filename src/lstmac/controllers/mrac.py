@@ -27,8 +27,8 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
-from .._strict import StrictModel
 from .._jax import Array, jnp
+from .._strict import StrictModel
 from ..signals import Role
 from ..uncertainty import ExpressionFunction
 from ._base import BuildContext, Component, Context, require_design, validated

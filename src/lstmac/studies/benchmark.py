@@ -55,7 +55,14 @@ from ..units import RAD2DEG
 from .common import fmt as _fmt
 from .common import markdown_table
 from .generator import ScheduleGenerator
-from .setup import METRIC_SIGNALS, batch_metrics, check_plant, check_setting, controller_config, run_metrics
+from .setup import (
+    METRIC_SIGNALS,
+    batch_metrics,
+    check_plant,
+    check_setting,
+    controller_config,
+    run_metrics,
+)
 from .tuned import read_tuned, tuned_tables
 
 
@@ -157,8 +164,6 @@ class BenchmarkResult:
         return rows
 
     def to_dict(self) -> dict[str, Any]:
-        from ..io import to_jsonable  # noqa: PLC0415
-
         return to_jsonable({
             "plant": self.plant, "setting": self.setting, "schedule": self.schedule, "n": self.n, "seed": self.seed,
             "run_seeds": [self.run_seeds[0], self.run_seeds[-1]] if self.run_seeds else [],

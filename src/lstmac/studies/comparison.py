@@ -18,7 +18,13 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..evaluation import Evaluation, summarise_seeds
-from ..plots import plot_controls, plot_errors, plot_learning_curves, plot_tracking, save_figure
+from ..plots import (
+    plot_controls,
+    plot_errors,
+    plot_learning_curves,
+    plot_tracking,
+    save_figure,
+)
 from .common import figure_block, fmt, markdown_table, pct
 
 __all__ = ["PaperComparison", "RunSetup", "paper_comparison", "check_targets", "segment_check", "TARGETS", "KEYS",

@@ -44,7 +44,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
+import scipy.linalg as sla
 
 from .._errors import ConfigError
 from ..baseline import ClosedLoopDesign
@@ -64,7 +66,6 @@ SPLITS = {"train": 0, "test": 1}
 def typical_sizes(design: ClosedLoopDesign, reference: Reference, *, dt: float = 0.01,
                   horizon: float = 20.0) -> tuple[np.ndarray, float]:
     """``(a, u_typ)``: peak ``|x_m,i|`` per plant state and peak ``|K x_m|`` of the reference response."""
-    import scipy.linalg as sla  # noqa: PLC0415
 
     n, s = design.A_m.shape[0], design.B_m.shape[1]
     M = np.zeros((n + s, n + s))
@@ -72,7 +73,6 @@ def typical_sizes(design: ClosedLoopDesign, reference: Reference, *, dt: float =
     E = sla.expm(M * dt)
     x = np.zeros(n)
     peak_x, peak_u = np.zeros(n), 0.0
-    import jax.numpy as jnp  # noqa: PLC0415
 
     for k in range(int(round(horizon / dt))):
         r = np.asarray(reference(jnp.asarray(k * dt), jnp.asarray((k + 0.5) * dt)), dtype=float)

@@ -25,12 +25,21 @@ from ..config import Config, experiment_defaults, load_config
 from ..controllers import Compensator
 from ..evaluation import evaluate_models, oscillation_count
 from ..model import load_model
+from ..plots import plot_errors, plot_lstm_contribution, plot_tracking, save_figure
 from ..training.normalisation import Normalisation
 from ..training.runs import experiment_for_training, run_training
-from ..plots import plot_errors, plot_lstm_contribution, plot_tracking, save_figure
 from ..units import RAD2DEG
-from .common import (attribution_sentence, change_phrase, figure_block, fmt, fmt_g, markdown_table, median, ratio,
-                     ratio_phrase)
+from .common import (
+    attribution_sentence,
+    change_phrase,
+    figure_block,
+    fmt,
+    fmt_g,
+    markdown_table,
+    median,
+    ratio,
+    ratio_phrase,
+)
 
 __all__ = ["SaturationStudy", "saturation_study", "GROUPS", "ORACLE", "METRICS"]
 

@@ -15,15 +15,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..baseline import ClosedLoopDesign
 from .._errors import SimulationDiverged
+from ..baseline import ClosedLoopDesign
 from ..config import Config, build_ann
 from ..controllers import Compensator
-from ..training.runs import experiment_for_training
 from ..plots import plot_lyapunov, save_figure
 from ..result import SimulationResult
 from ..simulator import Simulator
 from ..stability import StabilityConstants, StabilityReport, analyse, lyapunov_function
+from ..training.runs import experiment_for_training
 from ..uncertainty import get_uncertainty
 from .common import figure_block, fmt_g, markdown_table
 

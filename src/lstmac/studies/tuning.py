@@ -43,7 +43,13 @@ from ..runfolder import RunFolder
 from ..simulator import execute
 from ..uncertainty import get_uncertainty
 from .common import fmt, markdown_table
-from .setup import METRIC_SIGNALS, check_plant, check_setting, controller_config, run_metrics
+from .setup import (
+    METRIC_SIGNALS,
+    check_plant,
+    check_setting,
+    controller_config,
+    run_metrics,
+)
 from .tuned import check_merge_target
 
 __all__ = ["SPACES", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",

@@ -33,6 +33,7 @@ from typing import Any
 import equinox as eqx
 import numpy as np
 import optax
+from tqdm.auto import tqdm
 
 from .._errors import ConfigError
 from .._faults import fault_point
@@ -309,8 +310,6 @@ class Trainer:
             on_checkpoint: called every ``checkpoint_every`` episodes (and at the end).
             stop_after: stop after this many episodes of this call (tests of resume).
         """
-        from tqdm.auto import tqdm  # noqa: PLC0415
-
         s = self.settings
         state = state or self.init_state()
         bar = tqdm(total=s.episodes, initial=state.episode, disable=not progress, desc="training",
