@@ -6,7 +6,7 @@
         --model b747:real:lstm=runs/paper/train_rate_info/seed-0/model \
         --model b747:*:gru=runs/gru/model --model wing-rock:*:lstm=runs/wr-lstm/model
 
-It runs, with the tuned settings of lstmac/experiments/tuned.toml (``lstmac tune``):
+It runs, with the tuned values of lstmac/experiments/tuned.toml (``lstmac tune``):
 
 1. the ANN's F = G sweep on paper-test x 1, ideal and limits (where oscillation starts and
    where the loop goes unstable);

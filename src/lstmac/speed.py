@@ -233,8 +233,8 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
 
     design = ClosedLoopDesign.from_plant("b747")
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
-    settings = TrainHyperparams.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
-    trainer = Trainer(design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), settings,
+    hp = TrainHyperparams.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
+    trainer = Trainer(design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), hp,
                       list(range(seeds)))
     state = trainer.train(progress=False, stop_after=5)  # compiles, ends the ramp
     t0 = time.perf_counter()
@@ -243,7 +243,7 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
     t0 = time.perf_counter()
     for _ in range(episodes):  # the same work in lock step
         trainer.run_episode(state)
-        if state.episode % settings.val_every == 0:
+        if state.episode % hp.val_every == 0:
             for p in state.average:
                 trainer.validation_score(p, device=trainer.devices()[0])
     lockstep = (time.perf_counter() - t0) / episodes

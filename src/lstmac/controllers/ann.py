@@ -10,7 +10,7 @@ With the bias terms kept explicit:
     W' = F (sb - S' V^T xb) e^T P B - F kappa |e| W
     V' = G xb e^T P B W^T S'          - G kappa |e| V
 
-Paper settings (the defaults): n_h = 4, sigmoid, F = G = 10 I, W(0) = 0,
+The paper's values (the defaults): n_h = 4, sigmoid, F = G = 10 I, W(0) = 0,
 V(0) ~ U(0, 1) (biases included), kappa = 0, k_z = 0.
 """
 
@@ -183,7 +183,7 @@ class AdaptiveNN(Component):
 
     @classmethod
     def from_config(cls, config: ANNConfig, build: BuildContext, *, record_weights: bool = False) -> AdaptiveNN:
-        """The ANN of validated settings (the one factory used by the config, training and the studies)."""
+        """The ANN of a validated config (the one factory used by the config, training and the studies)."""
         return cls(build.design, n_hidden=config.n_hidden, activation=config.activation,
                    F=np.asarray(config.F, dtype=float), G=np.asarray(config.G, dtype=float), kappa=config.kappa,
                    k_z=config.k_z, W_M=config.W_M, V_M=config.V_M, V0_range=(config.V0_low, config.V0_high),

@@ -28,7 +28,7 @@ __all__ = ["Oracle", "OracleConfig"]
 
 
 class OracleConfig(StrictModel):
-    """The oracle has no settings."""
+    """The oracle has no config values."""
 
 
 class Oracle(Component):

@@ -386,7 +386,7 @@ def run_benchmark(
         n: number of random schedules (ignored when ``schedules`` is given).
         seed: the generator's seed.
         duration, dt: run length and step.
-        tuned: ``{kind: {component: settings}}`` of this plant and setting.
+        tuned: ``{kind: {component: values}}`` of this plant and setting.
         models: ``{component kind: model folder}``.
         run_seed_base: run ``i`` uses seed ``run_seed_base + i`` (initial weights, noise).
         progress: called with ``(controller, index, total)`` before each controller.

@@ -207,16 +207,16 @@ def theorem_configuration(design: ClosedLoopDesign, activation: str, n_hidden: i
     return {"kappa": 1.0, "k_z": k_z, "constants": cons, "report": rep}
 
 
-def theorem_run(cfg: Config, ann_settings: Any, extra: Sequence[Any] = (), *, dt: float | None = None,
+def theorem_run(cfg: Config, ann_config: Any, extra: Sequence[Any] = (), *, dt: float | None = None,
                 duration: float = 60.0) -> dict[str, Any]:
-    """f_test x 1 with the ANN of ``ann_settings`` (from the factory) and ``extra`` components, no limits.
+    """f_test x 1 with the ANN of ``ann_config`` (from the factory) and ``extra`` components, no limits.
 
     Returns ``dt``, ``diverged_at`` (the time the state became non-finite, or None) and, when it
     did not diverge, the largest |e|, the peak and RMS of e_q and the RMS of v (NaN otherwise).
     """
     exp = experiment_for_training(cfg)
     dt = cfg.simulation.dt if dt is None else float(dt)
-    ann = build_ann(ann_settings, exp.design)
+    ann = build_ann(ann_config, exp.design)
     out: dict[str, Any] = {"dt": dt, "duration": float(duration), "diverged_at": None, "e_max": float("nan"), "peak_e_q_deg": float("nan"),
                            "rms_e_q_deg": float("nan"), "rms_v_deg": float("nan")}
     try:

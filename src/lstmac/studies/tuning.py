@@ -106,7 +106,7 @@ SPACES: dict[str, dict[str, Any]] = {
 
 @dataclass
 class TuningResult:
-    """The trials and the best settings of one kind, plant and setting."""
+    """The trials and the best values of one kind, plant and setting."""
 
     kind: str
     plant: str
@@ -214,7 +214,7 @@ def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[
 def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int = 24, seed: int = 0,
          dt: float = 0.01, duration: float = 60.0, models: Mapping[str, str] | None = None,
          progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
-    """Search one kind's settings on the training schedules (see the module docstring).
+    """Search one kind's config values on the training schedules (see the module docstring).
 
     Arguments:
         kind: a kind of :data:`SPACES`.

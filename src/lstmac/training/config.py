@@ -148,4 +148,4 @@ class TrainHyperparams:
             return cls.from_config(TrainConfig(**overrides), dt)
         except ValidationError as exc:
             errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise ConfigError(f"invalid training settings: {errors}") from None
+            raise ConfigError(f"invalid [train] values: {errors}") from None

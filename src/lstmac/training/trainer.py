@@ -75,7 +75,7 @@ class Trainer:
         ann: the ANN component.
         normalisation: ``(e_min, e_max)`` per error component.
         train_uncertainty: the training schedule (f_train: ``get_uncertainty("paper-train")``).
-        settings: :class:`TrainHyperparams`.
+        settings: the resolved hyper-parameters (:class:`~lstmac.training.config.TrainHyperparams`).
         seeds: training seeds (one model each).
         actuator: actuator model in the training loop (saturation study; its lag too).
         sensors: sensor noise and transport delay in the training loop (the real setting;
