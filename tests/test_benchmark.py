@@ -129,3 +129,65 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     assert res.trials[0]["params"] == {"l1.omega": 20.0}           # the defaults come first
     assert res.best_value == min(t["J"] for t in res.trials) <= res.trials[0]["J"]
     assert res.best["l1"]["omega"] > 0
+
+
+def _result(setting, rows):
+    """A hand-made benchmark result: ``rows`` is {kind: (peak_e_y runs, tv_u runs)}."""
+    from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns
+
+    runs = []
+    for kind, (peak, tv) in rows.items():
+        peak, tv = np.asarray(peak, float), np.asarray(tv, float)
+        met = {"peak_e_y": peak, "rms_e_y": peak / 3, "peak_dudt": tv / 10, "tv_u": tv, "rate_sat": 0 * tv,
+               "diverged": np.isinf(peak).astype(float)}
+        runs.append(ControllerRuns(kind, met, 1.0))
+    return BenchmarkResult("b747", setting, "random schedules", len(peak), 0, list(range(len(peak))), 60.0, 0.01, "q",
+                           {"y": "deg/s", "u": "deg"}, runs, 37.0 if setting != "ideal" else None)
+
+
+def test_tradeoff_figure_has_a_panel_per_setting_one_legend_and_a_floor_for_exact_zeros(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from lstmac.studies.benchmark import tradeoff_figure
+
+    ideal = _result("ideal", {"oracle": ([1e-14, 2e-14, 1e-14], [50, 60, 55]), "l1": ([0.1, 0.2, 0.3], [70, 80, 90]),
+                              "ann": ([np.inf, np.inf, 1.0], [100, 100, 100])})
+    limits = _result("limits", {"oracle": ([0.5, 0.6, 0.7], [60, 70, 80]), "l1": ([0.6, 0.7, 0.8], [90, 95, 99]),
+                                "ann": ([1.0, 2.0, 3.0], [300, 400, 500])})
+    fig = tradeoff_figure({"ideal": ideal, "limits": limits}, title="t")
+    panels = [ax for ax in fig.axes if ax.get_xlabel()]
+    assert [ax.get_title().split(",")[0] for ax in panels] == ["ideal", "limits"]
+    assert all(ax.get_xlabel().startswith("median total variation of u") for ax in panels)
+    legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert legend == ["oracle", "l1", "ann"]                       # one legend names every controller
+    texts = [t.get_text() for t in panels[0].texts]
+    assert not any(t in ("oracle", "l1", "ann") for t in texts)    # no labels on the points to overlap
+    assert any(t.startswith("exact: peak error") for t in texts) and "median diverged: ann" in texts
+    floor = min(ax_y for ax_y in (line.get_ydata()[0] for line in panels[0].get_lines()))
+    ys = sorted(float(c.get_offsets()[0][1]) for c in panels[0].collections)
+    assert math.isclose(ys[0], floor) and 1e-9 < ys[0] < 0.1        # the exact zero sits on the floor line
+    assert len(panels[1].collections) == 3 and not panels[1].texts
+    boxes = ideal.plot(tmp_path)
+    assert set(boxes) == {"boxes", "tradeoff"} and (tmp_path / boxes["boxes"]).exists()
+
+
+def test_box_labels_count_the_diverged_runs(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import lstmac.studies.benchmark as bm
+
+    seen = {}
+    real_save = bm.save_figure
+
+    def keep(fig, path, *a, **k):
+        seen[str(path)] = [t.get_text() for ax in fig.axes for t in ax.get_xticklabels()] + [fig._suptitle.get_text()]
+        return real_save(fig, path, *a, **k)
+
+    monkeypatch.setattr(bm, "save_figure", keep)
+    res = _result("limits", {"ann": ([np.inf, 1.0, 2.0], [10, 20, 30]), "l1": ([0.5, 0.6, 0.7], [9, 8, 7])})
+    res.plot(tmp_path)
+    labels = next(v for k, v in seen.items() if "boxes" in k)
+    assert "ann\n(1 diverged)" in labels and "l1" in labels
+    assert "1 diverged runs left out of the boxes, counted under the labels" in labels[-1]

@@ -344,6 +344,7 @@ def tradeoff_figure(results: Mapping[str, BenchmarkResult], *, extra: Sequence[d
                         va="top", fontsize=7, color="0.3")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.tick_params(which="minor", labelsize=6)       # a range under a decade labels its minor ticks
         ax.set_xlabel(f"median total variation of u ({res.units['u']})")
         ax.set_ylabel(f"median peak |e_{res.output}| ({res.units['y']})")
         lim = "" if res.rate_limit is None else f", rate limit {res.rate_limit:.3g} {res.units['u']}/s"
