@@ -98,8 +98,9 @@ def _controller_help() -> str:
 
 
 # ------------------------------------------------------------------ config layers
-def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """Turn the simulate/train flags that were given into a config layer."""
+def _overrides_from_args(args: argparse.Namespace, *, solver_method: bool = True) -> dict[str, Any]:
+    """Turn the simulate/train flags that were given into a config layer (``--method`` is the solver's
+    for ``simulate``, the training method's for ``train``: ``solver_method=False``)."""
     over: dict[str, Any] = {}
 
     def put(path: str, value: Any) -> None:
@@ -111,8 +112,8 @@ def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
     for flag, path in (("plant", "plant.preset"), ("controller", "controller.kind"),
                        ("uncertainty", "uncertainty.preset"), ("scale", "uncertainty.scale"),
-                       ("duration", "simulation.duration"), ("dt", "simulation.dt"), ("method", "simulation.method"),
-                       ("seed", "seed"), ("setting", "setting")):
+                       ("duration", "simulation.duration"), ("dt", "simulation.dt"), ("seed", "seed"),
+                       ("setting", "setting"), *((("method", "simulation.method"),) if solver_method else ())):
         if getattr(args, flag, None) is not None:
             put(path, getattr(args, flag))
     if getattr(args, "saturation", False):
@@ -123,10 +124,7 @@ def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    over = _overrides_from_args(args)
-    over.get("simulation", {}).pop("method", None)        # train --method is the training method
-    if not over.get("simulation", True):
-        over.pop("simulation")
+    over = _overrides_from_args(args, solver_method=False)     # train --method is the training method
     train: dict[str, Any] = {}
     for flag, key in (("episodes", "episodes"), ("method", "method"), ("network", "network")):
         if getattr(args, flag, None) is not None:
