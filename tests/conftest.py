@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import jax
 import matplotlib
 import numpy as np
 import pytest
@@ -12,6 +18,19 @@ from lstmac._jax import configure_cpu_devices
 # what the command line does for its process: file-only figures, one XLA CPU device per core
 matplotlib.use("Agg")
 configure_cpu_devices()
+
+# One persistent XLA compilation cache for the test run, shared by the xdist workers and the
+# command-line processes the tests start (they inherit the variable): the crash-safety and
+# resume tests run the same training or benchmark in several processes, and each would compile
+# it again.  A cached executable is the compiled program itself, so no number changes.
+_CACHE = Path(tempfile.gettempdir()) / f"lstmac-test-jax-cache-{os.environ.get('PYTEST_XDIST_TESTRUNUID', os.getpid())}"
+os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_CACHE)
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if not hasattr(session.config, "workerinput"):       # the controller, once every worker is done
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -35,10 +35,10 @@ def _without_seconds(obj):
 def test_benchmark_killed_during_a_setting_resumes_bit_identical(tmp_path):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert main([*BENCH, "--out", str(whole)]) == 0
-    proc = _killed(BENCH, cut, after_units=2)          # ideal and limits are done; killed before real
+    proc = _killed(BENCH, cut, after_units=1)          # ideal is done; killed as limits begins
     assert proc.returncode == -9, proc.stderr
     manifest = json.loads((cut / "manifest.json").read_text())
-    assert manifest["units"] == ["ideal/baseline", "limits/baseline"] and not manifest["complete"]
+    assert manifest["units"] == ["ideal/baseline"] and not manifest["complete"]
     assert main([*BENCH, "--out", str(cut)]) == 2                      # not silently restarted
     assert main([*BENCH, "--out", str(cut), "--resume"]) == 0
     for setting in ("ideal", "limits", "real"):
@@ -48,6 +48,9 @@ def test_benchmark_killed_during_a_setting_resumes_bit_identical(tmp_path):
         assert (whole / f"runs_b747_{setting}.csv").read_text() == (cut / f"runs_b747_{setting}.csv").read_text()
         assert (whole / f"table_b747_{setting}.md").read_text() == (cut / f"table_b747_{setting}.md").read_text()
     assert json.loads((cut / "manifest.json").read_text())["complete"]
+    # another benchmark into it is refused (tests/test_runfolder.py: --overwrite replaces it cleanly)
+    one = ["benchmark", "--controllers", "baseline", "--n", "2", "--duration", "2", "--setting", "ideal", "--quiet"]
+    assert main([*one, "--out", str(cut)]) == 2
 
 
 def test_tune_killed_after_a_search_resumes_bit_identical(tmp_path, capsys):
