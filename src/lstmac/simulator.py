@@ -45,7 +45,7 @@ from ._jax import Array, batch_devices, jax, jnp, shard_batch, task_device
 from ._threads import run_concurrently
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
-from .controllers._base import Component, Context
+from .controllers._base import Component, Context, LoopModel, Truth
 from .limits import check_bytes, check_seed, check_steps, gib, memory_budget
 from .reference import Reference, Step
 from .result import BatchResult, SimulationResult
@@ -124,6 +124,10 @@ def _rollout(
     x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
     conts0 = tuple(st[0] for st in run.init)
     discs0 = tuple(st[1] for st in run.init)
+    # a component that streams (an open-loop input sequence) gets one row of its sequence per step
+    streamed = tuple(j for j, comp in enumerate(comps) if comp.streams)
+    streams = tuple(discs0[j] for j in streamed)
+    discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
     zeros_m = jnp.zeros(m)
     # The "real" setting (all static: without sensors or lag the step is unchanged).
     sens = loop.sensors
@@ -231,8 +235,13 @@ def _rollout(
     if len(branches) == 1:
         branches = branches * 2
 
-    def step(carry: tuple, k: Array) -> tuple[tuple, Array | None]:
+    def step(carry: tuple, inputs: Any) -> tuple[tuple, Array | None]:
         y, discs, a_prev, flags, bad, ext, real = carry
+        if streamed:
+            k, rows_now = inputs
+            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(discs))
+        else:
+            k = inputs
         t = k * dt
         x_true, x_m, conts = y[0], y[1], y[2]
         # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
@@ -248,12 +257,17 @@ def _rollout(
             u_late = real["ubuf"][k % d_cmd]
         meas = (noise, held)
         x = measure(x_true, meas)
-        # f_true is not known before the segment is chosen: sample() sees zeros there
-        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
-                      flags[0], flags[1], zeros_m)
-        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
         gain = run.scale * run.gains[seg]
+        # f_true is not known before the segment is chosen: sample() sees zeros there
+        truth = None
+        if any(comp.reads_truth for comp in comps):
+            truth = Truth(x_true, x_m, y[3] if lag else None,
+                          None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
+                          _active_f(loop, run, seg, gain))
+        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
+                      flags[0], flags[1], zeros_m, truth)
+        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
         if d_cmd:
@@ -274,11 +288,28 @@ def _rollout(
         real0["ubuf"] = jnp.broadcast_to(run.u0, (d_cmd, m))
     y0 = (x0, x0, conts0) if not lag else (x0, x0, conts0, run.u0)
     carry0 = (y0, discs0, run.u0, (zeros_m, zeros_m), jnp.asarray(-1), ext0, real0)
-    carry, rows = jax.lax.scan(step, carry0, jnp.arange(n_steps + 1))
+    steps = jnp.arange(n_steps + 1)
+    carry, rows = jax.lax.scan(step, carry0, (steps, streams) if streamed else steps)
     _, _, _, _, bad, ext, _ = carry
     ext_out = {f"{name}_min": lo for name, (lo, _) in ext.items()}
     ext_out.update({f"{name}_max": hi for name, (_, hi) in ext.items()})
     return rows, ext_out, bad
+
+
+def _active_f(loop: ClosedLoop, run: Runs, seg: Array, gain: Array) -> Any:
+    """``with_f(solve, operand)`` of :class:`~lstmac.controllers.Truth`: ``solve(f, operand)`` with the
+    active segment's function (gain and matched linear term included), one branch per function."""
+    m = loop.m
+
+    def with_f(solve: Any, operand: Any) -> Any:
+        def branch(fn: Any) -> Any:
+            def f(x_p: Array, tau: Array) -> Array:
+                out = gain * jnp.reshape(fn(x_p, tau), (m,))
+                return out + run.K_lin @ x_p if loop.has_linear else out
+            return lambda op: solve(f, op)
+        return jax.lax.switch(run.fn_ids[seg], [branch(fn) for fn in loop.table], operand)
+
+    return with_f
 
 
 def _loop_signal_shape(name: str, n: int, m: int, s: int) -> tuple[int, ...]:
@@ -595,6 +626,11 @@ class Simulator:
         if sensors is not None:
             sensors.check(design.plant.n_p)
             sensors.delay_steps(self.dt)
+        model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt)
+        self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp
+                                for comp in self.components)
+        #: what the components that plan their runs (``clairvoyant``) reported in the last rollout_fn
+        self.plan_reports: list[Any] = []
         self._loops: dict[tuple, ClosedLoop] = {}
         self._probed: set[Any] = set()
         steps_for(self.dt, self.dt)
@@ -829,6 +865,8 @@ class Simulator:
         self._check_names((*(rec_names or ()), *extrema))
         self._check_size(n_steps, len(uncs), rec_names)
         loop, runs, axes = self._inputs(uncs, keys, x_p0, u0)
+        if any(comp.needs_plan() for comp in self.components):
+            runs = self._planned(runs, uncs, keys, duration, x_p0, u0)
         mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
         if mode == "map":  # lax.map takes every field per run
             runs = _full_batch(runs, axes, len(uncs))
@@ -836,6 +874,24 @@ class Simulator:
         fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
                        axes)
         return fn, runs
+
+    def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,
+                 x_p0: Any, u0: Any) -> Runs:
+        """``runs`` with the discrete state of every planning component computed for each run
+        (:meth:`~lstmac.controllers.Component.plan`, with its reports in :attr:`plan_reports`)."""
+        self.plan_reports = []
+        init = list(runs.init)
+        for j, comp in enumerate(self.components):
+            if not comp.needs_plan():
+                continue
+            plans = []
+            for i, unc in enumerate(uncs):
+                disc, report = comp.plan(self, unc, duration=duration, key=keys[i], x_p0=x_p0, u0=u0)
+                plans.append(disc)
+                self.plan_reports.append({"component": comp.kind, "run": i, **report})
+            disc = plans[0] if len(uncs) == 1 else jax.tree.map(lambda *leaves: jnp.stack(leaves), *plans)
+            init[j] = (init[j][0], disc)
+        return runs._replace(init=tuple(init))
 
     def rollout(
         self,

@@ -33,9 +33,43 @@ from .._strict import format_errors
 from ..baseline import ClosedLoopDesign
 from ..signals import Role
 
-__all__ = ["Component", "Context", "Role", "BuildContext", "require_design", "validated", "check_step"]
+__all__ = ["Component", "Context", "Truth", "LoopModel", "Role", "BuildContext", "require_design", "validated",
+           "check_step"]
 
 PyTree = Any
+
+
+class Truth(NamedTuple):
+    """What only a perfect-knowledge reference may read (``mpc``), at the start of a step.
+
+    Attributes:
+        x: the true augmented state [x_p; x_e] (n,) (no noise, no delay).
+        x_m: the reference-model state (n,).
+        surface: the lagged surface position (m,), or None without an actuator lag.
+        pending: the commands already sent that reach the actuator at steps k, k+1, ...,
+            k+d-1 (d, m) under a command delay of d steps, or None without one.
+        with_f: ``with_f(solve, operand)`` calls ``solve(f, operand)`` with ``f(x_p, t)`` the
+            uncertainty function of the segment active now (its gain and matched linear term
+            included), as a real conditional over the schedule's functions; the future
+            switches stay unknown.
+    """
+
+    x: Array
+    x_m: Array
+    surface: Array | None
+    pending: Array | None
+    with_f: Any
+
+
+class LoopModel(NamedTuple):
+    """The loop a component runs in (:meth:`Component.attach`): what a perfect model knows."""
+
+    design: ClosedLoopDesign
+    actuator: Any
+    reference: Any
+    solver: Any
+    sensors: Any
+    dt: float
 
 
 class Context(NamedTuple):
@@ -55,6 +89,9 @@ class Context(NamedTuple):
         mag_flag: magnitude-saturation sign of the previous step (m,).
         f_true: the true uncertainty f(x_p, t) at this stage.  Only the perfect-knowledge
             canceller (``oracle``) may read it: a realisable controller must not.
+        truth: in :meth:`Component.sample` only, the :class:`Truth` of the step (the true
+            state and the active uncertainty function), for the perfect-knowledge references;
+            None at the solver stages.
     """
 
     t: Array
@@ -69,6 +106,7 @@ class Context(NamedTuple):
     rate_flag: Array
     mag_flag: Array
     f_true: Array
+    truth: Truth | None = None
 
 
 class BuildContext(NamedTuple):
@@ -99,6 +137,11 @@ class Component(eqx.Module):
 
     kind: ClassVar[str] = ""
     Config: ClassVar[type[BaseModel] | None] = None
+    #: whether :meth:`sample` reads ``ctx.truth`` (the perfect-knowledge references only)
+    reads_truth: ClassVar[bool] = False
+    #: whether the discrete state is a sequence with one row per step (N + 1 rows), of which the
+    #: loop hands the component row k at step k (an open-loop input such as ``clairvoyant``'s)
+    streams: ClassVar[bool] = False
 
     # ---------------------------------------------------------- signals
     def signal_roles(self) -> Mapping[str, Role]:
@@ -130,6 +173,23 @@ class Component(eqx.Module):
         example the minibatches and gradient steps of an inner training loop.  The simulator checks
         them against :mod:`lstmac.limits` before any work; the default is nothing."""
         return 0, 0
+
+    def attach(self, model: LoopModel) -> Component:
+        """The component that runs in this loop (the simulator calls it once, at construction).
+        A reference with a perfect model (``mpc``, ``clairvoyant``) keeps the loop's actuator,
+        command, solver and sensors here; the default is the component itself."""
+        return self
+
+    def needs_plan(self) -> bool:
+        """Whether :meth:`plan` must compute this component's discrete state for each run."""
+        return False
+
+    def plan(self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any,
+             u0: Any) -> tuple[PyTree, dict[str, Any]]:
+        """``(discrete state, report)`` of one run, computed before it with full knowledge of the run
+        (the ``clairvoyant`` reference's optimal input sequence); only called when
+        :meth:`needs_plan` is true.  The simulator keeps the reports in ``plan_reports``."""
+        raise NotImplementedError(f"{type(self).__name__} has no plan")
 
     # ------------------------------------------------------------- loop
     def init(self, key: Array) -> tuple[PyTree, PyTree]:

@@ -34,6 +34,8 @@ BUILTIN: dict[str, str] = {
     "lstm": "lstmac.controllers.compensator:Compensator",
     "gru": "lstmac.controllers.compensator:GRUCompensator",
     "oracle": "lstmac.controllers.oracle:Oracle",
+    "mpc": "lstmac.controllers.mpc:MPC",
+    "clairvoyant": "lstmac.controllers.clairvoyant:Clairvoyant",
     "mrac": "lstmac.controllers.mrac:MRAC",
     "cl-mrac": "lstmac.controllers.cl_mrac:ConcurrentLearningMRAC",
     "deep-mrac": "lstmac.controllers.deep_mrac:DeepMRAC",

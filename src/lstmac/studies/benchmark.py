@@ -73,7 +73,7 @@ def fmt(x: Any, d: int = 3) -> str:
 
 __all__ = ["BenchmarkResult", "BenchmarkPlan", "ControllerRuns", "METRICS", "run_benchmark", "run_benchmarks",
            "plan_benchmark", "save_benchmark", "controller_config", "batch_metrics", "run_metrics", "tuned_tables",
-           "tradeoff_figure", "parse_model_specs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS"]
+           "tradeoff_figure", "parse_model_specs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES"]
 
 #: the controllers of ``lstmac benchmark`` by default.
 DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "oracle")
@@ -84,6 +84,10 @@ BENCHMARK_OUTPUTS = ("report.md", "run.json", "benchmark_*.json", "table_*.md", 
 
 #: below this (display units) the canceller's error is round-off, and no ratio to it is given.
 ORACLE_FLOOR = 1e-9
+
+#: the references that the tables give ratios to, when they run: the perfect-knowledge canceller, the causal
+#: limit (receding horizon with a perfect model) and the best input sequence with full knowledge
+REFERENCES = ("oracle", "mpc", "clairvoyant")
 
 #: the metrics of the table: key -> (label, unit kind); unit kind "y", a state name, "u" or "".
 METRICS = ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")
@@ -142,8 +146,9 @@ class BenchmarkResult:
         return next((c for c in self.controllers if c.kind == kind), None)
 
     def summary(self) -> list[dict[str, Any]]:
-        """Per controller: median and 90th percentile of each metric, ratios of medians to the oracle."""
-        oracle = self.get("oracle")
+        """Per controller: median and 90th percentile of each metric, ratios of medians to each reference
+        present (:data:`REFERENCES`: the canceller ``oracle``, the causal limit ``mpc``, ``clairvoyant``)."""
+        refs = [(name, self.get(name)) for name in REFERENCES if self.get(name) is not None]
         rows = []
         for c in self.controllers:
             row: dict[str, Any] = {"controller": c.kind, "runs": len(c.metrics["diverged"]),
@@ -153,12 +158,12 @@ class BenchmarkResult:
                     continue
                 row[f"{key}_median"] = c.stat(key, 0.5)
                 row[f"{key}_p90"] = c.stat(key, 0.9)
-            if oracle is not None:
+            for name, ref_runs in refs:
                 for key in ("peak_e_y", "rms_e_y"):
-                    ref = oracle.stat(key, 0.5)
+                    ref = ref_runs.stat(key, 0.5)
                     val = c.stat(key, 0.5)
                     # without limits the canceller is exact (round-off): no ratio is meaningful
-                    row[f"{key}_x_oracle"] = (None if not (math.isfinite(ref) and ref > ORACLE_FLOOR) else
+                    row[f"{key}_x_{name}"] = (None if not (math.isfinite(ref) and ref > ORACLE_FLOOR) else
                                               val / ref if math.isfinite(val) else math.inf)
             rows.append(row)
         return rows
@@ -211,12 +216,11 @@ class BenchmarkResult:
     # ------------------------------------------------------------ render
     def table_markdown(self) -> str:
         uy, uu = self.units["y"], self.units["u"]
-        has_oracle = self.get("oracle") is not None
+        refs = [name for name in REFERENCES if self.get(name) is not None]
         header = ["controller", f"peak e_{self.output} ({uy}) median / p90", f"RMS e_{self.output} ({uy}) median / p90",
                   f"peak abs du/dt ({uu}/s) median / p90", f"total variation u ({uu}) median",
                   "time in rate saturation median", "diverged"]
-        if has_oracle:
-            header[3:3] = ["peak x oracle", "RMS x oracle"]
+        header[3:3] = [f"{what} x {name}" for name in refs for what in ("peak", "RMS")]
         rows = []
         for r in self.summary():
             row = [f"`{r['controller']}`",
@@ -224,8 +228,7 @@ class BenchmarkResult:
                    f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])}",
                    f"{fmt(r['peak_dudt_median'], 1)} / {fmt(r['peak_dudt_p90'], 1)}",
                    fmt(r["tv_u_median"], 1), fmt(r["rate_sat_median"]), f"{r['diverged']}/{r['runs']}"]
-            if has_oracle:
-                row[3:3] = [fmt(r.get("peak_e_y_x_oracle"), 2), fmt(r.get("rms_e_y_x_oracle"), 2)]
+            row[3:3] = [fmt(r.get(f"{key}_x_{name}"), 2) for name in refs for key in ("peak_e_y", "rms_e_y")]
             rows.append(row)
         return "\n".join(markdown_table(header, rows))
 

@@ -1,0 +1,133 @@
+"""The perfect model of the loop's step that the ``mpc`` reference predicts with.
+
+It is the simulator's step (SPEC section 1) for a command held over the step: the actuator's
+limiter at the step start and inside the step (:meth:`~lstmac.Actuator.sample` and
+:meth:`~lstmac.Actuator.stage`), its lag, the plant with the uncertainty function ``f`` of the
+active segment, the reference model, integrated by the loop's own solver.  Its input is
+parametrised by the *move* ``d`` relative to the input applied at the previous step start,
+``u_k = a_(k-1) + d`` with ``|d| <= R dt`` (the box of :func:`move_bounds`, in which the limiter
+at the step start never binds, so the prediction is smooth in the moves); a move on its bound
+is sent as a command one more ``R dt`` beyond it (:func:`command_of`), so that the actuator also
+ramps inside the step, as it does for any command past the rate limit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+import equinox as eqx
+
+from .._jax import Array, jax, jnp
+from ._base import LoopModel
+
+__all__ = ["PerfectModel", "PredictionState", "predict", "move_bounds", "command_of", "blocks"]
+
+
+class PerfectModel(eqx.Module):
+    """The loop's matrices, actuator, solver and step, as arrays a jitted prediction can carry."""
+
+    A: Array
+    B: Array
+    B_m: Array
+    A_m: Array
+    C_p: Array
+    actuator: Any
+    solver: Any
+    n_p: int = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+
+    @classmethod
+    def of(cls, loop: LoopModel) -> PerfectModel:
+        d = loop.design
+        return cls(jnp.asarray(d.A), jnp.asarray(d.B), jnp.asarray(d.B_m), jnp.asarray(d.A_m),
+                   jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, d.plant.n_p, float(loop.dt))
+
+
+class PredictionState(NamedTuple):
+    """The loop's state at a step start, as the model needs it."""
+
+    x: Array            # augmented state [x_p; x_e] (n,)
+    x_m: Array          # reference-model state (n,)
+    surface: Array      # lagged surface (m,) (unused without a lag)
+    a_prev: Array       # the limiter's output at the previous step start (m,)
+
+
+def move_bounds(model: PerfectModel, m: int) -> tuple[Array, Array]:
+    """The box of the moves: ``+-R dt`` per input (``+-inf`` without a rate limit)."""
+    rate = getattr(model.actuator, "rate_max", None)
+    bound = jnp.full(m, jnp.inf) if rate is None else jnp.asarray(rate) * model.dt
+    return -bound, bound
+
+
+def command_of(model: PerfectModel, a_prev: Array, move: Array) -> Array:
+    """The command of a move: ``a_prev + d``, and one more ``R dt`` past a move on its bound (the
+    input then keeps ramping inside the step); no gradient flows through that extension."""
+    lo, hi = move_bounds(model, move.shape[-1])
+    tol = 1e-9 * jnp.where(jnp.isfinite(hi), hi, 1.0)
+    extra = jnp.where(move >= hi - tol, hi, jnp.where(move <= lo + tol, lo, 0.0))
+    extra = jnp.where(jnp.isfinite(extra), extra, 0.0)
+    return a_prev + move + jax.lax.stop_gradient(extra)
+
+
+def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: PredictionState, t0: Array, r: Array,
+            moves: Array, pending: Array | None) -> tuple[Array, Array, Array]:
+    """Predict the loop over ``len(moves)`` steps from ``state`` at ``t0``.
+
+    Arguments:
+        model: the loop (design, actuator, solver, dt).
+        f: the uncertainty function assumed to persist, ``f(x_p, t)``.
+        state: the state at ``t0``.
+        t0: the time of the first step.
+        r: the command, held over the horizon (m,).
+        moves: the move of each step's command (H, m) (the first ``d`` steps of a command delay
+            ignore theirs: ``pending`` gives their commands).
+        pending: the absolute commands of the first ``d`` steps (d, m), or None.
+
+    Returns:
+        ``(x, x_m, u)``: the augmented and reference-model states after each step (H, n) and
+        the command of each step (H, m).
+    """
+    A, B, B_m, A_m = model.A, model.B, model.B_m, model.A_m
+    n_p, dt, act = model.n_p, model.dt, model.actuator
+    lag = float(act.lag)
+    n_pending = 0 if pending is None else pending.shape[0]
+    Bmr = B_m @ r
+
+    def derivative(y: tuple, a: Array, tau: Array) -> tuple:
+        x, xm, surf = y
+        u = a if not lag else surf
+        dx = A @ x + B @ (u + f(x[:n_p], tau)) + Bmr
+        dsurf = (a - surf) / lag if lag else jnp.zeros_like(surf)
+        return dx, A_m @ xm + Bmr, dsurf
+
+    def step(carry: tuple, j: Array) -> tuple:
+        y, a_prev = carry
+        t = t0 + j * dt
+        u = command_of(model, a_prev, moves[j])
+        if n_pending:
+            u = jnp.where(j < n_pending, pending[jnp.minimum(j, n_pending - 1)], u)
+        a, _, _ = act.sample(u, a_prev, dt)
+        k1 = derivative(y, a, t)
+        y_new = model.solver.advance(lambda yc, c: derivative(yc, act.stage(u, a, c * dt), t + c * dt), y, k1, dt)
+        return (y_new, a), (y_new[0], y_new[1], u)
+
+    y0 = (state.x, state.x_m, state.surface)
+    _, (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(moves.shape[0]))
+    return xs, xms, us
+
+
+def blocks(n_steps: int, n_moves: int) -> np.ndarray:
+    """Move blocking: the block of each of ``n_steps`` steps for ``n_moves`` free moves, short
+    blocks first (quadratic spacing: the first moves are single steps)."""
+    n_moves = min(n_moves, n_steps)
+    edges = [0]
+    for i in range(1, n_moves + 1):
+        edges.append(max(edges[-1] + 1, int(round(n_steps * (i / n_moves) ** 2))))
+    edges[-1] = n_steps
+    idx = np.zeros(n_steps, dtype=int)
+    for b in range(n_moves):
+        idx[edges[b]:edges[b + 1]] = b
+    return idx

@@ -1,0 +1,186 @@
+"""The causal limit (kind ``mpc``): receding-horizon control with a perfect model.
+
+At every step start ``t_k`` it solves, from the true state (no noise, no delay),
+
+    min over the moves d_0..d_(H-1)   sum_(j=1..H) |C_p^T e_p,j|^2 + w |e_p,j|^2 + rho |d|^2
+    subject to                        the loop's step (:mod:`lstmac.controllers._prediction`),
+                                      |d_j| <= R dt (a move on its bound also ramps inside the step)
+
+with ``e_p = x_p - x_m,p`` predicted by the loop's own step: its actuator (the limiter at
+the step start and inside the step, the lag), solver and reference model, the commands
+already sent under a command delay, the plant, and the uncertainty function *active now*
+assumed to persist (``Truth.with_f``); the command ``r`` is held at its present value.  It
+knows nothing of the future switches, so it is the best a causal controller with the
+canceller's information can do, up to the horizon and the solver's accuracy.  The first
+command is sent through the actuator like any other controller's.
+
+The problem is solved by Gauss-Newton: the predicted errors are linearised in the moves
+(``jax.jacfwd`` through the prediction), and each linearisation's box-constrained
+least-squares problem is solved exactly by coordinate descent (a fixed number of sweeps); a
+step that does not lower the true cost is not taken.  Move blocking keeps the problem small:
+``moves`` free moves over the ``horizon``, the first steps one move each
+(:func:`~lstmac.controllers._prediction.blocks`).  Everything runs inside the jitted loop.
+
+The reference is a benchmark device, not a controller to fly: it reads the loop's truth,
+which no realisable controller may (``docs/benchmark.md``, "references").
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import equinox as eqx
+import numpy as np
+from pydantic import BaseModel, Field
+
+from .._errors import ConfigError
+from .._jax import Array, jax, jnp
+from .._strict import StrictModel
+from ..signals import Role
+from ._base import BuildContext, Component, Context, LoopModel, require_design, validated
+from ._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict
+
+__all__ = ["MPC", "MPCConfig"]
+
+
+class MPCConfig(StrictModel):
+    """Settings of the receding-horizon reference (``[controller.mpc]``)."""
+
+    horizon: float = Field(0.5, gt=0, le=10.0, description="prediction horizon in seconds (default 0.5)")
+    moves: int = Field(8, ge=1, le=50, description="free moves over the horizon (move blocking; default 8)")
+    iterations: int = Field(3, ge=1, le=20, description="Gauss-Newton iterations per step (default 3)")
+    sweeps: int = Field(30, ge=1, le=1000, description="coordinate-descent sweeps per least-squares problem")
+    state_weight: float = Field(0.01, ge=0, le=1e6,
+                                description="weight of every plant state's error beside the output's (default 0.01)")
+    move_weight: float = Field(1e-6, ge=0, le=1e6, description="weight rho of the moves (regularisation)")
+
+
+class MPC(Component):
+    """Receding-horizon control with a perfect model (see the module docstring).
+
+    Arguments:
+        design: the closed-loop design.
+        horizon, moves, iterations, sweeps, state_weight, move_weight: see :class:`MPCConfig`.
+    """
+
+    kind: ClassVar[str] = "mpc"
+    Config: ClassVar[type[BaseModel]] = MPCConfig
+    reads_truth: ClassVar[bool] = True
+
+    config: MPCConfig = eqx.field(static=True)
+    K: Array
+    m: int = eqx.field(static=True)
+    model: PerfectModel | None = None
+
+    def __init__(self, design: Any, *, model: PerfectModel | None = None, **values: Any) -> None:
+        design = require_design(design, "MPC")
+        self.config = validated(MPCConfig, "MPC (mpc)", values)
+        self.K = jnp.asarray(design.K)
+        self.m = design.plant.m
+        self.model = model
+
+    @classmethod
+    def from_config(cls, config: MPCConfig, build: BuildContext) -> MPC:
+        return cls(build.design, **config.model_dump())
+
+    def check(self, design: Any) -> None:
+        if self.K.shape != design.K.shape or not np.allclose(np.asarray(self.K), design.K, rtol=1e-12):
+            raise ConfigError("this MPC was built for another design: build it with MPC(design)")
+
+    def attach(self, model: LoopModel) -> MPC:
+        return eqx.tree_at(lambda c: c.model, self, PerfectModel.of(model), is_leaf=lambda v: v is None)
+
+    def signal_roles(self) -> dict[str, Role]:
+        return {"u_mpc": Role.CONTROL}
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, **self.config.model_dump()}
+
+    # ------------------------------------------------------------------ the horizon
+    def steps(self) -> int:
+        if self.model is None:
+            raise ConfigError("MPC runs inside a Simulator, which gives it the loop's model")
+        return max(1, int(round(self.config.horizon / self.model.dt)))
+
+    def _check_horizon(self, n_pending: int) -> int:
+        H = self.steps()
+        if H <= n_pending:
+            raise ConfigError(f"the MPC horizon of {H} step(s) does not reach past the command delay of {n_pending} "
+                              "step(s): lengthen [controller.mpc] horizon")
+        return H
+
+    def footprint(self, n_steps: int) -> tuple[int, int]:
+        cfg = self.config
+        m = self.m
+        per_step = cfg.iterations * self.steps() * (cfg.moves * m + 2)
+        return 0, int((n_steps + 1) * per_step)
+
+    def init(self, key: Array) -> tuple[None, tuple[Array, Array]]:
+        m = self.m
+        return None, (jnp.zeros((self.config.moves, m)), jnp.zeros(m))
+
+    def evaluate(self, cont: None, disc: tuple[Array, Array], ctx: Context) -> tuple[dict[str, Array], None]:
+        return {"u_mpc": disc[1] - ctx.u_bl}, None
+
+    def sample(self, cont: None, disc: tuple[Array, Array], ctx: Context) -> tuple[Array, Array]:
+        if ctx.truth is None:
+            raise ConfigError("MPC needs the loop's truth at the step start (it runs inside a Simulator)")
+        model, cfg, truth = self.model, self.config, ctx.truth
+        m, n_p = self.m, model.n_p
+        pending = truth.pending
+        n_pending = 0 if pending is None else pending.shape[0]
+        H = self._check_horizon(n_pending)
+        blk = blocks(H - n_pending, cfg.moves)
+        idx, n_moves = jnp.asarray(blk), int(blk[-1]) + 1
+        lo, hi = move_bounds(model, m)
+        lo, hi = jnp.broadcast_to(lo, (n_moves, m)).ravel(), jnp.broadcast_to(hi, (n_moves, m)).ravel()
+        C = model.C_p
+        surface = truth.surface if truth.surface is not None else jnp.zeros(m)
+        state = PredictionState(truth.x, truth.x_m, surface, ctx.u_prev)
+        sw, rho = float(np.sqrt(cfg.state_weight)), float(np.sqrt(cfg.move_weight))
+
+        def solve(f: Any, D0: Array) -> tuple[Array, Array]:
+            def moves_of(z: Array) -> Array:
+                D = z.reshape(n_moves, m)
+                # a command sent now arrives after the delay: the moves start there
+                own = D[idx]
+                return jnp.concatenate([jnp.zeros((n_pending, m)), own]) if n_pending else own
+
+            def residual(z: Array) -> Array:
+                xs, xms, _ = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
+                e = xs[:, :n_p] - xms[:, :n_p]
+                return jnp.concatenate([(e @ C).ravel(), sw * e.ravel(), rho * z])
+
+            def cost(z: Array) -> Array:
+                res = residual(z)
+                return res @ res
+
+            def gauss_newton(_: int, z: Array) -> Array:
+                res = residual(z)
+                J = jax.jacfwd(residual)(z)
+                Hm = J.T @ J
+                g = J.T @ res
+                # Levenberg-Marquardt damping: a move the linearisation cannot see stays put
+                Hm = Hm + (1e-6 * jnp.mean(jnp.diag(Hm)) + 1e-300) * jnp.eye(z.shape[0])
+                diag = jnp.diag(Hm)
+
+                def sweep(_: int, dz: Array) -> Array:
+                    def coord(i: int, dz: Array) -> Array:
+                        grad_i = g[i] + Hm[i] @ dz
+                        new = jnp.clip(dz[i] - grad_i / diag[i], lo[i] - z[i], hi[i] - z[i])
+                        return dz.at[i].set(new)
+                    return jax.lax.fori_loop(0, z.shape[0], coord, dz)
+
+                dz = jax.lax.fori_loop(0, cfg.sweeps, sweep, jnp.zeros_like(z))
+                # the full step, else half of it, else none: whichever costs least
+                c0, c1, c2 = cost(z), cost(z + dz), cost(z + 0.5 * dz)
+                best = jnp.where(c1 <= c2, z + dz, z + 0.5 * dz)
+                return jnp.where(jnp.minimum(c1, c2) < c0, best, z)
+
+            z0 = jnp.clip(D0.ravel(), lo, hi)
+            z = jax.lax.fori_loop(0, cfg.iterations, gauss_newton, z0)
+            _, _, us = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
+            return z.reshape(n_moves, m), us[n_pending]
+
+        D, u_cmd = truth.with_f(solve, disc[0])
+        return D, u_cmd
