@@ -23,7 +23,8 @@ import equinox as eqx
 from .._jax import Array, jax, jnp
 from ._base import LoopModel
 
-__all__ = ["PerfectModel", "PredictionState", "predict", "move_bounds", "command_of", "blocks"]
+__all__ = ["PerfectModel", "PredictionState", "advance", "move_step", "magnitude", "predict", "move_bounds", "command_of",
+           "blocks"]
 
 
 class PerfectModel(eqx.Module):
@@ -36,6 +37,7 @@ class PerfectModel(eqx.Module):
     C_p: Array
     actuator: Any
     solver: Any
+    reference: Any
     n_p: int = eqx.field(static=True)
     dt: float = eqx.field(static=True)
 
@@ -43,7 +45,29 @@ class PerfectModel(eqx.Module):
     def of(cls, loop: LoopModel) -> PerfectModel:
         d = loop.design
         return cls(jnp.asarray(d.A), jnp.asarray(d.B), jnp.asarray(d.B_m), jnp.asarray(d.A_m),
-                   jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, d.plant.n_p, float(loop.dt))
+                   jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, loop.reference, d.plant.n_p,
+                   float(loop.dt))
+
+
+def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
+            y: tuple, u: Array, a: Array, t: Array) -> tuple:
+    """One step of the loop from ``y = (x, x_m, surface)`` at ``t``: the command ``u`` held over the
+    step, ``a`` the limiter's output at the step start; inside the step the plant sees
+    ``actuator.stage(u, a, h)`` (through the lag, if any), and the command is ``r_of(tau, t_mid)``."""
+    A, B, B_m, A_m = model.A, model.B, model.B_m, model.A_m
+    n_p, dt, act = model.n_p, model.dt, model.actuator
+    lag = float(act.lag)
+    t_mid = t + 0.5 * dt
+
+    def derivative(y: tuple, a_c: Array, tau: Array) -> tuple:
+        x, xm, surf = y
+        Bmr = B_m @ r_of(tau, t_mid)
+        dx = A @ x + B @ ((a_c if not lag else surf) + f(x[:n_p], tau)) + Bmr
+        dsurf = (a_c - surf) / lag if lag else jnp.zeros_like(surf)
+        return dx, A_m @ xm + Bmr, dsurf
+
+    k1 = derivative(y, a, t)
+    return model.solver.advance(lambda yc, c: derivative(yc, act.stage(u, a, c * dt), t + c * dt), y, k1, dt)
 
 
 class PredictionState(NamedTuple):
@@ -72,6 +96,27 @@ def command_of(model: PerfectModel, a_prev: Array, move: Array) -> Array:
     return a_prev + move + jax.lax.stop_gradient(extra)
 
 
+def magnitude(act: Any, a: Array) -> Array:
+    """``a`` within the actuator's magnitude limits (unchanged without them)."""
+    lo, hi = getattr(act, "u_min", None), getattr(act, "u_max", None)
+    return a if lo is None else jnp.clip(a, lo, hi)
+
+
+def move_step(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
+              y: tuple, a_prev: Array, move: Array, t: Array) -> tuple[tuple, Array, Array]:
+    """One step of a move ``|d| <= R dt``: the applied input ``a = a_prev + d`` (within the magnitude
+    limits), the command :func:`command_of` (so a move on its bound ramps on inside the step), and the
+    loop's step.  Inside the box the rate clip of the actuator never binds, so ``a`` is written without
+    it, which keeps the derivative in the move where the move sits on its bound.
+
+    Returns:
+        ``(y_new, a, u)``.
+    """
+    u = command_of(model, a_prev, move)
+    a = magnitude(model.actuator, a_prev + move)
+    return advance(model, f, r_of, y, u, a, t), a, u
+
+
 def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: PredictionState, t0: Array, r: Array,
             moves: Array, pending: Array | None) -> tuple[Array, Array, Array]:
     """Predict the loop over ``len(moves)`` steps from ``state`` at ``t0``.
@@ -90,28 +135,21 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
         ``(x, x_m, u)``: the augmented and reference-model states after each step (H, n) and
         the command of each step (H, m).
     """
-    A, B, B_m, A_m = model.A, model.B, model.B_m, model.A_m
-    n_p, dt, act = model.n_p, model.dt, model.actuator
-    lag = float(act.lag)
+    dt, act = model.dt, model.actuator
     n_pending = 0 if pending is None else pending.shape[0]
-    Bmr = B_m @ r
-
-    def derivative(y: tuple, a: Array, tau: Array) -> tuple:
-        x, xm, surf = y
-        u = a if not lag else surf
-        dx = A @ x + B @ (u + f(x[:n_p], tau)) + Bmr
-        dsurf = (a - surf) / lag if lag else jnp.zeros_like(surf)
-        return dx, A_m @ xm + Bmr, dsurf
 
     def step(carry: tuple, j: Array) -> tuple:
         y, a_prev = carry
         t = t0 + j * dt
-        u = command_of(model, a_prev, moves[j])
-        if n_pending:
-            u = jnp.where(j < n_pending, pending[jnp.minimum(j, n_pending - 1)], u)
-        a, _, _ = act.sample(u, a_prev, dt)
-        k1 = derivative(y, a, t)
-        y_new = model.solver.advance(lambda yc, c: derivative(yc, act.stage(u, a, c * dt), t + c * dt), y, k1, dt)
+        r_of = lambda tau, t_mid: r  # noqa: E731 - the command held over the horizon
+        y_new, a, u = move_step(model, f, r_of, y, a_prev, moves[j], t)
+        if n_pending:                       # a command already sent: the actuator takes it as it is
+            u_p = pending[jnp.minimum(j, n_pending - 1)]
+            a_p = act.sample(u_p, a_prev, dt)[0]
+            y_p = advance(model, f, r_of, y, u_p, a_p, t)
+            late = j < n_pending
+            y_new = jax.tree.map(lambda p, q: jnp.where(late, p, q), y_p, y_new)
+            a, u = jnp.where(late, a_p, a), jnp.where(late, u_p, u)
         return (y_new, a), (y_new[0], y_new[1], u)
 
     y0 = (state.x, state.x_m, state.surface)

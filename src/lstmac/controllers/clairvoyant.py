@@ -1,27 +1,30 @@
 """The clairvoyant reference (kind ``clairvoyant``): the best input sequence with full knowledge.
 
-Before a run it computes, knowing the whole uncertainty schedule f and the command r, the
-held command of every step that minimises the run's tracking error through the very loop
-that then runs it: the same simulator step, actuator (limits, within-step ramp, lag),
-command delay and sensors (:meth:`~lstmac.Simulator.rollout_fn`).  No causal controller can
-reach it, because it knows when f will switch; the causal limit is ``mpc``.
+Before a run it computes, knowing the whole uncertainty schedule f and the command r, the input
+applied over every step that minimises the run's tracking error, then sends its commands through
+the very loop that runs every other controller: the same simulator step, actuator (limits,
+within-step ramp, lag), command delay and sensors (:meth:`~lstmac.Simulator.rollout_fn`).  No causal controller can reach
+it, because it knows when f will switch; the causal limit is ``mpc``.
 
 * ``objective = "rms"`` (the default) minimises ``mean(e_y^2)`` over the run's samples;
-* ``objective = "peak"`` minimises a smooth surrogate of ``max |e_y|``: the L_p norm
-  ``(mean |e_y|^p)^(1/p)`` for increasing ``p`` (``peak_orders``, each started from the
-  previous optimum and the first from the RMS optimum).  The table reports the true peak.
+* ``objective = "peak"`` minimises ``max |e_y|`` in its exact epigraph form (a linear program
+  per iteration).
 
-The variables are the moves ``d_k`` of the commands that reach the actuator, relative to its
-previous input, in the box ``|d_k| <= R dt`` (a move on its bound ramps on inside the step;
-see :mod:`lstmac.controllers._prediction`), or the commands themselves without a rate limit;
-the solver is L-BFGS-B (scipy) with the gradient from ``jax.value_and_grad`` through the loop,
-started from the commands of the perfect-knowledge canceller (``oracle``) in the same loop.
-The optimum is verified by running its commands through the plain loop: the rate and
-magnitude limits hold on the applied input, and the objective matches the optimiser's
-(:attr:`~lstmac.Simulator.plan_reports` holds the check, the cost and the time).
+The solver is sequential convex programming (:mod:`lstmac.controllers._trajopt`: the loop's
+step linearised along the trajectory, a sparse QP or LP per iteration solved by Clarabel through
+cvxpy inside a trust region, each step kept only if the nonlinear loop confirms it), started
+from the applied inputs of the perfect-knowledge canceller (``oracle``) in the same loop.  The
+optimum is verified by running its commands through the plain loop: the rate and magnitude
+limits hold on the applied input and the error sequence is the optimiser's to 1e-7 of its peak (measured: about 1e-9; the optimiser's
+step is the loop's, written once more)
+(:attr:`~lstmac.Simulator.plan_reports` holds the check, the objective's history, the solver
+and wall-clock times).  Without the sensors' noise in its model (it cannot know the noise), its
+error is unchanged by it: the noise only reaches the integrator state, and the clairvoyant's
+command does not read the measurement.
 
 It is a benchmark device: one optimisation per run, outside the jitted loop, with a progress
-bar; ``docs/benchmark.md`` says how the references are read.
+bar; ``docs/benchmark.md`` says how the references are read.  It needs the ``refs`` extra
+(cvxpy with Clarabel).
 """
 
 from __future__ import annotations
@@ -32,9 +35,7 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
-import scipy.optimize as sopt
 from pydantic import BaseModel, Field
-from tqdm.auto import tqdm
 
 from .._errors import ConfigError
 from .._jax import Array, jax, jnp
@@ -42,7 +43,8 @@ from .._strict import StrictModel
 from ..signals import Role
 from ..simulator import Simulator, execute, steps_for
 from ._base import BuildContext, Component, Context, LoopModel, require_design, validated
-from ._prediction import PerfectModel, command_of, move_bounds
+from ._prediction import PerfectModel
+from ._trajopt import optimal_inputs, schedule_of
 from .oracle import Oracle
 
 __all__ = ["Clairvoyant", "ClairvoyantConfig"]
@@ -52,10 +54,10 @@ class ClairvoyantConfig(StrictModel):
     """Settings of the clairvoyant reference (``[controller.clairvoyant]``)."""
 
     objective: Literal["rms", "peak"] = Field("rms", description="what it minimises: RMS e_y or peak e_y")
-    iterations: int = Field(400, ge=1, le=100_000, description="L-BFGS-B iterations (per order for the peak)")
-    peak_orders: list[float] = Field([8.0, 32.0, 128.0], min_length=1, max_length=10,
-                                     description="the orders p of the L_p surrogate of the peak, in turn")
-    tolerance: float = Field(1e-12, gt=0, le=1.0, description="L-BFGS-B's relative tolerance on the objective")
+    iterations: int = Field(30, ge=1, le=1000, description="sequential convex programming iterations (at most)")
+    tolerance: float = Field(1e-7, gt=0, le=1.0,
+                             description="stop when an accepted iteration lowers the objective by less (relative)")
+    trust: float = Field(0.05, gt=0, le=1e3, description="initial trust-region radius on the inputs (input unit)")
 
 
 class Clairvoyant(Component):
@@ -65,7 +67,7 @@ class Clairvoyant(Component):
         design: the closed-loop design.
         commands: a fixed command sequence, one per step (N + 1, m), sent as planned; None (the
             default) computes it for each run.
-        objective, iterations, peak_orders, tolerance: see :class:`ClairvoyantConfig`.
+        objective, iterations, tolerance, trust: see :class:`ClairvoyantConfig`.
     """
 
     kind: ClassVar[str] = "clairvoyant"
@@ -110,9 +112,8 @@ class Clairvoyant(Component):
         return self.commands is None
 
     def footprint(self, n_steps: int) -> tuple[int, int]:
-        cfg = self.config
-        stages = 1 + (len(cfg.peak_orders) if cfg.objective == "peak" else 0)
-        return 8 * (n_steps + 1) * self.m, 0 if self.commands is not None else 3 * stages * cfg.iterations * n_steps
+        its = 0 if self.commands is not None else 3 * self.config.iterations * n_steps
+        return 8 * (n_steps + 1) * self.m, its
 
     def init(self, key: Array) -> tuple[None, Array | None]:
         return None, self.commands
@@ -133,100 +134,35 @@ class Clairvoyant(Component):
         dt, m = model.dt, self.m
         n = steps_for(duration, dt)
         delay = 0 if model.sensors is None else model.sensors.command_delay(dt)
-        a0 = jnp.zeros(m) if u0 is None else jnp.asarray(u0, dtype=float).reshape(m)
+        a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
         kw = dict(actuator=model.actuator, reference=model.reference, dt=dt, solver=model.solver,
                   sensors=model.sensors)
-        # the start: the perfect-knowledge canceller's command at each step start
+        # the start: the perfect-knowledge canceller's command at each step start, as applied
         canceller = Simulator(model.design, [Oracle()], **kw)
         fn_c, runs_c = canceller.rollout_fn(uncertainty, duration=duration, keys=[key], record=("u_cmd", "x", "x_m"),
                                             x_p0=x_p0, u0=u0)
         traj_c = execute(fn_c, runs_c)
         u_cancel = np.asarray(traj_c["u_cmd"])
-        arrivals0 = np.concatenate([np.broadcast_to(np.asarray(a0), (delay, m)), u_cancel[: n + 1 - delay]])
-        player = Clairvoyant(model.design, commands=jnp.zeros((n + 1, m)), **cfg.model_dump())
+        arrivals0 = np.concatenate([np.broadcast_to(a0, (delay, m)), u_cancel[: n + 1 - delay]])
+        act = model.actuator
+        a_init = _applied(act, arrivals0, jnp.asarray(a0), dt)[:n]
+        x0 = np.concatenate([np.zeros(self.n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(self.n_p),
+                             np.zeros(model.design.A.shape[0] - self.n_p)])
+        perfect = PerfectModel.of(model)
+        cmds, info = optimal_inputs(perfect, schedule_of(uncertainty, n, dt), (x0, x0, a0), jnp.asarray(a0), k0=0,
+                                    n_steps=n, a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
+                                    objective=cfg.objective, iterations=cfg.iterations, tol=cfg.tolerance,
+                                    trust=cfg.trust)
+        arrivals = np.concatenate([cmds, cmds[-1:]])                    # the last step's input reaches no sample
+        commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
+        player = Clairvoyant(model.design, commands=commands, **cfg.model_dump())
         fn, runs = Simulator(model.design, [player], **kw).rollout_fn(
             uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0)
-        perfect = PerfectModel.of(model)
-        lo, hi = move_bounds(perfect, m)
-        rate_limited = bool(np.all(np.isfinite(np.asarray(hi))))
-        act = model.actuator
-
-        def arrivals_of(z: Array) -> Array:
-            """The command reaching the actuator at each step (N + 1, m)."""
-            if not rate_limited:
-                return jnp.concatenate([jnp.broadcast_to(a0, (delay, m)), z.reshape(n + 1 - delay, m)])
-            moves = z.reshape(n + 1 - delay, m)
-
-            def step(a_prev: Array, d: Array) -> tuple[Array, Array]:
-                u = command_of(perfect, a_prev, d)
-                return act.sample(u, a_prev, dt)[0], u
-
-            a_first = a0
-            for _ in range(delay):                  # the buffer's first commands: the initial position
-                a_first = act.sample(a0, a_first, dt)[0]
-            _, us = jax.lax.scan(step, a_first, moves)
-            return jnp.concatenate([jnp.broadcast_to(a0, (delay, m)), us])
-
-        def emitted(z: Array) -> Array:
-            """What the player sends at each step: the command that arrives ``delay`` steps later."""
-            arr = arrivals_of(z)
-            return jnp.concatenate([arr[delay:], jnp.broadcast_to(arr[-1], (delay, m))])
-
-        def with_commands(commands: Array) -> Any:
-            return runs._replace(init=((None, commands),))
-
-        def errors(z: Array) -> Array:
-            traj = fn(with_commands(emitted(z)))
-            e = traj["x"][:, : self.n_p] - traj["x_m"][:, : self.n_p]
-            return e @ self.C_p[:, 0]
-
-        def rms_loss(z: Array) -> Array:
-            e = errors(z)
-            return jnp.mean(e * e)
-
-        def lp_loss(z: Array, p: float) -> Array:
-            a = jnp.abs(errors(z))
-            s = jax.lax.stop_gradient(jnp.max(a)) + 1e-300
-            return s * jnp.mean((a / s) ** p) ** (1.0 / p)
-
-        # the start: the canceller's commands as moves (clipped into the box)
-        if rate_limited:
-            prev = np.concatenate([np.asarray(a0)[None], np.asarray(_applied(act, arrivals0, a0, dt))[:-1]])
-            z0 = np.clip(arrivals0[delay:] - prev[delay:], np.asarray(lo), np.asarray(hi)).ravel()
-            bounds = [(float(a), float(b)) for a, b in zip(np.tile(np.asarray(lo), n + 1 - delay),
-                                                          np.tile(np.asarray(hi), n + 1 - delay))]
-        else:
-            z0 = arrivals0[delay:].ravel()
-            bounds = None
-        stages: list[tuple[str, Any]] = [("rms", rms_loss)]
-        if cfg.objective == "peak":
-            stages += [(f"L{p:g}", (lambda z, p=p: lp_loss(z, p))) for p in cfg.peak_orders]
-        z = np.asarray(z0, dtype=float)
-        history = []
-        bar = tqdm(total=cfg.iterations * len(stages), desc=f"clairvoyant {uncertainty.name}", leave=False,
-                   disable=None)
-        for name, loss in stages:
-            scale = float(loss(jnp.asarray(z))) or 1.0
-            vg = jax.jit(jax.value_and_grad(lambda zz, loss=loss, scale=scale: loss(zz) / scale))
-
-            def fun(zz: np.ndarray) -> tuple[float, np.ndarray]:
-                v, g = vg(jnp.asarray(zz))
-                return float(v), np.asarray(g, dtype=float)
-
-            res = sopt.minimize(fun, z, jac=True, method="L-BFGS-B", bounds=bounds,
-                                options={"maxiter": cfg.iterations, "ftol": cfg.tolerance, "gtol": 1e-14,
-                                         "maxcor": 30},
-                                callback=lambda *_: bar.update(1))
-            z = np.asarray(res.x, dtype=float)
-            history.append({"stage": name, "value": float(res.fun) * scale, "iterations": int(res.nit),
-                            "evaluations": int(res.nfev), "message": str(res.message)})
-        bar.close()
-        commands = emitted(jnp.asarray(z))
-        report = self._verify(fn, with_commands(commands), model, errors(jnp.asarray(z)))
-        report.update({"objective": cfg.objective, "stages": history, "seconds": time.perf_counter() - t_start,
-                       "canceller_rms_e_y": float(np.sqrt(np.mean(np.square(
-                           (np.asarray(traj_c["x"]) - np.asarray(traj_c["x_m"]))[:, : self.n_p]
-                           @ np.asarray(self.C_p)[:, 0]))))})
+        report = self._verify(fn, runs, model, info["e_y"])
+        e_c = (np.asarray(traj_c["x"]) - np.asarray(traj_c["x_m"]))[:, : self.n_p] @ np.asarray(self.C_p)[:, 0]
+        report.update({k: info[k] for k in ("objective", "value", "history", "solver_seconds")})
+        report.update({"seconds": time.perf_counter() - t_start, "canceller_rms_e_y": float(np.sqrt(np.mean(e_c ** 2))),
+                       "canceller_peak_e_y": float(np.max(np.abs(e_c)))})
         return commands, report
 
     def _verify(self, fn: Any, runs: Any, model: LoopModel, e_opt: Array) -> dict[str, Any]:
@@ -244,12 +180,13 @@ class Clairvoyant(Component):
         mismatch = float(np.max(np.abs(e - np.asarray(e_opt))))
         scale = float(np.max(np.abs(e))) or 1.0
         tol_rate = 1e-9 * float(np.max(np.where(np.isfinite(rate), rate, 1.0))) * model.dt
-        ok = excess_rate <= tol_rate and excess_mag <= 1e-12 and mismatch <= 1e-9 * scale
+        ok = excess_rate <= tol_rate and excess_mag <= 1e-12 and mismatch <= 1e-7 * scale
         if not ok:
             raise ConfigError(f"the clairvoyant optimum failed its check in the plain loop: rate excess "
-                              f"{excess_rate:.3g}, magnitude excess {excess_mag:.3g}, error mismatch {mismatch:.3g}")
+                              f"{excess_rate:.3g}, magnitude excess {excess_mag:.3g}, error mismatch {mismatch:.3g} "
+                              f"(peak error {scale:.3g})")
         return {"verified": True, "rate_excess": excess_rate, "magnitude_excess": excess_mag,
-                "error_mismatch": mismatch}
+                "error_mismatch": mismatch, "error_mismatch_relative": mismatch / scale}
 
 
 class _Loop:
