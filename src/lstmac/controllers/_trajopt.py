@@ -24,6 +24,7 @@ import warnings
 from collections.abc import Sequence
 from typing import Any
 
+import equinox as eqx
 import numpy as np
 import scipy.sparse as sp
 
@@ -105,57 +106,28 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     e_row = np.zeros(ns)                     # e_y = C^T (x_p - x_m,p) on the flat state
     e_row[:n_p] = C
     e_row[n:n + n_p] = -C
-    table = schedule.table
-    fn_ids, gains = jnp.asarray(schedule.fn_ids), jnp.asarray(schedule.gains)
-    K_lin = None if schedule.K_lin is None else jnp.asarray(schedule.K_lin)
+    prob_ = _StepProblem(model, jnp.asarray(schedule.fn_ids), jnp.asarray(schedule.gains),
+                         None if schedule.K_lin is None else jnp.asarray(schedule.K_lin), jnp.asarray(k0),
+                         tuple(schedule.table), m, n, lagged)
     zeros_m = jnp.zeros(m)
-
-    def f_of(j: Array) -> Any:
-        def f(x_p: Array, tau: Array) -> Array:
-            out = gains[j] * jax.lax.switch(fn_ids[j], [lambda xp, tt, fn=fn: jnp.reshape(fn(xp, tt), (m,))
-                                                        for fn in table], x_p, tau)
-            return out if K_lin is None else out + K_lin @ x_p
-        return f
-
-    def flat(y: tuple, a: Array) -> Array:
-        return jnp.concatenate([y[0], y[1], y[2] if lagged else zeros_m, a])
-
-    def unflat(s: Array) -> tuple[tuple, Array]:
-        return (s[:n], s[n:2 * n], s[2 * n:2 * n + m]), s[2 * n + m:]
-
-    def step(s: Array, d: Array, j: Array) -> Array:
-        y, a_prev_ = unflat(s)
-        y_new, a, _ = move_step(model, f_of(j), model.reference, y, a_prev_, d, (k0 + j) * dt)
-        return flat(y_new, a)
-
-    def sent_step(s: Array, u: Array, j: Array) -> Array:
-        y, a_prev_ = unflat(s)
-        a = act.sample(u, a_prev_, dt)[0]
-        return flat(advance(model, f_of(j), model.reference, y, u, a, (k0 + j) * dt), a)
-
     # the commands already sent are applied first, as the loop applies them
     fixed = np.asarray(fixed, dtype=float).reshape(-1, m)[:n_steps]
     n_fixed = fixed.shape[0]
-    s = flat((jnp.asarray(y0[0]), jnp.asarray(y0[1]), jnp.asarray(y0[2]) if lagged else zeros_m), jnp.asarray(a_prev))
+    s = jnp.concatenate([jnp.asarray(y0[0]), jnp.asarray(y0[1]), jnp.asarray(y0[2]) if lagged else zeros_m,
+                         jnp.asarray(a_prev)])
     S_fixed = [np.asarray(s)]
     for j in range(n_fixed):
-        s = sent_step(s, jnp.asarray(fixed[j]), jnp.asarray(j))
+        s = _sent(prob_, s, jnp.asarray(fixed[j]), jnp.asarray(j))
         S_fixed.append(np.asarray(s))
     s0 = s
     n_free = n_steps - n_fixed
     ks = jnp.arange(n_fixed, n_steps)
 
-    @jax.jit
     def rollout(d: Array) -> Array:
-        def body(s: Array, inp: tuple) -> tuple:
-            s_new = step(s, inp[0], inp[1])
-            return s_new, s_new
-        _, S = jax.lax.scan(body, s0, (d, ks))
-        return jnp.concatenate([s0[None], S])
+        return _rollout(prob_, s0, d, ks)
 
-    @jax.jit
     def linearise(S: Array, d: Array) -> tuple[Array, Array]:
-        return jax.vmap(jax.jacfwd(step, argnums=(0, 1)))(S[:-1], d, ks)
+        return _linearise(prob_, S, d, ks)
 
     e_fixed = np.asarray(S_fixed[:-1]).reshape(-1, ns) @ e_row          # the samples before the free steps
 
@@ -248,6 +220,68 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     info = {"objective": objective, "value": J, "history": history, "solver_seconds": solve_seconds,
             "seconds": time.perf_counter() - t_start, "e_y": errors(S_bar)}
     return commands, info
+
+
+class _StepProblem(eqx.Module):
+    """The loop's step for the moves of one schedule (arrays as leaves, so that the compiled
+    functions below serve every run of the same shape and functions)."""
+
+    model: PerfectModel
+    fn_ids: Array
+    gains: Array
+    K_lin: Array | None
+    k0: Array
+    table: tuple = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    n: int = eqx.field(static=True)
+    lagged: bool = eqx.field(static=True)
+
+    def f_of(self, j: Array) -> Any:
+        m = self.m
+
+        def f(x_p: Array, tau: Array) -> Array:
+            out = self.gains[j] * jax.lax.switch(self.fn_ids[j], [lambda xp, tt, fn=fn: jnp.reshape(fn(xp, tt), (m,))
+                                                                  for fn in self.table], x_p, tau)
+            return out if self.K_lin is None else out + self.K_lin @ x_p
+        return f
+
+    def flat(self, y: tuple, a: Array) -> Array:
+        return jnp.concatenate([y[0], y[1], y[2] if self.lagged else jnp.zeros(self.m), a])
+
+    def unflat(self, s: Array) -> tuple[tuple, Array]:
+        n, m = self.n, self.m
+        return (s[:n], s[n:2 * n], s[2 * n:2 * n + m]), s[2 * n + m:]
+
+    def step(self, s: Array, d: Array, j: Array) -> Array:
+        y, a_prev = self.unflat(s)
+        t = (self.k0 + j) * self.model.dt
+        y_new, a, _ = move_step(self.model, self.f_of(j), self.model.reference, y, a_prev, d, t)
+        return self.flat(y_new, a)
+
+    def sent(self, s: Array, u: Array, j: Array) -> Array:
+        y, a_prev = self.unflat(s)
+        act, dt = self.model.actuator, self.model.dt
+        a = act.sample(u, a_prev, dt)[0]
+        return self.flat(advance(self.model, self.f_of(j), self.model.reference, y, u, a, (self.k0 + j) * dt), a)
+
+
+@eqx.filter_jit
+def _rollout(prob: _StepProblem, s0: Array, d: Array, ks: Array) -> Array:
+    def body(s: Array, inp: tuple) -> tuple:
+        s_new = prob.step(s, inp[0], inp[1])
+        return s_new, s_new
+    _, S = jax.lax.scan(body, s0, (d, ks))
+    return jnp.concatenate([s0[None], S])
+
+
+@eqx.filter_jit
+def _linearise(prob: _StepProblem, S: Array, d: Array, ks: Array) -> tuple[Array, Array]:
+    return jax.vmap(jax.jacfwd(prob.step, argnums=(0, 1)))(S[:-1], d, ks)
+
+
+@eqx.filter_jit
+def _sent(prob: _StepProblem, s: Array, u: Array, j: Array) -> Array:
+    return prob.sent(s, u, j)
 
 
 def _within_magnitude(d: np.ndarray, a_start: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

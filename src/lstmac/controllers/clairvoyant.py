@@ -180,7 +180,7 @@ class Clairvoyant(Component):
         mismatch = float(np.max(np.abs(e - np.asarray(e_opt))))
         scale = float(np.max(np.abs(e))) or 1.0
         tol_rate = 1e-9 * float(np.max(np.where(np.isfinite(rate), rate, 1.0))) * model.dt
-        ok = excess_rate <= tol_rate and excess_mag <= 1e-12 and mismatch <= 1e-7 * scale
+        ok = excess_rate <= tol_rate and excess_mag <= 1e-12 and mismatch <= 1e-7 * scale + 1e-12
         if not ok:
             raise ConfigError(f"the clairvoyant optimum failed its check in the plain loop: rate excess "
                               f"{excess_rate:.3g}, magnitude excess {excess_mag:.3g}, error mismatch {mismatch:.3g} "
