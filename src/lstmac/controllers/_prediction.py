@@ -23,8 +23,8 @@ import equinox as eqx
 from .._jax import Array, jax, jnp
 from ._base import LoopModel
 
-__all__ = ["PerfectModel", "PredictionState", "advance", "move_step", "magnitude", "predict", "move_bounds", "command_of",
-           "blocks"]
+__all__ = ["PerfectModel", "PredictionState", "advance", "move_step", "magnitude", "predict", "predict_policy",
+           "move_bounds", "command_of", "blocks"]
 
 
 class PerfectModel(eqx.Module):
@@ -40,19 +40,21 @@ class PerfectModel(eqx.Module):
     reference: Any
     n_p: int = eqx.field(static=True)
     dt: float = eqx.field(static=True)
+    sensors_delay: int = eqx.field(static=True, default=0)     # steps of the command delay
 
     @classmethod
     def of(cls, loop: LoopModel) -> PerfectModel:
         d = loop.design
         return cls(jnp.asarray(d.A), jnp.asarray(d.B), jnp.asarray(d.B_m), jnp.asarray(d.A_m),
                    jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, loop.reference, d.plant.n_p,
-                   float(loop.dt))
+                   float(loop.dt), 0 if loop.sensors is None else loop.sensors.command_delay(loop.dt))
 
 
 def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
-            y: tuple, u: Array, a: Array, t: Array) -> tuple:
+            y: tuple, u: Array | Callable[[tuple, Array], Array], a: Array, t: Array) -> tuple:
     """One step of the loop from ``y = (x, x_m, surface)`` at ``t``: the command ``u`` held over the
-    step, ``a`` the limiter's output at the step start; inside the step the plant sees
+    step (or ``u(y_stage, tau)``, a law evaluated at every solver stage, as the loop evaluates a
+    controller), ``a`` the limiter's output at the step start; inside the step the plant sees
     ``actuator.stage(u, a, h)`` (through the lag, if any), and the command is ``r_of(tau, t_mid)``."""
     A, B, B_m, A_m = model.A, model.B, model.B_m, model.A_m
     n_p, dt, act = model.n_p, model.dt, model.actuator
@@ -67,7 +69,12 @@ def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Calla
         return dx, A_m @ xm + Bmr, dsurf
 
     k1 = derivative(y, a, t)
-    return model.solver.advance(lambda yc, c: derivative(yc, act.stage(u, a, c * dt), t + c * dt), y, k1, dt)
+
+    def stage(yc: tuple, c: float) -> tuple:
+        uc = u(yc, t + c * dt) if callable(u) else u
+        return derivative(yc, act.stage(uc, a, c * dt), t + c * dt)
+
+    return model.solver.advance(stage, y, k1, dt)
 
 
 class PredictionState(NamedTuple):
@@ -154,6 +161,46 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
 
     y0 = (state.x, state.x_m, state.surface)
     _, (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(moves.shape[0]))
+    return xs, xms, us
+
+
+def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Array], state: PredictionState,
+                   t0: Array, r: Array, offsets: Array, pending: Array | None) -> tuple[Array, Array, Array]:
+    """Predict the loop under the canceller's law plus an offset held over each step,
+    ``u = -K x - f(x_p, t) + delta_j``, over ``len(offsets)`` steps from ``state`` at ``t0``.
+
+    Without a command delay the law is evaluated at every solver stage, as the loop evaluates the
+    canceller; under a delay of ``d`` steps the first ``d`` steps apply ``pending`` (the commands
+    already sent) and each later command is the law at its step's start, held (a delayed command is
+    computed when it is sent, from the state predicted for its arrival).
+
+    Returns:
+        ``(x, x_m, u)``: the states after each step (H, n) and each step's command at its start (H, m).
+    """
+    dt, act, n_p = model.dt, model.actuator, model.n_p
+    n_pending = 0 if pending is None else pending.shape[0]
+    r_of = lambda tau, t_mid: r  # noqa: E731 - the command held over the horizon
+
+    def law(x: Array, tau: Array, delta: Array) -> Array:
+        return -(K @ x) - f(x[:n_p], tau) + delta
+
+    def step(carry: tuple, j: Array) -> tuple:
+        y, a_prev = carry
+        t = t0 + j * dt
+        delta = offsets[j]
+        u0 = law(y[0], t, delta)
+        if n_pending:
+            u_p = pending[jnp.minimum(j, n_pending - 1)]
+            u0 = jnp.where(j < n_pending, u_p, u0)
+            a, _, _ = act.sample(u0, a_prev, dt)
+            y_new = advance(model, f, r_of, y, u0, a, t)            # held: sent earlier, or delayed
+        else:
+            a, _, _ = act.sample(u0, a_prev, dt)
+            y_new = advance(model, f, r_of, y, lambda yc, tau: law(yc[0], tau, delta), a, t)
+        return (y_new, a), (y_new[0], y_new[1], u0)
+
+    y0 = (state.x, state.x_m, state.surface)
+    _, (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(offsets.shape[0]))
     return xs, xms, us
 
 

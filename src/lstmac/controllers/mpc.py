@@ -21,6 +21,12 @@ step that does not lower the true cost is not taken.  Move blocking keeps the pr
 ``moves`` free moves over the ``horizon``, the first steps one move each
 (:func:`~lstmac.controllers._prediction.blocks`).  Everything runs inside the jitted loop.
 
+At every step it also predicts the perfect-knowledge canceller's law ``u = -K x - f`` over the
+same horizon (:func:`~lstmac.controllers._prediction.predict_policy`, the law evaluated at every
+solver stage as the loop evaluates ``oracle``) and applies whichever of the two predicts the lower
+tracking cost: where the limits do not bind (the ideal setting, small uncertainties) no sampled
+command matches a law evaluated at every stage, and there ``mpc`` is the canceller.
+
 The reference is a benchmark device, not a controller to fly: it reads the loop's truth,
 which no realisable controller may (``docs/benchmark.md``, "references").
 """
@@ -38,9 +44,14 @@ from .._jax import Array, jax, jnp
 from .._strict import StrictModel
 from ..signals import Role
 from ._base import BuildContext, Component, Context, LoopModel, require_design, validated
-from ._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict
+from ._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
 
 __all__ = ["MPC", "MPCConfig"]
+
+
+def _cost(e: Array, C: Array, sw: float) -> Array:
+    """The tracking part of the cost of a predicted error sequence (H, n_p)."""
+    return jnp.sum((e @ C) ** 2) + sw * sw * jnp.sum(e * e)
 
 
 class MPCConfig(StrictModel):
@@ -112,17 +123,21 @@ class MPC(Component):
     def footprint(self, n_steps: int) -> tuple[int, int]:
         cfg = self.config
         m = self.m
-        per_step = cfg.iterations * self.steps() * (cfg.moves * m + 2)
+        per_step = cfg.iterations * self.steps() * (cfg.moves * m + 3)
         return 0, int((n_steps + 1) * per_step)
 
-    def init(self, key: Array) -> tuple[None, tuple[Array, Array]]:
+    def init(self, key: Array) -> tuple[None, tuple[Array, Array, Array]]:
         m = self.m
-        return None, (jnp.zeros((self.config.moves, m)), jnp.zeros(m))
+        return None, (jnp.zeros((self.config.moves, m)), jnp.zeros(m), jnp.asarray(0.0))
 
-    def evaluate(self, cont: None, disc: tuple[Array, Array], ctx: Context) -> tuple[dict[str, Array], None]:
-        return {"u_mpc": disc[1] - ctx.u_bl}, None
+    def evaluate(self, cont: None, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[dict[str, Array], None]:
+        held = disc[1] - ctx.u_bl
+        if self.model is not None and self.model.sensors_delay:
+            return {"u_mpc": held}, None                 # under a command delay every command is held
+        # the canceller's law is evaluated at every stage, as the loop evaluates the canceller
+        return {"u_mpc": jnp.where(disc[2] > 0, -ctx.f_true, held)}, None
 
-    def sample(self, cont: None, disc: tuple[Array, Array], ctx: Context) -> tuple[Array, Array]:
+    def sample(self, cont: None, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[Array, Array, Array]:
         if ctx.truth is None:
             raise ConfigError("MPC needs the loop's truth at the step start (it runs inside a Simulator)")
         model, cfg, truth = self.model, self.config, ctx.truth
@@ -179,8 +194,12 @@ class MPC(Component):
 
             z0 = jnp.clip(D0.ravel(), lo, hi)
             z = jax.lax.fori_loop(0, cfg.iterations, gauss_newton, z0)
-            _, _, us = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
-            return z.reshape(n_moves, m), us[n_pending]
+            xs, xms, us = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
+            # the other candidate: the canceller's law over the horizon (no offset)
+            xs_c, xms_c, us_c = predict_policy(model, self.K, f, state, ctx.t, ctx.r, jnp.zeros((H, m)), pending)
+            J_plan, J_cancel = (_cost(a[:, :n_p] - b[:, :n_p], C, sw) for a, b in ((xs, xms), (xs_c, xms_c)))
+            cancel = J_cancel <= J_plan
+            u_send = jnp.where(cancel, us_c[n_pending], us[n_pending])
+            return z.reshape(n_moves, m), u_send, cancel.astype(jnp.float64)
 
-        D, u_cmd = truth.with_f(solve, disc[0])
-        return D, u_cmd
+        return truth.with_f(solve, disc[0])

@@ -1,0 +1,130 @@
+"""The benchmark's references with perfect knowledge, measured (issue 18):
+
+    python benchmarks/references.py --out runs/references [--mc 20] [--quick]
+
+For b747 paper-test x 1 (and x 0.1) and wing-rock-test under the limits, and paper-test x 1 in
+the ideal and real settings, it runs the perfect-knowledge canceller (``oracle``), the causal limit
+(``mpc``, receding horizon with a perfect model) for several horizons, and the clairvoyant
+optimum for RMS e_y and for peak e_y, with
+* each clairvoyant optimum's verification in the plain loop and its compute time;
+* the peak certificates of ``mpc`` (and of the canceller): from the state at each switch, the
+  least peak any input could reach before the next switch;
+* on ``--mc`` random schedules of the Monte Carlo generator's test split (a stated subset: the
+  clairvoyant costs about 20 s per 60 s run on 2 cores), the three references as a benchmark
+  table (medians, 90th percentiles, ratios to ``mpc`` and ``clairvoyant``).
+
+It writes OUT/references.md (every table) and OUT/references.json, and prints the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lstmac import Simulator, get_uncertainty
+from lstmac.assembly import build
+from lstmac.controllers import Oracle
+from lstmac.controllers.clairvoyant import Clairvoyant
+from lstmac.controllers.mpc import MPC
+from lstmac.io import atomic_write_text, run_metadata, write_json
+from lstmac.studies.benchmark import run_benchmark
+from lstmac.studies.common import markdown_table
+from lstmac.studies.references import peak_certificates
+from lstmac.studies.setup import controller_config, run_metrics
+
+
+def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],
+             certify: float | None) -> dict:
+    base = build(controller_config(plant, "baseline", setting))     # the benchmark's experiment of the plant
+    design, ref, act, sens = base.design, base.reference, base.actuator, base.simulator.sensors
+    unc = get_uncertainty(schedule, design.plant.state_names, scale=scale, m=design.plant.m)
+    rows, certs = [], {}
+    cases = [("oracle (canceller)", [Oracle()], None)]
+    cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
+    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design)], None),
+              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak")], None)]
+    for name, comps, h in cases:
+        sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens)
+        t0 = time.perf_counter()
+        rec, _ = sim.rollout(unc, duration=duration)
+        secs = time.perf_counter() - t0
+        met = {k: float(v[0]) for k, v in run_metrics(rec, np.array([-1]), design=design, dt=sim.dt).items()}
+        row = {"controller": name, "seconds": secs, **met}
+        if sim.plan_reports:
+            rep = sim.plan_reports[0]
+            row.update({"verified": rep["verified"], "error_mismatch_relative": rep["error_mismatch_relative"],
+                        "rate_excess": rep["rate_excess"], "iterations": len(rep["history"]) - 1,
+                        "solver_seconds": rep["solver_seconds"]})
+        rows.append(row)
+        print(f"  {plant} {schedule} x {scale:g} {setting}: {name}: peak {met['peak_e_y']:.4f}, RMS "
+              f"{met['rms_e_y']:.4f}, {secs:.1f} s", flush=True)
+        if setting != "real" and (h == certify or name.startswith("oracle")):
+            certs[name] = [c.__dict__ | {"ratio": c.ratio} for c in
+                           peak_certificates(sim, unc, rec, duration=duration)]
+    return {"plant": plant, "schedule": f"{schedule} x {scale:g}", "setting": setting, "duration": duration,
+            "rows": rows, "certificates": certs}
+
+
+def case_markdown(case: dict) -> list[str]:
+    lines = [f"### {case['plant']}, {case['schedule']}, {case['setting']} (0-{case['duration']:g} s)", ""]
+    head = ["controller", "peak e_y", "RMS e_y", "peak e_alpha/phi", "TV u", "rate-saturated", "seconds",
+            "verified (error mismatch / peak)"]
+    state = [k for k in case["rows"][0] if k.startswith("peak_e_") and k != "peak_e_y"]
+    body = []
+    for r in case["rows"]:
+        ver = "" if "verified" not in r else f"yes ({r['error_mismatch_relative']:.1e}), {r['iterations']} iterations"
+        body.append([r["controller"], f"{r['peak_e_y']:.4f}", f"{r['rms_e_y']:.4f}",
+                     f"{r[state[0]]:.4f}" if state else "", f"{r['tv_u']:.1f}", f"{r['rate_sat']:.3f}",
+                     f"{r['seconds']:.1f}", ver])
+    lines += markdown_table(head, body) + [""]
+    for name, certs in case["certificates"].items():
+        lines += [f"Peak after each switch, `{name}` against the least peak from its state there:", ""]
+        lines += markdown_table(["segment", "from (s)", "f", "peak", "least peak", "ratio", "seconds"],
+                                [[str(c["segment"]), f"{c['start']:g}", f"`{c['label']}`", f"{c['peak']:.4f}",
+                                  f"{c['minimum']:.4f}", f"{c['ratio']:.3f}", f"{c['seconds']:.1f}"] for c in certs])
+        lines.append("")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--mc", type=int, default=20, help="random schedules of the test split (default 20)")
+    ap.add_argument("--quick", action="store_true", help="10 s runs, one horizon, 3 schedules (a smoke test)")
+    args = ap.parse_args(argv)
+    t_all = time.perf_counter()
+    dur = 10.0 if args.quick else 60.0
+    horizons = [0.25] if args.quick else [0.1, 0.25, 0.5, 1.0]
+    cases = [one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
+             one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25),
+             one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None),
+             one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None),
+             one_case("wing-rock", "wing-rock-test", 1.0, "limits", 20.0 if args.quick else 110.0, [0.25], 0.25)]
+    n_mc = 3 if args.quick else args.mc
+    t0 = time.perf_counter()
+    mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
+                       tuned={"mpc": {"mpc": {"horizon": 0.25}}})
+    mc_seconds = time.perf_counter() - t0
+    lines = ["# The references with perfect knowledge", "",
+             f"`python benchmarks/references.py --out {args.out}{' --quick' if args.quick else ''}`; "
+             f"wall-clock {time.perf_counter() - t_all:.0f} s on this machine.", "",
+             "Errors in deg/s (b747: q) and deg (wing rock: phi); TV u in deg.", ""]
+    for case in cases:
+        lines += case_markdown(case)
+    lines += [f"### Monte Carlo, {n_mc} schedules of the test split (limits)", "",
+              f"The first {n_mc} of the 200 schedules of `lstmac benchmark` (a subset: the clairvoyant costs about "
+              f"20 s per run here); {mc_seconds:.0f} s for the three references.", "", mc.table_markdown(), ""]
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "references.md", "\n".join(lines))
+    write_json(args.out / "references.json", {"cases": cases, "monte_carlo": mc.to_dict(), "meta": run_metadata(),
+                                              "seconds": time.perf_counter() - t_all})
+    print(f"wrote {args.out}/references.md in {time.perf_counter() - t_all:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
