@@ -147,6 +147,11 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     d_bar = np.clip(d_bar, -rate * dt, rate * dt)
     S_bar = np.asarray(rollout(jnp.asarray(d_bar)))
     J = value(S_bar)
+    if not np.isfinite(J):
+        k_bad = int(np.argmax(~np.all(np.isfinite(S_bar), axis=1)))
+        raise ConfigError(f"the start of the input optimisation diverges at t = {(k0 + n_fixed + k_bad) * dt:.2f} s: "
+                          "the starting inputs (the canceller's, held over each step) do not hold this loop; lower "
+                          "the uncertainty's scale or give another start")
     history = [{"iteration": 0, "objective": J, "accepted": True}]
     solve_seconds = 0.0
     radius = float(trust)

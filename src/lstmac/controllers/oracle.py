@@ -2,15 +2,16 @@
 
 Nobody can build it: it reads the true uncertainty from the loop (``Context.f_true``) at
 every solver stage, so its command is as good as a continuous-time canceller can be.  Sent
-through the same actuator as every other controller, it is the floor that the tables are
-read against (SPEC section 3).  Under the b747 elevator limits on f_test x 1 (0-60 s) it
-peaks at 0.501 deg/s after the 34 s switch, with RMS e_q 0.074 deg/s and peak e_alpha
+through the same actuator as every other controller, it is one of the benchmark's three
+references, and it is not a floor: under the elevator limits it cancels f rather than
+minimising the error, and the causal limit ``mpc`` and the clairvoyant optimum lie below it
+(docs/benchmark.md, "References").  Under the b747 elevator limits on f_test x 1 (0-60 s)
+it peaks at 0.501 deg/s after the 34 s switch, with RMS e_q 0.074 deg/s and peak e_alpha
 0.171 deg (``lstmac simulate --controller oracle --saturation --duration 60``).  SPEC
 section 3 quotes about 0.54, 0.081 and 0.19: that reading corresponds to a canceller whose
 command is held over each step (measured here: 0.532, 0.079 and 0.182 deg/s with the
-applied input held over the step); evaluated at every stage, as here, the floor is lower,
-so every ratio to it is conservative.  Without actuator limits it cancels f exactly and the
-tracking error stays at rounding level.
+applied input held over the step).  Without actuator limits it cancels f exactly and the
+tracking error stays at rounding level; there no command held over a step can match it.
 """
 
 from __future__ import annotations
