@@ -126,3 +126,29 @@ def test_concurrent_learning_moves_the_parameters_to_the_true_ones(b747_design):
     xdot = (np.asarray(x1) - np.asarray(x0)) / 0.01
     mid = 0.5 * (np.asarray(x0) + np.asarray(x1))
     assert np.allclose(f, np.linalg.pinv(b747_design.B) @ (xdot - b747_design.A @ mid), rtol=1e-12)
+
+
+def test_singular_value_selection_keeps_a_richer_stack_and_the_rank_check_waits_for_full_rank(b747_design):
+    """cl-mrac's stack by the singular-value-maximising selection (Chowdhary and Johnson 2011): once full, a
+    point replaces the one whose replacement raises the stack's least singular value, so that value never
+    falls, and it ends above the FIFO stack's; with the rank check the recorded term waits for full rank."""
+    from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
+
+    unc = L.Uncertainty.from_expressions([(0, 1, "0"), (1, 30, "0.05 + 0.3*alpha - 0.2*q")], ("alpha", "q"))
+    ref = L.SquareWave(0.1, 4.0, 1.0)
+    kw = dict(gamma=10.0, gamma_c=5.0, stack_size=8)
+    sigma = {}
+    for sel in ("fifo", "svd"):
+        comp = ConcurrentLearningMRAC(b747_design, selection=sel, rank_check=sel == "fifo", **kw)
+        res = L.Simulator(b747_design, [comp], reference=ref).run(unc, duration=20.0)
+        sigma[sel] = np.asarray(res["sigma_min_clmrac"])
+    full = 8 * 10 + 1                                   # the stack is full after 8 recorded points
+    assert np.all(np.diff(sigma["svd"][full + 10:]) >= -1e-12)    # the least singular value never falls
+    assert sigma["svd"][-1] > sigma["fifo"][-1]
+    # the rank check: until the stack spans the regressor, the law is the plain MRAC's
+    plain = L.Simulator(b747_design, [MRAC(b747_design, gamma=10.0)], reference=ref).run(unc, duration=0.3)
+    checked = L.Simulator(b747_design, [ConcurrentLearningMRAC(b747_design, rank_check=True, **kw)],
+                          reference=ref).run(unc, duration=0.3)
+    assert np.array_equal(plain["theta_mrac"], checked["theta_mrac"])
+    with pytest.raises(L.ConfigError, match="selection"):
+        ConcurrentLearningMRAC(b747_design, selection="lifo")

@@ -45,7 +45,7 @@ from .studies.benchmark import (
     save_benchmark,
 )
 from .studies.tuned import DEFAULT_TUNED, merge_tuned
-from .studies.tuning import TUNE_OUTPUTS, plan_tuning, tune_all, tuned_from
+from .studies.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
 from .training.runs import experiment_for_training, run_training
 
 __all__ = ["main", "build_parser"]
@@ -290,7 +290,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         write_toml(out / "tuned.toml", tuned)
         atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
         write_json(out / "run.json", run_metadata(seed=plan.seed, total_s=time.perf_counter() - t0,
-                                                  trials=plan.trials, identity=plan.identity()))
+                                                  trials={k: trials_for(k, plan.trials) for k in plan.kinds},
+                                                  identity=plan.identity()))
         folder.finish(files)
     if args.merge_into is not None:
         print(f"merged into {merge_tuned(args.merge_into, tuned)}")
@@ -458,8 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
     _comparison_args(tu, setting_default="all")
     tu.add_argument("--controllers", nargs="+", default=["ann", "mrac", "cl-mrac", "l1"],
                     help="kinds to tune (default: ann mrac cl-mrac l1; also deep-mrac, lb-lstm)")
-    tu.add_argument("--trials", type=_int_type(1, 10_000), default=30,
-                    help="trials per kind and setting (default 30, at most 10000)")
+    tu.add_argument("--trials", type=_int_type(1, 10_000), default=None,
+                    help="trials per kind and setting (default 30 per searched dimension, at most 10000)")
     tu.add_argument("--seed", type=_seed, default=0, help="the sampler's seed (default 0)")
     tu.add_argument("--merge-into", type=Path, help="also merge the results into this tuned TOML (e.g. "
                                                     "src/lstmac/experiments/tuned.toml); checked before the search")

@@ -52,8 +52,18 @@ from .setup import (
 )
 from .tuned import check_merge_target
 
-__all__ = ["SPACES", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",
+__all__ = ["SPACES", "TRIALS_PER_DIMENSION", "trials_for", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",
            "TuningPlan", "plan_tuning", "tune_all", "tuned_from", "MAX_TRIALS", "TUNE_OUTPUTS"]
+
+#: trials per searched dimension when no trial count is given (issue 18: at least 30 per dimension).
+TRIALS_PER_DIMENSION = 30
+
+
+def trials_for(kind: str, trials: int | None = None) -> int:
+    """The trials of one kind's search: ``trials`` if given, else :data:`TRIALS_PER_DIMENSION` per
+    searched dimension of :data:`SPACES`."""
+    return int(trials) if trials is not None else TRIALS_PER_DIMENSION * len(SPACES[kind])
+
 
 #: the most trials of one search (each is a batch of training runs).
 MAX_TRIALS = 10_000
@@ -87,8 +97,9 @@ def feature_sets(plant: Any) -> dict[str, list[str]]:
     return sets
 
 
-#: per controller kind: {component.parameter: (low, high)} searched log-uniformly, and
-#: "features" for the MRAC family (a categorical choice of :func:`feature_sets`).
+#: per controller kind: {component.parameter: (low, high)} searched log-uniformly, a list of choices
+#: searched as a categorical, and "features" for the MRAC family (a categorical choice of
+#: :func:`feature_sets`).
 SPACES: dict[str, dict[str, Any]] = {
     # The upper ends stop where RK4 at dt = 0.01 still integrates the loop faithfully: beyond them
     # a search finds integration artefacts, not controllers.  On paper-train x 2 the ANN's peak error
@@ -97,7 +108,9 @@ SPACES: dict[str, dict[str, Any]] = {
     # in effect.  So the rates stop at 1e4 and omega at 100 (omega dt = 1).
     "ann": {"ann.F": (0.3, 1e4)},                    # G = F (the paper raises both)
     "mrac": {"mrac.gamma": (0.1, 1e4), "features": "mrac"},
-    "cl-mrac": {"cl-mrac.gamma": (0.1, 1e4), "cl-mrac.gamma_c": (0.01, 300.0), "features": "cl-mrac"},
+    # the data stack: FIFO or the singular-value-maximising selection, with or without the rank check
+    "cl-mrac": {"cl-mrac.gamma": (0.1, 1e4), "cl-mrac.gamma_c": (0.01, 300.0), "features": "cl-mrac",
+                "cl-mrac.selection": ["fifo", "svd"], "cl-mrac.rank_check": [False, True]},
     "l1": {"l1.omega": (1.0, 100.0)},
     "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4)},
     "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4)},
@@ -185,7 +198,8 @@ class _Objective:
                                 dt=self.dt)
         exp = build(cfg)
         # one compiled loop per structure (e.g. per feature set); trials swap the components' values
-        struct = tuple((type(c).__name__, getattr(c, "n_phi", None)) for c in exp.components)
+        struct = tuple((type(c).__name__, getattr(c, "n_phi", None), getattr(c, "selection", None),
+                        getattr(c, "rank_check", None)) for c in exp.components)
         if struct not in self._fns:
             self._fns[struct] = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=[0, 1],
                                                          record=METRIC_SIGNALS)
@@ -205,7 +219,7 @@ def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[
             tables.setdefault(comp, {})["features"] = feature_sets(plant)[value]
             continue
         comp, _, par = name.partition(".")
-        tables.setdefault(comp, {})[par] = float(value)
+        tables.setdefault(comp, {})[par] = value if isinstance(value, (bool, str)) else float(value)
         if kind == "ann" and par == "F":
             tables[comp]["G"] = float(value)
     return tables
@@ -245,6 +259,8 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
         for name, rng in space.items():
             if name == "features":
                 params[name] = trial.suggest_categorical("features", list(feats))
+            elif isinstance(rng, list):
+                params[name] = trial.suggest_categorical(name, rng)
             else:
                 params[name] = trial.suggest_float(name, rng[0], rng[1], log=True)
         value, met = obj.evaluate(_tables(kind, params, obj.pl))
@@ -304,7 +320,7 @@ class TuningPlan:
     plant: str
     settings: list[str]
     kinds: list[str]
-    trials: int
+    trials: int | None
     seed: int
     dt: float = 0.01
     duration: float = 60.0
@@ -323,7 +339,7 @@ class TuningPlan:
 
 
 def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence[str] = ("limits",),
-                trials: int = 30, seed: int = 0, models: Mapping[str, str] | None = None,
+                trials: int | None = None, seed: int = 0, models: Mapping[str, str] | None = None,
                 merge_into: str | None = None, dt: float = 0.01, duration: float = 60.0) -> TuningPlan:
     """Check every input of a set of searches before any work (see :class:`TuningPlan`).
 
@@ -346,7 +362,8 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
     dup = sorted({k for k in kinds if kinds.count(k) > 1})
     if dup or len(set(settings)) != len(settings):
         raise ConfigError(f"the kinds or settings name {', '.join(dup) or 'a setting'} twice")
-    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, (int, np.integer))
+                               or not 1 <= trials <= MAX_TRIALS):
         raise ConfigError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r}")
     seed = check_seed(seed, "the sampler's seed")
     models = dict(models or {})
@@ -370,7 +387,8 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
     for s in settings:               # each search's controller, with its defaults, builds
         for k in kinds:
             build(controller_config(plant, k, s, models=models, dt=dt))
-    return TuningPlan(plant, settings, kinds, int(trials), seed, float(dt), float(duration), models, digests)
+    return TuningPlan(plant, settings, kinds, None if trials is None else int(trials), seed, float(dt), float(duration),
+                      models, digests)
 
 
 def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
@@ -399,7 +417,8 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
             if progress is not None:
                 progress(setting, kind, i, n, best)
 
-        res = tune(kind, plant=plan.plant, setting=setting, trials=plan.trials, seed=plan.seed, dt=plan.dt,
+        res = tune(kind, plant=plan.plant, setting=setting, trials=trials_for(kind, plan.trials), seed=plan.seed,
+                   dt=plan.dt,
                    duration=plan.duration, models=plan.models, progress=step)
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
