@@ -139,8 +139,8 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
         pending: the absolute commands of the first ``d`` steps (d, m), or None.
 
     Returns:
-        ``(x, x_m, u)``: the augmented and reference-model states after each step (H, n) and
-        the command of each step (H, m).
+        ``(x, x_m, u, end)``: the augmented and reference-model states after each step (H, n), the
+        command of each step (H, m), and the state after the last step.
     """
     dt, act = model.dt, model.actuator
     n_pending = 0 if pending is None else pending.shape[0]
@@ -160,8 +160,8 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
         return (y_new, a), (y_new[0], y_new[1], u)
 
     y0 = (state.x, state.x_m, state.surface)
-    _, (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(moves.shape[0]))
-    return xs, xms, us
+    (y_end, a_end), (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(moves.shape[0]))
+    return xs, xms, us, PredictionState(y_end[0], y_end[1], y_end[2], a_end)
 
 
 def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Array], state: PredictionState,
@@ -175,7 +175,8 @@ def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Ar
     computed when it is sent, from the state predicted for its arrival).
 
     Returns:
-        ``(x, x_m, u)``: the states after each step (H, n) and each step's command at its start (H, m).
+        ``(x, x_m, u, end, a)``: the states after each step (H, n), each step's command at its start
+        (H, m), the state after the last step, and the input applied at each step's start (H, m).
     """
     dt, act, n_p = model.dt, model.actuator, model.n_p
     n_pending = 0 if pending is None else pending.shape[0]
@@ -197,11 +198,11 @@ def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Ar
         else:
             a, _, _ = act.sample(u0, a_prev, dt)
             y_new = advance(model, f, r_of, y, lambda yc, tau: law(yc[0], tau, delta), a, t)
-        return (y_new, a), (y_new[0], y_new[1], u0)
+        return (y_new, a), (y_new[0], y_new[1], u0, a)
 
     y0 = (state.x, state.x_m, state.surface)
-    _, (xs, xms, us) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(offsets.shape[0]))
-    return xs, xms, us
+    (y_end, a_end), (xs, xms, us, a_s) = jax.lax.scan(step, (y0, state.a_prev), jnp.arange(offsets.shape[0]))
+    return xs, xms, us, PredictionState(y_end[0], y_end[1], y_end[2], a_end), a_s
 
 
 def blocks(n_steps: int, n_moves: int) -> np.ndarray:

@@ -24,8 +24,9 @@ step that does not lower the true cost is not taken.  Move blocking keeps the pr
 At every step it also predicts the perfect-knowledge canceller's law ``u = -K x - f`` over the
 same horizon (:func:`~lstmac.controllers._prediction.predict_policy`, the law evaluated at every
 solver stage as the loop evaluates ``oracle``) and applies whichever of the two predicts the lower
-tracking cost: where the limits do not bind (the ideal setting, small uncertainties) no sampled
-command matches a law evaluated at every stage, and there ``mpc`` is the canceller.
+tracking cost over the horizon and a tail as long after it under the canceller's law (the cost
+to go): where the limits do not bind (the ideal setting, small uncertainties) no sampled command
+matches a law evaluated at every stage, and there ``mpc`` is the canceller.
 
 The reference is a benchmark device, not a controller to fly: it reads the loop's truth,
 which no realisable controller may (``docs/benchmark.md``, "references").
@@ -162,7 +163,7 @@ class MPC(Component):
                 return jnp.concatenate([jnp.zeros((n_pending, m)), own]) if n_pending else own
 
             def residual(z: Array) -> Array:
-                xs, xms, _ = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
+                xs, xms, _, _ = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
                 e = xs[:, :n_p] - xms[:, :n_p]
                 return jnp.concatenate([(e @ C).ravel(), sw * e.ravel(), rho * z])
 
@@ -192,12 +193,29 @@ class MPC(Component):
                 best = jnp.where(c1 <= c2, z + dz, z + 0.5 * dz)
                 return jnp.where(jnp.minimum(c1, c2) < c0, best, z)
 
-            z0 = jnp.clip(D0.ravel(), lo, hi)
+            # the start: the last plan, or the canceller's moves (averaged over each block), whichever
+            # predicts less
+            zero_offsets = jnp.zeros((H, m))
+            xs_c, xms_c, us_c, end_c, a_c = predict_policy(model, self.K, f, state, ctx.t, ctx.r, zero_offsets,
+                                                           pending)
+            d_c = jnp.diff(jnp.concatenate([ctx.u_prev[None], a_c]), axis=0)[n_pending:]
+            z_c = jnp.clip((jax.ops.segment_sum(d_c, idx, n_moves)
+                            / jnp.bincount(idx, length=n_moves)[:, None]).ravel(), lo, hi)
+            z_last = jnp.clip(D0.ravel(), lo, hi)
+            z0 = jnp.where(cost(z_c) < cost(z_last), z_c, z_last)
             z = jax.lax.fori_loop(0, cfg.iterations, gauss_newton, z0)
-            xs, xms, us = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
-            # the other candidate: the canceller's law over the horizon (no offset)
-            xs_c, xms_c, us_c = predict_policy(model, self.K, f, state, ctx.t, ctx.r, jnp.zeros((H, m)), pending)
-            J_plan, J_cancel = (_cost(a[:, :n_p] - b[:, :n_p], C, sw) for a, b in ((xs, xms), (xs_c, xms_c)))
+            xs, xms, us, end = predict(model, f, state, ctx.t, ctx.r, moves_of(z), pending)
+            # the other candidate: the canceller's law over the horizon (no offset); each candidate is
+            # judged over the horizon and a tail as long after it, under the canceller's law (the cost
+            # to go), so that a plan that buys a low cost inside the horizon with a worse state at its
+            # end loses to the canceller
+            t_end = ctx.t + H * model.dt
+            tail = jnp.zeros((H, m))
+            xs_t, xms_t, _, _, _ = predict_policy(model, self.K, f, end, t_end, ctx.r, tail, None)
+            xs_ct, xms_ct, _, _, _ = predict_policy(model, self.K, f, end_c, t_end, ctx.r, tail, None)
+            J_plan = _cost(xs[:, :n_p] - xms[:, :n_p], C, sw) + _cost(xs_t[:, :n_p] - xms_t[:, :n_p], C, sw)
+            J_cancel = (_cost(xs_c[:, :n_p] - xms_c[:, :n_p], C, sw)
+                        + _cost(xs_ct[:, :n_p] - xms_ct[:, :n_p], C, sw))
             cancel = J_cancel <= J_plan
             u_send = jnp.where(cancel, us_c[n_pending], us[n_pending])
             return z.reshape(n_moves, m), u_send, cancel.astype(jnp.float64)
