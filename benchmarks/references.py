@@ -38,15 +38,15 @@ from lstmac.studies.setup import controller_config, run_metrics
 
 
 def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],
-             certify: float | None) -> dict:
+             certify: float | None, feedback: bool = False) -> dict:
     base = build(controller_config(plant, "baseline", setting))     # the benchmark's experiment of the plant
     design, ref, act, sens = base.design, base.reference, base.actuator, base.simulator.sensors
     unc = get_uncertainty(schedule, design.plant.state_names, scale=scale, m=design.plant.m)
     rows, certs = [], {}
     cases = [("oracle (canceller)", [Oracle()], None)]
     cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
-    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design)], None),
-              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak")], None)]
+    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, feedback=feedback)], None),
+              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", feedback=feedback)], None)]
     for name, comps, h in cases:
         sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens)
         t0 = time.perf_counter()
@@ -103,33 +103,47 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--mc", type=int, default=20, help="random schedules of the test split (default 20)")
     ap.add_argument("--quick", action="store_true", help="10 s runs, one horizon, 3 schedules (a smoke test)")
+    ap.add_argument("--cases", default="b747-limits,b747-small,b747-ideal,b747-real,wing-rock,mc",
+                    help="comma-separated cases (default all)")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     dur = 10.0 if args.quick else 60.0
     horizons = [0.25] if args.quick else [0.1, 0.25, 0.5, 1.0]
-    cases = [one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
-             one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25),
-             one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None),
-             one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None),
-             # x 0.5: at x 1 the canceller itself saturates the aileron (peak e_phi 2.2 deg), x 0.5 it holds
-             one_case("wing-rock", "wing-rock-test", 0.5, "limits", 20.0 if args.quick else 110.0, [0.25], 0.25)]
+    chosen = args.cases.split(",")
+    plan = {
+        "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
+        "b747-small": lambda: one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25),
+        "b747-ideal": lambda: one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None),
+        "b747-real": lambda: one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None),
+        # x 0.5: at x 1 the canceller itself saturates the aileron (peak e_phi 2.2 deg), x 0.5 it holds; the
+        # plant is unstable without its baseline, so the clairvoyant optimises the input over the baseline's
+        "wing-rock": lambda: one_case("wing-rock", "wing-rock-test", 0.5, "limits", 20.0 if args.quick else 110.0,
+                                      [0.25], 0.25, feedback=True),
+    }
+    unknown = [c for c in chosen if c not in (*plan, "mc")]
+    if unknown:
+        raise SystemExit(f"unknown case(s) {', '.join(unknown)}; known: {', '.join((*plan, 'mc'))}")
+    cases = [plan[c]() for c in chosen if c in plan]
     n_mc = 3 if args.quick else args.mc
-    t0 = time.perf_counter()
-    mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
-                       tuned={"mpc": {"mpc": {"horizon": 0.25}}})
-    mc_seconds = time.perf_counter() - t0
     lines = ["# The references with perfect knowledge", "",
-             f"`python benchmarks/references.py --out {args.out}{' --quick' if args.quick else ''}`; "
-             f"wall-clock {time.perf_counter() - t_all:.0f} s on this machine.", "",
-             "Errors in deg/s (b747: q) and deg (wing rock: phi); TV u in deg.", ""]
+             f"`python benchmarks/references.py --out {args.out} --cases {args.cases}{' --quick' if args.quick else ''}`",
+             "", "Errors in deg/s (b747: q) and deg (wing rock: phi); TV u in deg.", ""]
     for case in cases:
         lines += case_markdown(case)
-    lines += [f"### Monte Carlo, {n_mc} schedules of the test split (limits)", "",
-              f"The first {n_mc} of the 200 schedules of `lstmac benchmark` (a subset: the clairvoyant costs about "
-              f"20 s per run here); {mc_seconds:.0f} s for the three references.", "", mc.table_markdown(), ""]
+    mc = None
+    if "mc" in chosen:
+        t0 = time.perf_counter()
+        mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
+                           tuned={"mpc": {"mpc": {"horizon": 0.25}}})
+        mc_seconds = time.perf_counter() - t0
+        lines += [f"### Monte Carlo, {n_mc} schedules of the test split (limits)", "",
+                  f"The first {n_mc} of the 200 schedules of `lstmac benchmark` (a subset: the clairvoyant costs "
+                  f"about 20 s per run here); {mc_seconds:.0f} s for the three references.", "", mc.table_markdown(), ""]
+    lines += [f"Wall-clock {time.perf_counter() - t_all:.0f} s on this machine.", ""]
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "references.md", "\n".join(lines))
-    write_json(args.out / "references.json", {"cases": cases, "monte_carlo": mc.to_dict(), "meta": run_metadata(),
+    write_json(args.out / "references.json", {"cases": cases, "monte_carlo": None if mc is None else mc.to_dict(),
+                                              "meta": run_metadata(),
                                               "seconds": time.perf_counter() - t_all})
     print(f"wrote {args.out}/references.md in {time.perf_counter() - t_all:.0f} s")
     return 0

@@ -67,7 +67,8 @@ def _cvxpy() -> Any:
 
 def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: Array, *, k0: int, n_steps: int,
                    a_init: np.ndarray, fixed: Sequence[Any] = (), objective: str = "rms", iterations: int = 30,
-                   tol: float = 1e-7, trust: float = 0.05) -> tuple[np.ndarray, dict[str, Any]]:
+                   tol: float = 1e-7, trust: float = 0.05, feedback: Array | None = None,
+                   v_init: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """The optimal inputs over ``n_steps`` steps from ``y0 = (x, x_m, surface)`` at step ``k0``.
 
     The variables are the moves ``d_k = a_k - a_(k-1)``, ``|d_k| <= R dt``, of the applied input; a
@@ -87,6 +88,10 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
         objective: ``rms`` or ``peak``.
         iterations, tol, trust: the iteration cap, the relative stopping tolerance and the
             initial trust-region radius on the moves (in the input's unit).
+        feedback: the baseline's gain K: the variables are then the inputs ``v_k`` added to the
+            baseline's ``-K x`` (evaluated at every solver stage, as in the loop), the actuator
+            applying its limits itself; for a plant that is unstable without its baseline, whose
+            inputs replayed open loop amplify every difference.  ``v_init`` is the start.
 
     Returns:
         ``(commands, info)``: the command of each step (n_steps, m), the one that makes the loop apply
@@ -108,7 +113,9 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     e_row[n:n + n_p] = -C
     prob_ = _StepProblem(model, jnp.asarray(schedule.fn_ids), jnp.asarray(schedule.gains),
                          None if schedule.K_lin is None else jnp.asarray(schedule.K_lin), jnp.asarray(k0),
-                         tuple(schedule.table), m, n, lagged)
+                         None if feedback is None else jnp.asarray(feedback), tuple(schedule.table), m, n, lagged)
+    if feedback is not None and len(fixed):
+        raise ConfigError("the input optimisation over the baseline's feedback does not model a command delay")
     zeros_m = jnp.zeros(m)
     # the commands already sent are applied first, as the loop applies them
     fixed = np.asarray(fixed, dtype=float).reshape(-1, m)[:n_steps]
@@ -143,8 +150,13 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     u_max = np.asarray(getattr(act, "u_max", np.full(m, np.inf)), dtype=float)
     a_init = np.asarray(a_init, dtype=float).reshape(n_steps, m)[n_fixed:]
     a_start = np.asarray(s0)[2 * n + m:]
-    d_bar = np.diff(np.concatenate([a_start[None], a_init]), axis=0)
-    d_bar = np.clip(d_bar, -rate * dt, rate * dt)
+    if feedback is None:
+        d_bar = np.diff(np.concatenate([a_start[None], a_init]), axis=0)
+        d_bar = np.clip(d_bar, -rate * dt, rate * dt)
+    else:                                     # the inputs over the baseline: no box, the actuator limits
+        d_bar = np.asarray(v_init, dtype=float).reshape(n_steps, m)
+        rate = np.full(m, np.inf)
+        u_min, u_max = np.full(m, -np.inf), np.full(m, np.inf)
     S_bar = np.asarray(rollout(jnp.asarray(d_bar)))
     J = value(S_bar)
     if not np.isfinite(J):
@@ -199,7 +211,8 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
             radius *= 0.25
             continue
         d_new = np.clip(np.asarray(d.value).reshape(n_free, m), -rate * dt, rate * dt)
-        d_new = _within_magnitude(d_new, a_start, u_min, u_max)
+        if feedback is None:
+            d_new = _within_magnitude(d_new, a_start, u_min, u_max)
         S_new = np.asarray(rollout(jnp.asarray(d_new)))
         J_new = value(S_new)
         accepted = J_new < J
@@ -222,6 +235,8 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     on_lo = d_bar <= lo + 1e-9 * np.where(np.isfinite(hi), hi, 1.0)
     ext = np.where(on_hi, np.where(np.isfinite(hi), hi, 0.0), np.where(on_lo, np.where(np.isfinite(lo), lo, 0.0), 0.0))
     commands = np.concatenate([fixed, a_seq[:-1] + d_bar + ext]) if n_free else fixed
+    if feedback is not None:
+        commands = d_bar                      # the inputs added to the baseline's
     info = {"objective": objective, "value": J, "history": history, "solver_seconds": solve_seconds,
             "seconds": time.perf_counter() - t_start, "e_y": errors(S_bar)}
     return commands, info
@@ -236,6 +251,7 @@ class _StepProblem(eqx.Module):
     gains: Array
     K_lin: Array | None
     k0: Array
+    K: Array | None
     table: tuple = eqx.field(static=True)
     m: int = eqx.field(static=True)
     n: int = eqx.field(static=True)
@@ -260,6 +276,11 @@ class _StepProblem(eqx.Module):
     def step(self, s: Array, d: Array, j: Array) -> Array:
         y, a_prev = self.unflat(s)
         t = (self.k0 + j) * self.model.dt
+        if self.K is not None:                # d: the input added to the baseline's -K x
+            def law(yc: tuple, tau: Array) -> Array:
+                return -(self.K @ yc[0]) + d
+            a = self.model.actuator.sample(law(y, t), a_prev, self.model.dt)[0]
+            return self.flat(advance(self.model, self.f_of(j), self.model.reference, y, law, a, t), a)
         y_new, a, _ = move_step(self.model, self.f_of(j), self.model.reference, y, a_prev, d, t)
         return self.flat(y_new, a)
 

@@ -58,6 +58,8 @@ class ClairvoyantConfig(StrictModel):
     tolerance: float = Field(1e-7, gt=0, le=1.0,
                              description="stop when an accepted iteration lowers the objective by less (relative)")
     trust: float = Field(0.05, gt=0, le=1e3, description="initial trust-region radius on the inputs (input unit)")
+    feedback: bool = Field(False, description="optimise the input added to the baseline's -K x (for a plant "
+                           "unstable without it: its inputs replayed open loop amplify every difference)")
 
 
 class Clairvoyant(Component):
@@ -121,6 +123,8 @@ class Clairvoyant(Component):
     def evaluate(self, cont: None, disc: Array | None, ctx: Context) -> tuple[dict[str, Array], None]:
         if disc is None:
             raise ConfigError("Clairvoyant has no commands: it plans them in Simulator.rollout_fn")
+        if self.config.feedback:
+            return {"u_clairvoyant": disc}, None                  # added to the baseline's -K x
         return {"u_clairvoyant": disc - ctx.u_bl}, None           # the loop hands it this step's command
 
     # ------------------------------------------------------------------ the plan
@@ -149,10 +153,19 @@ class Clairvoyant(Component):
         x0 = np.concatenate([np.zeros(self.n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(self.n_p),
                              np.zeros(model.design.A.shape[0] - self.n_p)])
         perfect = PerfectModel.of(model)
+        fb = cfg.feedback
+        if fb and delay:
+            raise ConfigError("clairvoyant with feedback = true does not model a command delay: use feedback = false")
+        # with feedback, the start is the canceller's part over the baseline: -f at each step start
+        v_init = None
+        if fb:
+            x_c = np.asarray(traj_c["x"])
+            v_init = (u_cancel + x_c @ np.asarray(model.design.K).T)[:n]
         cmds, info = optimal_inputs(perfect, schedule_of(uncertainty, n, dt), (x0, x0, a0), jnp.asarray(a0), k0=0,
                                     n_steps=n, a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
                                     objective=cfg.objective, iterations=cfg.iterations, tol=cfg.tolerance,
-                                    trust=cfg.trust)
+                                    trust=cfg.trust, feedback=np.asarray(model.design.K) if fb else None,
+                                    v_init=v_init)
         arrivals = np.concatenate([cmds, cmds[-1:]])                    # the last step's input reaches no sample
         commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
         player = Clairvoyant(model.design, commands=commands, **cfg.model_dump())
