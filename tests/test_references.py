@@ -68,6 +68,9 @@ def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_referenc
     # the peak objective (its exact epigraph form) lowers the peak below the RMS optimum's
     peak, _, _, _ = _run(b747_design, [Clairvoyant(b747_design, objective="peak")])
     assert peak["peak_e_y"] < best["peak_e_y"]
+    # over the baseline's feedback (for unstable plants): verified too, and as good to a few per cent
+    fb, _, fsim, _ = _run(b747_design, [Clairvoyant(b747_design, feedback=True)])
+    assert fsim.plan_reports[0]["verified"] and fb["rms_e_y"] < 0.5 * limits_runs["mpc"][0]["rms_e_y"]
 
 
 def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(tmp_path, b747_design):
