@@ -95,8 +95,8 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
 
     Returns:
         ``(commands, info)``: the command of each step (n_steps, m), the one that makes the loop apply
-        the optimal input, and ``info`` with the objective's history, the solver times and the error
-        sequence ``e_y`` of the ``n_steps + 1`` samples.
+        the optimal input, and ``info`` with the objective's history, the solver times, the error
+        sequence ``e_y`` of the ``n_steps + 1`` samples and the ``applied`` inputs (n_steps, m).
     """
     cp = _cvxpy()
     if objective not in ("rms", "peak"):
@@ -237,8 +237,9 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     commands = np.concatenate([fixed, a_seq[:-1] + d_bar + ext]) if n_free else fixed
     if feedback is not None:
         commands = d_bar                      # the inputs added to the baseline's
+    applied = np.concatenate([np.asarray(S_fixed[1:]).reshape(-1, ns)[:, a_idx], S_bar[1:, a_idx]])
     info = {"objective": objective, "value": J, "history": history, "solver_seconds": solve_seconds,
-            "seconds": time.perf_counter() - t_start, "e_y": errors(S_bar)}
+            "seconds": time.perf_counter() - t_start, "e_y": errors(S_bar), "applied": applied}
     return commands, info
 
 

@@ -8,7 +8,7 @@ it, because it knows when f will switch; the causal limit is ``mpc``.
 
 * ``objective = "rms"`` (the default) minimises ``mean(e_y^2)`` over the run's samples;
 * ``objective = "peak"`` minimises ``max |e_y|`` in its exact epigraph form (a linear program
-  per iteration).
+  per iteration), started from the RMS optimum.
 
 The solver is sequential convex programming (:mod:`lstmac.controllers._trajopt`: the loop's
 step linearised along the trajectory, a sparse QP or LP per iteration solved by Clarabel through
@@ -54,7 +54,7 @@ class ClairvoyantConfig(StrictModel):
     """Settings of the clairvoyant reference (``[controller.clairvoyant]``)."""
 
     objective: Literal["rms", "peak"] = Field("rms", description="what it minimises: RMS e_y or peak e_y")
-    iterations: int = Field(30, ge=1, le=1000, description="sequential convex programming iterations (at most)")
+    iterations: int = Field(60, ge=1, le=1000, description="sequential convex programming iterations (at most)")
     tolerance: float = Field(1e-7, gt=0, le=1.0,
                              description="stop when an accepted iteration lowers the objective by less (relative)")
     trust: float = Field(0.05, gt=0, le=1e3, description="initial trust-region radius on the inputs (input unit)")
@@ -161,11 +161,20 @@ class Clairvoyant(Component):
         if fb:
             x_c = np.asarray(traj_c["x"])
             v_init = (u_cancel + x_c @ np.asarray(model.design.K).T)[:n]
-        cmds, info = optimal_inputs(perfect, schedule_of(uncertainty, n, dt), (x0, x0, a0), jnp.asarray(a0), k0=0,
-                                    n_steps=n, a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
-                                    objective=cfg.objective, iterations=cfg.iterations, tol=cfg.tolerance,
-                                    trust=cfg.trust, feedback=np.asarray(model.design.K) if fb else None,
-                                    v_init=v_init)
+        sched = schedule_of(uncertainty, n, dt)
+        stages = ["rms"] if cfg.objective == "rms" else ["rms", "peak"]      # the peak starts from the RMS optimum
+        history: list[dict[str, Any]] = []
+        solver_seconds = 0.0
+        for objective in stages:
+            cmds, info = optimal_inputs(perfect, sched, (x0, x0, a0), jnp.asarray(a0), k0=0, n_steps=n,
+                                        a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
+                                        objective=objective, iterations=cfg.iterations, tol=cfg.tolerance,
+                                        trust=cfg.trust, feedback=np.asarray(model.design.K) if fb else None,
+                                        v_init=v_init)
+            history += [{"stage": objective, **h} for h in info["history"]]
+            solver_seconds += info["solver_seconds"]
+            a_init, v_init = info["applied"], cmds
+        info = {**info, "history": history, "solver_seconds": solver_seconds}
         arrivals = np.concatenate([cmds, cmds[-1:]])                    # the last step's input reaches no sample
         commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
         player = Clairvoyant(model.design, commands=commands, **cfg.model_dump())
