@@ -101,14 +101,14 @@ def case_markdown(case: dict) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--mc", type=int, default=20, help="random schedules of the test split (default 20)")
+    ap.add_argument("--mc", type=int, default=10, help="random schedules of the test split (default 10)")
     ap.add_argument("--quick", action="store_true", help="10 s runs, one horizon, 3 schedules (a smoke test)")
     ap.add_argument("--cases", default="b747-limits,b747-small,b747-ideal,b747-real,wing-rock,mc",
                     help="comma-separated cases (default all)")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     dur = 10.0 if args.quick else 60.0
-    horizons = [0.25] if args.quick else [0.1, 0.25, 0.5, 1.0]
+    horizons = [0.25] if args.quick else [0.1, 0.25, 0.5]
     chosen = args.cases.split(",")
     plan = {
         "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),

@@ -78,7 +78,8 @@ def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(
     unc = _switch(b747_design)
     res = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="real", schedules=[unc],
                         schedule_name="first switch", duration=2.5,
-                        tuned={"mpc": {"mpc": SMALL_MPC}, "clairvoyant": {"clairvoyant": {"iterations": 2}}})
+                        tuned={"mpc": {"mpc": {"horizon": 0.05, "moves": 2, "iterations": 1, "sweeps": 5}},
+                               "clairvoyant": {"clairvoyant": {"iterations": 2}}})
     table = res.table_markdown()
     for col in ("peak x oracle", "RMS x mpc", "peak x clairvoyant"):
         assert col in table
