@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import equinox as eqx
@@ -68,7 +68,8 @@ def _cvxpy() -> Any:
 def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: Array, *, k0: int, n_steps: int,
                    a_init: np.ndarray, fixed: Sequence[Any] = (), objective: str = "rms", iterations: int = 30,
                    tol: float = 1e-7, trust: float = 0.05, feedback: Array | None = None,
-                   v_init: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+                   v_init: np.ndarray | None = None,
+                   progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """The optimal inputs over ``n_steps`` steps from ``y0 = (x, x_m, surface)`` at step ``k0``.
 
     The variables are the moves ``d_k = a_k - a_(k-1)``, ``|d_k| <= R dt``, of the applied input; a
@@ -92,6 +93,7 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
             baseline's ``-K x`` (evaluated at every solver stage, as in the loop), the actuator
             applying its limits itself; for a plant that is unstable without its baseline, whose
             inputs replayed open loop amplify every difference.  ``v_init`` is the start.
+        progress: called with ``(iteration, objective)`` after each iteration.
 
     Returns:
         ``(commands, info)``: the command of each step (n_steps, m), the one that makes the loop apply
@@ -218,6 +220,8 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
         accepted = J_new < J
         history.append({"iteration": it, "objective": J_new, "accepted": bool(accepted), "radius": radius,
                         "status": prob.status})
+        if progress is not None:
+            progress(it, min(J, J_new))
         if accepted:
             gain = (J - J_new) / max(J, 1e-300)
             d_bar, S_bar, J = d_new, S_new, J_new

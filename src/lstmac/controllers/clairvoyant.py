@@ -36,6 +36,7 @@ from typing import Any, ClassVar, Literal
 import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
+from tqdm.auto import tqdm
 
 from .._errors import ConfigError
 from .._jax import Array, jax, jnp
@@ -165,15 +166,18 @@ class Clairvoyant(Component):
         stages = ["rms"] if cfg.objective == "rms" else ["rms", "peak"]      # the peak starts from the RMS optimum
         history: list[dict[str, Any]] = []
         solver_seconds = 0.0
+        bar = tqdm(total=cfg.iterations * len(stages), desc=f"clairvoyant {uncertainty.name}", leave=False,
+                   disable=None)                           # shown on a terminal only
         for objective in stages:
             cmds, info = optimal_inputs(perfect, sched, (x0, x0, a0), jnp.asarray(a0), k0=0, n_steps=n,
                                         a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
                                         objective=objective, iterations=cfg.iterations, tol=cfg.tolerance,
                                         trust=cfg.trust, feedback=np.asarray(model.design.K) if fb else None,
-                                        v_init=v_init)
+                                        v_init=v_init, progress=lambda i, J: bar.update(1))
             history += [{"stage": objective, **h} for h in info["history"]]
             solver_seconds += info["solver_seconds"]
             a_init, v_init = info["applied"], cmds
+        bar.close()
         info = {**info, "history": history, "solver_seconds": solver_seconds}
         arrivals = np.concatenate([cmds, cmds[-1:]])                    # the last step's input reaches no sample
         commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
