@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from lstmac import ConfigError, Simulator, get_uncertainty
@@ -103,12 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--mc", type=int, default=10, help="random schedules of the test split (default 10)")
     ap.add_argument("--quick", action="store_true", help="10 s runs, one horizon, 3 schedules (a smoke test)")
+    ap.add_argument("--horizons", default="0.1,0.25,0.5", help="mpc horizons in seconds on paper-test x 1 (limits)")
     ap.add_argument("--cases", default="b747-limits,b747-small,b747-ideal,b747-real,wing-rock,mc",
                     help="comma-separated cases (default all)")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     dur = 10.0 if args.quick else 60.0
-    horizons = [0.25] if args.quick else [0.1, 0.25, 0.5]
+    horizons = [0.25] if args.quick else [float(h) for h in args.horizons.split(",")]
     chosen = args.cases.split(",")
     plan = {
         "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
@@ -123,10 +125,17 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in chosen if c not in (*plan, "mc")]
     if unknown:
         raise SystemExit(f"unknown case(s) {', '.join(unknown)}; known: {', '.join((*plan, 'mc'))}")
-    cases = [plan[c]() for c in chosen if c in plan]
+    args.out.mkdir(parents=True, exist_ok=True)
+    cases = []
+    for c in chosen:
+        if c in plan:
+            cases.append(plan[c]())
+            jax.clear_caches()                   # no later case reuses this one's compiled loops
+            write_json(args.out / "references_partial.json", {"cases": cases, "meta": run_metadata()})
     n_mc = 3 if args.quick else args.mc
     lines = ["# The references with perfect knowledge", "",
-             f"`python benchmarks/references.py --out {args.out} --cases {args.cases}{' --quick' if args.quick else ''}`",
+             f"`python benchmarks/references.py --out {args.out} --cases {args.cases} --horizons {args.horizons} "
+             f"--mc {args.mc}{' --quick' if args.quick else ''}`",
              "", "Errors in deg/s (b747: q) and deg (wing rock: phi); TV u in deg.", ""]
     for case in cases:
         lines += case_markdown(case)

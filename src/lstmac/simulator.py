@@ -298,16 +298,20 @@ def _rollout(
 
 def _active_f(loop: ClosedLoop, run: Runs, seg: Array, gain: Array) -> Any:
     """``with_f(solve, operand)`` of :class:`~lstmac.controllers.Truth`: ``solve(f, operand)`` with the
-    active segment's function (gain and matched linear term included), one branch per function."""
+    active segment's function (gain and matched linear term included; a conditional over the schedule's
+    functions inside ``f``)."""
     m = loop.m
 
+    fn_id = run.fn_ids[seg]
+    fns = [lambda x_p, tau, fn=fn: jnp.reshape(fn(x_p, tau), (m,)) for fn in loop.table]
+
+    def f(x_p: Array, tau: Array) -> Array:
+        # one conditional per evaluation, so that the solver is compiled once, not once per function
+        out = gain * (fns[0](x_p, tau) if len(fns) == 1 else jax.lax.switch(fn_id, fns, x_p, tau))
+        return out + run.K_lin @ x_p if loop.has_linear else out
+
     def with_f(solve: Any, operand: Any) -> Any:
-        def branch(fn: Any) -> Any:
-            def f(x_p: Array, tau: Array) -> Array:
-                out = gain * jnp.reshape(fn(x_p, tau), (m,))
-                return out + run.K_lin @ x_p if loop.has_linear else out
-            return lambda op: solve(f, op)
-        return jax.lax.switch(run.fn_ids[seg], [branch(fn) for fn in loop.table], operand)
+        return solve(f, operand)
 
     return with_f
 

@@ -50,8 +50,8 @@ class Truth(NamedTuple):
             k+d-1 (d, m) under a command delay of d steps, or None without one.
         with_f: ``with_f(solve, operand)`` calls ``solve(f, operand)`` with ``f(x_p, t)`` the
             uncertainty function of the segment active now (its gain and matched linear term
-            included), as a real conditional over the schedule's functions; the future
-            switches stay unknown.
+            included; a conditional over the schedule's functions); the future switches stay
+            unknown.
     """
 
     x: Array
