@@ -185,18 +185,22 @@ class Clairvoyant(Component):
         fn, runs = Simulator(model.design, [player], **kw).rollout_fn(
             uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0)
         report = self._verify(fn, runs, model, info["e_y"])
-        e_c = (np.asarray(traj_c["x"]) - np.asarray(traj_c["x_m"]))[:, : self.n_p] @ np.asarray(self.C_p)[:, 0]
+        e_c = self._output_error(traj_c)
         report.update({k: info[k] for k in ("objective", "value", "history", "solver_seconds")})
         report.update({"seconds": time.perf_counter() - t_start, "canceller_rms_e_y": float(np.sqrt(np.mean(e_c ** 2))),
                        "canceller_peak_e_y": float(np.max(np.abs(e_c)))})
         return commands, report
+
+    def _output_error(self, traj: Any) -> np.ndarray:
+        """``e_y = C_p^T (x_p - x_m,p)`` of a trajectory's samples."""
+        return (np.asarray(traj["x"]) - np.asarray(traj["x_m"]))[:, : self.n_p] @ np.asarray(self.C_p)[:, 0]
 
     def _verify(self, fn: Any, runs: Any, model: LoopModel, e_opt: Array) -> dict[str, Any]:
         """Run the commands through the plain loop: the limits must hold on the applied input and the
         tracking error must be the optimiser's."""
         traj = execute(fn, runs)
         u = np.asarray(traj["u"])
-        e = (np.asarray(traj["x"]) - np.asarray(traj["x_m"]))[:, : self.n_p] @ np.asarray(self.C_p)[:, 0]
+        e = self._output_error(traj)
         act = model.actuator
         rate = np.asarray(getattr(act, "rate_max", np.full(self.m, np.inf)))
         excess_rate = float(np.max(np.abs(np.diff(u, axis=0)) - rate * model.dt)) if len(u) > 1 else -np.inf

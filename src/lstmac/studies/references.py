@@ -6,15 +6,15 @@ its state at each switch of the uncertainty, computes the exact minimum of the f
 form of :func:`lstmac.controllers._trajopt.optimal_inputs` (an epigraph linear program per
 iteration, through the loop's own step, with the actuator's limits and the commands already
 sent).  No controller that reaches the switch in that state can do better on that segment; a
-controller whose peak equals its certificate is optimal there.  :func:`horizon_study` runs
-``mpc`` for several horizons.
+controller whose peak equals its certificate is optimal there.  ``benchmarks/references.py``
+runs the references and their certificates on the benchmark's schedules.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,10 +26,8 @@ from ..controllers._prediction import PerfectModel
 from ..controllers._trajopt import optimal_inputs, schedule_of
 from ..simulator import Simulator
 from ..units import RAD2DEG
-from .common import markdown_table
-from .setup import run_metrics
 
-__all__ = ["PeakCertificate", "peak_certificates", "HorizonStudy", "horizon_study"]
+__all__ = ["PeakCertificate", "peak_certificates"]
 
 
 @dataclass
@@ -114,45 +112,3 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
         out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, float(info["value"]) * conv,
                                    time.perf_counter() - t0))
     return out
-
-
-@dataclass
-class HorizonStudy:
-    """``mpc`` for several horizons on one schedule: metrics, cost and the peak certificates."""
-
-    plant: str
-    setting: str
-    schedule: str
-    rows: list[dict[str, Any]]
-    certificates: dict[str, list[PeakCertificate]] = field(default_factory=dict)
-
-    def to_markdown(self) -> str:
-        head = ["controller", "peak e_y", "RMS e_y", "TV u", "time in rate saturation", "seconds"]
-        body = [[r["controller"], f"{r['peak_e_y']:.4f}", f"{r['rms_e_y']:.4f}", f"{r['tv_u']:.1f}",
-                 f"{r['rate_sat']:.3f}", f"{r['seconds']:.1f}"] for r in self.rows]
-        lines = [f"## The references on {self.plant}, {self.setting}, {self.schedule}", "",
-                 *markdown_table(head, body), ""]
-        for name, certs in self.certificates.items():
-            lines += [f"Peak after each switch, `{name}` against the least peak from its state there:", ""]
-            lines += markdown_table(["segment", "from (s)", "f", "peak", "least peak", "ratio", "seconds"],
-                                    [[str(c.segment), f"{c.start:g}", f"`{c.label}`", f"{c.peak:.4f}",
-                                      f"{c.minimum:.4f}", f"{c.ratio:.3f}", f"{c.seconds:.1f}"] for c in certs])
-            lines.append("")
-        return "\n".join(lines)
-
-
-def horizon_study(build_sim: Any, uncertainty: Any, *, duration: float, horizons: Sequence[float],
-                  plant: str, setting: str, schedule: str, certify: Sequence[float] = ()) -> HorizonStudy:
-    """Run ``mpc`` for each horizon (``build_sim(horizon)`` gives its simulator) and certify the
-    peaks of the horizons in ``certify``."""
-    rows, certs = [], {}
-    for h in horizons:
-        sim = build_sim(h)
-        t0 = time.perf_counter()
-        rec, _ = sim.rollout(uncertainty, duration=duration)
-        met = run_metrics(rec, np.array([-1]), design=sim.design, dt=sim.dt)
-        rows.append({"controller": f"mpc, horizon {h:g} s", "horizon": h, "seconds": time.perf_counter() - t0,
-                     **{k: float(v[0]) for k, v in met.items()}})
-        if h in certify:
-            certs[f"mpc, horizon {h:g} s"] = peak_certificates(sim, uncertainty, rec, duration=duration)
-    return HorizonStudy(plant, setting, schedule, rows, certs)
