@@ -213,7 +213,8 @@ def save_checkpoint(folder: str | Path, state: Any, *, fingerprint: dict[str, An
     """Write a training checkpoint atomically: the arrays first, then ``state.json`` (the commit)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    for stale in folder.glob(".state-*.tmp"):  # left by a process killed while writing
+    # left by a process killed while writing: the arrays' .state-*.tmp and state.json's .state.json.*.tmp
+    for stale in folder.glob(".state*.tmp"):
         stale.unlink(missing_ok=True)
     arrays = {"params": state.params, "opt_state": state.opt_state, "best_params": state.best_params,
               "average": state.average}
