@@ -15,6 +15,14 @@ import pytest
 import lstmac as L
 from lstmac._jax import configure_cpu_devices
 
+# The tests compile far more than they run (short horizons, many small loops), so XLA's
+# backend runs at optimisation level 0: it halves the compile time (measured: test_loop's
+# rollout_fn test 33 -> 23 s, the float32 training test 27 -> 14 s).  The command-line
+# processes the tests start inherit it.  The numbers of a run are checked at the default
+# level by benchmarks/ and `lstmac reproduce`, whose outputs the docs quote.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 # what the command line does for its process: file-only figures, one XLA CPU device per core
 matplotlib.use("Agg")
 configure_cpu_devices()

@@ -117,6 +117,7 @@ def test_failed_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch, 
     assert again.episode == 1
 
 
+@pytest.mark.slow
 def test_same_seed_same_metrics_in_two_processes(tmp_path):
     outs = []
     for name in ("a", "b"):

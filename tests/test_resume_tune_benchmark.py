@@ -32,6 +32,7 @@ def _without_seconds(obj):
     return obj
 
 
+@pytest.mark.slow
 def test_benchmark_killed_during_a_setting_resumes_bit_identical(tmp_path):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert main([*BENCH, "--out", str(whole)]) == 0
@@ -53,6 +54,7 @@ def test_benchmark_killed_during_a_setting_resumes_bit_identical(tmp_path):
     assert main([*one, "--out", str(cut)]) == 2
 
 
+@pytest.mark.slow
 def test_tune_killed_after_a_search_resumes_bit_identical(tmp_path, capsys):
     pytest.importorskip("optuna")
     args = [*TUNE, "--controllers", "l1", "mrac"]

@@ -103,6 +103,7 @@ def test_an_unfinished_run_resumes_and_a_folder_of_before_manifests_is_refused(t
             pass
 
 
+@pytest.mark.slow
 def test_two_benchmark_processes_on_one_folder_lose_nothing(tmp_path):
     """Two real `lstmac benchmark` processes on the same --out: exactly one writes it, the other
     is refused with a message (before this, both exited 0 and one result was lost)."""

@@ -25,7 +25,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import signal as sps
 
 from .signals import Role, control_parts
 from .units import RAD2DEG, is_angle
@@ -64,6 +63,8 @@ def welch(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``(frequencies in Hz, power spectral density)``.
     """
+    from scipy import signal as sps      # on first use: scipy.signal takes 0.9 s to import
+
     x = np.asarray(x, dtype=float)
     return sps.welch(x, fs=1.0 / dt, nperseg=min(x.size, 4096), detrend=False, scaling="density")
 

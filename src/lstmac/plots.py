@@ -12,7 +12,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from .io import atomic_write
@@ -32,6 +31,19 @@ __all__ = ["save_figure", "plot_tracking", "plot_errors", "plot_controls", "plot
 PART_LABELS = {"u_bl": r"$u_{bl}$", "u_ad": r"$u_{ad}$", "u_lstm": r"$u_{lstm}$", "v": r"$v$", "u_oracle": r"$u_{oracle}$",
                "u": r"$u$ (applied)"}
 _deg = display_unit
+
+
+class _Pyplot:
+    """``matplotlib.pyplot``, imported on first use: a run that draws nothing (a CLI call, a
+    training subprocess) does not pay its 0.6 s import."""
+
+    def __getattr__(self, name: str) -> Any:
+        import matplotlib.pyplot
+
+        return getattr(matplotlib.pyplot, name)
+
+
+plt: Any = _Pyplot()
 
 
 def save_figure(fig: Figure, path: str | Path, *, dpi: int = 110) -> str:

@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from . import plots
 from ._errors import ConfigError
@@ -165,6 +164,8 @@ class SimulationResult:
                 comp = tuple(str(i) for i in range(arr.shape[1]))
             for i, cname in enumerate(comp):
                 cols[f"{key}_{cname}"] = arr[:, i]
+        import pandas as pd      # on first use (0.3 s to import)
+
         return pd.DataFrame(cols)
 
     def plot(self, kind: str = "all", *, compare: Mapping[str, SimulationResult] | None = None,

@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from .._errors import ConfigError, LstmacError
@@ -47,7 +46,7 @@ from ..controllers.registry import model_kinds, parse_kind
 from ..io import atomic_write_text, run_metadata, to_jsonable, write_json
 from ..limits import check_seed, check_steps
 from ..model import load_model
-from ..plots import save_figure
+from ..plots import plt, save_figure
 from ..runfolder import RunFolder
 from ..simulator import execute, steps_for
 from ..uncertainty import get_uncertainty
