@@ -46,7 +46,7 @@ from lstmac._jax import configure_cpu_devices
 from lstmac.comparison_settings import SETTINGS
 from lstmac.io import atomic_write_text, run_metadata, write_json
 from lstmac._errors import ConfigError
-from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchmark, save_benchmark
+from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchmark, save_benchmark, unchanged_runs
 from lstmac.studies.tuned import tuned_tables
 from lstmac.studies.tuning import gain_sweep
 from lstmac.uncertainty import get_uncertainty
@@ -138,8 +138,13 @@ def subset_label(idx: list[int], runs: int, note: str = "") -> str:
 
 
 def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, ref_n: int, tuned_path: str | None,
-             log) -> tuple[BenchmarkResult, BenchmarkResult | None]:
-    """One case in one setting: the table, and (random schedules) the references' subset table."""
+             log, saved: BenchmarkResult | None = None,
+             saved_refs: BenchmarkResult | None = None) -> tuple[BenchmarkResult, BenchmarkResult | None]:
+    """One case in one setting: the table, and (random schedules) the references' subset table.
+
+    ``saved``, ``saved_refs``: the case's earlier tables (a resumed run): their rows whose controller
+    would run with the same settings and models on the same runs are taken back, and only the others
+    run (after a retune, the retuned peers); the numbers are those of a run from scratch."""
     from lstmac.assembly import build
     from lstmac.plant import get_plant
     from lstmac.studies.generator import ScheduleGenerator
@@ -159,13 +164,22 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
         dur = 60.0 if plant == "b747" else 110.0
         res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + refs, setting=setting,
                             schedules=[unc], schedule_name=f"{sched} x {scale:g}", duration=dur, tuned=tuned,
-                            models=models, progress=progress)
+                            models=models, progress=progress, done=_kept(saved, tuned, models, log, case, setting))
         return res, None
     runs = n if plant == "b747" else max(1, n // 2)
     res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + ["oracle"], setting=setting,
-                        n=runs, seed=0, tuned=tuned, models=models, progress=progress)
+                        n=runs, seed=0, tuned=tuned, models=models, progress=progress,
+                        done=_kept(saved, tuned, models, log, case, setting))
     if ref_n == 0:
         return res, None
+    kept = _kept(saved_refs, tuned, models, log, case, setting, refs=True)
+    if saved_refs is not None and set(kept) >= {"mpc", *({"clairvoyant"} & set(refs))}:
+        # the references' subset as it was: its schedules, their indices, and mpc's and the clairvoyant's rows
+        pos = {s: i for i, s in enumerate(res.run_seeds)}
+        idx = [pos[s] for s in saved_refs.run_seeds]
+        sub = res.subset(idx, schedule=saved_refs.schedule)
+        sub.controllers += [kept[k] for k in REFS[1:] if k in kept]
+        return res, sub
     base = build(controller_config(plant, "baseline", setting))
     schedules = ScheduleGenerator(base.design, base.reference, duration=res.duration).schedules(runs, seed=0,
                                                                                                split="test")
@@ -203,22 +217,45 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     return res, sub
 
 
+def _kept(saved: BenchmarkResult | None, tuned: dict, models: dict, log, case: str, setting: str, *,
+          refs: bool = False) -> dict[str, ControllerRuns]:
+    """The rows of an earlier table that a run now would repeat exactly (see ``run_case``), logged."""
+    if saved is None:
+        return {}
+    keep = unchanged_runs(saved, tuned=tuned, models=models)
+    if refs:
+        keep = {k: v for k, v in keep.items() if k in REFS}
+    rerun = [c.kind for c in saved.controllers if c.kind not in keep and (not refs or c.kind in REFS)]
+    log(f"  {case} {setting}{' references' if refs else ''}: {len(keep)} row(s) kept"
+        + (f", run again (their settings changed): {', '.join(rerun)}" if rerun else ""))
+    return keep
+
+
 # ------------------------------------------------------------------ 5. L1 at equal effort
 def l1_at_effort(plant: str, setting: str, target_dudt: float, omegas: list[float], schedule: str, scale: float,
                  tuned_path: str | None) -> dict:
-    """L1 swept over omega on one schedule; the lowest peak error within a peak |du/dt|."""
+    """L1 swept over omega on one schedule (its other settings the tuned ones); the lowest peak error
+    within a peak |du/dt|."""
     from lstmac.plant import get_plant
 
     pl = get_plant(plant)
     unc = get_uncertainty(schedule, pl.state_names, scale=scale, m=pl.m)
+    base = l1_base(plant, setting, tuned_path)
     pts = []
     for om in omegas:
         res = run_benchmark(plant=plant, controllers=["l1"], setting=setting, schedules=[unc],
-                            schedule_name=f"{schedule} x {scale:g}", tuned={"l1": {"l1": {"omega": om}}})
+                            schedule_name=f"{schedule} x {scale:g}", tuned={"l1": {"l1": {**base, "omega": om}}})
         row = res.summary()[0]
         pts.append({"omega": om, "peak_dudt": row["peak_dudt_median"], "peak_e_y": row["peak_e_y_median"],
                     "rms_e_y": row["rms_e_y_median"]})
-    return {"points": pts, "target_dudt": target_dudt, "l1_peak_at_target": l1_best_within(pts, target_dudt)}
+    return {"points": pts, "target_dudt": target_dudt, "l1_peak_at_target": l1_best_within(pts, target_dudt),
+            "l1_settings": base}
+
+
+def l1_base(plant: str, setting: str, tuned_path: str | None) -> dict:
+    """L1's tuned settings but its bandwidth (the predictor's input): what the effort sweep holds fixed."""
+    found = tuned_tables(plant, setting, tuned_path).get("l1", {}).get("l1", {})
+    return {k: v for k, v in found.items() if k != "omega"}
 
 
 def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
@@ -464,22 +501,32 @@ def main() -> int:
 
     tuned_path = None
     if args.tune:
-        from lstmac.studies.tuning import plan_tuning, tune_all, tuned_from
+        from lstmac.cli import main as lstmac_main
         from lstmac.io import write_toml
-
         from lstmac.studies.tuned import read_tuned
 
-        t0 = time.perf_counter()
         tuned, _ = read_tuned(None)      # what is not searched (ann+lstm's real ANN gains) stays as it is
         for plant in ("b747", "wing-rock"):
-            plan = plan_tuning(kinds=PEERS[1:], plant=plant, settings=args.settings, trials=args.trials, seed=0)
-            for plant_key, per in tuned_from(tune_all(plan)).items():
+            # `lstmac tune` into OUT/tune/<plant>: every finished search is kept there, so an
+            # interrupted tune resumes (--resume on a new folder simply starts it)
+            folder = out / "tune" / plant
+            t0 = time.perf_counter()
+            cmd = ["tune", "--plant", plant, "--controllers", *PEERS[1:], "--out", str(folder), "--resume", "--quiet",
+                   "--setting", "all" if list(args.settings) == list(SETTINGS) else args.settings[0]]
+            if len(args.settings) not in (1, len(SETTINGS)):
+                raise SystemExit("--tune takes one setting or all of them")
+            if args.trials is not None:
+                cmd += ["--trials", str(args.trials)]
+            if lstmac_main(cmd) != 0:
+                raise SystemExit(f"lstmac {' '.join(cmd)} failed")
+            found, _ = read_tuned(str(folder / "tuned.toml"))
+            for plant_key, per in found.items():
                 for setting, kinds in per.items():
                     tuned.setdefault(plant_key, {}).setdefault(setting, {}).update(kinds)
+            key = f"tune_{plant}_s"
+            summary["timings"][key] = summary["timings"].get(key, 0.0) + time.perf_counter() - t0
         tuned_path = str(out / "tune" / "tuned.toml")
-        (out / "tune").mkdir(parents=True, exist_ok=True)
         write_toml(tuned_path, tuned)
-        summary["timings"]["tune_s"] = time.perf_counter() - t0
 
     if "sweep" in args.cases:
         for setting in ("ideal", "limits"):
@@ -497,14 +544,28 @@ def main() -> int:
             continue
         for setting in args.settings:
             saved = out / case / f"benchmark_{plant}_{setting}.json"
-            if args.resume and saved.exists():
-                continue
+            refs_file = out / case / f"refs_{plant}_{setting}.json"
+            # a resumed run takes back every row that would be the same (only what changed runs again)
+            before = BenchmarkResult.from_dict(json.loads(saved.read_text())) if args.resume and saved.exists() else None
+            before_refs = (BenchmarkResult.from_dict(json.loads(refs_file.read_text()))
+                           if before is not None and refs_file.exists() else None)
             models = {k: v for k, v in trained.get(setting, {}).items()} if plant == "b747" else {}
             models.update(extra_models(args.model, plant, setting))
             t0 = time.perf_counter()
             ref_n = min(args.ref_n, n) if case in args.ref_cases else 0
-            res, sub = run_case(case, setting, models=models, n=n, ref_n=ref_n, tuned_path=tuned_path, log=log)
-            summary["timings"][f"{case}_{setting}_s"] = time.perf_counter() - t0
+            res, sub = run_case(case, setting, models=models, n=n, ref_n=ref_n, tuned_path=tuned_path, log=log,
+                                saved=before, saved_refs=before_refs)
+            if before is not None:
+                ran = [c for c in res.controllers if not any(c is o for o in before.controllers)]
+                if sub is not None and before_refs is not None:     # (the subset's other rows are res's)
+                    ran += [c for c in sub.controllers if c.kind in REFS[1:]
+                            and not any(c is o for o in before_refs.controllers)]
+                if not ran and (sub is None) == (before_refs is None):
+                    continue                   # every row taken back: the case stands as it was
+                key = f"{case}_{setting}_rerun_s"
+                summary["timings"][key] = summary["timings"].get(key, 0.0) + time.perf_counter() - t0
+            else:
+                summary["timings"][f"{case}_{setting}_s"] = time.perf_counter() - t0
             (out / case).mkdir(parents=True, exist_ok=True)
             if sub is not None:
                 (out / case / "refs").mkdir(parents=True, exist_ok=True)
@@ -519,7 +580,9 @@ def main() -> int:
         for setting, res in _results(out / "b747-large").items():
             lstm_rows = [r for r in res.summary() if r["controller"].startswith("ann+")]
             oracle = next((r for r in res.summary() if r["controller"] == "oracle"), None)
-            if not lstm_rows or oracle is None or (args.resume and f"l1_effort_{setting}" in summary["cases"]):
+            prev = summary["cases"].get(f"l1_effort_{setting}")
+            if not lstm_rows or oracle is None or (args.resume and prev is not None and prev.get("l1_settings", {})
+                                                   == l1_base("b747", setting, tuned_path)):
                 continue
             best = min(lstm_rows, key=lambda r: r["peak_e_y_median"])
             eff = l1_at_effort("b747", setting, best["peak_dudt_median"], [1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100],

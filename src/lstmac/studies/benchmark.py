@@ -72,7 +72,8 @@ def fmt(x: Any, d: int = 3) -> str:
 
 __all__ = ["BenchmarkResult", "BenchmarkPlan", "ControllerRuns", "METRICS", "run_benchmark", "run_benchmarks",
            "plan_benchmark", "save_benchmark", "controller_config", "batch_metrics", "run_metrics", "tuned_tables",
-           "tradeoff_figure", "parse_model_specs", "expand_model_dirs", "models_for", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES"]
+           "tradeoff_figure", "parse_model_specs", "expand_model_dirs", "models_for", "controller_settings",
+           "unchanged_runs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES"]
 
 #: the controllers of ``lstmac benchmark`` by default.
 DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "oracle")
@@ -526,7 +527,7 @@ def run_benchmark(
             per_member.append(run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt))
             del traj, sig, fn, rruns, exp
             jax.clear_caches()      # no other controller reuses this one's compiled loop: free it
-        config = {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
+        config = _settings_of(cfg)
         if len(members) == 1:
             runs.append(ControllerRuns(kind, per_member[0], time.perf_counter() - t0, config))
         else:
@@ -674,6 +675,43 @@ def models_for(models: Mapping[str, Any], setting: str) -> dict[str, list[str]]:
         if kind and s == setting:
             out[kind] = _folders(v)
     return out
+
+
+def _settings_of(cfg: Any) -> dict[str, Any]:
+    """A built controller's resolved component settings, as a row of a benchmark records them."""
+    return {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
+
+
+def controller_settings(plant: str, kind: str, setting: str, *, tuned: Mapping[str, Any] | None = None,
+                        models: Mapping[str, Any] | None = None, dt: float = 0.01) -> tuple[dict[str, Any], list[str]]:
+    """What :func:`run_benchmark` would run ``kind`` with: its row's ``config`` and its models' labels
+    (``ControllerRuns.config`` and ``.members``; no labels for one model or none)."""
+    members = _model_members(kind, models or {})
+    config = _settings_of(controller_config(plant, kind, setting, tuned=tuned, models=members[-1], dt=dt))
+    return config, ([next(iter(m.values())) for m in members] if len(members) > 1 else [])
+
+
+def unchanged_runs(saved: BenchmarkResult, *, tuned: Mapping[str, Any] | None = None,
+                   models: Mapping[str, Any] | None = None,
+                   run_seeds: Sequence[int] | None = None) -> dict[str, ControllerRuns]:
+    """The rows of a saved benchmark that would be the same if run again: those whose controller
+    runs with the same settings and models (:func:`controller_settings`), on the same runs.  Pass
+    them as ``done`` to :func:`run_benchmark` to run only what changed (a new tuned table).
+
+    Arguments:
+        saved: the earlier result.
+        tuned, models: what the new run would use (as for :func:`run_benchmark`).
+        run_seeds: the new run's seeds; they must equal the saved ones, or nothing is kept.
+    """
+    if run_seeds is not None and [int(s) for s in run_seeds] != [int(s) for s in saved.run_seeds]:
+        return {}
+    keep = {}
+    for runs in saved.controllers:
+        config, labels = controller_settings(saved.plant, runs.kind, saved.setting, tuned=tuned, models=models,
+                                             dt=saved.dt)
+        if to_jsonable(config) == to_jsonable(runs.config) and labels == list(runs.members):
+            keep[runs.kind] = runs
+    return keep
 
 
 def _model_members(kind: str, models: Mapping[str, Any]) -> list[dict[str, str]]:
