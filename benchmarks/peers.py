@@ -12,7 +12,7 @@ One command rebuilds the whole comparison (issue 18):
    and rate-informed under the elevator limits (train_saturation.toml: limits); and again from
    those with the lag, the delay, the noise and the ANN gains ann+lstm runs with there
    (train_real.toml: real).  Already trained models are kept (training resumes bit-identically);
-2. **tune** (``--tune``): an Optuna search per peer and setting into OUT/tune (``lstmac tune``), whose
+2. **tune** (``--tune``): an Optuna search per peer and setting into OUT/tune/<plant> (``lstmac tune``, resumable), whose
    tuned.toml the tables then use; without it, the package's experiments/tuned.toml;
 3. **sweeps**: the ANN's F = G sweep on paper-test x 1 (ideal and limits);
 4. **tables**: every controller on b747 paper-test x 0.1 and x 1, on the Monte Carlo benchmark
@@ -469,6 +469,7 @@ def main() -> int:
     ap.add_argument("--cases", nargs="+", default=["sweep", *CASES, "l1-effort"])
     ap.add_argument("--tune", action="store_true", help="tune every peer first (OUT/tune), and use its values")
     ap.add_argument("--trials", type=int, default=None, help="with --tune: trials per search (default 30 per dimension)")
+    ap.add_argument("--tune-plants", nargs="+", default=["b747", "wing-rock"], help="with --tune: the plants to tune")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny training, few runs")
     ap.add_argument("--resume", action="store_true", help="keep the cases OUT already holds")
     ap.add_argument("--render-only", action="store_true", help="rebuild the reports from OUT's saved results")
@@ -506,13 +507,14 @@ def main() -> int:
         from lstmac.studies.tuned import read_tuned
 
         tuned, _ = read_tuned(None)      # what is not searched (ann+lstm's real ANN gains) stays as it is
-        for plant in ("b747", "wing-rock"):
-            # `lstmac tune` into OUT/tune/<plant>: every finished search is kept there, so an
-            # interrupted tune resumes (--resume on a new folder simply starts it)
-            folder = out / "tune" / plant
+        for plant in args.tune_plants:
+            # `lstmac tune` into OUT/tune/<plant> (<plant>-<setting> for one setting): every finished
+            # search is kept there, so an interrupted tune resumes (--resume on a new folder starts it)
+            all_settings = list(args.settings) == list(SETTINGS)
+            folder = out / "tune" / (plant if all_settings else f"{plant}-{args.settings[0]}")
             t0 = time.perf_counter()
             cmd = ["tune", "--plant", plant, "--controllers", *PEERS[1:], "--out", str(folder), "--resume", "--quiet",
-                   "--setting", "all" if list(args.settings) == list(SETTINGS) else args.settings[0]]
+                   "--setting", "all" if all_settings else args.settings[0]]
             if len(args.settings) not in (1, len(SETTINGS)):
                 raise SystemExit("--tune takes one setting or all of them")
             if args.trials is not None:

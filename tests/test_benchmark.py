@@ -122,13 +122,15 @@ def test_tuned_tables_reach_the_controllers(tmp_path):
 
 def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     pytest.importorskip("optuna")
-    from lstmac.studies.tuning import tune
+    from lstmac.studies.tuning import tune, tuning_objective
 
     res = tune("l1", setting="ideal", trials=4, duration=10.0)
     assert res.schedule == "paper-train" and res.scales == (0.2, 2.0)
     assert res.trials[0]["params"] == {"l1.omega": 20.0, "l1.predictor_input": "commanded"}   # the defaults first
     assert res.best_value == min(t["J"] for t in res.trials) <= res.trials[0]["J"]
     assert res.best["l1"]["omega"] > 0
+    # the objective of a table found elsewhere: the search's best scores its own J again
+    assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
 
 
 def _result(setting, rows):

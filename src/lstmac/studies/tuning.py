@@ -54,7 +54,7 @@ from .setup import (
 from .tuned import check_merge_target
 
 __all__ = ["SPACES", "TRIALS_PER_DIMENSION", "trials_for", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",
-           "TuningPlan", "plan_tuning", "tune_all", "tuned_from", "MAX_TRIALS", "TUNE_OUTPUTS"]
+           "TuningPlan", "plan_tuning", "tune_all", "tuned_from", "tuning_objective", "MAX_TRIALS", "TUNE_OUTPUTS"]
 
 #: trials per searched dimension when no trial count is given (issue 18: at least 30 per dimension).
 TRIALS_PER_DIMENSION = 30
@@ -216,6 +216,20 @@ class _Objective:
         b = self.base_metrics
         j = 0.5 * (met["rms_e_y"] / b["rms_e_y"] + met["peak_e_y"] / b["peak_e_y"])
         return float(np.mean(j)), met
+
+
+def tuning_objective(kind: str, tables: Mapping[str, Mapping[str, Any]], *, plant: str = "b747",
+                     setting: str = "limits", dt: float = 0.01, duration: float = 60.0,
+                     models: Mapping[str, str] | None = None) -> float:
+    """The search's objective J for one set of values (lower is better; 1000 for a diverged run): how
+    a table found elsewhere (an earlier tune) scores against a search's best.
+
+    Arguments:
+        kind: the controller kind.
+        tables: ``{component kind: values}``, as in tuned.toml.
+        plant, setting, dt, duration, models: as for :func:`tune`.
+    """
+    return _Objective(plant, kind, check_setting(setting), dt=dt, models=models, duration=duration).evaluate(tables)[0]
 
 
 def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[str, Any]]:
