@@ -63,21 +63,28 @@ CASES = {
     "wing-rock-random": ("wing-rock", "random", None),
 }
 MPC_HORIZON = 0.25
+#: plant -> the training presets of the learned rows in the ideal, limits and real settings
+RECIPES = {"b747": ("reproduce", "train_saturation", "train_real"),
+           "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real")}
 
 
 # ------------------------------------------------------------------ 1. models
-def train_models(root: Path, *, seeds: list[int], networks: tuple[str, ...] = NETWORKS, quick: bool = False,
-                 progress: bool = True) -> dict[str, dict[str, list[str]]]:
-    """Train (or take back) the learned models: ``{setting: {network: [model folder per seed]}}``."""
+def train_models(root: Path, *, plant: str = "b747", seeds: list[int], networks: tuple[str, ...] = NETWORKS,
+                 quick: bool = False, progress: bool = True) -> dict[str, dict[str, list[str]]]:
+    """Train (or take back) a plant's learned models: ``{setting: {network: [model folder per seed]}}``
+    (b747 in ``root``, another plant in ``root/<plant>``; the presets of :data:`RECIPES`)."""
     from lstmac.model import load_model
     from lstmac.reproduce import quick_overrides, saturation_quick_overrides
     from lstmac.schema import experiment_defaults, load_config
     from lstmac.training.runs import experiment_for_training, run_training
 
     out: dict[str, dict[str, list[str]]] = {s: {} for s in SETTINGS}
+    ideal_preset, limits_preset, real_preset = RECIPES[plant]
+    if plant != "b747":
+        root = root / plant
     for net in networks:
         small = quick_overrides()["train"] if quick else {}
-        cfg = load_config(None, {"train": {**small, "network": net}}, base=experiment_defaults("reproduce"))
+        cfg = load_config(None, {"train": {**small, "network": net}}, base=experiment_defaults(ideal_preset))
         t0 = time.perf_counter()
         ideal = run_training(cfg, root / net / "ideal", seeds=seeds, resume=True, progress=progress,
                              seed_folders=True)
@@ -87,7 +94,7 @@ def train_models(root: Path, *, seeds: list[int], networks: tuple[str, ...] = NE
         train = {**(saturation_quick_overrides() if quick else {}), "hidden_size": cfg.train.hidden_size,
                  "precision": cfg.train.precision, "network": net, "rate_info": True}
         prev = nets
-        for setting, preset in (("limits", "train_saturation"), ("real", "train_real")):
+        for setting, preset in (("limits", limits_preset), ("real", real_preset)):
             scfg = load_config(None, {"train": train}, base=experiment_defaults(preset))
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
             if setting == "limits":      # the ANN of the ideal training; real keeps its preset's ANN gains
@@ -97,7 +104,7 @@ def train_models(root: Path, *, seeds: list[int], networks: tuple[str, ...] = NE
                                seed_folders=True, normalisation=ideal.normalisation, init_from=prev)
             out[setting][net] = [str(d) for d in run.model_dirs]
             prev = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
-        print(f"models: {net} trained or found in {time.perf_counter() - t0:.0f} s", flush=True)
+        print(f"models: {plant} {net} trained or found in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
 
@@ -114,6 +121,19 @@ def extra_models(specs: list[str], plant: str, setting: str) -> dict[str, list[s
         if p == plant and s in ("*", setting):
             out[kind] = [d for part in paths.split(",") for d in expand_model_dirs(part)]
     return out
+
+
+def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path) -> dict:
+    """The search's best against the values the package had (tuned.toml): the lower objective J on the
+    training schedules wins (as if the earlier values had been one more trial), so a new search never
+    makes a peer weaker by its own measure.  Returns both J and which was kept."""
+    from lstmac.studies.tuning import tuning_objective
+
+    j_found = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())["best_value"]
+    if not earlier or earlier == found:
+        return {"search": j_found, "earlier": None, "kept": "search"}
+    j_earlier = tuning_objective(kind, earlier, plant=plant, setting=setting)
+    return {"search": j_found, "earlier": j_earlier, "kept": "earlier" if j_earlier < j_found else "search"}
 
 
 # ------------------------------------------------------------------ 4. tables
@@ -420,6 +440,19 @@ def render(out: Path) -> Path:
                 for row in sorted(lstm_rows, key=lambda r: r["peak_e_y_median"]):
                     lines.append(effort_text(setting, row, oracle, {**eff, "target_dudt": row["peak_dudt_median"]}))
         lines.append("")
+    for report in sorted((out / "tune").glob("*/report.md")):       # the searches behind OUT/tune/tuned.toml
+        found = [ln for ln in report.read_text().splitlines() if ln.startswith("- ")]
+        lines += [f"## Tuning: `lstmac tune` into OUT/tune/{report.parent.name}", "", *found, ""]
+    choice = summary.get("tuning_choice", {})
+    if choice:
+        lines += ["## Tuning: each search's best against the values tuned.toml had (the lower J on the training "
+                  "schedules is kept and used by the tables)", "",
+                  "| plant / setting / kind | J of the search's best | J of the earlier values | kept |",
+                  "| --- | --- | --- | --- |"]
+        for k, c in choice.items():
+            old = "same values" if c["earlier"] is None else f"{c['earlier']:.4f}"
+            lines.append(f"| {k} | {c['search']:.4f} | {old} | {c['kept']} |")
+        lines.append("")
     if t:
         lines += ["## Wall time", "", "| step | seconds |", "| --- | --- |"]
         lines += [f"| {k} | {v:.0f} |" for k, v in t.items()] + [""]
@@ -458,6 +491,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds of the learned rows")
     ap.add_argument("--networks", nargs="*", default=list(NETWORKS), help="learned compensators to train and run")
+    ap.add_argument("--train-plants", nargs="*", default=list(RECIPES),
+                    help="the plants whose learned rows are trained and run (default: all of RECIPES)")
     ap.add_argument("--model", action="append", default=[],
                     help="PLANT:SETTING:KIND=DIR[,DIR...] (SETTING may be *): models given by hand (wing rock's)")
     ap.add_argument("--n", type=int, default=200, help="random schedules of the Monte Carlo benchmark (default 200)")
@@ -492,8 +527,9 @@ def main() -> int:
         print(msg, flush=True)
 
     t0 = time.perf_counter()
-    trained = train_models(out / "models", seeds=args.seeds, networks=tuple(args.networks), quick=args.quick,
-                           progress=False) if args.networks else {s: {} for s in SETTINGS}
+    trained = {plant: train_models(out / "models", plant=plant, seeds=args.seeds, networks=tuple(args.networks),
+                                   quick=args.quick, progress=False) if args.networks else {s: {} for s in SETTINGS}
+               for plant in args.train_plants}
     summary["models"] = trained
     # a resumed run keeps the first run's training time (its own check of the models is counted apart)
     key = "models_s" if "models_s" not in summary["timings"] else "models_check_on_resume_s"
@@ -524,7 +560,12 @@ def main() -> int:
             found, _ = read_tuned(str(folder / "tuned.toml"))
             for plant_key, per in found.items():
                 for setting, kinds in per.items():
-                    tuned.setdefault(plant_key, {}).setdefault(setting, {}).update(kinds)
+                    for kind, tables in kinds.items():
+                        earlier = tuned.get(plant_key, {}).get(setting, {}).get(kind)
+                        choice = keep_better(plant_key, setting, kind, earlier, tables, folder)
+                        summary.setdefault("tuning_choice", {})[f"{plant_key}/{setting}/{kind}"] = choice
+                        tuned.setdefault(plant_key, {}).setdefault(setting, {})[kind] = (
+                            earlier if choice["kept"] == "earlier" else tables)
             key = f"tune_{plant}_s"
             summary["timings"][key] = summary["timings"].get(key, 0.0) + time.perf_counter() - t0
         tuned_path = str(out / "tune" / "tuned.toml")
@@ -551,7 +592,7 @@ def main() -> int:
             before = BenchmarkResult.from_dict(json.loads(saved.read_text())) if args.resume and saved.exists() else None
             before_refs = (BenchmarkResult.from_dict(json.loads(refs_file.read_text()))
                            if before is not None and refs_file.exists() else None)
-            models = {k: v for k, v in trained.get(setting, {}).items()} if plant == "b747" else {}
+            models = dict(trained.get(plant, {}).get(setting, {}))
             models.update(extra_models(args.model, plant, setting))
             t0 = time.perf_counter()
             ref_n = min(args.ref_n, n) if case in args.ref_cases else 0

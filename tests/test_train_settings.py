@@ -62,5 +62,9 @@ def test_train_real_from_a_seed_folder_keeps_the_warm_starts_normalisation(tmp_p
     assert saved.setting == "real" and saved.train.rate_info
     assert main(["train", "--setting", "ideal", "--saturation", "--out", str(tmp_path / "p")]) == 2
     assert "contradicts --setting ideal" in capsys.readouterr().err
-    assert main(["train", "--plant", "wing-rock", "--setting", "real", "--out", str(tmp_path / "q")]) == 2
-    assert "no training preset for the real setting" in capsys.readouterr().err
+    # wing rock has its own real-setting preset (train_wing_rock_real.toml): its plant, the setting, rate-informed
+    from lstmac.schema import plant_experiment
+
+    wr = load_config(None, {}, base=plant_experiment("wing-rock", "train_real"))
+    assert wr.plant.preset == "wing-rock" and wr.setting == "real" and wr.train.rate_info
+    assert wr.train.uncertainty == "wing-rock-train" and list(wr.train.scales) == [0.2, 0.5]

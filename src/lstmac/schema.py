@@ -381,7 +381,7 @@ PLANT_EXPERIMENTS: dict[str, dict[str, str]] = {
     "b747": {"simulate": "simulate", "train": "train", "train_saturation": "train_saturation",
              "train_real": "train_real"},
     "wing-rock": {"simulate": "wing_rock", "train": "train_wing_rock",
-                  "train_saturation": "train_wing_rock_saturation"},
+                  "train_saturation": "train_wing_rock_saturation", "train_real": "train_wing_rock_real"},
 }
 
 

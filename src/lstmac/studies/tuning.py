@@ -115,10 +115,12 @@ SPACES: dict[str, dict[str, Any]] = {
     "l1": {"l1.omega": (1.0, 100.0), "l1.predictor_input": ["commanded", "applied"]},
     # every setting that decides how fast and how far the network adapts: the outer rate, the inner
     # learning rate, the input scale and the projection bound (deep MRAC, Joshi and Chowdhary
-    # 2019); the rate, the cell's share of it, its size, input scale and bound (Lb-LSTM)
+    # 2019); the rate, the cell's share of it, its size, input scale and bound (Lb-LSTM).  The lower
+    # ends of deep MRAC's bound and Lb-LSTM's gate gain were widened (from 1 and 0.01) where the b747
+    # real-setting optima sat on them (1.08 and 0.0127, 2026-12-21)
     "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4), "deep-mrac.learning_rate": (1e-5, 1e-2),
-                  "deep-mrac.input_scale": (0.1, 100.0), "deep-mrac.theta_max": (1.0, 1e3)},
-    "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (0.01, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
+                  "deep-mrac.input_scale": (0.1, 100.0), "deep-mrac.theta_max": (0.01, 1e3)},
+    "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (1e-4, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
                 "lb-lstm.input_scale": (1.0, 100.0), "lb-lstm.theta_max": (15.0, 500.0)},
 }
 
