@@ -12,8 +12,9 @@ One command rebuilds the whole comparison (issue 18):
    and rate-informed under the elevator limits (train_saturation.toml: limits); and again from
    those with the lag, the delay, the noise and the ANN gains ann+lstm runs with there
    (train_real.toml: real).  Already trained models are kept (training resumes bit-identically);
-2. **tune** (``--tune``): an Optuna search per peer and setting into OUT/tune/<plant> (``lstmac tune``, resumable), whose
-   tuned.toml the tables then use; without it, the package's experiments/tuned.toml;
+2. **tune** (``--tune``): an Optuna search per peer and setting into OUT/tune/<plant> (``lstmac tune``,
+   resumable); a search's best replaces tuned.toml's value where its J is lower, and the tables use
+   the result (OUT/tune/tuned.toml); without it, the package's experiments/tuned.toml;
 3. **sweeps**: the ANN's F = G sweep on paper-test x 1 (ideal and limits);
 4. **tables**: every controller on b747 paper-test x 0.1 and x 1, on the Monte Carlo benchmark
    (``--n`` random test schedules) and on wing rock (wing-rock-test x 0.5, where the canceller holds
