@@ -532,7 +532,7 @@ def run_benchmark(
             runs.append(ControllerRuns(kind, per_member[0], time.perf_counter() - t0, config))
         else:
             met = {k: np.concatenate([np.asarray(m[k]) for m in per_member]) for k in per_member[0]}
-            labels = [next(iter(m.values())) for m in members]
+            labels = _member_labels(members)
             index = np.repeat(np.arange(len(members)), len(schedules))
             runs.append(ControllerRuns(kind, met, time.perf_counter() - t0, config, labels, index))
         if on_controller is not None:
@@ -688,7 +688,12 @@ def controller_settings(plant: str, kind: str, setting: str, *, tuned: Mapping[s
     (``ControllerRuns.config`` and ``.members``; no labels for one model or none)."""
     members = _model_members(kind, models or {})
     config = _settings_of(controller_config(plant, kind, setting, tuned=tuned, models=members[-1], dt=dt))
-    return config, ([next(iter(m.values())) for m in members] if len(members) > 1 else [])
+    return config, (_member_labels(members) if len(members) > 1 else [])
+
+
+def _member_labels(members: Sequence[Mapping[str, str]]) -> list[str]:
+    """Each trained model's label (its folder), as ``ControllerRuns.members`` records them."""
+    return [next(iter(m.values())) for m in members]
 
 
 def unchanged_runs(saved: BenchmarkResult, *, tuned: Mapping[str, Any] | None = None,
