@@ -139,16 +139,15 @@ def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found
 
 # ------------------------------------------------------------------ 4. tables
 def references_for(plant: str) -> dict[str, dict]:
-    """The references' settings: mpc at its horizon; the clairvoyant over the baseline's feedback on
-    wing rock (unstable without it)."""
-    refs = {"mpc": {"mpc": {"horizon": MPC_HORIZON}}}
-    if plant == "wing-rock":
-        refs["clairvoyant"] = {"clairvoyant": {"feedback": True}}
-    return refs
+    """The references' settings: mpc at its horizon; the clairvoyant over held inputs and over the
+    canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without
+    its baseline)."""
+    laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
+    return {"mpc": {"mpc": {"horizon": MPC_HORIZON}}, "clairvoyant": {"clairvoyant": {"laws": laws}}}
 
 
 def ref_kinds(plant: str, setting: str) -> list[str]:
-    """The clairvoyant over the baseline's feedback refuses a command delay (wing rock, real)."""
+    """The clairvoyant over stage-evaluated laws only refuses a command delay (wing rock, real)."""
     return [r for r in REFS if not (plant == "wing-rock" and setting == "real" and r == "clairvoyant")]
 
 

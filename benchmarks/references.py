@@ -39,15 +39,15 @@ from lstmac.studies.setup import controller_config, run_metrics
 
 
 def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],
-             certify: float | None, feedback: bool = False) -> dict:
+             certify: float | None, laws: tuple[str, ...] = ("held", "canceller")) -> dict:
     base = build(controller_config(plant, "baseline", setting))     # the benchmark's experiment of the plant
     design, ref, act, sens = base.design, base.reference, base.actuator, base.simulator.sensors
     unc = get_uncertainty(schedule, design.plant.state_names, scale=scale, m=design.plant.m)
     rows, certs = [], {}
     cases = [("oracle (canceller)", [Oracle()], None)]
     cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
-    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, feedback=feedback)], None),
-              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", feedback=feedback)], None)]
+    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, laws=list(laws))], None),
+              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", laws=list(laws))], None)]
     for name, comps, h in cases:
         sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens)
         t0 = time.perf_counter()
@@ -64,7 +64,8 @@ def one_case(plant: str, schedule: str, scale: float, setting: str, duration: fl
             rep = sim.plan_reports[0]
             row.update({"verified": rep["verified"], "error_mismatch_relative": rep["error_mismatch_relative"],
                         "rate_excess": rep["rate_excess"], "iterations": len(rep["history"]) - 1,
-                        "solver_seconds": rep["solver_seconds"]})
+                        "solver_seconds": rep["solver_seconds"], "law": rep.get("law", "held"),
+                        "families": rep.get("families", {})})
         rows.append(row)
         print(f"  {plant} {schedule} x {scale:g} {setting}: {name}: peak {met['peak_e_y']:.4f}, RMS "
               f"{met['rms_e_y']:.4f}, {secs:.1f} s", flush=True)
@@ -85,7 +86,9 @@ def case_markdown(case: dict) -> list[str]:
         if "failed" in r:
             body.append([r["controller"], "not computed", "", "", "", "", f"{r['seconds']:.1f}", r["failed"]])
             continue
-        ver = "" if "verified" not in r else f"yes ({r['error_mismatch_relative']:.1e}), {r['iterations']} iterations"
+        ver = "" if "verified" not in r else (
+            f"yes ({r['error_mismatch_relative']:.1e}), {r['iterations']} iterations, law {r.get('law', 'held')}"
+            + "".join(f"; {k} {v:.3g}" for k, v in r.get("families", {}).items()))
         body.append([r["controller"], f"{r['peak_e_y']:.4f}", f"{r['rms_e_y']:.4f}",
                      f"{r[state[0]]:.4f}" if state else "", f"{r['tv_u']:.1f}", f"{r['rate_sat']:.3f}",
                      f"{r['seconds']:.1f}", ver])
@@ -120,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         # x 0.5: at x 1 the canceller itself saturates the aileron (peak e_phi 2.2 deg), x 0.5 it holds; the
         # plant is unstable without its baseline, so the clairvoyant optimises the input over the baseline's
         "wing-rock": lambda: one_case("wing-rock", "wing-rock-test", 0.5, "limits", 20.0 if args.quick else 110.0,
-                                      [0.25], 0.25, feedback=True),
+                                      [0.25], 0.25, laws=("baseline", "canceller")),
     }
     unknown = [c for c in chosen if c not in (*plan, "mc")]
     if unknown:

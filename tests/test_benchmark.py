@@ -133,6 +133,25 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
 
 
+def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
+    from lstmac._errors import ConfigError
+    from lstmac.cli import build_parser
+    from lstmac.studies.tuning import RATE_PARAMETERS, SPACES, space_for
+
+    for kind, space in SPACES.items():
+        fine = space_for(kind, 0.0025)
+        for name, rng in space.items():
+            if name in RATE_PARAMETERS:
+                assert fine[name] == (rng[0], 4 * rng[1])
+            else:
+                assert fine[name] == rng                    # sizes, scales, bounds and choices stay
+    assert space_for("l1", 0.01) == SPACES["l1"]
+    with pytest.raises(ConfigError, match="dt"):
+        space_for("l1", 0.0)
+    args = build_parser().parse_args(["tune", "--dt", "0.0025", "--out", "x"])
+    assert args.dt == 0.0025
+
+
 def _result(setting, rows):
     """A hand-made benchmark result: ``rows`` is {kind: (peak_e_y runs, tv_u runs)}."""
     from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns

@@ -58,7 +58,7 @@ def test_mpc_beats_the_canceller_on_rms_and_its_peak_is_certified_least(limits_r
 
 def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_references(limits_runs, b747_design):
     pytest.importorskip("cvxpy")
-    best, _, sim, _ = _run(b747_design, [Clairvoyant(b747_design)])
+    best, _, sim, _ = _run(b747_design, [Clairvoyant(b747_design, laws=["held"])])
     (report,) = sim.plan_reports
     assert report["verified"] and report["error_mismatch_relative"] < 1e-7 and report["rate_excess"] <= 1e-15
     assert best["rms_e_y"] < 0.5 * limits_runs["mpc"][0]["rms_e_y"]
@@ -66,11 +66,43 @@ def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_referenc
     accepted = [h["objective"] for h in report["history"] if h["accepted"]]
     assert accepted == sorted(accepted, reverse=True) and len(accepted) >= 2
     # the peak objective (its exact epigraph form) lowers the peak below the RMS optimum's
-    peak, _, _, _ = _run(b747_design, [Clairvoyant(b747_design, objective="peak")])
+    peak, _, _, _ = _run(b747_design, [Clairvoyant(b747_design, objective="peak", laws=["held"])])
     assert peak["peak_e_y"] < best["peak_e_y"]
     # over the baseline's feedback (for unstable plants): verified too, and as good to a few per cent
-    fb, _, fsim, _ = _run(b747_design, [Clairvoyant(b747_design, feedback=True)])
+    fb, _, fsim, _ = _run(b747_design, [Clairvoyant(b747_design, laws=["baseline"])])
     assert fsim.plan_reports[0]["verified"] and fb["rms_e_y"] < 0.5 * limits_runs["mpc"][0]["rms_e_y"]
+    assert fsim.plan_reports[0]["law"] == "baseline"
+
+
+def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family_and_is_below_it(b747_design):
+    """No held command matches the stage-evaluated canceller where the limits barely bind: the
+    clairvoyant searches both families and keeps the better, so it is never above the canceller."""
+    pytest.importorskip("cvxpy")
+    small = L.Uncertainty.from_expressions([(0.0, 2.0, "0"), (2.0, 8.0, "-0.01*exp(x1*x2)")],
+                                           b747_design.plant.state_names, name="small-switch")
+
+    def run(comps):
+        act, sens = setting_models(b747_design.plant, "limits")
+        sim = L.Simulator(b747_design, comps, actuator=act, sensors=sens)
+        rec, _ = sim.rollout(small, duration=DURATION)
+        met = {k: float(v[0]) for k, v in run_metrics(rec, np.array([-1]), design=b747_design, dt=DT).items()}
+        return met, sim, rec
+
+    from lstmac.studies.references import peak_certificates
+
+    oracle, osim, orec = run([L.Oracle()])
+    # the certificate searches the canceller's family too: never above the canceller's own peak
+    (cert,) = peak_certificates(osim, small, orec, duration=DURATION, iterations=3)
+    assert cert.minimum <= cert.peak * (1 + 1e-9)
+    (held,) = peak_certificates(osim, small, orec, duration=DURATION, iterations=3, laws=("held",))
+    assert held.minimum > cert.minimum
+    best, sim, _ = run([Clairvoyant(b747_design, iterations=5)])
+    (report,) = sim.plan_reports
+    assert report["verified"] and set(report["families"]) == {"held", "canceller"}
+    assert report["law"] == "canceller" and report["families"]["canceller"] < report["families"]["held"]
+    assert best["rms_e_y"] <= oracle["rms_e_y"] * (1 + 1e-9)
+    with pytest.raises(ValueError, match="laws"):
+        Clairvoyant(b747_design, feedback=True)
 
 
 def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(tmp_path, b747_design):

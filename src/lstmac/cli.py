@@ -223,7 +223,7 @@ def _interrupted(command: str, folder: RunFolder, total: int, what: str) -> int:
 def cmd_benchmark(args: argparse.Namespace) -> int:
     plan = plan_benchmark(plant=args.plant, settings=list(SETTINGS) if args.setting == "all" else [args.setting],
                           controllers=args.controllers, schedule=args.schedule, scale=args.scale, n=args.n,
-                          seed=args.seed, duration=args.duration, tuned=args.tuned,
+                          seed=args.seed, duration=args.duration, tuned=args.tuned, dt=args.dt,
                           models=parse_model_specs(args.model))
     bars: dict[str, Any] = {}
 
@@ -265,7 +265,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     plan = plan_tuning(kinds=args.controllers, plant=args.plant,
                        settings=list(SETTINGS) if args.setting == "all" else [args.setting], trials=args.trials,
                        seed=args.seed, models=parse_model_specs(args.model, several=False),
-                       merge_into=None if args.merge_into is None else str(args.merge_into))
+                       merge_into=None if args.merge_into is None else str(args.merge_into), dt=args.dt)
 
     def progress(setting: str, kind: str, i: int, n: int, best: float) -> None:
         if not args.quiet:
@@ -350,6 +350,9 @@ def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> Non
                         "uninterrupted run)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the run that --out holds (its files are deleted first)")
+    p.add_argument("--dt", type=_float_type(positive=True), default=0.01,
+                   help="step size (default 0.01 s; tune: the searched ranges of the rates and of L1's bandwidth "
+                        "scale with 0.01/dt, the step that RK4 integrates faithfully)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--out", type=Path, required=True, help="output folder")
 

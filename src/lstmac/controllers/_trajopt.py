@@ -68,7 +68,7 @@ def _cvxpy() -> Any:
 def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: Array, *, k0: int, n_steps: int,
                    a_init: np.ndarray, fixed: Sequence[Any] = (), objective: str = "rms", iterations: int = 30,
                    tol: float = 1e-7, trust: float = 0.05, feedback: Array | None = None,
-                   v_init: np.ndarray | None = None,
+                   cancel: bool = False, v_init: np.ndarray | None = None,
                    progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """The optimal inputs over ``n_steps`` steps from ``y0 = (x, x_m, surface)`` at step ``k0``.
 
@@ -93,6 +93,9 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
             baseline's ``-K x`` (evaluated at every solver stage, as in the loop), the actuator
             applying its limits itself; for a plant that is unstable without its baseline, whose
             inputs replayed open loop amplify every difference.  ``v_init`` is the start.
+        cancel: with ``feedback``, the law is the canceller's, ``-K x - f(x_p, t) + v_k`` (f the
+            schedule's, evaluated at every solver stage): its family holds the canceller itself
+            (``v = 0``), which no held command can match where the limits barely bind.
         progress: called with ``(iteration, objective)`` after each iteration.
 
     Returns:
@@ -115,7 +118,10 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     e_row[n:n + n_p] = -C
     prob_ = _StepProblem(model, jnp.asarray(schedule.fn_ids), jnp.asarray(schedule.gains),
                          None if schedule.K_lin is None else jnp.asarray(schedule.K_lin), jnp.asarray(k0),
-                         None if feedback is None else jnp.asarray(feedback), tuple(schedule.table), m, n, lagged)
+                         None if feedback is None else jnp.asarray(feedback), tuple(schedule.table), m, n, lagged,
+                         bool(cancel))
+    if cancel and feedback is None:
+        raise ConfigError("the canceller's law (cancel = True) is an offset over -K x: give feedback = K")
     if feedback is not None and len(fixed):
         raise ConfigError("the input optimisation over the baseline's feedback does not model a command delay")
     zeros_m = jnp.zeros(m)
@@ -261,6 +267,7 @@ class _StepProblem(eqx.Module):
     m: int = eqx.field(static=True)
     n: int = eqx.field(static=True)
     lagged: bool = eqx.field(static=True)
+    cancel: bool = eqx.field(static=True, default=False)
 
     def f_of(self, j: Array) -> Any:
         m = self.m
@@ -281,9 +288,12 @@ class _StepProblem(eqx.Module):
     def step(self, s: Array, d: Array, j: Array) -> Array:
         y, a_prev = self.unflat(s)
         t = (self.k0 + j) * self.model.dt
-        if self.K is not None:                # d: the input added to the baseline's -K x
+        if self.K is not None:                # d: the input added to the baseline's -K x (and -f)
+            f = self.f_of(j)
+
             def law(yc: tuple, tau: Array) -> Array:
-                return -(self.K @ yc[0]) + d
+                u = -(self.K @ yc[0]) + d
+                return u - f(yc[0][: self.model.n_p], tau) if self.cancel else u
             a = self.model.actuator.sample(law(y, t), a_prev, self.model.dt)[0]
             return self.flat(advance(self.model, self.f_of(j), self.model.reference, y, law, a, t), a)
         y_new, a, _ = move_step(self.model, self.f_of(j), self.model.reference, y, a_prev, d, t)

@@ -10,10 +10,21 @@ it, because it knows when f will switch; the causal limit is ``mpc``.
 * ``objective = "peak"`` minimises ``max |e_y|`` in its exact epigraph form (a linear program
   per iteration), started from the RMS optimum.
 
+It optimises over each input family of ``laws`` and keeps the best: ``held`` (the input of each
+step, held over it, with the actuator's within-step ramp), ``canceller`` (an offset held over each
+step on top of the canceller's ``-K x - f(x, t)``, evaluated at every solver stage as the loop
+evaluates every controller; ``v = 0`` is the canceller itself) and ``baseline`` (an offset over
+``-K x``, for a plant unstable without its baseline, whose inputs replayed open loop amplify every
+difference).  The default is ``["held", "canceller"]``: where the limits bind (b747 paper-test x 1)
+the held inputs win by far; where they barely bind (x 0.1) no held command matches the
+stage-evaluated canceller, and the canceller's family wins, so the reference is never above the
+canceller.  The stage-evaluated families cannot model a command delay: under one only ``held`` runs
+(the plan report's ``laws_skipped`` says so).
+
 The solver is sequential convex programming (:mod:`lstmac.controllers._trajopt`: the loop's
 step linearised along the trajectory, a sparse QP or LP per iteration solved by Clarabel through
 cvxpy inside a trust region, each step kept only if the nonlinear loop confirms it), started
-from the applied inputs of the perfect-knowledge canceller (``oracle``) in the same loop.  The
+from the perfect-knowledge canceller (``oracle``) in the same loop.  The
 optimum is verified by running its commands through the plain loop: the rate and magnitude
 limits hold on the applied input and the error sequence is the optimiser's to 1e-7 of its peak (measured: about 1e-9; the optimiser's
 step is the loop's, written once more)
@@ -35,7 +46,7 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator, model_validator
 from tqdm.auto import tqdm
 
 from .._errors import ConfigError
@@ -51,6 +62,11 @@ from .oracle import Oracle
 __all__ = ["Clairvoyant", "ClairvoyantConfig"]
 
 
+Law = Literal["held", "baseline", "canceller"]
+#: the input families, in the order of their index in a plan
+LAWS: tuple[str, ...] = ("held", "baseline", "canceller")
+
+
 class ClairvoyantConfig(StrictModel):
     """Settings of the clairvoyant reference (``[controller.clairvoyant]``)."""
 
@@ -59,8 +75,27 @@ class ClairvoyantConfig(StrictModel):
     tolerance: float = Field(1e-7, gt=0, le=1.0,
                              description="stop when an accepted iteration lowers the objective by less (relative)")
     trust: float = Field(0.05, gt=0, le=1e3, description="initial trust-region radius on the inputs (input unit)")
-    feedback: bool = Field(False, description="optimise the input added to the baseline's -K x (for a plant "
-                           "unstable without it: its inputs replayed open loop amplify every difference)")
+    laws: list[Law] = Field(["held", "canceller"], min_length=1,
+                            description="the input families optimised, the best kept: 'held' (the input of each "
+                            "step, held over it), 'baseline' (an offset held over each step, added to -K x evaluated "
+                            "at every solver stage: for a plant unstable without its baseline, whose inputs replayed "
+                            "open loop amplify every difference), 'canceller' (an offset over the canceller's "
+                            "-K x - f(x, t), evaluated at every stage: it holds the canceller itself)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "feedback" in data:
+            raise ValueError("clairvoyant's 'feedback' is now 'laws': feedback = true is laws = ['baseline'], "
+                             "feedback = false laws = ['held']")
+        return data
+
+    @field_validator("laws")
+    @classmethod
+    def _distinct(cls, laws: list[str]) -> list[str]:
+        if len(set(laws)) != len(laws):
+            raise ValueError(f"laws must be distinct, got {laws}")
+        return laws
 
 
 class Clairvoyant(Component):
@@ -70,7 +105,10 @@ class Clairvoyant(Component):
         design: the closed-loop design.
         commands: a fixed command sequence, one per step (N + 1, m), sent as planned; None (the
             default) computes it for each run.
-        objective, iterations, tolerance, trust: see :class:`ClairvoyantConfig`.
+        law: the family ``commands`` belong to (one of :class:`ClairvoyantConfig`'s ``laws``):
+            ``held`` sends them as they are, ``baseline`` adds them to ``-K x``, ``canceller`` to
+            ``-K x - f(x, t)``.
+        objective, iterations, tolerance, trust, laws: see :class:`ClairvoyantConfig`.
     """
 
     kind: ClassVar[str] = "clairvoyant"
@@ -83,8 +121,10 @@ class Clairvoyant(Component):
     n_p: int = eqx.field(static=True)
     commands: Array | None = None
     loop: Any = eqx.field(static=True, default=None)
+    law: str = eqx.field(static=True, default="held")
 
-    def __init__(self, design: Any, *, commands: Array | None = None, loop: Any = None, **values: Any) -> None:
+    def __init__(self, design: Any, *, commands: Array | None = None, loop: Any = None, law: str = "held",
+                 **values: Any) -> None:
         design = require_design(design, "Clairvoyant")
         self.config = validated(ClairvoyantConfig, "Clairvoyant (clairvoyant)", values)
         self.C_p = jnp.asarray(design.plant.C_p)
@@ -93,8 +133,11 @@ class Clairvoyant(Component):
             commands = jnp.asarray(commands, dtype=float)
             if commands.ndim != 2 or commands.shape[1] != self.m:
                 raise ConfigError(f"Clairvoyant commands must have shape (steps, {self.m}), got {commands.shape}")
+        if law not in LAWS:
+            raise ConfigError(f"Clairvoyant law must be 'held', 'baseline' or 'canceller', got {law!r}")
         self.commands = commands
         self.loop = loop
+        self.law = law
 
     @classmethod
     def from_config(cls, config: ClairvoyantConfig, build: BuildContext) -> Clairvoyant:
@@ -118,19 +161,24 @@ class Clairvoyant(Component):
         its = 0 if self.commands is not None else 3 * self.config.iterations * n_steps
         return 8 * (n_steps + 1) * self.m, its
 
-    def init(self, key: Array) -> tuple[None, Array | None]:
-        return None, self.commands
+    def init(self, key: Array) -> tuple[None, tuple[Array, Array] | None]:
+        if self.commands is None:
+            return None, None
+        return None, (self.commands, jnp.full(self.commands.shape[0], LAWS.index(self.law)))
 
-    def evaluate(self, cont: None, disc: Array | None, ctx: Context) -> tuple[dict[str, Array], None]:
+    def evaluate(self, cont: None, disc: tuple[Array, Array] | None, ctx: Context) -> tuple[dict[str, Array], None]:
         if disc is None:
             raise ConfigError("Clairvoyant has no commands: it plans them in Simulator.rollout_fn")
-        if self.config.feedback:
-            return {"u_clairvoyant": disc}, None                  # added to the baseline's -K x
-        return {"u_clairvoyant": disc - ctx.u_bl}, None           # the loop hands it this step's command
+        cmd, law = disc           # this step's command and its family (each run plans its own; streamed per step)
+        u = jnp.select([law == LAWS.index("baseline"), law == LAWS.index("canceller")],
+                       [cmd,                     # added to the baseline's -K x
+                        cmd - ctx.f_true],       # and the true -f, at every stage
+                       cmd - ctx.u_bl)           # held: the loop hands it this step's command
+        return {"u_clairvoyant": u}, None
 
     # ------------------------------------------------------------------ the plan
     def plan(self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any,
-             u0: Any) -> tuple[Array, dict[str, Any]]:
+             u0: Any) -> tuple[tuple[Array, Array], dict[str, Any]]:
         if self.loop is None:
             raise ConfigError("Clairvoyant plans inside a Simulator, which gives it the loop")
         t_start = time.perf_counter()
@@ -154,42 +202,60 @@ class Clairvoyant(Component):
         x0 = np.concatenate([np.zeros(self.n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(self.n_p),
                              np.zeros(model.design.A.shape[0] - self.n_p)])
         perfect = PerfectModel.of(model)
-        fb = cfg.feedback
-        if fb and delay:
-            raise ConfigError("clairvoyant with feedback = true does not model a command delay: use feedback = false")
-        # with feedback, the start is the canceller's part over the baseline: -f at each step start
-        v_init = None
-        if fb:
-            x_c = np.asarray(traj_c["x"])
-            v_init = (u_cancel + x_c @ np.asarray(model.design.K).T)[:n]
+        K = np.asarray(model.design.K)
+        stage_laws = [law for law in cfg.laws if law != "held"]
+        if delay and stage_laws:
+            if "held" not in cfg.laws:
+                raise ConfigError(f"the clairvoyant's laws {stage_laws} are evaluated at every solver stage, which a "
+                                  "command delay does not allow: use laws = ['held']")
+        laws = [law for law in cfg.laws if law == "held" or not delay]
+        # the start of each family: the canceller's command held (held), its -f at each step start
+        # over the baseline (baseline), the canceller itself (canceller)
+        x_c = np.asarray(traj_c["x"])
+        starts = {"held": None, "baseline": (u_cancel + x_c @ K.T)[:n], "canceller": np.zeros((n, m))}
         sched = schedule_of(uncertainty, n, dt)
         stages = ["rms"] if cfg.objective == "rms" else ["rms", "peak"]      # the peak starts from the RMS optimum
         history: list[dict[str, Any]] = []
         solver_seconds = 0.0
-        bar = tqdm(total=cfg.iterations * len(stages), desc=f"clairvoyant {uncertainty.name}", leave=False,
-                   disable=None)                           # shown on a terminal only
-        for objective in stages:
-            cmds, info = optimal_inputs(perfect, sched, (x0, x0, a0), jnp.asarray(a0), k0=0, n_steps=n,
-                                        a_init=a_init, fixed=np.broadcast_to(a0, (min(delay, n), m)),
-                                        objective=objective, iterations=cfg.iterations, tol=cfg.tolerance,
-                                        trust=cfg.trust, feedback=np.asarray(model.design.K) if fb else None,
-                                        v_init=v_init, progress=lambda i, J: bar.update(1))
-            history += [{"stage": objective, **h} for h in info["history"]]
-            solver_seconds += info["solver_seconds"]
-            a_init, v_init = info["applied"], cmds
+        families: dict[str, float] = {}
+        best: tuple[float, str, np.ndarray, dict[str, Any]] | None = None
+        bar = tqdm(total=cfg.iterations * len(stages) * len(laws), desc=f"clairvoyant {uncertainty.name}",
+                   leave=False, disable=None)                  # shown on a terminal only
+        for law in laws:
+            fb = law != "held"
+            a_start, v_start = a_init, starts[law]
+            for objective in stages:
+                cmds, info = optimal_inputs(perfect, sched, (x0, x0, a0), jnp.asarray(a0), k0=0, n_steps=n,
+                                            a_init=a_start, fixed=np.broadcast_to(a0, (0 if fb else min(delay, n), m)),
+                                            objective=objective, iterations=cfg.iterations, tol=cfg.tolerance,
+                                            trust=cfg.trust, feedback=K if fb else None, cancel=law == "canceller",
+                                            v_init=v_start, progress=lambda i, J: bar.update(1))
+                history += [{"law": law, "stage": objective, **h} for h in info["history"]]
+                solver_seconds += info["solver_seconds"]
+                a_start, v_start = info["applied"], cmds
+            families[law] = float(info["value"])
+            if best is None or info["value"] < best[0]:
+                best = (float(info["value"]), law, cmds, info)
         bar.close()
+        assert best is not None
+        _, law, cmds, info = best
         info = {**info, "history": history, "solver_seconds": solver_seconds}
-        arrivals = np.concatenate([cmds, cmds[-1:]])                    # the last step's input reaches no sample
-        commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
-        player = Clairvoyant(model.design, commands=commands, **cfg.model_dump())
+        if law == "held":
+            arrivals = np.concatenate([cmds, cmds[-1:]])                # the last step's input reaches no sample
+            commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
+        else:
+            commands = jnp.asarray(np.concatenate([cmds, cmds[-1:]]))
+        player = Clairvoyant(model.design, commands=commands, law=law, **cfg.model_dump())
         fn, runs = Simulator(model.design, [player], **kw).rollout_fn(
             uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0)
         report = self._verify(fn, runs, model, info["e_y"])
         e_c = self._output_error(traj_c)
         report.update({k: info[k] for k in ("objective", "value", "history", "solver_seconds")})
+        report.update({"law": law, "families": families,
+                       "laws_skipped": [x for x in cfg.laws if x not in laws]})
         report.update({"seconds": time.perf_counter() - t_start, "canceller_rms_e_y": float(np.sqrt(np.mean(e_c ** 2))),
                        "canceller_peak_e_y": float(np.max(np.abs(e_c)))})
-        return commands, report
+        return (commands, jnp.full(commands.shape[0], LAWS.index(law))), report
 
     def _output_error(self, traj: Any) -> np.ndarray:
         """``e_y = C_p^T (x_p - x_m,p)`` of a trajectory's samples."""

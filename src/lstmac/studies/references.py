@@ -50,7 +50,8 @@ class PeakCertificate:
 
 def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[str, np.ndarray], *,
                       duration: float, iterations: int = 30, skip_below: float = 0.02,
-                      output_unit: str | None = None) -> list[PeakCertificate]:
+                      output_unit: str | None = None,
+                      laws: tuple[str, ...] = ("held", "canceller")) -> list[PeakCertificate]:
     """The least peak of ``|e_y|`` after each switch, from the state that a run reached there.
 
     Arguments:
@@ -63,12 +64,20 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
             (round-off, or the command step before the first switch, which a causal controller
             does not see coming).
         output_unit: the output's unit, for the conversion to degrees (default: the plant's).
+        laws: the input families searched, the least peak kept (as for the clairvoyant):
+            ``held`` (one command per step, held), ``canceller`` (an offset held over each step on the
+            canceller's law, evaluated at every solver stage: where the limits barely bind, no held
+            command matches it), ``baseline`` (an offset over ``-K x``).  Under a command delay only
+            ``held`` is searched.
 
     Returns:
         One :class:`PeakCertificate` per segment that starts inside the run.
     """
     if simulator.sensors is not None and simulator.sensors.delay and simulator.sensors.delay_on == "measurement":
         raise ConfigError("peak certificates model a command delay, not a measurement delay")
+    bad = [law for law in laws if law not in ("held", "baseline", "canceller")]
+    if bad or not laws:
+        raise ConfigError(f"peak_certificates laws must be among 'held', 'baseline', 'canceller', got {list(laws)}")
     for name in ("x", "x_m", "u"):
         if name not in records:
             raise ConfigError(f"peak_certificates needs the recorded signal {name!r}")
@@ -106,9 +115,16 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
         # a start the limits allow: the run's own inputs (commands already sent stay as they were)
         a_init = u[k0:k1].copy()
         sent = np.asarray(records["u_cmd"])[max(0, k0 - delay):k0][:n] if delay else np.zeros((0, pl.m))
-        _, info = optimal_inputs(perfect, schedule_of(uncertainty, n, dt, k0=k0), (x[k0], x_m[k0], u[k0]),
-                                 jnp.asarray(a_prev), k0=k0, n_steps=n, a_init=a_init, fixed=sent,
-                                 objective="peak", iterations=iterations)
-        out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, float(info["value"]) * conv,
-                                   time.perf_counter() - t0))
+        sched = schedule_of(uncertainty, n, dt, k0=k0)
+        least = np.inf
+        for law in laws:
+            if law != "held" and delay:
+                continue
+            stage = law != "held"
+            _, info = optimal_inputs(perfect, sched, (x[k0], x_m[k0], u[k0]), jnp.asarray(a_prev), k0=k0,
+                                     n_steps=n, a_init=a_init, fixed=() if stage else sent, objective="peak",
+                                     iterations=iterations, feedback=np.asarray(design.K) if stage else None,
+                                     cancel=law == "canceller", v_init=np.zeros((n, pl.m)) if stage else None)
+            least = min(least, float(info["value"]))
+        out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, least * conv, time.perf_counter() - t0))
     return out

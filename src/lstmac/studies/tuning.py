@@ -125,6 +125,27 @@ SPACES: dict[str, dict[str, Any]] = {
 }
 
 
+#: the searched parameters that are rates (or a bandwidth): their upper ends, chosen at dt = 0.01
+#: where RK4 still integrates the loop faithfully, scale with 0.01 / dt (:func:`space_for`)
+RATE_PARAMETERS = ("ann.F", "mrac.gamma", "cl-mrac.gamma", "cl-mrac.gamma_c", "l1.omega", "deep-mrac.gamma",
+                   "lb-lstm.gamma")
+#: the step the ranges of :data:`SPACES` are chosen for
+SPACE_DT = 0.01
+
+
+def space_for(kind: str, dt: float = SPACE_DT) -> dict[str, Any]:
+    """The search space of one kind at a step ``dt``: :data:`SPACES`, the upper ends of its rates
+    (:data:`RATE_PARAMETERS`) times ``0.01 / dt`` (a loop's stiffness times the step is what RK4
+    must keep small: at dt = 0.0025 the rates may go four times higher, to 4e4, and L1's bandwidth
+    to 400 rad/s)."""
+    if kind not in SPACES:
+        raise ConfigError(f"no search space for {kind!r}; tunable kinds: {', '.join(SPACES)}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"dt must be a positive number of seconds, got {dt!r}")
+    factor = SPACE_DT / float(dt)
+    return {name: (rng[0], rng[1] * factor) if name in RATE_PARAMETERS else rng for name, rng in SPACES[kind].items()}
+
+
 @dataclass
 class TuningResult:
     """The trials and the best values of one kind, plant and setting."""
@@ -139,22 +160,27 @@ class TuningResult:
     schedule: str
     scales: tuple[float, ...] = TRAIN_SCALES
     key: str = "tuning"
+    dt: float = SPACE_DT
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "plant": self.plant, "setting": self.setting, "best": self.best,
                 "best_value": self.best_value, "seconds": self.seconds, "schedule": self.schedule,
-                "scales": list(self.scales), "trials": self.trials}
+                "scales": list(self.scales), "dt": self.dt, "space": {k: list(v) if isinstance(v, tuple) else v
+                                                                       for k, v in space_for(self.kind, self.dt).items()},
+                "trials": self.trials}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TuningResult:
         """A result back from :meth:`to_dict` (a trials file, or a resumed tune folder's unit)."""
         return cls(data["kind"], data["plant"], data["setting"], data["best"], float(data["best_value"]),
-                   list(data["trials"]), float(data["seconds"]), data["schedule"], tuple(data["scales"]))
+                   list(data["trials"]), float(data["seconds"]), data["schedule"], tuple(data["scales"]),
+                   dt=float(data.get("dt", SPACE_DT)))
 
     def to_markdown(self) -> str:
         best = "; ".join(f"{comp}: " + ", ".join(f"{k} = {_short(v)}" for k, v in vals.items())
                          for comp, vals in self.best.items())
-        return (f"- `{self.kind}` ({self.plant}, {self.setting}): {len(self.trials)} trials on {self.schedule} x "
+        at = "" if self.dt == SPACE_DT else f" at dt = {self.dt:g} s"
+        return (f"- `{self.kind}` ({self.plant}, {self.setting}{at}): {len(self.trials)} trials on {self.schedule} x "
                 f"{', '.join(f'{s:g}' for s in self.scales)} in {self.seconds:.0f} s; best J = {self.best_value:.3f} "
                 f"with {best}")
 
@@ -273,7 +299,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     check_setting(setting)
     t0 = time.perf_counter()
     obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration)
-    space = SPACES[kind]
+    space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
     records: list[dict[str, Any]] = []
 
@@ -300,7 +326,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     try:
         study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
-        defaults = _defaults(kind, feats)
+        defaults = _defaults(kind, feats, space)
         if defaults:
             study.enqueue_trial(defaults)
         study.optimize(objective, n_trials=trials)
@@ -308,7 +334,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
         optuna.logging.set_verbosity(level)
     best = _tables(kind, study.best_params, obj.pl)
     return TuningResult(kind, plant, setting, best, float(study.best_value), records, time.perf_counter() - t0,
-                        obj.schedule, obj.scales)
+                        obj.schedule, obj.scales, dt=float(dt))
 
 
 def _optuna() -> Any:
@@ -321,10 +347,10 @@ def _optuna() -> Any:
     return optuna
 
 
-def _defaults(kind: str, feats: Mapping[str, list[str]]) -> dict[str, Any]:
+def _defaults(kind: str, feats: Mapping[str, list[str]], space: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The kind's default values as a first trial (clipped into the space)."""
     out: dict[str, Any] = {}
-    for name, rng in SPACES[kind].items():
+    for name, rng in (SPACES[kind] if space is None else space).items():
         if name == "features":
             out[name] = "linear"
             continue
