@@ -24,7 +24,11 @@ One command rebuilds the whole comparison (issue 18):
    Carlo schedules (the generator draws each independently, so they are a random sample) (``mpc`` costs about 6 s and ``clairvoyant`` about 20 s per
    60 s run here, so all 200 would take about 1.5 h per setting): there every controller's rows
    are those of its runs on the same schedules, with the same run seeds;
-5. **L1 at equal effort**: L1 over its filter bandwidth on paper-test x 1, against the best
+5. **the fine step** (``fine``): every b747 peer whose ideal-setting optimum sits on the upper end of
+   a rate at dt = 0.01 (where RK4 stops being faithful) searched again at dt = 0.0025 with the ranges
+   x 4 (OUT/tune/b747-ideal-fine), and the peers with the canceller run there on paper-test x 1 and
+   on 50 Monte Carlo schedules (the learned rows, trained at 0.01 s, are not);
+6. **L1 at equal effort**: L1 over its filter bandwidth on paper-test x 1, against the best
    LSTM-based controller at the same peak |du/dt|;
 
 and writes OUT/report.md (and with ``--docs FILE`` a copy that names this command and its wall
@@ -64,6 +68,12 @@ CASES = {
     "wing-rock-random": ("wing-rock", "random", None),
 }
 MPC_HORIZON = 0.25
+#: the ideal setting at a finer step: its dt = 0.01 optima sit on the upper ends of the rates, where
+#: RK4 at 0.01 s stops being faithful; searched again at FINE_DT (ranges x 0.01/FINE_DT) and run there
+FINE_DT = 0.0025
+#: case -> (schedule, scale or None for random); the b747, ideal setting, at FINE_DT
+FINE_CASES = {"b747-large-fine": ("paper-test", 1.0), "b747-random-fine": ("random", None)}
+FINE_N = 50
 #: plant -> the training presets of the learned rows in the ideal, limits and real settings
 RECIPES = {"b747": ("reproduce", "train_saturation", "train_real"),
            "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real")}
@@ -124,7 +134,8 @@ def extra_models(specs: list[str], plant: str, setting: str) -> dict[str, list[s
     return out
 
 
-def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path) -> dict:
+def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path,
+                dt: float = 0.01) -> dict:
     """The search's best against the values the package had (tuned.toml): the lower objective J on the
     training schedules wins (as if the earlier values had been one more trial), so a new search never
     makes a peer weaker by its own measure.  Returns both J and which was kept."""
@@ -133,8 +144,85 @@ def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found
     j_found = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())["best_value"]
     if not earlier or earlier == found:
         return {"search": j_found, "earlier": None, "kept": "search"}
-    j_earlier = tuning_objective(kind, earlier, plant=plant, setting=setting)
+    j_earlier = tuning_objective(kind, earlier, plant=plant, setting=setting, dt=dt)
     return {"search": j_found, "earlier": j_earlier, "kept": "earlier" if j_earlier < j_found else "search"}
+
+
+def on_upper_end(kind: str, best: dict, dt: float = 0.01, within: float = 0.05) -> list[str]:
+    """The rate parameters of a search's best that sit within ``within`` (in log10) of the upper end
+    of their range at ``dt`` (the parameters the step, not the loop, limits)."""
+    from lstmac.studies.tuning import RATE_PARAMETERS, space_for
+
+    space, out = space_for(kind, dt), []
+    for name in RATE_PARAMETERS:
+        comp, _, par = name.partition(".")
+        if name in space and par in best.get(comp, {}):
+            value = float(best[comp][par])
+            if math.log10(space[name][1]) - math.log10(value) <= within:
+                out.append(f"{name} = {value:.4g} (upper end {space[name][1]:g})")
+    return out
+
+
+def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
+              log) -> tuple[str, dict[str, list[str]], dict[str, dict]]:
+    """Search again at :data:`FINE_DT`, in the b747's ideal setting, every peer whose dt = 0.01 optimum
+    sits on the upper end of a rate (:func:`on_upper_end`), into OUT/tune/b747-ideal-fine.  Returns the
+    fine tuned file (the dt = 0.01 values for the others), the parameters found on an end, and each
+    search's :func:`keep_better` choice against the dt = 0.01 values run at the fine step."""
+    from lstmac.cli import main as lstmac_main
+    from lstmac.io import write_toml
+    from lstmac.studies.tuned import read_tuned
+
+    coarse = tuned_tables("b747", "ideal", tuned_path)
+    ends = {k: on_upper_end(k, coarse.get(k, {})) for k in PEERS[1:]}
+    kinds = [k for k, v in ends.items() if v]
+    folder = out / "tune" / "b747-ideal-fine"
+    merged, _ = read_tuned(tuned_path)
+    choices: dict[str, dict] = {}
+    if kinds:
+        cmd = ["tune", "--plant", "b747", "--setting", "ideal", "--dt", str(FINE_DT), "--controllers", *kinds,
+               "--out", str(folder), "--resume", "--quiet"] + ([] if trials is None else ["--trials", str(trials)])
+        log(f"fine step: {', '.join(kinds)} sit on an upper end at dt = 0.01; searched again at dt = {FINE_DT:g}")
+        if lstmac_main(cmd) != 0:
+            raise SystemExit(f"lstmac {' '.join(cmd)} failed")
+        found, _ = read_tuned(str(folder / "tuned.toml"))
+        for kind, tables in found.get("b747", {}).get("ideal", {}).items():
+            # the dt = 0.01 values, run at the fine step, count as one more trial
+            choice = keep_better("b747", "ideal", kind, coarse.get(kind), tables, folder, dt=FINE_DT)
+            choices[kind] = choice
+            merged.setdefault("b747", {}).setdefault("ideal", {})[kind] = (
+                coarse[kind] if choice["kept"] == "earlier" else tables)
+    path = out / "tune" / "tuned_fine.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_toml(str(path), merged)
+    return str(path), ends, choices
+
+
+def run_fine(out: Path, case: str, tuned_path: str, *, n: int, log, resume: bool) -> BenchmarkResult:
+    """The b747's peers and the canceller in the ideal setting at :data:`FINE_DT` (no learned rows:
+    they are trained at 0.01 s)."""
+    sched, scale = FINE_CASES[case]
+    saved = out / case / "benchmark_b747_ideal.json"
+    before = BenchmarkResult.from_dict(json.loads(saved.read_text())) if resume and saved.exists() else None
+    tuned = tuned_tables("b747", "ideal", tuned_path)
+
+    def progress(kind: str, i: int, total: int) -> None:
+        log(f"  {case} ideal at dt = {FINE_DT:g}: {kind} ({i + 1}/{total})")
+
+    kw = dict(plant="b747", controllers=[*PEERS, "oracle"], setting="ideal", dt=FINE_DT, tuned=tuned,
+              progress=progress, done=_kept(before, tuned, {}, log, case, "ideal"))
+    if sched == "random":
+        res = run_benchmark(n=n, seed=0, **kw)
+    else:
+        from lstmac.plant import get_plant
+
+        pl = get_plant("b747")
+        unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
+        res = run_benchmark(schedules=[unc], schedule_name=f"{sched} x {scale:g} at dt = {FINE_DT:g} s",
+                            duration=60.0, **kw)
+    (out / case).mkdir(parents=True, exist_ok=True)
+    write_json(saved, res.to_dict())
+    return res
 
 
 # ------------------------------------------------------------------ 4. tables
@@ -414,7 +502,24 @@ def render(out: Path) -> Path:
         if sw:
             gs = GainSweep(sw["rates"], sw["rows"], sw["setting"], sw["schedule"], sw["oscillation_threshold"])
             lines += [f"## ANN high-gain sweep ({setting})", "", gs.to_markdown(), ""]
-    for case in CASES:
+    fine = summary.get("fine_step")
+    if fine:
+        lines += [f"## The ideal setting at dt = {FINE_DT:g} s", "",
+                  "At dt = 0.01 s these optima sat on the upper end of a rate (the step, not the loop, limited "
+                  f"them); searched again at dt = {FINE_DT:g} s with the ranges x {0.01 / FINE_DT:g}:", ""]
+        for k, v in fine["ends"].items():
+            if not v:
+                continue
+            c = fine.get("choices", {}).get(k)
+            kept = "" if c is None else (f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
+                                         + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
+                                         + f" (the dt = 0.01 values), {c['kept']} kept")
+            again = fine.get("ends_fine", {}).get(k)
+            kept += "" if again is None else ("; on an upper end again: " + "; ".join(again) if again else
+                                              "; inside the wider range")
+            lines.append(f"- `{k}`: {'; '.join(v)}{kept}")
+        lines.append("")
+    for case in (*CASES, *FINE_CASES):
         for stem, what in (("benchmark", ""), ("refs", " with the references")):
             per = _results(out / case, stem)
             if not per:
@@ -501,7 +606,9 @@ def main() -> int:
     ap.add_argument("--ref-cases", nargs="*", default=["b747-random", "wing-rock-random"],
                     help="the Monte Carlo cases whose first --ref-n schedules mpc and the clairvoyant run on")
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS))
-    ap.add_argument("--cases", nargs="+", default=["sweep", *CASES, "l1-effort"])
+    ap.add_argument("--cases", nargs="+", default=["sweep", *CASES, "fine", "l1-effort"],
+                    help="the steps to run: sweep, the cases of CASES, fine (the ideal setting searched and run at "
+                         f"dt = {FINE_DT:g}), l1-effort")
     ap.add_argument("--tune", action="store_true", help="tune every peer first (OUT/tune), and use its values")
     ap.add_argument("--trials", type=int, default=None, help="with --tune: trials per search (default 30 per dimension)")
     ap.add_argument("--tune-plants", nargs="+", default=["b747", "wing-rock"], help="with --tune: the plants to tune")
@@ -617,6 +724,19 @@ def main() -> int:
             summary["cases"][f"{case}_{setting}"] = res.summary()
             write_json(out / "summary.json", summary)
             log(res.table_markdown())
+
+    if "fine" in args.cases:
+        t0 = time.perf_counter()
+        fine_path, ends, choices = tune_fine(out, tuned_path, trials=args.trials, log=log)
+        summary["fine_step"] = {"dt": FINE_DT, "ends": ends, "tuned": fine_path, "choices": choices,
+                                "ends_fine": {k: on_upper_end(k, tuned_tables("b747", "ideal", fine_path).get(k, {}),
+                                                              dt=FINE_DT) for k in choices}}
+        for case in FINE_CASES:
+            res = run_fine(out, case, fine_path, n=4 if args.quick else FINE_N, log=log, resume=args.resume)
+            summary["cases"][f"{case}_ideal"] = res.summary()
+            log(res.table_markdown())
+        summary["timings"]["fine_s"] = summary["timings"].get("fine_s", 0.0) + time.perf_counter() - t0
+        write_json(out / "summary.json", summary)
 
     if "l1-effort" in args.cases:
         t0 = time.perf_counter()
