@@ -133,6 +133,29 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
 
 
+def test_the_objective_on_the_generators_train_split_draws_schedules_the_canceller_holds_never_the_test_split():
+    pytest.importorskip("optuna")
+    from lstmac._errors import ConfigError
+    from lstmac.assembly import build
+    from lstmac.studies.generator import ScheduleGenerator
+    from lstmac.studies.setup import controller_config
+    from lstmac.studies.tuning import generator_schedules, plan_tuning, tune
+
+    base = build(controller_config("b747", "baseline", "limits"))
+    uncs, idx = generator_schedules(base, "limits", duration=10.0, dt=0.01, n=3)
+    gen = ScheduleGenerator(base.design, base.reference, duration=10.0)
+    assert len(uncs) == 3 and idx == sorted(idx)
+    for u, i in zip(uncs, idx):
+        assert u.name == gen.schedule(i, seed=0, split="train").name != gen.schedule(i, seed=0, split="test").name
+    res = tune("l1", setting="limits", trials=2, duration=10.0, schedules="generator")
+    assert res.scales == () and res.schedule.startswith("the generator's train split") and np.isfinite(res.best_value)
+    assert res.to_dict()["objective_schedules"] == "generator"
+    assert plan_tuning(kinds=["l1"], schedules="generator").identity()["schedules"] == "generator"
+    assert "schedules" not in plan_tuning(kinds=["l1"]).identity()        # earlier tune folders stay valid
+    with pytest.raises(ConfigError, match="schedules"):
+        plan_tuning(kinds=["l1"], schedules="test")
+
+
 def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
     from lstmac._errors import ConfigError
     from lstmac.cli import build_parser

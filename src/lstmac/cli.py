@@ -265,7 +265,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     plan = plan_tuning(kinds=args.controllers, plant=args.plant,
                        settings=list(SETTINGS) if args.setting == "all" else [args.setting], trials=args.trials,
                        seed=args.seed, models=parse_model_specs(args.model, several=False),
-                       merge_into=None if args.merge_into is None else str(args.merge_into), dt=args.dt)
+                       merge_into=None if args.merge_into is None else str(args.merge_into), dt=args.dt,
+                       schedules=args.schedules)
 
     def progress(setting: str, kind: str, i: int, n: int, best: float) -> None:
         if not args.quiet:
@@ -477,6 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--trials", type=_int_type(1, 10_000), default=None,
                     help="trials per kind and setting (default 30 per searched dimension, at most 10000)")
     tu.add_argument("--seed", type=_seed, default=0, help="the sampler's seed (default 0)")
+    tu.add_argument("--schedules", choices=["paper", "generator"], default="paper",
+                    help="the objective's schedules: paper (default: the plant's training schedule at the setting's "
+                         "two training scales) or generator (8 schedules of the Monte Carlo generator's train split, "
+                         "where the baseline and the canceller hold)")
     tu.add_argument("--merge-into", type=Path, help="also merge the results into this tuned TOML (e.g. "
                                                     "src/lstmac/experiments/tuned.toml); checked before the search")
     tu.set_defaults(func=cmd_tune)

@@ -41,7 +41,7 @@ from ..limits import check_seed
 from ..metrics import energy_shares
 from ..model import load_model
 from ..runfolder import RunFolder
-from ..simulator import execute
+from ..simulator import Simulator, execute
 from ..uncertainty import get_uncertainty
 from .common import fmt, markdown_table
 from .setup import (
@@ -161,11 +161,12 @@ class TuningResult:
     scales: tuple[float, ...] = TRAIN_SCALES
     key: str = "tuning"
     dt: float = SPACE_DT
+    objective_schedules: str = "paper"
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "plant": self.plant, "setting": self.setting, "best": self.best,
                 "best_value": self.best_value, "seconds": self.seconds, "schedule": self.schedule,
-                "scales": list(self.scales), "dt": self.dt, "space": {k: list(v) if isinstance(v, tuple) else v
+                "scales": list(self.scales), "dt": self.dt, "objective_schedules": self.objective_schedules, "space": {k: list(v) if isinstance(v, tuple) else v
                                                                        for k, v in space_for(self.kind, self.dt).items()},
                 "trials": self.trials}
 
@@ -174,14 +175,15 @@ class TuningResult:
         """A result back from :meth:`to_dict` (a trials file, or a resumed tune folder's unit)."""
         return cls(data["kind"], data["plant"], data["setting"], data["best"], float(data["best_value"]),
                    list(data["trials"]), float(data["seconds"]), data["schedule"], tuple(data["scales"]),
-                   dt=float(data.get("dt", SPACE_DT)))
+                   dt=float(data.get("dt", SPACE_DT)), objective_schedules=data.get("objective_schedules", "paper"))
 
     def to_markdown(self) -> str:
         best = "; ".join(f"{comp}: " + ", ".join(f"{k} = {_short(v)}" for k, v in vals.items())
                          for comp, vals in self.best.items())
         at = "" if self.dt == SPACE_DT else f" at dt = {self.dt:g} s"
-        return (f"- `{self.kind}` ({self.plant}, {self.setting}{at}): {len(self.trials)} trials on {self.schedule} x "
-                f"{', '.join(f'{s:g}' for s in self.scales)} in {self.seconds:.0f} s; best J = {self.best_value:.3f} "
+        scales = f" x {', '.join(f'{s:g}' for s in self.scales)}" if self.scales else ""
+        return (f"- `{self.kind}` ({self.plant}, {self.setting}{at}): {len(self.trials)} trials on {self.schedule}"
+                f"{scales} in {self.seconds:.0f} s; best J = {self.best_value:.3f} "
                 f"with {best}")
 
 
@@ -193,34 +195,86 @@ def _short(v: Any) -> str:
     return str(v)
 
 
+#: the objective's schedules: the plant's training schedule at two scales (``paper``), or random
+#: schedules of the Monte Carlo generator's train split (``generator``), the test split's distribution
+OBJECTIVE_SCHEDULES = ("paper", "generator")
+#: schedules of the generator's train split in the ``generator`` objective
+GENERATOR_SCHEDULES = 8
+
+
+def check_objective_schedules(schedules: str) -> str:
+    if schedules not in OBJECTIVE_SCHEDULES:
+        raise ConfigError(f"the objective's schedules must be one of {', '.join(OBJECTIVE_SCHEDULES)}, got {schedules!r}")
+    return schedules
+
+
+def generator_schedules(base: Any, setting: str, *, duration: float, dt: float,
+                        n: int = GENERATOR_SCHEDULES) -> tuple[list[Any], list[int]]:
+    """The first ``n`` schedules of the generator's train split (seed 0) on which the LQR baseline and
+    the perfect-knowledge canceller both hold in ``setting`` (a schedule that defeats the canceller
+    tells the search nothing: every peer diverges there, and J would be 1000 whatever the values).
+
+    Returns:
+        The schedules and their indices in the split.
+    """
+    from ..controllers.oracle import Oracle
+    from .generator import ScheduleGenerator
+
+    gen = ScheduleGenerator(base.design, base.reference, duration=duration)
+    oracle = Simulator(base.design, [Oracle()], actuator=base.actuator, reference=base.reference, dt=dt,
+                       sensors=base.simulator.sensors)
+    drawn, chosen_idx = 0, []
+    for _ in range(5):                  # candidates in batches of 2 n (each batch compiles once per loop)
+        cands = [gen.schedule(i, seed=0, split="train") for i in range(drawn, drawn + 2 * n)]
+        ok = np.ones(len(cands), dtype=bool)
+        for sim in (base.simulator, oracle):
+            fn, runs = sim.rollout_fn(cands, duration=duration, seeds=list(range(drawn, drawn + len(cands))),
+                                      record=("x",))
+            ok &= np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
+        chosen_idx += [drawn + int(j) for j in np.flatnonzero(ok)]
+        drawn += len(cands)
+        if len(chosen_idx) >= n:
+            idx = chosen_idx[:n]
+            return [gen.schedule(i, seed=0, split="train") for i in idx], idx
+    raise ConfigError(f"fewer than {n} of the generator's first {drawn} train schedules hold for the baseline and "
+                      f"the canceller in the {setting} setting")
+
+
 class _Objective:
     """Runs one kind on the training schedules; reuses the compiled loop across trials."""
 
     def __init__(self, plant: str, kind: str, setting: str, *, dt: float, models: Mapping[str, str] | None,
-                 duration: float) -> None:
+                 duration: float, schedules: str = "paper") -> None:
         self.plant, self.kind, self.setting, self.dt, self.models = plant, kind, setting, dt, models
         base = build(controller_config(plant, "baseline", setting, dt=dt))
         pl = base.plant
         if plant not in TRAIN_SCHEDULES:
             raise ConfigError(f"no training schedule is known for plant {plant!r}; known: {', '.join(TRAIN_SCHEDULES)}")
-        self.schedule = TRAIN_SCHEDULES[plant]
-        train = get_uncertainty(self.schedule, pl.state_names, m=pl.m)
-        self.scales = tuning_scales(plant, setting)
-        self.uncs = [train.with_scale(s) for s in self.scales]
+        check_objective_schedules(schedules)
+        if schedules == "paper":
+            self.schedule = TRAIN_SCHEDULES[plant]
+            train = get_uncertainty(self.schedule, pl.state_names, m=pl.m)
+            self.scales = tuning_scales(plant, setting)
+            self.uncs = [train.with_scale(s) for s in self.scales]
+        else:
+            self.uncs, idx = generator_schedules(base, setting, duration=duration, dt=dt)
+            self.schedule = f"the generator's train split (schedules {', '.join(map(str, idx))})"
+            self.scales = ()
         self.duration = duration
         self.pl = pl
         self.design = base.design
         self.base_metrics = self._run(base)
         bm = self.base_metrics
         if not (np.all(np.isfinite(bm["rms_e_y"])) and np.all(bm["rms_e_y"] > 0) and np.all(bm["peak_e_y"] > 0)):
-            raise ConfigError(f"the LQR baseline diverged (or is exact) on {self.schedule} x "
-                              f"{', '.join(f'{s:g}' for s in self.scales)} in the {setting} setting: the objective "
-                              "is relative to it, so these tuning scales cannot be used")
+            raise ConfigError(f"the LQR baseline diverged (or is exact) on {self.schedule}"
+                              + "".join(f" x {', '.join(f'{s:g}' for s in self.scales)}" for _ in self.scales[:1])
+                              + f" in the {setting} setting: the objective is relative to it, so these tuning "
+                              "schedules cannot be used")
         self._fns: dict[Any, Any] = {}
 
     def _run(self, exp: Any, fn_runs: Any = None) -> dict[str, np.ndarray]:
         if fn_runs is None:
-            fn_runs = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=[0, 1],
+            fn_runs = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))),
                                                record=METRIC_SIGNALS)
         fn, runs = fn_runs
         traj = execute(fn, runs, exp.components if exp.components else None)
@@ -236,8 +290,8 @@ class _Objective:
         struct = (jax.tree_util.tree_structure(exp.components),
                   tuple((np.shape(leaf), np.asarray(leaf).dtype.str) for leaf in jax.tree_util.tree_leaves(exp.components)))
         if struct not in self._fns:
-            self._fns[struct] = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=[0, 1],
-                                                         record=METRIC_SIGNALS)
+            self._fns[struct] = exp.simulator.rollout_fn(self.uncs, duration=self.duration,
+                                                         seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS)
         met = self._run(exp, self._fns[struct])
         if np.any(met["diverged"] > 0):
             return 1000.0, met
@@ -248,16 +302,17 @@ class _Objective:
 
 def tuning_objective(kind: str, tables: Mapping[str, Mapping[str, Any]], *, plant: str = "b747",
                      setting: str = "limits", dt: float = 0.01, duration: float = 60.0,
-                     models: Mapping[str, str] | None = None) -> float:
+                     models: Mapping[str, str] | None = None, schedules: str = "paper") -> float:
     """The search's objective J for one set of values (lower is better; 1000 for a diverged run): how
     a table found elsewhere (an earlier tune) scores against a search's best.
 
     Arguments:
         kind: the controller kind.
         tables: ``{component kind: values}``, as in tuned.toml.
-        plant, setting, dt, duration, models: as for :func:`tune`.
+        plant, setting, dt, duration, models, schedules: as for :func:`tune`.
     """
-    return _Objective(plant, kind, check_setting(setting), dt=dt, models=models, duration=duration).evaluate(tables)[0]
+    return _Objective(plant, kind, check_setting(setting), dt=dt, models=models, duration=duration,
+                      schedules=schedules).evaluate(tables)[0]
 
 
 def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[str, Any]]:
@@ -276,7 +331,7 @@ def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[
 
 def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int = 24, seed: int = 0,
          dt: float = 0.01, duration: float = 60.0, models: Mapping[str, str] | None = None,
-         progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
+         schedules: str = "paper", progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
     """Search one kind's config values on the training schedules (see the module docstring).
 
     Arguments:
@@ -284,6 +339,12 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
         plant, setting: the plant preset and the comparison setting.
         trials: Optuna trials (the first is the kind's defaults).
         seed: the sampler's seed.
+        dt, duration: the step and each run's length (s).
+        models: ``{component kind: model folder}`` of a learned kind.
+        schedules: ``paper`` (the plant's training schedule at the setting's two training scales)
+            or ``generator`` (:data:`GENERATOR_SCHEDULES` schedules of the Monte Carlo generator's
+            train split, the distribution of its test split, where the baseline and the canceller
+            hold: :func:`generator_schedules`).
         progress: called with ``(trial, trials, best J so far)``.
 
     Returns:
@@ -298,7 +359,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     check_plant(plant)
     check_setting(setting)
     t0 = time.perf_counter()
-    obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration)
+    obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
     space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
     records: list[dict[str, Any]] = []
@@ -334,7 +395,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
         optuna.logging.set_verbosity(level)
     best = _tables(kind, study.best_params, obj.pl)
     return TuningResult(kind, plant, setting, best, float(study.best_value), records, time.perf_counter() - t0,
-                        obj.schedule, obj.scales, dt=float(dt))
+                        obj.schedule, obj.scales, dt=float(dt), objective_schedules=schedules)
 
 
 def _optuna() -> Any:
@@ -377,11 +438,13 @@ class TuningPlan:
     duration: float = 60.0
     models: dict[str, str] = field(default_factory=dict)
     model_digests: dict[str, str] = field(default_factory=dict)
+    schedules: str = "paper"
 
     def identity(self) -> dict[str, Any]:
         """Every input that decides the searches (a run folder refuses another tune's)."""
+        extra = {} if self.schedules == "paper" else {"schedules": self.schedules}   # earlier folders stay valid
         return {"plant": self.plant, "settings": self.settings, "kinds": self.kinds, "trials": self.trials,
-                "seed": self.seed, "dt": self.dt, "duration": self.duration,
+                "seed": self.seed, "dt": self.dt, "duration": self.duration, **extra,
                 "models": {k: {"path": str(v), "weights_sha256": self.model_digests.get(k)} for k, v in
                            self.models.items()}}
 
@@ -391,7 +454,8 @@ class TuningPlan:
 
 def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence[str] = ("limits",),
                 trials: int | None = None, seed: int = 0, models: Mapping[str, str] | None = None,
-                merge_into: str | None = None, dt: float = 0.01, duration: float = 60.0) -> TuningPlan:
+                merge_into: str | None = None, dt: float = 0.01, duration: float = 60.0,
+                schedules: str = "paper") -> TuningPlan:
     """Check every input of a set of searches before any work (see :class:`TuningPlan`).
 
     Raises:
@@ -417,6 +481,7 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
                                or not 1 <= trials <= MAX_TRIALS):
         raise ConfigError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r}")
     seed = check_seed(seed, "the sampler's seed")
+    check_objective_schedules(schedules)
     models = dict(models or {})
     bad = [k for k in models if k not in model_kinds()]
     if bad:
@@ -439,7 +504,7 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
         for k in kinds:
             build(controller_config(plant, k, s, models=models, dt=dt))
     return TuningPlan(plant, settings, kinds, None if trials is None else int(trials), seed, float(dt), float(duration),
-                      models, digests)
+                      models, digests, schedules)
 
 
 def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
@@ -470,7 +535,7 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
 
         res = tune(kind, plant=plan.plant, setting=setting, trials=trials_for(kind, plan.trials), seed=plan.seed,
                    dt=plan.dt,
-                   duration=plan.duration, models=plan.models, progress=step)
+                   duration=plan.duration, models=plan.models, schedules=plan.schedules, progress=step)
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
         out.append(res)
