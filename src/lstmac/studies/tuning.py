@@ -539,6 +539,9 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
         out.append(res)
+        # each search compiles its own loops; a tune of every kind in three settings kept them all
+        # and ran out of memory (24 GB, wing rock, 2026-12-21): drop them once a search is done
+        jax.clear_caches()
     return out
 
 
