@@ -23,20 +23,60 @@ are recorded at every step; the rate-informed LSTM reads the former.
 The rate flag means that the rate clip binds (SPEC section 3): the applied input moved
 by the full ``R dt``, inside the magnitude limits.  An input held at a magnitude limit
 while the command lies beyond it is magnitude-saturated, not rate-saturated.
+
+Gradients: a clip has zero derivative where it binds, so a loss differentiated through the loop
+(``lstmac train --method differentiable``) would learn nothing from the moments the limits
+matter.  ``surrogate`` changes the backward pass only, the forward values stay exact:
+``"straight-through"`` passes the gradient through a clip as if it were not there (the limiter's
+dependence on its previous output is then dropped), ``"smooth"`` takes the derivative of a
+softened clip (softplus corners a twentieth of the interval wide), which keeps it.  The default,
+``"exact"``, is the plain clip; evaluation always uses it.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError
-from ._jax import Array, jnp
+from ._jax import Array, jax, jnp
 from .plant import ActuatorLimits
 
-__all__ = ["Actuator", "IdealActuator", "SaturatingActuator"]
+__all__ = ["Actuator", "IdealActuator", "SaturatingActuator", "SURROGATES"]
+
+#: the backward passes of a clip (see the module docstring)
+SURROGATES = ("exact", "straight-through", "smooth")
+
+
+@jax.custom_jvp
+def _straight_through(x: Array, lo: Array, hi: Array) -> Array:
+    return jnp.clip(x, lo, hi)
+
+
+@_straight_through.defjvp
+def _straight_through_jvp(primals: tuple, tangents: tuple) -> tuple:
+    x, lo, hi = primals
+    return jnp.clip(x, lo, hi), tangents[0]            # the value exact, the derivative 1 in x (0 in the bounds)
+
+
+def clip(x: Array, lo: Array, hi: Array, surrogate: str = "exact") -> Array:
+    """``clip(x, lo, hi)`` with the exact value and the backward pass of ``surrogate``."""
+    exact = jnp.clip(x, lo, hi)
+    if surrogate == "exact":
+        return exact
+    if surrogate == "straight-through":
+        x, lo, hi = jnp.broadcast_arrays(x, lo, hi)
+        return _straight_through(x, lo, hi)
+    fin_lo, fin_hi = jnp.isfinite(lo), jnp.isfinite(hi)
+    lo_s, hi_s = jnp.where(fin_lo, lo, 0.0), jnp.where(fin_hi, hi, 0.0)      # no inf reaches a derivative
+    width = jnp.where(fin_lo & fin_hi, (hi_s - lo_s) / 20.0, 1.0)
+    width = jnp.maximum(width, 1e-12)
+    soft = jnp.where(fin_lo, lo_s + width * jax.nn.softplus((x - lo_s) / width), x)
+    soft = jnp.where(fin_hi, hi_s - width * jax.nn.softplus((hi_s - soft) / width), soft)
+    return jax.lax.stop_gradient(exact) + (soft - jax.lax.stop_gradient(soft))
 
 
 def _check_lag(lag: float) -> float:
@@ -53,9 +93,22 @@ class Actuator(eqx.Module):
     """
 
     lag: float = eqx.field(static=True, default=0.0, kw_only=True)
+    surrogate: str = eqx.field(static=True, default="exact", kw_only=True)
 
     def __check_init__(self) -> None:
         _check_lag(self.lag)
+        if self.surrogate not in SURROGATES:
+            raise ConfigError(f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, "
+                              f"got {self.surrogate!r}")
+
+    def with_surrogate(self, surrogate: str) -> Actuator:
+        """The same actuator, its clips differentiated with ``surrogate`` (forward values unchanged)."""
+        if surrogate not in SURROGATES:
+            raise ConfigError(f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, "
+                              f"got {surrogate!r}")
+        out = copy.copy(self)
+        object.__setattr__(out, "surrogate", surrogate)          # a static field
+        return out
 
     def sample(self, u_cmd: Array, previous: Array, dt: float) -> tuple[Array, Array, Array]:
         """Input applied at a step start.
@@ -137,13 +190,13 @@ class SaturatingActuator(Actuator):
         up = (u_cmd > hi) & (hi <= self.u_max)
         down = (u_cmd < lo) & (lo >= self.u_min)
         rate_flag = jnp.where(up, 1.0, jnp.where(down, -1.0, 0.0))
-        limited = jnp.clip(u_cmd, lo, hi)
+        limited = clip(u_cmd, lo, hi, self.surrogate)
         mag_flag = jnp.where(limited > self.u_max, 1.0, jnp.where(limited < self.u_min, -1.0, 0.0))
-        return jnp.clip(limited, self.u_min, self.u_max), rate_flag, mag_flag
+        return clip(limited, self.u_min, self.u_max, self.surrogate), rate_flag, mag_flag
 
     def stage(self, u_cmd: Array, anchor: Array, h: float) -> Array:
-        limited = jnp.clip(u_cmd, anchor - self.rate_max * h, anchor + self.rate_max * h)
-        return jnp.clip(limited, self.u_min, self.u_max)
+        limited = clip(u_cmd, anchor - self.rate_max * h, anchor + self.rate_max * h, self.surrogate)
+        return clip(limited, self.u_min, self.u_max, self.surrogate)
 
     def summary(self) -> dict:
         return {

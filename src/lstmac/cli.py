@@ -415,7 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--plant", help="plant preset: b747 (default) or wing-rock, each with its training preset")
     tr.add_argument("--episodes", type=_positive_int, help="training episodes (default 600; 120 with --saturation)")
     tr.add_argument("--seed", type=_seed, help="training seed (default 0)")
-    tr.add_argument("--method", choices=["recipe", "paper"], help="recipe (default) or the paper's plain method")
+    tr.add_argument("--method", choices=["recipe", "paper", "differentiable"],
+                    help="recipe (default), the paper's plain method, or differentiable (the closed loop's tracking "
+                         "cost, its gradient through the whole loop, the actuator's clips with a surrogate)")
     tr.add_argument("--saturation", action="store_true", help="train with the plant's actuator limits (= --setting "
                                                               "limits)")
     tr.add_argument("--setting", choices=list(SETTINGS),

@@ -24,8 +24,18 @@ class TrainConfig(StrictModel):
     them; the rest are lstmac's choices, documented in docs/training.md.  These are the only
     defaults of training: :class:`TrainHyperparams` resolves them."""
 
-    method: Literal["recipe", "paper"] = Field(
-        "recipe", description="recipe (default: zero-error offset, relative loss, EMA 0.9 of the weights, best validation after the k_lstm ramp) or paper (plain)")
+    method: Literal["recipe", "paper", "differentiable"] = Field(
+        "recipe", description="recipe (default: zero-error offset, relative loss, EMA 0.9 of the weights, best "
+        "validation after the k_lstm ramp), paper (plain) or differentiable (the tracking cost of the closed loop "
+        "itself, its gradient through the whole loop; the recipe's offset, EMA and best validation)")
+    tracking_peak: float = Field(0.5, ge=0, description="differentiable: weight of the smooth peak of |e_y| "
+                                 "against the mean square tracking error (default 0.5)")
+    tracking_rate: float = Field(0.01, ge=0, description="differentiable: weight of the mean square input rate, "
+                                 "relative to the rate limit (default 0.01)")
+    peak_sharpness: float = Field(20.0, gt=0, description="differentiable: the smooth peak's sharpness "
+                                  "(log-mean-exp of beta |e_y| / e_scale over the samples, over beta; default 20)")
+    surrogate: Literal["straight-through", "smooth"] = Field(
+        "straight-through", description="differentiable: the actuator clips' backward pass (lstmac.actuator)")
     episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
     ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
@@ -81,9 +91,9 @@ class TrainConfig(StrictModel):
 class TrainHyperparams:
     """Training hyper-parameters resolved from a :class:`TrainConfig` (which holds the defaults).
 
-    The method's switches are resolved (``recipe`` turns on the zero offset, the relative
-    loss, the EMA 0.9 and the best-validation checkpoint; ``paper`` leaves them off unless
-    set), and T is converted to ``period`` steps of dt.  Build it with
+    The method's switches are resolved (``recipe`` and ``differentiable`` turn on the zero
+    offset, the relative loss, the EMA 0.9 and the best-validation checkpoint; ``paper`` leaves
+    them off unless set), and T is converted to ``period`` steps of dt.  Build it with
     :meth:`from_config` or :meth:`defaults`.
     """
 
@@ -117,11 +127,16 @@ class TrainHyperparams:
     rate_info: bool
     network: str
     precision: str = "float64"
+    method: str = "recipe"
+    tracking_peak: float = 0.5
+    tracking_rate: float = 0.01
+    peak_sharpness: float = 20.0
+    surrogate: str = "straight-through"
 
     @classmethod
     def from_config(cls, train: TrainConfig, dt: float) -> TrainHyperparams:
         """Resolve the pydantic training config (T in steps of dt, the method's switches)."""
-        recipe = train.method == "recipe"
+        recipe = train.method in ("recipe", "differentiable")
         T = dt if train.T is None else train.T
         period = round(T / dt)
         if period < 1 or abs(period * dt - T) > 1e-9:
@@ -138,7 +153,8 @@ class TrainHyperparams:
             offset_samples=train.offset_samples, val_every=train.val_every, val_scales=tuple(train.val_scales),
             val_random=train.val_random, val_random_gain=train.val_random_gain,
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
-            precision=train.precision,
+            precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
+            tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
         )
 
     @classmethod

@@ -113,12 +113,20 @@ class Trainer:
         self.train_template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0,
                                           record_internal=True, **opts)
         self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors)
-        self.train_sim = Simulator(design, [ann, self.train_template], actuator=actuator, dt=dt, sensors=sensors)
+        self.differentiable = s.method == "differentiable"
+        # the differentiable method's loop differentiates the actuator's clips with a surrogate
+        # (backward pass only: its forward values, and every evaluation, stay exact)
+        train_act = actuator.with_surrogate(s.surrogate) if self.differentiable and actuator is not None else actuator
+        self.train_sim = Simulator(design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors)
+        self.dt = dt
+        self.normalisation = (np.asarray(normalisation[0], dtype=float), np.asarray(normalisation[1], dtype=float))
+        rate = np.asarray(getattr(actuator, "rate_max", np.full(design.plant.m, np.inf)), dtype=float)
+        self.rate_scale = np.where(np.isfinite(rate), rate, 1.0)
         self.ann = ann
         self.val_uncs = validation_set(train_uncertainty, s, seed=0, state_names=design.plant.state_names)
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
-        record = ("e", "f", "f_hat", "rate_sat", *self.internals)
+        record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
         self.train_fn, self.train_runs = self.train_sim.rollout_fn(train_uncertainty, duration=s.duration,
                                                                    keys=[jax.random.PRNGKey(0)], record=record)
         self.val_fn, self.val_runs = self.sim.rollout_fn(self.val_uncs, duration=s.duration,
@@ -222,7 +230,70 @@ class Trainer:
                      "rms_e": jnp.sqrt(jnp.mean(e_p**2, axis=0)), "peak_e": jnp.max(jnp.abs(e_p), axis=0)}
             return params, opt_state, avg, stats
 
+        if self.differentiable:
+            return _Kernels(episode=eqx.filter_jit(self._differentiable_episode()))
         return _Kernels(episode=eqx.filter_jit(episode))
+
+    def tracking_cost(self, traj: Any) -> Array:
+        """The differentiable method's cost of one closed-loop trajectory (lower is better):
+
+        ``mean_k |e_p,k / s|^2 + w_peak * P^2 + w_rate * mean_k |du_k / (R dt)|^2`` where ``s`` is the
+        network's normalisation half-range of each plant error, ``P = log(mean_k exp(beta |e_y,k| /
+        s_y)) / beta`` the smooth peak of the output error (at most its exact peak, in the same unit),
+        ``du_k`` the applied input's move over a step and ``R`` the rate limit (1 per second without
+        one).  The weights are ``tracking_peak``, ``tracking_rate`` and ``peak_sharpness``."""
+        s = self.settings
+        n_p = self.design.plant.n_p
+        lo, hi = self.normalisation
+        scale = jnp.maximum(jnp.asarray((hi - lo)[:n_p]) / 2.0, 1e-12)
+        C = jnp.asarray(self.design.plant.C_p)[:, 0]
+        e_p = traj["e"][:, :n_p]
+        track = jnp.mean(jnp.sum((e_p / scale) ** 2, axis=-1))
+        y_scale = jnp.abs(C) @ scale
+        z = s.peak_sharpness * jnp.abs(e_p @ C) / y_scale
+        peak = (jax.scipy.special.logsumexp(z) - jnp.log(z.shape[0])) / s.peak_sharpness
+        du = jnp.diff(traj["u"], axis=0) / (self.dt * jnp.asarray(self.rate_scale))
+        rate = jnp.mean(jnp.sum(du ** 2, axis=-1))
+        return track + s.tracking_peak * peak ** 2 + s.tracking_rate * rate
+
+    def _differentiable_episode(self) -> Callable[..., Any]:
+        """The jitted episode of the differentiable method: the tracking cost of the episode's closed
+        loop, its gradient through the loop (the network, the ANN, the plant, the actuator with its
+        surrogate, the lag, the delay), and the optimiser step."""
+        s = self.settings
+        optimizer = self.optimizer
+        n_p = self.design.plant.n_p
+
+        def loss_fn(params: RecurrentNetwork, key: Array, scale: Array, k: Array) -> tuple[Array, tuple]:
+            traj = self.episode_trajectory(params, key, scale, k)
+            cost = self.tracking_cost(traj)
+            # relative: the log of the cost, so that an episode at scale 0.2 counts as one at 2
+            loss = jnp.log(cost + 1e-30) if s.relative_loss else cost
+            e_p = traj["e"][:, :n_p]
+            return loss, (traj.diverged_step < 0, jnp.sqrt(jnp.mean(e_p**2, axis=0)), jnp.max(jnp.abs(e_p), axis=0))
+
+        def episode(params: RecurrentNetwork, opt_state: Any, avg: RecurrentNetwork, key: Array, scale: Array,
+                    k: Array) -> tuple:
+            def one_step(carry: tuple, i: Array) -> tuple:
+                p, o = carry
+                (loss, (ok, rms, peak)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, key, scale, k)
+                updates, o_new = optimizer.update(grads, o, p)
+                p_new = optax.apply_updates(p, updates)
+                finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+                good = ok & jnp.isfinite(loss) & finite
+                p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
+                o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
+                norm = optax.global_norm(grads)
+                return (p_new, o_new), (loss, ok, ok & ~good, rms, peak, norm)
+
+            (params, opt_state), (losses, oks, skipped, rms, peak, norms) = jax.lax.scan(
+                one_step, (params, opt_state), jnp.arange(s.grad_steps))
+            avg = jax.tree.map(lambda a, p: s.ema * a + (1.0 - s.ema) * p, avg, params) if s.ema else params
+            stats = {"loss": losses[0], "diverged": ~oks[0], "gradient_overflow": jnp.any(skipped),
+                     "rms_e": rms[0], "peak_e": peak[0], "gradient_norm": norms[0]}
+            return params, opt_state, avg, stats
+
+        return episode
 
     # ----------------------------------------------------------------- API
     def devices(self) -> list:
@@ -355,6 +426,8 @@ class Trainer:
         for j, name in enumerate(self.design.plant.state_names):
             row[f"rms_e_{name}"] = float(stats["rms_e"][j])
             row[f"peak_e_{name}"] = float(stats["peak_e"][j])
+        if "gradient_norm" in stats:           # the differentiable method: the gradient's global norm
+            row["gradient_norm"] = float(stats["gradient_norm"])
         row["val_score"] = val
         row["best_score"] = float(state.best_score[i])
         return row

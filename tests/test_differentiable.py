@@ -1,0 +1,86 @@
+"""The differentiable training method (issue 19): the actuator's gradient surrogates, the tracking
+cost of the closed loop, its gradient through the whole loop, and the trainer's seeds and resume
+(tiny runs: the real comparison is in benchmarks/ and docs/training.md)."""
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+import lstmac as L
+from lstmac._errors import ConfigError
+from lstmac.actuator import SURROGATES, SaturatingActuator, clip
+from lstmac.training import TrainHyperparams
+from lstmac.training.trainer import Trainer
+
+TINY = dict(method="differentiable", episodes=4, ramp_episodes=1, duration=6.0, hidden_size=8, val_every=2,
+            val_scales=(0.5,), val_random=1, checkpoint_every=2, offset_samples=50, scales=[1.0])
+NORMALISATION = (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08]))
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
+    xs = jnp.array([-3.0, -0.5, 0.2, 0.99, 4.0])
+    for sg in SURROGATES:
+        assert np.array_equal(np.asarray(clip(xs, -1.0, 1.0, sg)), np.asarray(jnp.clip(xs, -1.0, 1.0)))
+    grad = {sg: np.asarray(jax.vmap(jax.grad(lambda x, sg=sg: clip(x, -1.0, 1.0, sg)))(xs)) for sg in SURROGATES}
+    assert np.array_equal(grad["exact"], [0, 1, 1, 1, 0])
+    assert np.array_equal(grad["straight-through"], np.ones(5))             # as if the clip were not there
+    assert 0 < grad["smooth"][0] < 1e-3 and 0.9 < grad["smooth"][2] <= 1 and 0 < grad["smooth"][3] < 0.9
+    # an infinite bound (no magnitude limit) leaves no NaN in the smooth derivative
+    assert np.all(np.isfinite(np.asarray(jax.grad(lambda x: clip(x, -jnp.inf, 1.0, "smooth"))(0.3))))
+    act = SaturatingActuator(-0.3, 0.3, 0.6)
+    st = act.with_surrogate("straight-through")
+    u, prev = jnp.array([0.5]), jnp.zeros(1)
+    assert np.array_equal(np.asarray(st.sample(u, prev, 0.01)[0]), np.asarray(act.sample(u, prev, 0.01)[0]))
+    assert float(jax.grad(lambda v: act.sample(v, prev, 0.01)[0].sum())(u)[0]) == 0.0     # the rate clip binds
+    assert float(jax.grad(lambda v: st.sample(v, prev, 0.01)[0].sum())(u)[0]) == 1.0
+    assert act.surrogate == "exact" and st.surrogate == "straight-through"
+    with pytest.raises(ConfigError, match="surrogate"):
+        act.with_surrogate("soft")
+
+
+@pytest.fixture(scope="module")
+def diff_trainer(b747_design):
+    unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.1*exp(x1*x2)")], ("alpha", "q"), name="tiny")
+    act = SaturatingActuator.from_limits(b747_design.plant.limits)
+    return Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0],
+                   actuator=act)
+
+
+def test_the_tracking_cost_is_differentiated_through_the_loop_and_lowers_it(diff_trainer):
+    tr = diff_trainer
+    assert tr.train_sim.actuator.surrogate == "straight-through" and tr.sim.actuator.surrogate == "exact"
+    params = tr.init_params(0)
+    key = jax.random.PRNGKey(0)
+
+    def cost(p):
+        return tr.tracking_cost(tr.episode_trajectory(p, key, jnp.asarray(1.0), jnp.asarray(1.0)))
+
+    c0, g = jax.value_and_grad(cost)(params)
+    norm = float(jnp.sqrt(sum(jnp.sum(x**2) for x in jax.tree.leaves(g))))
+    assert np.isfinite(float(c0)) and np.isfinite(norm) and norm > 0
+    # a small step against the gradient lowers the cost (the gradient is the loop's, not a surrogate's sign)
+    step = 1e-3 / norm
+    lower = cost(jax.tree.map(lambda p, d: p - step * d, params, g))
+    assert float(lower) < float(c0)
+    # with k_lstm = 0 the compensator adds nothing, and nothing flows back to it
+    g0 = jax.grad(lambda p: tr.tracking_cost(tr.episode_trajectory(p, key, jnp.asarray(1.0), jnp.asarray(0.0))))(params)
+    assert all(float(jnp.max(jnp.abs(x))) == 0.0 for x in jax.tree.leaves(g0))
+
+
+def test_differentiable_training_logs_its_gradient_and_resumes_bit_identically(diff_trainer):
+    full = diff_trainer.train(progress=False)
+    assert [r["episode"] for r in full.log] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) and np.isfinite(r["gradient_norm"]) for r in full.log)
+    assert full.log[0]["gradient_norm"] == 0.0 and full.log[-1]["gradient_norm"] > 0     # k_lstm ramps from 0
+    part = diff_trainer.train(progress=False, stop_after=2)
+    resumed = diff_trainer.train(part, progress=False)
+    for x, y in zip(_leaves([full.params, full.opt_state, full.best_params]),
+                    _leaves([resumed.params, resumed.opt_state, resumed.best_params]), strict=True):
+        assert np.array_equal(x, y)
+    assert np.array_equal(full.best_score, resumed.best_score)
