@@ -84,3 +84,17 @@ def test_differentiable_training_logs_its_gradient_and_resumes_bit_identically(d
                     _leaves([resumed.params, resumed.opt_state, resumed.best_params]), strict=True):
         assert np.array_equal(x, y)
     assert np.array_equal(full.best_score, resumed.best_score)
+
+
+def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings():
+    """The checkpoints of a supervised run written before these settings existed still resume."""
+    from lstmac.config import experiment_defaults, load_config
+    from lstmac.training.config import DIFFERENTIABLE_FIELDS
+    from lstmac.training.runs import _fingerprint
+    from lstmac.training.normalisation import Normalisation
+
+    nrm = Normalisation(np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0]), 1, 0, "paper-train")
+    sup = load_config(base=experiment_defaults("train"), overrides={"train": {"tracking_peak": 3.0}})
+    diff = load_config(base=experiment_defaults("train"), overrides={"train": {"method": "differentiable"}})
+    assert not set(DIFFERENTIABLE_FIELDS) & set(_fingerprint(sup, [0], nrm)["config"]["train"])
+    assert set(DIFFERENTIABLE_FIELDS) <= set(_fingerprint(diff, [0], nrm)["config"]["train"])

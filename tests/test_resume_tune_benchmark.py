@@ -99,3 +99,29 @@ def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, ca
                                 f"saved in {out}: run the same command with --resume to do the rest"]
     assert "Traceback" not in err and "Trial" not in err
     assert json.loads((out / "manifest.json").read_text())["units"] == ["limits/l1"]
+
+
+def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened(tmp_path, monkeypatch):
+    pytest.importorskip("optuna")
+    import lstmac.studies.tuning as tuning
+    from lstmac.runfolder import RunFolder
+
+    plan = tuning.plan_tuning(kinds=["l1", "ann"], settings=["limits"], trials=1, duration=2.0)
+    with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=False) as folder:
+        first = tuning.tune_all(plan, folder=folder)
+    ran = []
+    real_tune = tuning.tune
+
+    def counting(kind, **kw):
+        ran.append(kind)
+        return real_tune(kind, **kw)
+
+    monkeypatch.setattr(tuning, "tune", counting)
+    with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=True) as folder:
+        again = tuning.tune_all(plan, folder=folder)
+    assert ran == [] and [r.best for r in again] == [r.best for r in first]          # same ranges: taken back
+    monkeypatch.setitem(tuning.SPACES, "l1", {**tuning.SPACES["l1"], "l1.omega": (0.5, 100.0)})
+    with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=True) as folder:
+        widened = tuning.tune_all(plan, folder=folder)
+    assert ran == ["l1"] and widened[1].best == first[1].best
+    assert widened[0].to_dict()["space"]["l1.omega"] == [0.5, 100.0]

@@ -110,15 +110,16 @@ SPACES: dict[str, dict[str, Any]] = {
     "ann": {"ann.F": (0.3, 1e4)},                    # G = F (the paper raises both)
     "mrac": {"mrac.gamma": (0.1, 1e4), "features": "mrac"},
     # the data stack: FIFO or the singular-value-maximising selection, with or without the rank check
-    "cl-mrac": {"cl-mrac.gamma": (0.1, 1e4), "cl-mrac.gamma_c": (0.01, 300.0), "features": "cl-mrac",
+    "cl-mrac": {"cl-mrac.gamma": (0.1, 1e4), "cl-mrac.gamma_c": (1e-4, 300.0), "features": "cl-mrac",
                 "cl-mrac.selection": ["fifo", "svd"], "cl-mrac.rank_check": [False, True]},
     "l1": {"l1.omega": (1.0, 100.0), "l1.predictor_input": ["commanded", "applied"]},
     # every setting that decides how fast and how far the network adapts: the outer rate, the inner
     # learning rate, the input scale and the projection bound (deep MRAC, Joshi and Chowdhary
     # 2019); the rate, the cell's share of it, its size, input scale and bound (Lb-LSTM).  The lower
     # ends of deep MRAC's bound and Lb-LSTM's gate gain were widened (from 1 and 0.01) where the b747
-    # real-setting optima sat on them (1.08 and 0.0127, 2026-12-21)
-    "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4), "deep-mrac.learning_rate": (1e-5, 1e-2),
+    # real-setting optima sat on them (1.08 and 0.0127, 2026-12-21); CL-MRAC's gamma_c (from 0.01) and
+    # deep MRAC's learning rate (from 1e-5) where wing rock's sat on them (0.0104-0.011, 1.0-1.2e-5)
+    "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4), "deep-mrac.learning_rate": (1e-7, 1e-2),
                   "deep-mrac.input_scale": (0.1, 100.0), "deep-mrac.theta_max": (0.01, 1e3)},
     "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (1e-4, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
                 "lb-lstm.input_scale": (1.0, 100.0), "lb-lstm.theta_max": (15.0, 500.0)},
@@ -166,8 +167,8 @@ class TuningResult:
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "plant": self.plant, "setting": self.setting, "best": self.best,
                 "best_value": self.best_value, "seconds": self.seconds, "schedule": self.schedule,
-                "scales": list(self.scales), "dt": self.dt, "objective_schedules": self.objective_schedules, "space": {k: list(v) if isinstance(v, tuple) else v
-                                                                       for k, v in space_for(self.kind, self.dt).items()},
+                "scales": list(self.scales), "dt": self.dt, "objective_schedules": self.objective_schedules,
+                "space": _space_json(self.kind, self.dt),
                 "trials": self.trials}
 
     @classmethod
@@ -525,7 +526,9 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
     for setting, kind in plan.units():
         unit = f"{setting}/{kind}"
         data = None if folder is None else folder.unit(unit)
-        if data is not None:
+        # a search saved over other ranges (SPACES widened since) runs again; one saved before the
+        # ranges were recorded is taken back as it is
+        if data is not None and data.get("space", _space_json(kind, plan.dt)) == _space_json(kind, plan.dt):
             out.append(TuningResult.from_dict(data))
             continue
 
@@ -543,6 +546,11 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         # and ran out of memory (24 GB, wing rock, 2026-12-21): drop them once a search is done
         jax.clear_caches()
     return out
+
+
+def _space_json(kind: str, dt: float) -> dict[str, Any]:
+    """A kind's space at ``dt`` as it is saved with a search (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in space_for(kind, dt).items()}
 
 
 def tuned_from(results: Sequence[TuningResult]) -> dict[str, Any]:

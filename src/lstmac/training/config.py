@@ -16,7 +16,10 @@ from .._errors import ConfigError
 from .._strict import StrictModel
 from ..controllers.networks import NETWORKS
 
-__all__ = ["TrainConfig", "TrainHyperparams"]
+__all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS"]
+
+#: the settings only the differentiable method reads (a run of another method does not depend on them)
+DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate")
 
 
 class TrainConfig(StrictModel):

@@ -40,7 +40,7 @@ from ..runfolder import lock_folder
 from ..schema import Config, config_to_dict, dump_config
 from ..simulator import Simulator
 from ..uncertainty import get_uncertainty
-from .config import TrainConfig, TrainHyperparams
+from .config import DIFFERENTIABLE_FIELDS, TrainConfig, TrainHyperparams
 from .normalisation import Normalisation, normalisation_constants
 from .trainer import Trainer
 
@@ -71,6 +71,9 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     data = config_to_dict(cfg)
     data.get("train", {}).pop("episodes", None)  # a resumed run may be extended
     data.get("train", {}).pop("checkpoint_every", None)
+    if data.get("train", {}).get("method") != "differentiable":       # settings another method never reads
+        for name in DIFFERENTIABLE_FIELDS:
+            data["train"].pop(name, None)
     data.pop("seed", None)
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
