@@ -24,10 +24,11 @@ One command rebuilds the whole comparison (issue 18):
    Carlo schedules (the generator draws each independently, so they are a random sample) (``mpc`` costs about 6 s and ``clairvoyant`` about 20 s per
    60 s run here, so all 200 would take about 1.5 h per setting): there every controller's rows
    are those of its runs on the same schedules, with the same run seeds;
-5. **the fine step** (``fine``): every b747 peer whose ideal-setting optimum sits on the upper end of
-   a rate at dt = 0.01 (where RK4 stops being faithful) searched again at dt = 0.0025 with the ranges
-   x 4 (OUT/tune/b747-ideal-fine), and the peers with the canceller run there on paper-test x 1 and
-   on 50 Monte Carlo schedules (the learned rows, trained at 0.01 s, are not);
+5. **the fine step** (``fine``): every b747 peer of ``FINE_KINDS`` (one or two searched dimensions)
+   whose ideal-setting optimum sits on the upper end of a rate at dt = 0.01 (where RK4 stops being
+   faithful) searched again at dt = 0.0025 with the ranges x 4 (OUT/tune/b747-ideal-fine), and the
+   peers with the canceller run there on paper-test x 1 and on 50 Monte Carlo schedules (the learned
+   rows, trained at 0.01 s, are not);
 6. **L1 at equal effort**: L1 over its filter bandwidth on paper-test x 1, against the best
    LSTM-based controller at the same peak |du/dt|;
 
@@ -74,6 +75,9 @@ FINE_DT = 0.0025
 #: case -> (schedule, scale or None for random); the b747, ideal setting, at FINE_DT
 FINE_CASES = {"b747-large-fine": ("paper-test", 1.0), "b747-random-fine": ("random", None)}
 FINE_N = 50
+#: the kinds searched again at FINE_DT when on an upper end: those of one or two searched dimensions
+#: (deep MRAC's four and Lb-LSTM's five would cost 120 and 150 trials at four times a trial's price)
+FINE_KINDS = ("ann", "mrac", "l1")
 #: plant -> the training presets of the learned rows in the ideal, limits and real settings
 RECIPES = {"b747": ("reproduce", "train_saturation", "train_real"),
            "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real")}
@@ -175,7 +179,7 @@ def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
 
     coarse = tuned_tables("b747", "ideal", tuned_path)
     ends = {k: on_upper_end(k, coarse.get(k, {})) for k in PEERS[1:]}
-    kinds = [k for k, v in ends.items() if v]
+    kinds = [k for k, v in ends.items() if v and k in FINE_KINDS]
     folder = out / "tune" / "b747-ideal-fine"
     merged, _ = read_tuned(tuned_path)
     choices: dict[str, dict] = {}
@@ -511,7 +515,8 @@ def render(out: Path) -> Path:
             if not v:
                 continue
             c = fine.get("choices", {}).get(k)
-            kept = "" if c is None else (f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
+            kept = "; not searched again (not one of FINE_KINDS: its search would cost too much at the fine step)" \
+                if c is None else (f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
                                          + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
                                          + f" (the dt = 0.01 values), {c['kept']} kept")
             again = fine.get("ends_fine", {}).get(k)

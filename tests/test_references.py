@@ -98,9 +98,11 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
     assert held.minimum > cert.minimum
     best, sim, _ = run([Clairvoyant(b747_design, iterations=5)])
     (report,) = sim.plan_reports
-    assert report["verified"] and set(report["families"]) == {"held", "canceller"}
-    assert report["law"] == "canceller" and report["families"]["canceller"] < report["families"]["held"]
+    # the canceller's family runs first; exact here (no limit binds), so the held family is not needed
+    assert report["verified"] and report["law"] == "canceller" and report["laws_not_needed"] == ["held"]
     assert best["rms_e_y"] <= oracle["rms_e_y"] * (1 + 1e-9)
+    held, hsim, _ = run([Clairvoyant(b747_design, iterations=5, laws=["held"])])
+    assert hsim.plan_reports[0]["verified"] and held["rms_e_y"] > 100 * best["rms_e_y"]       # no held command matches it
     with pytest.raises(ValueError, match="laws"):
         Clairvoyant(b747_design, feedback=True)
 

@@ -65,6 +65,8 @@ __all__ = ["Clairvoyant", "ClairvoyantConfig"]
 Law = Literal["held", "baseline", "canceller"]
 #: the input families, in the order of their index in a plan
 LAWS: tuple[str, ...] = ("held", "baseline", "canceller")
+#: a mean square output error at or below this (rad^2) is exact: round-off, which no family lowers
+EXACT = 1e-24
 
 
 class ClairvoyantConfig(StrictModel):
@@ -209,6 +211,9 @@ class Clairvoyant(Component):
                 raise ConfigError(f"the clairvoyant's laws {stage_laws} are evaluated at every solver stage, which a "
                                   "command delay does not allow: use laws = ['held']")
         laws = [law for law in cfg.laws if law == "held" or not delay]
+        # the canceller's family first: where its start is already exact (no limit binds, e_y at
+        # round-off), no family can do better, and the others are not run
+        laws = sorted(laws, key=lambda law: law != "canceller")
         # the start of each family: the canceller's command held (held), its -f at each step start
         # over the baseline (baseline), the canceller itself (canceller)
         x_c = np.asarray(traj_c["x"])
@@ -236,6 +241,8 @@ class Clairvoyant(Component):
             families[law] = float(info["value"])
             if best is None or info["value"] < best[0]:
                 best = (float(info["value"]), law, cmds, info)
+            if law == "canceller" and info["value"] <= (EXACT if cfg.objective == "rms" else np.sqrt(EXACT)):
+                break
         bar.close()
         assert best is not None
         _, law, cmds, info = best
@@ -252,7 +259,8 @@ class Clairvoyant(Component):
         e_c = self._output_error(traj_c)
         report.update({k: info[k] for k in ("objective", "value", "history", "solver_seconds")})
         report.update({"law": law, "families": families,
-                       "laws_skipped": [x for x in cfg.laws if x not in laws]})
+                       "laws_skipped": [x for x in cfg.laws if x not in laws],
+                       "laws_not_needed": [x for x in laws if x not in families]})
         report.update({"seconds": time.perf_counter() - t_start, "canceller_rms_e_y": float(np.sqrt(np.mean(e_c ** 2))),
                        "canceller_peak_e_y": float(np.max(np.abs(e_c)))})
         return (commands, jnp.full(commands.shape[0], LAWS.index(law))), report
