@@ -98,3 +98,30 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     diff = load_config(base=experiment_defaults("train"), overrides={"train": {"method": "differentiable"}})
     assert not set(DIFFERENTIABLE_FIELDS) & set(_fingerprint(sup, [0], nrm)["config"]["train"])
     assert set(DIFFERENTIABLE_FIELDS) <= set(_fingerprint(diff, [0], nrm)["config"]["train"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["differentiable", "recipe"])
+def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method):
+    """Both methods over CL-MRAC (the supervised target is -f_tilde of its own estimate): the model
+    folder names its base, and the compensated loop runs with it."""
+    from lstmac.cli import main
+    from lstmac.config import experiment_defaults, load_config
+    from lstmac.model import load_model
+    from lstmac.reproduce import quick_overrides
+    from lstmac.training.runs import experiment_for_training, run_training
+
+    over = {"train": {**quick_overrides()["train"], "episodes": 2, "ramp_episodes": 1, "duration": 4.0,
+                      "hidden_size": 4, "base": "cl-mrac", "method": method, "val_scales": [0.2]},
+            "controller": {"cl-mrac": {"gamma": 50.0}}}
+    cfg = load_config(base=experiment_defaults("train"), overrides=over)
+    assert type(experiment_for_training(cfg).components[0]).__name__ == "ConcurrentLearningMRAC"
+    run = run_training(cfg, tmp_path / "m", progress=False)
+    model = load_model(run.model_dirs[0])
+    assert model.meta["training"]["base"] == "cl-mrac" and model.meta["training"]["method"] == method
+    assert np.all(np.isfinite([r["loss"] for r in run.logs[0]]))
+    out = tmp_path / "sim"
+    assert main(["simulate", "--controller", "cl-mrac+lstm", "--model", str(run.model_dirs[0]), "--duration", "3",
+                 "--out", str(out)]) == 0
+    with pytest.raises(ConfigError, match="base law"):
+        load_config(base=experiment_defaults("train"), overrides={"train": {"base": "lstm"}})

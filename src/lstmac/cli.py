@@ -25,7 +25,7 @@ from ._errors import ConfigError, LstmacError
 from ._jax import configure_cpu_devices
 from .assembly import build
 from .comparison_settings import SETTINGS
-from .controllers.registry import kinds, parse_kind
+from .controllers.registry import kinds, model_kinds, parse_kind
 from .io import atomic_write_text, run_metadata, write_json, write_toml
 from .limits import MAX_SEED
 from .model import load_model
@@ -133,6 +133,15 @@ def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
         train["rate_info"] = True
     if getattr(args, "init_model", None) is not None:
         train["init_model"] = str(args.init_model)
+    if getattr(args, "controller", None) is not None:      # train --controller BASE+NETWORK
+        parts = parse_kind(args.controller)
+        nets = [p for p in parts if p in model_kinds()]
+        if len(parts) != 2 or len(nets) != 1 or parts[1] != nets[0]:
+            raise ConfigError(f"train --controller takes a base law and a compensator, e.g. cl-mrac+lstm; got "
+                              f"{args.controller!r}")
+        if getattr(args, "network", None) not in (None, nets[0]):
+            raise ConfigError(f"--network {args.network} contradicts --controller {args.controller}")
+        train["base"], train["network"] = parts[0], nets[0]
     if train:
         over["train"] = train
     return over
@@ -427,6 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-model", type=Path, help="warm start from a trained model folder (e.g. the LSTM trained "
                                                    "without limits, for --saturation --rate-info)")
     tr.add_argument("--network", choices=["lstm", "gru"], help="the compensator's network (default lstm, paper)")
+    tr.add_argument("--controller", help="the base law and the compensator, e.g. cl-mrac+lstm (default ann+lstm, the "
+                                         "paper's): the compensator is trained over that law, with its values from "
+                                         "[controller.<base>] (train.base)")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--out", type=Path, required=True, help="output folder")

@@ -16,10 +16,12 @@ from .._errors import ConfigError
 from .._strict import StrictModel
 from ..controllers.networks import NETWORKS
 
-__all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS"]
+__all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DEFAULTS"]
 
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
 DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate")
+#: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
+LATER_DEFAULTS = {"base": "ann"}
 
 
 class TrainConfig(StrictModel):
@@ -76,6 +78,10 @@ class TrainConfig(StrictModel):
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
+    base: str = Field("ann", description="the adaptive law the compensator is trained over and runs on, any "
+                      "registered kind (ann, the paper's and the default; cl-mrac, l1, mrac, deep-mrac, lb-lstm), "
+                      "with its values from [controller.<base>]; the supervised target is -f_tilde of its "
+                      "estimate f_hat")
     precision: Literal["float64", "float32"] = Field(
         "float64", description="the network's dtype in the training and validation rollouts (and in the saved "
         "model); the loss, its BPTT, the weights, the optimiser and everything outside the network stay float64 "
@@ -86,6 +92,16 @@ class TrainConfig(StrictModel):
     def _known_network(cls, v: str) -> str:
         if v not in NETWORKS:
             raise ValueError(f"unknown network {v!r}; known: {sorted(NETWORKS)}")
+        return v
+
+    @field_validator("base")
+    @classmethod
+    def _known_base(cls, v: str) -> str:
+        from ..controllers.registry import kinds, model_kinds
+
+        bases = [k for k in kinds() if k not in model_kinds() and k not in ("oracle", "mpc", "clairvoyant")]
+        if v not in bases:
+            raise ValueError(f"unknown base law {v!r}; a compensator runs over one of: {', '.join(sorted(bases))}")
         return v
 
 

@@ -40,7 +40,7 @@ from ..runfolder import lock_folder
 from ..schema import Config, config_to_dict, dump_config
 from ..simulator import Simulator
 from ..uncertainty import get_uncertainty
-from .config import DIFFERENTIABLE_FIELDS, TrainConfig, TrainHyperparams
+from .config import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
 from .normalisation import Normalisation, normalisation_constants
 from .trainer import Trainer
 
@@ -74,6 +74,9 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     if data.get("train", {}).get("method") != "differentiable":       # settings another method never reads
         for name in DIFFERENTIABLE_FIELDS:
             data["train"].pop(name, None)
+    for name, value in LATER_DEFAULTS.items():          # so that the runs written before they existed resume
+        if data.get("train", {}).get(name) == value:
+            data["train"].pop(name)
     data.pop("seed", None)
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
@@ -109,6 +112,7 @@ def _normalisation_settings(cfg: Config, exp: Experiment, hp: TrainHyperparams) 
     d = exp.design
     return {"runs": cfg.train.normalisation_runs, "seed": cfg.seed, "uncertainty": cfg.train.uncertainty,
             "duration": hp.duration, "dt": cfg.simulation.dt, "ann": cfg.controller.ann.model_dump(mode="json"),
+            **({} if cfg.train.base == "ann" else {"base": {cfg.train.base: _base_values(cfg)}}),
             "plant": {"A_p": d.plant.A_p.tolist(), "B_p": d.plant.B_p.tolist(), "C_p": d.plant.C_p.tolist()},
             "K": d.K.tolist(), "reference": cfg.reference.model_dump(mode="json")}
 
@@ -161,8 +165,14 @@ def init_model_dirs(path: str | Path, seeds: Sequence[int]) -> list[Path]:
 
 
 def experiment_for_training(cfg: Config) -> Experiment:
-    """The design, ANN and actuator of a training config (the controller kind is ignored)."""
-    return build(cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"kind": "ann"})}))
+    """The design, base law (``[train] base``, the ANN by default) and actuator of a training config
+    (the controller kind is ignored)."""
+    return build(cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"kind": cfg.train.base})}))
+
+
+def _base_values(cfg: Config) -> Any:
+    """The base law's resolved values (what its training depends on)."""
+    return cfg.controller.component_config(cfg.train.base).model_dump(mode="json")
 
 
 def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = None, resume: bool = False,
@@ -266,7 +276,7 @@ def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume
             comp = trainer.component(trainer.final_params(state)[i], 1.0)
             training = {"episodes": state.episode, "best_episode": int(state.best_episode[i]),
                         "best_val_score": float(state.best_score[i]), "method": cfg.train.method,
-                        "settings": hp.__dict__}
+                        "base": cfg.train.base, "settings": hp.__dict__}
             save_model(folder / "model", comp, design=exp.design, dt=dt, seed=sd,
                        normalisation=normalisation.to_dict(), config=config_to_dict(cfg), training=training)
             model_dirs.append(folder / "model")
