@@ -101,14 +101,18 @@ def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, ca
     assert json.loads((out / "manifest.json").read_text())["units"] == ["limits/l1"]
 
 
-def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened(tmp_path, monkeypatch):
+def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened_past_their_optimum(tmp_path,
+                                                                                                 monkeypatch):
     pytest.importorskip("optuna")
     import lstmac.studies.tuning as tuning
     from lstmac.runfolder import RunFolder
 
+    # one trial: the defaults (omega 20, F = G = 10); omega's range ends at 20, where L1's optimum then sits
+    monkeypatch.setitem(tuning.SPACES, "l1", {**tuning.SPACES["l1"], "l1.omega": (1.0, 20.0)})
     plan = tuning.plan_tuning(kinds=["l1", "ann"], settings=["limits"], trials=1, duration=2.0)
     with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=False) as folder:
         first = tuning.tune_all(plan, folder=folder)
+    assert first[0].best["l1"]["omega"] == 20.0
     ran = []
     real_tune = tuning.tune
 
@@ -117,11 +121,14 @@ def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened(t
         return real_tune(kind, **kw)
 
     monkeypatch.setattr(tuning, "tune", counting)
-    with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=True) as folder:
-        again = tuning.tune_all(plan, folder=folder)
-    assert ran == [] and [r.best for r in again] == [r.best for r in first]          # same ranges: taken back
-    monkeypatch.setitem(tuning.SPACES, "l1", {**tuning.SPACES["l1"], "l1.omega": (0.5, 100.0)})
-    with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=True) as folder:
-        widened = tuning.tune_all(plan, folder=folder)
-    assert ran == ["l1"] and widened[1].best == first[1].best
-    assert widened[0].to_dict()["space"]["l1.omega"] == [0.5, 100.0]
+
+    def resumed():
+        with RunFolder(tmp_path / "t", command="tune", identity=plan.identity(), resume=True) as folder:
+            return tuning.tune_all(plan, folder=folder)
+
+    assert [r.best for r in resumed()] == [r.best for r in first] and ran == []         # same ranges: taken back
+    monkeypatch.setitem(tuning.SPACES, "ann", {"ann.F": (0.01, 1e4)})      # widened at the end F is far from
+    assert resumed()[1].best == first[1].best and ran == []
+    monkeypatch.setitem(tuning.SPACES, "l1", {**tuning.SPACES["l1"], "l1.omega": (1.0, 100.0)})   # past omega 20
+    widened = resumed()
+    assert ran == ["l1"] and widened[0].to_dict()["space"]["l1.omega"] == [1.0, 100.0]

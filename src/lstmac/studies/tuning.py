@@ -118,11 +118,12 @@ SPACES: dict[str, dict[str, Any]] = {
     # 2019); the rate, the cell's share of it, its size, input scale and bound (Lb-LSTM).  The lower
     # ends of deep MRAC's bound and Lb-LSTM's gate gain were widened (from 1 and 0.01) where the b747
     # real-setting optima sat on them (1.08 and 0.0127, 2026-12-21); CL-MRAC's gamma_c (from 0.01) and
-    # deep MRAC's learning rate (from 1e-5) where wing rock's sat on them (0.0104-0.011, 1.0-1.2e-5)
+    # deep MRAC's learning rate (from 1e-5) where wing rock's sat on them (0.0104-0.011, 1.0-1.2e-5);
+    # the input scales' upper ends (from 100) where the b747's ideal optima sat on them (95, 96)
     "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4), "deep-mrac.learning_rate": (1e-7, 1e-2),
-                  "deep-mrac.input_scale": (0.1, 100.0), "deep-mrac.theta_max": (0.01, 1e3)},
+                  "deep-mrac.input_scale": (0.1, 1e3), "deep-mrac.theta_max": (0.01, 1e3)},
     "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (1e-4, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
-                "lb-lstm.input_scale": (1.0, 100.0), "lb-lstm.theta_max": (15.0, 500.0)},
+                "lb-lstm.input_scale": (1.0, 1e3), "lb-lstm.theta_max": (15.0, 500.0)},
 }
 
 
@@ -526,9 +527,9 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
     for setting, kind in plan.units():
         unit = f"{setting}/{kind}"
         data = None if folder is None else folder.unit(unit)
-        # a search saved over other ranges (SPACES widened since) runs again; one saved before the
-        # ranges were recorded is taken back as it is
-        if data is not None and data.get("space", _space_json(kind, plan.dt)) == _space_json(kind, plan.dt):
+        # a search whose optimum sat on an end of a range that was widened since runs again (one
+        # saved before the ranges were recorded is taken back as it is)
+        if data is not None and not widened_at_its_optimum(data, kind, plan.dt):
             out.append(TuningResult.from_dict(data))
             continue
 
@@ -546,6 +547,35 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         # and ran out of memory (24 GB, wing rock, 2026-12-21): drop them once a search is done
         jax.clear_caches()
     return out
+
+
+#: an optimum this close to an end of its range (in log10) sits on it
+ON_END = 0.1
+
+
+def widened_at_its_optimum(saved: Mapping[str, Any], kind: str, dt: float) -> bool:
+    """Whether a saved search (a trials file's dict) must run again: a range of :func:`space_for`
+    now reaches past an end its best value sat on (within :data:`ON_END` decades), or a dimension
+    or a list of choices changed.  Widened where the optimum lay inside, the old search stands."""
+    old, new = saved.get("space"), _space_json(kind, dt)
+    if old is None or old == new:
+        return False
+    for name, rng in new.items():
+        was = old.get(name)
+        if was == rng:
+            continue
+        if not (isinstance(was, list) and isinstance(rng, list) and len(was) == len(rng) == 2
+                and all(isinstance(v, (int, float)) for v in (*was, *rng))):
+            return True                       # a new dimension, or other choices
+        comp, _, par = name.partition(".")
+        value = saved.get("best", {}).get(comp, {}).get(par)
+        if not isinstance(value, (int, float)) or value <= 0:
+            return True
+        if rng[0] < was[0] and math.log10(value / was[0]) < ON_END:
+            return True
+        if rng[1] > was[1] and math.log10(was[1] / value) < ON_END:
+            return True
+    return False
 
 
 def _space_json(kind: str, dt: float) -> dict[str, Any]:
