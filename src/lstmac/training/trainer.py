@@ -283,7 +283,7 @@ class Trainer:
                 good = ok & jnp.isfinite(loss) & finite
                 p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
                 o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
-                norm = optax.global_norm(grads)
+                norm = jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads)))
                 return (p_new, o_new), (loss, ok, ok & ~good, rms, peak, norm)
 
             (params, opt_state), (losses, oks, skipped, rms, peak, norms) = jax.lax.scan(
