@@ -316,9 +316,12 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
         idx = list(range(min(ref_n, runs)))
     order = np.argsort(idx)
     idx = [idx[j] for j in order]
+    # mpc's saved rows stand where they ran on the same schedules with the same settings
+    same = saved_refs is not None and list(saved_refs.run_seeds) == [res.run_seeds[i] for i in idx]
     refs_res = run_benchmark(plant=plant, controllers=["mpc"], setting=setting,
                              schedules=[schedules[i] for i in idx], run_seeds=[res.run_seeds[i] for i in idx],
-                             schedule_name="subset", duration=res.duration, tuned=tuned, progress=progress)
+                             schedule_name="subset", duration=res.duration, tuned=tuned, progress=progress,
+                             done={k: v for k, v in kept.items() if k == "mpc"} if same else None)
     note = "" if not skipped else (f"; passed over, where the clairvoyant's start diverges: "
                                    f"{', '.join(str(i) for i, _ in skipped)}")
     sub = res.subset(idx, schedule=subset_label(idx, runs, note))
