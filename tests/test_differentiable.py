@@ -125,3 +125,34 @@ def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, met
                  "--out", str(out)]) == 0
     with pytest.raises(ConfigError, match="base law"):
         load_config(base=experiment_defaults("train"), overrides={"train": {"base": "lstm"}})
+
+
+def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_them(tmp_path, monkeypatch, capsys):
+    import lstmac.cli as cli
+    from lstmac.studies.tuned import tuned_tables
+
+    seen = {}
+
+    class Stop(BaseException):
+        pass
+
+    def fake(cfg, out, **kw):
+        seen["cfg"] = cfg
+        raise Stop
+
+    monkeypatch.setattr(cli, "run_training", fake)
+    with pytest.raises(Stop):
+        cli.main(["train", "--controller", "cl-mrac+gru", "--setting", "limits", "--method", "differentiable",
+                  "--out", str(tmp_path / "a")])
+    cfg = seen["cfg"]
+    tuned = tuned_tables("b747", "limits")["cl-mrac"]["cl-mrac"]
+    got = cfg.controller.component_config("cl-mrac")
+    assert cfg.train.base == "cl-mrac" and cfg.train.network == "gru" and cfg.train.method == "differentiable"
+    assert got.gamma == tuned["gamma"] and "tuned values" in capsys.readouterr().out
+    own = tmp_path / "own.toml"
+    own.write_text("[controller.cl-mrac]\ngamma = 7.0\n")
+    with pytest.raises(Stop):
+        cli.main(["train", "--controller", "cl-mrac+lstm", "--setting", "limits", "--config", str(own),
+                  "--out", str(tmp_path / "b")])
+    assert seen["cfg"].controller.component_config("cl-mrac").gamma == 7.0
+    assert cli.main(["train", "--controller", "lstm+cl-mrac", "--out", str(tmp_path / "c")]) == 2

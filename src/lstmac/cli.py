@@ -44,7 +44,7 @@ from .studies.benchmark import (
     run_benchmarks,
     save_benchmark,
 )
-from .studies.tuned import DEFAULT_TUNED, merge_tuned
+from .studies.tuned import DEFAULT_TUNED, merge_tuned, tuned_tables
 from .studies.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
 from .training.runs import experiment_for_training, run_training
 
@@ -205,6 +205,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     over = _train_overrides(args)
     over.pop("setting", None)        # the setting chooses the preset, which sets the loop's actuator and sensors
     cfg = load_config(args.config, over, command=command)
+    base = cfg.train.base
+    if base != "ann" and base not in (cfg.controller.model_extra or {}) and cfg.plant.preset is not None:
+        # over another law, the compensator trains over that peer at its strongest: its tuned values
+        # in this setting (tuned.toml), unless the config gives [controller.<base>]
+        values = tuned_tables(cfg.plant.preset, setting or "ideal").get(base, {}).get(base)
+        if values:
+            over.setdefault("controller", {})[base] = dict(values)
+            cfg = load_config(args.config, over, command=command)
+            print(f"training over {base} with its tuned values for {cfg.plant.preset}, {setting or 'ideal'}: "
+                  + ", ".join(f"{k} = {v}" for k, v in values.items()))
     run = run_training(cfg, args.out, resume=args.resume, progress=not args.quiet)
     sd = run.seeds[0]
     print(f"trained seed {sd}: {run.episodes_run} episode(s) in {run.seconds:.1f} s; "
