@@ -132,3 +132,6 @@ def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened_p
     monkeypatch.setitem(tuning.SPACES, "l1", {**tuning.SPACES["l1"], "l1.omega": (1.0, 100.0)})   # past omega 20
     widened = resumed()
     assert ran == ["l1"] and widened[0].to_dict()["space"]["l1.omega"] == [1.0, 100.0]
+    # started from the earlier best: the search over the wider range never ends above it
+    assert widened[0].trials[0]["params"] == first[0].trials[0]["params"]
+    assert widened[0].best_value <= first[0].best_value

@@ -333,7 +333,8 @@ def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[
 
 def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int = 24, seed: int = 0,
          dt: float = 0.01, duration: float = 60.0, models: Mapping[str, str] | None = None,
-         schedules: str = "paper", progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
+         schedules: str = "paper", starts: Sequence[Mapping[str, Any]] = (),
+         progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
     """Search one kind's config values on the training schedules (see the module docstring).
 
     Arguments:
@@ -347,6 +348,9 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
             or ``generator`` (:data:`GENERATOR_SCHEDULES` schedules of the Monte Carlo generator's
             train split, the distribution of its test split, where the baseline and the canceller
             hold: :func:`generator_schedules`).
+        starts: parameter sets (the search's names, e.g. ``{"l1.omega": 20.0, ...}``) tried first,
+            before the defaults: an earlier search's best, so that a search over widened ranges
+            never ends above it.
         progress: called with ``(trial, trials, best J so far)``.
 
     Returns:
@@ -390,6 +394,8 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     try:
         study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
         defaults = _defaults(kind, feats, space)
+        for start in starts:                  # an earlier best first (a search run again over wider ranges)
+            study.enqueue_trial(dict(start))
         if defaults:
             study.enqueue_trial(defaults)
         study.optimize(objective, n_trials=trials)
@@ -528,10 +534,11 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         unit = f"{setting}/{kind}"
         data = None if folder is None else folder.unit(unit)
         # a search whose optimum sat on an end of a range that was widened since runs again (one
-        # saved before the ranges were recorded is taken back as it is)
+        # saved before the ranges were recorded is taken back as it is), started from its best
         if data is not None and not widened_at_its_optimum(data, kind, plan.dt):
             out.append(TuningResult.from_dict(data))
             continue
+        starts = [] if data is None else [min(data["trials"], key=lambda t: t["J"])["params"]]
 
         def step(i: int, n: int, best: float, setting: str = setting, kind: str = kind) -> None:
             if progress is not None:
@@ -539,7 +546,8 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
 
         res = tune(kind, plant=plan.plant, setting=setting, trials=trials_for(kind, plan.trials), seed=plan.seed,
                    dt=plan.dt,
-                   duration=plan.duration, models=plan.models, schedules=plan.schedules, progress=step)
+                   duration=plan.duration, models=plan.models, schedules=plan.schedules, starts=starts,
+                   progress=step)
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
         out.append(res)
