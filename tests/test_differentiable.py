@@ -102,7 +102,7 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["differentiable", "recipe"])
-def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method):
+def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method, capsys):
     """Both methods over CL-MRAC (the supervised target is -f_tilde of its own estimate): the model
     folder names its base, and the compensated loop runs with it."""
     from lstmac.cli import main
@@ -121,8 +121,12 @@ def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, met
     assert model.meta["training"]["base"] == "cl-mrac" and model.meta["training"]["method"] == method
     assert np.all(np.isfinite([r["loss"] for r in run.logs[0]]))
     out = tmp_path / "sim"
+    capsys.readouterr()
     assert main(["simulate", "--controller", "cl-mrac+lstm", "--model", str(run.model_dirs[0]), "--duration", "3",
                  "--out", str(out)]) == 0
+    assert "running cl-mrac with the values" in capsys.readouterr().out       # the law it was trained over
+    import tomllib
+    assert tomllib.loads((out / "config.toml").read_text())["controller"]["cl-mrac"]["gamma"] == 50.0
     with pytest.raises(ConfigError, match="base law"):
         load_config(base=experiment_defaults("train"), overrides={"train": {"base": "lstm"}})
 

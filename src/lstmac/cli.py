@@ -10,6 +10,7 @@ work.
 from __future__ import annotations
 
 import argparse
+import tomllib
 import math
 import sys
 import time
@@ -157,8 +158,32 @@ def _label(kind: str) -> str:
 
 
 # ------------------------------------------------------------------ commands
+def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace) -> Any:
+    """A compensator trained over another law than the ANN runs over that law with the values it
+    was trained with (the model folder's config.toml), unless the config gives [controller.<base>]."""
+    parts = parse_kind(cfg.controller.kind)
+    model = cfg.controller.model or next((cfg.controller.component_config(p).model for p in parts
+                                          if p in model_kinds()), None)
+    if len(parts) != 2 or parts[0] == "ann" or model is None or parts[0] in (cfg.controller.model_extra or {}):
+        return cfg
+    folder = Path(model) / "model" if (Path(model) / "model").is_dir() else Path(model)
+    try:
+        trained = tomllib.loads((folder / "config.toml").read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return cfg
+    if trained.get("train", {}).get("base") != parts[0]:
+        return cfg
+    values = trained.get("controller", {}).get(parts[0])
+    if not values:
+        return cfg
+    over.setdefault("controller", {})[parts[0]] = values
+    print(f"running {parts[0]} with the values {folder} was trained over")
+    return load_config(args.config, over, command="simulate")
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config, _overrides_from_args(args), command="simulate")
+    over = _overrides_from_args(args)
+    cfg = _base_of_model(load_config(args.config, over, command="simulate"), over, args)
     exp = build(cfg)
     with lock_folder(args.out):
         t0 = time.perf_counter()
