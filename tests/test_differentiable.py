@@ -160,3 +160,31 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
                   "--out", str(tmp_path / "b")])
     assert seen["cfg"].controller.component_config("cl-mrac").gamma == 7.0
     assert cli.main(["train", "--controller", "lstm+cl-mrac", "--out", str(tmp_path / "c")]) == 2
+
+
+def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b747_design):
+    """[train] generator: episodes also run on the generator's train split (never its test split),
+    each schedule through the one loop compiled for all of them; the default keeps f_train only."""
+    from lstmac.studies.generator import ScheduleGenerator
+
+    unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.1*exp(x1*x2)")], ("alpha", "q"), name="tiny")
+    act = SaturatingActuator.from_limits(b747_design.plant.limits)
+    hp = TrainHyperparams.defaults(**{**TINY, "generator": 2, "episodes": 3})
+    tr = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, hp, [0], actuator=act)
+    gen = ScheduleGenerator(b747_design, tr.sim.reference, duration=6.0)
+    names = [u.name for u in tr.train_uncertainties]
+    assert names[0] == "tiny" and len(names) == 3
+    assert all(n in {gen.schedule(i, seed=0, split="train").name for i in range(8)} for n in names[1:])
+    assert tr.rotation == [(0, 1.0), (1, 1.0), (2, 1.0)]
+    state = tr.train(progress=False)
+    assert [r["schedule"] for r in state.log] == [0, 1, 2] and all(np.isfinite(r["loss"]) for r in state.log)
+    # each episode's trajectory is that schedule's, as a rollout of it alone gives
+    params = tr.init_params(0)
+    key = jax.random.PRNGKey(3)
+    one = tr.episode_trajectory(params, key, jnp.asarray(1.0), jnp.asarray(1.0), 2)
+    alone = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, tr.train_uncertainties[2],
+                    TrainHyperparams.defaults(**{**TINY, "scales": [1.0]}), [0], actuator=act)
+    ref = alone.episode_trajectory(params, key, jnp.asarray(1.0), jnp.asarray(1.0))
+    assert np.allclose(np.asarray(one["e"]), np.asarray(ref["e"]), rtol=0, atol=1e-12)
+    assert Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0],
+                   actuator=act).train_uncertainties == [unc]

@@ -98,6 +98,11 @@ class Runs(NamedTuple):
     init: tuple        # per component (continuous, discrete) initial states
     sensor_key: Array | None = None   # PRNG key of the sensor noise (noisy sensors only)
 
+    def take(self, i: Any) -> Runs:
+        """Run ``i`` of a batch whose every field has a leading run axis (the runs of
+        ``rollout_fn(..., one_run=True)``); ``i`` may be traced, so one compiled loop serves them all."""
+        return Runs(*(None if f is None else jax.tree.map(lambda a: a[i], f) for f in self))
+
 
 def signal_roles(components: Sequence[Component]) -> dict[str, Role]:
     """Every component signal with its role, in component order."""
@@ -837,6 +842,7 @@ class Simulator:
         extrema: Sequence[str] = (),
         x_p0: np.ndarray | None = None,
         u0: np.ndarray | None = None,
+        one_run: bool = False,
     ) -> tuple[RolloutFn, Runs]:
         """The closed loop as a pure function, and its inputs.
 
@@ -848,6 +854,9 @@ class Simulator:
             record: the signals to keep per step (default: all; ``()`` for none).
             extrema: signals whose running min and max are returned.
             x_p0, u0: initial plant state and actuator position (default zero).
+            one_run: ``fn`` runs one run of the batch: ``fn(runs.take(i))`` (the runs share the
+                batch's function table, so one compiled loop serves every schedule of it: a
+                training episode per schedule without a compilation per schedule).
 
         Returns:
             ``(fn, runs)``: ``fn(runs, components=None)`` is a :class:`RolloutFn` returning a
@@ -872,6 +881,10 @@ class Simulator:
         if any(comp.needs_plan() for comp in self.components):
             runs = self._planned(runs, uncs, keys, duration, x_p0, u0)
         mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
+        if one_run:
+            runs = _full_batch(runs, axes, len(uncs)) if len(uncs) > 1 else jax.tree.map(lambda a: jnp.asarray(a)[None],
+                                                                                       runs)
+            mode, axes = "single", Runs(*([None] * len(Runs._fields)))
         if mode == "map":  # lax.map takes every field per run
             runs = _full_batch(runs, axes, len(uncs))
             axes = Runs(*([0] * len(Runs._fields)))

@@ -21,7 +21,7 @@ __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DE
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
 DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate")
 #: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
-LATER_DEFAULTS = {"base": "ann"}
+LATER_DEFAULTS = {"base": "ann", "generator": 0}
 
 
 class TrainConfig(StrictModel):
@@ -78,6 +78,10 @@ class TrainConfig(StrictModel):
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
+    generator: int = Field(0, ge=0, le=1000, description="episodes also run on this many schedules of the Monte "
+                           "Carlo generator's train split (never its test split), in rotation with the scales of "
+                           "the training schedule; the first ones on which the base law alone holds (default 0: "
+                           "the training schedule only)")
     base: str = Field("ann", description="the adaptive law the compensator is trained over and runs on, any "
                       "registered kind (ann, the paper's and the default; cl-mrac, l1, mrac, deep-mrac, lb-lstm), "
                       "with its values from [controller.<base>]; the supervised target is -f_tilde of its "
@@ -151,6 +155,7 @@ class TrainHyperparams:
     tracking_rate: float = 0.01
     peak_sharpness: float = 20.0
     surrogate: str = "straight-through"
+    generator: int = 0
 
     @classmethod
     def from_config(cls, train: TrainConfig, dt: float) -> TrainHyperparams:
@@ -174,6 +179,7 @@ class TrainHyperparams:
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
             precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
             tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
+            generator=train.generator,
         )
 
     @classmethod

@@ -127,8 +127,15 @@ class Trainer:
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
         record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
-        self.train_fn, self.train_runs = self.train_sim.rollout_fn(train_uncertainty, duration=s.duration,
-                                                                   keys=[jax.random.PRNGKey(0)], record=record)
+        # the episodes' schedules: the training schedule at each of its scales, then (generator > 0)
+        # schedules of the generator's train split, in rotation; one compiled loop serves them all
+        self.train_uncertainties = [train_uncertainty] + self._generator_schedules(s.generator)
+        self.rotation = [(0, float(sc)) for sc in s.scales] + [(j, 1.0) for j in
+                                                              range(1, len(self.train_uncertainties))]
+        self.one_run = len(self.train_uncertainties) > 1
+        self.train_fn, self.train_runs = self.train_sim.rollout_fn(
+            self.train_uncertainties if self.one_run else train_uncertainty, duration=s.duration,
+            keys=[jax.random.PRNGKey(0)] * len(self.train_uncertainties), record=record, one_run=self.one_run)
         self.val_fn, self.val_runs = self.sim.rollout_fn(self.val_uncs, duration=s.duration,
                                                          keys=[jax.random.PRNGKey(k) for k in self.val_seeds],
                                                          record=("e",))
@@ -150,12 +157,37 @@ class Trainer:
         """The compensator with these weights (as used in evaluation and saved in model folders)."""
         return self.template.with_network(params, k_lstm)
 
-    def episode_trajectory(self, params: RecurrentNetwork, key: Array, scale: Array, k: Array) -> Any:
-        """The training rollout of one episode (a :class:`~lstmac.Trajectory`); jittable and differentiable."""
+    def episode_trajectory(self, params: RecurrentNetwork, key: Array, scale: Array, k: Array,
+                           schedule: Array | int = 0) -> Any:
+        """The training rollout of one episode (a :class:`~lstmac.Trajectory`) on schedule ``schedule``
+        of ``train_uncertainties`` (0: the training schedule); jittable and differentiable."""
         k_ann, k_lstm = jax.random.split(key)
         comp = self.train_template.with_network(params, k)
-        runs = self.train_runs._replace(scale=scale, init=(self.ann.init(k_ann), comp.init(k_lstm)))
+        runs = self.train_runs.take(schedule) if self.one_run else self.train_runs
+        runs = runs._replace(scale=scale, init=(self.ann.init(k_ann), comp.init(k_lstm)))
         return self.train_fn(runs, (self.ann, comp))
+
+    def _generator_schedules(self, n: int) -> list[Uncertainty]:
+        """The first ``n`` schedules of the generator's train split (seed 0) on which the base law
+        alone holds in the training loop (a schedule that defeats it teaches nothing)."""
+        if n == 0:
+            return []
+        from ..studies.generator import ScheduleGenerator
+
+        s = self.settings
+        gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
+        base = Simulator(self.design, [self.ann], actuator=self.sim.actuator, dt=self.sim.dt,
+                         sensors=self.sim.sensors, reference=self.sim.reference)
+        chosen: list[Uncertainty] = []
+        for start in range(0, 20 * n, 2 * n):
+            cands = [gen.schedule(i, seed=0, split="train") for i in range(start, start + 2 * n)]
+            fn, runs = base.rollout_fn(cands, duration=s.duration, seeds=list(range(len(cands))), record=("e",))
+            ok = np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
+            chosen += [u for u, good in zip(cands, ok) if good]
+            if len(chosen) >= n:
+                return chosen[:n]
+        raise ConfigError(f"fewer than {n} of the generator's first {20 * n} train schedules hold for the base law "
+                          "alone in the training loop: lower [train] generator")
 
     def _ann_only_reference(self) -> np.ndarray:
         """The validation runs' score parts with the ANN alone: the validation loop itself with
@@ -193,8 +225,8 @@ class Trainer:
             return mse
 
         def episode(params: RecurrentNetwork, opt_state: Any, avg: RecurrentNetwork, key: Array, scale: Array,
-                    k: Array) -> tuple:
-            traj = self.episode_trajectory(params, key, scale, k)
+                    k: Array, schedule: Array) -> tuple:
+            traj = self.episode_trajectory(params, key, scale, k, schedule)
             e = traj["e"]
             target = traj["f_hat"] - traj["f"]                                # -f_tilde (eq 31)
             rate = traj["rate_sat"]
@@ -264,8 +296,9 @@ class Trainer:
         optimizer = self.optimizer
         n_p = self.design.plant.n_p
 
-        def loss_fn(params: RecurrentNetwork, key: Array, scale: Array, k: Array) -> tuple[Array, tuple]:
-            traj = self.episode_trajectory(params, key, scale, k)
+        def loss_fn(params: RecurrentNetwork, key: Array, scale: Array, k: Array,
+                    schedule: Array) -> tuple[Array, tuple]:
+            traj = self.episode_trajectory(params, key, scale, k, schedule)
             cost = self.tracking_cost(traj)
             # relative: the log of the cost, so that an episode at scale 0.2 counts as one at 2
             loss = jnp.log(cost + 1e-30) if s.relative_loss else cost
@@ -273,10 +306,10 @@ class Trainer:
             return loss, (traj.diverged_step < 0, jnp.sqrt(jnp.mean(e_p**2, axis=0)), jnp.max(jnp.abs(e_p), axis=0))
 
         def episode(params: RecurrentNetwork, opt_state: Any, avg: RecurrentNetwork, key: Array, scale: Array,
-                    k: Array) -> tuple:
+                    k: Array, schedule: Array) -> tuple:
             def one_step(carry: tuple, i: Array) -> tuple:
                 p, o = carry
-                (loss, (ok, rms, peak)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, key, scale, k)
+                (loss, (ok, rms, peak)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, key, scale, k, schedule)
                 updates, o_new = optimizer.update(grads, o, p)
                 p_new = optax.apply_updates(p, updates)
                 finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
@@ -324,12 +357,13 @@ class Trainer:
         NumPy); ``state`` is not changed.  A seed's arrays are moved to ``device`` (train() leaves
         them on the device that ran the seed's last episode)."""
         s = self.settings
-        scale, k = s.scales[ep % len(s.scales)], ramp(ep, s.ramp_episodes)
+        schedule, scale = self.rotation[ep % len(self.rotation)]
+        k = ramp(ep, s.ramp_episodes)
         fault_point("episode")
         inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
-                                 jnp.asarray(scale), jnp.asarray(k)), device)
+                                 jnp.asarray(scale), jnp.asarray(k), jnp.asarray(schedule)), device)
         p, o, a, stats = jax.block_until_ready(self._kernels.episode(*inputs))
-        return p, o, a, {**jax.tree.map(np.asarray, stats), "scale": scale, "k_lstm": k}
+        return p, o, a, {**jax.tree.map(np.asarray, stats), "scale": scale, "k_lstm": k, "schedule": schedule}
 
     def run_episode(self, state: TrainState) -> dict[str, np.ndarray]:
         """One episode for every seed in lock step (one thread per device; no validation);
@@ -426,6 +460,8 @@ class Trainer:
         for j, name in enumerate(self.design.plant.state_names):
             row[f"rms_e_{name}"] = float(stats["rms_e"][j])
             row[f"peak_e_{name}"] = float(stats["peak_e"][j])
+        if self.one_run:                       # which of train_uncertainties the episode ran (0: the training schedule)
+            row["schedule"] = int(stats["schedule"])
         if "gradient_norm" in stats:           # the differentiable method: the gradient's global norm
             row["gradient_norm"] = float(stats["gradient_norm"])
         row["val_score"] = val
