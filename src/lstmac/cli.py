@@ -127,7 +127,8 @@ def _overrides_from_args(args: argparse.Namespace, *, solver_method: bool = True
 def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
     over = _overrides_from_args(args, solver_method=False)     # train --method is the training method
     train: dict[str, Any] = {}
-    for flag, key in (("episodes", "episodes"), ("method", "method"), ("network", "network")):
+    for flag, key in (("episodes", "episodes"), ("method", "method"), ("network", "network"),
+                      ("generator", "generator")):
         if getattr(args, flag, None) is not None:
             train[key] = getattr(args, flag)
     if getattr(args, "rate_info", False):
@@ -471,6 +472,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-model", type=Path, help="warm start from a trained model folder (e.g. the LSTM trained "
                                                    "without limits, for --saturation --rate-info)")
     tr.add_argument("--network", choices=["lstm", "gru"], help="the compensator's network (default lstm, paper)")
+    tr.add_argument("--generator", type=_int_type(0, 1000), metavar="N",
+                    help="episodes also run on N schedules of the Monte Carlo generator's train split (never its "
+                         "test split), in rotation with the training schedule's scales (default 0)")
     tr.add_argument("--controller", help="the base law and the compensator, e.g. cl-mrac+lstm (default ann+lstm, the "
                                          "paper's): the compensator is trained over that law, with its values from "
                                          "[controller.<base>] (train.base)")
