@@ -53,6 +53,20 @@ from .validation import validation_set
 __all__ = ["Trainer", "TrainState", "ramp"]
 
 
+def _guarded_update(optimizer: Any, p: Any, o: Any, grads: Any, loss: Array, ok: Array) -> tuple[Any, Any, Array]:
+    """One optimiser step, kept only if the rollout held and the loss and every gradient are finite:
+    an overflowed gradient (inf or NaN; float32 BPTT can overflow where float64 does not) would make
+    the clipped update NaN, so the step is skipped, as after a diverged rollout.  Returns
+    ``(params, opt_state, kept)``."""
+    updates, o_new = optimizer.update(grads, o, p)
+    p_new = optax.apply_updates(p, updates)
+    finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
+    good = ok & jnp.isfinite(loss) & finite
+    p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
+    o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
+    return p_new, o_new, good
+
+
 def ramp(episode: int, ramp_episodes: int) -> float:
     """k_lstm for an episode: linear from 0 (episode 0) to 1 (episode ``ramp_episodes``), then 1."""
     if ramp_episodes <= 0:
@@ -243,14 +257,7 @@ class Trainer:
                     i == 0,
                     lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, rec),
                     lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, None))
-                updates, o_new = optimizer.update(grads, o, p)
-                p_new = optax.apply_updates(p, updates)
-                # an overflowed gradient (inf or NaN; float32 BPTT can overflow where float64 does not)
-                # would make the clipped update NaN: the step is skipped, as after a diverged rollout
-                finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
-                good = ok & jnp.isfinite(loss) & finite
-                p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
-                o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
+                p_new, o_new, good = _guarded_update(optimizer, p, o, grads, loss, ok)
                 return (p_new, o_new), (loss, ok & ~good)
 
             (params, opt_state), (losses, skipped) = jax.lax.scan(one_step, (params, opt_state),
@@ -310,12 +317,7 @@ class Trainer:
             def one_step(carry: tuple, i: Array) -> tuple:
                 p, o = carry
                 (loss, (ok, rms, peak)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, key, scale, k, schedule)
-                updates, o_new = optimizer.update(grads, o, p)
-                p_new = optax.apply_updates(p, updates)
-                finite = jnp.all(jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
-                good = ok & jnp.isfinite(loss) & finite
-                p_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), p_new, p)
-                o_new = jax.tree.map(lambda a, b: jnp.where(good, a, b), o_new, o)
+                p_new, o_new, good = _guarded_update(optimizer, p, o, grads, loss, ok)
                 norm = jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads)))
                 return (p_new, o_new), (loss, ok, ok & ~good, rms, peak, norm)
 
