@@ -24,11 +24,12 @@ One command rebuilds the whole comparison (issue 18):
    Carlo schedules (the generator draws each independently, so they are a random sample) (``mpc`` costs about 6 s and ``clairvoyant`` about 20 s per
    60 s run here, so all 200 would take about 1.5 h per setting): there every controller's rows
    are those of its runs on the same schedules, with the same run seeds;
-5. **the fine step** (``fine``): every b747 peer of ``FINE_KINDS`` (one or two searched dimensions)
-   whose ideal-setting optimum sits on the upper end of a rate at dt = 0.01 (where RK4 stops being
-   faithful) searched again at dt = 0.0025 with the ranges x 4 (OUT/tune/b747-ideal-fine), and the
-   peers with the canceller run there on paper-test x 1 and on 50 Monte Carlo schedules (the learned
-   rows, trained at 0.01 s, are not);
+5. **the fine step** (``fine``): in each cell of ``FINE_CELLS`` (the b747's and wing rock's ideal
+   settings, wing rock's limits), every peer whose optimum sits on the upper end of a rate at
+   dt = 0.01 (where RK4 stops being faithful) searched again at dt = 0.0025 with the ranges x 4
+   (OUT/tune/<plant>-<setting>-fine/<kind>), and the peers with the canceller run there (b747: paper-test
+   x 1 and 50 Monte Carlo schedules; wing rock: wing-rock-test x 0.5 and 25; the learned rows,
+   trained at 0.01 s, are not);
 6. **L1 at equal effort**: L1 over its filter bandwidth on paper-test x 1, against the best
    LSTM-based controller at the same peak |du/dt|;
 
@@ -69,15 +70,21 @@ CASES = {
     "wing-rock-random": ("wing-rock", "random", None),
 }
 MPC_HORIZON = 0.25
-#: the ideal setting at a finer step: its dt = 0.01 optima sit on the upper ends of the rates, where
-#: RK4 at 0.01 s stops being faithful; searched again at FINE_DT (ranges x 0.01/FINE_DT) and run there
+#: plant -> the length of a fixed schedule's run (s)
+CASE_DURATION = {"b747": 60.0, "wing-rock": 110.0}
+#: the settings at a finer step: where the dt = 0.01 optima sit on the upper end of a rate, RK4 at
+#: 0.01 s stops being faithful; those peers are searched again at FINE_DT (ranges x 0.01/FINE_DT) and
+#: every peer is run there
 FINE_DT = 0.0025
-#: case -> (schedule, scale or None for random); the b747, ideal setting, at FINE_DT
-FINE_CASES = {"b747-large-fine": ("paper-test", 1.0), "b747-random-fine": ("random", None)}
+#: the (plant, setting) cells of the fine step: the b747's and wing rock's ideal settings (every rate
+#: on its upper end at dt = 0.01) and wing rock's limits (L1's omega on its upper end)
+FINE_CELLS = (("b747", "ideal"), ("wing-rock", "ideal"), ("wing-rock", "limits"))
+#: case -> (plant, schedule, scale or None for random, settings), run at FINE_DT
+FINE_CASES = {"b747-large-fine": ("b747", "paper-test", 1.0, ("ideal",)),
+              "b747-random-fine": ("b747", "random", None, ("ideal",)),
+              "wing-rock-fine": ("wing-rock", "wing-rock-test", 0.5, ("ideal", "limits")),
+              "wing-rock-random-fine": ("wing-rock", "random", None, ("ideal", "limits"))}
 FINE_N = 50
-#: the kinds searched again at FINE_DT when on an upper end: those of one or two searched dimensions
-#: (deep MRAC's four and Lb-LSTM's five would cost 120 and 150 trials at four times a trial's price)
-FINE_KINDS = ("ann", "mrac", "l1")
 #: plant -> the training presets of the learned rows in the ideal, limits and real settings
 RECIPES = {"b747": ("reproduce", "train_saturation", "train_real"),
            "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real")}
@@ -168,62 +175,72 @@ def on_upper_end(kind: str, best: dict, dt: float = 0.01, within: float = 0.05) 
 
 
 def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
-              log) -> tuple[str, dict[str, list[str]], dict[str, dict]]:
-    """Search again at :data:`FINE_DT`, in the b747's ideal setting, every peer whose dt = 0.01 optimum
-    sits on the upper end of a rate (:func:`on_upper_end`), into OUT/tune/b747-ideal-fine.  Returns the
-    fine tuned file (the dt = 0.01 values for the others), the parameters found on an end, and each
-    search's :func:`keep_better` choice against the dt = 0.01 values run at the fine step."""
+              log) -> tuple[str, dict[str, dict[str, list[str]]], dict[str, dict[str, dict]]]:
+    """Search again at :data:`FINE_DT`, in each cell of :data:`FINE_CELLS`, every peer whose dt = 0.01
+    optimum sits on the upper end of a rate (:func:`on_upper_end`), into OUT/tune/<plant>-<setting>-fine.
+    Returns the fine tuned file (the dt = 0.01 values for the others), per cell (``"plant/setting"``)
+    the parameters found on an end, and each search's :func:`keep_better` choice against the dt = 0.01
+    values run at the fine step."""
     from lstmac.cli import main as lstmac_main
     from lstmac.io import write_toml
     from lstmac.studies.tuned import read_tuned
 
-    coarse = tuned_tables("b747", "ideal", tuned_path)
-    ends = {k: on_upper_end(k, coarse.get(k, {})) for k in PEERS[1:]}
-    kinds = [k for k, v in ends.items() if v and k in FINE_KINDS]
-    folder = out / "tune" / "b747-ideal-fine"
     merged, _ = read_tuned(tuned_path)
-    choices: dict[str, dict] = {}
-    if kinds:
-        cmd = ["tune", "--plant", "b747", "--setting", "ideal", "--dt", str(FINE_DT), "--controllers", *kinds,
-               "--out", str(folder), "--resume", "--quiet"] + ([] if trials is None else ["--trials", str(trials)])
-        log(f"fine step: {', '.join(kinds)} sit on an upper end at dt = 0.01; searched again at dt = {FINE_DT:g}")
-        if lstmac_main(cmd) != 0:
-            raise SystemExit(f"lstmac {' '.join(cmd)} failed")
-        found, _ = read_tuned(str(folder / "tuned.toml"))
-        for kind, tables in found.get("b747", {}).get("ideal", {}).items():
+    all_ends: dict[str, dict[str, list[str]]] = {}
+    all_choices: dict[str, dict[str, dict]] = {}
+    for plant, setting in FINE_CELLS:
+        cell = f"{plant}/{setting}"
+        coarse = tuned_tables(plant, setting, tuned_path)
+        ends = {k: on_upper_end(k, coarse.get(k, {})) for k in PEERS[1:]}
+        all_ends[cell] = {k: v for k, v in ends.items() if v}
+        kinds = list(all_ends[cell])
+        choices = all_choices.setdefault(cell, {})
+        if not kinds:
+            continue
+        log(f"fine step, {cell}: {', '.join(kinds)} sit on an upper end at dt = 0.01; searched again at "
+            f"dt = {FINE_DT:g}")
+        for kind in kinds:         # a folder per search: a later tuned.toml may put other kinds on an end
+            folder = out / "tune" / f"{plant}-{setting}-fine" / kind
+            cmd = ["tune", "--plant", plant, "--setting", setting, "--dt", str(FINE_DT), "--controllers", kind,
+                   "--out", str(folder), "--resume", "--quiet"] + ([] if trials is None else ["--trials", str(trials)])
+            if lstmac_main(cmd) != 0:
+                raise SystemExit(f"lstmac {' '.join(cmd)} failed")
+            found, _ = read_tuned(str(folder / "tuned.toml"))
+            tables = found[plant][setting][kind]
             # the dt = 0.01 values, run at the fine step, count as one more trial
-            choice = keep_better("b747", "ideal", kind, coarse.get(kind), tables, folder, dt=FINE_DT)
+            choice = keep_better(plant, setting, kind, coarse.get(kind), tables, folder, dt=FINE_DT)
             choices[kind] = choice
-            merged.setdefault("b747", {}).setdefault("ideal", {})[kind] = (
+            merged.setdefault(plant, {}).setdefault(setting, {})[kind] = (
                 coarse[kind] if choice["kept"] == "earlier" else tables)
     path = out / "tune" / "tuned_fine.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_toml(str(path), merged)
-    return str(path), ends, choices
+    return str(path), all_ends, all_choices
 
 
-def run_fine(out: Path, case: str, tuned_path: str, *, n: int, log, resume: bool) -> BenchmarkResult:
-    """The b747's peers and the canceller in the ideal setting at :data:`FINE_DT` (no learned rows:
-    they are trained at 0.01 s)."""
-    sched, scale = FINE_CASES[case]
-    saved = out / case / "benchmark_b747_ideal.json"
+def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log,
+             resume: bool) -> BenchmarkResult:
+    """A plant's peers and the canceller in one setting at :data:`FINE_DT` (no learned rows: they
+    are trained at 0.01 s); the case's plant and schedule from :data:`FINE_CASES`."""
+    plant, sched, scale, _ = FINE_CASES[case]
+    saved = out / case / f"benchmark_{plant}_{setting}.json"
     before = BenchmarkResult.from_dict(json.loads(saved.read_text())) if resume and saved.exists() else None
-    tuned = tuned_tables("b747", "ideal", tuned_path)
+    tuned = tuned_tables(plant, setting, tuned_path)
 
     def progress(kind: str, i: int, total: int) -> None:
-        log(f"  {case} ideal at dt = {FINE_DT:g}: {kind} ({i + 1}/{total})")
+        log(f"  {case} {setting} at dt = {FINE_DT:g}: {kind} ({i + 1}/{total})")
 
-    kw = dict(plant="b747", controllers=[*PEERS, "oracle"], setting="ideal", dt=FINE_DT, tuned=tuned,
-              progress=progress, done=_kept(before, tuned, {}, log, case, "ideal"))
+    kw = dict(plant=plant, controllers=[*PEERS, "oracle"], setting=setting, dt=FINE_DT, tuned=tuned,
+              progress=progress, done=_kept(before, tuned, {}, log, case, setting))
     if sched == "random":
         res = run_benchmark(n=n, seed=0, **kw)
     else:
         from lstmac.plant import get_plant
 
-        pl = get_plant("b747")
+        pl = get_plant(plant)
         unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
         res = run_benchmark(schedules=[unc], schedule_name=f"{sched} x {scale:g} at dt = {FINE_DT:g} s",
-                            duration=60.0, **kw)
+                            duration=CASE_DURATION[plant], **kw)
     (out / case).mkdir(parents=True, exist_ok=True)
     write_json(saved, res.to_dict())
     return res
@@ -273,7 +290,7 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
 
     if sched != "random":
         unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
-        dur = 60.0 if plant == "b747" else 110.0
+        dur = CASE_DURATION[plant]
         res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + refs, setting=setting,
                             schedules=[unc], schedule_name=f"{sched} x {scale:g}", duration=dur, tuned=tuned,
                             models=models, progress=progress, done=_kept(saved, tuned, models, log, case, setting))
@@ -511,21 +528,25 @@ def render(out: Path) -> Path:
             lines += [f"## ANN high-gain sweep ({setting})", "", gs.to_markdown(), ""]
     fine = summary.get("fine_step")
     if fine:
-        lines += [f"## The ideal setting at dt = {FINE_DT:g} s", "",
+        lines += [f"## The fine step (dt = {FINE_DT:g} s)", "",
                   "At dt = 0.01 s these optima sat on the upper end of a rate (the step, not the loop, limited "
                   f"them); searched again at dt = {FINE_DT:g} s with the ranges x {0.01 / FINE_DT:g}:", ""]
-        for k, v in fine["ends"].items():
-            if not v:
-                continue
-            c = fine.get("choices", {}).get(k)
-            kept = "; not searched again (not one of FINE_KINDS: its search would cost too much at the fine step)" \
-                if c is None else (f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
-                                         + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
-                                         + f" (the dt = 0.01 values), {c['kept']} kept")
-            again = fine.get("ends_fine", {}).get(k)
-            kept += "" if again is None else ("; on an upper end again: " + "; ".join(again) if again else
-                                              "; inside the wider range")
-            lines.append(f"- `{k}`: {'; '.join(v)}{kept}")
+        ends, choices, again_all = fine["ends"], fine.get("choices", {}), fine.get("ends_fine", {})
+        if "b747/ideal" not in ends and "ann" in ends:        # a summary written before the cells
+            ends, choices, again_all = {"b747/ideal": ends}, {"b747/ideal": choices}, {"b747/ideal": again_all}
+        for cell, cell_ends in ends.items():
+            for k, v in cell_ends.items():
+                if not v:
+                    continue
+                c = choices.get(cell, {}).get(k)
+                kept = "; not searched again" if c is None else (
+                    f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
+                    + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
+                    + f" (the dt = 0.01 values), {c['kept']} kept")
+                again = again_all.get(cell, {}).get(k)
+                kept += "" if again is None else ("; on an upper end again: " + "; ".join(again) if again else
+                                                  "; inside the wider range")
+                lines.append(f"- {cell} `{k}`: {'; '.join(v)}{kept}")
         lines.append("")
     for case in (*CASES, *FINE_CASES):
         for stem, what in (("benchmark", ""), ("refs", " with the references")):
@@ -553,9 +574,10 @@ def render(out: Path) -> Path:
                 for row in sorted(lstm_rows, key=lambda r: r["peak_e_y_median"]):
                     lines.append(effort_text(setting, row, oracle, {**eff, "target_dudt": row["peak_dudt_median"]}))
         lines.append("")
-    for report in sorted((out / "tune").glob("*/report.md")):       # the searches behind OUT/tune/tuned.toml
+    for report in sorted((out / "tune").rglob("report.md")):       # the searches behind OUT/tune/tuned.toml
         found = [ln for ln in report.read_text().splitlines() if ln.startswith("- ")]
-        lines += [f"## Tuning: `lstmac tune` into OUT/tune/{report.parent.name}", "", *found, ""]
+        where = report.parent.relative_to(out / "tune").as_posix()
+        lines += [f"## Tuning: `lstmac tune` into OUT/tune/{where}", "", *found, ""]
     choice = summary.get("tuning_choice", {})
     if choice:
         lines += ["## Tuning: each search's best against the values tuned.toml had (the lower J on the training "
@@ -615,8 +637,8 @@ def main() -> int:
                     help="the Monte Carlo cases whose first --ref-n schedules mpc and the clairvoyant run on")
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS))
     ap.add_argument("--cases", nargs="+", default=["sweep", *CASES, "fine", "l1-effort"],
-                    help="the steps to run: sweep, the cases of CASES, fine (the ideal setting searched and run at "
-                         f"dt = {FINE_DT:g}), l1-effort")
+                    help="the steps to run: sweep, the cases of CASES, fine (the cells of FINE_CELLS searched and run "
+                         f"at dt = {FINE_DT:g}), l1-effort")
     ap.add_argument("--tune", action="store_true", help="tune every peer first (OUT/tune), and use its values")
     ap.add_argument("--trials", type=int, default=None, help="with --tune: trials per search (default 30 per dimension)")
     ap.add_argument("--tune-plants", nargs="+", default=["b747", "wing-rock"], help="with --tune: the plants to tune")
@@ -736,13 +758,22 @@ def main() -> int:
     if "fine" in args.cases:
         t0 = time.perf_counter()
         fine_path, ends, choices = tune_fine(out, tuned_path, trials=args.trials, log=log)
+        ends_fine = {}
+        for cell, cell_choices in choices.items():
+            plant, setting = cell.split("/")
+            fine_tables = tuned_tables(plant, setting, fine_path)
+            ends_fine[cell] = {k: on_upper_end(k, fine_tables.get(k, {}), dt=FINE_DT) for k in cell_choices}
         summary["fine_step"] = {"dt": FINE_DT, "ends": ends, "tuned": fine_path, "choices": choices,
-                                "ends_fine": {k: on_upper_end(k, tuned_tables("b747", "ideal", fine_path).get(k, {}),
-                                                              dt=FINE_DT) for k in choices}}
-        for case in FINE_CASES:
-            res = run_fine(out, case, fine_path, n=4 if args.quick else FINE_N, log=log, resume=args.resume)
-            summary["cases"][f"{case}_ideal"] = res.summary()
-            log(res.table_markdown())
+                                "ends_fine": ends_fine}
+        for case, (plant, _, _, settings) in FINE_CASES.items():
+            for setting in settings:
+                if setting not in args.settings:
+                    continue
+                runs = FINE_N if plant == "b747" else FINE_N // 2
+                res = run_fine(out, case, setting, fine_path, n=4 if args.quick else runs, log=log,
+                               resume=args.resume)
+                summary["cases"][f"{case}_{setting}"] = res.summary()
+                log(res.table_markdown())
         summary["timings"]["fine_s"] = summary["timings"].get("fine_s", 0.0) + time.perf_counter() - t0
         write_json(out / "summary.json", summary)
 

@@ -162,6 +162,29 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
     assert cli.main(["train", "--controller", "lstm+cl-mrac", "--out", str(tmp_path / "c")]) == 2
 
 
+def test_the_benchmark_runs_a_compensator_over_the_base_values_it_was_trained_with(tmp_path):
+    """controller_config (the benchmark's rows) reads a model's base and values from its config.toml;
+    a tuned table for the composite kind wins, and a model trained over the ANN changes nothing."""
+    from lstmac.io import write_toml
+    from lstmac.model import trained_base
+    from lstmac.studies.setup import controller_config
+
+    folder = tmp_path / "run" / "model"
+    folder.mkdir(parents=True)
+    (folder / "model.json").write_text("{}")
+    write_toml(folder / "config.toml", {"train": {"base": "cl-mrac"}, "controller": {"cl-mrac": {"gamma": 123.0}}})
+    assert trained_base(tmp_path / "run") == ("cl-mrac", {"gamma": 123.0})
+    cfg = controller_config("b747", "cl-mrac+lstm", "limits", models={"lstm": str(tmp_path / "run")})
+    assert cfg.controller.component_config("cl-mrac").gamma == 123.0
+    own = controller_config("b747", "cl-mrac+lstm", "limits", models={"lstm": str(tmp_path / "run")},
+                            tuned={"cl-mrac+lstm": {"cl-mrac": {"gamma": 9.0}}})
+    assert own.controller.component_config("cl-mrac").gamma == 9.0
+    write_toml(folder / "config.toml", {"train": {"base": "ann"}, "controller": {"ann": {"F": 77.0}}})
+    assert trained_base(folder) is None
+    plain = controller_config("b747", "ann+lstm", "limits", models={"lstm": str(folder)})
+    assert plain.controller.component_config("ann").F != 77.0
+
+
 def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b747_design):
     """[train] generator: episodes also run on the generator's train split (never its test split),
     each schedule through the one loop compiled for all of them; the default keeps f_train only."""

@@ -10,7 +10,6 @@ work.
 from __future__ import annotations
 
 import argparse
-import tomllib
 import math
 import sys
 import time
@@ -29,7 +28,7 @@ from .comparison_settings import SETTINGS
 from .controllers.registry import kinds, model_kinds, parse_kind
 from .io import atomic_write_text, run_metadata, write_json, write_toml
 from .limits import MAX_SEED
-from .model import load_model
+from .model import load_model, resolve_model_dir, trained_base
 from .reproduce import reproduce
 from .runfolder import RunFolder, lock_folder
 from .schema import config_to_dict, load_config
@@ -167,18 +166,11 @@ def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace) -> 
                                           if p in model_kinds()), None)
     if len(parts) != 2 or parts[0] == "ann" or model is None or parts[0] in (cfg.controller.model_extra or {}):
         return cfg
-    folder = Path(model) / "model" if (Path(model) / "model").is_dir() else Path(model)
-    try:
-        trained = tomllib.loads((folder / "config.toml").read_text())
-    except (OSError, tomllib.TOMLDecodeError):
+    found = trained_base(model)
+    if found is None or found[0] != parts[0]:
         return cfg
-    if trained.get("train", {}).get("base") != parts[0]:
-        return cfg
-    values = trained.get("controller", {}).get(parts[0])
-    if not values:
-        return cfg
-    over.setdefault("controller", {})[parts[0]] = values
-    print(f"running {parts[0]} with the values {folder} was trained over")
+    over.setdefault("controller", {})[parts[0]] = found[1]
+    print(f"running {parts[0]} with the values {resolve_model_dir(model)} was trained over")
     return load_config(args.config, over, command="simulate")
 
 

@@ -38,7 +38,7 @@ from .io import atomic_write, run_metadata, to_jsonable, write_json, write_toml
 
 __all__ = ["save_model", "load_model", "LoadedModel", "save_checkpoint", "load_checkpoint", "read_checkpoint_meta",
            "MODEL_FORMAT",
-           "resolve_model_dir"]
+           "resolve_model_dir", "trained_base"]
 
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)   # 1: lstmac 0.1 (always an LSTM; no "network" entry)
@@ -128,6 +128,31 @@ def resolve_model_dir(path: str | Path) -> Path:
     if (p / "model.json").exists() or not (p / "model" / "model.json").exists():
         return p
     return p / "model"
+
+
+def trained_base(path: str | Path) -> tuple[str, dict[str, Any]] | None:
+    """The base law a compensator was trained over and that law's values, from the model folder's
+    config.toml (``[train] base`` and ``[controller.<base>]``); None for a model trained over the
+    ANN (the paper's, whose gains come from the setting) or a folder without them.
+
+    Arguments:
+        path: a model folder or a training output folder holding ``model/``.
+
+    Returns:
+        ``(base kind, {name: value})`` or None.
+    """
+    import tomllib
+
+    folder = resolve_model_dir(path)
+    try:
+        trained = tomllib.loads((folder / "config.toml").read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    base = trained.get("train", {}).get("base")
+    values = trained.get("controller", {}).get(base) if isinstance(base, str) else None
+    if base in (None, "ann") or not isinstance(values, dict) or not values:
+        return None
+    return str(base), dict(values)
 
 
 def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: float | None = None) -> LoadedModel:

@@ -18,6 +18,7 @@ from .._errors import ConfigError
 from ..comparison_settings import SETTINGS
 from ..controllers.registry import model_kinds, parse_kind
 from ..metrics import tracking_error
+from ..model import trained_base
 from ..plant import PLANT_PRESETS
 from ..schema import Config, load_config, plant_experiment
 from ..units import RAD2DEG
@@ -61,7 +62,8 @@ def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str
         kind: controller kind (``ann``, ``ann+lstm``, ``l1``...) or ``baseline``.
         setting: ``ideal``, ``limits`` or ``real``.
         tuned: ``{kind: {component kind: values}}`` for this plant and setting (the kinds it does
-            not name run with their defaults).
+            not name run with their defaults; a compensator trained over another base law than the
+            ANN, with the base's values it was trained with).
         models: ``{component kind: model folder}`` (``lstm``, ``gru``).
         dt, seed: the step and the config's seed.
 
@@ -97,6 +99,12 @@ def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str
             ctrl[comp] = table
         elif comp in model_kinds():
             raise ConfigError(f"controller {kind} needs a trained {comp} model: give --model {comp}=DIR")
+    # a compensator trained over another law than the ANN runs over that law's values it was trained
+    # with (its model folder's config.toml), unless the tuned table gives them
+    for comp in comps[1:]:
+        found = trained_base(models[comp]) if comp in (models or {}) else None
+        if found is not None and found[0] == comps[0] and comps[0] not in tables:
+            ctrl[comps[0]] = {**dict(ctrl.get(comps[0], {})), **found[1]}
     data["controller"] = ctrl
     data["setting"] = setting
     data["seed"] = seed
