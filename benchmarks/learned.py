@@ -1,0 +1,271 @@
+"""The training methods over the base laws, on one budget, against every peer (issue 19):
+
+    python benchmarks/learned.py --out runs/learned --peers runs/peers
+    python benchmarks/learned.py --out runs/learned --peers runs/peers --bases ann cl-mrac l1 --settings limits real
+
+For each base law (``--bases``: ann, cl-mrac, l1, mrac) and network (``--networks``), every learned
+compensator goes through the same chain as the benchmark's ann+lstm (benchmarks/peers.py), one
+model per training seed (``--seeds``, default 0 1 2):
+
+1. **ideal**: the reproduction's recipe (experiments/reproduce.toml, 300 episodes) over the base
+   law, without limits: the common start of every method (for the ANN, peers.py's own models);
+2. **limits**, then **real**: ``--episodes`` episodes (default 120, the recipe's) in the setting,
+   each stage warm-started from the previous stage's model of the same method, by one of
+   * ``supervised``: the paper's target (-f_tilde) with the recipe (train_saturation.toml,
+     train_real.toml; rate-informed): peers.py's learned rows, for the ANN;
+   * ``differentiable``: the closed loop's tracking cost, its gradient through the whole loop
+     (``--method differentiable``; the actuator's clips with the straight-through surrogate), on
+     f_train's scales and ``--generator`` schedules of the Monte Carlo generator's train split;
+   * ``warm``: half the episodes supervised, then half differentiable;
+   * ``differentiable-ftrain`` (with ``--ftrain-alone``): as differentiable, on f_train alone.
+
+The base law runs with its tuned values of the setting (experiments/tuned.toml; the ideal stage
+with the limits' values), the ANN with the preset's gains (as peers.py's rows).  Every model is
+then run on b747 paper-test x 1 and x 0.1 and on the Monte Carlo benchmark's ``--n`` test schedules
+(the same schedules and run seeds as peers.py's), and its rows join peers.py's saved tables
+(``--peers``), so every ratio to ``mpc`` and ``clairvoyant`` is read in the same tables as the
+peers'.  It writes OUT/report.md (the tables, the training cost per method), OUT/<case>/ with the
+merged benchmark files, OUT/summary.json and OUT/run.json; ``--resume`` keeps every trained model and
+every row already run.  ``--work DIR`` keeps the models and the rows in DIR, so that one process per
+base law can run at once (each into its own OUT) and a last run over all of them writes the report.
+It runs on one CPU device unless ``LSTMAC_CPU_DEVICES`` is set (see :func:`main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from lstmac._jax import configure_cpu_devices
+from lstmac.io import atomic_write_text, run_metadata, write_json
+from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
+from lstmac.studies.tuned import tuned_tables
+from lstmac.uncertainty import get_uncertainty
+
+METHODS = ("supervised", "differentiable", "warm")
+BASES = ("ann", "cl-mrac", "l1", "mrac")
+#: setting -> the training preset of its stage
+PRESETS = {"ideal": "reproduce", "limits": "train_saturation", "real": "train_real"}
+#: case -> (peers.py's folder, schedule, scale or None for random)
+CASES = {"b747-large": ("paper-test", 1.0), "b747-small": ("paper-test", 0.1), "b747-random": ("random", None)}
+
+
+def label(base: str, net: str, method: str) -> str:
+    """A learned row's name: the controller kind and its training method."""
+    return f"{base}+{net} ({method})"
+
+
+def _base_values(base: str, setting: str) -> dict:
+    """The config layers that put the compensator over ``base`` with its tuned values of ``setting``."""
+    if base == "ann":
+        return {}
+    values = tuned_tables("b747", setting).get(base, {}).get(base)
+    if not values:
+        raise SystemExit(f"experiments/tuned.toml has no b747 {setting} values for {base}")
+    return {"controller": {base: dict(values)}}
+
+
+def _train(cfg, folder: Path, seeds: list[int], *, normalisation, init_from, progress: bool):
+    from lstmac.model import load_model
+    from lstmac.training.runs import experiment_for_training, run_training
+
+    run = run_training(cfg, folder, seeds=seeds, resume=True, progress=progress, seed_folders=True,
+                       normalisation=normalisation, init_from=init_from)
+    exp = experiment_for_training(cfg)
+    nets = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
+    return run, nets
+
+
+def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
+                generator: int, settings: list[str], peers: Path | None, progress: bool,
+                quick: bool = False) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+    """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``."""
+    from lstmac.reproduce import quick_overrides
+    from lstmac.schema import experiment_defaults, load_config
+
+    seconds: dict[str, float] = {}
+    small = {**quick_overrides()["train"], "duration": 10.0} if quick else {}
+    ideal_over = {"train": {**small, "network": net, "base": base}, **_base_values(base, "limits")}
+    cfg = load_config(None, ideal_over, base=experiment_defaults(PRESETS["ideal"]))
+    own = peers / "models" / net / "ideal" if peers is not None and base == "ann" and not quick else None
+    t0 = time.perf_counter()
+    ideal, ideal_nets = _train(cfg, own or root / f"{base}+{net}" / "ideal", seeds, normalisation=None,
+                               init_from=None, progress=progress)
+    seconds["ideal"] = time.perf_counter() - t0
+    out: dict[str, dict[str, list[str]]] = {s: {} for s in settings}
+    for method in methods:
+        prev = ideal_nets
+        for setting in ("limits", "real"):
+            if setting not in settings and not (setting == "limits" and "real" in settings):
+                continue
+            train = {**small, "hidden_size": cfg.train.hidden_size, "precision": cfg.train.precision,
+                     "network": net, "rate_info": True, "base": base}
+            if quick:
+                train["episodes"] = max(2, episodes)
+            over = {"train": train, **_base_values(base, setting)}
+            keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
+            if base == "ann" and setting == "limits":   # peers.py's rows: the ideal training's ANN
+                keep["controller"] = cfg.controller
+            stages = {"supervised": [("recipe", episodes, 0)],
+                      "differentiable": [("differentiable", episodes, generator)],
+                      "differentiable-ftrain": [("differentiable", episodes, 0)],
+                      "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)]}
+            t0 = time.perf_counter()
+            for j, (how, n_ep, gen) in enumerate(stages[method]):
+                layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen,
+                                   **({"ramp_episodes": min(15, n_ep)} if how == "recipe" else {})}}
+                scfg = load_config(None, {**over, **layer}, base=experiment_defaults(PRESETS[setting]))
+                scfg = scfg.model_copy(update=keep)
+                where = (peers / "models" / net / setting if peers is not None and base == "ann" and not quick
+                         and method == "supervised" else root / f"{base}+{net}" / method / setting
+                         / (f"stage-{j}" if len(stages[method]) > 1 else ""))
+                run, prev = _train(scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev,
+                                   progress=progress)
+            seconds[f"{method}_{setting}"] = time.perf_counter() - t0
+            if setting in settings:
+                out[setting][method] = [str(d) for d in run.model_dirs]
+    return out, seconds
+
+
+def run_rows(setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]], peer: BenchmarkResult,
+             *, saved: Path, resume: bool, log) -> list[ControllerRuns]:
+    """Every learned row on one case's schedules (those of ``peer``, peers.py's saved table), each
+    saved to ``saved/<label>.json`` with its model folders (a resumed run takes it back)."""
+    from lstmac.plant import get_plant
+
+    sched, scale = CASES[case]
+    out = []
+    for name, (kind, net, dirs) in rows.items():
+        f = saved / f"{name.replace(' ', '_').replace('(', '').replace(')', '')}.json"
+        if resume and f.exists():
+            data = json.loads(f.read_text())
+            if data.get("models") == dirs:
+                out.append(ControllerRuns.from_dict(data["row"]))
+                continue
+        log(f"  {case} {setting}: {name}")
+        kw = dict(plant="b747", controllers=[kind], setting=setting, models={net: dirs},
+                  tuned=tuned_tables("b747", setting), duration=peer.duration)
+        if sched == "random":
+            res = run_benchmark(n=peer.n, seed=peer.seed, **kw)
+        else:
+            pl = get_plant("b747")
+            unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
+            res = run_benchmark(schedules=[unc], schedule_name=peer.schedule, run_seeds=peer.run_seeds, **kw)
+        if list(res.run_seeds) != list(peer.run_seeds):
+            raise SystemExit(f"{case} {setting}: the learned rows ran other run seeds than peers.py's table")
+        row = res.controllers[0]
+        row.kind = name
+        saved.mkdir(parents=True, exist_ok=True)
+        write_json(f, {"models": dirs, "row": row.to_dict()})
+        out.append(row)
+    return out
+
+
+def main() -> int:
+    # one CPU device unless LSTMAC_CPU_DEVICES says otherwise: on this 2-core machine the normalisation
+    # rollouts over CL-MRAC with the SVD stack selection, split over two CPU devices, never returned
+    # (XLA waiting on a buffer with every thread idle; batches of 200 and 1000 runs; 2026-12-21)
+    configure_cpu_devices(None if os.environ.get("LSTMAC_CPU_DEVICES") else 1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from peers import _results, headline, compact_table      # the comparison's own tables
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--peers", type=Path, required=True, help="peers.py's output folder (its saved tables)")
+    ap.add_argument("--bases", nargs="+", default=list(BASES))
+    ap.add_argument("--networks", nargs="+", default=["lstm"])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--ftrain-alone", action="store_true",
+                    help="also the differentiable method on f_train alone (differentiable-ftrain)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--episodes", type=int, default=120, help="episodes per setting stage (the recipe's 120)")
+    ap.add_argument("--generator", type=int, default=8, help="generator train-split schedules in rotation")
+    ap.add_argument("--settings", nargs="+", default=["limits", "real"])
+    ap.add_argument("--cases", nargs="+", default=list(CASES))
+    ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="where the models and the rows live (default OUT): runs into other OUT folders over the "
+                         "same --work share them (one process per base law at a time)")
+    args = ap.parse_args()
+    methods = list(args.methods) + (["differentiable-ftrain"] if args.ftrain_alone else [])
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    work = args.work or out
+    t_start = time.perf_counter()
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+
+    models: dict[str, dict] = {}
+    cost: dict[str, dict[str, float]] = {}
+    for base in args.bases:
+        for net in args.networks:
+            found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
+                                      generator=args.generator, settings=args.settings, peers=args.peers,
+                                      progress=False, quick=args.quick)
+            models[f"{base}+{net}"] = found
+            cost[f"{base}+{net}"] = secs
+            log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
+    summary = {"models": models, "training_s": cost, "cases": {}}
+    for setting in args.settings:
+        for case in args.cases:
+            peer = _results(args.peers / case).get(setting)
+            if peer is None:
+                log(f"{case} {setting}: no peers.py table in {args.peers / case}; passed over")
+                continue
+            rows = {label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
+                    for b in args.bases for n in args.networks for m in methods
+                    if m in models[f"{b}+{n}"].get(setting, {})}
+            learned = run_rows(setting, case, rows, peer, saved=work / "rows" / case / setting, resume=args.resume,
+                               log=log)
+            merged = BenchmarkResult.from_dict(peer.to_dict())
+            merged.controllers += learned
+            (out / case).mkdir(parents=True, exist_ok=True)
+            write_json(out / case / f"benchmark_b747_{setting}.json", merged.to_dict())
+            refs = _results(args.peers / case, "refs").get(setting)
+            if refs is not None:
+                pos = {s: i for i, s in enumerate(merged.run_seeds)}
+                sub = merged.subset([pos[s] for s in refs.run_seeds], schedule=refs.schedule)
+                sub.controllers = [c for c in sub.controllers if c.kind not in ("mpc", "clairvoyant")] + [
+                    c for c in refs.controllers if c.kind in ("mpc", "clairvoyant")]
+                write_json(out / case / f"refs_b747_{setting}.json", sub.to_dict())
+            summary["cases"][f"{case}_{setting}"] = merged.summary()
+            write_json(out / "summary.json", summary)
+    lines = ["# The training methods over the base laws, against every peer", "",
+             "`python benchmarks/learned.py " + " ".join(sys.argv[1:]) + "`", "",
+             f"Seeds {' '.join(map(str, args.seeds))}; {args.episodes} episodes per setting stage; "
+             f"the differentiable method on f_train and {args.generator} generator train-split schedules.", ""]
+    for setting in args.settings:
+        table = headline(out, setting)
+        if table:
+            lines += [f"## b747 in the {setting} setting (peak and RMS e_q in deg/s, TV of u in deg; 0-60 s)", "",
+                      *table, ""]
+        for case in args.cases:
+            res = _results(out / case).get(setting)
+            if res is not None:
+                lines += [f"### {case}, {setting}: {res.schedule}", "", *compact_table([res]), "",
+                          res.table_markdown(), ""]
+    lines += ["## Training cost (s, all seeds at once, on this machine)", "",
+              "| compensator | " + " | ".join(sorted({k for v in cost.values() for k in v})) + " |",
+              "| --- |" + " --- |" * len({k for v in cost.values() for k in v})]
+    keys = sorted({k for v in cost.values() for k in v})
+    for name, secs in cost.items():
+        lines.append(f"| `{name}` | " + " | ".join(f"{secs[k]:.0f}" if k in secs else "" for k in keys) + " |")
+    total = time.perf_counter() - t_start
+    lines += ["", f"Wall time of this run: {total:.0f} s (a resumed run counts only its own work)."]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    write_json(out / "run.json", run_metadata(seed=args.seeds[0], seeds=args.seeds, argv=sys.argv[1:], total_s=total))
+    print(f"wrote {out / 'report.md'} in {total:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
