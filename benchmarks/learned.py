@@ -165,6 +165,34 @@ def run_rows(setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]
     return out
 
 
+def switch_peaks(setting: str, rows: dict[str, tuple[str, str | None, list[str | None]]], *, seed: int,
+                 refs: dict) -> tuple[list[float], dict[str, list[float]]]:
+    """The peak of |e_q| (deg/s) after each switch of b747 paper-test x 1 (0-60 s), per row (a learned
+    row: the median over its models): ``(segment starts, {row: [peak per segment]})``."""
+    import numpy as np
+
+    from lstmac.assembly import build
+    from lstmac.plant import get_plant
+    from lstmac.studies.setup import controller_config
+    from lstmac.units import RAD2DEG
+
+    pl = get_plant("b747")
+    unc = get_uncertainty("paper-test", pl.state_names, scale=1.0, m=pl.m)
+    starts = [float(seg.start) for seg in unc.segments]
+    tuned = {**tuned_tables("b747", setting), **refs}
+    out: dict[str, list[float]] = {}
+    for name, (kind, net, dirs) in rows.items():
+        per = []
+        for d in dirs:
+            cfg = controller_config("b747", kind, setting, tuned=tuned, models=None if d is None else {net: d})
+            res = build(cfg).simulator.run(unc, duration=60.0, seed=seed)
+            e = np.abs(res.error(pl.output_names[0])) * RAD2DEG
+            seg = np.asarray(res["segment"]).astype(int)
+            per.append([float(e[seg == i].max()) if np.any(seg == i) else float("nan") for i in range(len(starts))])
+        out[name] = [float(v) for v in np.median(np.asarray(per), axis=0)]
+    return starts, out
+
+
 def main() -> int:
     # one CPU device unless LSTMAC_CPU_DEVICES says otherwise: on this 2-core machine the normalisation
     # rollouts over CL-MRAC with the SVD stack selection, split over two CPU devices, never returned
@@ -253,6 +281,37 @@ def main() -> int:
             if res is not None:
                 lines += [f"### {case}, {setting}: {res.schedule}", "", *compact_table([res]), "",
                           res.table_markdown(), ""]
+    if "b747-large" in args.cases:
+        from peers import references_for
+
+        for setting in args.settings:
+            peer = _results(args.peers / "b747-large").get(setting)
+            if peer is None:
+                continue
+            chosen = {k: (k, None, [None]) for k in ("cl-mrac", "l1", "oracle", "mpc")}
+            chosen.update({label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
+                           for b in args.bases for n in args.networks for m in methods
+                           if m in models[f"{b}+{n}"].get(setting, {})})
+            key = {k: v[2] for k, v in chosen.items()}
+            saved = work / "rows" / f"switch_peaks_{setting}.json"
+            old = json.loads(saved.read_text()) if args.resume and saved.exists() else {}
+            if old.get("rows") != key:
+                log(f"per-switch peaks, {setting}")
+                starts, peaks = switch_peaks(setting, chosen, seed=peer.run_seeds[0], refs=references_for("b747"))
+                old = {"rows": key, "starts": starts, "peaks": peaks}
+                write_json(saved, old)
+            starts, peaks = old["starts"], old["peaks"]
+            mpc = peaks["mpc"]
+            shown = [i for i in range(1, len(starts)) if mpc[i] > 0.02 * max(mpc)]
+            lines += [f"## Peak e_q after each switch, paper-test x 1, {setting} (deg/s [x mpc]; learned rows: "
+                      "median over the seeds' models)", "",
+                      "| controller | " + " | ".join(f"from {starts[i]:g} s" for i in shown) + " | worst x mpc |",
+                      "| --- |" + " --- |" * (len(shown) + 1)]
+            for name, vals in peaks.items():
+                worst = max(vals[i] / mpc[i] for i in shown)
+                lines.append(f"| `{name}` | " + " | ".join(f"{vals[i]:.3f} [{vals[i] / mpc[i]:.2f}]" for i in shown)
+                             + f" | {worst:.2f} |")
+            lines.append("")
     lines += ["## Training cost (s, all seeds at once, on this machine)", "",
               "| compensator | " + " | ".join(sorted({k for v in cost.values() for k in v})) + " |",
               "| --- |" + " --- |" * len({k for v in cost.values() for k in v})]
