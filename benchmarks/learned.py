@@ -80,6 +80,14 @@ def _train(cfg, folder: Path, seeds: list[int], *, normalisation, init_from, pro
     return run, nets
 
 
+def _training_seconds(folder: Path) -> float:
+    """A training folder's own time (its run.json: the first run's, whichever process takes it back)."""
+    try:
+        return float(json.loads((Path(folder) / "run.json").read_text())["seconds"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return float("nan")
+
+
 def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
                 quick: bool = False) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
@@ -92,10 +100,9 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
     ideal_over = {"train": {**small, "network": net, "base": base}, **_base_values(base, "limits")}
     cfg = load_config(None, ideal_over, base=experiment_defaults(PRESETS["ideal"]))
     own = peers / "models" / net / "ideal" if peers is not None and base == "ann" and not quick else None
-    t0 = time.perf_counter()
     ideal, ideal_nets = _train(cfg, own or root / f"{base}+{net}" / "ideal", seeds, normalisation=None,
                                init_from=None, progress=progress)
-    seconds["ideal"] = time.perf_counter() - t0
+    seconds["ideal"] = _training_seconds(ideal.out)
     out: dict[str, dict[str, list[str]]] = {s: {} for s in settings}
     for method in methods:
         prev = ideal_nets
@@ -114,7 +121,7 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                       "differentiable": [("differentiable", episodes, generator)],
                       "differentiable-ftrain": [("differentiable", episodes, 0)],
                       "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)]}
-            t0 = time.perf_counter()
+            seconds[f"{method}_{setting}"] = 0.0
             for j, (how, n_ep, gen) in enumerate(stages[method]):
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen,
                                    **({"ramp_episodes": min(15, n_ep)} if how == "recipe" else {})}}
@@ -125,7 +132,7 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                          / (f"stage-{j}" if len(stages[method]) > 1 else ""))
                 run, prev = _train(scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev,
                                    progress=progress)
-            seconds[f"{method}_{setting}"] = time.perf_counter() - t0
+                seconds[f"{method}_{setting}"] += _training_seconds(run.out)
             if setting in settings:
                 out[setting][method] = [str(d) for d in run.model_dirs]
     return out, seconds
@@ -300,9 +307,11 @@ def main() -> int:
                 starts, peaks = switch_peaks(setting, chosen, seed=peer.run_seeds[0], refs=references_for("b747"))
                 old = {"rows": key, "starts": starts, "peaks": peaks}
                 write_json(saved, old)
-            starts, peaks = old["starts"], old["peaks"]
+            starts = old["starts"]      # a segment the run never reaches: NaN (null in the JSON file)
+            peaks = {k: [float("nan") if v is None else float(v) for v in vals] for k, vals in old["peaks"].items()}
             mpc = peaks["mpc"]
-            shown = [i for i in range(1, len(starts)) if mpc[i] > 0.02 * max(mpc)]
+            top = max(v for v in mpc if v == v)
+            shown = [i for i in range(1, len(starts)) if mpc[i] == mpc[i] and mpc[i] > 0.02 * top]
             lines += [f"## Peak e_q after each switch, paper-test x 1, {setting} (deg/s [x mpc]; learned rows: "
                       "median over the seeds' models)", "",
                       "| controller | " + " | ".join(f"from {starts[i]:g} s" for i in shown) + " | worst x mpc |",
@@ -312,7 +321,9 @@ def main() -> int:
                 lines.append(f"| `{name}` | " + " | ".join(f"{vals[i]:.3f} [{vals[i] / mpc[i]:.2f}]" for i in shown)
                              + f" | {worst:.2f} |")
             lines.append("")
-    lines += ["## Training cost (s, all seeds at once, on this machine)", "",
+    lines += ["## Training cost (s for 3 seeds at once: each training folder's own run.json; this machine, "
+              "shared with another job, one CPU device; the ANN's ideal and supervised rows are peers.py's, on "
+              "two)", "",
               "| compensator | " + " | ".join(sorted({k for v in cost.values() for k in v})) + " |",
               "| --- |" + " --- |" * len({k for v in cost.values() for k in v})]
     keys = sorted({k for v in cost.values() for k in v})
