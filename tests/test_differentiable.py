@@ -211,3 +211,33 @@ def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b
     assert np.allclose(np.asarray(one["e"]), np.asarray(ref["e"]), rtol=0, atol=1e-12)
     assert Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0],
                    actuator=act).train_uncertainties == [unc]
+
+
+def test_training_over_the_svd_stack_on_several_cpu_devices_warns_of_the_known_hang(tmp_path, monkeypatch):
+    """The normalisation rollouts over CL-MRAC's SVD stack split over CPU devices have hung (docs/training.md):
+    the run says so, with the workaround, before it starts them."""
+    import jax
+
+    import lstmac.training.runs as runs
+    from lstmac.config import experiment_defaults, load_config
+
+    class Stop(BaseException):
+        pass
+
+    def fake(*a, **kw):
+        raise Stop
+
+    monkeypatch.setattr(runs, "normalisation_constants", fake)
+    over = {"train": {"episodes": 1, "hidden_size": 4, "base": "cl-mrac"},
+            "controller": {"cl-mrac": {"selection": "svd"}}}
+    cfg = load_config(base=experiment_defaults("train"), overrides=over)
+    if len(jax.devices("cpu")) > 1:
+        with pytest.warns(RuntimeWarning, match="LSTMAC_CPU_DEVICES=1"), pytest.raises(Stop):
+            runs.run_training(cfg, tmp_path / "svd", progress=False)
+    fifo = load_config(base=experiment_defaults("train"), overrides={**over, "controller": {"cl-mrac": {}}})
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(Stop):
+            runs.run_training(fifo, tmp_path / "fifo", progress=False)
