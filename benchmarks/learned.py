@@ -90,7 +90,7 @@ def _training_seconds(folder: Path) -> float:
 
 def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
-                quick: bool = False) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+                quick: bool = False, scales: list[float] | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``."""
     from lstmac.reproduce import quick_overrides
     from lstmac.schema import experiment_defaults, load_config
@@ -113,6 +113,8 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                      "network": net, "rate_info": True, "base": base}
             if quick:
                 train["episodes"] = max(2, episodes)
+            if scales:                  # the setting stage's training scales instead of the preset's
+                train["scales"] = list(scales)
             over = {"train": train, **_base_values(base, setting)}
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
             if base == "ann" and setting == "limits":   # peers.py's rows: the ideal training's ANN
@@ -223,6 +225,8 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=120, help="episodes per setting stage (the recipe's 120)")
     ap.add_argument("--generator", type=int, default=8, help="generator train-split schedules in rotation")
     ap.add_argument("--settings", nargs="+", default=["limits", "real"])
+    ap.add_argument("--train-scales", type=float, nargs="+", default=None,
+                    help="the setting stages' f_train scales (default the presets': 0.05 0.12 under the limits)")
     ap.add_argument("--cases", nargs="+", default=list(CASES))
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
@@ -245,7 +249,7 @@ def main() -> int:
         for net in args.networks:
             found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
                                       generator=args.generator, settings=args.settings, peers=args.peers,
-                                      progress=False, quick=args.quick)
+                                      progress=False, quick=args.quick, scales=args.train_scales)
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
