@@ -1,4 +1,4 @@
-"""Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``stability`` and ``speed``.
+"""Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``sweep``, ``stability`` and ``speed``.
 
 Each command parses its flags, hands them to the library (the config layer, the studies, the
 training runs) and prints what came back; the work and its checks live in the library.  Every
@@ -342,6 +342,46 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cluster(args: argparse.Namespace) -> Any:
+    """The cluster that --scheduler and --workers name (a context manager), or None for this process."""
+    if getattr(args, "scheduler", None) is None and getattr(args, "workers", None) is None:
+        return None
+    from .cluster import Cluster
+
+    return Cluster(args.scheduler, workers=args.workers)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
+    from .cluster import Cluster
+    from .studies.sweep import load_sweep, run_sweep, sweep_cells
+
+    spec = load_sweep(args.sweep)
+    n = len(sweep_cells(spec))
+    where = (nullcontext(None) if args.no_cluster else Cluster(args.scheduler, workers=args.workers))
+    bar = None if args.quiet else tqdm(total=n, desc="sweep", unit="cell")
+
+    def progress(done: int, total: int, name: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(name)
+            bar.n = done
+            bar.refresh()
+
+    try:
+        with where as cluster:
+            if cluster is not None and not args.quiet:
+                print(f"sweep of {n} cells on {cluster.n_workers} worker(s) at {cluster.address}", file=sys.stderr)
+            res = run_sweep(spec, args.out, cluster=cluster, progress=progress, source=Path(args.sweep).read_text())
+    finally:
+        if bar is not None:
+            bar.close()
+    print(res.to_markdown())
+    print(f"wrote {args.out}/results.csv, results.parquet, summary.csv, report.md and figures/ "
+          f"({len(res.cells)} cells in {res.seconds:.0f} s)")
+    return 0
+
+
 def cmd_stability(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, _overrides_from_args(args), command="simulate")
     exp = experiment_for_training(cfg)
@@ -393,6 +433,14 @@ def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> Non
                         "scale with 0.01/dt, the step that RK4 integrates faithfully)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--out", type=Path, required=True, help="output folder")
+
+
+def _cluster_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://HOST:PORT) to run on; default a local cluster")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="the local cluster's worker processes (default one per core); with --scheduler, the workers "
+                        "to wait for")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -530,6 +578,21 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--merge-into", type=Path, help="also merge the results into this tuned TOML (e.g. "
                                                     "src/lstmac/experiments/tuned.toml); checked before the search")
     tu.set_defaults(func=cmd_tune)
+
+    sw = add(
+        "sweep", help="a sweep of config values over seeds, each cell trained and evaluated, on a Dask cluster",
+        description="Run every cell of a sweep file (axes over config keys, grid or random, the seeds, what each "
+                    "cell evaluates: lstmac.studies.sweep, docs/cluster.md) on a Dask cluster: by default a local "
+                    "one, one worker process per core. Writes DIR/cells/<cell>/ (a run folder each), results.csv, "
+                    "results.parquet, summary.csv, a figure per axis and report.md. A restarted sweep skips the "
+                    "finished cells and resumes the others from their checkpoints.",
+    )
+    sw.add_argument("sweep", type=Path, help="the sweep file (TOML)")
+    sw.add_argument("--out", type=Path, required=True, help="output folder")
+    _cluster_args(sw)
+    sw.add_argument("--no-cluster", action="store_true", help="run the cells one after the other in this process")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
 
     st = add(
         "stability", help="Theorem 1: constants, ultimate bounds and whether the assumptions hold",
