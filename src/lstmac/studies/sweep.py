@@ -347,7 +347,7 @@ def run_cell(spec_data: dict[str, Any], cell_data: dict[str, Any], out: str) -> 
             cfg = resolve_config(plan.config, source=f"{cell.name}'s config")
             run = run_training(cfg, folder / "train", resume=True, progress=False)
             models = {plan.network: [str(d) for d in run.model_dirs]}
-            result["train"] = {"seconds": run.seconds, "episodes": run.episodes_run,
+            result["train"] = {"seconds": run.seconds, "episodes": len(run.logs[run.seeds[0]]),
                                "best_score": float(run.best_score[0]), "best_episode": int(run.best_episode[0])}
         t_eval = time.perf_counter()
         for ev in spec.evaluate:
