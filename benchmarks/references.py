@@ -1,6 +1,6 @@
 """The benchmark's references with perfect knowledge, measured (issue 18):
 
-    python benchmarks/references.py --out runs/references [--mc 20] [--quick]
+    python benchmarks/references.py --out runs/references [--mc 20] [--quick] [--workers N | --scheduler ADDRESS]
 
 For b747 paper-test x 1 (and x 0.1) and wing-rock-test under the limits, and paper-test x 1 in
 the ideal and real settings, it runs the perfect-knowledge canceller (``oracle``), the causal limit
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import jax
@@ -28,6 +29,7 @@ import numpy as np
 
 from lstmac import ConfigError, Simulator, get_uncertainty
 from lstmac.assembly import build
+from lstmac.cluster import Cluster
 from lstmac.controllers import Oracle
 from lstmac.controllers.clairvoyant import Clairvoyant
 from lstmac.controllers.mpc import MPC
@@ -110,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizons", default="0.1,0.25,0.5", help="mpc horizons in seconds on paper-test x 1 (limits)")
     ap.add_argument("--cases", default="b747-limits,b747-small,b747-ideal,b747-real,wing-rock,mc",
                     help="comma-separated cases (default all)")
+    ap.add_argument("--scheduler", help="run the Monte Carlo references on this Dask scheduler (tcp://HOST:PORT)")
+    ap.add_argument("--workers", type=int, help="run the Monte Carlo references on a local cluster of N workers")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     dur = 10.0 if args.quick else 60.0
@@ -145,8 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     mc = None
     if "mc" in chosen:
         t0 = time.perf_counter()
-        mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
-                           tuned={"mpc": {"mpc": {"horizon": 0.25}}})
+        where = Cluster(args.scheduler, workers=args.workers) if args.scheduler or args.workers else nullcontext()
+        with where as cluster:
+            mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
+                               tuned={"mpc": {"mpc": {"horizon": 0.25}}}, cluster=cluster,
+                               on_chunk=lambda k, i, n: print(f"  Monte Carlo {k}: {i}/{n} chunks", flush=True))
         mc_seconds = time.perf_counter() - t0
         lines += [f"### Monte Carlo, {n_mc} schedules of the test split (limits)", "",
                   f"The first {n_mc} of the 200 schedules of `lstmac benchmark` (a subset: the clairvoyant costs "

@@ -15,6 +15,7 @@ import sys
 import time
 import traceback
 from collections.abc import Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -278,8 +279,14 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
     with RunFolder(args.out, command="benchmark", identity=plan.identity(), resume=args.resume,
                    overwrite=args.overwrite, outputs=BENCHMARK_OUTPUTS) as folder:
+        def chunk(setting: str, kind: str, i: int, n: int) -> None:
+            if not args.quiet and setting in bars:
+                bars[setting].set_postfix_str(f"{kind}: {i}/{n} chunks")
+                bars[setting].refresh()
+
         try:
-            results = run_benchmarks(plan, folder=folder, progress=progress)
+            with (_cluster(args) or nullcontext()) as cluster:
+                results = run_benchmarks(plan, folder=folder, progress=progress, cluster=cluster, on_chunk=chunk)
         except KeyboardInterrupt:
             return _interrupted("benchmark", folder, len(plan.units()), "controller runs (a controller in a setting)")
         finally:
@@ -315,7 +322,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     with RunFolder(args.out, command="tune", identity=plan.identity(), resume=args.resume,
                    overwrite=args.overwrite, outputs=TUNE_OUTPUTS) as folder:
         try:
-            results = tune_all(plan, folder=folder, progress=progress)
+            with (_cluster(args) or nullcontext()) as cluster:
+                results = tune_all(plan, folder=folder, progress=progress, cluster=cluster)
         except KeyboardInterrupt:
             if not args.quiet:
                 print(file=sys.stderr)
@@ -352,8 +360,6 @@ def _cluster(args: argparse.Namespace) -> Any:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from contextlib import nullcontext
-
     from .cluster import Cluster
     from .studies.sweep import load_sweep, run_sweep, sweep_cells
 
@@ -435,9 +441,11 @@ def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> Non
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
 
-def _cluster_args(p: argparse.ArgumentParser) -> None:
+def _cluster_args(p: argparse.ArgumentParser, *, local_default: bool = True) -> None:
+    """--scheduler and --workers: where the work runs (lstmac.cluster; docs/cluster.md)."""
+    where = "default: a local cluster" if local_default else "default: this process; --workers N: a local cluster"
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running Dask scheduler (tcp://HOST:PORT) to run on; default a local cluster")
+                   help=f"run on a running Dask scheduler, tcp://HOST:PORT ({where})")
     p.add_argument("--workers", type=_positive_int, metavar="N",
                    help="the local cluster's worker processes (default one per core); with --scheduler, the workers "
                         "to wait for")
@@ -556,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--duration", type=_float_type(positive=True),
                     help="seconds per run (default 60 for random schedules, the schedule's length for a preset)")
     bm.add_argument("--tuned", type=Path, help=f"tuned values TOML (default {DEFAULT_TUNED})")
+    _cluster_args(bm, local_default=False)
     bm.set_defaults(func=cmd_benchmark)
 
     tu = add(
@@ -566,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "finished search is saved as it finishes: --resume continues an interrupted tune.",
     )
     _comparison_args(tu, setting_default="all")
+    _cluster_args(tu, local_default=False)
     tu.add_argument("--controllers", nargs="+", default=["ann", "mrac", "cl-mrac", "l1"],
                     help="kinds to tune (default: ann mrac cl-mrac l1; also deep-mrac, lb-lstm)")
     tu.add_argument("--trials", type=_int_type(1, 10_000), default=None,

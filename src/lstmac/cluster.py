@@ -131,7 +131,8 @@ class Cluster:
 
     def map(self, fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], *,
             kwargs: Sequence[dict[str, Any]] | None = None, keys: Sequence[str] | None = None,
-            progress: Callable[[int, int, str, Any], None] | None = None) -> list[Any]:
+            progress: Callable[[int, int, str, Any], None] | None = None,
+            poll: Callable[[], None] | None = None, poll_every: float = 2.0) -> list[Any]:
         """Run ``fn(*args[i], **kwargs[i])`` for every ``i`` on the workers; their results, in order.
 
         Arguments:
@@ -139,6 +140,8 @@ class Cluster:
             args, kwargs: the calls' arguments.
             keys: a name per task (shown in progress and in errors; default ``fn``'s name and ``i``).
             progress: called with ``(finished, total, key, result)`` as each task finishes.
+            poll: called every ``poll_every`` seconds while tasks run (e.g. to report the trials of a
+                shared Optuna study).
 
         Raises:
             The first task's error, re-raised here; the other tasks are cancelled.
@@ -155,12 +158,24 @@ class Cluster:
                    for a, k, key in zip(args, kwargs, keys)]
         where = {f.key: i for i, f in enumerate(futures)}
         out: list[Any] = [None] * len(futures)
+        pending = set(futures)
+        n = 0
         try:
-            for n, fut in enumerate(distributed.as_completed(futures), start=1):
-                i = where[fut.key]
-                out[i] = fut.result()
-                if progress is not None:
-                    progress(n, len(futures), keys[i], out[i])
+            while pending:
+                try:
+                    done, pending = distributed.wait(list(pending), timeout=poll_every if poll else None,
+                                                     return_when="FIRST_COMPLETED")
+                except TimeoutError:            # nothing finished in poll_every seconds
+                    done = set()
+                pending = set(pending)
+                for fut in sorted(done, key=lambda f: where[f.key]):
+                    i = where[fut.key]
+                    out[i] = fut.result()
+                    n += 1
+                    if progress is not None:
+                        progress(n, len(futures), keys[i], out[i])
+                if poll is not None:
+                    poll()
         except BaseException:
             for f in futures:
                 f.cancel()

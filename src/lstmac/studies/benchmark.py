@@ -457,6 +457,8 @@ def run_benchmark(
     progress: Callable[[str, int, int], None] | None = None,
     done: Mapping[str, ControllerRuns] | None = None,
     on_controller: Callable[[ControllerRuns], None] | None = None,
+    cluster: Any = None,
+    on_chunk: Callable[[str, int, int], None] | None = None,
 ) -> BenchmarkResult:
     """Run every controller on the same schedules in one setting.
 
@@ -481,6 +483,11 @@ def run_benchmark(
         progress: called with ``(controller, index, total)`` before each controller.
         done: controllers already run (a resumed benchmark): taken as they are, not run again.
         on_controller: called with each controller's runs as soon as they are finished.
+        cluster: an open :class:`lstmac.cluster.Cluster`: each controller's schedules are split into
+            chunks (:func:`benchmark_chunks`) that its workers run; every run's numbers are those of
+            the batch in one process (the runs of a batch are independent).
+        on_chunk: with a cluster, called with ``(controller, chunks finished, chunks)`` as each
+            chunk finishes.
 
     Returns:
         A :class:`BenchmarkResult`.
@@ -518,15 +525,11 @@ def run_benchmark(
         per_member = []
         for member in members:      # a learned controller: once per trained model (training seed)
             cfg = controller_config(plant, kind, setting, tuned=tuned, models=member, dt=dt)
-            exp = build(cfg)
-            act = exp.actuator
-            fn, rruns = exp.simulator.rollout_fn(schedules, duration=duration, seeds=run_seeds,
-                                                 record=METRIC_SIGNALS)
-            traj = execute(fn, rruns)
-            sig, _ = traj.to_numpy()
-            per_member.append(run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt))
-            del traj, sig, fn, rruns, exp
-            jax.clear_caches()      # no other controller reuses this one's compiled loop: free it
+            if cluster is not None and len(schedules) > 1:
+                per_member.append(_on_cluster(cluster, plant, kind, setting, tuned, member, schedules, run_seeds,
+                                              duration, dt, on_chunk))
+                continue
+            per_member.append(benchmark_chunk(plant, kind, setting, tuned, member, schedules, run_seeds, duration, dt))
         config = _settings_of(cfg)
         if len(members) == 1:
             runs.append(ControllerRuns(kind, per_member[0], time.perf_counter() - t0, config))
@@ -543,6 +546,47 @@ def run_benchmark(
     summ = [] if not schedule_name.startswith("random") else [u.summary() for u in schedules[:5]]
     return BenchmarkResult(plant, setting, schedule_name, len(schedules), seed, run_seeds, duration, dt,
                            pl.output_names[0], units, runs, rate, summ)
+
+
+def benchmark_chunk(plant: str, kind: str, setting: str, tuned: Mapping[str, Any] | None, member: Mapping[str, str],
+                    schedules: Sequence[Any], run_seeds: Sequence[int], duration: float,
+                    dt: float) -> dict[str, np.ndarray]:
+    """One controller (with one trained model) on some schedules, batched: the per-run metrics
+    (:func:`lstmac.evaluation.run_metrics`).  The unit a cluster's worker runs."""
+    cfg = controller_config(plant, kind, setting, tuned=tuned, models=member, dt=dt)
+    exp = build(cfg)
+    fn, rruns = exp.simulator.rollout_fn(list(schedules), duration=duration, seeds=list(run_seeds),
+                                         record=METRIC_SIGNALS)
+    traj = execute(fn, rruns)
+    sig, _ = traj.to_numpy()
+    met = run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt)
+    del traj, sig, fn, rruns, exp
+    jax.clear_caches()      # no other controller reuses this one's compiled loop: free it
+    return {k: np.asarray(v) for k, v in met.items()}
+
+
+def benchmark_chunks(n_runs: int, workers: int) -> list[tuple[int, int]]:
+    """How a cluster splits a controller's runs: about two chunks per worker (so that a slow chunk
+    does not hold the others back), each of at least 8 runs; ``[(start, stop), ...]``."""
+    n_chunks = max(1, min(2 * max(workers, 1), n_runs // 8))
+    edges = np.linspace(0, n_runs, n_chunks + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def _on_cluster(cluster: Any, plant: str, kind: str, setting: str, tuned: Mapping[str, Any] | None,
+                member: Mapping[str, str], schedules: Sequence[Any], run_seeds: Sequence[int], duration: float,
+                dt: float, on_chunk: Callable[[str, int, int], None] | None) -> dict[str, np.ndarray]:
+    chunks = benchmark_chunks(len(schedules), cluster.n_workers)
+    args = [(plant, kind, setting, tuned, dict(member), list(schedules[a:b]), list(run_seeds[a:b]), duration, dt)
+            for a, b in chunks]
+
+    def step(done: int, total: int, key: str, _res: Any) -> None:
+        if on_chunk is not None:
+            on_chunk(kind, done, total)
+
+    parts = cluster.map(benchmark_chunk, args, keys=[f"benchmark-{setting}-{kind}-{a}-{b}" for a, b in chunks],
+                        progress=step)
+    return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
 
 
 def _display(unit: str) -> str:
@@ -878,7 +922,8 @@ def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",)
 
 
 def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
-                   progress: Callable[[str, str, int, int], None] | None = None) -> list[BenchmarkResult]:
+                   progress: Callable[[str, str, int, int], None] | None = None, cluster: Any = None,
+                   on_chunk: Callable[[str, str, int, int], None] | None = None) -> list[BenchmarkResult]:
     """Run a plan, one setting after the other (see :func:`run_benchmark`).
 
     With a ``folder``, each finished controller is saved there as a unit (``<setting>/<kind>``)
@@ -889,6 +934,8 @@ def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
         plan: from :func:`plan_benchmark`.
         folder: an open :class:`~lstmac.runfolder.RunFolder`, or None (nothing saved).
         progress: called with ``(setting, controller, index, total)`` before each controller.
+        cluster: an open :class:`lstmac.cluster.Cluster` that runs each controller's schedules in chunks.
+        on_chunk: with a cluster, called with ``(setting, controller, chunks finished, chunks)``.
     """
     results = []
     for setting in plan.settings:
@@ -911,6 +958,6 @@ def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
             plant=plan.plant, controllers=plan.controllers, setting=setting, schedules=plan.schedules,
             schedule_name=plan.label, n=plan.n, seed=plan.seed, duration=plan.duration, dt=plan.dt,
             tuned=plan.tuned[setting], models=models_for(plan.models, setting), run_seed_base=plan.run_seed_base,
-            progress=step,
-            done=done, on_controller=save))
+            progress=step, done=done, on_controller=save, cluster=cluster,
+            on_chunk=None if on_chunk is None else (lambda k, i, n, setting=setting: on_chunk(setting, k, i, n))))
     return results

@@ -29,6 +29,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -331,10 +332,109 @@ def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[
     return tables
 
 
+def _suggest(trial: Any, space: Mapping[str, Any], feats: Mapping[str, list[str]]) -> dict[str, Any]:
+    """One trial's values, drawn by the sampler from the search space."""
+    params: dict[str, Any] = {}
+    for name, rng in space.items():
+        if name == "features":
+            params[name] = trial.suggest_categorical("features", list(feats))
+        elif isinstance(rng, list):
+            params[name] = trial.suggest_categorical(name, rng)
+        else:
+            params[name] = trial.suggest_float(name, rng[0], rng[1], log=True)
+    return params
+
+
+def _record(params: Mapping[str, Any], value: float, met: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """A trial as the trials file keeps it: its values, J and the largest scale's metrics."""
+    return {"params": dict(params), "J": value,
+            **{f"{k}_large": float(met[k][-1]) for k in ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")}}
+
+
+def _journal(path: str) -> Any:
+    """An Optuna storage in a journal file that every worker opens (a shared file system)."""
+    optuna = _optuna()
+    return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(path)))
+
+
+def _complete(study: Any) -> list[Any]:
+    optuna = _optuna()
+    return sorted((t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE),
+                  key=lambda t: t.number)
+
+
+def tune_worker(storage: str, name: str, kind: str, plant: str, setting: str, dt: float, duration: float,
+                models: Mapping[str, str] | None, schedules: str, trials: int, seed: int) -> int:
+    """The task of one cluster worker in a distributed search: trials of the shared study ``name`` in
+    the journal file ``storage`` until ``trials`` are complete (TPE with the constant liar, seeded per
+    worker).  Returns how many trials this worker completed."""
+    optuna = _optuna()
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    study = optuna.load_study(study_name=name, storage=_journal(storage),
+                              sampler=optuna.samplers.TPESampler(seed=seed, constant_liar=True))
+    obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
+    space = space_for(kind, dt)
+    feats = feature_sets(obj.pl)
+    mine = 0
+
+    def objective(trial: Any) -> float:
+        params = _suggest(trial, space, feats)
+        value, met = obj.evaluate(_tables(kind, params, obj.pl))
+        trial.set_user_attr("record", _record(params, value, met))
+        return value
+
+    while len(_complete(study)) < trials:
+        study.optimize(objective, n_trials=1)
+        mine += 1
+    jax.clear_caches()
+    return mine
+
+
+def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str, setting: str, trials: int,
+             seed: int, dt: float, duration: float, models: Mapping[str, str] | None, schedules: str,
+             first: Sequence[Mapping[str, Any]], progress: Callable[[int, int, float], None] | None) -> list[dict]:
+    """A search whose trials run on a cluster's workers, over a shared journal storage: the first
+    ``trials`` complete trials (by number; a worker may finish one more in flight), as records."""
+    import tempfile
+
+    optuna = _optuna()
+    tmp = None
+    if storage is None:
+        tmp = tempfile.TemporaryDirectory(prefix="lstmac-tune-")
+        storage = Path(tmp.name) / "study.journal"
+    storage = Path(storage)
+    storage.parent.mkdir(parents=True, exist_ok=True)
+    if storage.exists():            # an unfinished search of an interrupted tune starts over
+        storage.unlink()
+    name = f"{plant}-{setting}-{kind}"
+    try:
+        study = optuna.create_study(study_name=name, storage=_journal(str(storage)), direction="minimize",
+                                    sampler=optuna.samplers.TPESampler(seed=seed))
+        for params in first:
+            study.enqueue_trial(dict(params))
+        n = max(1, min(cluster.n_workers, trials))
+
+        def poll() -> None:
+            if progress is not None:
+                done = _complete(study)
+                if done:
+                    progress(min(len(done), trials), trials, min(t.value for t in done[:trials]))
+
+        cluster.map(tune_worker, [(str(storage), name, kind, plant, setting, dt, duration, dict(models or {}),
+                                   schedules, trials, seed + 1 + i) for i in range(n)],
+                    keys=[f"tune-{name}-{i}" for i in range(n)], poll=poll)
+        poll()
+        return [t.user_attrs["record"] for t in _complete(study)[:trials]]
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
 def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int = 24, seed: int = 0,
          dt: float = 0.01, duration: float = 60.0, models: Mapping[str, str] | None = None,
          schedules: str = "paper", starts: Sequence[Mapping[str, Any]] = (),
-         progress: Callable[[int, int, float], None] | None = None) -> TuningResult:
+         progress: Callable[[int, int, float], None] | None = None, cluster: Any = None,
+         storage: str | Path | None = None) -> TuningResult:
     """Search one kind's config values on the training schedules (see the module docstring).
 
     Arguments:
@@ -352,6 +452,11 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
             before the defaults: an earlier search's best, so that a search over widened ranges
             never ends above it.
         progress: called with ``(trial, trials, best J so far)``.
+        cluster: an open :class:`lstmac.cluster.Cluster`: the trials run on its workers, which share
+            one Optuna study in a journal file (``storage``; default a temporary file), each with a
+            TPE sampler seeded ``seed + 1 + worker`` and the constant liar; the same budget (the
+            first ``trials`` complete trials), not the same trials as a search in one process.
+        storage: the journal file of a cluster search (on a file system every worker sees).
 
     Returns:
         A :class:`TuningResult`.
@@ -369,20 +474,20 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
     records: list[dict[str, Any]] = []
+    defaults = _defaults(kind, feats, space)
+    first = [*starts, *([defaults] if defaults else [])]
+    if cluster is not None:
+        records = _tune_on(cluster, storage, kind=kind, plant=plant, setting=setting, trials=trials, seed=seed, dt=dt,
+                           duration=duration, models=models, schedules=schedules, first=first, progress=progress)
+        best_rec = min(records, key=lambda r: r["J"])
+        return TuningResult(kind, plant, setting, _tables(kind, best_rec["params"], obj.pl), float(best_rec["J"]),
+                            records, time.perf_counter() - t0, obj.schedule, obj.scales, dt=float(dt),
+                            objective_schedules=schedules)
 
     def objective(trial: Any) -> float:
-        params: dict[str, Any] = {}
-        for name, rng in space.items():
-            if name == "features":
-                params[name] = trial.suggest_categorical("features", list(feats))
-            elif isinstance(rng, list):
-                params[name] = trial.suggest_categorical(name, rng)
-            else:
-                params[name] = trial.suggest_float(name, rng[0], rng[1], log=True)
+        params = _suggest(trial, space, feats)
         value, met = obj.evaluate(_tables(kind, params, obj.pl))
-        records.append({"params": params, "J": value,
-                        **{f"{k}_large": float(met[k][-1]) for k in
-                           ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")}})
+        records.append(_record(params, value, met))
         if progress is not None:
             progress(len(records), trials, min(r["J"] for r in records))
         return value
@@ -393,11 +498,8 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     try:
         study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
-        defaults = _defaults(kind, feats, space)
-        for start in starts:                  # an earlier best first (a search run again over wider ranges)
+        for start in first:                 # an earlier best first (a search run again over wider ranges), the defaults
             study.enqueue_trial(dict(start))
-        if defaults:
-            study.enqueue_trial(defaults)
         study.optimize(objective, n_trials=trials)
     finally:
         optuna.logging.set_verbosity(level)
@@ -516,7 +618,8 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
 
 
 def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
-             progress: Callable[[str, str, int, int, float], None] | None = None) -> list[TuningResult]:
+             progress: Callable[[str, str, int, int, float], None] | None = None,
+             cluster: Any = None) -> list[TuningResult]:
     """Run every search of a plan, setting by setting and kind by kind.
 
     With a ``folder``, each finished search is saved there as a unit (``<setting>/<kind>``) the
@@ -528,6 +631,8 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         plan: from :func:`plan_tuning`.
         folder: an open :class:`~lstmac.runfolder.RunFolder`, or None.
         progress: called with ``(setting, kind, trial, trials, best J so far)``.
+        cluster: an open :class:`lstmac.cluster.Cluster` to run each search's trials on (its study's
+            journal in ``folder/optuna/``).
     """
     out = []
     for setting, kind in plan.units():
@@ -547,7 +652,9 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
         res = tune(kind, plant=plan.plant, setting=setting, trials=trials_for(kind, plan.trials), seed=plan.seed,
                    dt=plan.dt,
                    duration=plan.duration, models=plan.models, schedules=plan.schedules, starts=starts,
-                   progress=step)
+                   progress=step, cluster=cluster,
+                   storage=None if folder is None or cluster is None else
+                   Path(folder.path) / "optuna" / f"{setting}-{kind}.journal")
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
         out.append(res)
