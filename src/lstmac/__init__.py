@@ -54,6 +54,7 @@ from .training import TrainConfig, TrainHyperparams
 from .training.trainer import Trainer
 from .model import LoadedModel, load_model, save_model
 from .config import Config, build, load_config
+from .schema import register_plant
 from .evaluation import Evaluation, evaluate_models
 from .training.normalisation import Normalisation, normalisation_constants
 from .training.runs import TrainingRun, run_training
@@ -65,7 +66,7 @@ __all__ = [
     "Normalisation", "Oracle", "PlantError", "RK4", "Reference", "RobustifyingTerm", "Role", "RolloutFn", "Runs",
     "SIGNALS", "SaturatingActuator", "Sensors", "Segment", "SimulationDiverged", "SimulationResult", "Simulator", "Solver",
     "SquareWave", "Step", "TrainConfig", "TrainHyperparams", "Trainer", "TrainingRun", "Trajectory", "Uncertainty",
-    "b747", "build", "configure_cpu_devices", "controller_kinds", "evaluate_models", "execute", "get_plant",
+    "b747", "build", "configure_cpu_devices", "register_plant", "controller_kinds", "evaluate_models", "execute", "get_plant",
     "get_uncertainty", "load_config", "load_model", "matching_gain", "normalisation_constants", "register",
     "run_training", "save_model",
 ]

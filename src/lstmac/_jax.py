@@ -100,5 +100,15 @@ def shard_batch(tree, axes, size: int):
     return placed, padded
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "shard_batch",
+def replicate(tree, size: int):
+    """Put a pytree (the components a sharded batch runs with) on every device that
+    :func:`shard_batch` splits a batch of ``size`` over; unchanged where it splits nothing."""
+    devices = batch_devices()
+    if len(devices) == 1 or size < len(devices) or tree is None:
+        return tree
+    replicated = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec())
+    return jax.tree.map(lambda x: jax.device_put(x, replicated) if isinstance(x, (jax.Array, np.ndarray)) else x, tree)
+
+
+__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "replicate", "shard_batch",
            "task_device"]

@@ -144,7 +144,7 @@ class Cluster:
                 shared Optuna study).
 
         Raises:
-            The first task's error, re-raised here; the other tasks are cancelled.
+            Exception: the first failed task's error, re-raised here (the other tasks are cancelled).
         """
         if self.client is None:
             raise RuntimeError("Cluster.map outside its with block")

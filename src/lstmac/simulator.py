@@ -41,7 +41,7 @@ import equinox as eqx
 import numpy as np
 
 from ._errors import ConfigError, LstmacError, SimulationDiverged
-from ._jax import Array, batch_devices, jax, jnp, shard_batch, task_device
+from ._jax import Array, batch_devices, jax, jnp, replicate, shard_batch, task_device
 from ._threads import run_concurrently
 from .actuator import Actuator, IdealActuator
 from .baseline import ClosedLoopDesign
@@ -503,7 +503,8 @@ def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = 
     devices = batch_devices()
     if fn.mode == "vmap":
         placed, padded = shard_batch(runs, fn.axes, size)
-        traj = _call(fn, placed, comps)
+        # components placed on one device (a training's network) go to every device of the batch
+        traj = _call(fn, placed, replicate(comps, size))
         return traj if padded == size else jax.tree.map(lambda a: a[:size], traj)
     n_chunks = max(1, min(len(devices), size))
     per = -(-size // n_chunks)

@@ -1,0 +1,66 @@
+site_name: lstmac
+site_description: LSTM-augmented neural-network adaptive control in JAX
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, content.code.copy]
+hooks:
+  - tools/docs_hooks.py
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            docstring_options:
+              # lstmac's docstrings document related arguments together ("plant, setting: ...")
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            heading_level: 3
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+  - pymdownx.arithmatex
+validation:
+  omitted_files: info
+  absolute_links: info
+  unrecognized_links: info
+nav:
+  - Home: index.md
+  - Installation: installation.md
+  - "Tutorial: your own plant": tutorial.md
+  - Sweeps and clusters: cluster.md
+  - How to read the report: reading_the_report.md
+  - The method and the paper's errata: method.md
+  - Configuration files: configuration.md
+  - Training: training.md
+  - Controllers: controllers.md
+  - The peers and their tuning: peers.md
+  - The benchmark: benchmark.md
+  - Wing rock: wing_rock.md
+  - Saturation: saturation.md
+  - Stability: stability.md
+  - Remark 1: remark1.md
+  - Robustness: robustness.md
+  - Performance: performance.md
+  - Results:
+      - Benchmark tables: benchmark_results.md
+      - References: references_results.md
+      - Learned controllers: learned_results.md
+      - Learned, f_train alone: learned_ftrain_results.md
+      - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md
+  - Reference:
+      - Python API: api.md
+      - Config reference: reference/config.md
+      - Command line: reference/cli.md
