@@ -84,31 +84,59 @@ def test_every_guide_page_has_blocks_that_run():
     assert sum(lang == "toml" and "title=" in attrs for p in GUIDE for lang, attrs, _ in blocks(p)) >= 2
 
 
+DRIVER = """
+import sys, traceback
+g = {"__name__": "__main__"}
+buf = []
+for line in sys.stdin:
+    if line.rstrip("\\n") == "#--END-BLOCK--":
+        try:
+            exec(compile("".join(buf), "<block>", "exec"), g)
+            print("#--OK--", flush=True)
+        except BaseException:
+            traceback.print_exc()
+            sys.stderr.flush()
+            print("#--FAIL--", flush=True)
+        buf = []
+    else:
+        buf.append(line)
+"""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("page", GUIDE)
 def test_the_code_blocks_of_the_guide_run(page, tmp_path):
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
            "MPLBACKEND": "Agg"}
     env.pop("LSTMAC_FAULT", None)
-    python = []
+    err = open(tmp_path / "python-stderr.txt", "w")
+    py = subprocess.Popen([sys.executable, "-c", DRIVER], cwd=tmp_path, env=env, stdin=subprocess.PIPE,
+                          stdout=subprocess.PIPE, stderr=err, text=True)
     ran = 0
-    for lang, attrs, code in blocks(page):
-        if lang == "toml":
-            m = re.search(r'title="([^"]+)"', attrs)
-            if m:
-                (tmp_path / m.group(1)).write_text(code)
-        elif lang == "bash":
-            res = subprocess.run(["bash", "-e", "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
-                                 timeout=900)
-            assert res.returncode == 0, f"{page}: {code}\n{res.stderr[-3000:]}"
-            ran += 1
-        elif lang == "python":
-            python.append(code)
-    if python:
-        script = tmp_path / "blocks.py"
-        script.write_text("\n\n".join(python))
-        res = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
-                             timeout=900)
-        assert res.returncode == 0, f"{page}:\n{res.stderr[-3000:]}"
-        ran += len(python)
+    try:
+        for lang, attrs, code in blocks(page):     # in the page's order, python in one interpreter
+            if lang == "toml":
+                m = re.search(r'title="([^"]+)"', attrs)
+                if m:
+                    (tmp_path / m.group(1)).write_text(code)
+            elif lang == "bash":
+                res = subprocess.run(["bash", "-e", "-c", code], cwd=tmp_path, env=env, capture_output=True,
+                                     text=True, timeout=900)
+                assert res.returncode == 0, f"{page}: {code}\n{res.stderr[-3000:]}"
+                ran += 1
+            elif lang == "python":
+                py.stdin.write(code + "\n#--END-BLOCK--\n")
+                py.stdin.flush()
+                while True:
+                    line = py.stdout.readline()
+                    assert line, f"{page}: the interpreter ended: {(tmp_path / 'python-stderr.txt').read_text()[-3000:]}"
+                    if line.startswith("#--OK--"):
+                        break
+                    assert not line.startswith("#--FAIL--"), \
+                        f"{page}: {code}\n{(tmp_path / 'python-stderr.txt').read_text()[-3000:]}"
+                ran += 1
+    finally:
+        py.stdin.close()
+        py.wait(timeout=60)
+        err.close()
     assert ran >= 1
