@@ -16,13 +16,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-GUIDE = ["installation.md", "tutorial.md", "cluster.md", "api.md"]
 BLOCK = re.compile(r"^```(\w+)([^\n]*)\n(.*?)^```\s*$", re.S | re.M)
 
 
 def blocks(page: str) -> list[tuple[str, str, str]]:
     """``(language, attributes, code)`` of each fenced block of a page."""
     return [(m.group(1), m.group(2), m.group(3)) for m in BLOCK.finditer((ROOT / "docs" / page).read_text())]
+
+
+#: every page of the site with a block that runs (bash or python)
+GUIDE = sorted(p.name for p in (ROOT / "docs").glob("*.md") if any(lang in ("bash", "python") for lang, _, _ in
+                                                                   blocks(p.name)))
 
 
 def test_the_guide_builds_strict(tmp_path):
@@ -78,10 +82,12 @@ def test_the_cli_reference_names_every_command_and_option():
                     assert f"`{flag}" in text, f"{name} {flag}"
 
 
-def test_every_guide_page_has_blocks_that_run():
-    counts = {page: sum(lang in ("bash", "python") for lang, _, _ in blocks(page)) for page in GUIDE}
-    assert all(counts.values()), counts
+def test_the_guide_pages_have_blocks_that_run():
+    assert {"installation.md", "tutorial.md", "cluster.md", "api.md", "controllers.md"} <= set(GUIDE)
+    assert sum(lang in ("bash", "python") for p in GUIDE for lang, _, _ in blocks(p)) >= 15
     assert sum(lang == "toml" and "title=" in attrs for p in GUIDE for lang, attrs, _ in blocks(p)) >= 2
+    langs = {lang for p in (ROOT / "docs").glob("*.md") for lang, _, _ in blocks(p.name)}
+    assert langs <= {"bash", "python", "console", "toml", "text"}, langs     # nothing runs unnoticed
 
 
 DRIVER = """

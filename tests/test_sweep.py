@@ -224,3 +224,41 @@ def test_a_worker_killed_in_a_cell_is_survived_on_a_two_worker_cluster(undisturb
     assert json.loads((out / "run.json").read_text())["workers"] >= 1
     pd.testing.assert_frame_equal(_numbers(out), straight)
     assert (out / "results.parquet").exists() and (out / "figures" / "axis_train_lr.png").exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_on_an_existing_cluster_started_from_the_dask_command_line(undisturbed):
+    """docs/cluster.md's recipe on loopback: `dask scheduler`, `dask worker` with 2 processes, then
+    `lstmac sweep --scheduler ADDRESS --workers 2`."""
+    spec, root, straight = undisturbed
+    file = root / "scheduler.json"
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    env = _env()
+    sched = subprocess.Popen(dask + ["--scheduler-file", str(file), "--port", "0", "--no-dashboard",
+                                     "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        deadline = time.time() + 60
+        while not file.exists() and time.time() < deadline:
+            time.sleep(0.2)
+        address = json.loads(file.read_text())["address"]
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(file),
+                                   "--nworkers", "2", "--nthreads", "1", "--no-dashboard"], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        out = root / "external"
+        res = _sweep(spec, out, "--scheduler", address, "--workers", "2")
+        assert res.returncode == 0, res.stderr
+        pd.testing.assert_frame_equal(_numbers(out), straight)
+        run = json.loads((out / "run.json").read_text())
+        assert run["scheduler"] == address and run["workers"] == 2
+        pids = {_attempts(out, c)[0] for c in ("cell-0000-seed0", "cell-0001-seed0")}
+        assert len(pids) == 2                       # the two cells ran in the two worker processes
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
