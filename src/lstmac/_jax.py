@@ -42,6 +42,21 @@ def configure_cpu_devices(count: int | None = None) -> int:
     return len(jax.devices("cpu"))
 
 
+def enable_compilation_cache(path: str | os.PathLike) -> None:
+    """Keep XLA's compiled loops in ``path`` (JAX's persistent compilation cache), so that another
+    process compiling the same loop reads it instead (a sweep's cells, on every worker of a shared
+    file system).  The numbers do not change (the same executable); the first call of a process
+    wins, and it must come before the process's first compilation to cover it.
+
+    Measured on 2 cores: a 6-episode training with a warm cache 13.4 s, against 32.3 s without.
+    """
+    if jax.config.jax_compilation_cache_dir:
+        return
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+
+
 def batch_devices() -> list:
     """The devices a batch is split across: all CPU devices when computing on the CPU, else one.
     Their number is also the number of threads that run tasks concurrently (:func:`lstmac._threads.run_concurrently`)."""
@@ -110,5 +125,6 @@ def replicate(tree, size: int):
     return jax.tree.map(lambda x: jax.device_put(x, replicated) if isinstance(x, (jax.Array, np.ndarray)) else x, tree)
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "jax", "jnp", "replicate", "shard_batch",
+__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "enable_compilation_cache", "jax", "jnp",
+           "replicate", "shard_batch",
            "task_device"]

@@ -31,6 +31,10 @@ the cell is) and ``result.json`` (its metrics, written atomically last: a cell i
 is there).  A restarted sweep skips the finished cells and resumes the others from their
 checkpoints, so a worker that dies in the middle of a cell costs only the episodes since its last
 checkpoint, and the sweep's numbers are those of an undisturbed one.
+
+The cells share one compilation cache, ``OUT/jax-cache/`` (:func:`lstmac._jax.enable_compilation_cache`):
+a cell whose loops have the shapes of one compiled before reads them instead of compiling them
+again (the same numbers; ``LSTMAC_NO_COMPILATION_CACHE=1`` turns it off).
 """
 
 from __future__ import annotations
@@ -315,14 +319,20 @@ def _evaluate(spec: SweepSpec, plan: CellPlan, ev: Evaluation, models: dict[str,
     return out
 
 
-def run_cell(spec_data: dict[str, Any], cell_data: dict[str, Any], out: str) -> dict[str, Any]:
+def run_cell(spec_data: dict[str, Any], cell_data: dict[str, Any], out: str, cache: str | None = None) -> dict[str, Any]:
     """Compute one cell in ``out`` (its run folder): train (resuming from its checkpoints), evaluate,
-    write ``result.json``.  A finished cell's result is read back.  This is the task a worker runs."""
+    write ``result.json``.  A finished cell's result is read back.  This is the task a worker runs.
+    ``cache``: the sweep's compilation cache (:func:`lstmac._jax.enable_compilation_cache`), shared
+    by the cells of the same shapes."""
     import os
     import socket
     import time
 
+    from .._jax import enable_compilation_cache
     from ..runfolder import lock_folder
+
+    if cache:
+        enable_compilation_cache(cache)
     from ..schema import resolve_config
     from ..training.runs import run_training
 
@@ -518,6 +528,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, cluster: Any = None,
     Raises:
         ConfigError: a cell whose config is invalid (before any work), or OUT holding another sweep.
     """
+    import os
     import time
 
     from ..runfolder import lock_folder
@@ -543,7 +554,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, cluster: Any = None,
         finished = len(results)
         if progress is not None and finished:
             progress(finished, len(cells), "(finished before)")
-        args = [(spec_data, c.to_dict(), str(out / "cells" / c.name)) for c in todo]
+        cache = None if os.environ.get("LSTMAC_NO_COMPILATION_CACHE") else str(out / "jax-cache")
+        args = [(spec_data, c.to_dict(), str(out / "cells" / c.name), cache) for c in todo]
 
         def step(n: int, total: int, key: str, res: Any) -> None:
             results[res["name"]] = res
