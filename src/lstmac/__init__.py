@@ -54,7 +54,7 @@ from .training import TrainConfig, TrainHyperparams
 from .training.trainer import Trainer
 from .model import LoadedModel, load_model, save_model
 from .config import Config, build, load_config
-from .schema import register_plant
+from .assembly import register_plant
 from .evaluation import Evaluation, evaluate_models
 from .training.normalisation import Normalisation, normalisation_constants
 from .training.runs import TrainingRun, run_training

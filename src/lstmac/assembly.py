@@ -7,6 +7,9 @@ Only this module turns config models into objects; the objects know nothing of T
 from __future__ import annotations
 
 import math
+import os
+import copy
+import dataclasses
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -19,9 +22,11 @@ from .comparison_settings import setting_models
 from .controllers import AdaptiveNN, ANNConfig, BuildContext, Component
 from .controllers.registry import build_component
 from .model import load_model
-from .plant import ActuatorLimits, LinearPlant, get_plant, matching_gain
+from .plant import PLANT_PRESETS, ActuatorLimits, LinearPlant, get_plant, matching_gain
 from .reference import CustomReference, Doublet, Reference, SquareWave, Step
 from .schema import (
+    PLANT_EXPERIMENTS,
+    REGISTERED_EXPERIMENTS,
     ActuatorConfig,
     Config,
     PlantConfig,
@@ -29,6 +34,8 @@ from .schema import (
     SensorsConfig,
     UncertaintyConfig,
     config_to_dict,
+    read_config_file,
+    resolve_config,
 )
 from .sensors import Sensors
 from .simulator import Simulator
@@ -36,7 +43,7 @@ from .solvers import SOLVERS
 from .uncertainty import Uncertainty, get_uncertainty
 
 __all__ = ["Experiment", "build", "build_plant", "build_uncertainty", "build_reference", "build_actuator",
-           "build_sensors", "build_ann", "default_duration"]
+           "build_sensors", "build_ann", "default_duration", "register_plant"]
 
 
 @dataclass
@@ -175,3 +182,44 @@ def build(config: Config) -> Experiment:
     except (ValueError, TypeError) as exc:
         raise ConfigError(f"invalid configuration: {exc}") from None
     return Experiment(config, plant, design, comps, actuator, reference, unc, sim, float(duration), K_u)
+
+
+def register_plant(name: str, config: str | os.PathLike | dict[str, Any], *, replace: bool = False) -> LinearPlant:
+    """Make a plant given by its matrices a plant preset, with its experiment, for this process: the
+    studies that take a preset name (``lstmac.studies.benchmark.run_benchmark``, the tuning, the
+    sweeps' evaluations) then run on it, the peers with their defaults.
+
+    Arguments:
+        name: the preset's name (not ``b747`` or ``wing-rock``).
+        config: a config file (TOML) or table whose ``[plant]`` gives the matrices (``A_p``, ``B_p``,
+            ``C_p``, names, units, ``limits``); its other tables (``uncertainty``, ``reference``,
+            ``baseline``, ``controller``, ``train``...) are the experiment every command starts from.
+        replace: allow a name that was registered before.
+
+    Returns:
+        The :class:`~lstmac.plant.LinearPlant`.
+
+    Raises:
+        ConfigError: a taken name, or a config that does not validate or gives no matrices.
+
+    Example:
+        >>> plant = register_plant("mass-spring", {"plant": {"A_p": [[0.0, 1.0], [-2.0, -0.5]],
+        ...     "B_p": [[0.0], [1.0]], "C_p": [[1.0], [0.0]]}})
+        >>> plant.n_p
+        2
+    """
+
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"a plant preset name must be a non-empty string, got {name!r}")
+    if name in PLANT_EXPERIMENTS or (name in PLANT_PRESETS and not (replace and name in REGISTERED_EXPERIMENTS)):
+        raise ConfigError(f"the plant preset {name!r} exists" + (" (pass replace=True)" if name in REGISTERED_EXPERIMENTS else ""))
+    data = read_config_file(config) if isinstance(config, (str, os.PathLike)) else copy.deepcopy(dict(config))
+    table = data.get("plant")
+    if not isinstance(table, dict) or "A_p" not in table or table.get("preset") is not None:
+        raise ConfigError(f"register_plant({name!r}): the config's [plant] must give the matrices A_p, B_p, C_p")
+    cfg = resolve_config(data, source=f"the config of plant {name!r}")
+    plant = build_plant(cfg.plant)
+    plant = dataclasses.replace(plant, name=name)
+    PLANT_PRESETS[name] = lambda plant=plant: plant
+    REGISTERED_EXPERIMENTS[name] = {k: v for k, v in data.items() if k != "plant"}
+    return plant

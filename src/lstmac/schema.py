@@ -16,7 +16,6 @@ config describes.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import math
 import tomllib
@@ -43,7 +42,7 @@ from .training.config import TrainConfig
 
 __all__ = ["Config", "load_config", "dump_config", "experiment_defaults", "resolve_config", "config_to_dict",
            "read_config_file", "deep_merge", "MAX_SEED", "PLANT_EXPERIMENTS", "plant_experiment", "chosen_plant",
-           "register_plant"]
+           "REGISTERED_EXPERIMENTS"]
 
 Matrix = list[list[float]]
 Vector = list[float]
@@ -401,58 +400,16 @@ def chosen_plant(layers: list[dict[str, Any]]) -> str | None:
     return plant
 
 
-#: plants registered at run time (:func:`register_plant`): name -> their experiment (the config's tables)
-_REGISTERED: dict[str, dict[str, Any]] = {}
-
-
-def register_plant(name: str, config: str | Path | dict[str, Any], *, replace: bool = False) -> Any:
-    """Make a plant given by its matrices a plant preset, with its experiment, for this process: the
-    studies that take a preset name (``lstmac.studies.benchmark.run_benchmark``, the tuning, the
-    sweeps' evaluations) then run on it, the peers with their defaults.
-
-    Arguments:
-        name: the preset's name (not ``b747`` or ``wing-rock``).
-        config: a config file (TOML) or table whose ``[plant]`` gives the matrices (``A_p``, ``B_p``,
-            ``C_p``, names, units, ``limits``); its other tables (``uncertainty``, ``reference``,
-            ``baseline``, ``controller``, ``train``...) are the experiment every command starts from.
-        replace: allow a name that was registered before.
-
-    Returns:
-        The :class:`~lstmac.plant.LinearPlant`.
-
-    Raises:
-        ConfigError: a taken name, or a config that does not validate or gives no matrices.
-
-    Example:
-        >>> plant = register_plant("mass-spring", {"plant": {"A_p": [[0.0, 1.0], [-2.0, -0.5]],
-        ...     "B_p": [[0.0], [1.0]], "C_p": [[1.0], [0.0]]}})
-        >>> plant.n_p
-        2
-    """
-    from .assembly import build_plant
-    from .plant import PLANT_PRESETS
-
-    if not isinstance(name, str) or not name.strip():
-        raise ConfigError(f"a plant preset name must be a non-empty string, got {name!r}")
-    if name in PLANT_EXPERIMENTS or (name in PLANT_PRESETS and not (replace and name in _REGISTERED)):
-        raise ConfigError(f"the plant preset {name!r} exists" + (" (pass replace=True)" if name in _REGISTERED else ""))
-    data = read_config_file(config) if isinstance(config, (str, Path)) else copy.deepcopy(dict(config))
-    table = data.get("plant")
-    if not isinstance(table, dict) or "A_p" not in table or table.get("preset") is not None:
-        raise ConfigError(f"register_plant({name!r}): the config's [plant] must give the matrices A_p, B_p, C_p")
-    cfg = resolve_config(data, source=f"the config of plant {name!r}")
-    plant = build_plant(cfg.plant)
-    plant = dataclasses.replace(plant, name=name)
-    PLANT_PRESETS[name] = lambda plant=plant: plant
-    _REGISTERED[name] = {k: v for k, v in data.items() if k != "plant"}
-    return plant
+#: plants registered at run time (:func:`lstmac.assembly.register_plant`): name -> their experiment
+#: (the config's tables but [plant])
+REGISTERED_EXPERIMENTS: dict[str, dict[str, Any]] = {}
 
 
 def plant_experiment(plant: str | None, command: str = "simulate") -> dict[str, Any]:
     """The experiment defaults of a plant preset for a command (see :data:`PLANT_EXPERIMENTS`; a plant
-    of :func:`register_plant`: its config's tables, for every command)."""
-    if plant in _REGISTERED:
-        return {**copy.deepcopy(_REGISTERED[plant]), "plant": {"preset": plant}}
+    of :func:`lstmac.assembly.register_plant`: its config's tables, for every command)."""
+    if plant in REGISTERED_EXPERIMENTS:
+        return {**copy.deepcopy(REGISTERED_EXPERIMENTS[plant]), "plant": {"preset": plant}}
     presets = PLANT_EXPERIMENTS.get(plant or "b747", PLANT_EXPERIMENTS["b747"])
     if command not in presets:
         if command.startswith("train_"):
