@@ -107,7 +107,6 @@ def cli_reference() -> str:
             flags = ", ".join(act.option_strings) or act.dest
             meta = "" if act.nargs == 0 else f" {act.metavar or act.dest.upper()}" if act.option_strings else ""
             extra = f" (choices: {', '.join(map(str, act.choices))})" if act.choices else ""
-            lines.append(f"| `{flags}{meta}` | {_cell((act.help or '') % {} if '%' not in (act.help or '') else act.help)}"
-                         f"{_cell(extra)} |")
+            lines.append(f"| `{flags}{meta}` | {_cell(act.help or '')}{_cell(extra) and ' ' + _cell(extra)} |")
         lines.append("")
     return "\n".join(lines)
