@@ -7,6 +7,8 @@ cluster against the same search in one process:
 
 Every step runs the command line in another process, timed from outside:
 
+0. ``lstmac train`` of a tiny config, N processes one after another and N at once: what the machine
+   gives N processes (the naive reference of the speed-up);
 1. ``lstmac sweep SWEEP --no-cluster`` (the cells one after another) and ``--workers N`` (the local
    cluster): wall-clock time, and whether the two results tables hold the same numbers;
 2. the same cluster sweep, one worker killed (SIGKILL) while a cell trains: the cell's attempts,
@@ -33,6 +35,22 @@ from pathlib import Path
 import pandas as pd
 
 from lstmac.io import atomic_write_text, run_metadata, write_json
+
+
+#: the plain trainings of the naive reference (tests/test_crash_safety.py's tiny run)
+TINY = """seed = 0
+[train]
+episodes = 6
+ramp_episodes = 2
+duration = 4.0
+hidden_size = 8
+val_every = 2
+val_scales = [0.5]
+val_random = 0
+checkpoint_every = 2
+normalisation_runs = 4
+offset_samples = 20
+"""
 
 
 def lstmac(*args: str) -> list[str]:
@@ -91,11 +109,30 @@ def main() -> int:
     args = ap.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("serial", "cluster", "fault", "resume", "tune-local", "tune-cluster"):
+    for sub in ("serial", "cluster", "fault", "resume", "tune-local", "tune-cluster", "plain-0"):
         if (out / sub).exists():
             raise SystemExit(f"{out / sub} exists: give a fresh --out")
     rec: dict = {"sweep": str(args.sweep), "workers": args.workers}
     sweep = lstmac("sweep", str(args.sweep), "--quiet", "--out")
+
+    # the naive reference: what this machine gives N processes at once, against one after another
+    print("0. N plain trainings one after another and at once", flush=True)
+    cfg = out / "tiny.toml"
+    cfg.write_text(TINY)
+    env = {**os.environ, "LSTMAC_CPU_DEVICES": "1"}
+    train = [lstmac("train", "--config", str(cfg), "--quiet", "--out", str(out / f"plain-{i}")) for i in range(2 * args.workers)]
+    t0 = time.perf_counter()
+    for cmd in train[: args.workers]:
+        subprocess.run(cmd, check=True, capture_output=True, env=env)
+    one_by_one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+             for cmd in train[args.workers:]]
+    if any(p.wait() != 0 for p in procs):
+        raise SystemExit("a plain training failed")
+    rec["plain"] = {"one_after_another_s": one_by_one, "at_once_s": time.perf_counter() - t0}
+    rec["plain"]["speedup"] = one_by_one / rec["plain"]["at_once_s"]
+    print(f"   {rec['plain']}", flush=True)
 
     print("1. the cells one after another", flush=True)
     rec["serial_s"] = timed(sweep + [str(out / "serial"), "--no-cluster"])
@@ -173,7 +210,11 @@ def main() -> int:
              f"| local cluster, a worker killed in a cell | {f['seconds']:.0f} | {f['same']} |",
              f"| local cluster, killed after {r['killed_after_s']:.0f} s and run again | {r['killed_after_s'] + r['rerun_s']:.0f} "
              f"({r['rerun_s']:.0f} the second run) | {r['same']} |", "",
-             f"Speed-up of the cluster: {rec['serial_s'] / rec['cluster_s']:.2f}x with {args.workers} workers.", "",
+             f"Speed-up of the cluster: {rec['serial_s'] / rec['cluster_s']:.2f}x with {args.workers} workers. The "
+             f"naive reference, measured in the same run: {args.workers} plain `lstmac train` processes at once "
+             f"against one after another give {rec['plain']['speedup']:.2f}x "
+             f"({rec['plain']['one_after_another_s']:.0f} s one after another, {rec['plain']['at_once_s']:.0f} s at "
+             "once): the most this machine gives any N processes.", "",
              f"**The worker killed**: {f['killed']['cell']}'s worker (pid {f['killed']['pid']}), SIGKILL after "
              f"{f['killed']['episodes_done']} checkpointed episodes, {f['killed']['at_s']:.0f} s into the sweep; the "
              f"cell started {f['attempts'][f['killed']['cell']]} times, every other cell once "
