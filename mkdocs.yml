@@ -60,6 +60,7 @@ nav:
       - Learned controllers: learned_results.md
       - Learned, f_train alone: learned_ftrain_results.md
       - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md
+      - The cluster: cluster_results.md
   - Reference:
       - Python API: api.md
       - Config reference: reference/config.md
