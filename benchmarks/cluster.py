@@ -105,13 +105,37 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--trials", type=int, default=60)
     ap.add_argument("--tune", nargs=2, default=["cl-mrac", "limits"], metavar=("KIND", "SETTING"))
+    ap.add_argument("--tune-seeds", type=int, nargs="+", default=[0, 1, 2],
+                    help="the searches' sampler seeds (default 0 1 2: each search in one process and on the cluster)")
+    ap.add_argument("--steps", nargs="+", choices=["sweep", "tune"], default=["sweep", "tune"],
+                    help="what to measure (the other step's numbers are taken from OUT/cluster.json)")
     ap.add_argument("--docs", type=Path)
     args = ap.parse_args()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("serial", "cluster", "fault", "resume", "tune-local", "tune-cluster", "plain-0"):
-        if (out / sub).exists():
-            raise SystemExit(f"{out / sub} exists: give a fresh --out")
+    subs = {"sweep": ("serial", "cluster", "fault", "resume", "plain-0"), "tune": ("tune-local", "tune-cluster")}
+    for step in args.steps:
+        for sub in subs[step]:
+            if (out / sub).exists():
+                raise SystemExit(f"{out / sub} exists: give a fresh --out (or leave --steps {step} out)")
+    rec: dict = json.loads((out / "cluster.json").read_text()) if (out / "cluster.json").exists() else {}
+    if "sweep" not in args.steps and "serial_s" not in rec:
+        raise SystemExit(f"{out / 'cluster.json'} has no sweep measurement: run --steps sweep first")
+    if "sweep" in args.steps:
+        rec.update(measure_sweep(args, out))
+    if "tune" in args.steps:
+        rec["tune"] = measure_tune(args, out)
+    rec["meta"] = run_metadata(argv=sys.argv[1:])
+    write_json(out / "cluster.json", rec)
+    text = render(rec, args)
+    atomic_write_text(out / "report.md", text)
+    if args.docs:
+        atomic_write_text(args.docs, text)
+    print(text)
+    return 0
+
+
+def measure_sweep(args: argparse.Namespace, out: Path) -> dict:
     rec: dict = {"sweep": str(args.sweep), "workers": args.workers}
     sweep = lstmac("sweep", str(args.sweep), "--quiet", "--out")
 
@@ -185,33 +209,45 @@ def main() -> int:
                      "same": same(out / "serial", out / "resume")}
     print(f"   {rec['resume']}", flush=True)
 
+    return rec
+
+
+def measure_tune(args: argparse.Namespace, out: Path) -> dict:
     kind, setting = args.tune
     print("5. tuning in one process and on the cluster", flush=True)
-    tune = lstmac("tune", "--controllers", kind, "--setting", setting, "--trials", str(args.trials), "--quiet", "--out")
-    rec["tune"] = {}
-    for name, extra in (("local", []), ("cluster", ["--workers", str(args.workers)])):
-        secs = timed(tune + [str(out / f"tune-{name}"), *extra])
-        data = json.loads((out / f"tune-{name}" / f"trials_b747_{setting}_{kind}.json").read_text())
-        rec["tune"][name] = {"seconds": secs, "best_J": data["best_value"], "trials": len(data["trials"]),
-                             "best": data["best"]}
-        print(f"   {name}: {rec['tune'][name]}", flush=True)
-    rec["meta"] = run_metadata(argv=sys.argv[1:])
-    write_json(out / "cluster.json", rec)
+    res: dict = {"kind": kind, "setting": setting, "trials": args.trials, "runs": {"local": [], "cluster": []}}
+    for seed in args.tune_seeds:
+        tune = lstmac("tune", "--controllers", kind, "--setting", setting, "--trials", str(args.trials), "--seed",
+                      str(seed), "--quiet", "--out")
+        for name, extra in (("local", []), ("cluster", ["--workers", str(args.workers)])):
+            folder = out / f"tune-{name}" / f"seed-{seed}"
+            secs = timed(tune + [str(folder), *extra])
+            data = json.loads((folder / f"trials_b747_{setting}_{kind}.json").read_text())
+            res["runs"][name].append({"seed": seed, "seconds": secs, "best_J": data["best_value"],
+                                      "trials": len(data["trials"]), "best": data["best"]})
+            print(f"   {name}, seed {seed}: {res['runs'][name][-1]}", flush=True)
+    return res
+
+
+def render(rec: dict, args: argparse.Namespace) -> str:
+    import numpy as np
 
     f = rec["fault"]
     r = rec["resume"]
+    t = rec["tune"]
     lines = ["# The cluster's measurements", "",
-             f"`python benchmarks/cluster.py {' '.join(sys.argv[1:])}` on this machine ({os.cpu_count()} cores), "
-             f"{time.strftime('%Y-%m-%d')}.", "",
-             f"## A sweep of {rec['cells']} cells ({args.sweep})", "",
+             f"`python benchmarks/cluster.py --out {args.out} --docs docs/cluster_results.md` on this machine "
+             f"({os.cpu_count()} cores), {time.strftime('%Y-%m-%d')} (the sweep and the tuning can be measured apart: "
+             "`--steps sweep`, `--steps tune`).", "",
+             f"## A sweep of {rec['cells']} cells ({rec['sweep']})", "",
              "| run | wall-clock (s) | the same numbers as the cells one after another |", "| --- | --- | --- |",
              f"| the cells one after another (`--no-cluster`) | {rec['serial_s']:.0f} | |",
-             f"| local cluster, {args.workers} workers | {rec['cluster_s']:.0f} | {rec['cluster_same']} |",
+             f"| local cluster, {rec['workers']} workers | {rec['cluster_s']:.0f} | {rec['cluster_same']} |",
              f"| local cluster, a worker killed in a cell | {f['seconds']:.0f} | {f['same']} |",
              f"| local cluster, killed after {r['killed_after_s']:.0f} s and run again | {r['killed_after_s'] + r['rerun_s']:.0f} "
              f"({r['rerun_s']:.0f} the second run) | {r['same']} |", "",
-             f"Speed-up of the cluster: {rec['serial_s'] / rec['cluster_s']:.2f}x with {args.workers} workers. The "
-             f"naive reference, measured in the same run: {args.workers} plain `lstmac train` processes at once "
+             f"Speed-up of the cluster: {rec['serial_s'] / rec['cluster_s']:.2f}x with {rec['workers']} workers. The "
+             f"naive reference, measured in the same run: {rec['workers']} plain `lstmac train` processes at once "
              f"against one after another give {rec['plain']['speedup']:.2f}x "
              f"({rec['plain']['one_after_another_s']:.0f} s one after another, {rec['plain']['at_once_s']:.0f} s at "
              "once): the most this machine gives any N processes.", "",
@@ -223,19 +259,23 @@ def main() -> int:
              f"**The sweep killed and run again**: {len(r['finished_before'])} cells were finished when the command "
              f"(client and cluster) was killed; the second run started again only {', '.join(r['ran_again']) or 'none'} "
              f"(the finished cells run again: {', '.join(r['finished_cells_run_again']) or 'none'}).", "",
-             f"## A tuning search: `{kind}`, {setting}, {args.trials} trials", "",
-             "| where | wall-clock (s) | best J | trials |", "| --- | --- | --- | --- |"]
-    for name, t in rec["tune"].items():
-        lines.append(f"| {'one process' if name == 'local' else f'local cluster, {args.workers} workers'} | "
-                     f"{t['seconds']:.0f} | {t['best_J']:.4f} | {t['trials']} |")
+             f"## A tuning search: `{t['kind']}`, {t['setting']}, {t['trials']} trials, sampler seeds "
+             f"{', '.join(str(r['seed']) for r in t['runs']['local'])}", "",
+             "| where | wall-clock per search (s), median [min, max] | best J per seed | best J median |",
+             "| --- | --- | --- | --- |"]
+    for name, runs in t["runs"].items():
+        secs = [r["seconds"] for r in runs]
+        js = [r["best_J"] for r in runs]
+        where = "one process" if name == "local" else f"local cluster, {rec['workers']} workers"
+        lines.append(f"| {where} | "
+                     f"{np.median(secs):.0f} [{min(secs):.0f}, {max(secs):.0f}] | "
+                     f"{', '.join(f'{j:.4f}' for j in js)} | {np.median(js):.4f} |")
     lines += ["", "The cluster's search shares one Optuna study (a journal file) between its workers, each with a TPE "
-              "sampler seeded apart and the constant liar: the same budget, not the same trials."]
-    text = "\n".join(lines) + "\n"
-    atomic_write_text(out / "report.md", text)
-    if args.docs:
-        atomic_write_text(args.docs, text)
-    print(text)
-    return 0
+              "sampler seeded apart and the constant liar: the same budget, not the same trials. Each worker builds "
+              "the objective and compiles its loop before its first trial, so a search of cheap trials is slower on "
+              "a cluster of one machine than in one process; the cluster pays where a trial costs more than that "
+              "start."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
