@@ -364,10 +364,16 @@ def _complete(study: Any) -> list[Any]:
 
 
 def tune_worker(storage: str, name: str, kind: str, plant: str, setting: str, dt: float, duration: float,
-                models: Mapping[str, str] | None, schedules: str, trials: int, seed: int) -> int:
+                models: Mapping[str, str] | None, schedules: str, trials: int, seed: int,
+                cache: str | None = None) -> int:
     """The task of one cluster worker in a distributed search: trials of the shared study ``name`` in
     the journal file ``storage`` until ``trials`` are complete (TPE with the constant liar, seeded per
-    worker).  Returns how many trials this worker completed."""
+    worker).  ``cache``: a compilation cache the workers share (a loop of one structure, a feature
+    set say, compiled once for all of them).  Returns how many trials this worker completed."""
+    from .._jax import enable_compilation_cache
+
+    if cache:
+        enable_compilation_cache(cache)
     optuna = _optuna()
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = optuna.load_study(study_name=name, storage=_journal(storage),
@@ -420,8 +426,9 @@ def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str,
                 if done:
                     progress(min(len(done), trials), trials, min(t.value for t in done[:trials]))
 
+        cache = str(storage.parent / "jax-cache")
         cluster.map(tune_worker, [(str(storage), name, kind, plant, setting, dt, duration, dict(models or {}),
-                                   schedules, trials, seed + 1 + i) for i in range(n)],
+                                   schedules, trials, seed + 1 + i, cache) for i in range(n)],
                     keys=[f"tune-{name}-{i}" for i in range(n)], poll=poll)
         poll()
         return [t.user_attrs["record"] for t in _complete(study)[:trials]]
