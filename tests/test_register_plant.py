@@ -8,6 +8,20 @@ import lstmac
 from lstmac._errors import ConfigError
 from lstmac.studies.benchmark import run_benchmark
 
+@pytest.fixture(autouse=True)
+def _restore_the_presets():
+    """Each test's registrations are taken back: the other tests see the package's presets only."""
+    from lstmac.plant import PLANT_PRESETS
+    from lstmac.schema import REGISTERED_EXPERIMENTS
+
+    before, experiments = dict(PLANT_PRESETS), dict(REGISTERED_EXPERIMENTS)
+    yield
+    PLANT_PRESETS.clear()
+    PLANT_PRESETS.update(before)
+    REGISTERED_EXPERIMENTS.clear()
+    REGISTERED_EXPERIMENTS.update(experiments)
+
+
 MATRICES = {"A_p": [[0.0, 1.0], [-2.0, -0.5]], "B_p": [[0.0], [1.0]], "C_p": [[1.0], [0.0]],
             "state_names": ["pos", "vel"], "limits": {"u_min": -3.0, "u_max": 3.0, "rate_max": 10.0}}
 
