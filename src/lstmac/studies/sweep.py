@@ -246,7 +246,7 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
     Raises:
         ConfigError: a key that is not a config key, a value of the wrong type, an unknown kind.
     """
-    from ..schema import config_to_dict, experiment_defaults, load_config, plant_experiment
+    from ..schema import config_to_dict, experiment_defaults, plant_experiment, resolve_config
     from .tuned import tuned_tables
 
     values = cell.values(spec)
@@ -284,7 +284,7 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
     else:
         base = experiment_defaults(spec.base)
     try:
-        cfg = load_config(None, layer, base=base)
+        cfg = resolve_config(base, layer, source="the sweep's [set] and axes")
     except ConfigError as exc:
         raise ConfigError(f"{cell.name} ({', '.join(f'{k} = {v!r}' for k, v in cell.point.items())}): {exc}") from None
     return CellPlan(setting, kind, net, config_to_dict(cfg), tuned)
