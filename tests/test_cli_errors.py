@@ -120,6 +120,7 @@ TINY = {"train": {"episodes": 2, "ramp_episodes": 1, "duration": 4.0, "hidden_si
                   "offset_samples": 20}}
 
 
+@pytest.mark.slow   # about 50 s: the end-to-end tier keeps the default tier under 8 minutes
 def test_training_folders_refuse_clearly_and_write_nothing(tmp_path, b747_design):
     cfg = L.load_config(None, TINY)
     # a bad --init-model is found before the normalisation runs

@@ -29,6 +29,7 @@ GUIDE = sorted(p.name for p in (ROOT / "docs").glob("*.md") if any(lang in ("bas
                                                                    blocks(p.name)))
 
 
+@pytest.mark.slow
 def test_the_guide_builds_strict(tmp_path):
     pytest.importorskip("mkdocs")
     res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
