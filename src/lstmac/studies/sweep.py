@@ -403,8 +403,8 @@ class SweepResult:
 
     def metric_columns(self) -> list[str]:
         df = self.to_dataframe()
-        return [c for c in df.columns if "." in c and not c.startswith("train.") and c.split(".")[0] not in
-                {a.split(".")[0] for a in self.axes} and not c.endswith((".runs", ".diverged"))]
+        names = tuple(f"{ev.name}." for ev in self.spec.evaluate)
+        return [c for c in df.columns if c.startswith(names) and not c.endswith((".runs", ".diverged"))]
 
     def summary(self) -> Any:
         """One row per point of the axes: the median over the seeds of each metric, and its lowest and
