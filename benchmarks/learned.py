@@ -17,6 +17,9 @@ model per training seed (``--seeds``, default 0 1 2):
      (``--method differentiable``; the actuator's clips with the straight-through surrogate), on
      f_train's scales and ``--generator`` schedules of the Monte Carlo generator's train split;
    * ``warm``: half the episodes supervised, then half differentiable;
+   * ``fine`` (not in the default ``--methods``): the supervised method's model of the setting, then
+     ``--episodes`` differentiable episodes from it, without the k_lstm ramp (twice the budget: a
+     fine-tuning of the supervised row, reported as such);
    * ``differentiable-ftrain`` (with ``--ftrain-alone``): as differentiable, on f_train alone.
 
 The base law runs with its tuned values of the setting (experiments/tuned.toml; the ideal stage
@@ -47,6 +50,8 @@ from lstmac.studies.tuned import tuned_tables
 from lstmac.uncertainty import get_uncertainty
 
 METHODS = ("supervised", "differentiable", "warm")
+#: every method train_chain knows (fine: differentiable from the supervised model of the setting)
+ALL_METHODS = (*METHODS, "differentiable-ftrain", "fine")
 BASES = ("ann", "cl-mrac", "l1", "mrac")
 #: setting -> the training preset of its stage
 PRESETS = {"ideal": "reproduce", "limits": "train_saturation", "real": "train_real"}
@@ -90,8 +95,10 @@ def _training_seconds(folder: Path) -> float:
 
 def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
-                quick: bool = False, scales: list[float] | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
-    """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``."""
+                quick: bool = False, scales: list[float] | None = None,
+                val_generator: int = 0) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+    """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
+    ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
     from lstmac.reproduce import quick_overrides
     from lstmac.schema import experiment_defaults, load_config
 
@@ -104,7 +111,10 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                                init_from=None, progress=progress)
     seconds["ideal"] = _training_seconds(ideal.out)
     out: dict[str, dict[str, list[str]]] = {s: {} for s in settings}
-    for method in methods:
+    supervised_nets: dict[str, list] = {}       # setting -> the supervised method's models (fine's start)
+    if "fine" in methods and "supervised" not in methods:
+        methods = ["supervised", *methods]
+    for method in sorted(methods, key=lambda m: m != "supervised"):
         prev = ideal_nets
         for setting in ("limits", "real"):
             if setting not in settings and not (setting == "limits" and "real" in settings):
@@ -122,11 +132,18 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
             stages = {"supervised": [("recipe", episodes, 0)],
                       "differentiable": [("differentiable", episodes, generator)],
                       "differentiable-ftrain": [("differentiable", episodes, 0)],
-                      "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)]}
+                      "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)],
+                      "fine": [("differentiable", episodes, generator)]}
             seconds[f"{method}_{setting}"] = 0.0
+            if method == "fine":                # from the supervised model of this setting, without a ramp
+                prev = supervised_nets[setting]
             for j, (how, n_ep, gen) in enumerate(stages[method]):
-                layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen,
-                                   **({"ramp_episodes": min(15, n_ep)} if how == "recipe" else {})}}
+                extra = {"ramp_episodes": min(15, n_ep)} if how == "recipe" else {}
+                if how == "differentiable" and val_generator:
+                    extra["val_generator"] = val_generator
+                if method == "fine":
+                    extra["ramp_episodes"] = 0
+                layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
                 scfg = load_config(None, {**over, **layer}, base=experiment_defaults(PRESETS[setting]))
                 scfg = scfg.model_copy(update=keep)
                 where = (peers / "models" / net / setting if peers is not None and base == "ann" and not quick
@@ -135,6 +152,8 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                 run, prev = _train(scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev,
                                    progress=progress)
                 seconds[f"{method}_{setting}"] += _training_seconds(run.out)
+            if method == "supervised":
+                supervised_nets[setting] = prev
             if setting in settings:
                 out[setting][method] = [str(d) for d in run.model_dirs]
     return out, seconds
@@ -218,7 +237,7 @@ def main() -> int:
     ap.add_argument("--peers", type=Path, required=True, help="peers.py's output folder (its saved tables)")
     ap.add_argument("--bases", nargs="+", default=list(BASES))
     ap.add_argument("--networks", nargs="+", default=["lstm"])
-    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=ALL_METHODS)
     ap.add_argument("--ftrain-alone", action="store_true",
                     help="also the differentiable method on f_train alone (differentiable-ftrain)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -227,6 +246,9 @@ def main() -> int:
     ap.add_argument("--settings", nargs="+", default=["limits", "real"])
     ap.add_argument("--train-scales", type=float, nargs="+", default=None,
                     help="the setting stages' f_train scales (default the presets': 0.05 0.12 under the limits)")
+    ap.add_argument("--val-generator", type=int, default=0,
+                    help="the differentiable stages also validate on this many generator train-split schedules "
+                         "at their own scale (after the training ones; default 0: the presets' validation set)")
     ap.add_argument("--cases", nargs="+", default=list(CASES))
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
@@ -249,7 +271,8 @@ def main() -> int:
         for net in args.networks:
             found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
                                       generator=args.generator, settings=args.settings, peers=args.peers,
-                                      progress=False, quick=args.quick, scales=args.train_scales)
+                                      progress=False, quick=args.quick, scales=args.train_scales,
+                                      val_generator=args.val_generator)
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))

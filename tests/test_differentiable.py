@@ -213,6 +213,28 @@ def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b
                    actuator=act).train_uncertainties == [unc]
 
 
+def test_validation_also_runs_generator_train_schedules_after_the_training_ones(b747_design):
+    """[train] val_generator: the validation set gains generator train-split schedules at their own
+    scale, the next ones after the training episodes' on which the base law holds (never the same)."""
+    from lstmac.studies.generator import ScheduleGenerator
+
+    unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.1*exp(x1*x2)")], ("alpha", "q"), name="tiny")
+    act = SaturatingActuator.from_limits(b747_design.plant.limits)
+    hp = TrainHyperparams.defaults(**{**TINY, "generator": 2, "val_generator": 2})
+    tr = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, hp, [0], actuator=act)
+    gen = ScheduleGenerator(b747_design, tr.sim.reference, duration=6.0)
+    train_names = [u.name for u in tr.train_uncertainties[1:]]
+    val_names = [u.name for u in tr.val_uncs]
+    plain = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc,
+                    TrainHyperparams.defaults(**{**TINY, "generator": 2}), [0], actuator=act)
+    assert val_names[:-2] == [u.name for u in plain.val_uncs] and len(val_names) == len(plain.val_uncs) + 2
+    split = {gen.schedule(i, seed=0, split="train").name: i for i in range(16)}
+    assert all(n in split for n in val_names[-2:]) and not set(val_names[-2:]) & set(train_names)
+    assert min(split[n] for n in val_names[-2:]) > max(split[n] for n in train_names)
+    assert [u.name for u in plain.train_uncertainties] == [u.name for u in tr.train_uncertainties]  # unchanged
+    assert np.isfinite(tr.validation_score(tr.init_params(0)))
+
+
 def test_training_over_the_svd_stack_on_several_cpu_devices_warns_of_the_known_hang(tmp_path, monkeypatch):
     """The normalisation rollouts over CL-MRAC's SVD stack split over CPU devices have hung (docs/training.md):
     the run says so, with the workaround, before it starts them."""

@@ -21,7 +21,7 @@ __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DE
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
 DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate")
 #: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
-LATER_DEFAULTS = {"base": "ann", "generator": 0}
+LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0}
 
 
 class TrainConfig(StrictModel):
@@ -73,6 +73,11 @@ class TrainConfig(StrictModel):
     val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
     val_random: int = Field(4, ge=0, description="random schedules in the validation set")
     val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")
+    val_generator: int = Field(0, ge=0, le=1000, description="validation also on this many schedules of the Monte "
+                               "Carlo generator's train split at their own scale (never its test split): the first "
+                               "ones after the training episodes' (see generator) on which the base law alone holds; "
+                               "a model that breaks one of them scores inf, so the kept model holds at the test's "
+                               "scale (default 0)")
     checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
     normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
@@ -156,6 +161,7 @@ class TrainHyperparams:
     peak_sharpness: float = 20.0
     surrogate: str = "straight-through"
     generator: int = 0
+    val_generator: int = 0
 
     @classmethod
     def from_config(cls, train: TrainConfig, dt: float) -> TrainHyperparams:
@@ -179,7 +185,7 @@ class TrainHyperparams:
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
             precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
             tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
-            generator=train.generator,
+            generator=train.generator, val_generator=train.val_generator,
         )
 
     @classmethod

@@ -138,6 +138,8 @@ class Trainer:
         self.rate_scale = np.where(np.isfinite(rate), rate, 1.0)
         self.ann = ann
         self.val_uncs = validation_set(train_uncertainty, s, seed=0, state_names=design.plant.state_names)
+        # and (val_generator > 0) generator train-split schedules at their own scale, after the training ones
+        self.val_uncs += self._generator_schedules(s.val_generator, skip=s.generator)
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
         record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
@@ -181,9 +183,11 @@ class Trainer:
         runs = runs._replace(scale=scale, init=(self.ann.init(k_ann), comp.init(k_lstm)))
         return self.train_fn(runs, (self.ann, comp))
 
-    def _generator_schedules(self, n: int) -> list[Uncertainty]:
-        """The first ``n`` schedules of the generator's train split (seed 0) on which the base law
-        alone holds in the training loop (a schedule that defeats it teaches nothing)."""
+    def _generator_schedules(self, n: int, skip: int = 0) -> list[Uncertainty]:
+        """The generator's train-split schedules (seed 0) on which the base law alone holds in the
+        training loop (a schedule that defeats it teaches nothing): the ``n`` after the first
+        ``skip`` such ones (the training episodes take the first ``generator``, the validation the
+        next ``val_generator``)."""
         if n == 0:
             return []
         from ..studies.generator import ScheduleGenerator
@@ -193,15 +197,20 @@ class Trainer:
         base = Simulator(self.design, [self.ann], actuator=self.sim.actuator, dt=self.sim.dt,
                          sensors=self.sim.sensors, reference=self.sim.reference)
         chosen: list[Uncertainty] = []
-        for start in range(0, 20 * n, 2 * n):
-            cands = [gen.schedule(i, seed=0, split="train") for i in range(start, start + 2 * n)]
+        need = skip + n
+        # batches of the training selection's size, so that both selections see the same runs (run seed:
+        # the place in the batch) and the validation's never repeat the training's
+        batch = 2 * (s.generator or n)
+        for start in range(0, 10 * batch * -(-need // (batch // 2)), batch):
+            cands = [gen.schedule(i, seed=0, split="train") for i in range(start, start + batch)]
             fn, runs = base.rollout_fn(cands, duration=s.duration, seeds=list(range(len(cands))), record=("e",))
             ok = np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
             chosen += [u for u, good in zip(cands, ok) if good]
-            if len(chosen) >= n:
-                return chosen[:n]
-        raise ConfigError(f"fewer than {n} of the generator's first {20 * n} train schedules hold for the base law "
-                          "alone in the training loop: lower [train] generator")
+            if len(chosen) >= need:
+                return chosen[skip:need]
+        what = "[train] generator" if skip == 0 else "[train] generator + val_generator"
+        raise ConfigError(f"fewer than {need} of the generator's first {start + batch} train schedules hold for the base "
+                          f"law alone in the training loop: lower {what}")
 
     def _ann_only_reference(self) -> np.ndarray:
         """The validation runs' score parts with the ANN alone: the validation loop itself with
