@@ -9,8 +9,10 @@ model per training seed (``--seeds``, default 0 1 2):
 
 1. **ideal**: the reproduction's recipe (experiments/reproduce.toml, 300 episodes) over the base
    law, without limits: the common start of every method (for the ANN, peers.py's own models);
-2. **limits**, then **real**: ``--episodes`` episodes (default 120, the recipe's) in the setting,
-   each stage warm-started from the previous stage's model of the same method, by one of
+2. **limits**, then **real** (and with ``--settings ideal`` an **ideal** stage from the pretraining,
+   without the rate flag, at the limits stage's constant learning rate 1e-3 and 15-episode ramp):
+   ``--episodes`` episodes (default 120, the recipe's) in the setting, each stage warm-started from
+   the previous stage's model of the same method (real from limits), by one of
    * ``supervised``: the paper's target (-f_tilde) with the recipe (train_saturation.toml,
      train_real.toml; rate-informed): peers.py's learned rows, for the ANN;
    * ``differentiable``: the closed loop's tracking cost, its gradient through the whole loop
@@ -24,7 +26,8 @@ model per training seed (``--seeds``, default 0 1 2):
 
 The base law runs with its tuned values of the setting (experiments/tuned.toml; the ideal stage
 with the limits' values), the ANN with the preset's gains (as peers.py's rows).  Every model is
-then run on b747 paper-test x 1 and x 0.1 and on the Monte Carlo benchmark's ``--n`` test schedules
+then run on b747 paper-test x 1 and x 0.1 (``--plant wing-rock``: wing-rock-test x 0.5, with wing
+rock's presets and peers.py's wing-rock models) and on the Monte Carlo benchmark's test schedules
 (the same schedules and run seeds as peers.py's), and its rows join peers.py's saved tables
 (``--peers``), so every ratio to ``mpc`` and ``clairvoyant`` is read in the same tables as the
 peers'.  It writes OUT/report.md (the tables, the training cost per method), OUT/<case>/ with the
@@ -49,14 +52,19 @@ from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchm
 from lstmac.studies.tuned import tuned_tables
 from lstmac.uncertainty import get_uncertainty
 
+sys.path.insert(0, str(Path(__file__).parent))
+from peers import RECIPES  # noqa: E402  (the comparison's own training presets, per plant)
+
 METHODS = ("supervised", "differentiable", "warm")
 #: every method train_chain knows (fine: differentiable from the supervised model of the setting)
 ALL_METHODS = (*METHODS, "differentiable-ftrain", "fine")
 BASES = ("ann", "cl-mrac", "l1", "mrac")
-#: setting -> the training preset of its stage
-PRESETS = {"ideal": "reproduce", "limits": "train_saturation", "real": "train_real"}
-#: case -> (peers.py's folder, schedule, scale or None for random)
-CASES = {"b747-large": ("paper-test", 1.0), "b747-small": ("paper-test", 0.1), "b747-random": ("random", None)}
+#: plant -> setting -> the training preset of its stage (peers.py's)
+PRESETS = {plant: dict(zip(("ideal", "limits", "real"), presets)) for plant, presets in RECIPES.items()}
+#: plant -> case (peers.py's folder) -> (schedule, scale or None for random)
+CASES = {"b747": {"b747-large": ("paper-test", 1.0), "b747-small": ("paper-test", 0.1),
+                  "b747-random": ("random", None)},
+         "wing-rock": {"wing-rock": ("wing-rock-test", 0.5), "wing-rock-random": ("random", None)}}
 
 
 def label(base: str, net: str, method: str) -> str:
@@ -64,13 +72,13 @@ def label(base: str, net: str, method: str) -> str:
     return f"{base}+{net} ({method})"
 
 
-def _base_values(base: str, setting: str) -> dict:
+def _base_values(base: str, setting: str, plant: str = "b747") -> dict:
     """The config layers that put the compensator over ``base`` with its tuned values of ``setting``."""
     if base == "ann":
         return {}
-    values = tuned_tables("b747", setting).get(base, {}).get(base)
+    values = tuned_tables(plant, setting).get(base, {}).get(base)
     if not values:
-        raise SystemExit(f"experiments/tuned.toml has no b747 {setting} values for {base}")
+        raise SystemExit(f"experiments/tuned.toml has no {plant} {setting} values for {base}")
     return {"controller": {base: dict(values)}}
 
 
@@ -96,7 +104,7 @@ def _training_seconds(folder: Path) -> float:
 def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
                 quick: bool = False, scales: list[float] | None = None,
-                val_generator: int = 0) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+                val_generator: int = 0, plant: str = "b747") -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
     ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
     from lstmac.reproduce import quick_overrides
@@ -104,9 +112,12 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
 
     seconds: dict[str, float] = {}
     small = {**quick_overrides()["train"], "duration": 10.0} if quick else {}
-    ideal_over = {"train": {**small, "network": net, "base": base}, **_base_values(base, "limits")}
-    cfg = load_config(None, ideal_over, base=experiment_defaults(PRESETS["ideal"]))
-    own = peers / "models" / net / "ideal" if peers is not None and base == "ann" and not quick else None
+    presets = PRESETS[plant]
+    ideal_over = {"train": {**small, "network": net, "base": base}, **_base_values(base, "limits", plant)}
+    cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
+    # peers.py's models (the ANN's rows): PEERS/models/<net>/ for the b747, PEERS/models/<plant>/<net>/ else
+    theirs = None if peers is None else peers / "models" / ("" if plant == "b747" else plant) / net
+    own = theirs / "ideal" if theirs is not None and base == "ann" and not quick else None
     ideal, ideal_nets = _train(cfg, own or root / f"{base}+{net}" / "ideal", seeds, normalisation=None,
                                init_from=None, progress=progress)
     seconds["ideal"] = _training_seconds(ideal.out)
@@ -116,18 +127,21 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
         methods = ["supervised", *methods]
     for method in sorted(methods, key=lambda m: m != "supervised"):
         prev = ideal_nets
-        for setting in ("limits", "real"):
+        for setting in ("ideal", "limits", "real"):
             if setting not in settings and not (setting == "limits" and "real" in settings):
                 continue
+            chain = prev                # the ideal stage starts from the pretraining and leaves the chain as it is
             train = {**small, "hidden_size": cfg.train.hidden_size, "precision": cfg.train.precision,
-                     "network": net, "rate_info": True, "base": base}
+                     "network": net, "rate_info": setting != "ideal", "base": base}
+            if setting == "ideal":      # the other stages' optimiser: constant 1e-3, a 15-episode ramp
+                train.update(lr=1e-3, lr_schedule="constant", ramp_episodes=15)
             if quick:
                 train["episodes"] = max(2, episodes)
             if scales:                  # the setting stage's training scales instead of the preset's
                 train["scales"] = list(scales)
-            over = {"train": train, **_base_values(base, setting)}
+            over = {"train": train, **_base_values(base, setting, plant)}
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
-            if base == "ann" and setting == "limits":   # peers.py's rows: the ideal training's ANN
+            if base == "ann" and setting in ("ideal", "limits"):   # peers.py's rows: the ideal training's ANN
                 keep["controller"] = cfg.controller
             stages = {"supervised": [("recipe", episodes, 0)],
                       "differentiable": [("differentiable", episodes, generator)],
@@ -144,28 +158,30 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                 if method == "fine":
                     extra["ramp_episodes"] = 0
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
-                scfg = load_config(None, {**over, **layer}, base=experiment_defaults(PRESETS[setting]))
+                scfg = load_config(None, {**over, **layer}, base=experiment_defaults(presets[setting]))
                 scfg = scfg.model_copy(update=keep)
-                where = (peers / "models" / net / setting if peers is not None and base == "ann" and not quick
-                         and method == "supervised" else root / f"{base}+{net}" / method / setting
+                where = (theirs / setting if theirs is not None and base == "ann" and not quick
+                         and method == "supervised" and setting != "ideal" else root / f"{base}+{net}" / method / setting
                          / (f"stage-{j}" if len(stages[method]) > 1 else ""))
                 run, prev = _train(scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev,
                                    progress=progress)
                 seconds[f"{method}_{setting}"] += _training_seconds(run.out)
             if method == "supervised":
                 supervised_nets[setting] = prev
+            if setting == "ideal":
+                prev = chain
             if setting in settings:
                 out[setting][method] = [str(d) for d in run.model_dirs]
     return out, seconds
 
 
-def run_rows(setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]], peer: BenchmarkResult,
+def run_rows(plant: str, setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]], peer: BenchmarkResult,
              *, saved: Path, resume: bool, log) -> list[ControllerRuns]:
     """Every learned row on one case's schedules (those of ``peer``, peers.py's saved table), each
     saved to ``saved/<label>.json`` with its model folders (a resumed run takes it back)."""
     from lstmac.plant import get_plant
 
-    sched, scale = CASES[case]
+    sched, scale = CASES[plant][case]
     out = []
     for name, (kind, net, dirs) in rows.items():
         f = saved / f"{name.replace(' ', '_').replace('(', '').replace(')', '')}.json"
@@ -175,12 +191,12 @@ def run_rows(setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]
                 out.append(ControllerRuns.from_dict(data["row"]))
                 continue
         log(f"  {case} {setting}: {name}")
-        kw = dict(plant="b747", controllers=[kind], setting=setting, models={net: dirs},
-                  tuned=tuned_tables("b747", setting), duration=peer.duration)
+        kw = dict(plant=plant, controllers=[kind], setting=setting, models={net: dirs},
+                  tuned=tuned_tables(plant, setting), duration=peer.duration)
         if sched == "random":
             res = run_benchmark(n=peer.n, seed=peer.seed, **kw)
         else:
-            pl = get_plant("b747")
+            pl = get_plant(plant)
             unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
             res = run_benchmark(schedules=[unc], schedule_name=peer.schedule, run_seeds=peer.run_seeds, **kw)
         if list(res.run_seeds) != list(peer.run_seeds):
@@ -229,12 +245,13 @@ def main() -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    sys.path.insert(0, str(Path(__file__).parent))
     from peers import _results, headline, compact_table      # the comparison's own tables
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--peers", type=Path, required=True, help="peers.py's output folder (its saved tables)")
+    ap.add_argument("--plant", default="b747", choices=sorted(CASES),
+                    help="the plant (default b747; wing-rock: wing-rock-test x 0.5 and the Monte Carlo schedules)")
     ap.add_argument("--bases", nargs="+", default=list(BASES))
     ap.add_argument("--networks", nargs="+", default=["lstm"])
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=ALL_METHODS)
@@ -249,13 +266,18 @@ def main() -> int:
     ap.add_argument("--val-generator", type=int, default=0,
                     help="the differentiable stages also validate on this many generator train-split schedules "
                          "at their own scale (after the training ones; default 0: the presets' validation set)")
-    ap.add_argument("--cases", nargs="+", default=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=None, help="peers.py's case folders (default: the plant's)")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--work", type=Path, default=None,
                     help="where the models and the rows live (default OUT): runs into other OUT folders over the "
                          "same --work share them (one process per base law at a time)")
     args = ap.parse_args()
+    plant = args.plant
+    args.cases = list(CASES[plant]) if args.cases is None else args.cases
+    unknown = [c for c in args.cases if c not in CASES[plant]]
+    if unknown:
+        ap.error(f"no {plant} case {', '.join(unknown)}; known: {', '.join(CASES[plant])}")
     methods = list(args.methods) + (["differentiable-ftrain"] if args.ftrain_alone else [])
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -272,7 +294,7 @@ def main() -> int:
             found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
                                       generator=args.generator, settings=args.settings, peers=args.peers,
                                       progress=False, quick=args.quick, scales=args.train_scales,
-                                      val_generator=args.val_generator)
+                                      val_generator=args.val_generator, plant=plant)
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
@@ -286,27 +308,29 @@ def main() -> int:
             rows = {label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
                     for b in args.bases for n in args.networks for m in methods
                     if m in models[f"{b}+{n}"].get(setting, {})}
-            learned = run_rows(setting, case, rows, peer, saved=work / "rows" / case / setting, resume=args.resume,
+            learned = run_rows(plant, setting, case, rows, peer, saved=work / "rows" / case / setting, resume=args.resume,
                                log=log)
             merged = BenchmarkResult.from_dict(peer.to_dict())
             merged.controllers += learned
             (out / case).mkdir(parents=True, exist_ok=True)
-            write_json(out / case / f"benchmark_b747_{setting}.json", merged.to_dict())
+            write_json(out / case / f"benchmark_{plant}_{setting}.json", merged.to_dict())
             refs = _results(args.peers / case, "refs").get(setting)
             if refs is not None:
                 pos = {s: i for i, s in enumerate(merged.run_seeds)}
                 sub = merged.subset([pos[s] for s in refs.run_seeds], schedule=refs.schedule)
                 sub.controllers = [c for c in sub.controllers if c.kind not in ("mpc", "clairvoyant")] + [
                     c for c in refs.controllers if c.kind in ("mpc", "clairvoyant")]
-                write_json(out / case / f"refs_b747_{setting}.json", sub.to_dict())
+                write_json(out / case / f"refs_{plant}_{setting}.json", sub.to_dict())
             summary["cases"][f"{case}_{setting}"] = merged.summary()
             write_json(out / "summary.json", summary)
     lines = ["# The training methods over the base laws, against every peer", "",
              "`python benchmarks/learned.py " + " ".join(sys.argv[1:]) + "`", "",
              f"Seeds {' '.join(map(str, args.seeds))}; {args.episodes} episodes per setting stage; "
-             f"the differentiable method on f_train and {args.generator} generator train-split schedules.", ""]
+             f"the differentiable method on the training schedule and {args.generator} generator train-split "
+             "schedules" + (f", validated also on {args.val_generator} more at their own scale" if args.val_generator
+                            else "") + f"; plant {plant}.", ""]
     for setting in args.settings:
-        table = headline(out, setting)
+        table = headline(out, setting) if plant == "b747" else []
         if table:
             lines += [f"## b747 in the {setting} setting (peak and RMS e_q in deg/s, TV of u in deg; 0-60 s)", "",
                       *table, ""]
