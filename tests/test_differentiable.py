@@ -100,33 +100,43 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     assert set(DIFFERENTIABLE_FIELDS) <= set(_fingerprint(diff, [0], nrm)["config"]["train"])
 
 
+#: base law -> (its component class, a value of its own given in the config)
+BASE_LAWS = {"cl-mrac": ("ConcurrentLearningMRAC", ("gamma", 50.0)), "l1": ("L1Adaptive", ("omega", 35.0)),
+             "mrac": ("MRAC", ("gamma", 40.0))}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["differentiable", "recipe"])
-def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method, capsys):
-    """Both methods over CL-MRAC (the supervised target is -f_tilde of its own estimate): the model
-    folder names its base, and the compensated loop runs with it."""
+@pytest.mark.parametrize("base, network", [("cl-mrac", "lstm"), ("l1", "lstm"), ("mrac", "lstm"), ("cl-mrac", "gru"),
+                                           ("l1", "gru"), ("mrac", "gru")])
+def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method, base, network, capsys):
+    """Both methods over CL-MRAC, L1 and MRAC, with either network (the supervised target is
+    -f_tilde of the law's own estimate): the model folder names its base, and the compensated loop
+    runs with it and with the values it was trained over."""
     from lstmac.cli import main
     from lstmac.config import experiment_defaults, load_config
     from lstmac.model import load_model
     from lstmac.reproduce import quick_overrides
     from lstmac.training.runs import experiment_for_training, run_training
 
+    cls, (key, value) = BASE_LAWS[base]
     over = {"train": {**quick_overrides()["train"], "episodes": 2, "ramp_episodes": 1, "duration": 4.0,
-                      "hidden_size": 4, "base": "cl-mrac", "method": method, "val_scales": [0.2]},
-            "controller": {"cl-mrac": {"gamma": 50.0}}}
+                      "hidden_size": 4, "base": base, "network": network, "method": method, "val_scales": [0.2]},
+            "controller": {base: {key: value}}}
     cfg = load_config(base=experiment_defaults("train"), overrides=over)
-    assert type(experiment_for_training(cfg).components[0]).__name__ == "ConcurrentLearningMRAC"
+    assert type(experiment_for_training(cfg).components[0]).__name__ == cls
     run = run_training(cfg, tmp_path / "m", progress=False)
     model = load_model(run.model_dirs[0])
-    assert model.meta["training"]["base"] == "cl-mrac" and model.meta["training"]["method"] == method
+    assert model.meta["training"]["base"] == base and model.meta["training"]["method"] == method
+    assert model.meta["network"]["kind"] == network
     assert np.all(np.isfinite([r["loss"] for r in run.logs[0]]))
     out = tmp_path / "sim"
     capsys.readouterr()
-    assert main(["simulate", "--controller", "cl-mrac+lstm", "--model", str(run.model_dirs[0]), "--duration", "3",
-                 "--out", str(out)]) == 0
-    assert "running cl-mrac with the values" in capsys.readouterr().out       # the law it was trained over
+    assert main(["simulate", "--controller", f"{base}+{network}", "--model", str(run.model_dirs[0]), "--duration",
+                 "3", "--out", str(out)]) == 0
+    assert f"running {base} with the values" in capsys.readouterr().out       # the law it was trained over
     import tomllib
-    assert tomllib.loads((out / "config.toml").read_text())["controller"]["cl-mrac"]["gamma"] == 50.0
+    assert tomllib.loads((out / "config.toml").read_text())["controller"][base][key] == value
     with pytest.raises(ConfigError, match="base law"):
         load_config(base=experiment_defaults("train"), overrides={"train": {"base": "lstm"}})
 
