@@ -44,6 +44,28 @@ def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
         act.with_surrogate("soft")
 
 
+def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_the_values(b747_design):
+    """rollout_fn(truncate=N): the same trajectory, and a sample after step N has no gradient with
+    respect to the initial state (it has one without truncation); [train] truncate is in seconds."""
+    sim = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)], dt=0.01)
+    unc = L.Uncertainty.from_expressions([(0, 1, "0.5*x1*x2")], ("alpha", "q"))
+    x0 = jnp.asarray([0.01, 0.02])
+
+    def late(fn, runs):
+        return lambda x: jnp.sum(fn(runs._replace(x_p0=x))["x"][60:, :2])
+
+    fn, runs = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",))
+    cut, runs_c = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), truncate=50)
+    assert np.array_equal(np.asarray(fn(runs._replace(x_p0=x0))["x"]), np.asarray(cut(runs_c._replace(x_p0=x0))["x"]))
+    assert float(jnp.max(jnp.abs(jax.grad(late(fn, runs))(x0)))) > 0
+    assert float(jnp.max(jnp.abs(jax.grad(late(cut, runs_c))(x0)))) == 0.0
+    with pytest.raises(ConfigError, match="truncate"):
+        sim.rollout_fn(unc, duration=1.0, seeds=[0], truncate=-1)
+    assert TrainHyperparams.defaults(truncate=1.5).truncate == 150
+    with pytest.raises(ConfigError, match="truncate"):
+        TrainHyperparams.defaults(truncate=0.015)
+
+
 @pytest.fixture(scope="module")
 def diff_trainer(b747_design):
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.1*exp(x1*x2)")], ("alpha", "q"), name="tiny")

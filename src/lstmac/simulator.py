@@ -121,6 +121,7 @@ def _rollout(
     record: tuple[str, ...] | None,
     extrema: tuple[str, ...],
     batched: bool = False,
+    truncate: int = 0,
 ) -> tuple[Array, dict[str, Array], Array]:
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
@@ -247,6 +248,13 @@ def _rollout(
             discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(discs))
         else:
             k = inputs
+        if truncate:
+            # truncated backpropagation: every `truncate` steps the gradient stops at the loop's state
+            # (the plant, the reference model, every component, the actuator, the delay lines); the
+            # values are the same
+            cut = (k % truncate) == 0
+            y, discs, a_prev, real = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a),
+                                                  (y, discs, a_prev, real))
         t = k * dt
         x_true, x_m, conts = y[0], y[1], y[2]
         # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
@@ -418,6 +426,7 @@ class RolloutFn(eqx.Module):
     layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
     mode: str = eqx.field(static=True)       # "single", "vmap" or "map"
     axes: Any = eqx.field(static=True)       # a Runs of 0 / None per field (vmap mode)
+    truncate: int = eqx.field(static=True, default=0)   # steps per window of truncated backpropagation (0: none)
 
     @property
     def batched(self) -> bool:
@@ -437,7 +446,8 @@ class RolloutFn(eqx.Module):
         loop = fn.loop
 
         def one(r: Runs, batched: bool) -> tuple:
-            return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched)
+            return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched,
+                            self.truncate)
 
         if self.mode == "single":
             rows, ext, bad = one(runs, False)
@@ -844,6 +854,7 @@ class Simulator:
         x_p0: np.ndarray | None = None,
         u0: np.ndarray | None = None,
         one_run: bool = False,
+        truncate: int = 0,
     ) -> tuple[RolloutFn, Runs]:
         """The closed loop as a pure function, and its inputs.
 
@@ -858,6 +869,9 @@ class Simulator:
             one_run: ``fn`` runs one run of the batch: ``fn(runs.take(i))`` (the runs share the
                 batch's function table, so one compiled loop serves every schedule of it: a
                 training episode per schedule without a compilation per schedule).
+            truncate: truncated backpropagation: every ``truncate`` steps the gradient stops at
+                the loop's state, so ``jax.grad`` of ``fn`` sees windows of that many steps (the
+                values are the same; default 0, the whole run).
 
         Returns:
             ``(fn, runs)``: ``fn(runs, components=None)`` is a :class:`RolloutFn` returning a
@@ -889,8 +903,10 @@ class Simulator:
         if mode == "map":  # lax.map takes every field per run
             runs = _full_batch(runs, axes, len(uncs))
             axes = Runs(*([0] * len(Runs._fields)))
+        if not (isinstance(truncate, int) and truncate >= 0):
+            raise ConfigError(f"truncate must be a whole number of steps >= 0, got {truncate!r}")
         fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
-                       axes)
+                       axes, truncate)
         return fn, runs
 
     def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,

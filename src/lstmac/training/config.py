@@ -19,9 +19,9 @@ from ..controllers.networks import NETWORKS
 __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DEFAULTS"]
 
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
-DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate")
+DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate", "truncate")
 #: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
-LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0}
+LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0, "truncate": 0.0}
 
 
 class TrainConfig(StrictModel):
@@ -41,6 +41,9 @@ class TrainConfig(StrictModel):
                                   "(log-mean-exp of beta |e_y| / e_scale over the samples, over beta; default 20)")
     surrogate: Literal["straight-through", "smooth"] = Field(
         "straight-through", description="differentiable: the actuator clips' backward pass (lstmac.actuator)")
+    truncate: float = Field(0.0, ge=0, description="differentiable: truncated backpropagation, in windows of this "
+                            "many seconds (the gradient stops at the loop's state between them; a whole multiple of "
+                            "dt; default 0, the whole episode)")
     episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
     ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
@@ -160,6 +163,7 @@ class TrainHyperparams:
     tracking_rate: float = 0.01
     peak_sharpness: float = 20.0
     surrogate: str = "straight-through"
+    truncate: int = 0           # steps of dt per window of truncated backpropagation (0: the whole episode)
     generator: int = 0
     val_generator: int = 0
 
@@ -171,6 +175,9 @@ class TrainHyperparams:
         period = round(T / dt)
         if period < 1 or abs(period * dt - T) > 1e-9:
             raise ConfigError(f"the sampling time T = {T} s must be a whole multiple of dt = {dt} s")
+        truncate = round(train.truncate / dt)
+        if abs(truncate * dt - train.truncate) > 1e-9 or (train.truncate > 0 and truncate < 1):
+            raise ConfigError(f"[train] truncate = {train.truncate} s must be a whole multiple of dt = {dt} s")
         return cls(
             episodes=train.episodes, ramp_episodes=train.ramp_episodes, grad_steps=train.grad_steps,
             scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
@@ -185,6 +192,7 @@ class TrainHyperparams:
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
             precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
             tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
+            truncate=truncate,
             generator=train.generator, val_generator=train.val_generator,
         )
 
