@@ -104,7 +104,8 @@ def _training_seconds(folder: Path) -> float:
 def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
                 quick: bool = False, scales: list[float] | None = None,
-                val_generator: int = 0, plant: str = "b747", diff_lr: float | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+                val_generator: int = 0, plant: str = "b747", diff_lr: float | None = None,
+                surrogate: str | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
     ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
     from lstmac.reproduce import quick_overrides
@@ -157,6 +158,8 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                     extra["val_generator"] = val_generator
                 if how == "differentiable" and diff_lr is not None:
                     extra.update(lr=diff_lr, lr_schedule="constant")
+                if how == "differentiable" and surrogate is not None:
+                    extra["surrogate"] = surrogate
                 if method == "fine":
                     extra["ramp_episodes"] = 0
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
@@ -270,6 +273,9 @@ def main() -> int:
                          "at their own scale (after the training ones; default 0: the presets' validation set)")
     ap.add_argument("--diff-lr", type=float, default=None,
                     help="the differentiable stages' Adam learning rate, constant (default the preset's: 1e-3)")
+    ap.add_argument("--surrogate", default=None, choices=["straight-through", "smooth"],
+                    help="the differentiable stages' backward pass of the actuator's clips (default the config's: "
+                         "straight-through)")
     ap.add_argument("--cases", nargs="+", default=None, help="peers.py's case folders (default: the plant's)")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
@@ -298,7 +304,8 @@ def main() -> int:
             found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
                                       generator=args.generator, settings=args.settings, peers=args.peers,
                                       progress=False, quick=args.quick, scales=args.train_scales,
-                                      val_generator=args.val_generator, plant=plant, diff_lr=args.diff_lr)
+                                      val_generator=args.val_generator, plant=plant, diff_lr=args.diff_lr,
+                                      surrogate=args.surrogate)
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
@@ -333,6 +340,7 @@ def main() -> int:
              f"the differentiable method on the training schedule and {args.generator} generator train-split "
              "schedules" + (f", validated also on {args.val_generator} more at their own scale" if args.val_generator
                             else "") + (f", learning rate {args.diff_lr:g}" if args.diff_lr else "")
+             + (f", the {args.surrogate} surrogate" if args.surrogate else "")
              + f"; plant {plant}.", ""]
     for setting in args.settings:
         table = headline(out, setting) if plant == "b747" else []

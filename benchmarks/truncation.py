@@ -51,13 +51,27 @@ def main() -> int:
     ap.add_argument("--windows", type=float, nargs="+", default=[0.0, 0.5, 1.0, 2.0, 5.0],
                     help="truncation windows in seconds (0: the whole episode)")
     ap.add_argument("--step", type=float, default=1e-3, help="relative step along -g for the descent check")
+    ap.add_argument("--no-base-gradient", action="store_true",
+                    help="with [train] base_gradient = false (the base law's state carries no gradient)")
+    ap.add_argument("--variant", nargs="+", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                    help="rows of [train] settings instead of --windows, e.g. surrogate=smooth truncate=1,"
+                         "surrogate=smooth")
     args = ap.parse_args()
 
     nrm = Normalisation.from_dict(read_json(args.normalisation or args.config.parent / "normalisation.json"))
-    print(f"{'window (s)':>10} | {'|g| median':>10} | {'|g| max':>10} | {'descent':>8} | "
+    import tomllib
+
+    def parse(text: str) -> dict:
+        return {k.strip(): tomllib.loads(f"v = {v.strip()}" if v.strip()[:1] in "-0123456789tf[\"" else
+                                         f'v = "{v.strip()}"')["v"]
+                for k, v in (item.split("=", 1) for item in text.split(",") if item)}
+
+    rows = [(v, parse(v)) for v in args.variant] or [(f"truncate={w:g}", {"truncate": w}) for w in args.windows]
+    print(f"{'[train]':>30} | {'|g| median':>10} | {'|g| max':>10} | {'descent':>8} | "
           f"{'median dJ/J':>11} | {'s per grad':>10}")
-    for window in args.windows:
-        cfg = load_config(args.config, {"train": {"truncate": window}})
+    for name, over in rows:
+        over = {"base_gradient": not args.no_base_gradient, **over}
+        cfg = load_config(args.config, {"train": over})
         exp = experiment_for_training(cfg)
         dt = cfg.simulation.dt
         hp = hyperparams_from_config(cfg.train, dt)
@@ -93,7 +107,7 @@ def main() -> int:
                 falls.append(c1 < c0)
                 changes.append((c1 - c0) / c0)
         secs = secs[1:] or secs                               # the first call compiles
-        print(f"{window:>10g} | {np.median(norms):>10.3g} | {np.max(norms):>10.3g} | "
+        print(f"{name:>30} | {np.median(norms):>10.3g} | {np.max(norms):>10.3g} | "
               f"{np.mean(falls) * 100:>7.0f}% | {np.nanmedian(changes):>+11.2e} | {np.median(secs):>10.2f}", flush=True)
     return 0
 

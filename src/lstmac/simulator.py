@@ -122,6 +122,7 @@ def _rollout(
     extrema: tuple[str, ...],
     batched: bool = False,
     truncate: int = 0,
+    detach: tuple[int, ...] = (),
 ) -> tuple[Array, dict[str, Array], Array]:
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
@@ -255,6 +256,11 @@ def _rollout(
             cut = (k % truncate) == 0
             y, discs, a_prev, real = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a),
                                                   (y, discs, a_prev, real))
+        if detach:
+            # the detached components' own states carry no gradient from one step to the next
+            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])),
+                 *y[3:])
+            discs = tuple(jax.lax.stop_gradient(d) if j in detach else d for j, d in enumerate(discs))
         t = k * dt
         x_true, x_m, conts = y[0], y[1], y[2]
         # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
@@ -427,6 +433,7 @@ class RolloutFn(eqx.Module):
     mode: str = eqx.field(static=True)       # "single", "vmap" or "map"
     axes: Any = eqx.field(static=True)       # a Runs of 0 / None per field (vmap mode)
     truncate: int = eqx.field(static=True, default=0)   # steps per window of truncated backpropagation (0: none)
+    detach: tuple[int, ...] = eqx.field(static=True, default=())   # components whose state carries no gradient
 
     @property
     def batched(self) -> bool:
@@ -447,7 +454,7 @@ class RolloutFn(eqx.Module):
 
         def one(r: Runs, batched: bool) -> tuple:
             return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched,
-                            self.truncate)
+                            self.truncate, self.detach)
 
         if self.mode == "single":
             rows, ext, bad = one(runs, False)
@@ -855,6 +862,7 @@ class Simulator:
         u0: np.ndarray | None = None,
         one_run: bool = False,
         truncate: int = 0,
+        detach: Sequence[int] = (),
     ) -> tuple[RolloutFn, Runs]:
         """The closed loop as a pure function, and its inputs.
 
@@ -872,6 +880,8 @@ class Simulator:
             truncate: truncated backpropagation: every ``truncate`` steps the gradient stops at
                 the loop's state, so ``jax.grad`` of ``fn`` sees windows of that many steps (the
                 values are the same; default 0, the whole run).
+            detach: indices of components whose own state carries no gradient from one step to
+                the next (``jax.grad`` treats it as given at each step; the values are the same).
 
         Returns:
             ``(fn, runs)``: ``fn(runs, components=None)`` is a :class:`RolloutFn` returning a
@@ -905,8 +915,11 @@ class Simulator:
             axes = Runs(*([0] * len(Runs._fields)))
         if not (isinstance(truncate, int) and truncate >= 0):
             raise ConfigError(f"truncate must be a whole number of steps >= 0, got {truncate!r}")
+        detach = tuple(sorted({int(j) for j in detach}))
+        if any(not 0 <= j < len(self.components) for j in detach):
+            raise ConfigError(f"detach names components {list(detach)}, the loop has {len(self.components)}")
         fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
-                       axes, truncate)
+                       axes, truncate, detach)
         return fn, runs
 
     def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,

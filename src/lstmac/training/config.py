@@ -19,9 +19,9 @@ from ..controllers.networks import NETWORKS
 __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DEFAULTS"]
 
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
-DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate", "truncate")
+DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate", "truncate", "base_gradient")
 #: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
-LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0, "truncate": 0.0}
+LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0, "truncate": 0.0, "base_gradient": True}
 
 
 class TrainConfig(StrictModel):
@@ -44,6 +44,9 @@ class TrainConfig(StrictModel):
     truncate: float = Field(0.0, ge=0, description="differentiable: truncated backpropagation, in windows of this "
                             "many seconds (the gradient stops at the loop's state between them; a whole multiple of "
                             "dt; default 0, the whole episode)")
+    base_gradient: bool = Field(True, description="differentiable: the gradient also flows through the base law's "
+                                "own state (its adaptation) from step to step; false takes that state as given at "
+                                "each step (default true)")
     episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
     ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
@@ -164,6 +167,7 @@ class TrainHyperparams:
     peak_sharpness: float = 20.0
     surrogate: str = "straight-through"
     truncate: int = 0           # steps of dt per window of truncated backpropagation (0: the whole episode)
+    base_gradient: bool = True
     generator: int = 0
     val_generator: int = 0
 
@@ -192,7 +196,7 @@ class TrainHyperparams:
             checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
             precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
             tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
-            truncate=truncate,
+            truncate=truncate, base_gradient=train.base_gradient,
             generator=train.generator, val_generator=train.val_generator,
         )
 

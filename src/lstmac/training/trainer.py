@@ -152,7 +152,8 @@ class Trainer:
         self.train_fn, self.train_runs = self.train_sim.rollout_fn(
             self.train_uncertainties if self.one_run else train_uncertainty, duration=s.duration,
             keys=[jax.random.PRNGKey(0)] * len(self.train_uncertainties), record=record, one_run=self.one_run,
-            truncate=s.truncate if self.differentiable else 0)
+            truncate=s.truncate if self.differentiable else 0,
+            detach=(0,) if self.differentiable and not s.base_gradient else ())       # component 0: the base law
         self.val_fn, self.val_runs = self.sim.rollout_fn(self.val_uncs, duration=s.duration,
                                                          keys=[jax.random.PRNGKey(k) for k in self.val_seeds],
                                                          record=("e",))
