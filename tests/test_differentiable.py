@@ -61,6 +61,13 @@ def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_
     assert float(jnp.max(jnp.abs(jax.grad(late(cut, runs_c))(x0)))) == 0.0
     with pytest.raises(ConfigError, match="truncate"):
         sim.rollout_fn(unc, duration=1.0, seeds=[0], truncate=-1)
+    # detach: the ANN's own state (its weights' adaptation) carries no gradient; the values are the same
+    det, runs_d = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), detach=[0])
+    assert np.array_equal(np.asarray(fn(runs._replace(x_p0=x0))["x"]), np.asarray(det(runs_d._replace(x_p0=x0))["x"]))
+    g_full, g_det = jax.grad(late(fn, runs))(x0), jax.grad(late(det, runs_d))(x0)
+    assert float(jnp.max(jnp.abs(g_det))) > 0 and not np.allclose(np.asarray(g_full), np.asarray(g_det), rtol=1e-9)
+    with pytest.raises(ConfigError, match="detach"):
+        sim.rollout_fn(unc, duration=1.0, seeds=[0], detach=[3])
     assert TrainHyperparams.defaults(truncate=1.5).truncate == 150
     with pytest.raises(ConfigError, match="truncate"):
         TrainHyperparams.defaults(truncate=0.015)
