@@ -105,7 +105,7 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                 generator: int, settings: list[str], peers: Path | None, progress: bool,
                 quick: bool = False, scales: list[float] | None = None,
                 val_generator: int = 0, plant: str = "b747", diff_lr: float | None = None,
-                surrogate: str | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+                surrogate: str | None = None, diff_train: dict | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
     ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
     from lstmac.reproduce import quick_overrides
@@ -160,6 +160,8 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                     extra.update(lr=diff_lr, lr_schedule="constant")
                 if how == "differentiable" and surrogate is not None:
                     extra["surrogate"] = surrogate
+                if how == "differentiable" and diff_train:
+                    extra.update(diff_train)
                 if method == "fine":
                     extra["ramp_episodes"] = 0
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
@@ -276,6 +278,8 @@ def main() -> int:
     ap.add_argument("--surrogate", default=None, choices=["straight-through", "smooth"],
                     help="the differentiable stages' backward pass of the actuator's clips (default the config's: "
                          "straight-through)")
+    ap.add_argument("--diff-train", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="more [train] settings of the differentiable stages (TOML values), e.g. tracking_rate=0.1")
     ap.add_argument("--cases", nargs="+", default=None, help="peers.py's case folders (default: the plant's)")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
@@ -283,6 +287,12 @@ def main() -> int:
                     help="where the models and the rows live (default OUT): runs into other OUT folders over the "
                          "same --work share them (one process per base law at a time)")
     args = ap.parse_args()
+    import tomllib
+
+    try:
+        diff_train = {k.strip(): tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.diff_train)}
+    except (ValueError, tomllib.TOMLDecodeError) as exc:
+        ap.error(f"--diff-train takes KEY=VALUE with a TOML value (strings quoted): {exc}")
     plant = args.plant
     args.cases = list(CASES[plant]) if args.cases is None else args.cases
     unknown = [c for c in args.cases if c not in CASES[plant]]
@@ -305,7 +315,7 @@ def main() -> int:
                                       generator=args.generator, settings=args.settings, peers=args.peers,
                                       progress=False, quick=args.quick, scales=args.train_scales,
                                       val_generator=args.val_generator, plant=plant, diff_lr=args.diff_lr,
-                                      surrogate=args.surrogate)
+                                      surrogate=args.surrogate, diff_train=diff_train)
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
@@ -341,6 +351,7 @@ def main() -> int:
              "schedules" + (f", validated also on {args.val_generator} more at their own scale" if args.val_generator
                             else "") + (f", learning rate {args.diff_lr:g}" if args.diff_lr else "")
              + (f", the {args.surrogate} surrogate" if args.surrogate else "")
+             + "".join(f", {k} = {v}" for k, v in diff_train.items())
              + f"; plant {plant}.", ""]
     for setting in args.settings:
         table = headline(out, setting) if plant == "b747" else []
