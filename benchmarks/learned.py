@@ -386,6 +386,10 @@ def main() -> int:
             peaks = {k: [float("nan") if v is None else float(v) for v in vals] for k, vals in old["peaks"].items()}
             mpc = peaks["mpc"]
             top = max(v for v in mpc if v == v)
+            if top < 1e-9:              # no limits: mpc cancels f exactly, a ratio to it means nothing
+                lines += [f"## Peak e_q after each switch, paper-test x 1, {setting}", "",
+                          f"Not shown: `mpc` is exact in the {setting} setting (its peak {top:.1e} deg/s).", ""]
+                continue
             shown = [i for i in range(1, len(starts)) if mpc[i] == mpc[i] and mpc[i] > 0.02 * top]
             lines += [f"## Peak e_q after each switch, paper-test x 1, {setting} (deg/s [x mpc]; learned rows: "
                       "median over the seeds' models)", "",
