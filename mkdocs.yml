@@ -60,6 +60,13 @@ nav:
       - Learned controllers: learned_results.md
       - Learned, f_train alone: learned_ftrain_results.md
       - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md
+      - Learned over CL-MRAC, fine-tuned at scale 1: learned_fine_results.md
+      - Learned, the real setting: learned_real_results.md
+      - Learned, the ideal setting: learned_ideal_results.md
+      - Learned, the GRU: learned_gru_results.md
+      - Learned, wing rock: learned_wing_rock_results.md
+      - Learned, wing rock, validated at scale: learned_wing_rock_val_results.md
+      - Learned, wing rock, rate-penalised: learned_wing_rock_rate_results.md
       - The cluster: cluster_results.md
   - Reference:
       - Python API: api.md
