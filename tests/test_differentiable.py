@@ -126,7 +126,15 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     sup = load_config(base=experiment_defaults("train"), overrides={"train": {"tracking_peak": 3.0}})
     diff = load_config(base=experiment_defaults("train"), overrides={"train": {"method": "differentiable"}})
     assert not set(DIFFERENTIABLE_FIELDS) & set(_fingerprint(sup, [0], nrm)["config"]["train"])
-    assert set(DIFFERENTIABLE_FIELDS) <= set(_fingerprint(diff, [0], nrm)["config"]["train"])
+    # the fields added later are left out at their default, so the differentiable runs written before them resume
+    from lstmac.training.config import LATER_DEFAULTS
+    later = set(DIFFERENTIABLE_FIELDS) & set(LATER_DEFAULTS)
+    assert later == {"truncate", "base_gradient"}
+    assert set(DIFFERENTIABLE_FIELDS) - later <= set(_fingerprint(diff, [0], nrm)["config"]["train"])
+    assert not later & set(_fingerprint(diff, [0], nrm)["config"]["train"])
+    changed = load_config(base=experiment_defaults("train"), overrides={"train": {
+        "method": "differentiable", "truncate": 1.0, "base_gradient": False}})
+    assert later <= set(_fingerprint(changed, [0], nrm)["config"]["train"])
 
 
 #: base law -> (its component class, a value of its own given in the config)
