@@ -67,6 +67,10 @@ nav:
       - Learned, wing rock: learned_wing_rock_results.md
       - Learned, wing rock, validated at scale: learned_wing_rock_val_results.md
       - Learned, wing rock, rate-penalised: learned_wing_rock_rate_results.md
+      - Learned, wing rock, rate-penalised 0.03: learned_wing_rock_rate_mid_results.md
+      - Learned, wing rock, real: learned_wing_rock_real_results.md
+      - Learned, wing rock, real, rate-penalised: learned_wing_rock_real_rate_results.md
+      - Learned, wing rock, ideal: learned_wing_rock_ideal_results.md
       - The cluster: cluster_results.md
   - Reference:
       - Python API: api.md
