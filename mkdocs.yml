@@ -64,6 +64,7 @@ nav:
       - Learned, the real setting: learned_real_results.md
       - Learned, the ideal setting: learned_ideal_results.md
       - Learned, the GRU: learned_gru_results.md
+      - Learned over MRAC: learned_mrac_results.md
       - Learned, validated at scale, rate-penalised 0.03: learned_rate_mid_results.md
       - Learned, wing rock: learned_wing_rock_results.md
       - Learned, wing rock, validated at scale: learned_wing_rock_val_results.md
