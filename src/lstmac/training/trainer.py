@@ -138,14 +138,16 @@ class Trainer:
         self.rate_scale = np.where(np.isfinite(rate), rate, 1.0)
         self.ann = ann
         self.val_uncs = validation_set(train_uncertainty, s, seed=0, state_names=design.plant.state_names)
-        # and (val_generator > 0) generator train-split schedules at their own scale, after the training ones
-        self.val_uncs += self._generator_schedules(s.val_generator, skip=s.generator)
+        # the generator's train-split schedules, selected once: the first `generator` for the episodes,
+        # the next `val_generator` (at their own scale) for the validation
+        picked = self._generator_schedules(s.generator + s.val_generator)
+        self.val_uncs += picked[s.generator:]
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
         record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
         # the episodes' schedules: the training schedule at each of its scales, then (generator > 0)
         # schedules of the generator's train split, in rotation; one compiled loop serves them all
-        self.train_uncertainties = [train_uncertainty] + self._generator_schedules(s.generator)
+        self.train_uncertainties = [train_uncertainty] + picked[:s.generator]
         self.rotation = [(0, float(sc)) for sc in s.scales] + [(j, 1.0) for j in
                                                               range(1, len(self.train_uncertainties))]
         self.one_run = len(self.train_uncertainties) > 1
@@ -185,11 +187,9 @@ class Trainer:
         runs = runs._replace(scale=scale, init=(self.ann.init(k_ann), comp.init(k_lstm)))
         return self.train_fn(runs, (self.ann, comp))
 
-    def _generator_schedules(self, n: int, skip: int = 0) -> list[Uncertainty]:
-        """The generator's train-split schedules (seed 0) on which the base law alone holds in the
-        training loop (a schedule that defeats it teaches nothing): the ``n`` after the first
-        ``skip`` such ones (the training episodes take the first ``generator``, the validation the
-        next ``val_generator``)."""
+    def _generator_schedules(self, n: int) -> list[Uncertainty]:
+        """The first ``n`` schedules of the generator's train split (seed 0) on which the base law
+        alone holds in the training loop (a schedule that defeats it teaches nothing)."""
         if n == 0:
             return []
         from ..studies.generator import ScheduleGenerator
@@ -199,20 +199,18 @@ class Trainer:
         base = Simulator(self.design, [self.ann], actuator=self.sim.actuator, dt=self.sim.dt,
                          sensors=self.sim.sensors, reference=self.sim.reference)
         chosen: list[Uncertainty] = []
-        need = skip + n
-        # batches of the training selection's size, so that both selections see the same runs (run seed:
-        # the place in the batch) and the validation's never repeat the training's
+        # batches of twice the training's count (as before val_generator existed: the same runs, since
+        # a run's seed is its place in the batch, so the training episodes keep their schedules)
         batch = 2 * (s.generator or n)
-        for start in range(0, 10 * batch * -(-need // (batch // 2)), batch):
+        for start in range(0, 10 * batch * -(-n // (batch // 2)), batch):
             cands = [gen.schedule(i, seed=0, split="train") for i in range(start, start + batch)]
             fn, runs = base.rollout_fn(cands, duration=s.duration, seeds=list(range(len(cands))), record=("e",))
             ok = np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
             chosen += [u for u, good in zip(cands, ok) if good]
-            if len(chosen) >= need:
-                return chosen[skip:need]
-        what = "[train] generator" if skip == 0 else "[train] generator + val_generator"
-        raise ConfigError(f"fewer than {need} of the generator's first {start + batch} train schedules hold for the base "
-                          f"law alone in the training loop: lower {what}")
+            if len(chosen) >= n:
+                return chosen[:n]
+        raise ConfigError(f"fewer than {n} of the generator's first {start + batch} train schedules hold for the base "
+                          "law alone in the training loop: lower [train] generator or val_generator")
 
     def _ann_only_reference(self) -> np.ndarray:
         """The validation runs' score parts with the ANN alone: the validation loop itself with
