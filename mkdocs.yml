@@ -66,7 +66,9 @@ nav:
       - Learned, the ideal setting: learned_ideal_results.md
       - Learned, the GRU: learned_gru_results.md
       - Learned over MRAC: learned_mrac_results.md
+      - Learned over MRAC, the real setting: learned_mrac_real_results.md
       - Learned, validated at scale, rate-penalised 0.03: learned_rate_mid_results.md
+      - Learned, validated at scale, rate-penalised 0.03, real: learned_rate_mid_real_results.md
       - Learned, wing rock: learned_wing_rock_results.md
       - Learned, wing rock, validated at scale: learned_wing_rock_val_results.md
       - Learned, wing rock, rate-penalised: learned_wing_rock_rate_results.md
