@@ -63,6 +63,7 @@ nav:
       - Learned over L1, f_train alone: learned_ftrain_l1_results.md
       - Learned over CL-MRAC, fine-tuned at scale 1: learned_fine_results.md
       - Learned, the real setting: learned_real_results.md
+      - Learned, the real setting, f_train alone: learned_ftrain_real_results.md
       - Learned, the ideal setting: learned_ideal_results.md
       - Learned, the GRU: learned_gru_results.md
       - Learned over MRAC: learned_mrac_results.md
