@@ -57,6 +57,7 @@ nav:
   - Results:
       - Benchmark tables: benchmark_results.md
       - References: references_results.md
+      - Every learned row: learned_summary_results.md
       - Learned controllers: learned_results.md
       - Learned, f_train alone: learned_ftrain_results.md
       - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md

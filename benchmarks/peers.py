@@ -432,15 +432,17 @@ def compact_table(results: list[BenchmarkResult]) -> list[str]:
     return markdown_table(header, rows)
 
 
-def headline(out: Path, setting: str) -> list[str]:
+def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case: str = "b747-random",
+             large_name: str = "paper-test x 1") -> list[str]:
     """The b747 in one setting, one row per controller: paper-test x 1 read against mpc, the Monte
     Carlo medians (and 90th percentiles) read against the canceller, and the references' subset read
-    against mpc and the clairvoyant; ordered by the Monte Carlo median peak error."""
+    against mpc and the clairvoyant; ordered by the Monte Carlo median peak error.  ``large_case``,
+    ``mc_case`` and ``large_name``: another plant's case folders (wing rock's)."""
     from lstmac.studies.benchmark import fmt, markdown_table
 
-    large = _results(out / "b747-large").get(setting)
-    mc = _results(out / "b747-random").get(setting)
-    sub = _results(out / "b747-random", "refs").get(setting)
+    large = _results(out / large_case).get(setting)
+    mc = _results(out / mc_case).get(setting)
+    sub = _results(out / mc_case, "refs").get(setting)
     if large is None or mc is None:
         return []
 
@@ -458,7 +460,7 @@ def headline(out: Path, setting: str) -> list[str]:
     def spread(r: dict, key: str) -> str:
         return "" if f"{key}_seed_min" not in r else f" ({fmt(r[key + '_seed_min'])}-{fmt(r[key + '_seed_max'])})"
 
-    header = ["controller", "paper-test x 1: peak [x mpc] (seeds)", "RMS [x mpc]", "TV u",
+    header = ["controller", f"{large_name}: peak [x mpc] (seeds)", "RMS [x mpc]", "TV u",
               f"Monte Carlo ({mc.n}): peak median / p90 [x oracle]", "RMS median / p90 [x oracle]", "TV u",
               "diverged", f"subset ({sub.n if sub else 0}): peak [x mpc, x clairvoyant]", "RMS [x mpc, x clairvoyant]"]
     rows = []
