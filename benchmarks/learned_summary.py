@@ -61,9 +61,15 @@ def recipe(argv: list[str]) -> tuple[str, str]:
     return plant, ", ".join(tag)
 
 
+def _same(a, b) -> bool:
+    """Two rows with the same runs: the same metrics of every run (their names and timings aside)."""
+    da, db = a.to_dict(), b.to_dict()
+    return da["metrics"] == db["metrics"] and da.get("members") == db.get("members")
+
+
 def merge(runs: list[Path], plant: str, case: str, setting: str, stem: str) -> BenchmarkResult | None:
     """One case's table over the runs: the first run's peers, then every run's learned rows."""
-    merged, seen = None, set()
+    merged, seen, peers = None, set(), {}
     for run in runs:
         meta = json.loads((run / "run.json").read_text())
         p, tag = recipe(meta["argv"])
@@ -76,13 +82,14 @@ def merge(runs: list[Path], plant: str, case: str, setting: str, stem: str) -> B
             merged = BenchmarkResult.from_dict(res.to_dict())
             merged.controllers = [c for c in merged.controllers if " (" not in c.kind]
             seen = {c.kind for c in merged.controllers}
+            peers = {c.kind: c for c in merged.controllers}
         elif list(res.run_seeds) != list(merged.run_seeds):
             raise SystemExit(f"{run / case}: other run seeds than {runs[0] / case}'s ({setting})")
         for c in res.controllers:
             if " (" not in c.kind:
                 continue
             kind, method = c.kind[:-1].split(" (", 1)
-            if method == "supervised" and kind in seen:     # the ANN's supervised rows: peers.py's own
+            if kind in peers and _same(c, peers[kind]):     # the ANN's supervised rows: peers.py's own
                 continue
             name = c.kind if not tag or method == "supervised" else f"{kind} ({method}, {tag})"
             if name in seen:

@@ -42,7 +42,9 @@ def _run(folder: Path, argv: list[str], res: BenchmarkResult, learned: dict[str,
 def test_the_summary_keeps_every_learned_row_once_named_by_its_recipe(tmp_path, monkeypatch):
     res = run_benchmark(controllers=["baseline", "oracle"], setting="limits", n=2, seed=1, duration=2.0)
     _run(tmp_path / "a", ["--out", "a"], res, {"ann+lstm (differentiable)": "oracle",
-                                               "ann+lstm (supervised)": "baseline"})
+                                               "ann+lstm (supervised)": "baseline",
+                                               "oracle (supervised)": "oracle",        # the peer's own row: dropped
+                                               "baseline (supervised)": "oracle"})     # another row: kept
     _run(tmp_path / "b", ["--out", "b", "--val-generator", "4"], res,
          {"ann+lstm (differentiable)": "baseline", "ann+lstm (supervised)": "baseline"})
     out = tmp_path / "summary"
@@ -52,7 +54,7 @@ def test_the_summary_keeps_every_learned_row_once_named_by_its_recipe(tmp_path, 
     merged = BenchmarkResult.from_dict(json.loads((out / "b747-random" / "benchmark_b747_limits.json").read_text()))
     kinds = [c.kind for c in merged.controllers]
     assert kinds == ["baseline", "oracle", "ann+lstm (differentiable)", "ann+lstm (supervised)",
-                     "ann+lstm (differentiable, val_generator 4)"]
+                     "baseline (supervised)", "ann+lstm (differentiable, val_generator 4)"]
     # the tagged row is run b's: the baseline's numbers, not run a's (the oracle's)
     rows = {r["controller"]: r for r in merged.summary()}
     assert rows["ann+lstm (differentiable, val_generator 4)"]["peak_e_y_median"] == rows["baseline"]["peak_e_y_median"]
