@@ -40,7 +40,9 @@ def _run(folder: Path, argv: list[str], res: BenchmarkResult, learned: dict[str,
 
 
 def test_the_summary_keeps_every_learned_row_once_named_by_its_recipe(tmp_path, monkeypatch):
-    res = run_benchmark(controllers=["baseline", "oracle"], setting="limits", n=2, seed=1, duration=2.0)
+    res = run_benchmark(controllers=["baseline", "oracle"], setting="limits", n=2, seed=1, duration=8.0)
+    base, oracle = ({r["controller"]: r for r in res.summary()}[k]["peak_e_y_median"] for k in ("baseline", "oracle"))
+    assert base > 2 * oracle            # the two rows differ, so a copy of one is told from the other
     _run(tmp_path / "a", ["--out", "a"], res, {"ann+lstm (differentiable)": "oracle",
                                                "ann+lstm (supervised)": "baseline",
                                                "oracle (supervised)": "oracle",        # the peer's own row: dropped
