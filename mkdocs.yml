@@ -68,6 +68,7 @@ nav:
       - Learned, the ideal setting: learned_ideal_results.md
       - Learned, the GRU: learned_gru_results.md
       - Learned, the GRU over L1: learned_gru_l1_results.md
+      - Learned, the GRU over CL-MRAC: learned_gru_cl_results.md
       - Learned over MRAC: learned_mrac_results.md
       - Learned over MRAC, the real setting: learned_mrac_real_results.md
       - Learned, validated at scale, rate-penalised 0.03: learned_rate_mid_results.md
