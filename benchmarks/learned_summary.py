@@ -69,7 +69,7 @@ def _same(a, b) -> bool:
 
 def merge(runs: list[Path], plant: str, case: str, setting: str, stem: str) -> BenchmarkResult | None:
     """One case's table over the runs: the first run's peers, then every run's learned rows."""
-    merged, seen, peers = None, set(), {}
+    merged, seen, peers, first = None, set(), {}, None
     for run in runs:
         meta = json.loads((run / "run.json").read_text())
         p, tag = recipe(meta["argv"])
@@ -79,12 +79,12 @@ def merge(runs: list[Path], plant: str, case: str, setting: str, stem: str) -> B
         if res is None:
             continue
         if merged is None:
-            merged = BenchmarkResult.from_dict(res.to_dict())
+            merged, first = BenchmarkResult.from_dict(res.to_dict()), run / case
             merged.controllers = [c for c in merged.controllers if " (" not in c.kind]
             seen = {c.kind for c in merged.controllers}
             peers = {c.kind: c for c in merged.controllers}
         elif list(res.run_seeds) != list(merged.run_seeds):
-            raise SystemExit(f"{run / case}: other run seeds than {runs[0] / case}'s ({setting})")
+            raise SystemExit(f"{run / case}: other run seeds than {first}'s ({setting})")
         for c in res.controllers:
             if " (" not in c.kind:
                 continue
