@@ -63,6 +63,7 @@ nav:
       - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md
       - Learned over L1, f_train alone: learned_ftrain_l1_results.md
       - Learned over CL-MRAC, fine-tuned at scale 1: learned_fine_results.md
+      - Learned over CL-MRAC, fine-tuned at scale 1, real: learned_fine_real_results.md
       - Learned, the real setting: learned_real_results.md
       - Learned, the real setting, f_train alone: learned_ftrain_real_results.md
       - Learned, the ideal setting: learned_ideal_results.md
