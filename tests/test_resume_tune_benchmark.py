@@ -77,6 +77,7 @@ def test_tune_killed_after_a_search_resumes_bit_identical(tmp_path, capsys):
     assert "output of `lstmac tune`, not of `lstmac benchmark`" in capsys.readouterr().err
 
 
+@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
 def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, capsys, monkeypatch):
     pytest.importorskip("optuna")
     from lstmac.studies import tuning
@@ -101,6 +102,7 @@ def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, ca
     assert json.loads((out / "manifest.json").read_text())["units"] == ["limits/l1"]
 
 
+@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
 def test_a_resumed_tune_runs_again_only_the_searches_whose_ranges_were_widened_past_their_optimum(tmp_path,
                                                                                                  monkeypatch):
     pytest.importorskip("optuna")

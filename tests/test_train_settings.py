@@ -49,6 +49,7 @@ def test_a_multi_seed_init_folder_warm_starts_each_seed_from_its_own(seed_folder
         init_model_dirs(seed_folder, [3])
 
 
+@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
 def test_train_real_from_a_seed_folder_keeps_the_warm_starts_normalisation(tmp_path, seed_folder, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[train]\nepisodes = 1\nramp_episodes = 0\nduration = 2.0\nhidden_size = 4\nval_every = 1\n"

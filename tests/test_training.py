@@ -283,6 +283,7 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
         assert np.array_equal(x, y)
 
 
+@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
 def test_cli_train_and_simulate_with_model(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[train]\nepisodes = 2\nramp_episodes = 1\nduration = 6.0\nhidden_size = 8\nval_every = 2\n"
