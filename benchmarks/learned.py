@@ -244,16 +244,8 @@ def switch_peaks(setting: str, rows: dict[str, tuple[str, str | None, list[str |
     return starts, out
 
 
-def main() -> int:
-    # one CPU device unless LSTMAC_CPU_DEVICES says otherwise: on this 2-core machine the normalisation
-    # rollouts over CL-MRAC with the SVD stack selection, split over two CPU devices, never returned
-    # (XLA waiting on a buffer with every thread idle; batches of 200 and 1000 runs; 2026-12-21)
-    configure_cpu_devices(None if os.environ.get("LSTMAC_CPU_DEVICES") else 1)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from peers import _results, headline, compact_table      # the comparison's own tables
-
+def parser() -> argparse.ArgumentParser:
+    """learned.py's command line (benchmarks/learned_summary.py reads a run's flags with it)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--peers", type=Path, required=True, help="peers.py's output folder (its saved tables)")
@@ -286,6 +278,20 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=None,
                     help="where the models and the rows live (default OUT): runs into other OUT folders over the "
                          "same --work share them (one process per base law at a time)")
+    return ap
+
+
+def main() -> int:
+    # one CPU device unless LSTMAC_CPU_DEVICES says otherwise: on this 2-core machine the normalisation
+    # rollouts over CL-MRAC with the SVD stack selection, split over two CPU devices, never returned
+    # (XLA waiting on a buffer with every thread idle; batches of 200 and 1000 runs; 2026-12-21)
+    configure_cpu_devices(None if os.environ.get("LSTMAC_CPU_DEVICES") else 1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from peers import _results, headline, compact_table      # the comparison's own tables
+
+    ap = parser()
     args = ap.parse_args()
     import tomllib
 

@@ -9,7 +9,7 @@ and ``refs_*.json``, peers.py's rows and the run's learned rows on the same sche
 seeds), names each learned row by its kind, its method and the run's non-default training flags of the
 differentiable stages
 (``--val-generator``, ``--diff-train``, ``--diff-lr``, ``--surrogate``, ``--train-scales``,
-``--generator``, read from the run's run.json), keeps the first of two rows of the same name (the same
+``--generator``, read from the run's run.json with learned.py's own parser), keeps the first of two rows of the same name (the same
 models; the ANN's supervised rows are peers.py's ``ann+lstm`` and ``ann+gru``), and writes the merged files under OUT/<case>/ and one table per plant and setting, ordered
 by the Monte Carlo median peak error (peers.py's ``headline``), with the plant's other schedules
 (b747 paper-test x 0.1) below it.
@@ -26,39 +26,28 @@ from lstmac.io import atomic_write_text, run_metadata, write_json
 from lstmac.studies.benchmark import BenchmarkResult
 
 sys.path.insert(0, str(Path(__file__).parent))
-from learned import CASES  # noqa: E402
+from learned import CASES, parser  # noqa: E402
 from peers import _results, compact_table, headline  # noqa: E402
 
-#: learned.py's flags that change what a method trains, in the order they are named
-FLAGS = ("--generator", "--train-scales", "--val-generator", "--diff-lr", "--surrogate", "--diff-train")
+#: learned.py's options that change what a method trains (its parser's dests), in the order they are named
+FLAGS = ("generator", "train_scales", "val_generator", "diff_lr", "surrogate", "diff_train")
 
 
 def recipe(argv: list[str]) -> tuple[str, str]:
-    """``(plant, tag)`` of a learned.py command line: the tag names its non-default training flags."""
-    plant, parts, i = "b747", {}, 0
-    while i < len(argv):
-        a = argv[i]
-        vals = []
-        j = i + 1
-        while j < len(argv) and not argv[j].startswith("--"):
-            vals.append(argv[j])
-            j += 1
-        if a == "--plant" and vals:
-            plant = vals[0]
-        elif a in FLAGS:
-            parts[a] = vals
-        i = j
-    defaults = {"--generator": ["8"]}
+    """``(plant, tag)`` of a learned.py command line, read with learned.py's own parser: the tag
+    names the options of FLAGS that differ from their defaults."""
+    ap = parser()
+    args = ap.parse_args(["--out", "-", "--peers", "-", *argv])
     tag = []
-    for flag in FLAGS:
-        vals = parts.get(flag)
-        if vals is None or vals == defaults.get(flag):
+    for dest in FLAGS:
+        value = getattr(args, dest)
+        if value == ap.get_default(dest):
             continue
-        if flag == "--diff-train":
-            tag += [v.replace("=", " ") for v in vals]
+        if dest == "diff_train":
+            tag += [v.replace("=", " ") for v in value]
         else:
-            tag.append(f"{flag[2:].replace('-', '_')} {' '.join(vals)}")
-    return plant, ", ".join(tag)
+            tag.append(f"{dest} {' '.join(map(str, value)) if isinstance(value, list) else value}")
+    return args.plant, ", ".join(tag)
 
 
 def _same(a, b) -> bool:
