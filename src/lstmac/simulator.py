@@ -285,7 +285,7 @@ def _rollout(
                           None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
                           _active_f(loop, run, seg, gain))
         ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
-                      flags[0], flags[1], zeros_m, truth)
+                      flags[0], flags[1], zeros_m, truth, y[3] if lag else a_prev)
         discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)

@@ -92,6 +92,12 @@ class Context(NamedTuple):
         truth: in :meth:`Component.sample` only, the :class:`Truth` of the step (the true
             state and the active uncertainty function), for the perfect-knowledge references;
             None at the solver stages.
+        surface: in :meth:`Component.sample` only, the actuator position the plant sees at the step
+            start (m,): the lagged surface under an actuator lag, else ``u_prev`` (what a position
+            sensor on the actuator measures); None at the solver stages.
+        f_late: the true uncertainty of the segment that was active ``late`` steps ago, evaluated at
+            this stage's true state (the references told of a switch late, ``oracle-measured``); zeros
+            unless a component asks for it (:attr:`Component.late_truth`).
     """
 
     t: Array
@@ -107,6 +113,8 @@ class Context(NamedTuple):
     mag_flag: Array
     f_true: Array
     truth: Truth | None = None
+    surface: Array | None = None
+    f_late: Array | None = None
 
 
 class BuildContext(NamedTuple):
@@ -142,6 +150,12 @@ class Component(eqx.Module):
     #: whether the discrete state is a sequence with one row per step (N + 1 rows), of which the
     #: loop hands the component row k at step k (an open-loop input such as ``clairvoyant``'s)
     streams: ClassVar[bool] = False
+
+    @property
+    def late_truth(self) -> int:
+        """Steps by which the true uncertainty this component reads lags the switches (``Context.f_late``
+        and ``Truth.with_f``): 0 for the references told at once and for every realisable controller."""
+        return 0
 
     # ---------------------------------------------------------- signals
     def signal_roles(self) -> Mapping[str, Role]:

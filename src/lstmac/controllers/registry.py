@@ -34,13 +34,18 @@ BUILTIN: dict[str, str] = {
     "lstm": "lstmac.controllers.compensator:Compensator",
     "gru": "lstmac.controllers.compensator:GRUCompensator",
     "oracle": "lstmac.controllers.oracle:Oracle",
+    "oracle-measured": "lstmac.controllers.oracle:MeasuredOracle",
     "mpc": "lstmac.controllers.mpc:MPC",
+    "mpc-measured": "lstmac.controllers.mpc:MeasuredMPC",
     "clairvoyant": "lstmac.controllers.clairvoyant:Clairvoyant",
     "mrac": "lstmac.controllers.mrac:MRAC",
     "cl-mrac": "lstmac.controllers.cl_mrac:ConcurrentLearningMRAC",
     "deep-mrac": "lstmac.controllers.deep_mrac:DeepMRAC",
     "l1": "lstmac.controllers.l1:L1Adaptive",
     "lb-lstm": "lstmac.controllers.lb_lstm:LyapunovLSTM",
+    "indi": "lstmac.controllers.indi:INDI",
+    "eso": "lstmac.controllers.eso:ExtendedStateObserver",
+    "kf-dob": "lstmac.controllers.kf_dob:KalmanDisturbanceObserver",
 }
 
 _REGISTERED: dict[str, type[Component]] = {}
