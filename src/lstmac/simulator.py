@@ -61,6 +61,9 @@ PyTree = Any
 
 SIGNALS = LOOP_SIGNALS
 
+#: when the controllers compute their command: at every solver stage, or once per step (sampled data)
+SAMPLINGS = ("stage", "step")
+
 
 class ClosedLoop(eqx.Module):
     """The fixed part of a rollout: matrices, components, actuator, command, uncertainty table."""
@@ -123,6 +126,7 @@ def _rollout(
     batched: bool = False,
     truncate: int = 0,
     detach: tuple[int, ...] = (),
+    sampling: str = "stage",
 ) -> tuple[Array, dict[str, Array], Array]:
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
@@ -136,6 +140,9 @@ def _rollout(
     streams = tuple(discs0[j] for j in streamed)
     discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
     zeros_m = jnp.zeros(m)
+    # the references told of each switch late (oracle-measured, mpc-measured): one delay for the loop
+    late = max((comp.late_truth for comp in comps), default=0)
+    sampled = sampling == "step"
     # The "real" setting (all static: without sensors or lag the step is unchanged).
     sens = loop.sensors
     noisy = sens is not None and sens.noisy
@@ -157,17 +164,18 @@ def _rollout(
         return jnp.concatenate([x_p, x[n_p:]])
 
     def evaluate(y: PyTree, discs: tuple, tau: Array, t_mid: Array, k: Array, a_prev: Array,
-                 flags: tuple[Array, Array], fn: Any, gain: Array, meas: tuple):
+                 flags: tuple[Array, Array], fn: Any, gain: Array, meas: tuple, late_seg: Any = None):
         x_true, x_m, conts = y[0], y[1], y[2]
         x = measure(x_true, meas)
         e = x - x_m
         x_p = x[:n_p]
         r = loop.reference(tau, t_mid)
-        f = gain * jnp.reshape(fn(x_true[:n_p], tau), (m,))
-        if loop.has_linear:
-            f = f + run.K_lin @ x_true[:n_p]
+        f = true_f(fn, gain, x_true, tau)
+        # the segment active `late` steps ago, evaluated here (the references told of a switch late)
+        f_late = None if late_seg is None else _active_f(loop, run, late_seg[0], late_seg[1])(
+            lambda fl, _: fl(x_true[:n_p], tau), None)
         u_bl = -(loop.K @ x)
-        ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f)
+        ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f, None, None, f_late)
         sig: dict[str, Array] = {}
         dconts = []
         parts, estimates = [u_bl], []
@@ -183,6 +191,11 @@ def _rollout(
         u_cmd = sum(parts[1:], parts[0])                                          # eq 13: u_bl + every CONTROL
         f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m        # the sum of the ESTIMATEs
         return x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts)
+
+    def true_f(fn: Any, gain: Array, x_true: Array, tau: Array) -> Array:
+        """The active segment's f at the true plant state (its gain and matched linear term included)."""
+        f = gain * jnp.reshape(fn(x_true[:n_p], tau), (m,))
+        return f + run.K_lin @ x_true[:n_p] if loop.has_linear else f
 
     # One run: one small product per derivative with [A, B, B_m] (fewer XLA:CPU kernels).
     # A batch: three products, which vectorise better over the batch axis.
@@ -207,17 +220,24 @@ def _rollout(
 
     def make_branch(fn: Any):
         def branch(ops: tuple) -> tuple:
-            y, discs, t, k, seg, a_prev, flags, gain, meas, u_late = ops
+            y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg = ops
             t_mid = t + 0.5 * dt
             x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(y, discs, t, t_mid, k, a_prev, flags,
-                                                                               fn, gain, meas)
+                                                                               fn, gain, meas, late_seg)
             # a command delay hands the actuator the command of d steps ago, held over the step
             a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd if u_late is None else u_late, a_prev, dt)
             k1 = derivative(y, x_meas, x_m, r, a_k, f, dconts)
 
             def stage(yc: PyTree, c: float) -> PyTree:
-                _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(yc, discs, t + c * dt, t_mid, k, a_prev, flags,
-                                                                       fn, gain, meas)
+                tc = t + c * dt
+                if sampled:
+                    # a sampled-data controller: the command and the components' derivatives computed at
+                    # t_k are held over the step; the plant, f and the reference model move on
+                    xmeas_c, xmc, rc = measure(yc[0], meas), yc[1], loop.reference(tc, t_mid)
+                    uc, fc, dc = u_cmd, true_f(fn, gain, yc[0], tc), dconts
+                else:
+                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(yc, discs, tc, t_mid, k, a_prev, flags,
+                                                                           fn, gain, meas, late_seg)
                 ac = loop.actuator.stage(uc if u_late is None else u_late, a_k, c * dt)
                 return derivative(yc, xmeas_c, xmc, rc, ac, fc, dc)
 
@@ -278,16 +298,21 @@ def _rollout(
         x = measure(x_true, meas)
         seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
         gain = run.scale * run.gains[seg]
+        late_seg = None
+        if late:
+            # the segment active `late` steps ago (the first segment before t = 0)
+            seg_l = jnp.sum(jnp.maximum(k - late, 0) * dt + 0.5 * dt >= run.starts[1:])
+            late_seg = (seg_l, run.scale * run.gains[seg_l])
         # f_true is not known before the segment is chosen: sample() sees zeros there
         truth = None
         if any(comp.reads_truth for comp in comps):
             truth = Truth(x_true, x_m, y[3] if lag else None,
                           None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
-                          _active_f(loop, run, seg, gain))
+                          _active_f(loop, run, *(late_seg if late else (seg, gain))))
         ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
                       flags[0], flags[1], zeros_m, truth, y[3] if lag else a_prev)
         discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
-        ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late)
+        ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
         if d_cmd:
             real = {**real, "ubuf": real["ubuf"].at[k % d_cmd].set(u_cmd)}
@@ -434,6 +459,7 @@ class RolloutFn(eqx.Module):
     axes: Any = eqx.field(static=True)       # a Runs of 0 / None per field (vmap mode)
     truncate: int = eqx.field(static=True, default=0)   # steps per window of truncated backpropagation (0: none)
     detach: tuple[int, ...] = eqx.field(static=True, default=())   # components whose state carries no gradient
+    sampling: str = eqx.field(static=True, default="stage")         # "stage" or "step" (Simulator's sampling)
 
     @property
     def batched(self) -> bool:
@@ -454,7 +480,7 @@ class RolloutFn(eqx.Module):
 
         def one(r: Runs, batched: bool) -> tuple:
             return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched,
-                            self.truncate, self.detach)
+                            self.truncate, self.detach, self.sampling)
 
         if self.mode == "single":
             rows, ext, bad = one(runs, False)
@@ -609,6 +635,11 @@ class Simulator:
         reference: the command (default: 0.1 step at t = 1 s on every output).
         dt: fixed step (default 0.01 s).
         solver: :class:`~lstmac.RK4` (default) or :class:`~lstmac.Euler`.
+        sampling: when the controllers compute their command. ``"stage"`` (default): at every solver
+            stage, from the state inside the step (a continuous-time idealisation: such a law can react
+            before the next sample); ``"step"``: once per step, from the sample at ``t_k``, the command
+            and the components' state derivatives then held over the step (a digital flight computer:
+            the default of the ``real`` setting).  The actuator ramps inside the step in both.
 
     Example:
         >>> design = ClosedLoopDesign.from_plant("b747")
@@ -626,7 +657,10 @@ class Simulator:
         dt: float = 0.01,
         solver: Solver | None = None,
         sensors: Sensors | None = None,
+        sampling: str = "stage",
     ) -> None:
+        if sampling not in SAMPLINGS:
+            raise ConfigError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, got {sampling!r}")
         if not isinstance(design, ClosedLoopDesign):
             raise ConfigError(f"Simulator needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)), "
                               f"got {type(design).__name__}")
@@ -646,6 +680,7 @@ class Simulator:
         self.dt = float(dt)
         self.solver = solver if solver is not None else RK4()
         self.sensors = sensors
+        self.sampling = str(sampling)
         lag = float(self.actuator.lag)
         if 0 < lag < self.dt / 2:
             raise ConfigError(f"the actuator lag {lag:g} s is shorter than half the step ({self.dt:g} s): the "
@@ -653,7 +688,7 @@ class Simulator:
         if sensors is not None:
             sensors.check(design.plant.n_p)
             sensors.delay_steps(self.dt)
-        model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt)
+        model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt, self.sampling)
         self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp
                                 for comp in self.components)
         #: what the components that plan their runs (``clairvoyant``) reported in the last rollout_fn
@@ -919,7 +954,7 @@ class Simulator:
         if any(not 0 <= j < len(self.components) for j in detach):
             raise ConfigError(f"detach names components {list(detach)}, the loop has {len(self.components)}")
         fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
-                       axes, truncate, detach)
+                       axes, truncate, detach, self.sampling)
         return fn, runs
 
     def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,
@@ -985,7 +1020,7 @@ class Simulator:
         quiet = None if not sens.delay else Sensors(None, delay=sens.delay, delay_on=sens.delay_on,
                                                     n_p=self.design.plant.n_p)
         sim = Simulator(self.design, self.components, actuator=self.actuator, reference=self.reference, dt=self.dt,
-                        solver=self.solver, sensors=quiet)
+                        solver=self.solver, sensors=quiet, sampling=self.sampling)
         fn, runs = sim.rollout_fn(unc, duration=max(1, n_steps) * self.dt, keys=[key], record=(), x_p0=x_p0, u0=u0)
         return int(execute(fn, runs).diverged_step) < 0
 

@@ -70,6 +70,7 @@ class LoopModel(NamedTuple):
     solver: Any
     sensors: Any
     dt: float
+    sampling: str = "stage"      # "stage" or "step": when the loop evaluates the controllers
 
 
 class Context(NamedTuple):

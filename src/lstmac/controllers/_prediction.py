@@ -41,13 +41,15 @@ class PerfectModel(eqx.Module):
     n_p: int = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     sensors_delay: int = eqx.field(static=True, default=0)     # steps of the command delay
+    held: bool = eqx.field(static=True, default=False)         # the loop samples its controllers once per step
 
     @classmethod
     def of(cls, loop: LoopModel) -> PerfectModel:
         d = loop.design
         return cls(jnp.asarray(d.A), jnp.asarray(d.B), jnp.asarray(d.B_m), jnp.asarray(d.A_m),
                    jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, loop.reference, d.plant.n_p,
-                   float(loop.dt), 0 if loop.sensors is None else loop.sensors.command_delay(loop.dt))
+                   float(loop.dt), 0 if loop.sensors is None else loop.sensors.command_delay(loop.dt),
+                   loop.sampling == "step")
 
 
 def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
@@ -170,7 +172,7 @@ def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Ar
     ``u = -K x - f(x_p, t) + delta_j``, over ``len(offsets)`` steps from ``state`` at ``t0``.
 
     Without a command delay the law is evaluated at every solver stage, as the loop evaluates the
-    canceller; under a delay of ``d`` steps the first ``d`` steps apply ``pending`` (the commands
+    canceller (held over each step from its start where the loop samples once per step); under a delay of ``d`` steps the first ``d`` steps apply ``pending`` (the commands
     already sent) and each later command is the law at its step's start, held (a delayed command is
     computed when it is sent, from the state predicted for its arrival).
 
@@ -190,9 +192,10 @@ def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Ar
         t = t0 + j * dt
         delta = offsets[j]
         u0 = law(y[0], t, delta)
-        if n_pending:
-            u_p = pending[jnp.minimum(j, n_pending - 1)]
-            u0 = jnp.where(j < n_pending, u_p, u0)
+        if n_pending or model.held:
+            if n_pending:
+                u_p = pending[jnp.minimum(j, n_pending - 1)]
+                u0 = jnp.where(j < n_pending, u_p, u0)
             a, _, _ = act.sample(u0, a_prev, dt)
             y_new = advance(model, f, r_of, y, u0, a, t)            # held: sent earlier, or delayed
         else:

@@ -191,7 +191,7 @@ class Clairvoyant(Component):
         delay = 0 if model.sensors is None else model.sensors.command_delay(dt)
         a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
         kw = dict(actuator=model.actuator, reference=model.reference, dt=dt, solver=model.solver,
-                  sensors=model.sensors)
+                  sensors=model.sensors, sampling=model.sampling)
         # the start: the perfect-knowledge canceller's command at each step start, as applied
         canceller = Simulator(model.design, [Oracle()], **kw)
         fn_c, runs_c = canceller.rollout_fn(uncertainty, duration=duration, keys=[key], record=("u_cmd", "x", "x_m"),

@@ -30,6 +30,13 @@ matches a law evaluated at every stage, and there ``mpc`` is the canceller.
 
 The reference is a benchmark device, not a controller to fly: it reads the loop's truth,
 which no realisable controller may (``docs/benchmark.md``, "references").
+
+``mpc-measured`` (:class:`MeasuredMPC`) is the same problem, horizon and solver told of each change of
+the uncertainty ``late`` samples late (default 1): at step k it predicts with the function of the
+segment active at ``t_(k-late)``, as a controller that measures learns of a switch at ``t_k`` only
+from the sample at ``t_(k+1)``.  It is the limit a measuring controller can reach (up to the horizon
+and the solver), where ``mpc`` bounds the information.  Both read the noise-free state and model the
+lag and the command delay, so in the real setting they stay lower references.
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ from ..signals import Role
 from ._base import BuildContext, Component, Context, LoopModel, require_design, validated
 from ._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
 
-__all__ = ["MPC", "MPCConfig"]
+__all__ = ["MPC", "MPCConfig", "MeasuredMPC", "MeasuredMPCConfig"]
 
 
 def _cost(e: Array, C: Array, sw: float) -> Array:
@@ -86,7 +93,7 @@ class MPC(Component):
 
     def __init__(self, design: Any, *, model: PerfectModel | None = None, **values: Any) -> None:
         design = require_design(design, "MPC")
-        self.config = validated(MPCConfig, "MPC (mpc)", values)
+        self.config = validated(type(self).Config, f"{type(self).__name__} ({self.kind})", values)
         self.K = jnp.asarray(design.K)
         self.m = design.plant.m
         self.model = model
@@ -133,10 +140,11 @@ class MPC(Component):
 
     def evaluate(self, cont: None, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[dict[str, Array], None]:
         held = disc[1] - ctx.u_bl
-        if self.model is not None and self.model.sensors_delay:
+        if self.model is not None and (self.model.sensors_delay or self.model.held):
             return {"u_mpc": held}, None                 # under a command delay every command is held
         # the canceller's law is evaluated at every stage, as the loop evaluates the canceller
-        return {"u_mpc": jnp.where(disc[2] > 0, -ctx.f_true, held)}, None
+        f = ctx.f_late if self.late_truth else ctx.f_true
+        return {"u_mpc": jnp.where(disc[2] > 0, -f, held)}, None
 
     def sample(self, cont: None, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[Array, Array, Array]:
         if ctx.truth is None:
@@ -221,3 +229,21 @@ class MPC(Component):
             return z.reshape(n_moves, m), u_send, cancel.astype(jnp.float64)
 
         return truth.with_f(solve, disc[0])
+
+
+class MeasuredMPCConfig(MPCConfig):
+    """Settings of the receding-horizon reference told late (``[controller.mpc-measured]``)."""
+
+    late: int = Field(1, ge=1, le=100, description="samples by which it learns of each change of the uncertainty "
+                                                   "(default 1: what a measurement reveals)")
+
+
+class MeasuredMPC(MPC):
+    """``mpc`` told of each switch ``late`` samples late (see the module docstring)."""
+
+    kind: ClassVar[str] = "mpc-measured"
+    Config: ClassVar[type[BaseModel]] = MeasuredMPCConfig
+
+    @property
+    def late_truth(self) -> int:
+        return int(self.config.late)

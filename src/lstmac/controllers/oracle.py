@@ -12,20 +12,33 @@ section 3 quotes about 0.54, 0.081 and 0.19: that reading corresponds to a cance
 command is held over each step (measured here: 0.532, 0.079 and 0.182 deg/s with the
 applied input held over the step).  Without actuator limits it cancels f exactly and the
 tracking error stays at rounding level; there no command held over a step can match it.
+
+``oracle-measured`` (:class:`MeasuredOracle`) is the same canceller told of each change of the
+uncertainty ``late`` samples late (default 1): at step k it cancels the function of the segment
+that was active at ``t_(k-late)``, evaluated at the true state, so the first ``late`` steps of a
+segment run on the previous segment's function.  A controller that measures sees a switch at
+``t_k`` only in the sample at ``t_(k+1)``: this is the limit such a controller can reach with the
+canceller's law, where ``oracle`` is a bound on information nobody has (docs/benchmark.md,
+"References").  It reads the noise-free state and the true f, so in the real setting it stays a
+lower reference.
 """
 
 from __future__ import annotations
 
 from typing import ClassVar
 
-from pydantic import BaseModel
+import equinox as eqx
+from pydantic import BaseModel, Field
 
 from .._jax import Array
 from .._strict import StrictModel
 from ..signals import Role
 from ._base import BuildContext, Component, Context
 
-__all__ = ["Oracle", "OracleConfig"]
+__all__ = ["Oracle", "OracleConfig", "MeasuredOracle", "MeasuredOracleConfig"]
+
+#: the most samples a measured reference may be told late
+MAX_LATE = 100
 
 
 class OracleConfig(StrictModel):
@@ -47,3 +60,42 @@ class Oracle(Component):
 
     def evaluate(self, cont: None, disc: None, ctx: Context) -> tuple[dict[str, Array], None]:
         return {"u_oracle": -ctx.f_true, "f_hat_oracle": ctx.f_true}, None
+
+
+class MeasuredOracleConfig(StrictModel):
+    """Settings of the canceller told late (``[controller.oracle-measured]``)."""
+
+    late: int = Field(1, ge=1, le=MAX_LATE, description="samples by which it learns of each change of the "
+                                                        "uncertainty (default 1: what a measurement reveals)")
+
+
+class MeasuredOracle(Oracle):
+    """The canceller told of each switch ``late`` samples late (see the module docstring):
+    ``u_oracle = -f_(k-late)(x_p, t)`` (CONTROL), ``f_hat_oracle = f_(k-late)`` (ESTIMATE).
+
+    Arguments:
+        late: samples by which it learns of each change of the uncertainty (default 1).
+    """
+
+    kind: ClassVar[str] = "oracle-measured"
+    Config: ClassVar[type[BaseModel]] = MeasuredOracleConfig
+
+    late: int = eqx.field(static=True, default=1)
+
+    def __init__(self, late: int = 1) -> None:
+        from ._base import validated
+        self.late = int(validated(MeasuredOracleConfig, "MeasuredOracle (oracle-measured)", {"late": late}).late)
+
+    @classmethod
+    def from_config(cls, config: MeasuredOracleConfig, build: BuildContext) -> MeasuredOracle:
+        return cls(late=config.late)
+
+    @property
+    def late_truth(self) -> int:
+        return self.late
+
+    def summary(self) -> dict:
+        return {"kind": self.kind, "late": self.late}
+
+    def evaluate(self, cont: None, disc: None, ctx: Context) -> tuple[dict[str, Array], None]:
+        return {"u_oracle": -ctx.f_late, "f_hat_oracle": ctx.f_late}, None

@@ -85,7 +85,8 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
     pl = design.plant
     unit = output_unit or pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))]
     conv = RAD2DEG if unit.startswith("rad") else 1.0
-    model = LoopModel(design, simulator.actuator, simulator.reference, simulator.solver, simulator.sensors, dt)
+    model = LoopModel(design, simulator.actuator, simulator.reference, simulator.solver, simulator.sensors, dt,
+                      simulator.sampling)
     perfect = PerfectModel.of(model)
     act = simulator.actuator
     lag = bool(act.lag)
