@@ -58,8 +58,14 @@ from lstmac.studies.tuned import tuned_tables
 from lstmac.studies.tuning import gain_sweep
 from lstmac.uncertainty import get_uncertainty
 
-PEERS = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm"]
-REFS = ["oracle", "mpc", "clairvoyant"]
+PEERS = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
+#: the references: the canceller told at once and one sample late, the bound on the information (mpc), the
+#: limit a measuring controller can reach (mpc-measured), the clairvoyant optimum
+REFS = ["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"]
+#: the references run on every schedule of a Monte Carlo table (the cheap ones); the others on the subset
+CHEAP_REFS = ["oracle", "oracle-measured"]
+#: the receding-horizon references, run on the subset
+HORIZON_REFS = ["mpc", "mpc-measured"]
 NETWORKS = ("lstm", "gru")
 #: case -> (plant, schedule, scale or None for random, runs or None for --n)
 CASES = {
@@ -252,7 +258,8 @@ def references_for(plant: str) -> dict[str, dict]:
     canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without
     its baseline)."""
     laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
-    return {"mpc": {"mpc": {"horizon": MPC_HORIZON}}, "clairvoyant": {"clairvoyant": {"laws": laws}}}
+    return {"mpc": {"mpc": {"horizon": MPC_HORIZON}}, "mpc-measured": {"mpc-measured": {"horizon": MPC_HORIZON}},
+            "clairvoyant": {"clairvoyant": {"laws": laws}}}
 
 
 def ref_kinds(plant: str, setting: str) -> list[str]:
@@ -296,18 +303,18 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
                             models=models, progress=progress, done=_kept(saved, tuned, models, log, case, setting))
         return res, None
     runs = n if plant == "b747" else max(1, n // 2)
-    res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + ["oracle"], setting=setting,
+    res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + CHEAP_REFS, setting=setting,
                         n=runs, seed=0, tuned=tuned, models=models, progress=progress,
                         done=_kept(saved, tuned, models, log, case, setting))
     if ref_n == 0:
         return res, None
     kept = _kept(saved_refs, tuned, models, log, case, setting, refs=True)
-    if saved_refs is not None and set(kept) >= {"mpc", *({"clairvoyant"} & set(refs))}:
+    if saved_refs is not None and set(kept) >= {*HORIZON_REFS, *({"clairvoyant"} & set(refs))}:
         # the references' subset as it was: its schedules, their indices, and mpc's and the clairvoyant's rows
         pos = {s: i for i, s in enumerate(res.run_seeds)}
         idx = [pos[s] for s in saved_refs.run_seeds]
         sub = res.subset(idx, schedule=saved_refs.schedule)
-        sub.controllers += [kept[k] for k in REFS[1:] if k in kept]
+        sub.controllers += [kept[k] for k in REFS if k in kept and k not in CHEAP_REFS]
         return res, sub
     base = build(controller_config(plant, "baseline", setting))
     schedules = ScheduleGenerator(base.design, base.reference, duration=res.duration).schedules(runs, seed=0,
@@ -335,10 +342,10 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     idx = [idx[j] for j in order]
     # mpc's saved rows stand where they ran on the same schedules with the same settings
     same = saved_refs is not None and list(saved_refs.run_seeds) == [res.run_seeds[i] for i in idx]
-    refs_res = run_benchmark(plant=plant, controllers=["mpc"], setting=setting,
+    refs_res = run_benchmark(plant=plant, controllers=HORIZON_REFS, setting=setting,
                              schedules=[schedules[i] for i in idx], run_seeds=[res.run_seeds[i] for i in idx],
                              schedule_name="subset", duration=res.duration, tuned=tuned, progress=progress,
-                             done={k: v for k, v in kept.items() if k == "mpc"} if same else None)
+                             done={k: v for k, v in kept.items() if k in HORIZON_REFS} if same else None)
     note = "" if not skipped else (f"; passed over, where the clairvoyant's start diverges: "
                                    f"{', '.join(str(i) for i, _ in skipped)}")
     sub = res.subset(idx, schedule=subset_label(idx, runs, note))
@@ -414,7 +421,8 @@ def compact_table(results: list[BenchmarkResult]) -> list[str]:
     names = list(dict.fromkeys(c.kind for r in results for c in r.controllers))
     header = ["controller"]
     for r in results:
-        ref = "mpc" if r.get("mpc") is not None else "oracle"
+        ref = next(label for name, label in (("mpc-measured", "measured"), ("mpc", "mpc"), ("oracle", "oracle"))
+                   if r.get(name) is not None or name == "oracle")
         header.append(f"{r.setting}: peak e_{r.output} ({r.units['y']}) [x {ref}] @ peak du/dt ({r.units['u']}/s), "
                       "diverged")
     rows = []
@@ -425,7 +433,7 @@ def compact_table(results: list[BenchmarkResult]) -> list[str]:
             if srow is None:
                 row.append("")
                 continue
-            ratio = srow.get("peak_e_y_x_mpc", srow.get("peak_e_y_x_oracle"))
+            ratio = srow.get("peak_e_y_x_measured", srow.get("peak_e_y_x_mpc", srow.get("peak_e_y_x_oracle")))
             row.append(f"{fmt(srow['peak_e_y_median'])}" + (f" [{fmt(ratio, 2)}]" if ratio is not None else "")
                        + f" @ {fmt(srow['peak_dudt_median'], 1)}, {srow['diverged']}/{srow['runs']}")
         rows.append(row)
@@ -453,30 +461,31 @@ def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case
     names = list(dict.fromkeys(list(L) + list(S)))
     names.sort(key=lambda k: (M[k]["peak_e_y_median"] if k in M else math.inf, k))
 
-    def ratio(r: dict, key: str, ref: str) -> str:
-        x = r.get(f"{key}_x_{ref}")
-        return "" if x is None else f" [{fmt(x, 2)}]"
+    def ratio(r: dict, key: str, *refs: str) -> str:
+        xs = [r.get(f"{key}_x_{ref}") for ref in refs]
+        return "" if all(x is None for x in xs) else " [" + ", ".join(fmt(x, 2) for x in xs) + "]"
 
     def spread(r: dict, key: str) -> str:
         return "" if f"{key}_seed_min" not in r else f" ({fmt(r[key + '_seed_min'])}-{fmt(r[key + '_seed_max'])})"
 
-    header = ["controller", f"{large_name}: peak [x mpc] (seeds)", "RMS [x mpc]", "TV u",
+    header = ["controller", f"{large_name}: peak [x measured, x mpc] (seeds)", "RMS [x measured, x mpc]", "TV u",
               f"Monte Carlo ({mc.n}): peak median / p90 [x oracle]", "RMS median / p90 [x oracle]", "TV u",
-              "diverged", f"subset ({sub.n if sub else 0}): peak [x mpc, x clairvoyant]", "RMS [x mpc, x clairvoyant]"]
+              "diverged", f"subset ({sub.n if sub else 0}): peak [x measured, x mpc, x clairvoyant]",
+              "RMS [x measured, x mpc, x clairvoyant]"]
     rows = []
     for k in names:
         a, b, c = L.get(k), M.get(k), S.get(k)
         row = [f"`{k}`"]
         row += ["", "", ""] if a is None else [
-            fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "mpc") + spread(a, "peak_e_y"),
-            fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "mpc"), fmt(a["tv_u_median"], 0)]
+            fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
+            fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "measured", "mpc"), fmt(a["tv_u_median"], 0)]
         row += ["", "", "", ""] if b is None else [
             f"{fmt(b['peak_e_y_median'])} / {fmt(b['peak_e_y_p90'])}" + ratio(b, "peak_e_y", "oracle"),
             f"{fmt(b['rms_e_y_median'])} / {fmt(b['rms_e_y_p90'])}" + ratio(b, "rms_e_y", "oracle"),
             fmt(b["tv_u_median"], 0), f"{b['diverged']}/{b['runs']}"]
         row += ["", ""] if c is None else [
-            fmt(c["peak_e_y_median"]) + f" [{fmt(c.get('peak_e_y_x_mpc'), 2)}, {fmt(c.get('peak_e_y_x_clairvoyant'), 2)}]",
-            fmt(c["rms_e_y_median"]) + f" [{fmt(c.get('rms_e_y_x_mpc'), 2)}, {fmt(c.get('rms_e_y_x_clairvoyant'), 2)}]"]
+            fmt(c["peak_e_y_median"]) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
+            fmt(c["rms_e_y_median"]) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant")]
         rows.append(row)
     return markdown_table(header, rows)
 

@@ -18,7 +18,7 @@ import numpy as np
 from ._errors import ConfigError, LstmacError
 from .actuator import Actuator, IdealActuator, SaturatingActuator
 from .baseline import ClosedLoopDesign
-from .comparison_settings import setting_models
+from .comparison_settings import default_sampling, setting_models
 from .controllers import AdaptiveNN, ANNConfig, BuildContext, Component
 from .controllers.registry import build_component
 from .model import load_model
@@ -175,7 +175,8 @@ def build(config: Config) -> Experiment:
             K_u = matching_gain(plant, np.asarray(config.plant.A_true))
             unc = unc.plus_linear(K_u)
         sim = Simulator(design, comps, actuator=actuator, reference=reference, dt=config.simulation.dt,
-                        solver=SOLVERS[config.simulation.method](), sensors=sensors)
+                        solver=SOLVERS[config.simulation.method](), sensors=sensors,
+                        sampling=config.simulation.sampling or default_sampling(config.setting))
         duration = config.simulation.duration or default_duration(unc)
     except LstmacError:
         raise

@@ -40,7 +40,7 @@ from .actuator import Actuator, IdealActuator, SaturatingActuator
 from .plant import LinearPlant
 from .sensors import Sensors
 
-__all__ = ["SETTINGS", "Setting", "RealModel", "REAL_DEFAULTS", "real_model", "setting_models"]
+__all__ = ["SETTINGS", "Setting", "RealModel", "REAL_DEFAULTS", "real_model", "setting_models", "default_sampling"]
 
 DEG = math.pi / 180.0
 
@@ -81,6 +81,13 @@ def real_model(plant: LinearPlant) -> RealModel:
     if found is not None and (found.noise_std is None or len(found.noise_std) == plant.n_p):
         return found
     return RealModel(lag=0.05, delay=0.02, delay_on="command", noise_std=None)
+
+
+def default_sampling(setting: str | None) -> str:
+    """When the controllers compute their command in a setting (``[simulation] sampling``): once per step
+    (``"step"``: a digital flight computer, whose two 10 ms frames the command delay models) in ``real``,
+    at every solver stage (``"stage"``, the continuous-time idealisation of the paper) otherwise."""
+    return "step" if setting == "real" else "stage"
 
 
 def setting_models(plant: LinearPlant, setting: str, *, dt: float = 0.01) -> tuple[Actuator, Sensors | None]:

@@ -225,6 +225,10 @@ class SimulationConfig(_Model):
     dt: float = Field(0.01, gt=0, description="fixed step (default 0.01 s)")
     duration: float | None = Field(None, gt=0, description="seconds (default: the end of the uncertainty schedule, 60 s for none)")
     method: Literal["rk4", "euler"] = Field("rk4", description="rk4 (default) or euler")
+    sampling: Literal["stage", "step"] | None = Field(
+        None, description="when the controllers compute their command: stage (at every solver stage, a continuous-time "
+                          "idealisation) or step (once per step from the sample at t_k, held: a digital computer); "
+                          "default: step in the real setting, stage otherwise")
 
 
 class MetricsConfig(_Model):

@@ -73,10 +73,11 @@ def fmt(x: Any, d: int = 3) -> str:
 __all__ = ["BenchmarkResult", "BenchmarkPlan", "ControllerRuns", "METRICS", "run_benchmark", "run_benchmarks",
            "plan_benchmark", "save_benchmark", "controller_config", "batch_metrics", "run_metrics", "tuned_tables",
            "tradeoff_figure", "parse_model_specs", "expand_model_dirs", "models_for", "controller_settings",
-           "unchanged_runs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES"]
+           "unchanged_runs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES", "RATIO_REFERENCES"]
 
 #: the controllers of ``lstmac benchmark`` by default.
-DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "oracle")
+DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob", "oracle",
+                 "oracle-measured")
 
 #: the files a benchmark folder holds (to recognise one written before manifests).
 BENCHMARK_OUTPUTS = ("report.md", "run.json", "benchmark_*.json", "table_*.md", "table_*.csv", "runs_*.csv",
@@ -85,9 +86,13 @@ BENCHMARK_OUTPUTS = ("report.md", "run.json", "benchmark_*.json", "table_*.md", 
 #: below this (display units) the canceller's error is round-off, and no ratio to it is given.
 ORACLE_FLOOR = 1e-9
 
-#: the references that the tables give ratios to, when they run: the perfect-knowledge canceller, the causal
-#: limit (receding horizon with a perfect model) and the best input sequence with full knowledge
-REFERENCES = ("oracle", "mpc", "clairvoyant")
+#: the references, when they run: the perfect-knowledge canceller, the canceller told of each switch one sample
+#: late, the bound on the information (receding horizon with a perfect model told of each switch at once), the
+#: limit a measuring controller can reach (the same told one sample late) and the best input sequence with full
+#: knowledge
+REFERENCES = ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
+#: the references the tables give ratios to, with the label of their column (``x measured``: to ``mpc-measured``)
+RATIO_REFERENCES = {"oracle": "oracle", "mpc": "mpc", "mpc-measured": "measured", "clairvoyant": "clairvoyant"}
 
 #: run i of the random (generator's) schedules uses seed RANDOM_RUN_SEED_BASE + i (initial weights, sensor
 #: noise); a preset schedule's run i uses ``seed + i``, as ``lstmac simulate --seed`` and the studies do
@@ -196,8 +201,9 @@ class BenchmarkResult:
 
     def summary(self) -> list[dict[str, Any]]:
         """Per controller: median and 90th percentile of each metric, ratios of medians to each reference
-        present (:data:`REFERENCES`: the canceller ``oracle``, the causal limit ``mpc``, ``clairvoyant``)."""
-        refs = [(name, self.get(name)) for name in REFERENCES if self.get(name) is not None]
+        present (:data:`RATIO_REFERENCES`: the canceller ``oracle``, the bound on the information ``mpc``, the
+        measured limit ``mpc-measured`` as ``x_measured``, ``clairvoyant``)."""
+        refs = [(RATIO_REFERENCES[name], self.get(name)) for name in RATIO_REFERENCES if self.get(name) is not None]
         rows = []
         for c in self.controllers:
             row: dict[str, Any] = {"controller": c.kind, "runs": len(c.metrics["diverged"]),
@@ -279,7 +285,7 @@ class BenchmarkResult:
     # ------------------------------------------------------------ render
     def table_markdown(self) -> str:
         uy, uu = self.units["y"], self.units["u"]
-        refs = [name for name in REFERENCES if self.get(name) is not None]
+        refs = [RATIO_REFERENCES[name] for name in RATIO_REFERENCES if self.get(name) is not None]
         header = ["controller", f"peak e_{self.output} ({uy}) median / p90", f"RMS e_{self.output} ({uy}) median / p90",
                   f"peak abs du/dt ({uu}/s) median / p90", f"total variation u ({uu}) median",
                   "time in rate saturation median", "diverged"]

@@ -225,7 +225,7 @@ def generator_schedules(base: Any, setting: str, *, duration: float, dt: float,
 
     gen = ScheduleGenerator(base.design, base.reference, duration=duration)
     oracle = Simulator(base.design, [Oracle()], actuator=base.actuator, reference=base.reference, dt=dt,
-                       sensors=base.simulator.sensors)
+                       sensors=base.simulator.sensors, sampling=base.simulator.sampling)
     drawn, chosen_idx = 0, []
     for _ in range(5):                  # candidates in batches of 2 n (each batch compiles once per loop)
         cands = [gen.schedule(i, seed=0, split="train") for i in range(drawn, drawn + 2 * n)]

@@ -114,7 +114,8 @@ class TrainConfig(StrictModel):
     def _known_base(cls, v: str) -> str:
         from ..controllers.registry import kinds, model_kinds
 
-        bases = [k for k in kinds() if k not in model_kinds() and k not in ("oracle", "mpc", "clairvoyant")]
+        bases = [k for k in kinds() if k not in model_kinds() and k not in ("oracle", "oracle-measured", "mpc", "mpc-measured",
+                                                                                  "clairvoyant")]
         if v not in bases:
             raise ValueError(f"unknown base law {v!r}; a compensator runs over one of: {', '.join(sorted(bases))}")
         return v

@@ -27,6 +27,7 @@ import numpy as np
 from .._errors import CheckpointError
 from .._jax import jax
 from ..assembly import Experiment, build
+from ..comparison_settings import default_sampling
 from ..io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 from ..limits import check_seed
 from ..model import (
@@ -79,6 +80,11 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
         if data.get("train", {}).get(name) == value:
             data["train"].pop(name)
     data.pop("seed", None)
+    # the sampling as it runs: a run of the stage sampling (every run before it existed) keeps its fingerprint
+    sampling = cfg.simulation.sampling or default_sampling(cfg.setting)
+    data.get("simulation", {}).pop("sampling", None)
+    if sampling != "stage":
+        data.setdefault("simulation", {})["sampling"] = sampling
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
 
@@ -255,7 +261,8 @@ def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume
         if done is not None:
             return done
     trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, hp, seeds,
-                      actuator=exp.actuator, dt=dt, init_from=init_from, sensors=exp.simulator.sensors)
+                      actuator=exp.actuator, dt=dt, init_from=init_from, sensors=exp.simulator.sensors,
+                      sampling=exp.simulator.sampling)
     state = trainer.init_state()
     if resume:  # a refused resume writes nothing
         state = load_checkpoint(ckpt, state, fingerprint=fingerprint)

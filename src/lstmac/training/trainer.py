@@ -104,7 +104,7 @@ class Trainer:
     def __init__(self, design: ClosedLoopDesign, ann: AdaptiveNN, normalisation: tuple[np.ndarray, np.ndarray],
                  train_uncertainty: Uncertainty, settings: TrainHyperparams, seeds: Sequence[int], *,
                  actuator: Any = None, dt: float = 0.01, init_from: Sequence[RecurrentNetwork] | None = None,
-                 sensors: Any = None) -> None:
+                 sensors: Any = None, sampling: str = "stage") -> None:
         self.design = design
         self.settings = s = settings
         self.seeds = [int(x) for x in seeds]
@@ -126,12 +126,14 @@ class Trainer:
         # the training loop also records the network's internals, so the loss skips a forward pass
         self.train_template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0,
                                           record_internal=True, **opts)
-        self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors)
+        self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors,
+                             sampling=sampling)
         self.differentiable = s.method == "differentiable"
         # the differentiable method's loop differentiates the actuator's clips with a surrogate
         # (backward pass only: its forward values, and every evaluation, stay exact)
         train_act = actuator.with_surrogate(s.surrogate) if self.differentiable and actuator is not None else actuator
-        self.train_sim = Simulator(design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors)
+        self.train_sim = Simulator(design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors,
+                                   sampling=sampling)
         self.dt = dt
         self.normalisation = (np.asarray(normalisation[0], dtype=float), np.asarray(normalisation[1], dtype=float))
         rate = np.asarray(getattr(actuator, "rate_max", np.full(design.plant.m, np.inf)), dtype=float)
@@ -197,7 +199,7 @@ class Trainer:
         s = self.settings
         gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
         base = Simulator(self.design, [self.ann], actuator=self.sim.actuator, dt=self.sim.dt,
-                         sensors=self.sim.sensors, reference=self.sim.reference)
+                         sensors=self.sim.sensors, reference=self.sim.reference, sampling=self.sim.sampling)
         chosen: list[Uncertainty] = []
         # batches of twice the training's count (as before val_generator existed: the same runs, since
         # a run's seed is its place in the batch, so the training episodes keep their schedules)
