@@ -2,13 +2,17 @@
 
     python benchmarks/references.py --out runs/references [--mc 20] [--quick] [--workers N | --scheduler ADDRESS]
 
-For b747 paper-test x 1 (and x 0.1) and wing-rock-test under the limits, and paper-test x 1 in
-the ideal and real settings, it runs the perfect-knowledge canceller (``oracle``), the causal limit
-(``mpc``, receding horizon with a perfect model) for several horizons, and the clairvoyant
-optimum for RMS e_y and for peak e_y, with
+For b747 paper-test x 1 (and x 0.1) and wing-rock-test under the limits (in the stage and the step
+sampling: ``b747-limits`` and ``b747-limits-step``), and paper-test x 1 in the ideal and real settings,
+it runs the perfect-knowledge canceller (``oracle``) and the same told of each switch one sample late
+(``oracle-measured``), the bound on the information (``mpc``, receding horizon with a perfect model)
+for several horizons and the limit a measuring controller can reach (``mpc-measured``, the same told
+one sample late), and the clairvoyant optimum for RMS e_y and for peak e_y, with
 * each clairvoyant optimum's verification in the plain loop and its compute time;
-* the peak certificates of ``mpc`` (and of the canceller): from the state at each switch, the
-  least peak any input could reach before the next switch;
+* the peak certificates of ``mpc``, ``mpc-measured`` (told late: its first command after each switch
+  fixed) and of the cancellers: from the state at each switch, the least peak any input could reach
+  before the next switch, the switches where the canceller runs into the actuator's limits listed
+  apart (there the authority, not the information, decides the peak);
 * on ``--mc`` random schedules of the Monte Carlo generator's test split (a stated subset: the
   clairvoyant costs about 20 s per 60 s run on 2 cores), the three references as a benchmark
   table (medians, 90th percentiles, ratios to ``mpc`` and ``clairvoyant``).
@@ -32,26 +36,31 @@ from lstmac.assembly import build
 from lstmac.cluster import Cluster
 from lstmac.controllers import Oracle
 from lstmac.controllers.clairvoyant import Clairvoyant
-from lstmac.controllers.mpc import MPC
+from lstmac.controllers.mpc import MPC, MeasuredMPC
+from lstmac.controllers.oracle import MeasuredOracle
 from lstmac.io import atomic_write_text, run_metadata, write_json
 from lstmac.studies.benchmark import run_benchmark
 from lstmac.studies.common import markdown_table
-from lstmac.studies.references import peak_certificates
+from lstmac.studies.references import authority_bound, peak_certificates
 from lstmac.studies.setup import controller_config, run_metrics
 
 
 def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],
-             certify: float | None, laws: tuple[str, ...] = ("held", "canceller")) -> dict:
+             certify: float | None, laws: tuple[str, ...] = ("held", "canceller"), sampling: str | None = None) -> dict:
     base = build(controller_config(plant, "baseline", setting))     # the benchmark's experiment of the plant
     design, ref, act, sens = base.design, base.reference, base.actuator, base.simulator.sensors
+    sampling = sampling or base.simulator.sampling
     unc = get_uncertainty(schedule, design.plant.state_names, scale=scale, m=design.plant.m)
     rows, certs = [], {}
-    cases = [("oracle (canceller)", [Oracle()], None)]
+    bound: dict[int, bool] = {}             # the switches where the canceller runs into the limits
+    cases = [("oracle (canceller)", [Oracle()], None), ("oracle-measured (told 1 sample late)", [MeasuredOracle(1)], None)]
     cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
+    cases += [(f"mpc-measured, horizon {h:g} s", [MeasuredMPC(design, horizon=h)], h) for h in horizons
+              if h == certify or certify is None and h == horizons[0]]
     cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, laws=list(laws))], None),
               ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", laws=list(laws))], None)]
     for name, comps, h in cases:
-        sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens)
+        sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens, sampling=sampling)
         t0 = time.perf_counter()
         try:
             rec, _ = sim.rollout(unc, duration=duration)
@@ -71,15 +80,19 @@ def one_case(plant: str, schedule: str, scale: float, setting: str, duration: fl
         rows.append(row)
         print(f"  {plant} {schedule} x {scale:g} {setting}: {name}: peak {met['peak_e_y']:.4f}, RMS "
               f"{met['rms_e_y']:.4f}, {secs:.1f} s", flush=True)
+        if name.startswith("oracle (") and setting != "ideal":
+            bound = authority_bound(rec, unc, duration=duration, dt=sim.dt)
         if setting != "real" and (h == certify or name.startswith("oracle")):
-            certs[name] = [c.__dict__ | {"ratio": c.ratio} for c in
-                           peak_certificates(sim, unc, rec, duration=duration)]
-    return {"plant": plant, "schedule": f"{schedule} x {scale:g}", "setting": setting, "duration": duration,
-            "rows": rows, "certificates": certs}
+            late = 1 if "measured" in name else 0
+            certs[name] = [c.__dict__ | {"ratio": c.ratio, "authority": bound.get(c.segment, False)} for c in
+                           peak_certificates(sim, unc, rec, duration=duration, late=late)]
+    return {"plant": plant, "schedule": f"{schedule} x {scale:g}", "setting": setting, "sampling": sampling,
+            "duration": duration, "rows": rows, "certificates": certs}
 
 
 def case_markdown(case: dict) -> list[str]:
-    lines = [f"### {case['plant']}, {case['schedule']}, {case['setting']} (0-{case['duration']:g} s)", ""]
+    lines = [f"### {case['plant']}, {case['schedule']}, {case['setting']}, {case.get('sampling', 'stage')} sampling "
+             f"(0-{case['duration']:g} s)", ""]
     head = ["controller", "peak e_y", "RMS e_y", "peak e_alpha/phi", "TV u", "rate-saturated", "seconds",
             "verified (error mismatch / peak)"]
     state = [k for k in case["rows"][0] if k.startswith("peak_e_") and k != "peak_e_y"]
@@ -96,11 +109,20 @@ def case_markdown(case: dict) -> list[str]:
                      f"{r['seconds']:.1f}", ver])
     lines += markdown_table(head, body) + [""]
     for name, certs in case["certificates"].items():
-        lines += [f"Peak after each switch, `{name}` against the least peak from its state there:", ""]
-        lines += markdown_table(["segment", "from (s)", "f", "peak", "least peak", "ratio", "seconds"],
-                                [[str(c["segment"]), f"{c['start']:g}", f"`{c['label']}`", f"{c['peak']:.4f}",
-                                  f"{c['minimum']:.4f}", f"{c['ratio']:.3f}", f"{c['seconds']:.1f}"] for c in certs])
-        lines.append("")
+        told = " (its first command after each switch fixed: told one sample late)" if "measured" in name else ""
+        lines += [f"Peak after each switch, `{name}` against the least peak from its state there{told}:", ""]
+        for bound, what in ((False, "switches where the canceller stays inside the limits"),
+                            (True, "switches where the rate or the position limit binds for the canceller "
+                                   "(the authority decides the peak)")):
+            part = [c for c in certs if bool(c.get("authority", False)) == bound]
+            if not part:
+                continue
+            lines += [f"*{what}*:", ""]
+            lines += markdown_table(["segment", "from (s)", "f", "peak", "least peak", "ratio", "seconds"],
+                                    [[str(c["segment"]), f"{c['start']:g}", f"`{c['label']}`", f"{c['peak']:.4f}",
+                                      f"{c['minimum']:.4f}", f"{c['ratio']:.3f}", f"{c['seconds']:.1f}"]
+                                     for c in part])
+            lines.append("")
     return lines
 
 
@@ -110,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mc", type=int, default=10, help="random schedules of the test split (default 10)")
     ap.add_argument("--quick", action="store_true", help="10 s runs, one horizon, 3 schedules (a smoke test)")
     ap.add_argument("--horizons", default="0.1,0.25,0.5", help="mpc horizons in seconds on paper-test x 1 (limits)")
-    ap.add_argument("--cases", default="b747-limits,b747-small,b747-ideal,b747-real,wing-rock,mc",
+    ap.add_argument("--cases", default="b747-limits,b747-limits-step,b747-small,b747-ideal,b747-real,wing-rock,mc",
                     help="comma-separated cases (default all)")
     ap.add_argument("--scheduler", help="run the Monte Carlo references on this Dask scheduler (tcp://HOST:PORT)")
     ap.add_argument("--workers", type=int, help="run the Monte Carlo references on a local cluster of N workers")
@@ -121,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = args.cases.split(",")
     plan = {
         "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
+        "b747-limits-step": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, [0.25], 0.25, sampling="step"),
         "b747-small": lambda: one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25),
         "b747-ideal": lambda: one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None),
         "b747-real": lambda: one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None),
@@ -151,8 +174,10 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         where = Cluster(args.scheduler, workers=args.workers) if args.scheduler or args.workers else nullcontext()
         with where as cluster:
-            mc = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="limits", n=n_mc, duration=dur,
-                               tuned={"mpc": {"mpc": {"horizon": 0.25}}}, cluster=cluster,
+            mc = run_benchmark(controllers=["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"],
+                               setting="limits", n=n_mc, duration=dur,
+                               tuned={"mpc": {"mpc": {"horizon": 0.25}}, "mpc-measured": {"mpc-measured": {"horizon": 0.25}}},
+                               cluster=cluster,
                                on_chunk=lambda k, i, n: print(f"  Monte Carlo {k}: {i}/{n} chunks", flush=True))
         mc_seconds = time.perf_counter() - t0
         lines += [f"### Monte Carlo, {n_mc} schedules of the test split (limits)", "",

@@ -8,6 +8,14 @@ iteration, through the loop's own step, with the actuator's limits and the comma
 sent).  No controller that reaches the switch in that state can do better on that segment; a
 controller whose peak equals its certificate is optimal there.  ``benchmarks/references.py``
 runs the references and their certificates on the benchmark's schedules.
+
+With ``late = L`` the certificate is that of a controller told of the switch ``L`` samples late (the
+limit a measuring controller can reach, ``mpc-measured``): its first ``L`` commands after the switch
+are the run's own, computed before the switch could be seen, and only the later ones are free.
+
+:func:`authority_bound` names the switches after which the canceller (``oracle``) runs into the rate or
+the position limit: there the actuator's authority, not the information, decides the peak, and the
+per-switch tables list them apart.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from ..controllers._trajopt import optimal_inputs, schedule_of
 from ..simulator import Simulator
 from ..units import RAD2DEG
 
-__all__ = ["PeakCertificate", "peak_certificates"]
+__all__ = ["PeakCertificate", "peak_certificates", "authority_bound", "segment_steps"]
 
 
 @dataclass
@@ -42,6 +50,8 @@ class PeakCertificate:
     peak: float
     minimum: float
     seconds: float
+    #: the commands after the switch taken as the run's own (a controller told of it late), 0 for none
+    late: int = 0
 
     @property
     def ratio(self) -> float:
@@ -51,7 +61,7 @@ class PeakCertificate:
 def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[str, np.ndarray], *,
                       duration: float, iterations: int = 30, skip_below: float = 0.02,
                       output_unit: str | None = None,
-                      laws: tuple[str, ...] = ("held", "canceller")) -> list[PeakCertificate]:
+                      laws: tuple[str, ...] = ("held", "canceller"), late: int = 0) -> list[PeakCertificate]:
     """The least peak of ``|e_y|`` after each switch, from the state that a run reached there.
 
     Arguments:
@@ -68,7 +78,11 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
             ``held`` (one command per step, held), ``canceller`` (an offset held over each step on the
             canceller's law, evaluated at every solver stage: where the limits barely bind, no held
             command matches it), ``baseline`` (an offset over ``-K x``).  Under a command delay only
-            ``held`` is searched.
+            ``held`` is searched, and so it is where the loop samples its controllers once per step
+            (``sampling = "step"``: a law evaluated at every stage is not realisable there).
+        late: the first ``late`` commands after each switch are the run's own (``u_cmd``): the least
+            peak of a controller told of the switch ``late`` samples late (``mpc-measured``'s limit);
+            only ``held`` is searched then.
 
     Returns:
         One :class:`PeakCertificate` per segment that starts inside the run.
@@ -94,8 +108,11 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
     if lag:
         raise ConfigError("peak certificates need the limiter's output at the switch, which a lagged actuator does "
                           "not record: certify in the ideal or limits setting")
-    if delay and "u_cmd" not in records:
-        raise ConfigError("under a command delay the certificate needs the recorded commands 'u_cmd'")
+    if (delay or late) and "u_cmd" not in records:
+        raise ConfigError("under a command delay, or told late, the certificate needs the recorded commands 'u_cmd'")
+    if isinstance(late, bool) or not isinstance(late, (int, np.integer)) or late < 0:
+        raise ConfigError(f"peak_certificates late must be a whole number of samples >= 0, got {late!r}")
+    held_only = bool(delay or late or getattr(simulator, "sampling", "stage") == "step")
     x, x_m, u = (np.asarray(records[k]) for k in ("x", "x_m", "u"))
     e = (x - x_m)[:, : pl.n_p] @ pl.C_p[:, 0] * conv
     n_total = int(round(duration / dt))
@@ -115,11 +132,14 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
         a_prev = u[k0 - 1] if k0 > 0 else np.zeros(pl.m)
         # a start the limits allow: the run's own inputs (commands already sent stay as they were)
         a_init = u[k0:k1].copy()
-        sent = np.asarray(records["u_cmd"])[max(0, k0 - delay):k0][:n] if delay else np.zeros((0, pl.m))
+        # the commands sent before the switch reach the actuator first (a delay); told late, the run's
+        # own next `late` commands are fixed too
+        sent = (np.asarray(records["u_cmd"])[max(0, k0 - delay):k0 + late][:n] if delay or late
+                else np.zeros((0, pl.m)))
         sched = schedule_of(uncertainty, n, dt, k0=k0)
         least = np.inf
         for law in laws:
-            if law != "held" and delay:
+            if law != "held" and held_only:
                 continue
             stage = law != "held"
             _, info = optimal_inputs(perfect, sched, (x[k0], x_m[k0], u[k0]), jnp.asarray(a_prev), k0=k0,
@@ -127,5 +147,42 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
                                      iterations=iterations, feedback=np.asarray(design.K) if stage else None,
                                      cancel=law == "canceller", v_init=np.zeros((n, pl.m)) if stage else None)
             least = min(least, float(info["value"]))
-        out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, least * conv, time.perf_counter() - t0))
+        out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, least * conv, time.perf_counter() - t0,
+                                   int(late)))
     return out
+
+
+def segment_steps(uncertainty: Any, duration: float, dt: float) -> list[tuple[int, int, int]]:
+    """``(segment, first step, last step)`` of every segment that starts inside a run of ``duration``."""
+    n_total = int(round(duration / dt))
+    starts = [float(s.start) for s in uncertainty.segments]
+    out = []
+    for i in range(len(starts)):
+        k0 = int(round(starts[i] / dt))
+        if k0 >= n_total:
+            break
+        k1 = min(n_total, int(round(starts[i + 1] / dt)) if i + 1 < len(starts) else n_total)
+        out.append((i, k0, k1))
+    return out
+
+
+def authority_bound(records: Mapping[str, np.ndarray], uncertainty: Any, *, duration: float,
+                    dt: float) -> dict[int, bool]:
+    """Per segment of a run of the canceller (``oracle``): whether the rate or the position limit binds in
+    it (``rate_sat`` or ``mag_sat`` nonzero at some step).  There the actuator's authority decides the peak
+    after the switch: no controller, told at once or late, can do better than the limits allow.
+
+    Arguments:
+        records: the canceller's records (``rate_sat``, ``mag_sat``).
+        uncertainty: the run's schedule.
+        duration, dt: the run's length and step (s).
+
+    Returns:
+        ``{segment: bound}`` for every segment that starts inside the run.
+    """
+    for name in ("rate_sat", "mag_sat"):
+        if name not in records:
+            raise ConfigError(f"authority_bound needs the canceller's recorded signal {name!r}")
+    sat = np.abs(np.asarray(records["rate_sat"])) + np.abs(np.asarray(records["mag_sat"]))
+    sat = sat.reshape(sat.shape[0], -1).sum(axis=1)
+    return {i: bool(np.any(sat[k0:k1] > 0)) for i, k0, k1 in segment_steps(uncertainty, duration, dt)}
