@@ -159,13 +159,15 @@ def test_the_objective_on_the_generators_train_split_draws_schedules_the_cancell
 def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
     from lstmac._errors import ConfigError
     from lstmac.cli import build_parser
-    from lstmac.studies.tuning import RATE_PARAMETERS, SPACES, space_for
+    from lstmac.studies.tuning import NYQUIST_PARAMETERS, RATE_PARAMETERS, SPACES, space_for
 
     for kind, space in SPACES.items():
         fine = space_for(kind, 0.0025)
         for name, rng in space.items():
             if name in RATE_PARAMETERS:
-                assert fine[name] == (rng[0], 4 * rng[1])
+                # a digital filter's cut-off also stays under 0.9 of the step's Nyquist frequency
+                top = min(4 * rng[1], 0.9 * np.pi / 0.0025) if name in NYQUIST_PARAMETERS else 4 * rng[1]
+                assert fine[name] == (rng[0], top)
             else:
                 assert fine[name] == rng                    # sizes, scales, bounds and choices stay
     assert space_for("l1", 0.01) == SPACES["l1"]

@@ -10,11 +10,12 @@ by an observer and cancelled through the matched input).  The model over one ste
 
     x_k = Phi x_(k-1) + Gamma (a_(k-1) + f_(k-1)) + Gamma_m r_(k-1) + w_x,   Cov w_x = Q_x = state_noise^2 dt I
     f_k = f_(k-1) + w_f,                                                  Cov w_f = Q_f = process_noise^2 dt I
-    y_k = x_k + n_k,   R = diag(measurement_noise^2 for x_p, 1e-18 for x_I)
+    y_k = x_k + n_k,   R = diag(measurement_noise^2 for x_p, 1e-6 min(measurement_noise^2) for x_I)
 
 The measurement is the full augmented state: the plant states with the sensors' noise, and the
-integrator state, which the controller computes itself (exact, so its variance is the floor
-1e-18).  The gain is the steady state's, from the discrete algebraic Riccati equation for the
+integrator state, which the controller computes itself (exact: its variance is a millionth of the
+smallest plant state's, 1e-16 at the floor, small enough to be exact and large enough to keep
+the Riccati equation well conditioned).  The gain is the steady state's, from the discrete algebraic Riccati equation for the
 a-priori covariance, ``P = solve_discrete_are(F^T, C^T, Q, R)`` with ``F = [[Phi, Gamma], [0, I]]``,
 ``C = [I, 0]``, and ``K_f = P C^T (C P C^T + R)^-1``; the filter runs in the current-estimator
 form of ``eso``:
@@ -56,8 +57,10 @@ __all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "MEASUREME
 
 #: the measurement noise (std per plant state) when neither the config nor the loop's sensors give one
 MEASUREMENT_FLOOR = 1e-5
-#: the variance of the integrator state's "measurement" (the controller computes it exactly)
-INTEGRATOR_VARIANCE = 1e-18
+#: the variance of the integrator state's "measurement" (the controller computes it exactly), as a share of
+#: the smallest plant-state variance (1e-16 at the floor: practically exact; an absolute 1e-18 left the
+#: Riccati equation too ill-conditioned to solve for wing rock at dt = 0.0025 and process_noise 1e3)
+INTEGRATOR_VARIANCE = 1e-6
 
 
 class KFDOBConfig(StrictModel):
@@ -84,7 +87,7 @@ def kalman_gain(nom: Nominal, n_p: int, dt: float, process_noise: float, state_n
     C = np.hstack([np.eye(n), np.zeros((n, m))])
     Q = np.diag(np.concatenate([np.full(n, state_noise ** 2 * dt), np.full(m, process_noise ** 2 * dt)]))
     R = np.diag(np.concatenate([np.asarray(measurement_noise, dtype=float) ** 2,
-                                np.full(n - n_p, INTEGRATOR_VARIANCE)]))
+                                np.full(n - n_p, INTEGRATOR_VARIANCE * float(np.min(measurement_noise)) ** 2)]))
     try:
         with np.errstate(all="raise"):
             P = sla.solve_discrete_are(F.T, C.T, Q, R)

@@ -125,13 +125,26 @@ SPACES: dict[str, dict[str, Any]] = {
                   "deep-mrac.input_scale": (0.1, 1e3), "deep-mrac.theta_max": (0.01, 1e3)},
     "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (1e-4, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
                 "lb-lstm.input_scale": (1.0, 1e3), "lb-lstm.theta_max": (15.0, 500.0)},
+    # the sampled-data flight-control peers: INDI's filter cut-off (kept under the step's Nyquist
+    # frequency by space_for), the ESO's bandwidth (omega_o dt = 10 at the upper end: poles at e^-10,
+    # the one-step residual in effect), the Kalman filter's noise intensities; each with the measured
+    # or the modelled actuator position
+    "indi": {"indi.cutoff": (1.0, 300.0), "indi.filter": [True, False], "indi.position": ["measured", "modelled"],
+             "indi.hedging": [False, True]},
+    "eso": {"eso.bandwidth": (1.0, 1e3), "eso.position": ["measured", "modelled"]},
+    "kf-dob": {"kf-dob.process_noise": (1e-3, 1e3), "kf-dob.state_noise": (1e-6, 1e-1),
+               "kf-dob.position": ["measured", "modelled"]},
 }
 
 
 #: the searched parameters that are rates (or a bandwidth): their upper ends, chosen at dt = 0.01
 #: where RK4 still integrates the loop faithfully, scale with 0.01 / dt (:func:`space_for`)
 RATE_PARAMETERS = ("ann.F", "mrac.gamma", "cl-mrac.gamma", "cl-mrac.gamma_c", "l1.omega", "deep-mrac.gamma",
-                   "lb-lstm.gamma")
+                   "lb-lstm.gamma", "indi.cutoff", "eso.bandwidth")
+#: the searched frequencies of a discrete filter (rad/s): their upper ends stay below this share of the
+#: step's Nyquist frequency pi / dt (a digital filter's cut-off must lie below it)
+NYQUIST_PARAMETERS = ("indi.cutoff",)
+NYQUIST_SHARE = 0.9
 #: the step the ranges of :data:`SPACES` are chosen for
 SPACE_DT = 0.01
 
@@ -140,13 +153,18 @@ def space_for(kind: str, dt: float = SPACE_DT) -> dict[str, Any]:
     """The search space of one kind at a step ``dt``: :data:`SPACES`, the upper ends of its rates
     (:data:`RATE_PARAMETERS`) times ``0.01 / dt`` (a loop's stiffness times the step is what RK4
     must keep small: at dt = 0.0025 the rates may go four times higher, to 4e4, and L1's bandwidth
-    to 400 rad/s)."""
+    to 400 rad/s); a discrete filter's cut-off (:data:`NYQUIST_PARAMETERS`) stops at 0.9 of the Nyquist
+    frequency pi / dt (INDI's 300 rad/s at dt = 0.01 becomes 283)."""
     if kind not in SPACES:
         raise ConfigError(f"no search space for {kind!r}; tunable kinds: {', '.join(SPACES)}")
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ConfigError(f"dt must be a positive number of seconds, got {dt!r}")
     factor = SPACE_DT / float(dt)
-    return {name: (rng[0], rng[1] * factor) if name in RATE_PARAMETERS else rng for name, rng in SPACES[kind].items()}
+    out = {name: (rng[0], rng[1] * factor) if name in RATE_PARAMETERS else rng for name, rng in SPACES[kind].items()}
+    for name in NYQUIST_PARAMETERS:
+        if name in out:
+            out[name] = (out[name][0], min(out[name][1], NYQUIST_SHARE * math.pi / float(dt)))
+    return out
 
 
 @dataclass
