@@ -46,7 +46,8 @@ from lstmac.studies.setup import controller_config, run_metrics
 
 
 def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],
-             certify: float | None, laws: tuple[str, ...] = ("held", "canceller"), sampling: str | None = None) -> dict:
+             certify: float | None, laws: tuple[str, ...] = ("held", "canceller"), sampling: str | None = None,
+             clairvoyant: bool = True) -> dict:
     base = build(controller_config(plant, "baseline", setting))     # the benchmark's experiment of the plant
     design, ref, act, sens = base.design, base.reference, base.actuator, base.simulator.sensors
     sampling = sampling or base.simulator.sampling
@@ -57,8 +58,9 @@ def one_case(plant: str, schedule: str, scale: float, setting: str, duration: fl
     cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
     cases += [(f"mpc-measured, horizon {h:g} s", [MeasuredMPC(design, horizon=h)], h) for h in horizons
               if h == certify or certify is None and h == horizons[0]]
-    cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, laws=list(laws))], None),
-              ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", laws=list(laws))], None)]
+    if clairvoyant:
+        cases += [("clairvoyant, RMS optimum", [Clairvoyant(design, laws=list(laws))], None),
+                  ("clairvoyant, peak optimum", [Clairvoyant(design, objective="peak", laws=list(laws))], None)]
     for name, comps, h in cases:
         sim = Simulator(design, comps, actuator=act, reference=ref, sensors=sens, sampling=sampling)
         t0 = time.perf_counter()
@@ -134,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizons", default="0.1,0.25,0.5", help="mpc horizons in seconds on paper-test x 1 (limits)")
     ap.add_argument("--cases", default="b747-limits,b747-limits-step,b747-small,b747-ideal,b747-real,wing-rock,mc",
                     help="comma-separated cases (default all)")
+    ap.add_argument("--no-clairvoyant", action="store_true",
+                    help="leave the clairvoyant optima out of the fixed cases (100-200 s per run here)")
     ap.add_argument("--scheduler", help="run the Monte Carlo references on this Dask scheduler (tcp://HOST:PORT)")
     ap.add_argument("--workers", type=int, help="run the Monte Carlo references on a local cluster of N workers")
     args = ap.parse_args(argv)
@@ -141,16 +145,17 @@ def main(argv: list[str] | None = None) -> int:
     dur = 10.0 if args.quick else 60.0
     horizons = [0.25] if args.quick else [float(h) for h in args.horizons.split(",")]
     chosen = args.cases.split(",")
+    cv = not args.no_clairvoyant
     plan = {
-        "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25),
-        "b747-limits-step": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, [0.25], 0.25, sampling="step"),
-        "b747-small": lambda: one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25),
-        "b747-ideal": lambda: one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None),
-        "b747-real": lambda: one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None),
+        "b747-limits": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, horizons, 0.25, clairvoyant=cv),
+        "b747-limits-step": lambda: one_case("b747", "paper-test", 1.0, "limits", dur, [0.25], 0.25, sampling="step", clairvoyant=cv),
+        "b747-small": lambda: one_case("b747", "paper-test", 0.1, "limits", dur, [0.25], 0.25, clairvoyant=cv),
+        "b747-ideal": lambda: one_case("b747", "paper-test", 1.0, "ideal", dur, [0.25], None, clairvoyant=cv),
+        "b747-real": lambda: one_case("b747", "paper-test", 1.0, "real", dur, [0.25], None, clairvoyant=cv),
         # x 0.5: at x 1 the canceller itself saturates the aileron (peak e_phi 2.2 deg), x 0.5 it holds; the
         # plant is unstable without its baseline, so the clairvoyant optimises the input over the baseline's
         "wing-rock": lambda: one_case("wing-rock", "wing-rock-test", 0.5, "limits", 20.0 if args.quick else 110.0,
-                                      [0.25], 0.25, laws=("baseline", "canceller")),
+                                      [0.25], 0.25, laws=("baseline", "canceller"), clairvoyant=cv),
     }
     unknown = [c for c in chosen if c not in (*plan, "mc")]
     if unknown:
@@ -165,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     n_mc = 3 if args.quick else args.mc
     lines = ["# The references with perfect knowledge", "",
              f"`python benchmarks/references.py --out {args.out} --cases {args.cases} --horizons {args.horizons} "
-             f"--mc {args.mc}{' --quick' if args.quick else ''}`",
+             f"--mc {args.mc}{' --quick' if args.quick else ''}{' --no-clairvoyant' if args.no_clairvoyant else ''}`",
              "", "Errors in deg/s (b747: q) and deg (wing rock: phi); TV u in deg.", ""]
     for case in cases:
         lines += case_markdown(case)
