@@ -88,13 +88,20 @@ class Nominal(NamedTuple):
     @classmethod
     def of(cls, design: Any, dt: float) -> Nominal:
         A, B, B_m = np.asarray(design.A), np.asarray(design.B), np.asarray(design.B_m)
-        Phi, GB = zoh(A, np.concatenate([B, B_m], axis=1), dt)
         m = B.shape[1]
+        with np.errstate(all="ignore"):
+            Phi, GB = zoh(A, np.concatenate([B, B_m], axis=1), dt)
+        if not (np.all(np.isfinite(Phi)) and np.all(np.isfinite(GB))):
+            raise ConfigError(f"the plant over one step of dt = {dt:g} s overflows: the step is far too long")
         Gamma, Gamma_m = GB[:, :m], GB[:, m:]
-        if np.linalg.matrix_rank(Gamma) < m:
+        try:
+            rank, pinv = np.linalg.matrix_rank(Gamma), np.linalg.pinv(Gamma)
+        except np.linalg.LinAlgError as exc:
+            raise ConfigError(f"the plant's input matrix over one step of dt = {dt:g} s: {exc}") from None
+        if rank < m or not np.all(np.isfinite(pinv)):
             raise ConfigError("the plant's input matrix over one step has rank below the input count: the "
                               "matched uncertainty cannot be solved for")
-        return cls(Phi, Gamma, Gamma_m, np.linalg.pinv(Gamma))
+        return cls(Phi, Gamma, Gamma_m, pinv)
 
 
 class ActuatorModel(eqx.Module):

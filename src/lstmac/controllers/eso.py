@@ -73,10 +73,17 @@ class ESOConfig(StrictModel):
 def eso_gains(nom: Nominal, bandwidth: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """``(L1, L2)`` that put every pole of the observer's error at ``exp(-bandwidth dt)``."""
     beta = math.exp(-bandwidth * dt)
-    Phi_inv = np.linalg.inv(nom.Phi)
-    H = Phi_inv @ nom.Gamma
-    L1 = np.eye(nom.Phi.shape[0]) - beta ** 2 * Phi_inv
-    L2 = (1.0 - beta) ** 2 * np.linalg.pinv(H) @ Phi_inv
+    try:
+        with np.errstate(all="raise"):
+            Phi_inv = np.linalg.inv(nom.Phi)
+            H = Phi_inv @ nom.Gamma
+            L1 = np.eye(nom.Phi.shape[0]) - beta ** 2 * Phi_inv
+            L2 = (1.0 - beta) ** 2 * np.linalg.pinv(H) @ Phi_inv
+    except (np.linalg.LinAlgError, FloatingPointError) as exc:
+        raise ConfigError(f"the ESO's gains at dt = {dt:g} s cannot be computed (e^(A dt) is numerically "
+                          f"singular: the step is far too long): {exc}") from None
+    if not (np.all(np.isfinite(L1)) and np.all(np.isfinite(L2))):
+        raise ConfigError(f"the ESO's gains at dt = {dt:g} s are not finite: the step is far too long")
     return L1, L2
 
 
