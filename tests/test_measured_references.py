@@ -80,6 +80,7 @@ def test_measured_references_refuse_a_bad_late():
         L.controllers.registry.config_for("mpc-measured", {"late": -1})
 
 
+@pytest.mark.slow
 def test_the_certificate_told_late_is_no_lower_than_told_at_once(b747_design):
     pytest.importorskip("cvxpy")
     rec, sim, unc = _run(b747_design, [MPC(b747_design, **SMALL_MPC)], setting="limits", duration=2.5)
