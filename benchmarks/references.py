@@ -36,7 +36,9 @@ from lstmac.assembly import build
 from lstmac.cluster import Cluster
 from lstmac.controllers import Oracle
 from lstmac.controllers.clairvoyant import Clairvoyant
+from lstmac.controllers._base import BuildContext
 from lstmac.controllers.mpc import MPC, MeasuredMPC
+from lstmac.controllers.registry import build_component
 from lstmac.controllers.oracle import MeasuredOracle
 from lstmac.io import atomic_write_text, run_metadata, write_json
 from lstmac.studies.benchmark import run_benchmark
@@ -55,6 +57,13 @@ def one_case(plant: str, schedule: str, scale: float, setting: str, duration: fl
     rows, certs = [], {}
     bound: dict[int, bool] = {}             # the switches where the canceller runs into the limits
     cases = [("oracle (canceller)", [Oracle()], None), ("oracle-measured (told 1 sample late)", [MeasuredOracle(1)], None)]
+    if setting == "limits":
+        # what measuring reaches: told two samples late, and the one-step residual of the nominal model
+        build_ctx = BuildContext(design, 0.01, design.plant.limits)
+        cases += [("oracle-measured (told 2 samples late)", [MeasuredOracle(2)], None),
+                  ("indi, no filter (the one-step residual)", [build_component("indi", {"filter": False}, build_ctx)],
+                   None),
+                  ("eso, bandwidth 300 rad/s", [build_component("eso", {"bandwidth": 300.0}, build_ctx)], None)]
     cases += [(f"mpc, horizon {h:g} s", [MPC(design, horizon=h)], h) for h in horizons]
     cases += [(f"mpc-measured, horizon {h:g} s", [MeasuredMPC(design, horizon=h)], h) for h in horizons
               if h == certify or certify is None and h == horizons[0]]
@@ -84,7 +93,7 @@ def one_case(plant: str, schedule: str, scale: float, setting: str, duration: fl
               f"{met['rms_e_y']:.4f}, {secs:.1f} s", flush=True)
         if name.startswith("oracle (") and setting != "ideal":
             bound = authority_bound(rec, unc, duration=duration, dt=sim.dt)
-        if setting != "real" and (h == certify or name.startswith("oracle")):
+        if setting != "real" and (h == certify or name.startswith("oracle (") or name.startswith("oracle-measured (told 1")):
             late = 1 if "measured" in name else 0
             certs[name] = [c.__dict__ | {"ratio": c.ratio, "authority": bound.get(c.segment, False)} for c in
                            peak_certificates(sim, unc, rec, duration=duration, late=late)]

@@ -141,7 +141,7 @@ class ExtendedStateObserver(Component):
     A: Array
     act: ActuatorModel
     dt: float = eqx.field(static=True)
-    bandwidth: float = eqx.field(static=True)
+    bandwidth: Array         # an array, not static: a tuning search compiles the loop once
     position: str = eqx.field(static=True)
 
     def __init__(self, design: Any = None, *, dt: float = 0.01, bandwidth: float = 30.0,
@@ -156,7 +156,7 @@ class ExtendedStateObserver(Component):
         self.A = jnp.asarray(design.A)
         self.act = ActuatorModel.ideal(design.plant.m, dt)
         self.dt = dt
-        self.bandwidth = float(cfg.bandwidth)
+        self.bandwidth = jnp.asarray(float(cfg.bandwidth))
         self.position = str(cfg.position)
 
     @classmethod
@@ -178,7 +178,7 @@ class ExtendedStateObserver(Component):
         return {"u_eso": Role.CONTROL, "f_hat_eso": Role.ESTIMATE}
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "bandwidth": self.bandwidth, "position": self.position, "dt": self.dt}
+        return {"kind": self.kind, "bandwidth": float(self.bandwidth), "position": self.position, "dt": self.dt}
 
     def init(self, key: Array) -> tuple[None, EstimatorState]:
         n, m = self.Gamma.shape

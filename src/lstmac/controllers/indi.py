@@ -139,7 +139,7 @@ class INDI(Component):
     a: Array
     act: ActuatorModel
     dt: float = eqx.field(static=True)
-    cutoff: float = eqx.field(static=True)
+    cutoff: Array            # an array, not static: a tuning search compiles the loop once
     filtered: bool = eqx.field(static=True)
     position: str = eqx.field(static=True)
     hedging: bool = eqx.field(static=True)
@@ -166,7 +166,7 @@ class INDI(Component):
         self.b, self.a = jnp.asarray(b), jnp.asarray(a)
         self.act = ActuatorModel.ideal(design.plant.m, dt)
         self.dt = dt
-        self.cutoff = float(cfg.cutoff)
+        self.cutoff = jnp.asarray(float(cfg.cutoff))
         self.filtered = bool(cfg.filter)
         self.position = str(cfg.position)
         self.hedging = bool(cfg.hedging)
@@ -192,7 +192,7 @@ class INDI(Component):
         return {"u_indi": Role.CONTROL, "f_hat_indi": Role.ESTIMATE}
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "cutoff": self.cutoff, "filter": self.filtered, "position": self.position,
+        return {"kind": self.kind, "cutoff": float(self.cutoff), "filter": self.filtered, "position": self.position,
                 "hedging": self.hedging, "dt": self.dt}
 
     def init(self, key: Array) -> tuple[None, INDIState]:

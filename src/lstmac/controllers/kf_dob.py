@@ -120,8 +120,8 @@ class KalmanDisturbanceObserver(Component):
     act: ActuatorModel
     dt: float = eqx.field(static=True)
     n_p: int = eqx.field(static=True)
-    process_noise: float = eqx.field(static=True)
-    state_noise: float = eqx.field(static=True)
+    process_noise: Array          # arrays, not static: a tuning search compiles the loop once
+    state_noise: Array
     measurement_noise: tuple[float, ...] | None = eqx.field(static=True)
     noise_used: tuple[float, ...] = eqx.field(static=True)
     position: str = eqx.field(static=True)
@@ -144,12 +144,12 @@ class KalmanDisturbanceObserver(Component):
         self.act = ActuatorModel.ideal(design.plant.m, dt)
         self.dt = dt
         self.n_p = n_p
-        self.process_noise = float(cfg.process_noise)
-        self.state_noise = float(cfg.state_noise)
+        self.process_noise = jnp.asarray(float(cfg.process_noise))
+        self.state_noise = jnp.asarray(float(cfg.state_noise))
         self.measurement_noise = None if meas is None else tuple(float(v) for v in meas)
         self.position = str(cfg.position)
         self.noise_used = self._noise(None)
-        self.L = jnp.asarray(kalman_gain(nom, n_p, dt, self.process_noise, self.state_noise,
+        self.L = jnp.asarray(kalman_gain(nom, n_p, dt, float(cfg.process_noise), float(cfg.state_noise),
                                          np.asarray(self.noise_used)))
 
     def _noise(self, sensors: tuple[float, ...] | None) -> tuple[float, ...]:
@@ -173,7 +173,7 @@ class KalmanDisturbanceObserver(Component):
         noise = self._noise(act.noise_std)
         if noise != self.noise_used:
             nom = Nominal.of(model.design, self.dt)
-            gain = jnp.asarray(kalman_gain(nom, self.n_p, self.dt, self.process_noise, self.state_noise,
+            gain = jnp.asarray(kalman_gain(nom, self.n_p, self.dt, float(self.process_noise), float(self.state_noise),
                                            np.asarray(noise)))
             out = eqx.tree_at(lambda c: c.L, out, gain)
             object.__setattr__(out, "noise_used", noise)          # a static field: the gain it was computed for
@@ -192,7 +192,7 @@ class KalmanDisturbanceObserver(Component):
         return {"u_kfdob": Role.CONTROL, "f_hat_kfdob": Role.ESTIMATE}
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "process_noise": self.process_noise, "state_noise": self.state_noise,
+        return {"kind": self.kind, "process_noise": float(self.process_noise), "state_noise": float(self.state_noise),
                 "measurement_noise": list(self.noise_used), "position": self.position, "dt": self.dt}
 
     def init(self, key: Array) -> tuple[None, EstimatorState]:
