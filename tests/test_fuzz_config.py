@@ -189,7 +189,7 @@ def test_fuzz_component_constructors_build_or_fail_clearly(b747_design, call):
             L.Sensors(noise, **kwargs)
         elif kind == "ann":
             L.AdaptiveNN(b747_design, **{k: v for k, v in kwargs.items() if k not in ("V0_low", "V0_high", "dt")})
-        elif kind == "oracle":
+        elif kind in ("oracle", "oracle-measured"):      # the cancellers take no design
             get(kind)(**kwargs)
         else:
             get(kind)(b747_design, **kwargs)
