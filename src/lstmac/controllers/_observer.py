@@ -50,7 +50,7 @@ Both start at the loop's initial actuator position (``u_prev`` and ``surface`` a
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
 import numpy as np
@@ -58,9 +58,10 @@ import scipy.linalg as sla
 
 from .._errors import ConfigError
 from .._jax import Array, jnp
-from ._base import Context, LoopModel
+from ..signals import Role
+from ._base import Component, Context, LoopModel
 
-__all__ = ["zoh", "Nominal", "ActuatorModel", "PositionState", "init_position", "last_position",
+__all__ = ["CurrentEstimator", "EstimatorState", "zoh", "Nominal", "ActuatorModel", "PositionState", "init_position", "last_position",
            "residual", "POSITIONS"]
 
 #: the ways to know the actuator position over the last step
@@ -210,3 +211,81 @@ def residual(Gamma_pinv: Array, Phi: Array, Gamma_m: Array, x: Array, x_prev: Ar
              p: Array) -> Array:
     """``rho_k = pinv(Gamma) (x_k - Phi x_(k-1) - Gamma_m r_(k-1)) - p_(k-1)`` (see the module docstring)."""
     return Gamma_pinv @ (x - Phi @ x_prev - Gamma_m @ r_prev) - p
+
+
+class EstimatorState(NamedTuple):
+    """The discrete state of a current estimator of ``[x; f]`` (after the sample at step k)."""
+
+    z: Array             # [x_hat; f_hat] (n + m,)
+    r_prev: Array        # r_k (s,)
+    last_cmd: Array      # u_bl,k + u_k: the command sent (m,)
+    position: PositionState
+
+
+class CurrentEstimator(Component):
+    """A current estimator of ``[x; f]`` over the nominal step, whose estimate of f is cancelled: the
+    common part of ``eso`` and ``kf-dob``, which differ only in the gain ``L`` (n + m, n).
+
+    Each step: predict over the last step, correct with the measured state,
+
+        x_pred = Phi x_hat + Gamma (a_(k-1) + f_hat) + Gamma_m r_(k-1)
+        [x_hat; f_hat] = [x_pred; f_hat] + L (x_k - x_pred),     u_<tag> = -f_hat (held over the step)
+
+    the first sample starting from the measured state and ``f_hat = 0``.  A subclass sets ``tag`` (the
+    signals ``u_<tag>`` and ``f_hat_<tag>``), builds its gain and calls :meth:`_set_nominal`.
+    """
+
+    tag: ClassVar[str] = ""
+
+    Phi: Array
+    Gamma: Array
+    Gamma_m: Array
+    L: Array
+    A: Array
+    act: ActuatorModel
+    dt: float = eqx.field(static=True)
+    position: str = eqx.field(static=True)
+
+    def _set_nominal(self, design: Any, dt: float, position: str) -> Nominal:
+        """Set the nominal step's matrices, the design's A (for :meth:`check`), the ideal actuator model
+        (the loop's comes with :meth:`attach`), ``dt`` and ``position``; returns the nominal step."""
+        nom = Nominal.of(design, dt)
+        self.Phi, self.Gamma, self.Gamma_m = jnp.asarray(nom.Phi), jnp.asarray(nom.Gamma), jnp.asarray(nom.Gamma_m)
+        self.A = jnp.asarray(design.A)
+        self.act = ActuatorModel.ideal(design.plant.m, dt)
+        self.dt = dt
+        self.position = str(position)
+        return nom
+
+    def attach(self, model: LoopModel) -> CurrentEstimator:
+        return eqx.tree_at(lambda c: c.act, self, ActuatorModel.of(model, self.Gamma.shape[1]))
+
+    def check(self, design: Any) -> None:
+        if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12):
+            raise ConfigError(f"this {self.kind} controller was built for another design: build it with "
+                              f"{type(self).__name__}(design)")
+
+    def sample_time(self) -> float:
+        """The step of the nominal model and of the gain."""
+        return self.dt
+
+    def signal_roles(self) -> dict[str, Role]:
+        return {f"u_{self.tag}": Role.CONTROL, f"f_hat_{self.tag}": Role.ESTIMATE}
+
+    def init(self, key: Array) -> tuple[None, EstimatorState]:
+        n, m = self.Gamma.shape
+        return None, EstimatorState(jnp.zeros(n + m), jnp.zeros(self.Gamma_m.shape[1]), jnp.zeros(m),
+                                    init_position(self.act, m))
+
+    def sample(self, cont: None, disc: EstimatorState, ctx: Context) -> EstimatorState:
+        n = self.Phi.shape[0]
+        p, _, _, pos = last_position(self.act, self.position, disc.position, disc.last_cmd, ctx)
+        x_hat, f_hat = disc.z[:n], disc.z[n:]
+        x_pred = self.Phi @ x_hat + self.Gamma @ (p + f_hat) + self.Gamma_m @ disc.r_prev
+        z = jnp.concatenate([x_pred, f_hat]) + self.L @ (ctx.x - x_pred)
+        z = jnp.where(ctx.step == 0, jnp.concatenate([ctx.x, jnp.zeros_like(f_hat)]), z)
+        return EstimatorState(z, ctx.r, ctx.u_bl - z[n:], pos)
+
+    def evaluate(self, cont: None, disc: EstimatorState, ctx: Context) -> tuple[dict[str, Array], None]:
+        f_hat = disc.z[self.Phi.shape[0]:]
+        return {f"u_{self.tag}": -f_hat, f"f_hat_{self.tag}": f_hat}, None

@@ -43,20 +43,18 @@ same held-input caveat as ``indi``'s applies (:mod:`lstmac.controllers._observer
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import Any, ClassVar, Literal
 
-import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
 
 from .._errors import ConfigError
 from .._jax import Array, jnp
 from .._strict import StrictModel
-from ..signals import Role
-from ._base import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
-from ._observer import ActuatorModel, Nominal, PositionState, init_position, last_position
+from ._base import BuildContext, check_step, require_design, validated
+from ._observer import CurrentEstimator, Nominal
 
-__all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix", "EstimatorState", "current_estimate"]
+__all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix"]
 
 
 class ESOConfig(StrictModel):
@@ -96,33 +94,7 @@ def error_matrix(nom: Nominal, L: np.ndarray) -> np.ndarray:
     return (np.eye(n + m) - L @ C) @ F
 
 
-class EstimatorState(NamedTuple):
-    """The discrete state of a current estimator of ``[x; f]`` (after the sample at step k)."""
-
-    z: Array             # [x_hat; f_hat] (n + m,)
-    r_prev: Array        # r_k (s,)
-    last_cmd: Array      # u_bl,k + u_k: the command sent (m,)
-    position: PositionState
-
-
-def init_estimator(act: ActuatorModel, n: int, m: int, s: int) -> EstimatorState:
-    return EstimatorState(jnp.zeros(n + m), jnp.zeros(s), jnp.zeros(m), init_position(act, m))
-
-
-def current_estimate(comp: Any, disc: EstimatorState, ctx: Context) -> EstimatorState:
-    """One step of the current estimator of ``comp`` (its Phi, Gamma, Gamma_m, gain L (n + m, n),
-    actuator model ``act`` and ``position``): predict over the last step, correct with the measured
-    state.  The first sample starts from the measured state and ``f_hat = 0``."""
-    n = comp.Phi.shape[0]
-    p, _, _, pos = last_position(comp.act, comp.position, disc.position, disc.last_cmd, ctx)
-    x_hat, f_hat = disc.z[:n], disc.z[n:]
-    x_pred = comp.Phi @ x_hat + comp.Gamma @ (p + f_hat) + comp.Gamma_m @ disc.r_prev
-    z = jnp.concatenate([x_pred, f_hat]) + comp.L @ (ctx.x - x_pred)
-    z = jnp.where(ctx.step == 0, jnp.concatenate([ctx.x, jnp.zeros_like(f_hat)]), z)
-    return EstimatorState(z, ctx.r, ctx.u_bl - z[n:], pos)
-
-
-class ExtendedStateObserver(Component):
+class ExtendedStateObserver(CurrentEstimator):
     """The model-aided linear extended-state observer (see the module docstring).
 
     Arguments:
@@ -133,60 +105,23 @@ class ExtendedStateObserver(Component):
 
     kind: ClassVar[str] = "eso"
     Config: ClassVar[type[BaseModel]] = ESOConfig
+    tag: ClassVar[str] = "eso"
 
-    Phi: Array
-    Gamma: Array
-    Gamma_m: Array
-    L: Array
-    A: Array
-    act: ActuatorModel
-    dt: float = eqx.field(static=True)
     bandwidth: Array         # an array, not static: a tuning search compiles the loop once
-    position: str = eqx.field(static=True)
 
     def __init__(self, design: Any = None, *, dt: float = 0.01, bandwidth: float = 30.0,
                  position: str = "measured") -> None:
         require_design(design, "ExtendedStateObserver")
         cfg = validated(ESOConfig, "ExtendedStateObserver (eso)", {"bandwidth": bandwidth, "position": position})
         dt = check_step(dt, "ExtendedStateObserver")
-        nom = Nominal.of(design, dt)
+        nom = self._set_nominal(design, dt, cfg.position)
         L1, L2 = eso_gains(nom, cfg.bandwidth, dt)
-        self.Phi, self.Gamma, self.Gamma_m = jnp.asarray(nom.Phi), jnp.asarray(nom.Gamma), jnp.asarray(nom.Gamma_m)
         self.L = jnp.asarray(np.vstack([L1, L2]))
-        self.A = jnp.asarray(design.A)
-        self.act = ActuatorModel.ideal(design.plant.m, dt)
-        self.dt = dt
         self.bandwidth = jnp.asarray(float(cfg.bandwidth))
-        self.position = str(cfg.position)
 
     @classmethod
     def from_config(cls, config: ESOConfig, build: BuildContext) -> ExtendedStateObserver:
         return cls(build.design, dt=build.dt, bandwidth=config.bandwidth, position=config.position)
 
-    def attach(self, model: LoopModel) -> ExtendedStateObserver:
-        return eqx.tree_at(lambda c: c.act, self, ActuatorModel.of(model, self.Gamma.shape[1]))
-
-    def check(self, design: Any) -> None:
-        if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12):
-            raise ConfigError("this ESO was built for another design: build it with ExtendedStateObserver(design)")
-
-    def sample_time(self) -> float:
-        """The step of the nominal model and of the observer's poles."""
-        return self.dt
-
-    def signal_roles(self) -> dict[str, Role]:
-        return {"u_eso": Role.CONTROL, "f_hat_eso": Role.ESTIMATE}
-
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, "bandwidth": float(self.bandwidth), "position": self.position, "dt": self.dt}
-
-    def init(self, key: Array) -> tuple[None, EstimatorState]:
-        n, m = self.Gamma.shape
-        return None, init_estimator(self.act, n, m, self.Gamma_m.shape[1])
-
-    def sample(self, cont: None, disc: EstimatorState, ctx: Context) -> EstimatorState:
-        return current_estimate(self, disc, ctx)
-
-    def evaluate(self, cont: None, disc: EstimatorState, ctx: Context) -> tuple[dict[str, Array], None]:
-        f_hat = disc.z[self.Phi.shape[0]:]
-        return {"u_eso": -f_hat, "f_hat_eso": f_hat}, None

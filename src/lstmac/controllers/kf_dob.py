@@ -48,10 +48,8 @@ from pydantic import BaseModel, Field
 from .._errors import ConfigError
 from .._jax import Array, jnp
 from .._strict import StrictModel
-from ..signals import Role
-from ._base import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
-from ._observer import ActuatorModel, Nominal
-from .eso import EstimatorState, current_estimate, init_estimator
+from ._base import BuildContext, LoopModel, check_step, require_design, validated
+from ._observer import CurrentEstimator, Nominal
 
 __all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "MEASUREMENT_FLOOR", "INTEGRATOR_VARIANCE"]
 
@@ -100,7 +98,7 @@ def kalman_gain(nom: Nominal, n_p: int, dt: float, process_noise: float, state_n
     return gain
 
 
-class KalmanDisturbanceObserver(Component):
+class KalmanDisturbanceObserver(CurrentEstimator):
     """The Kalman-filter disturbance observer (see the module docstring).
 
     Arguments:
@@ -111,20 +109,13 @@ class KalmanDisturbanceObserver(Component):
 
     kind: ClassVar[str] = "kf-dob"
     Config: ClassVar[type[BaseModel]] = KFDOBConfig
+    tag: ClassVar[str] = "kfdob"
 
-    Phi: Array
-    Gamma: Array
-    Gamma_m: Array
-    L: Array
-    A: Array
-    act: ActuatorModel
-    dt: float = eqx.field(static=True)
     n_p: int = eqx.field(static=True)
     process_noise: Array          # arrays, not static: a tuning search compiles the loop once
     state_noise: Array
     measurement_noise: tuple[float, ...] | None = eqx.field(static=True)
     noise_used: tuple[float, ...] = eqx.field(static=True)
-    position: str = eqx.field(static=True)
 
     def __init__(self, design: Any = None, *, dt: float = 0.01, process_noise: float = 1.0, state_noise: float = 1e-4,
                  measurement_noise: Any = None, position: str = "measured") -> None:
@@ -138,16 +129,11 @@ class KalmanDisturbanceObserver(Component):
         if meas is not None and (len(meas) != n_p or any(v <= 0 or not math.isfinite(v) for v in meas)):
             raise ConfigError(f"invalid KalmanDisturbanceObserver (kf-dob) arguments: measurement_noise: one positive "
                               f"std per plant state ({n_p}), got {meas}")
-        nom = Nominal.of(design, dt)
-        self.Phi, self.Gamma, self.Gamma_m = jnp.asarray(nom.Phi), jnp.asarray(nom.Gamma), jnp.asarray(nom.Gamma_m)
-        self.A = jnp.asarray(design.A)
-        self.act = ActuatorModel.ideal(design.plant.m, dt)
-        self.dt = dt
+        nom = self._set_nominal(design, dt, cfg.position)
         self.n_p = n_p
         self.process_noise = jnp.asarray(float(cfg.process_noise))
         self.state_noise = jnp.asarray(float(cfg.state_noise))
         self.measurement_noise = None if meas is None else tuple(float(v) for v in meas)
-        self.position = str(cfg.position)
         self.noise_used = self._noise(None)
         self.L = jnp.asarray(kalman_gain(nom, n_p, dt, float(cfg.process_noise), float(cfg.state_noise),
                                          np.asarray(self.noise_used)))
@@ -168,9 +154,8 @@ class KalmanDisturbanceObserver(Component):
                    measurement_noise=config.measurement_noise, position=config.position)
 
     def attach(self, model: LoopModel) -> KalmanDisturbanceObserver:
-        act = ActuatorModel.of(model, self.Gamma.shape[1])
-        out = eqx.tree_at(lambda c: c.act, self, act)
-        noise = self._noise(act.noise_std)
+        out = super().attach(model)
+        noise = self._noise(out.act.noise_std)
         if noise != self.noise_used:
             nom = Nominal.of(model.design, self.dt)
             gain = jnp.asarray(kalman_gain(nom, self.n_p, self.dt, float(self.process_noise), float(self.state_noise),
@@ -179,29 +164,6 @@ class KalmanDisturbanceObserver(Component):
             object.__setattr__(out, "noise_used", noise)          # a static field: the gain it was computed for
         return out
 
-    def check(self, design: Any) -> None:
-        if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12):
-            raise ConfigError("this KF disturbance observer was built for another design: build it with "
-                              "KalmanDisturbanceObserver(design)")
-
-    def sample_time(self) -> float:
-        """The step of the nominal model and of the Riccati equation."""
-        return self.dt
-
-    def signal_roles(self) -> dict[str, Role]:
-        return {"u_kfdob": Role.CONTROL, "f_hat_kfdob": Role.ESTIMATE}
-
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, "process_noise": float(self.process_noise), "state_noise": float(self.state_noise),
                 "measurement_noise": list(self.noise_used), "position": self.position, "dt": self.dt}
-
-    def init(self, key: Array) -> tuple[None, EstimatorState]:
-        n, m = self.Gamma.shape
-        return None, init_estimator(self.act, n, m, self.Gamma_m.shape[1])
-
-    def sample(self, cont: None, disc: EstimatorState, ctx: Context) -> EstimatorState:
-        return current_estimate(self, disc, ctx)
-
-    def evaluate(self, cont: None, disc: EstimatorState, ctx: Context) -> tuple[dict[str, Array], None]:
-        f_hat = disc.z[self.Phi.shape[0]:]
-        return {"u_kfdob": -f_hat, "f_hat_kfdob": f_hat}, None
