@@ -140,7 +140,7 @@ def _rollout(
     streams = tuple(discs0[j] for j in streamed)
     discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
     zeros_m = jnp.zeros(m)
-    # the references told of each switch late (oracle-measured, mpc-measured): one delay for the loop
+    # the references told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
     late = max((comp.late_truth for comp in comps), default=0)
     sampled = sampling == "step"
     # The "real" setting (all static: without sensors or lag the step is unchanged).
@@ -698,6 +698,10 @@ class Simulator:
         steps_for(self.dt, self.dt)
         if self.reference.amplitude.shape != (design.plant.s,):
             raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
+        lates = sorted({comp.late_truth for comp in self.components if isinstance(comp, Component) and comp.late_truth})
+        if len(lates) > 1:
+            raise ConfigError(f"the components are told of the switches {' and '.join(map(str, lates))} samples late: "
+                              "one loop carries one delay of the truth (give them the same late)")
         names: dict[str, str] = {name: "the loop" for name in LOOP_SIGNALS}
         for comp in self.components:
             if not isinstance(comp, Component):
