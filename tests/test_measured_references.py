@@ -58,6 +58,7 @@ def test_told_late_costs_peak_error_and_each_sample_costs_more(b747_design):
     assert peaks[0] < peaks[1] < peaks[2]
 
 
+@pytest.mark.slow                      # two receding-horizon references compiled: 14-20 s on 2 cores
 def test_measured_mpc_predicts_with_the_late_function_and_is_the_ratio_of_x_measured(b747_design):
     unc = _switches(b747_design)
     tuned = {"mpc": {"mpc": SMALL_MPC}, "mpc-measured": {"mpc-measured": SMALL_MPC}}
