@@ -133,6 +133,35 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
 
 
+
+def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_error(monkeypatch):
+    """A trial whose values give the controller no design (kf-dob's Riccati equation unsolved, say)
+    scores DIVERGED_J with its reason and the search goes on; a search where no trial builds fails."""
+    pytest.importorskip("optuna")
+    from lstmac import ConfigError
+    from lstmac.studies import tuning
+
+    real_build = tuning.build
+
+    def build(cfg):
+        if cfg.controller.kind == "l1" and cfg.controller.component_config("l1").omega != 20.0:
+            raise ConfigError("no design for this omega")          # all but the defaults
+        return real_build(cfg)
+
+    monkeypatch.setattr(tuning, "build", build)
+    res = tuning.tune("l1", setting="ideal", trials=5, duration=2.0)
+    failed = [t for t in res.trials if "error" in t]
+    assert failed and all(t["J"] == tuning.DIVERGED_J and "omega" in t["error"] for t in failed)
+    assert len(failed) == 4 and res.best_value < tuning.DIVERGED_J and res.best["l1"]["omega"] == 20.0
+    def never(cfg):
+        if cfg.controller.kind == "l1":
+            raise ConfigError("never")
+        return real_build(cfg)
+
+    monkeypatch.setattr(tuning, "build", never)
+    with pytest.raises(ConfigError, match="no trial of the l1 search built a controller; the first: never"):
+        tuning.tune("l1", setting="ideal", trials=2, duration=2.0)
+
 def test_the_objective_on_the_generators_train_split_draws_schedules_the_canceller_holds_never_the_test_split():
     pytest.importorskip("optuna")
     from lstmac._errors import ConfigError

@@ -143,3 +143,38 @@ def test_simulate_runs_indi_from_the_command_line(tmp_path):
     assert main(["simulate", "--controller", "indi", "--setting", "limits", "--duration", "2", "--no-figures",
                  "--out", str(out)]) == 0
     assert any(out.iterdir())
+
+
+
+def test_the_riccati_fallback_solves_what_the_schur_method_gives_up(monkeypatch):
+    """The doubling algorithm agrees with scipy where both work, and solves the near-exact integrator
+    measurement's equation (wing rock, process_noise 95.9, state_noise 5e-6) where scipy's fails."""
+    import scipy.linalg as sla
+
+    from lstmac.controllers import kf_dob
+
+    rng = np.random.default_rng(3)
+    a, b = 0.5 * rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
+    q, r = np.eye(4), np.diag([1.0, 1e-3])
+    want = sla.solve_discrete_are(a, b, q, r)
+    schur = sla.solve_discrete_are
+
+    def refuse(*args, **kwargs):
+        raise np.linalg.LinAlgError("refused")
+
+    monkeypatch.setattr(kf_dob.sla, "solve_discrete_are", refuse)
+    assert np.allclose(kf_dob.solve_dare(a, b, q, r), want, rtol=1e-9, atol=1e-12)
+    failed = []
+
+    def spy(*args, **kwargs):
+        try:
+            return schur(*args, **kwargs)
+        except (np.linalg.LinAlgError, ValueError):
+            failed.append(True)
+            raise
+
+    monkeypatch.setattr(kf_dob.sla, "solve_discrete_are", spy)
+    nom = Nominal.of(L.ClosedLoopDesign.from_plant("wing-rock"), 0.01)
+    gain = kalman_gain(nom, 2, 0.01, 95.8755, 4.94787e-06, np.full(2, kf_dob.MEASUREMENT_FLOOR))
+    assert failed == [True]                                   # the case the fallback is for
+    assert gain.shape == (4, 3) and np.all(np.isfinite(gain))

@@ -51,7 +51,7 @@ from .._strict import StrictModel
 from ._base import BuildContext, LoopModel, check_step, require_design, validated
 from ._observer import CurrentEstimator, Nominal
 
-__all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "MEASUREMENT_FLOOR", "INTEGRATOR_VARIANCE"]
+__all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "solve_dare", "MEASUREMENT_FLOOR", "INTEGRATOR_VARIANCE"]
 
 #: the measurement noise (std per plant state) when neither the config nor the loop's sensors give one
 MEASUREMENT_FLOOR = 1e-5
@@ -77,6 +77,47 @@ class KFDOBConfig(StrictModel):
                                 "(modelled)")
 
 
+
+def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, tol: float = 1e-12,
+               max_iter: int = 100) -> np.ndarray:
+    """The stabilising solution X of ``a^T X a - X - a^T X b (r + b^T X b)^-1 b^T X a + q = 0``:
+    scipy's Schur method, and where it gives up (the measurement of the integrator state is nearly
+    exact, so ``r`` spans ten decades or more and the pencil's reordering fails) the structure-preserving
+    doubling algorithm (Chu, Fan, Lin and Wang 2004, "Structure-preserving algorithms for periodic
+    discrete-time algebraic Riccati equations", Int. J. Control 77(8)), which converges
+    quadratically wherever the stabilising solution exists:
+
+        W = I + G_k H_k,  A_(k+1) = A_k W^-1 A_k,  G_(k+1) = G_k + A_k W^-1 G_k A_k^T,
+        H_(k+1) = H_k + A_k^T H_k W^-1 A_k,   from A_0 = a, G_0 = b r^-1 b^T, H_0 = q;  H_k -> X.
+
+    Arguments:
+        a, b, q, r: as for ``scipy.linalg.solve_discrete_are``.
+        tol: the doubling's relative change at which it stops.
+        max_iter: the doublings before it gives up.
+
+    Returns:
+        X (symmetric).  Raises ``numpy.linalg.LinAlgError`` where neither method solves the
+        equation (its residual checked).
+    """
+    try:
+        return sla.solve_discrete_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    eye = np.eye(a.shape[0])
+    A, G, H = a.copy(), b @ np.linalg.solve(r, b.T), q.copy()
+    for _ in range(max_iter):
+        W = eye + G @ H
+        AW = np.linalg.solve(W.T, A.T).T                       # A W^-1
+        A, G, H_new = AW @ A, G + AW @ G @ A.T, H + A.T @ H @ np.linalg.solve(W, A)
+        done = np.linalg.norm(H_new - H) <= tol * max(1.0, np.linalg.norm(H_new))
+        H = 0.5 * (H_new + H_new.T)
+        if done:
+            residual = a.T @ H @ a - H - a.T @ H @ b @ np.linalg.solve(r + b.T @ H @ b, b.T @ H @ a) + q
+            if np.all(np.isfinite(residual)) and np.abs(residual).max() <= 1e-8 * max(1.0, np.abs(H).max()):
+                return H
+            break
+    raise np.linalg.LinAlgError("neither the Schur method nor the doubling algorithm solves the Riccati equation")
+
 def kalman_gain(nom: Nominal, n_p: int, dt: float, process_noise: float, state_noise: float,
                 measurement_noise: np.ndarray) -> np.ndarray:
     """The steady-state gain ``K_f`` (n + m, n) of the current estimator (see the module docstring)."""
@@ -88,7 +129,7 @@ def kalman_gain(nom: Nominal, n_p: int, dt: float, process_noise: float, state_n
                                 np.full(n - n_p, INTEGRATOR_VARIANCE * float(np.min(measurement_noise)) ** 2)]))
     try:
         with np.errstate(all="raise"):
-            P = sla.solve_discrete_are(F.T, C.T, Q, R)
+            P = solve_dare(F.T, C.T, Q, R)
             gain = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
         raise ConfigError(f"the Kalman filter's Riccati equation has no solution for these noise values "

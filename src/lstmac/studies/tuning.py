@@ -11,7 +11,7 @@ setting, by an Optuna search (TPE sampler, seeded) over the space in :data:`SPAC
   a test schedule, never the benchmark's generator;
 * the objective is ``J = mean over the scales of (RMS e_y / RMS e_y,baseline + peak e_y /
   peak e_y,baseline) / 2``: the tracked output's error against the LQR baseline's on the
-  same runs (lower is better); a run that diverges scores 1000;
+  same runs (lower is better); a run that diverges, or values with no design, score 1000;
 * every trial is kept (its parameters, J, and the peak |du/dt| and errors on the larger
   training run), so
   the trade-off between error and actuator rate is visible, and the best parameters go
@@ -98,6 +98,9 @@ def feature_sets(plant: Any) -> dict[str, list[str]]:
         sets["wing-rock"] = [f"abs({phi})*{p}", f"abs({p})*{p}", f"{phi}^3"]
     return sets
 
+
+#: the objective of a trial that diverged, or whose values give the controller no design
+DIVERGED_J = 1000.0
 
 #: per controller kind: {component.parameter: (low, high)} searched log-uniformly, a list of choices
 #: searched as a categorical, and "features" for the MRAC family (a categorical choice of
@@ -305,7 +308,13 @@ class _Objective:
     def evaluate(self, tables: Mapping[str, Mapping[str, Any]]) -> tuple[float, dict[str, np.ndarray]]:
         cfg = controller_config(self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models,
                                 dt=self.dt)
-        exp = build(cfg)
+        try:
+            exp = build(cfg)
+        except ConfigError as exc:
+            # values for which the controller has no design (kf-dob's Riccati equation unsolved, a gain
+            # that is not finite) score as a diverged run, and the trial says why: one corner of the
+            # space does not end a search
+            return DIVERGED_J, {"error": str(exc)}
         # one compiled loop per structure (the components' tree with its static fields, and every
         # leaf's shape: a feature set, a network size, L1's predictor input...); trials swap the values
         struct = (jax.tree_util.tree_structure(exp.components),
@@ -315,7 +324,7 @@ class _Objective:
                                                          seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS)
         met = self._run(exp, self._fns[struct])
         if np.any(met["diverged"] > 0):
-            return 1000.0, met
+            return DIVERGED_J, met
         b = self.base_metrics
         j = 0.5 * (met["rms_e_y"] / b["rms_e_y"] + met["peak_e_y"] / b["peak_e_y"])
         return float(np.mean(j)), met
@@ -365,6 +374,8 @@ def _suggest(trial: Any, space: Mapping[str, Any], feats: Mapping[str, list[str]
 
 def _record(params: Mapping[str, Any], value: float, met: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """A trial as the trials file keeps it: its values, J and the largest scale's metrics."""
+    if "error" in met:
+        return {"params": dict(params), "J": value, "error": met["error"]}
     return {"params": dict(params), "J": value,
             **{f"{k}_large": float(met[k][-1]) for k in ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")}}
 
@@ -504,6 +515,7 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     if cluster is not None:
         records = _tune_on(cluster, storage, kind=kind, plant=plant, setting=setting, trials=trials, seed=seed, dt=dt,
                            duration=duration, models=models, schedules=schedules, first=first, progress=progress)
+        _check_designs(kind, records)
         best_rec = min(records, key=lambda r: r["J"])
         return TuningResult(kind, plant, setting, _tables(kind, best_rec["params"], obj.pl), float(best_rec["J"]),
                             records, time.perf_counter() - t0, obj.schedule, obj.scales, dt=float(dt),
@@ -528,9 +540,16 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
         study.optimize(objective, n_trials=trials)
     finally:
         optuna.logging.set_verbosity(level)
+    _check_designs(kind, records)
     best = _tables(kind, study.best_params, obj.pl)
     return TuningResult(kind, plant, setting, best, float(study.best_value), records, time.perf_counter() - t0,
                         obj.schedule, obj.scales, dt=float(dt), objective_schedules=schedules)
+
+
+def _check_designs(kind: str, records: Sequence[Mapping[str, Any]]) -> None:
+    """A search in which no trial's values gave a design is an error, not a result (its first reason)."""
+    if records and all("error" in r for r in records):
+        raise ConfigError(f"no trial of the {kind} search built a controller; the first: {records[0]['error']}")
 
 
 def _optuna() -> Any:
