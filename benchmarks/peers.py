@@ -490,6 +490,36 @@ def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case
     return markdown_table(header, rows)
 
 
+def gap_table(out: Path) -> list[str]:
+    """Per case and setting with ``mpc-measured``: the best peer's per-run ratios to it (median / p90 of
+    peak and RMS e_y; :meth:`BenchmarkResult.gap`), and the best learned row's."""
+    from lstmac.studies.benchmark import fmt, markdown_table
+
+    rows = []
+    for case in CASES:
+        for setting in SETTINGS:
+            res = _results(out / case, "refs").get(setting) or _results(out / case).get(setting)
+            gap = [] if res is None else res.gap("mpc-measured")
+            if not gap:
+                continue
+            peers = [g for g in gap if not g["controller"].startswith("ann+")]
+            learned = [g for g in gap if g["controller"].startswith("ann+")]
+
+            def cell(g: dict | None) -> list[str]:
+                if g is None:
+                    return ["", "", ""]
+                return [f"`{g['controller']}`", f"{fmt(g['peak_ratio_median'], 3)} / {fmt(g['peak_ratio_p90'], 3)}",
+                        f"{fmt(g['rms_ratio_median'], 3)} / {fmt(g['rms_ratio_p90'], 3)}"]
+
+            rows.append([case, setting, str(res.n), *cell(peers[0] if peers else None),
+                         *cell(learned[0] if learned else None)])
+    if not rows:
+        return []
+    return markdown_table(["case", "setting", "runs", "best peer", "peak x measured: median / p90",
+                           "RMS x measured: median / p90", "best learned row", "peak x measured: median / p90",
+                           "RMS x measured: median / p90"], rows)
+
+
 def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
     """The sentence on the best LSTM-based controller against L1 at the same peak |du/dt|."""
     l1p = l1_best_within(eff["points"], eff["target_dudt"])
@@ -519,14 +549,28 @@ def render(out: Path) -> Path:
     summary = json.loads((out / "summary.json").read_text())
     t = summary.get("timings", {})
     lines = ["# lstmac: every controller on the same benchmark", ""]
-    if "models" in summary:
+    if any(models for per in (summary.get("models") or {}).values() for models in per.values()):
         lines += ["Learned rows: the median over the models of the training seeds "
                   f"{', '.join(map(str, summary.get('seeds', [])))}, each trained in the setting it runs in (ideal: "
                   "the reproduction's recipe; limits: rate-informed, warm-started from the ideal model of its seed; "
                   "real: with the lag, the delay, the noise and the ANN gains it runs with, warm-started from the "
-                  "limits model). References: `oracle` (the perfect-knowledge canceller u = -K x - f), `mpc` (the "
-                  f"causal limit: receding horizon {MPC_HORIZON:g} s with a perfect model) and `clairvoyant` (the best "
-                  "input sequence knowing f and r over the whole run; RMS objective).", ""]
+                  "limits model).", ""]
+    else:
+        lines += ["No learned rows: this run trained no compensator (`--networks` with none).", ""]
+    lines += ["References: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
+              "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
+              f"(receding horizon {MPC_HORIZON:g} s with a perfect model told at once: the bound on the information), "
+              "`mpc-measured` (the same told one sample late: the measured limit, the limit a controller can reach; "
+              "`x measured`) and `clairvoyant` (the best input sequence knowing f and r over the whole run; RMS "
+              "objective). The real setting samples every controller once per step (`sampling = \"step\"`), the "
+              "ideal and limits settings at every solver stage.", ""]
+    gaps = gap_table(out)
+    if gaps:
+        lines += ["## The gap each setting leaves: the best peer against the measured limit", "",
+                  "Per run, the ratio of a controller's peak (and RMS) e_y to `mpc-measured`'s on the same schedule "
+                  "and run seed; its median and 90th percentile over the runs (the Monte Carlo cases: the "
+                  "references' subset). The best peer is the one of the lowest median peak ratio; the best learned "
+                  "row beside it where there is one.", "", *gaps, ""]
     for setting in ("limits", "real"):
         table = headline(out, setting)
         if table:

@@ -108,6 +108,31 @@ def test_no_ratio_to_an_exact_canceller():
     assert res.summary()[0]["peak_e_y_x_oracle"] == pytest.approx(2.0)
 
 
+
+def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
+    from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns
+
+    def runs(kind, peak, rms, members=()):
+        k = max(1, len(members))
+        return ControllerRuns(kind, {"peak_e_y": np.tile(peak, k), "rms_e_y": np.tile(rms, k),
+                                     "diverged": np.zeros(3 * k)}, 1.0, {}, list(members),
+                              None if not members else np.repeat(np.arange(k), 3))
+
+    ref = np.array([1.0, 2.0, 4.0])
+    res = BenchmarkResult("b747", "limits", "x", 3, 0, [0, 1, 2], 1.0, 0.01, "q", {"y": "deg/s", "u": "deg"},
+                          [runs("l1", ref * [1.5, 1.1, 1.2], ref), runs("cl-mrac", ref * [1.0, 1.3, np.inf], ref * 2),
+                           runs("ann+lstm", ref * [1.05, 1.05, 1.05], ref, members=("s0", "s1")),
+                           runs("oracle", ref * 0.9, ref), runs("mpc-measured", ref, ref)], None)
+    gap = res.gap()
+    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]      # the references left out
+    l1 = gap[1]
+    assert l1["runs"] == 3 and l1["peak_ratio_median"] == pytest.approx(1.2) and l1["peak_ratio_p90"] == 1.5
+    assert gap[2]["peak_ratio_p90"] == np.inf and gap[2]["rms_ratio_median"] == pytest.approx(2.0)
+    assert gap[0]["runs"] == 6 and gap[0]["peak_ratio_p90"] == pytest.approx(1.05)
+    assert res.subset([0]).gap("oracle")[0]["controller"] == "cl-mrac"
+    res.controllers.pop()
+    assert res.gap() == []
+
 def test_tuned_tables_reach_the_controllers(tmp_path):
     p = tmp_path / "t.toml"
     p.write_text('[b747.limits.l1.l1]\nomega = 55.0\n')
@@ -134,6 +159,7 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
 
 
 
+@pytest.mark.slow
 def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_error(monkeypatch):
     """A trial whose values give the controller no design (kf-dob's Riccati equation unsolved, say)
     scores DIVERGED_J with its reason and the search goes on; a search where no trial builds fails."""

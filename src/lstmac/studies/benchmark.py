@@ -228,6 +228,40 @@ class BenchmarkResult:
             rows.append(row)
         return rows
 
+    def gap(self, reference: str = "mpc-measured") -> list[dict[str, Any]]:
+        """What each controller leaves to a reference on the same runs: per run the ratio of its peak and
+        RMS e_y to the reference's, their median and 90th percentile (a learned row: over every model's
+        runs), the best first (the lowest median peak ratio).  The references themselves
+        (:data:`REFERENCES`) are left out.  Empty when the result has no ``reference`` row.
+
+        Arguments:
+            reference: the kind the ratios are to (default ``mpc-measured``, the measured limit).
+
+        Returns:
+            One dict per controller: ``controller``, ``runs``, ``peak_ratio_median``, ``peak_ratio_p90``,
+            ``rms_ratio_median``, ``rms_ratio_p90`` (inf where the controller diverged).
+        """
+        ref = self.get(reference)
+        if ref is None:
+            return []
+        rows = []
+        for c in self.controllers:
+            if c.kind in REFERENCES:
+                continue
+            row: dict[str, Any] = {"controller": c.kind}
+            for key, name in (("peak_e_y", "peak"), ("rms_e_y", "rms")):
+                mine, base = np.asarray(c.metrics[key], dtype=float), np.asarray(ref.metrics[key], dtype=float)
+                if mine.size % base.size:
+                    raise ValueError(f"{c.kind}'s {mine.size} runs are not {reference}'s {base.size} per model")
+                theirs = np.tile(base, mine.size // base.size)       # a learned row: each model's runs in turn
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio = np.where(np.isfinite(mine), mine / theirs, math.inf)
+                row["runs"] = int(ratio.size)
+                row[f"{name}_ratio_median"] = _quantile(ratio, 0.5)
+                row[f"{name}_ratio_p90"] = _quantile(ratio, 0.9)
+            rows.append(row)
+        return sorted(rows, key=lambda r: (r["peak_ratio_median"], r["peak_ratio_p90"]))
+
     def to_dict(self) -> dict[str, Any]:
         return to_jsonable({
             "plant": self.plant, "setting": self.setting, "schedule": self.schedule, "n": self.n, "seed": self.seed,
