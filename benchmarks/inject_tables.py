@@ -16,6 +16,7 @@ from pathlib import Path
 
 #: (the line in benchmark.md before the table, the heading in benchmark_results.md before the table)
 QUOTES = [
+    ("### The gap each setting leaves", "## The gap each setting leaves"),
     ("### Under the actuator limits (b747", "## b747 in the limits setting"),
     ("### The real setting (limits,", "## b747 in the real setting"),
     ("On wing-rock-test x 0.5 (0-110 s;", "## wing-rock: wing-rock, wing-rock-test x 0.5"),
