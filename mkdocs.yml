@@ -57,6 +57,9 @@ nav:
   - Results:
       - Benchmark tables: benchmark_results.md
       - References: references_results.md
+      - "The measured limit: certificates": references_measured_results.md
+      - "Both samplings: b747": sampling_b747_limits_results.md
+      - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
       - Every learned row: learned_summary_results.md
       - Learned controllers: learned_results.md
       - Learned, f_train alone: learned_ftrain_results.md
