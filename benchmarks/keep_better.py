@@ -18,7 +18,9 @@ from pathlib import Path
 
 from lstmac.io import atomic_write_text
 from lstmac.studies.tuned import check_merge_target, merge_tuned, read_tuned
-from lstmac.studies.tuning import tuning_objective
+
+sys.path.insert(0, str(Path(__file__).parent))
+from peers import keep_better  # noqa: E402  (the same choice peers.py --tune makes)
 
 
 def main() -> int:
@@ -41,15 +43,12 @@ def main() -> int:
                 for kind, tables in kinds.items():
                     trials = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())
                     old = earlier.get(plant, {}).get(setting, {}).get(kind)
-                    j_old = None if not old or old == tables else tuning_objective(
-                        kind, old, plant=plant, setting=setting, dt=float(trials.get("dt", 0.01)))
-                    kept = "earlier" if j_old is not None and j_old < trials["best_value"] else "search"
-                    merged.setdefault(plant, {}).setdefault(setting, {})[kind] = old if kept == "earlier" else tables
-                    report.append({"plant": plant, "setting": setting, "kind": kind, "search": trials["best_value"],
-                                   "earlier": j_old, "kept": kept})
-                    old_text = "same values" if j_old is None else f"{j_old:.4f}"
-                    print(f"{plant} / {setting} / {kind}: J {trials['best_value']:.4f} (search) against {old_text} "
-                          f"(earlier): {kept} kept", flush=True)
+                    c = keep_better(plant, setting, kind, old, tables, folder, dt=float(trials.get("dt", 0.01)))
+                    merged.setdefault(plant, {}).setdefault(setting, {})[kind] = old if c["kept"] == "earlier" else tables
+                    report.append({"plant": plant, "setting": setting, "kind": kind, **c})
+                    old_text = "same values" if c["earlier"] is None else f"{c['earlier']:.4f}"
+                    print(f"{plant} / {setting} / {kind}: J {c['search']:.4f} (search) against {old_text} "
+                          f"(earlier): {c['kept']} kept", flush=True)
     merge_tuned(args.into, merged)
     if args.report:
         atomic_write_text(args.report, json.dumps(report, indent=1))
