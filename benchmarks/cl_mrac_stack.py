@@ -2,7 +2,7 @@
 
     python benchmarks/cl_mrac_stack.py
 
-1. The tuned cl-mrac of src/lstmac/experiments/tuned.toml on b747 paper-test x 1 (limits, ideal)
+1. The tuned cl-mrac of src/lstmac/config/presets/tuned.toml on b747 paper-test x 1 (limits, ideal)
    and wing-rock-test x 1 (ideal), with each stack: peak and RMS e_y, total variation of u.
 2. Convergence of the weights on wing rock with a constant f in the regressor's span (gamma 10,
    gamma_c 5, the model's features, 60 s): the relative distance to the true weights W* at 10,
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 import lstmac as L
-from lstmac.assembly import build
+from lstmac.config.assembly import build
 from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
-from lstmac.studies.setup import controller_config, run_metrics
+from lstmac.experiments.setup import controller_config, run_metrics
 
 STACKS = (("fifo", False), ("svd", False), ("svd", True))
 

@@ -34,10 +34,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from lstmac.io import atomic_write_text, run_metadata, write_json
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
 
 
-#: the plain trainings of the naive reference (tests/test_crash_safety.py's tiny run)
+#: the plain trainings of the naive reference (tests/store/test_crash_safety.py's tiny run)
 TINY = """seed = 0
 [train]
 episodes = 6

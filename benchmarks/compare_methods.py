@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from lstmac.config import experiment_defaults, load_config
-from lstmac.evaluation import evaluate_models
-from lstmac.model import load_model
+from lstmac.paper.evaluation import evaluate_models
+from lstmac.store.model import load_model
 from lstmac.training.runs import experiment_for_training, run_training
 
 

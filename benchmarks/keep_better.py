@@ -3,7 +3,7 @@ best against the values the file already had, both scored by the objective now (
 values were one more trial, so a search never makes a peer weaker by its own measure):
 
     python benchmarks/keep_better.py runs/tune-real-step-b747 runs/tune-real-step-wr \\
-        [--into src/lstmac/experiments/tuned.toml] [--report runs/keep_better.json]
+        [--into src/lstmac/config/presets/tuned.toml] [--report runs/keep_better.json]
 
 Used when a setting's loop changed (the real setting's sampling became "step", issue 30): the
 earlier J were measured on the earlier loop, so both are scored again.  Prints one line per kind.
@@ -16,8 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-from lstmac.io import atomic_write_text
-from lstmac.studies.tuned import check_merge_target, merge_tuned, read_tuned
+from lstmac.store.io import atomic_write_text
+from lstmac.experiments.tuned import check_merge_target, merge_tuned, read_tuned
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import keep_better  # noqa: E402  (the same choice peers.py --tune makes)
@@ -26,7 +26,7 @@ from peers import keep_better  # noqa: E402  (the same choice peers.py --tune ma
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folders", nargs="+", type=Path, help="lstmac tune output folders (each with tuned.toml)")
-    ap.add_argument("--into", default="src/lstmac/experiments/tuned.toml", help="the tuned TOML to merge into")
+    ap.add_argument("--into", default="src/lstmac/config/presets/tuned.toml", help="the tuned TOML to merge into")
     ap.add_argument("--report", type=Path, help="also write the choices as JSON")
     args = ap.parse_args()
     check_merge_target(args.into)

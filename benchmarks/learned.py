@@ -46,11 +46,11 @@ import sys
 import time
 from pathlib import Path
 
-from lstmac._jax import configure_cpu_devices
-from lstmac.io import atomic_write_text, run_metadata, write_json
-from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
-from lstmac.studies.tuned import tuned_tables
-from lstmac.uncertainty import get_uncertainty
+from lstmac import configure_cpu_devices
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
+from lstmac.experiments.tuned import tuned_tables
+from lstmac.core.uncertainty import get_uncertainty
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import RECIPES  # noqa: E402  (the comparison's own training presets, per plant)
@@ -83,7 +83,7 @@ def _base_values(base: str, setting: str, plant: str = "b747") -> dict:
 
 
 def _train(cfg, folder: Path, seeds: list[int], *, normalisation, init_from, progress: bool):
-    from lstmac.model import load_model
+    from lstmac.store.model import load_model
     from lstmac.training.runs import experiment_for_training, run_training
 
     run = run_training(cfg, folder, seeds=seeds, resume=True, progress=progress, seed_folders=True,
@@ -108,8 +108,8 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                 surrogate: str | None = None, diff_train: dict | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
     ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
-    from lstmac.reproduce import quick_overrides
-    from lstmac.schema import experiment_defaults, load_config
+    from lstmac.paper.reproduce import quick_overrides
+    from lstmac.config.schema import experiment_defaults, load_config
 
     seconds: dict[str, float] = {}
     small = {**quick_overrides()["train"], "duration": 10.0} if quick else {}
@@ -186,7 +186,7 @@ def run_rows(plant: str, setting: str, case: str, rows: dict[str, tuple[str, str
              *, saved: Path, resume: bool, log) -> list[ControllerRuns]:
     """Every learned row on one case's schedules (those of ``peer``, peers.py's saved table), each
     saved to ``saved/<label>.json`` with its model folders (a resumed run takes it back)."""
-    from lstmac.plant import get_plant
+    from lstmac.core.plant import get_plant
 
     sched, scale = CASES[plant][case]
     out = []
@@ -222,10 +222,10 @@ def switch_peaks(setting: str, rows: dict[str, tuple[str, str | None, list[str |
     row: the median over its models): ``(segment starts, {row: [peak per segment]})``."""
     import numpy as np
 
-    from lstmac.assembly import build
-    from lstmac.plant import get_plant
-    from lstmac.studies.setup import controller_config
-    from lstmac.units import RAD2DEG
+    from lstmac.config.assembly import build
+    from lstmac.core.plant import get_plant
+    from lstmac.experiments.setup import controller_config
+    from lstmac.core.units import RAD2DEG
 
     pl = get_plant("b747")
     unc = get_uncertainty("paper-test", pl.state_names, scale=1.0, m=pl.m)

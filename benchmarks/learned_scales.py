@@ -8,15 +8,15 @@ from __future__ import annotations
 import glob
 import sys
 
-from lstmac._jax import configure_cpu_devices
+from lstmac import configure_cpu_devices
 
 
 def main(folder: str = "runs/learned/models/cl-mrac+lstm/differentiable/limits") -> int:
     configure_cpu_devices(1)        # as learned.py (the SVD-stack hang on several CPU devices)
-    from lstmac.plant import get_plant
-    from lstmac.studies.benchmark import run_benchmark
-    from lstmac.studies.tuned import tuned_tables
-    from lstmac.uncertainty import get_uncertainty
+    from lstmac.core.plant import get_plant
+    from lstmac.experiments.benchmark import run_benchmark
+    from lstmac.experiments.tuned import tuned_tables
+    from lstmac.core.uncertainty import get_uncertainty
 
     pl = get_plant("b747")
     dirs = sorted(glob.glob(f"{folder}/seed-*"))

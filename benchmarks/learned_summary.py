@@ -22,8 +22,8 @@ import json
 import sys
 from pathlib import Path
 
-from lstmac.io import atomic_write_text, run_metadata, write_json
-from lstmac.studies.benchmark import BenchmarkResult
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac.experiments.benchmark import BenchmarkResult
 
 sys.path.insert(0, str(Path(__file__).parent))
 from learned import CASES, parser  # noqa: E402

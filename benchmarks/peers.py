@@ -49,14 +49,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lstmac._jax import configure_cpu_devices
-from lstmac.comparison_settings import SETTINGS
-from lstmac.io import atomic_write_text, run_metadata, write_json
-from lstmac._errors import ConfigError
-from lstmac.studies.benchmark import BenchmarkResult, ControllerRuns, run_benchmark, save_benchmark, unchanged_runs
-from lstmac.studies.tuned import tuned_tables
-from lstmac.studies.tuning import gain_sweep
-from lstmac.uncertainty import get_uncertainty
+from lstmac import configure_cpu_devices
+from lstmac.config.settings import SETTINGS
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac import ConfigError
+from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark, save_benchmark, unchanged_runs
+from lstmac.experiments.tuned import tuned_tables
+from lstmac.experiments.tuning import gain_sweep
+from lstmac.core.uncertainty import get_uncertainty
 
 PEERS = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
 #: the references: the canceller told at once and one sample late, the bound on the information (mpc), the
@@ -101,9 +101,9 @@ def train_models(root: Path, *, plant: str = "b747", seeds: list[int], networks:
                  quick: bool = False, progress: bool = True) -> dict[str, dict[str, list[str]]]:
     """Train (or take back) a plant's learned models: ``{setting: {network: [model folder per seed]}}``
     (b747 in ``root``, another plant in ``root/<plant>``; the presets of :data:`RECIPES`)."""
-    from lstmac.model import load_model
-    from lstmac.reproduce import quick_overrides, saturation_quick_overrides
-    from lstmac.schema import experiment_defaults, load_config
+    from lstmac.store.model import load_model
+    from lstmac.paper.reproduce import quick_overrides, saturation_quick_overrides
+    from lstmac.config.schema import experiment_defaults, load_config
     from lstmac.training.runs import experiment_for_training, run_training
 
     out: dict[str, dict[str, list[str]]] = {s: {} for s in SETTINGS}
@@ -138,7 +138,7 @@ def train_models(root: Path, *, plant: str = "b747", seeds: list[int], networks:
 
 def extra_models(specs: list[str], plant: str, setting: str) -> dict[str, list[str]]:
     """``--model PLANT:SETTING:KIND=DIR[,DIR...]`` (SETTING may be *): models given by hand."""
-    from lstmac.studies.benchmark import expand_model_dirs
+    from lstmac.experiments.benchmark import expand_model_dirs
 
     out: dict[str, list[str]] = {}
     for spec in specs:
@@ -156,7 +156,7 @@ def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found
     """The search's best against the values the package had (tuned.toml): the lower objective J on the
     training schedules wins (as if the earlier values had been one more trial), so a new search never
     makes a peer weaker by its own measure.  Returns both J and which was kept."""
-    from lstmac.studies.tuning import tuning_objective
+    from lstmac.experiments.tuning import tuning_objective
 
     j_found = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())["best_value"]
     if not earlier or earlier == found:
@@ -168,7 +168,7 @@ def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found
 def on_upper_end(kind: str, best: dict, dt: float = 0.01, within: float = 0.05) -> list[str]:
     """The rate parameters of a search's best that sit within ``within`` (in log10) of the upper end
     of their range at ``dt`` (the parameters the step, not the loop, limits)."""
-    from lstmac.studies.tuning import RATE_PARAMETERS, space_for
+    from lstmac.experiments.tuning import RATE_PARAMETERS, space_for
 
     space, out = space_for(kind, dt), []
     for name in RATE_PARAMETERS:
@@ -188,8 +188,8 @@ def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
     the parameters found on an end, and each search's :func:`keep_better` choice against the dt = 0.01
     values run at the fine step."""
     from lstmac.cli import main as lstmac_main
-    from lstmac.io import write_toml
-    from lstmac.studies.tuned import read_tuned
+    from lstmac.store.io import write_toml
+    from lstmac.experiments.tuned import read_tuned
 
     merged, _ = read_tuned(tuned_path)
     all_ends: dict[str, dict[str, list[str]]] = {}
@@ -241,7 +241,7 @@ def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log
     if sched == "random":
         res = run_benchmark(n=n, seed=0, **kw)
     else:
-        from lstmac.plant import get_plant
+        from lstmac.core.plant import get_plant
 
         pl = get_plant(plant)
         unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
@@ -281,10 +281,10 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     ``saved``, ``saved_refs``: the case's earlier tables (a resumed run): their rows whose controller
     would run with the same settings and models on the same runs are taken back, and only the others
     run (after a retune, the retuned peers); the numbers are those of a run from scratch."""
-    from lstmac.assembly import build
-    from lstmac.plant import get_plant
-    from lstmac.studies.generator import ScheduleGenerator
-    from lstmac.studies.setup import controller_config
+    from lstmac.config.assembly import build
+    from lstmac.core.plant import get_plant
+    from lstmac.core.generator import ScheduleGenerator
+    from lstmac.experiments.setup import controller_config
 
     plant, sched, scale = CASES[case]
     pl = get_plant(plant)
@@ -375,7 +375,7 @@ def l1_at_effort(plant: str, setting: str, target_dudt: float, omegas: list[floa
                  tuned_path: str | None) -> dict:
     """L1 swept over omega on one schedule (its other settings the tuned ones); the lowest peak error
     within a peak |du/dt|."""
-    from lstmac.plant import get_plant
+    from lstmac.core.plant import get_plant
 
     pl = get_plant(plant)
     unc = get_uncertainty(schedule, pl.state_names, scale=scale, m=pl.m)
@@ -416,7 +416,7 @@ def _results(folder: Path, stem: str = "benchmark") -> dict[str, BenchmarkResult
 def compact_table(results: list[BenchmarkResult]) -> list[str]:
     """One row per controller: median peak error [x mpc, or x the canceller without mpc], median peak
     |du/dt| and the diverged runs, per setting."""
-    from lstmac.studies.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt, markdown_table
 
     names = list(dict.fromkeys(c.kind for r in results for c in r.controllers))
     header = ["controller"]
@@ -446,7 +446,7 @@ def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case
     Carlo medians (and 90th percentiles) read against the canceller, and the references' subset read
     against mpc and the clairvoyant; ordered by the Monte Carlo median peak error.  ``large_case``,
     ``mc_case`` and ``large_name``: another plant's case folders (wing rock's)."""
-    from lstmac.studies.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt, markdown_table
 
     large = _results(out / large_case).get(setting)
     mc = _results(out / mc_case).get(setting)
@@ -493,7 +493,7 @@ def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case
 def gap_table(out: Path) -> list[str]:
     """Per case and setting with ``mpc-measured``: the best peer's per-run ratios to it (median / p90 of
     peak and RMS e_y; :meth:`BenchmarkResult.gap`), and the best learned row's."""
-    from lstmac.studies.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt, markdown_table
 
     rows = []
     for case in CASES:
@@ -544,7 +544,7 @@ def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
 
 def render(out: Path) -> Path:
     """OUT/report.md (and each case's report) from the saved results: no computation."""
-    from lstmac.studies.tuning import GainSweep
+    from lstmac.experiments.tuning import GainSweep
 
     summary = json.loads((out / "summary.json").read_text())
     t = summary.get("timings", {})
@@ -731,8 +731,8 @@ def main() -> int:
     tuned_path = None
     if args.tune:
         from lstmac.cli import main as lstmac_main
-        from lstmac.io import write_toml
-        from lstmac.studies.tuned import read_tuned
+        from lstmac.store.io import write_toml
+        from lstmac.experiments.tuned import read_tuned
 
         tuned, _ = read_tuned(None)      # what is not searched (ann+lstm's real ANN gains) stays as it is
         for plant in args.tune_plants:
@@ -852,7 +852,7 @@ def main() -> int:
     write_json(out / "summary.json", summary)
     render(out)
     write_json(out / "run.json", run_metadata(seed=0, seeds=args.seeds, models=trained, extra_models=args.model,
-                                              n=n, ref_n=args.ref_n, tuned=tuned_path or "lstmac/experiments/tuned.toml",
+                                              n=n, ref_n=args.ref_n, tuned=tuned_path or "lstmac/config/presets/tuned.toml",
                                               total_s=summary["timings"]["total_s"]))
     if args.docs:
         write_docs(out, args.docs)

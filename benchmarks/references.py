@@ -32,19 +32,19 @@ import jax
 import numpy as np
 
 from lstmac import ConfigError, Simulator, get_uncertainty
-from lstmac.assembly import build
-from lstmac.cluster import Cluster
+from lstmac.config.assembly import build
+from lstmac.experiments.cluster import Cluster
 from lstmac.controllers import Oracle
-from lstmac.controllers.clairvoyant import Clairvoyant
-from lstmac.controllers._base import BuildContext
-from lstmac.controllers.mpc import MPC, MeasuredMPC
+from lstmac.references.clairvoyant import Clairvoyant
+from lstmac.core.component import BuildContext
+from lstmac.references.mpc import MPC, MeasuredMPC
 from lstmac.controllers.registry import build_component
-from lstmac.controllers.oracle import MeasuredOracle
-from lstmac.io import atomic_write_text, run_metadata, write_json
-from lstmac.studies.benchmark import run_benchmark
-from lstmac.studies.common import markdown_table
-from lstmac.studies.references import authority_bound, peak_certificates
-from lstmac.studies.setup import controller_config, run_metrics
+from lstmac.references.oracle import MeasuredOracle
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac.experiments.benchmark import run_benchmark
+from lstmac.experiments.common import markdown_table
+from lstmac.references.certificates import authority_bound, peak_certificates
+from lstmac.experiments.setup import controller_config, run_metrics
 
 
 def one_case(plant: str, schedule: str, scale: float, setting: str, duration: float, horizons: list[float],

@@ -22,14 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lstmac.assembly import build
-from lstmac.io import atomic_write_text
-from lstmac.metrics import RAD2DEG
-from lstmac.plant import get_plant
-from lstmac.studies.benchmark import tuned_tables
-from lstmac.studies.common import fmt, markdown_table
-from lstmac.studies.setup import controller_config
-from lstmac.uncertainty import get_uncertainty
+from lstmac.config.assembly import build
+from lstmac.store.io import atomic_write_text
+from lstmac.core.metrics import RAD2DEG
+from lstmac.core.plant import get_plant
+from lstmac.experiments.benchmark import tuned_tables
+from lstmac.experiments.common import fmt, markdown_table
+from lstmac.experiments.setup import controller_config
+from lstmac.core.uncertainty import get_uncertainty
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import CASE_DURATION, PEERS, references_for  # noqa: E402

@@ -6,7 +6,7 @@ norms of the fitted weights, the fit residual and the largest |x_p|.
 """
 
 import numpy as np, lstmac as L
-from lstmac.stability import fit_ideal_weights
+from lstmac.paper.stability import fit_ideal_weights
 d=L.ClosedLoopDesign.from_plant("b747")
 ann=L.AdaptiveNN(d, record_weights=True)
 sim=L.Simulator(d,[ann])

@@ -17,8 +17,8 @@ import jax
 import numpy as np
 
 import lstmac as L
-from lstmac.assembly import build
-from lstmac.studies.setup import controller_config
+from lstmac.config.assembly import build
+from lstmac.experiments.setup import controller_config
 from lstmac.training import TrainHyperparams
 from lstmac.training.trainer import Trainer
 

@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from lstmac._jax import configure_cpu_devices
+from lstmac import configure_cpu_devices
 
 
 def main() -> int:
@@ -36,12 +36,12 @@ def main() -> int:
     import numpy as np
 
     from lstmac.config import load_config
-    from lstmac.model import load_model
+    from lstmac.store.model import load_model
     from lstmac.training.normalisation import Normalisation
     from lstmac.training.runs import experiment_for_training, hyperparams_from_config
     from lstmac.training.trainer import Trainer
-    from lstmac.io import read_json
-    from lstmac.uncertainty import get_uncertainty
+    from lstmac.store.io import read_json
+    from lstmac.core.uncertainty import get_uncertainty
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", type=Path, required=True, help="a differentiable training's config.toml")

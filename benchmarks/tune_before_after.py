@@ -2,9 +2,9 @@
 
     python benchmarks/tune_before_after.py --before 85c2361 --plant b747 --setting limits
 
-``--before`` is a git revision whose ``src/lstmac/experiments/tuned.toml`` holds the earlier values
+``--before`` is a git revision whose ``src/lstmac/config/presets/tuned.toml`` holds the earlier values
 (``--after`` another, default the working tree's file).  J is the search's own objective
-(``lstmac.studies.tuning.tuning_objective``: the mean over the two training runs of (RMS e_y / RMS
+(``lstmac.experiments.tuning.tuning_objective``: the mean over the two training runs of (RMS e_y / RMS
 e_y,LQR + peak e_y / peak e_y,LQR) / 2 on the training schedule at the setting's training scales;
 lower is better).  Prints a markdown table.
 """
@@ -18,10 +18,10 @@ import time
 import tomllib
 from pathlib import Path
 
-from lstmac._jax import configure_cpu_devices
-from lstmac.studies.tuning import SPACES, tuning_objective
+from lstmac import configure_cpu_devices
+from lstmac.experiments.tuning import SPACES, tuning_objective
 
-TUNED = "src/lstmac/experiments/tuned.toml"
+TUNED = "src/lstmac/config/presets/tuned.toml"
 
 
 def tables_at(rev: str | None) -> dict:

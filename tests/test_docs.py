@@ -50,7 +50,7 @@ def test_the_config_reference_names_every_key():
     from pydantic import BaseModel
 
     from lstmac._docs import config_reference
-    from lstmac.schema import Config
+    from lstmac.config.schema import Config
 
     text = config_reference()
 

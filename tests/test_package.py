@@ -60,27 +60,27 @@ def _closure(module: str) -> set[str]:
 def test_reading_a_config_never_imports_the_trainer():
     """The schema (and training's config) import neither the trainer, its worker pool, the
     optimiser library nor threads."""
-    for module in ("lstmac.schema", "lstmac.training.config"):
+    for module in ("lstmac.config.schema", "lstmac.config.training"):
         deps = _closure(module)
-        assert "lstmac.training.config" in deps or module == "lstmac.training.config"
-        banned = {"lstmac.training.trainer", "lstmac.training.seeds", "lstmac.training.runs", "lstmac.assembly",
-                  "lstmac.simulator", "optax", "concurrent.futures", "threading"}
+        assert "lstmac.config.training" in deps or module == "lstmac.config.training"
+        banned = {"lstmac.training.trainer", "lstmac.training.seeds", "lstmac.training.runs", "lstmac.config.assembly",
+                  "lstmac.core.simulator", "optax", "concurrent.futures", "threading"}
         assert not deps & banned, (module, deps & banned)
 
 
 def test_one_max_seed_and_the_version_read_without_the_package():
     defined = [p for p in SRC.rglob("*.py") if "\nMAX_SEED = " in "\n" + p.read_text()]
-    assert [p.name for p in defined] == ["limits.py"]
-    assert L.config.MAX_SEED is L.limits.MAX_SEED == 2**63 - 1
-    io_imports = _module_imports(SRC / "io.py")
+    assert [p.name for p in defined] == ["budget.py"]
+    assert L.config.MAX_SEED is L.core.budget.MAX_SEED == 2**63 - 1
+    io_imports = _module_imports(SRC / "store" / "io.py")
     assert "lstmac" not in io_imports and "lstmac._version" in io_imports
     assert L.__version__ == L._version.__version__
 
 
 def test_every_plant_preset_has_its_experiments():
     """A plant preset brings its schedule, command and design to every command."""
-    from lstmac.plant import PLANT_PRESETS
-    from lstmac.schema import PLANT_EXPERIMENTS, load_config
+    from lstmac.core.plant import PLANT_PRESETS
+    from lstmac.config.schema import PLANT_EXPERIMENTS, load_config
 
     assert set(PLANT_EXPERIMENTS) == set(PLANT_PRESETS)
     wr = load_config(None, {"plant": {"preset": "wing-rock"}}, command="simulate")
@@ -113,7 +113,7 @@ def test_presets_hold_only_what_differs_from_the_defaults():
             elif key in ref:
                 yield f"{where}.{key}", val, ref[key]
 
-    folder = resources.files("lstmac").joinpath("experiments")
+    folder = resources.files("lstmac").joinpath("config", "presets")
     checked = 0
     for entry in folder.iterdir():
         if not entry.name.endswith(".toml"):
@@ -130,7 +130,7 @@ def test_import_changes_no_process_state():
     """Importing lstmac sets float64 only: no XLA device flags, no matplotlib backend."""
     import os
 
-    code = ("import os, lstmac, lstmac.plots, lstmac.reproduce, matplotlib, jax; "
+    code = ("import os, lstmac, lstmac.core.plots, lstmac.paper.reproduce, matplotlib, jax; "
             "print(os.environ.get('XLA_FLAGS'), len(jax.devices('cpu')), jax.config.jax_enable_x64, "
             "matplotlib.get_backend())")
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "LSTMAC_CPU_DEVICES")} | {"MPLBACKEND": "svg"}

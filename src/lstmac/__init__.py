@@ -24,11 +24,11 @@ process-wide state; :func:`configure_cpu_devices` (called by the command line) s
 batches over one XLA CPU device per core.
 """
 
-from ._jax import configure_cpu_devices  # (enables float64 first)
+from lstmac._jax import configure_cpu_devices  # (enables float64 first)
 
-from ._version import __version__  # noqa: F401  (lstmac.__version__)
+from lstmac._version import __version__  # noqa: F401  (lstmac.__version__)
 
-from ._errors import (
+from lstmac._errors import (
     CheckpointError,
     ConfigError,
     DesignError,
@@ -37,27 +37,28 @@ from ._errors import (
     PlantError,
     SimulationDiverged,
 )
-from .actuator import Actuator, IdealActuator, SaturatingActuator
-from .sensors import Sensors
-from .baseline import ClosedLoopDesign
-from .controllers import AdaptiveNN, Compensator, Component, Context, LSTMCompensator, LSTMNet, Oracle, RobustifyingTerm
-from .controllers import kinds as controller_kinds
-from .controllers import register
-from .plant import ActuatorLimits, LinearPlant, b747, get_plant, matching_gain
-from .reference import CustomReference, Doublet, Reference, SquareWave, Step
-from .result import BatchResult, SimulationResult
-from .signals import Role
-from .simulator import SIGNALS, RolloutFn, Runs, Simulator, Trajectory, execute
-from .solvers import RK4, Euler, Solver
-from .uncertainty import Segment, Uncertainty, get_uncertainty
-from .training import TrainConfig, TrainHyperparams
-from .training.trainer import Trainer
-from .model import LoadedModel, load_model, save_model
-from .config import Config, build, load_config
-from .assembly import register_plant
-from .evaluation import Evaluation, evaluate_models
-from .training.normalisation import Normalisation, normalisation_constants
-from .training.runs import TrainingRun, run_training
+from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
+from lstmac.core.sensors import Sensors
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.controllers import AdaptiveNN, Compensator, Component, Context, LSTMCompensator, LSTMNet, RobustifyingTerm
+from lstmac.references.oracle import Oracle
+from lstmac.controllers import kinds as controller_kinds
+from lstmac.controllers import register
+from lstmac.core.plant import ActuatorLimits, LinearPlant, b747, get_plant, matching_gain
+from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
+from lstmac.core.result import BatchResult, SimulationResult
+from lstmac.core.signals import Role
+from lstmac.core.simulator import SIGNALS, RolloutFn, Runs, Simulator, Trajectory, execute
+from lstmac.core.solvers import RK4, Euler, Solver
+from lstmac.core.uncertainty import Segment, Uncertainty, get_uncertainty
+from lstmac.training import TrainConfig, TrainHyperparams
+from lstmac.training.trainer import Trainer
+from lstmac.store.model import LoadedModel, load_model, save_model
+from lstmac.config import Config, build, load_config
+from lstmac.config.assembly import register_plant
+from lstmac.paper.evaluation import Evaluation, evaluate_models
+from lstmac.training.normalisation import Normalisation, normalisation_constants
+from lstmac.training.runs import TrainingRun, run_training
 
 __all__ = [
     "Actuator", "ActuatorLimits", "AdaptiveNN", "BatchResult", "CheckpointError", "ClosedLoopDesign", "Compensator",

@@ -45,8 +45,8 @@ def _models(model: Any, prefix: str, out: list[tuple[str, type[BaseModel]]]) -> 
 
 def config_reference() -> str:
     """Markdown: every table and key of a config file, with its type, default and description."""
-    from .controllers.registry import config_for, kinds
-    from .schema import Config
+    from lstmac.controllers.registry import config_for, kinds
+    from lstmac.config.schema import Config
 
     tables: list[tuple[str, type[BaseModel]]] = []
     _models(Config, "", tables)
@@ -56,8 +56,8 @@ def config_reference() -> str:
             _models(model, f"controller.{kind}", tables)
     seen = set()
     lines = ["# Config reference", "",
-             "Generated from the pydantic models (`lstmac.schema.Config`, the controllers' config models and "
-             "`lstmac.training.config.TrainConfig`) when the guide is built: every key a config file may set, its "
+             "Generated from the pydantic models (`lstmac.config.schema.Config`, the controllers' config models and "
+             "`lstmac.config.training.TrainConfig`) when the guide is built: every key a config file may set, its "
              "type, its default and what it means. Unknown keys are errors; values are SI (radians). "
              "See [Configuration files](../configuration.md) for how the layers merge.", ""]
     for prefix, model in tables:
@@ -86,7 +86,7 @@ def config_reference() -> str:
 
 def cli_reference() -> str:
     """Markdown: every command of ``lstmac`` with its description and options."""
-    from .cli import build_parser
+    from lstmac.cli import build_parser
 
     parser = build_parser()
     lines = ["# Command-line reference", "",

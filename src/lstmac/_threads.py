@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from ._jax import batch_devices
+from lstmac._jax import batch_devices
 
 __all__ = ["run_concurrently"]
 

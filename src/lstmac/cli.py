@@ -22,21 +22,21 @@ from typing import Any
 import matplotlib
 from tqdm import tqdm
 
-from ._errors import ConfigError, LstmacError
-from ._jax import configure_cpu_devices
-from .assembly import build
-from .comparison_settings import SETTINGS
-from .controllers.registry import kinds, model_kinds, parse_kind
-from .io import atomic_write_text, run_metadata, write_json, write_toml
-from .limits import MAX_SEED
-from .model import load_model, resolve_model_dir, trained_base
-from .reproduce import reproduce
-from .runfolder import RunFolder, lock_folder
-from .schema import config_to_dict, load_config
-from .speed import run_speed_benchmarks
-from .stability import StabilityConstants, analyse
-from .studies import lyapunov_figure
-from .studies.benchmark import (
+from lstmac._errors import ConfigError, LstmacError
+from lstmac._jax import configure_cpu_devices
+from lstmac.config.assembly import build
+from lstmac.config.settings import SETTINGS
+from lstmac.controllers.registry import kinds, model_kinds, parse_kind
+from lstmac.store.io import atomic_write_text, run_metadata, write_json, write_toml
+from lstmac.core.budget import MAX_SEED
+from lstmac.store.model import load_model, resolve_model_dir, trained_base
+from lstmac.paper.reproduce import reproduce
+from lstmac.store.runfolder import RunFolder, lock_folder
+from lstmac.config.schema import config_to_dict, load_config
+from lstmac.speed import run_speed_benchmarks
+from lstmac.paper.stability import StabilityConstants, analyse
+from lstmac.paper import lyapunov_figure
+from lstmac.experiments.benchmark import (
     BENCHMARK_OUTPUTS,
     DEFAULT_PEERS,
     benchmark_files,
@@ -45,9 +45,9 @@ from .studies.benchmark import (
     run_benchmarks,
     save_benchmark,
 )
-from .studies.tuned import DEFAULT_TUNED, merge_tuned, tuned_tables
-from .studies.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
-from .training.runs import experiment_for_training, run_training
+from lstmac.experiments.tuned import DEFAULT_TUNED, merge_tuned, tuned_tables
+from lstmac.experiments.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
+from lstmac.training.runs import experiment_for_training, run_training
 
 __all__ = ["main", "build_parser"]
 
@@ -354,14 +354,14 @@ def _cluster(args: argparse.Namespace) -> Any:
     """The cluster that --scheduler and --workers name (a context manager), or None for this process."""
     if getattr(args, "scheduler", None) is None and getattr(args, "workers", None) is None:
         return None
-    from .cluster import Cluster
+    from lstmac.experiments.cluster import Cluster
 
     return Cluster(args.scheduler, workers=args.workers)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .cluster import Cluster
-    from .studies.sweep import load_sweep, run_sweep, sweep_cells
+    from lstmac.experiments.cluster import Cluster
+    from lstmac.experiments.sweep import load_sweep, run_sweep, sweep_cells
 
     spec = load_sweep(args.sweep)
     n = len(sweep_cells(spec))
@@ -442,7 +442,7 @@ def _comparison_args(p: argparse.ArgumentParser, *, setting_default: str) -> Non
 
 
 def _cluster_args(p: argparse.ArgumentParser, *, local_default: bool = True) -> None:
-    """--scheduler and --workers: where the work runs (lstmac.cluster; docs/cluster.md)."""
+    """--scheduler and --workers: where the work runs (lstmac.experiments.cluster; docs/cluster.md)."""
     where = "default: a local cluster" if local_default else "default: this process; --workers N: a local cluster"
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help=f"run on a running Dask scheduler, tcp://HOST:PORT ({where})")
@@ -463,8 +463,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim = add(
         "simulate", help="simulate one closed loop and write metrics, trajectory and figures",
         description="Simulate one closed loop. Defaults: the paper's b747 ANN-only test on paper-test "
-                    "(lstmac/experiments/simulate.toml); a plant preset brings its own experiment (--plant "
-                    "wing-rock: lstmac/experiments/wing_rock.toml). A config file sets everything the flags set, "
+                    "(lstmac/config/presets/simulate.toml); a plant preset brings its own experiment (--plant "
+                    "wing-rock: lstmac/config/presets/wing_rock.toml). A config file sets everything the flags set, "
                     "and more; flags override the file.",
     )
     sim.add_argument("--config", type=Path, help="TOML config file (see docs/configuration.md)")
@@ -500,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr = add(
         "train", help="train the LSTM compensator in closed loop",
         description="Normalise, then train the LSTM in the closed loop on f_train (scales alternating 0.2 / 2, "
-                    "k_lstm ramp, Adam with the paper's settings). Defaults: lstmac/experiments/train.toml (the "
+                    "k_lstm ramp, Adam with the paper's settings). Defaults: lstmac/config/presets/train.toml (the "
                     "plant's own preset with --plant: train_wing_rock.toml) and docs/training.md. Writes "
                     "DIR/model/, training_log.csv, learning_curve.png, checkpoints.",
     )
@@ -539,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, required=True, help="output folder")
     rep.add_argument("--quick", action="store_true", help="a small version (few episodes, 2 seeds) for smoke tests")
     rep.add_argument("--seeds", type=_int_type(1, 64), default=None, help="training seeds (default 3; 2 with --quick)")
-    rep.add_argument("--config", type=Path, help="config overriding lstmac/experiments/reproduce.toml")
+    rep.add_argument("--config", type=Path, help="config overriding lstmac/config/presets/reproduce.toml")
     rep.add_argument("--resume", action="store_true", help="continue interrupted training in --out")
     rep.add_argument("--no-saturation", action="store_true", help="skip the saturation study")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -570,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     tu = add(
         "tune", help="tune the peer controllers on the training schedules (Optuna)",
         description="An Optuna search per controller kind, plant and setting, on the plant's training schedule at "
-                    "the training scales only (lstmac.studies.tuning; docs/benchmark.md). Writes DIR/tuned.toml "
+                    "the training scales only (lstmac.experiments.tuning; docs/benchmark.md). Writes DIR/tuned.toml "
                     "(the table lstmac benchmark --tuned reads), every trial as JSON, report.md, run.json. Each "
                     "finished search is saved as it finishes: --resume continues an interrupted tune.",
     )
@@ -586,13 +586,13 @@ def build_parser() -> argparse.ArgumentParser:
                          "two training scales) or generator (8 schedules of the Monte Carlo generator's train split, "
                          "where the baseline and the canceller hold)")
     tu.add_argument("--merge-into", type=Path, help="also merge the results into this tuned TOML (e.g. "
-                                                    "src/lstmac/experiments/tuned.toml); checked before the search")
+                                                    "src/lstmac/config/presets/tuned.toml); checked before the search")
     tu.set_defaults(func=cmd_tune)
 
     sw = add(
         "sweep", help="a sweep of config values over seeds, each cell trained and evaluated, on a Dask cluster",
         description="Run every cell of a sweep file (axes over config keys, grid or random, the seeds, what each "
-                    "cell evaluates: lstmac.studies.sweep, docs/cluster.md) on a Dask cluster: by default a local "
+                    "cell evaluates: lstmac.experiments.sweep, docs/cluster.md) on a Dask cluster: by default a local "
                     "one, one worker process per core. Writes DIR/cells/<cell>/ (a run folder each), results.csv, "
                     "results.parquet, summary.csv, a figure per axis and report.md. A restarted sweep skips the "
                     "finished cells and resumes the others from their checkpoints.",

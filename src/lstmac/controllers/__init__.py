@@ -1,17 +1,18 @@
 """Controller components and their registry.
 
 Built in: the adaptive NN (``ann``) with its robustifying term, the recurrent compensator
-(``lstm``) around a network strategy, and the perfect-knowledge canceller (``oracle``).
+(``lstm``) around a network strategy, and the
+peers (MRAC, CL-MRAC, L1, deep MRAC, Lb-LSTM, INDI, ESO, Kalman DOB); the references
+(``oracle``, ``mpc``, ``clairvoyant``) live in :mod:`lstmac.references`.
 """
 
-from ._base import BuildContext, Component, Context
-from .ann import AdaptiveNN, ANNConfig
-from .compensator import Compensator, CompensatorConfig, LSTMCompensator
-from .networks import NETWORKS, LSTMNet, RecurrentNetwork
-from .oracle import Oracle
-from .registry import build_component, kinds, parse_kind, register, config_for
-from .robust import RobustifyingTerm
+from lstmac.core.component import BuildContext, Component, Context
+from lstmac.controllers.ann import AdaptiveNN, ANNConfig
+from lstmac.controllers.compensator import Compensator, CompensatorConfig, LSTMCompensator
+from lstmac.controllers.networks import NETWORKS, LSTMNet, RecurrentNetwork
+from lstmac.controllers.registry import build_component, kinds, parse_kind, register, config_for
+from lstmac.controllers.robust import RobustifyingTerm
 
 __all__ = ["ANNConfig", "AdaptiveNN", "BuildContext", "Compensator", "CompensatorConfig", "Component", "Context",
-           "LSTMCompensator", "LSTMNet", "NETWORKS", "Oracle", "RecurrentNetwork", "RobustifyingTerm",
+           "LSTMCompensator", "LSTMNet", "NETWORKS", "RecurrentNetwork", "RobustifyingTerm",
            "build_component", "kinds", "parse_kind", "register", "config_for"]

@@ -56,10 +56,10 @@ import equinox as eqx
 import numpy as np
 import scipy.linalg as sla
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from ..signals import Role
-from ._base import Component, Context, LoopModel
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac.core.signals import Role
+from lstmac.core.component import Component, Context, LoopModel
 
 __all__ = ["CurrentEstimator", "EstimatorState", "zoh", "Nominal", "ActuatorModel", "PositionState", "init_position", "last_position",
            "residual", "POSITIONS"]

@@ -22,13 +22,13 @@ import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field, field_validator, model_validator
 
-from .._errors import ConfigError
-from .._jax import Array, jax, jnp
-from .._strict import StrictModel
-from ..baseline import ClosedLoopDesign
-from ..signals import Role
-from ._base import BuildContext, Component, Context, require_design, validated
-from .robust import RobustifyingTerm
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jax, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.signals import Role
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
+from lstmac.controllers.robust import RobustifyingTerm
 
 __all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
 

@@ -37,10 +37,10 @@ import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
 
-from .._jax import Array, jax, jnp
-from ..signals import Role
-from ._base import BuildContext, Context, check_step, require_design, validated
-from .mrac import MAX_EVERY, MRAC, MRACConfig, projection
+from lstmac._jax import Array, jax, jnp
+from lstmac.core.signals import Role
+from lstmac.core.component import BuildContext, Context, check_step, require_design, validated
+from lstmac.controllers.mrac import MAX_EVERY, MRAC, MRACConfig, projection
 
 __all__ = ["ConcurrentLearningMRAC", "CLMRACConfig"]
 

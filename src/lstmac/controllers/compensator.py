@@ -31,12 +31,12 @@ import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jax, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ._base import BuildContext, Component, Context
-from .networks import RecurrentNetwork
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jax, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.component import BuildContext, Component, Context
+from lstmac.controllers.networks import RecurrentNetwork
 
 __all__ = ["Compensator", "CompensatorConfig", "RATE_FLAG_SCALE", "PRECISIONS", "check_precision", "cast_floating"]
 

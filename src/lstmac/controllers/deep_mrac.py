@@ -56,11 +56,11 @@ import numpy as np
 import optax
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ._base import (
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.component import (
     BuildContext,
     Component,
     Context,
@@ -68,9 +68,9 @@ from ._base import (
     require_design,
     validated,
 )
-from .cl_mrac import ConcurrentLearningMRAC
-from .mrac import MAX_EVERY, projection
-from .networks._base import glorot
+from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
+from lstmac.controllers.mrac import MAX_EVERY, projection
+from lstmac.controllers.networks._base import glorot
 
 __all__ = ["DeepMRAC", "DeepMRACConfig", "features", "MAX_SGD_STEPS"]
 

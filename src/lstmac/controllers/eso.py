@@ -48,11 +48,11 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ._base import BuildContext, check_step, require_design, validated
-from ._observer import CurrentEstimator, Nominal
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.component import BuildContext, check_step, require_design, validated
+from lstmac.controllers._observer import CurrentEstimator, Nominal
 
 __all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix"]
 

@@ -73,12 +73,12 @@ import numpy as np
 import scipy.signal
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ._base import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
-from ._observer import ActuatorModel, Nominal, PositionState, init_position, last_position, residual
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.component import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
+from lstmac.controllers._observer import ActuatorModel, Nominal, PositionState, init_position, last_position, residual
 
 __all__ = ["INDI", "INDIConfig", "butterworth"]
 

@@ -45,11 +45,11 @@ import numpy as np
 import scipy.linalg as sla
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ._base import BuildContext, LoopModel, check_step, require_design, validated
-from ._observer import CurrentEstimator, Nominal
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.component import BuildContext, LoopModel, check_step, require_design, validated
+from lstmac.controllers._observer import CurrentEstimator, Nominal
 
 __all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "solve_dare", "MEASUREMENT_FLOOR", "INTEGRATOR_VARIANCE"]
 

@@ -32,11 +32,11 @@ import numpy as np
 import scipy.linalg as sla
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ._base import (
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.component import (
     BuildContext,
     Component,
     Context,

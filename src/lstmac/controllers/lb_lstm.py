@@ -69,13 +69,13 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jax, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ._base import BuildContext, Component, Context, require_design, validated
-from .mrac import projection
-from .networks.lstm import LSTMNet
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jax, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
+from lstmac.controllers.mrac import projection
+from lstmac.controllers.networks.lstm import LSTMNet
 
 __all__ = ["LyapunovLSTM", "LbLSTMConfig"]
 

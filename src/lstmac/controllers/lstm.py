@@ -5,8 +5,8 @@ The compensator (normalisation, hold, zero offset, gain) is
 :mod:`lstmac.controllers.networks.lstm`.
 """
 
-from .compensator import RATE_FLAG_SCALE, Compensator, LSTMCompensator
-from .networks.lstm import (
+from lstmac.controllers.compensator import RATE_FLAG_SCALE, Compensator, LSTMCompensator
+from lstmac.controllers.networks.lstm import (
            LSTMNet,
            lstm_sequence,
            numpy_lstm_reference,

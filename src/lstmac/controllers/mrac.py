@@ -26,12 +26,12 @@ import equinox as eqx
 import numpy as np
 from pydantic import BaseModel, Field
 
-from .._errors import ConfigError
-from .._jax import Array, jnp
-from .._strict import StrictModel
-from ..signals import Role
-from ..uncertainty import ExpressionFunction
-from ._base import BuildContext, Component, Context, require_design, validated
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jnp
+from lstmac._strict import StrictModel
+from lstmac.core.signals import Role
+from lstmac.core.uncertainty import ExpressionFunction
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 
 __all__ = ["MRAC", "MRACConfig", "projection", "MAX_EVERY"]
 

@@ -22,9 +22,9 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from .._errors import ConfigError
-from .._strict import format_errors
-from ._base import BuildContext, Component
+from lstmac._errors import ConfigError
+from lstmac._strict import format_errors
+from lstmac.core.component import BuildContext, Component
 
 __all__ = ["BUILTIN", "register", "get", "kinds", "model_kinds", "parse_kind", "config_for", "build_component", "default_toml"]
 
@@ -33,11 +33,11 @@ BUILTIN: dict[str, str] = {
     "ann": "lstmac.controllers.ann:AdaptiveNN",
     "lstm": "lstmac.controllers.compensator:Compensator",
     "gru": "lstmac.controllers.compensator:GRUCompensator",
-    "oracle": "lstmac.controllers.oracle:Oracle",
-    "oracle-measured": "lstmac.controllers.oracle:MeasuredOracle",
-    "mpc": "lstmac.controllers.mpc:MPC",
-    "mpc-measured": "lstmac.controllers.mpc:MeasuredMPC",
-    "clairvoyant": "lstmac.controllers.clairvoyant:Clairvoyant",
+    "oracle": "lstmac.references.oracle:Oracle",
+    "oracle-measured": "lstmac.references.oracle:MeasuredOracle",
+    "mpc": "lstmac.references.mpc:MPC",
+    "mpc-measured": "lstmac.references.mpc:MeasuredMPC",
+    "clairvoyant": "lstmac.references.clairvoyant:Clairvoyant",
     "mrac": "lstmac.controllers.mrac:MRAC",
     "cl-mrac": "lstmac.controllers.cl_mrac:ConcurrentLearningMRAC",
     "deep-mrac": "lstmac.controllers.deep_mrac:DeepMRAC",

@@ -12,7 +12,7 @@ import math
 
 import equinox as eqx
 
-from .._jax import Array, jnp
+from lstmac._jax import Array, jnp
 
 __all__ = ["RobustifyingTerm"]
 

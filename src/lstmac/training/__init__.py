@@ -2,7 +2,7 @@
 
 The package, one module per part:
 
-* :mod:`~lstmac.training.config`: :class:`TrainConfig` (the ``[train]`` table and every default of
+* :mod:`~lstmac.config.training`: :class:`TrainConfig` (the ``[train]`` table and every default of
   training) and :class:`TrainHyperparams` (its resolved form); pydantic only, so reading a
   config file imports neither the trainer nor the optimiser;
 * :mod:`~lstmac.training.normalisation`: the LSTM's input normalisation (eq 33);
@@ -18,6 +18,6 @@ This package's namespace holds only the configuration; the trainer and the run w
 imported from their modules (or from :mod:`lstmac`: ``lstmac.Trainer``, ``lstmac.run_training``).
 """
 
-from .config import TrainConfig, TrainHyperparams
+from lstmac.config.training import TrainConfig, TrainHyperparams
 
 __all__ = ["TrainConfig", "TrainHyperparams"]

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._errors import ConfigError
-from ..controllers.compensator import Compensator
-from ..simulator import Simulator
-from ..uncertainty import Uncertainty
+from lstmac._errors import ConfigError
+from lstmac.controllers.compensator import Compensator
+from lstmac.core.simulator import Simulator
+from lstmac.core.uncertainty import Uncertainty
 
 __all__ = ["Normalisation", "normalisation_constants"]
 

@@ -7,9 +7,9 @@ from typing import Any
 
 import optax
 
-from .._jax import Array, jax, jnp
-from ..controllers.networks import RecurrentNetwork
-from .config import TrainHyperparams
+from lstmac._jax import Array, jax, jnp
+from lstmac.controllers.networks import RecurrentNetwork
+from lstmac.config.training import TrainHyperparams
 
 __all__ = ["make_optimizer"]
 

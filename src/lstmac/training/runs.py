@@ -24,27 +24,27 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import CheckpointError
-from .._jax import jax
-from ..assembly import Experiment, build
-from ..comparison_settings import default_sampling
-from ..io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
-from ..limits import check_seed
-from ..model import (
+from lstmac._errors import CheckpointError
+from lstmac._jax import jax
+from lstmac.config.assembly import Experiment, build
+from lstmac.config.settings import default_sampling
+from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
+from lstmac.core.budget import check_seed
+from lstmac.store.model import (
     load_checkpoint,
     load_model,
     read_checkpoint_meta,
     save_checkpoint,
     save_model,
 )
-from ..plots import plot_learning_curves, save_figure
-from ..runfolder import lock_folder
-from ..schema import Config, config_to_dict, dump_config
-from ..simulator import Simulator
-from ..uncertainty import get_uncertainty
-from .config import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
-from .normalisation import Normalisation, normalisation_constants
-from .trainer import Trainer
+from lstmac.core.plots import plot_learning_curves, save_figure
+from lstmac.store.runfolder import lock_folder
+from lstmac.config.schema import Config, config_to_dict, dump_config
+from lstmac.core.simulator import Simulator
+from lstmac.core.uncertainty import get_uncertainty
+from lstmac.config.training import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
+from lstmac.training.normalisation import Normalisation, normalisation_constants
+from lstmac.training.trainer import Trainer
 
 __all__ = ["run_training", "TrainingRun", "hyperparams_from_config", "experiment_for_training"]
 

@@ -18,8 +18,8 @@ method (``method = "paper"``), see docs/training.md:
 * keeping the parameters with the best validation score (never f_test), from the end of
   the k_lstm ramp on.
 
-:class:`~lstmac.training.config.TrainConfig` holds every default; :class:`~lstmac.training.config.TrainHyperparams`
-is its resolved form (:mod:`lstmac.training.config`).
+:class:`~lstmac.config.training.TrainConfig` holds every default; :class:`~lstmac.config.training.TrainHyperparams`
+is its resolved form (:mod:`lstmac.config.training`).
 """
 
 from __future__ import annotations
@@ -35,20 +35,20 @@ import numpy as np
 import optax
 from tqdm.auto import tqdm
 
-from .._errors import ConfigError
-from .._faults import fault_point
-from .._jax import Array, batch_devices, jax, jnp, task_device
-from .._threads import run_concurrently
-from ..baseline import ClosedLoopDesign
-from ..controllers.ann import AdaptiveNN
-from ..controllers.compensator import Compensator
-from ..controllers.networks import NETWORKS, RecurrentNetwork
-from ..simulator import Simulator, execute, steps_for
-from ..uncertainty import Uncertainty
-from .config import TrainHyperparams
-from .optimiser import make_optimizer
-from .seeds import SeedPool
-from .validation import validation_set
+from lstmac._errors import ConfigError
+from lstmac._faults import fault_point
+from lstmac._jax import Array, batch_devices, jax, jnp, task_device
+from lstmac._threads import run_concurrently
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.controllers.ann import AdaptiveNN
+from lstmac.controllers.compensator import Compensator
+from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
+from lstmac.core.simulator import Simulator, execute, steps_for
+from lstmac.core.uncertainty import Uncertainty
+from lstmac.config.training import TrainHyperparams
+from lstmac.training.optimiser import make_optimizer
+from lstmac.training.seeds import SeedPool
+from lstmac.training.validation import validation_set
 
 __all__ = ["Trainer", "TrainState", "ramp"]
 
@@ -89,7 +89,7 @@ class Trainer:
         ann: the ANN component.
         normalisation: ``(e_min, e_max)`` per error component.
         train_uncertainty: the training schedule (f_train: ``get_uncertainty("paper-train")``).
-        settings: the resolved hyper-parameters (:class:`~lstmac.training.config.TrainHyperparams`).
+        settings: the resolved hyper-parameters (:class:`~lstmac.config.training.TrainHyperparams`).
         seeds: training seeds (one model each).
         actuator: actuator model in the training loop (saturation study; its lag too).
         sensors: sensor noise and transport delay in the training loop (the real setting;
@@ -194,7 +194,7 @@ class Trainer:
         alone holds in the training loop (a schedule that defeats it teaches nothing)."""
         if n == 0:
             return []
-        from ..studies.generator import ScheduleGenerator
+        from lstmac.core.generator import ScheduleGenerator
 
         s = self.settings
         gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
@@ -395,7 +395,7 @@ class Trainer:
         better; inf if a run diverged).
 
         The runs have the same seeds as the ANN-only reference runs, hence the same ANN V(0).
-        They are spread over the devices by :func:`lstmac.simulator.execute`, or all run on
+        They are spread over the devices by :func:`lstmac.core.simulator.execute`, or all run on
         ``device`` (in the calling thread).
         """
         traj = execute(self.val_fn, self.val_runs, (self.ann, self.template.with_network(params, 1.0)), device=device)

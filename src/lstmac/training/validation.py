@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..uncertainty import Segment, Uncertainty
-from .config import TrainHyperparams
+from lstmac.core.uncertainty import Segment, Uncertainty
+from lstmac.config.training import TrainHyperparams
 
 __all__ = ["random_schedules", "validation_set"]
 

@@ -3,9 +3,9 @@
 ``NETWORKS`` maps a network kind (recorded in model folders) to its class.
 """
 
-from ._base import RecurrentNetwork
-from .gru import GRUNet
-from .lstm import LSTMNet, numpy_lstm_reference, to_torch_state_dict
+from lstmac.controllers.networks._base import RecurrentNetwork
+from lstmac.controllers.networks.gru import GRUNet
+from lstmac.controllers.networks.lstm import LSTMNet, numpy_lstm_reference, to_torch_state_dict
 
 NETWORKS: dict[str, type[RecurrentNetwork]] = {"lstm": LSTMNet, "gru": GRUNet}
 

@@ -22,8 +22,8 @@ from typing import Any, ClassVar
 import equinox as eqx
 import numpy as np
 
-from ..._errors import ConfigError
-from ..._jax import Array, jax, jnp
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jax, jnp
 
 __all__ = ["RecurrentNetwork", "glorot", "check_sizes", "MAX_HIDDEN"]
 

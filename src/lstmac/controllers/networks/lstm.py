@@ -22,9 +22,9 @@ from typing import ClassVar
 import equinox as eqx
 import numpy as np
 
-from ..._errors import ConfigError
-from ..._jax import Array, jax, jnp
-from ._base import MAX_HIDDEN, RecurrentNetwork, check_sizes, glorot
+from lstmac._errors import ConfigError
+from lstmac._jax import Array, jax, jnp
+from lstmac.controllers.networks._base import MAX_HIDDEN, RecurrentNetwork, check_sizes, glorot
 
 __all__ = ["LSTMNet", "MAX_HIDDEN", "to_torch_state_dict", "numpy_lstm_reference", "lstm_sequence"]
 

@@ -1,0 +1,212 @@
+"""Metrics of SPEC section 4, computed from recorded signals (NumPy / SciPy, host side).
+
+Per run and per time window:
+
+* ``rms_e_N`` / ``peak_e_N`` for every error component N (plant state names, then
+  ``xi``), in SI units, plus ``_deg`` versions for angular components;
+* per uncertainty switch inside the window: the peak |error| of each output after
+  the switch (until the next switch) and the settling time, the first time after
+  the switch from which |error| stays within the band (default 2 % of the command
+  amplitude) until the next switch (``null`` when it never settles);
+* RMS of each control part (``u_bl`` and every signal whose role is CONTROL: ``u_ad``,
+  ``v``, ``u_lstm``, ...), of the commanded (``u_cmd``) and the applied (``u``) input,
+  the total variation of the applied input and its peak rate;
+* the fraction of steps in rate and in magnitude saturation;
+* ``rms_f_tilde`` = RMS(f - f_hat), with f_hat the sum of the ESTIMATE signals (the
+  ANN's estimate), and ``rms_residual`` = RMS(f + the CONTROL parts other than u_bl),
+  what the adaptive parts leave uncancelled (for the ANN + LSTM: f + u_ad + v + u_lstm);
+* the share of each control part's energy below and above a cut-off frequency
+  (Welch periodogram without detrending, so the mean counts as low frequency).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from lstmac.core.signals import Role, control_parts
+from lstmac.core.units import RAD2DEG, is_angle
+
+__all__ = ["compute_metrics", "energy_shares", "tracking_error", "welch", "window_label"]
+
+
+def tracking_error(sig: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The true tracking error ``x - x_m`` where the states were recorded, else ``e``.
+
+    ``e`` is the error the controllers see: with sensors (lstmac.core.sensors) it is measured
+    (noise, delay), so every metric is taken on ``x - x_m`` instead (without sensors both are
+    the same numbers, bit for bit).
+    """
+    if "x" in sig and "x_m" in sig:
+        return np.asarray(sig["x"]) - np.asarray(sig["x_m"])
+    return np.asarray(sig["e"])
+
+
+def window_label(window: tuple[float, float]) -> str:
+    return f"{window[0]:g}-{window[1]:g}"
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
+
+
+def _peak(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x))) if x.size else float("nan")
+
+
+
+def welch(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Welch periodogram (scipy): 4096-sample segments, no detrending (the mean counts as low frequency).
+
+    Returns:
+        ``(frequencies in Hz, power spectral density)``.
+    """
+    from scipy import signal as sps      # on first use: scipy.signal takes 0.9 s to import
+
+    x = np.asarray(x, dtype=float)
+    return sps.welch(x, fs=1.0 / dt, nperseg=min(x.size, 4096), detrend=False, scaling="density")
+
+
+def energy_shares(x: np.ndarray, dt: float, cutoff_hz: float) -> tuple[float, float]:
+    """Share of the energy of x below and above ``cutoff_hz`` (:func:`welch`).
+
+    Returns ``(low, high)`` summing to 1, or ``(nan, nan)`` for a zero signal.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.size < 8 or not np.any(x):
+        return float("nan"), float("nan")
+    freqs, psd = welch(x, dt)
+    total = float(np.sum(psd))
+    if total <= 0:
+        return float("nan"), float("nan")
+    low = float(np.sum(psd[freqs <= cutoff_hz])) / total
+    return low, 1.0 - low
+
+
+def _settling(t: np.ndarray, err: np.ndarray, band: float) -> float | None:
+    """Time from t[0] after which |err| stays within band (None if it never does)."""
+    outside = np.nonzero(np.abs(err) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last + 1 >= t.size:
+        return None
+    return float(t[last + 1] - t[0])
+
+
+def compute_metrics(
+    sig: Mapping[str, np.ndarray],
+    *,
+    dt: float,
+    error_names: Sequence[str],
+    error_units: Sequence[str],
+    output_names: Sequence[str],
+    input_names: Sequence[str],
+    input_units: Sequence[str],
+    C_out: np.ndarray,
+    amplitude: np.ndarray,
+    switch_times: Sequence[float],
+    switch_labels: Sequence[str],
+    window: tuple[float, float] | None = None,
+    band: float = 0.02,
+    cutoff_hz: float = 0.2,
+    roles: Mapping[str, Role] | None = None,
+) -> dict[str, Any]:
+    """Metrics of one run over one window (see the module docstring).
+
+    Arguments:
+        sig: recorded signals (``t``, ``e``, ``u_*``, ``f``, ``f_hat``, flags).
+        C_out: maps the error vector to output errors, (n, s).
+        amplitude: command amplitude per output, for the settling band.
+        switch_times, switch_labels: the uncertainty's switches and their segments.
+        window: ``(t0, t1)``; default the whole run.
+        band: settling band as a fraction of the command amplitude.
+        cutoff_hz: cut-off for the energy shares.
+        roles: the role of each component signal (default: ``u_*`` names are control parts).
+    """
+    if roles is None:
+        roles = {k: Role.CONTROL for k in sig if k.startswith("u_") and k not in ("u_bl", "u_cmd")}
+    parts = control_parts(roles)
+    t = np.asarray(sig["t"])
+    t0, t1 = (float(t[0]), float(t[-1])) if window is None else (float(window[0]), float(window[1]))
+    eps = 1e-9
+    mask = (t >= t0 - eps) & (t <= t1 + eps)
+    out: dict[str, Any] = {"window": [t0, t1], "samples": int(mask.sum())}
+    e_full = tracking_error(sig)
+    e = e_full[mask]
+    for i, (name, unit) in enumerate(zip(error_names, error_units)):
+        out[f"rms_e_{name}"] = _rms(e[:, i])
+        out[f"peak_e_{name}"] = _peak(e[:, i])
+        if is_angle(unit):
+            out[f"rms_e_{name}_deg"] = out[f"rms_e_{name}"] * RAD2DEG
+            out[f"peak_e_{name}_deg"] = out[f"peak_e_{name}"] * RAD2DEG
+    # Output errors (C^T e) for the per-switch metrics.
+    y_err = e_full @ C_out
+    out_units = []
+    for j in range(C_out.shape[1]):
+        idx = int(np.argmax(np.abs(C_out[:, j])))
+        out_units.append(error_units[idx])
+    switches = []
+    times = [float(ts) for ts in switch_times]
+    for k, ts in enumerate(times):
+        if ts < t0 - eps or ts >= t1 - eps:
+            continue
+        t_end = min(times[k + 1] if k + 1 < len(times) else t1, t1)
+        sel = (t >= ts - eps) & (t < t_end - eps) if t_end < t1 else (t >= ts - eps) & (t <= t1 + eps)
+        entry: dict[str, Any] = {"t": ts, "until": t_end, "segment": switch_labels[k]}
+        for j, oname in enumerate(output_names):
+            peak = _peak(y_err[sel, j])
+            entry[f"peak_e_{oname}"] = peak
+            if is_angle(out_units[j]):
+                entry[f"peak_e_{oname}_deg"] = peak * RAD2DEG
+            entry[f"settling_time_e_{oname}"] = _settling(t[sel], y_err[sel, j], band * float(amplitude[j]))
+        switches.append(entry)
+    out["switches"] = switches
+    out["settling_band"] = {oname: band * float(amplitude[j]) for j, oname in enumerate(output_names)}
+    if switches:
+        for oname in output_names:
+            peaks = [sw[f"peak_e_{oname}"] for sw in switches]
+            out[f"max_switch_peak_e_{oname}"] = float(np.max(peaks))
+            settle = [sw[f"settling_time_e_{oname}"] for sw in switches]
+            out[f"unsettled_switches_e_{oname}"] = int(sum(s is None for s in settle))
+            done = [s for s in settle if s is not None]
+            out[f"mean_settling_time_e_{oname}"] = float(np.mean(done)) if done else None
+    # Control parts.
+    u = np.asarray(sig["u"])[mask]
+    angle_in = [is_angle(un) for un in input_units]
+    for part in (*parts, "u_cmd", "u"):
+        val = np.asarray(sig[part])[mask]
+        for j, iname in enumerate(input_names):
+            suffix = "" if len(input_names) == 1 else f"_{iname}"
+            out[f"rms_{part}{suffix}"] = _rms(val[:, j])
+            if angle_in[j]:
+                out[f"rms_{part}{suffix}_deg"] = out[f"rms_{part}{suffix}"] * RAD2DEG
+    du = np.diff(u, axis=0)
+    for j, iname in enumerate(input_names):
+        suffix = "" if len(input_names) == 1 else f"_{iname}"
+        out[f"total_variation_u{suffix}"] = float(np.sum(np.abs(du[:, j]))) if du.size else 0.0
+        out[f"peak_rate_u{suffix}"] = float(np.max(np.abs(du[:, j])) / dt) if du.size else 0.0
+        cmd = np.asarray(sig["u_cmd"])[mask][:, j]
+        out[f"peak_rate_u_cmd{suffix}"] = float(np.max(np.abs(np.diff(cmd))) / dt) if cmd.size > 1 else 0.0
+        if angle_in[j]:
+            out[f"total_variation_u{suffix}_deg"] = out[f"total_variation_u{suffix}"] * RAD2DEG
+            out[f"peak_rate_u{suffix}_deg"] = out[f"peak_rate_u{suffix}"] * RAD2DEG
+            out[f"peak_rate_u_cmd{suffix}_deg"] = out[f"peak_rate_u_cmd{suffix}"] * RAD2DEG
+    out["frac_rate_sat"] = float(np.mean(np.any(np.asarray(sig["rate_sat"])[mask] != 0, axis=1)))
+    out["frac_mag_sat"] = float(np.mean(np.any(np.asarray(sig["mag_sat"])[mask] != 0, axis=1)))
+    f = np.asarray(sig["f"])[mask]
+    f_hat = np.asarray(sig["f_hat"])[mask]
+    resid = f.copy()
+    for part in parts[1:]:
+        resid = resid + np.asarray(sig[part])[mask]
+    out["rms_f_tilde"] = _rms(f - f_hat)
+    out["rms_residual"] = _rms(resid)
+    shares: dict[str, Any] = {"cutoff_hz": cutoff_hz}
+    for part in (*parts, "u"):
+        val = np.asarray(sig[part])[mask]
+        low, high = energy_shares(val[:, 0] if val.shape[1] == 1 else np.linalg.norm(val, axis=1), dt, cutoff_hz)
+        shares[part] = {"low": low, "high": high}
+    out["energy_share"] = shares
+    return out

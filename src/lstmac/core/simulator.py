@@ -1,0 +1,1083 @@
+"""The closed-loop simulator: one jitted ``lax.scan`` over fixed steps, batched with ``vmap``.
+
+Closed loop (SPEC section 1):
+
+    x' = A x + B_m r + B (u + f),    x_m' = A_m x_m + B_m r,    e = x - x_m
+    u_cmd = u_bl + (sum of every CONTROL signal of the components),   u_bl = -K x   (eq 13)
+    f_hat = (sum of every ESTIMATE signal)
+
+and the actuator maps the commanded u to the applied u.
+
+The public entry points: :meth:`Simulator.rollout_fn` gives the loop as a pure, jittable,
+differentiable function returning a :class:`Trajectory` of named signals;
+:func:`execute` runs it, spreading batches over the devices; :meth:`Simulator.rollout`
+and :meth:`Simulator.run` wrap both for NumPy arrays and result objects.
+
+Each step ``[t_k, t_k + dt]``:
+
+1. every component's discrete state is sampled (e.g. the LSTM, every T seconds);
+2. the active uncertainty segment is chosen once, at the step midpoint (so a
+   switch on the time grid acts exactly at that grid point; piecewise-constant
+   commands are resolved the same way), and a ``lax.switch``
+   runs the solver step with that segment's function (one conditional per step,
+   which keeps a single ANN rollout at about 2 us per step on a 2-core CPU);
+3. stage 1 of the solver is evaluated first: it fixes the applied input and the
+   saturation flags and gives every recorded signal at ``t_k``;
+4. the solver advances x, x_m and the components' continuous states together;
+5. a non-finite state marks the step, and the run raises
+   :class:`~lstmac.SimulationDiverged` naming the time and the segment.
+
+The recorded trajectory has ``N + 1`` samples ``t_k = k dt``, ``k = 0..N``,
+``N = duration / dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import numpy as np
+
+from lstmac._errors import ConfigError, LstmacError, SimulationDiverged
+from lstmac._jax import Array, batch_devices, jax, jnp, replicate, shard_batch, task_device
+from lstmac._threads import run_concurrently
+from lstmac.core.actuator import Actuator, IdealActuator
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.component import Component, Context, LoopModel, Truth
+from lstmac.core.budget import check_bytes, check_seed, check_steps, gib, memory_budget
+from lstmac.core.command import Reference, Step
+from lstmac.core.result import BatchResult, SimulationResult
+from lstmac.core.sensors import NOISE_KEY, Sensors
+from lstmac.core.signals import LOOP_SIGNALS, Role
+from lstmac.core.solvers import RK4, Solver
+from lstmac.core.uncertainty import Uncertainty
+
+__all__ = ["ClosedLoop", "Simulator", "SIGNALS", "LOOP_SIGNALS", "Runs", "RolloutFn", "Trajectory", "execute",
+           "steps_for"]
+
+PyTree = Any
+
+SIGNALS = LOOP_SIGNALS
+
+#: when the controllers compute their command: at every solver stage, or once per step (sampled data)
+SAMPLINGS = ("stage", "step")
+
+
+class ClosedLoop(eqx.Module):
+    """The fixed part of a rollout: matrices, components, actuator, command, uncertainty table."""
+
+    A: Array
+    B: Array
+    B_m: Array
+    A_m: Array
+    K: Array
+    components: tuple[Component, ...]
+    actuator: Actuator
+    reference: Reference
+    sensors: Sensors | None
+    table: tuple[Any, ...] = eqx.field(static=True)
+    n_p: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    has_linear: bool = eqx.field(static=True, default=False)
+
+
+class Runs(NamedTuple):
+    """The per-run inputs of a rollout function (:meth:`Simulator.rollout_fn`).
+
+    In a batch, the fields that differ between runs carry a leading run axis.  Change a
+    field with ``runs._replace(scale=..., init=...)``; ``init`` holds, per component, the
+    ``(continuous, discrete)`` initial states (``component.init(key)``).
+    """
+
+    starts: Array      # (S,) segment start times (padded with +inf)
+    fn_ids: Array      # (S,) index into the function table
+    gains: Array       # (S,) per-segment gain
+    scale: Array       # () global scale
+    K_lin: Array       # (m, n_p) matched linear term (Remark 1)
+    x_p0: Array        # (n_p,) initial plant state
+    u0: Array          # (m,) actuator position before t = 0
+    init: tuple        # per component (continuous, discrete) initial states
+    sensor_key: Array | None = None   # PRNG key of the sensor noise (noisy sensors only)
+
+    def take(self, i: Any) -> Runs:
+        """Run ``i`` of a batch whose every field has a leading run axis (the runs of
+        ``rollout_fn(..., one_run=True)``); ``i`` may be traced, so one compiled loop serves them all."""
+        return Runs(*(None if f is None else jax.tree.map(lambda a: a[i], f) for f in self))
+
+
+def signal_roles(components: Sequence[Component]) -> dict[str, Role]:
+    """Every component signal with its role, in component order."""
+    out: dict[str, Role] = {}
+    for comp in components:
+        out.update(comp.signal_roles())
+    return out
+
+
+def _rollout(
+    loop: ClosedLoop,
+    run: Runs,
+    n_steps: int,
+    dt: float,
+    solver: Solver,
+    record: tuple[str, ...] | None,
+    extrema: tuple[str, ...],
+    batched: bool = False,
+    truncate: int = 0,
+    detach: tuple[int, ...] = (),
+    sampling: str = "stage",
+) -> tuple[Array, dict[str, Array], Array]:
+    n_p, m = loop.n_p, loop.m
+    s = loop.B_m.shape[1]
+    comps = tuple(comp.prepare(n_steps) for comp in loop.components)
+    roles = tuple(tuple(comp.signal_roles().items()) for comp in comps)
+    x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
+    conts0 = tuple(st[0] for st in run.init)
+    discs0 = tuple(st[1] for st in run.init)
+    # a component that streams (an open-loop input sequence) gets one row of its sequence per step
+    streamed = tuple(j for j, comp in enumerate(comps) if comp.streams)
+    streams = tuple(discs0[j] for j in streamed)
+    discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
+    zeros_m = jnp.zeros(m)
+    # the references told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
+    late = max((comp.late_truth for comp in comps), default=0)
+    sampled = sampling == "step"
+    # The "real" setting (all static: without sensors or lag the step is unchanged).
+    sens = loop.sensors
+    noisy = sens is not None and sens.noisy
+    d_meas = 0 if sens is None else sens.measurement_delay(dt)
+    d_cmd = 0 if sens is None else sens.command_delay(dt)
+    measured = noisy or d_meas > 0
+    lag = float(loop.actuator.lag)
+    # the integrator rows of A: x_I' = r - C_p^T x_p integrates the measured output
+    A_int = loop.A[:, :n_p].at[:n_p].set(0.0) if measured else None
+
+    def measure(x: Array, meas: tuple) -> Array:
+        """What the controllers see: [x_p + noise (or the delayed sample); x_I]."""
+        if not measured:
+            return x
+        noise, held = meas
+        x_p = x[:n_p] if held is None else held
+        if noise is not None:
+            x_p = x_p + noise
+        return jnp.concatenate([x_p, x[n_p:]])
+
+    def evaluate(y: PyTree, discs: tuple, tau: Array, t_mid: Array, k: Array, a_prev: Array,
+                 flags: tuple[Array, Array], fn: Any, gain: Array, meas: tuple, late_seg: Any = None):
+        x_true, x_m, conts = y[0], y[1], y[2]
+        x = measure(x_true, meas)
+        e = x - x_m
+        x_p = x[:n_p]
+        r = loop.reference(tau, t_mid)
+        f = true_f(fn, gain, x_true, tau)
+        # the segment active `late` steps ago, evaluated here (the references told of a switch late)
+        f_late = None if late_seg is None else _active_f(loop, run, late_seg[0], late_seg[1])(
+            lambda fl, _: fl(x_true[:n_p], tau), None)
+        u_bl = -(loop.K @ x)
+        ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f, None, None, f_late)
+        sig: dict[str, Array] = {}
+        dconts = []
+        parts, estimates = [u_bl], []
+        for comp, comp_roles, cs, ds in zip(comps, roles, conts, discs):
+            out, dc = comp.evaluate(cs, ds, ctx)
+            for name, role in comp_roles:
+                if role is Role.CONTROL:
+                    parts.append(out[name])
+                elif role is Role.ESTIMATE:
+                    estimates.append(out[name])
+            sig.update(out)
+            dconts.append(dc)
+        u_cmd = sum(parts[1:], parts[0])                                          # eq 13: u_bl + every CONTROL
+        f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m        # the sum of the ESTIMATEs
+        return x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts)
+
+    def true_f(fn: Any, gain: Array, x_true: Array, tau: Array) -> Array:
+        """The active segment's f at the true plant state (its gain and matched linear term included)."""
+        f = gain * jnp.reshape(fn(x_true[:n_p], tau), (m,))
+        return f + run.K_lin @ x_true[:n_p] if loop.has_linear else f
+
+    # One run: one small product per derivative with [A, B, B_m] (fewer XLA:CPU kernels).
+    # A batch: three products, which vectorise better over the batch axis.
+    ABBm = jnp.concatenate([loop.A, loop.B, loop.B_m], axis=1)
+    AmBm = jnp.concatenate([loop.A_m, loop.B_m], axis=1)
+
+    def derivative(y: PyTree, x_meas: Array, x_m: Array, r: Array, a: Array, f: Array, dconts: tuple) -> PyTree:
+        """``a``: the limiter's output; the plant sees it, or the lagged surface ``y[3]``."""
+        x = y[0]
+        u = a if not lag else y[3]
+        if batched:
+            Bmr = loop.B_m @ r
+            dx, dxm = loop.A @ x + loop.B @ (u + f) + Bmr, loop.A_m @ x_m + Bmr
+        else:
+            dx = ABBm @ jnp.concatenate([x, u + f, r])      # A x + B (u + f) + B_m r
+            dxm = AmBm @ jnp.concatenate([x_m, r])          # A_m x_m + B_m r
+        if measured:
+            dx = dx + A_int @ (x_meas[:n_p] - x[:n_p])
+        if lag:
+            return dx, dxm, dconts, (a - y[3]) / lag
+        return dx, dxm, dconts
+
+    def make_branch(fn: Any):
+        def branch(ops: tuple) -> tuple:
+            y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg = ops
+            t_mid = t + 0.5 * dt
+            x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(y, discs, t, t_mid, k, a_prev, flags,
+                                                                               fn, gain, meas, late_seg)
+            # a command delay hands the actuator the command of d steps ago, held over the step
+            a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd if u_late is None else u_late, a_prev, dt)
+            k1 = derivative(y, x_meas, x_m, r, a_k, f, dconts)
+
+            def stage(yc: PyTree, c: float) -> PyTree:
+                tc = t + c * dt
+                if sampled:
+                    # a sampled-data controller: the command and the components' derivatives computed at
+                    # t_k are held over the step; the plant, f and the reference model move on
+                    xmeas_c, xmc, rc = measure(yc[0], meas), yc[1], loop.reference(tc, t_mid)
+                    uc, fc, dc = u_cmd, true_f(fn, gain, yc[0], tc), dconts
+                else:
+                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(yc, discs, tc, t_mid, k, a_prev, flags,
+                                                                           fn, gain, meas, late_seg)
+                ac = loop.actuator.stage(uc if u_late is None else u_late, a_k, c * dt)
+                return derivative(yc, xmeas_c, xmc, rc, ac, fc, dc)
+
+            y_new = solver.advance(stage, y, k1, dt)
+            rec = {"t": t, "segment": seg, "x": x, "x_m": x_m, "e": e, "r": r, "u_bl": u_bl, "u_cmd": u_cmd,
+                   "u": a_k if not lag else y[3], "f": f, "f_hat": f_hat, "rate_sat": rate_flag,
+                   "mag_sat": mag_flag}
+            for name, val in sig.items():
+                rec.setdefault(name, val)
+            # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
+            finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
+            names = sorted(rec) if record is None else record
+            # One packed row per step: one write per step is much cheaper than one per signal.
+            row = jnp.concatenate([jnp.ravel(rec[nm]).astype(jnp.float64) for nm in names]) if names else None
+            return y_new, a_k, (rate_flag, mag_flag), finite, row, {nm: rec[nm] for nm in extrema}, u_cmd
+
+        return branch
+
+    branches = [make_branch(fn) for fn in loop.table]
+    # Even a single function goes through a conditional: XLA:CPU compiles a step
+    # isolated in a branch about 3x faster than the same step inlined in the loop.
+    if len(branches) == 1:
+        branches = branches * 2
+
+    def step(carry: tuple, inputs: Any) -> tuple[tuple, Array | None]:
+        y, discs, a_prev, flags, bad, ext, real = carry
+        if streamed:
+            k, rows_now = inputs
+            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(discs))
+        else:
+            k = inputs
+        if truncate:
+            # truncated backpropagation: every `truncate` steps the gradient stops at the loop's state
+            # (the plant, the reference model, every component, the actuator, the delay lines); the
+            # values are the same
+            cut = (k % truncate) == 0
+            y, discs, a_prev, real = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a),
+                                                  (y, discs, a_prev, real))
+        if detach:
+            # the detached components' own states carry no gradient from one step to the next
+            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])),
+                 *y[3:])
+            discs = tuple(jax.lax.stop_gradient(d) if j in detach else d for j, d in enumerate(discs))
+        t = k * dt
+        x_true, x_m, conts = y[0], y[1], y[2]
+        # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
+        noise = held = u_late = None
+        if noisy:
+            noise = jnp.where(k == 0, real["noise"], sens.next_noise(run.sensor_key, k, real["noise"], dt))
+            real = {**real, "noise": noise}
+        if d_meas:
+            slot = k % d_meas
+            held = real["xbuf"][slot]
+            real = {**real, "xbuf": real["xbuf"].at[slot].set(x_true[:n_p])}
+        if d_cmd:
+            u_late = real["ubuf"][k % d_cmd]
+        meas = (noise, held)
+        x = measure(x_true, meas)
+        seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
+        gain = run.scale * run.gains[seg]
+        late_seg = None
+        if late:
+            # the segment active `late` steps ago (the first segment before t = 0)
+            seg_l = jnp.sum(jnp.maximum(k - late, 0) * dt + 0.5 * dt >= run.starts[1:])
+            late_seg = (seg_l, run.scale * run.gains[seg_l])
+        # f_true is not known before the segment is chosen: sample() sees zeros there
+        truth = None
+        if any(comp.reads_truth for comp in comps):
+            truth = Truth(x_true, x_m, y[3] if lag else None,
+                          None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
+                          _active_f(loop, run, *(late_seg if late else (seg, gain))))
+        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
+                      flags[0], flags[1], zeros_m, truth, y[3] if lag else a_prev)
+        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
+        ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
+        y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
+        if d_cmd:
+            real = {**real, "ubuf": real["ubuf"].at[k % d_cmd].set(u_cmd)}
+        bad = jnp.where((bad < 0) & ~finite, k, bad)
+        ext = {nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in ext.items()}
+        return (y_new, discs, a_k, new_flags, bad, ext, real), row
+
+    shapes = dict(_layout(loop, tuple(extrema)))
+    # Extremes start from the values at t = 0 so that every sample counts.
+    ext0 = {name: (jnp.full(shapes[name], jnp.inf), jnp.full(shapes[name], -jnp.inf)) for name in extrema}
+    real0: dict[str, Array] = {}
+    if noisy:
+        real0["noise"] = sens.first_noise(run.sensor_key, n_p)
+    if d_meas:
+        real0["xbuf"] = jnp.broadcast_to(run.x_p0, (d_meas, n_p))
+    if d_cmd:
+        real0["ubuf"] = jnp.broadcast_to(run.u0, (d_cmd, m))
+    y0 = (x0, x0, conts0) if not lag else (x0, x0, conts0, run.u0)
+    carry0 = (y0, discs0, run.u0, (zeros_m, zeros_m), jnp.asarray(-1), ext0, real0)
+    steps = jnp.arange(n_steps + 1)
+    carry, rows = jax.lax.scan(step, carry0, (steps, streams) if streamed else steps)
+    _, _, _, _, bad, ext, _ = carry
+    ext_out = {f"{name}_min": lo for name, (lo, _) in ext.items()}
+    ext_out.update({f"{name}_max": hi for name, (_, hi) in ext.items()})
+    return rows, ext_out, bad
+
+
+def _active_f(loop: ClosedLoop, run: Runs, seg: Array, gain: Array) -> Any:
+    """``with_f(solve, operand)`` of :class:`~lstmac.controllers.Truth`: ``solve(f, operand)`` with the
+    active segment's function (gain and matched linear term included; a conditional over the schedule's
+    functions inside ``f``)."""
+    m = loop.m
+
+    fn_id = run.fn_ids[seg]
+    fns = [lambda x_p, tau, fn=fn: jnp.reshape(fn(x_p, tau), (m,)) for fn in loop.table]
+
+    def f(x_p: Array, tau: Array) -> Array:
+        # one conditional per evaluation, so that the solver is compiled once, not once per function
+        out = gain * (fns[0](x_p, tau) if len(fns) == 1 else jax.lax.switch(fn_id, fns, x_p, tau))
+        return out + run.K_lin @ x_p if loop.has_linear else out
+
+    def with_f(solve: Any, operand: Any) -> Any:
+        return solve(f, operand)
+
+    return with_f
+
+
+def _loop_signal_shape(name: str, n: int, m: int, s: int) -> tuple[int, ...]:
+    if name in ("x", "x_m", "e"):
+        return (n,)
+    if name == "r":
+        return (s,)
+    if name in ("t", "segment"):
+        return ()
+    return (m,)
+
+
+def _layout(loop: ClosedLoop, record: tuple[str, ...] | None) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """Names and shapes of the packed columns of a rollout (same order as ``_rollout``)."""
+    n_p, m, s = loop.n_p, loop.m, loop.B_m.shape[1]
+    n = n_p + s
+    shapes = {name: _loop_signal_shape(name, n, m, s) for name in LOOP_SIGNALS}
+    for comp in loop.components:
+        for sig in comp.signals:
+            shapes.setdefault(sig, comp.signal_shape(sig, m))
+    order = sorted(shapes) if record is None else list(record)
+    return tuple((name, shapes[name]) for name in order)
+
+
+def _unpack(rows: Any, layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, Any]:
+    """Named views of packed steps (a JAX array inside the loop, a NumPy array on the host)."""
+    out: dict[str, Any] = {}
+    col = 0
+    for name, shape in layout:
+        width = math.prod(shape) if shape else 1
+        block = rows[..., col:col + width]
+        out[name] = block.reshape(rows.shape[:-1] + shape) if shape else block[..., 0]
+        if name == "segment":
+            out[name] = out[name].astype("int64")
+        col += width
+    return out
+
+
+class Trajectory(eqx.Module):
+    """What a rollout function returns: named signals, running extremes and the divergence step.
+
+    Every array has a leading run axis in a batch.  ``traj["e"]`` is one signal (sampled at
+    ``t_k = k dt``, ``(N + 1, ...)`` per run); ``traj.signals`` is all of them by name;
+    :meth:`to_numpy` copies them to the host at once.  (The steps are stored packed, one
+    row per step, which is what makes the scan cheap; the names are the interface.)
+
+    Attributes:
+        extrema: ``<name>_min`` and ``<name>_max`` of the signals asked for in ``extrema``.
+        diverged_step: the first step whose new state was non-finite, or -1.
+    """
+
+    rows: Array | None
+    extrema: dict[str, Array]
+    diverged_step: Array
+    layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.layout)
+
+    def __getitem__(self, name: str) -> Array:
+        col = 0
+        for nm, shape in self.layout:
+            width = math.prod(shape) if shape else 1
+            if nm == name:
+                return _unpack(self.rows[..., col:col + width], ((nm, shape),))[nm]
+            col += width
+        raise KeyError(f"signal {name!r} was not recorded; recorded: {', '.join(self.names)}")
+
+    @property
+    def signals(self) -> dict[str, Array]:
+        return {} if self.rows is None else _unpack(self.rows, self.layout)
+
+    def to_numpy(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """``(signals, extrema)`` as NumPy arrays (one copy of the packed steps, then views)."""
+        signals = {} if self.rows is None else _unpack(np.asarray(self.rows), self.layout)
+        return signals, {k: np.asarray(v) for k, v in self.extrema.items()}
+
+
+class RolloutFn(eqx.Module):
+    """The closed loop as a pure, jittable and differentiable function (:meth:`Simulator.rollout_fn`).
+
+    ``fn(runs, components=None) -> Trajectory``.  ``components`` replaces the simulator's
+    components by others of the same kinds (for example the LSTM with new weights, inside
+    a training step); gradients flow to every array in them and in ``runs``.  A batch
+    (``fn.batched``) is vectorised with ``vmap`` when every run shares one schedule, and
+    runs one after the other (``lax.map``, so that each schedule switch stays a real
+    conditional) otherwise.  :func:`execute` spreads a batch over the devices.
+    """
+
+    loop: ClosedLoop
+    solver: Solver
+    n_steps: int = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    record: tuple[str, ...] | None = eqx.field(static=True)
+    extrema: tuple[str, ...] = eqx.field(static=True)
+    layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
+    mode: str = eqx.field(static=True)       # "single", "vmap" or "map"
+    axes: Any = eqx.field(static=True)       # a Runs of 0 / None per field (vmap mode)
+    truncate: int = eqx.field(static=True, default=0)   # steps per window of truncated backpropagation (0: none)
+    detach: tuple[int, ...] = eqx.field(static=True, default=())   # components whose state carries no gradient
+    sampling: str = eqx.field(static=True, default="stage")         # "stage" or "step" (Simulator's sampling)
+
+    @property
+    def batched(self) -> bool:
+        return self.mode != "single"
+
+    def with_components(self, components: Sequence[Component]) -> RolloutFn:
+        """The same function with other components of the same kinds and signals."""
+        comps = tuple(components)
+        old = self.loop.components
+        if len(comps) != len(old) or any(type(a) is not type(b) or a.signals != b.signals for a, b in zip(comps, old)):
+            raise ConfigError("a rollout function's components can only be replaced by components of the same kinds, "
+                              f"got {[type(c).__name__ for c in comps]} for {[type(c).__name__ for c in old]}")
+        return eqx.tree_at(lambda f: f.loop.components, self, comps)
+
+    def __call__(self, runs: Runs, components: Sequence[Component] | None = None) -> Trajectory:
+        fn = self if components is None else self.with_components(components)
+        loop = fn.loop
+
+        def one(r: Runs, batched: bool) -> tuple:
+            return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched,
+                            self.truncate, self.detach, self.sampling)
+
+        if self.mode == "single":
+            rows, ext, bad = one(runs, False)
+        elif self.mode == "vmap":
+            rows, ext, bad = jax.vmap(lambda r: one(r, True), in_axes=(self.axes,))(runs)
+        else:
+            rows, ext, bad = jax.lax.map(lambda r: one(r, False), runs)
+        return Trajectory(rows, ext, bad, self.layout)
+
+
+@eqx.filter_jit
+def _call(fn: RolloutFn, runs: Runs, components: tuple | None) -> Trajectory:
+    return fn(runs, components)
+
+
+def _full_batch(runs: Runs, axes: Runs, size: int) -> Runs:
+    """Broadcast the shared (axis None) fields of a batch to a leading run axis."""
+    def expand(ax: Any, sub: Any) -> Any:
+        if ax == 0:
+            return sub
+        return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (size,) + jnp.shape(x)), sub)
+
+    return jax.tree.map(expand, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
+
+
+def _take(runs: Runs, axes: Any, idx: np.ndarray) -> Runs:
+    """The runs ``idx`` of a batch (fields without a run axis are shared)."""
+    def pick(ax: Any, sub: Any) -> Any:
+        return sub if ax is None else jax.tree.map(lambda a: a[idx], sub)
+
+    return jax.tree.map(pick, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
+
+
+def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *,
+            device: Any = None) -> Trajectory:
+    """Run a rollout function (jitted), spreading a batch over the devices.
+
+    The one batching strategy of lstmac: a single run runs as it is; a batch with one
+    shared schedule is split along its run axis over the devices and vectorised
+    (``vmap``); a batch of different schedules is cut into one chunk per device, the
+    chunks run concurrently, one thread per device, all on the one task device
+    (:func:`lstmac._jax.task_device`: so the loop compiles once), each a ``lax.map``, and are
+    joined in order.  Training, normalisation, evaluation and ``bench`` all go through here or
+    through ``fn`` itself.  Each run's numbers do not depend on how the batch is cut.
+
+    Arguments:
+        fn: from :meth:`Simulator.rollout_fn`.
+        runs: its inputs (batched when ``fn.batched``).
+        components: replacement components (see :class:`RolloutFn`).
+        device: run the whole batch on this one device, in the calling thread (training
+            runs one seed's validation in its worker thread this way, while the other workers
+            train).
+
+    Returns:
+        The :class:`Trajectory` (not yet copied to the host).
+    """
+    comps = None if components is None else tuple(components)
+    if device is not None:
+        return _call(fn, jax.device_put(runs, device), None if comps is None else jax.device_put(comps, device))
+    if fn.mode == "single":
+        return _call(fn, runs, comps)
+    size = int(jnp.shape(runs.scale)[0])
+    devices = batch_devices()
+    if fn.mode == "vmap":
+        placed, padded = shard_batch(runs, fn.axes, size)
+        # components placed on one device (a training's network) go to every device of the batch
+        traj = _call(fn, placed, replicate(comps, size))
+        return traj if padded == size else jax.tree.map(lambda a: a[:size], traj)
+    n_chunks = max(1, min(len(devices), size))
+    per = -(-size // n_chunks)
+    # every chunk on the one task device, each from its own thread: calls made one after the other
+    # from one thread would run one after the other, and one device compiles the loop once
+    dev = task_device()
+    comps_d = None if comps is None else jax.device_put(comps, dev)
+
+    def chunk(c: int) -> Any:
+        idx = np.minimum(np.arange(c * per, (c + 1) * per), size - 1)  # pad the last chunk by repeating a run
+        runs_c = jax.device_put(_take(runs, fn.axes, idx), dev)
+        return lambda: jax.block_until_ready(_call(fn, runs_c, comps_d))
+
+    outs = run_concurrently([chunk(c) for c in range(n_chunks)])
+    joined = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+    return jax.tree.map(lambda a: a[:size], joined)
+
+
+def _component_states(components: tuple, key: Array) -> tuple:
+    """Every component's initial states; component i draws from ``fold_in(key, i)``."""
+    return tuple(comp.init(jax.random.fold_in(key, i)) for i, comp in enumerate(components))
+
+
+#: one compiled call instead of eager dispatches
+_init_states = eqx.filter_jit(_component_states)
+
+
+@eqx.filter_jit
+def _init_states_batch(components: tuple, keys: Array) -> tuple:
+    return jax.vmap(lambda k: _init_states(components, k))(keys)
+
+
+@jax.jit
+def _noise_keys(keys: Array) -> Array:
+    """The sensor-noise key of each run key (``fold_in(key, NOISE_KEY)``)."""
+    return jax.vmap(lambda k: jax.random.fold_in(k, NOISE_KEY))(keys)
+
+
+@jax.jit
+def _keys(seeds: Array) -> Array:
+    """``PRNGKey(seed)`` for each seed, in one compiled call."""
+    return jax.vmap(jax.random.PRNGKey)(seeds)
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Number of steps N = duration / dt (must be a whole number)."""
+    for name, value in (("dt", dt), ("duration", duration)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise ConfigError(f"{name} must be a number of seconds, got {value!r}")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ConfigError(f"dt must be a positive number, got {dt}")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ConfigError(f"duration must be a positive number, got {duration}")
+    n = round(duration / dt)
+    if abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+        raise ConfigError(f"duration {duration} s is not a whole number of steps of dt = {dt} s")
+    return int(n)
+
+
+def _vector(name: str, value: Any, size: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(size)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be {size} numbers, got {value!r}") from None
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+class _Schedule(NamedTuple):
+    starts: np.ndarray
+    fn_ids: np.ndarray
+    gains: np.ndarray
+
+
+class Simulator:
+    """Runs the closed loop for one design, set of components, actuator and command.
+
+    Arguments:
+        design: the baseline design (:class:`~lstmac.ClosedLoopDesign`).
+        components: controller components, e.g. ``[AdaptiveNN(design)]``; none for the baseline alone.
+        actuator: an actuator model (default :class:`~lstmac.IdealActuator`), with its lag.
+        sensors: measurement noise and transport delay (:class:`~lstmac.Sensors`; default
+            none: perfect, instantaneous measurement).
+        reference: the command (default: 0.1 step at t = 1 s on every output).
+        dt: fixed step (default 0.01 s).
+        solver: :class:`~lstmac.RK4` (default) or :class:`~lstmac.Euler`.
+        sampling: when the controllers compute their command. ``"stage"`` (default): at every solver
+            stage, from the state inside the step (a continuous-time idealisation: such a law can react
+            before the next sample); ``"step"``: once per step, from the sample at ``t_k``, the command
+            and the components' state derivatives then held over the step (a digital flight computer:
+            the default of the ``real`` setting).  The actuator ramps inside the step in both.
+
+    Example:
+        >>> design = ClosedLoopDesign.from_plant("b747")
+        >>> sim = Simulator(design, [AdaptiveNN(design)])
+        >>> res = sim.run(get_uncertainty("paper-test"), duration=60.0, seed=0)
+    """
+
+    def __init__(
+        self,
+        design: ClosedLoopDesign,
+        components: Sequence[Component] = (),
+        *,
+        actuator: Actuator | None = None,
+        reference: Reference | None = None,
+        dt: float = 0.01,
+        solver: Solver | None = None,
+        sensors: Sensors | None = None,
+        sampling: str = "stage",
+    ) -> None:
+        if sampling not in SAMPLINGS:
+            raise ConfigError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, got {sampling!r}")
+        if not isinstance(design, ClosedLoopDesign):
+            raise ConfigError(f"Simulator needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)), "
+                              f"got {type(design).__name__}")
+        for name, value, kind in (("actuator", actuator, Actuator), ("reference", reference, Reference),
+                                  ("solver", solver, Solver), ("sensors", sensors, Sensors)):
+            if value is not None and not isinstance(value, kind):
+                raise ConfigError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+            raise ConfigError(f"dt must be a number of seconds, got {dt!r}")
+        if components is None or isinstance(components, (Component, str, bytes)) or not isinstance(components, Iterable):
+            raise ConfigError("components must be a list of lstmac Components (an empty list for the baseline "
+                              f"alone), got {components!r:.80}")
+        self.design = design
+        self.components = tuple(components)
+        self.actuator = actuator if actuator is not None else IdealActuator()
+        self.reference = reference if reference is not None else Step(0.1, 1.0, s=design.plant.s)
+        self.dt = float(dt)
+        self.solver = solver if solver is not None else RK4()
+        self.sensors = sensors
+        self.sampling = str(sampling)
+        lag = float(self.actuator.lag)
+        if 0 < lag < self.dt / 2:
+            raise ConfigError(f"the actuator lag {lag:g} s is shorter than half the step ({self.dt:g} s): the "
+                              "explicit solver cannot integrate it; use a smaller dt or lag = 0")
+        if sensors is not None:
+            sensors.check(design.plant.n_p)
+            sensors.delay_steps(self.dt)
+        model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt, self.sampling)
+        self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp
+                                for comp in self.components)
+        #: what the components that plan their runs (``clairvoyant``) reported in the last rollout_fn
+        self.plan_reports: list[Any] = []
+        self._loops: dict[tuple, ClosedLoop] = {}
+        self._probed: set[Any] = set()
+        steps_for(self.dt, self.dt)
+        if self.reference.amplitude.shape != (design.plant.s,):
+            raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
+        lates = sorted({comp.late_truth for comp in self.components if isinstance(comp, Component) and comp.late_truth})
+        if len(lates) > 1:
+            raise ConfigError(f"the components are told of the switches {' and '.join(map(str, lates))} samples late: "
+                              "one loop carries one delay of the truth (give them the same late)")
+        names: dict[str, str] = {name: "the loop" for name in LOOP_SIGNALS}
+        for comp in self.components:
+            if not isinstance(comp, Component):
+                raise ConfigError(f"components must be lstmac Components, got {type(comp).__name__}")
+            comp.check(design)
+            built_for = comp.sample_time()
+            if built_for is not None and abs(float(built_for) - self.dt) > 1e-12 * max(1.0, self.dt):
+                raise ConfigError(f"{type(comp).__name__} was built for dt = {float(built_for):g} s, and this "
+                                  f"simulator steps dt = {self.dt:g} s: build it with dt={self.dt:g}")
+            for sig in comp.signals:
+                if sig in names:
+                    raise ConfigError(f"{names[sig]} and {type(comp).__name__} both emit {sig!r}")
+                names[sig] = type(comp).__name__
+
+    # ----------------------------------------------------------------- pieces
+    def signal_roles(self) -> dict[str, Role]:
+        """The components' signals with their roles (:class:`~lstmac.Role`)."""
+        return signal_roles(self.components)
+
+    def _loop(self, table: tuple[Any, ...], has_linear: bool = False) -> ClosedLoop:
+        cached = self._loops.get((table, has_linear))
+        if cached is not None:
+            return cached
+        d = self.design
+        loop = ClosedLoop(
+            A=jnp.asarray(d.A), B=jnp.asarray(d.B), B_m=jnp.asarray(d.B_m), A_m=jnp.asarray(d.A_m),
+            K=jnp.asarray(d.K), components=self.components, actuator=self.actuator, reference=self.reference,
+            sensors=self.sensors, table=table, n_p=d.plant.n_p, m=d.plant.m, has_linear=has_linear,
+        )
+        self._loops[(table, has_linear)] = loop
+        return loop
+
+    def _check_uncertainty(self, unc: Uncertainty) -> None:
+        if unc.m != self.design.plant.m:
+            raise ConfigError(f"the uncertainty has {unc.m} output(s), the plant has {self.design.plant.m} input(s)")
+
+    def init_states(self, key: Array) -> tuple:
+        """Initial states of the components for one PRNG key.
+
+        Component i draws from ``fold_in(key, i)``, so adding a component after the
+        ANN (the LSTM) leaves the ANN's initial weights of a seed unchanged.
+        """
+        return _init_states(self.components, key)
+
+    def _inputs(self, uncertainties: Sequence[Uncertainty], keys: Sequence[Array], x_p0: np.ndarray | None,
+                u0: np.ndarray | None) -> tuple[ClosedLoop, Runs, Runs]:
+        """Loop and per-run inputs.  ``axes`` marks the batched fields (0) of a batch;
+        the schedule fields are shared (None) when every run has the same schedule."""
+        table: dict[Any, int] = {}
+        schedules = []
+        for unc in uncertainties:
+            self._check_uncertainty(unc)
+            for i, seg in enumerate(unc.segments):
+                self._probe(unc, i, seg)
+            ids = [table.setdefault(seg.fn, len(table)) for seg in unc.segments]
+            schedules.append(_Schedule(unc.starts, np.asarray(ids), np.array([seg.gain for seg in unc.segments])))
+        n_p, m = self.design.plant.n_p, self.design.plant.m
+        width = max(len(sc.starts) for sc in schedules)
+
+        def pad(a: np.ndarray, value: float) -> np.ndarray:
+            return np.concatenate([a, np.full(width - len(a), value)])
+
+        same = all(
+            len(sc.starts) == len(schedules[0].starts)
+            and np.array_equal(sc.starts, schedules[0].starts)
+            and np.array_equal(sc.fn_ids, schedules[0].fn_ids)
+            and np.array_equal(sc.gains, schedules[0].gains)
+            for sc in schedules
+        )
+        lin = [np.zeros((m, n_p)) if u.linear is None else u.linear for u in uncertainties]
+        for L in lin:
+            if L.shape != (m, n_p):
+                raise ConfigError(f"the uncertainty's K_u must have shape ({m}, {n_p}), got {L.shape}")
+        x0 = np.zeros(n_p) if x_p0 is None else _vector("x_p0", x_p0, n_p)
+        a0 = np.zeros(m) if u0 is None else _vector("u0", u0, m)
+        batched = len(uncertainties) > 1
+        noisy = self.sensors is not None and self.sensors.noisy
+        sensor_keys = (_noise_keys(jnp.asarray(np.stack([np.asarray(k) for k in keys]))) if noisy else None)
+        if not batched:
+            sc = schedules[0]
+            run = Runs(jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains),
+                       jnp.asarray(uncertainties[0].scale), jnp.asarray(lin[0]), jnp.asarray(x0), jnp.asarray(a0),
+                       self.init_states(keys[0]), None if sensor_keys is None else sensor_keys[0])
+            axes = Runs(None, None, None, None, None, None, None, None, None)
+        else:
+            if same:
+                sc = schedules[0]
+                starts, ids, gains = jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains)
+            else:
+                starts = jnp.asarray(np.stack([pad(sc.starts, np.inf) for sc in schedules]))
+                ids = jnp.asarray(np.stack([pad(sc.fn_ids, 0) for sc in schedules]).astype(int))
+                gains = jnp.asarray(np.stack([pad(sc.gains, 0.0) for sc in schedules]))
+            run = Runs(starts, ids, gains, jnp.asarray([u.scale for u in uncertainties]),
+                       jnp.asarray(np.stack(lin)), jnp.asarray(x0), jnp.asarray(a0),
+                       _init_states_batch(self.components, jnp.asarray(np.stack([np.asarray(k) for k in keys]))),
+                       sensor_keys)
+            ax = None if same else 0
+            axes = Runs(ax, ax, ax, 0, 0, None, None, 0, None if sensor_keys is None else 0)
+        return self._loop(tuple(table), any(u.linear is not None for u in uncertainties)), run, axes
+
+    def _probe(self, unc: Uncertainty, i: int, seg: Any) -> None:
+        """Trace a segment function once (shapes only, nothing is computed): a function that raises,
+        cannot be traced by JAX or returns the wrong shape is refused here, naming its segment,
+        instead of failing as a JAX error inside the compiled loop."""
+        try:
+            if seg.fn in self._probed:
+                return
+        except TypeError:
+            raise ConfigError(f"uncertainty '{unc.name}' {unc.describe_segment(i)}: its function must be hashable "
+                              f"(a plain function or an ExpressionFunction), got {type(seg.fn).__name__}") from None
+        n_p, m = self.design.plant.n_p, self.design.plant.m
+        where = f"uncertainty '{unc.name}' {unc.describe_segment(i)}"
+        if not callable(seg.fn):
+            raise ConfigError(f"{where}: its function is not callable ({type(seg.fn).__name__})")
+        try:
+            out = jax.eval_shape(seg.fn, jax.ShapeDtypeStruct((n_p,), jnp.float64), jax.ShapeDtypeStruct((), jnp.float64))
+        except LstmacError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a user's function: any error it raises is reported as its own
+            raise ConfigError(f"{where}: its function f(x_p, t) cannot be traced by JAX with x_p of shape ({n_p},) "
+                              f"and a scalar t ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); it must "
+                              "be written with jax.numpy and return one value per input") from None
+        leaves = jax.tree.leaves(out)
+        if len(leaves) != 1 or math.prod(leaves[0].shape) != m or not jnp.issubdtype(leaves[0].dtype, jnp.number):
+            got = "a " + type(out).__name__ if len(leaves) != 1 else f"shape {tuple(leaves[0].shape)} ({leaves[0].dtype})"
+            raise ConfigError(f"{where}: its function returns {got}; it must return {m} number(s), one per plant "
+                              f"input (shape ({m},){' or ()' if m == 1 else ''})")
+        self._probed.add(seg.fn)
+
+    def _state_bytes(self) -> int:
+        """Bytes of one run's carried state: the components' (their shapes, traced without computing)
+        and the transport delay's ring buffer."""
+        shapes = jax.eval_shape(lambda k: _component_states(self.components, k), jax.random.PRNGKey(0))
+        total = sum(math.prod(leaf.shape) * leaf.dtype.itemsize for leaf in jax.tree.leaves(shapes))
+        if self.sensors is not None:
+            n_p, m = self.design.plant.n_p, self.design.plant.m
+            total += 8 * (self.sensors.measurement_delay(self.dt) * n_p + self.sensors.command_delay(self.dt) * m)
+        return int(total)
+
+    def _check_size(self, n_steps: int, n_runs: int, record: tuple[str, ...] | None) -> None:
+        """Refuse a rollout whose record, state or loop count is too large, before anything is allocated:
+        the record and the state against :func:`lstmac.core.budget.memory_budget`, the steps of every run and
+        the components' inner loops against :func:`lstmac.core.budget.step_budget`."""
+        loop = self._loop((), False)
+        width = sum(math.prod(shape) if shape else 1 for _, shape in _layout(loop, record))
+        need = 8 * (n_steps + 1) * width * n_runs
+        budget = memory_budget()
+        if need > budget:
+            raise ConfigError(
+                f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {gib(need)}, "
+                f"more than the {gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
+                "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch")
+        if self.sensors is not None and self.sensors.delay_steps(self.dt) > n_steps:
+            raise ConfigError(f"the transport delay of {self.sensors.delay:g} s is longer than the run "
+                              f"({n_steps * self.dt:g} s): nothing computed would reach the "
+                              f"{'controllers' if self.sensors.delay_on == 'measurement' else 'actuator'}")
+        extra_bytes = extra_iters = 0
+        for comp in self.components:
+            b, it = comp.footprint(n_steps)
+            extra_bytes, extra_iters = extra_bytes + int(b), extra_iters + int(it)
+        check_steps(n_runs * (n_steps + 1 + extra_iters),
+                    f"this rollout: {n_runs} run(s) x ({n_steps + 1} steps"
+                    + (f" + {extra_iters:.3g} inner iterations of the components" if extra_iters else "") + ")",
+                    hint="shorten the duration, raise dt, run fewer runs, or lower the components' inner loops")
+        per_run = self._state_bytes() + extra_bytes
+        delay = "" if self.sensors is None or not self.sensors.delay else (
+            f", with the {self.sensors.delay:g} s transport delay's buffer of {self.sensors.delay_steps(self.dt)} steps")
+        check_bytes(per_run * n_runs, f"the state of {n_runs} run(s) ({gib(per_run)} per run{delay})",
+                    hint="shorten the transport delay, shrink the components' buffers, or run fewer runs per batch")
+
+    def _check_names(self, names: Sequence[str]) -> None:
+        known = (*LOOP_SIGNALS, *self.signal_roles())
+        for name in names:
+            if name not in known:
+                raise ConfigError(f"unknown signal {name!r}; recorded signals: {', '.join(known)}")
+
+    def _keys_for(self, n_runs: int, keys: Sequence[Array] | None, seeds: Sequence[int] | None) -> list[Array]:
+        if keys is None:
+            seeds = [0] if seeds is None else [check_seed(sd) for sd in seeds]
+            keys = list(np.asarray(_keys(np.asarray(seeds, dtype=np.int64))))
+        keys = list(keys)
+        if len(keys) == 1 and n_runs > 1:
+            keys = keys * n_runs
+        return keys
+
+    # ------------------------------------------------------------------- runs
+    def rollout_fn(
+        self,
+        uncertainty: Uncertainty | Sequence[Uncertainty],
+        *,
+        duration: float,
+        keys: Sequence[Array] | None = None,
+        seeds: Sequence[int] | None = None,
+        record: Sequence[str] | None = None,
+        extrema: Sequence[str] = (),
+        x_p0: np.ndarray | None = None,
+        u0: np.ndarray | None = None,
+        one_run: bool = False,
+        truncate: int = 0,
+        detach: Sequence[int] = (),
+    ) -> tuple[RolloutFn, Runs]:
+        """The closed loop as a pure function, and its inputs.
+
+        Arguments:
+            uncertainty: one schedule, or one per run of a batch.
+            duration: seconds to simulate.
+            keys / seeds: PRNG keys or integer seeds of the components' initial states,
+                one per run (or one for all).
+            record: the signals to keep per step (default: all; ``()`` for none).
+            extrema: signals whose running min and max are returned.
+            x_p0, u0: initial plant state and actuator position (default zero).
+            one_run: ``fn`` runs one run of the batch: ``fn(runs.take(i))`` (the runs share the
+                batch's function table, so one compiled loop serves every schedule of it: a
+                training episode per schedule without a compilation per schedule).
+            truncate: truncated backpropagation: every ``truncate`` steps the gradient stops at
+                the loop's state, so ``jax.grad`` of ``fn`` sees windows of that many steps (the
+                values are the same; default 0, the whole run).
+            detach: indices of components whose own state carries no gradient from one step to
+                the next (``jax.grad`` treats it as given at each step; the values are the same).
+
+        Returns:
+            ``(fn, runs)``: ``fn(runs, components=None)`` is a :class:`RolloutFn` returning a
+            :class:`Trajectory`; it can be jitted, vmapped and differentiated with ``jax.grad``.
+        """
+        uncs = [uncertainty] if isinstance(uncertainty, Uncertainty) else list(uncertainty)
+        if not uncs:
+            raise ConfigError("no uncertainty given")
+        bad = [type(u).__name__ for u in uncs if not isinstance(u, Uncertainty)]
+        if bad:
+            raise ConfigError(f"uncertainties must be lstmac Uncertainty objects, got {', '.join(sorted(set(bad)))}")
+        n_steps = steps_for(duration, self.dt)
+        keys = self._keys_for(len(uncs), keys, seeds)
+        if len(uncs) == 1 and len(keys) > 1:
+            uncs = uncs * len(keys)
+        if len(keys) != len(uncs):
+            raise ConfigError(f"got {len(keys)} seeds for {len(uncs)} runs")
+        rec_names = None if record is None else tuple(dict.fromkeys(record))
+        self._check_names((*(rec_names or ()), *extrema))
+        self._check_size(n_steps, len(uncs), rec_names)
+        loop, runs, axes = self._inputs(uncs, keys, x_p0, u0)
+        if any(comp.needs_plan() for comp in self.components):
+            runs = self._planned(runs, uncs, keys, duration, x_p0, u0)
+        mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
+        if one_run:
+            runs = _full_batch(runs, axes, len(uncs)) if len(uncs) > 1 else jax.tree.map(lambda a: jnp.asarray(a)[None],
+                                                                                       runs)
+            mode, axes = "single", Runs(*([None] * len(Runs._fields)))
+        if mode == "map":  # lax.map takes every field per run
+            runs = _full_batch(runs, axes, len(uncs))
+            axes = Runs(*([0] * len(Runs._fields)))
+        if not (isinstance(truncate, int) and truncate >= 0):
+            raise ConfigError(f"truncate must be a whole number of steps >= 0, got {truncate!r}")
+        detach = tuple(sorted({int(j) for j in detach}))
+        if any(not 0 <= j < len(self.components) for j in detach):
+            raise ConfigError(f"detach names components {list(detach)}, the loop has {len(self.components)}")
+        fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
+                       axes, truncate, detach, self.sampling)
+        return fn, runs
+
+    def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,
+                 x_p0: Any, u0: Any) -> Runs:
+        """``runs`` with the discrete state of every planning component computed for each run
+        (:meth:`~lstmac.controllers.Component.plan`, with its reports in :attr:`plan_reports`)."""
+        self.plan_reports = []
+        init = list(runs.init)
+        for j, comp in enumerate(self.components):
+            if not comp.needs_plan():
+                continue
+            plans = []
+            for i, unc in enumerate(uncs):
+                disc, report = comp.plan(self, unc, duration=duration, key=keys[i], x_p0=x_p0, u0=u0)
+                plans.append(disc)
+                self.plan_reports.append({"component": comp.kind, "run": i, **report})
+            disc = plans[0] if len(uncs) == 1 else jax.tree.map(lambda *leaves: jnp.stack(leaves), *plans)
+            init[j] = (init[j][0], disc)
+        return runs._replace(init=tuple(init))
+
+    def rollout(
+        self,
+        uncertainty: Uncertainty | Sequence[Uncertainty],
+        *,
+        duration: float,
+        keys: Sequence[Array] | None = None,
+        seeds: Sequence[int] | None = None,
+        record: Sequence[str] | None = None,
+        extrema: Sequence[str] = (),
+        x_p0: np.ndarray | None = None,
+        u0: np.ndarray | None = None,
+        check: bool = True,
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Run and return NumPy arrays (batched when several uncertainties are given).
+
+        The arguments are those of :meth:`rollout_fn`; ``check`` raises
+        :class:`SimulationDiverged` on a non-finite state.
+
+        Returns:
+            ``(records, extremes)``: arrays with a leading run axis when batched.
+        """
+        uncs = [uncertainty] if isinstance(uncertainty, Uncertainty) else list(uncertainty)
+        fn, runs = self.rollout_fn(uncs, duration=duration, keys=keys, seeds=seeds, record=record, extrema=extrema,
+                                   x_p0=x_p0, u0=u0)
+        if len(uncs) == 1 and fn.batched:
+            uncs = uncs * int(jnp.shape(runs.scale)[0])
+        traj = execute(fn, runs)
+        if check:
+            run_keys = self._keys_for(len(uncs), keys, seeds)
+            if len(run_keys) == 1:
+                run_keys = run_keys * len(uncs)
+
+            def noise_free(i: int, n: int) -> bool:
+                return self._finite_without_noise(uncs[i], run_keys[i], n, x_p0, u0)
+
+            self._raise_if_diverged(np.asarray(traj.diverged_step).reshape(-1), uncs, fn.batched, noise_free)
+        return traj.to_numpy()
+
+    def _finite_without_noise(self, unc: Uncertainty, key: Array, n_steps: int, x_p0: Any, u0: Any) -> bool:
+        """Whether run ``key`` on ``unc`` stays finite for ``n_steps`` steps with the same loop, delay
+        included, but no sensor noise (to tell a divergence that the noise causes)."""
+        sens = self.sensors
+        quiet = None if not sens.delay else Sensors(None, delay=sens.delay, delay_on=sens.delay_on,
+                                                    n_p=self.design.plant.n_p)
+        sim = Simulator(self.design, self.components, actuator=self.actuator, reference=self.reference, dt=self.dt,
+                        solver=self.solver, sensors=quiet, sampling=self.sampling)
+        fn, runs = sim.rollout_fn(unc, duration=max(1, n_steps) * self.dt, keys=[key], record=(), x_p0=x_p0, u0=u0)
+        return int(execute(fn, runs).diverged_step) < 0
+
+    def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool,
+                           noise_free: Any = None) -> None:
+        failed = np.nonzero(bad >= 0)[0]
+        if failed.size == 0:
+            return
+        i = int(failed[0])
+        k = int(bad[i])
+        t0 = k * self.dt
+        unc = uncs[i]
+        seg = unc.segment_index(t0 + 0.5 * self.dt)
+        where = f"run {i} of the batch ({failed.size} failed), " if batched else ""
+        # the command is a function of time alone: if it is not finite there, it is the cause
+        times = (t0, t0 + 0.5 * self.dt, t0 + self.dt)
+        r_vals = [np.asarray(self.reference(jnp.asarray(tc), jnp.asarray(t0 + 0.5 * self.dt))) for tc in times]
+        if not all(np.all(np.isfinite(rv)) for rv in r_vals):
+            raise SimulationDiverged(
+                f"simulation diverged: {where}the command r(t) is not finite (inf or NaN) during the step from "
+                f"t = {t0:.4f} s to {t0 + self.dt:.4f} s: check the reference, not the uncertainty",
+                time=t0, step=k, segment=seg, segment_label="reference", run=i if batched else None)
+        # with noisy sensors, the same run without the noise tells whether the noise is the cause
+        if self.sensors is not None and self.sensors.noisy and noise_free is not None and noise_free(i, k + 1):
+            std = ", ".join(f"{v:.3g}" for v in np.asarray(self.sensors.noise_std))
+            raise SimulationDiverged(
+                f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step from "
+                f"t = {t0:.4f} s to {t0 + self.dt:.4f} s, and the same run without sensor noise stays finite there: "
+                f"the sensor noise (noise_std = [{std}]) is the cause, not the uncertainty; lower [sensors] noise_std",
+                time=t0, step=k, segment=seg, segment_label="sensor noise", run=i if batched else None)
+        raise SimulationDiverged(
+            f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step "
+            f"from t = {t0:.4f} s to {t0 + self.dt:.4f} s, in uncertainty '{unc.name}' "
+            f"{unc.describe_segment(seg)}",
+            time=t0, step=k, segment=seg, segment_label=unc.segments[seg].label, run=i if batched else None,
+        )
+
+    def run(self, uncertainty: Uncertainty, *, duration: float, seed: int = 0, key: Array | None = None,
+            x_p0: np.ndarray | None = None, config: dict | None = None) -> SimulationResult:
+        """Simulate one run and return a :class:`~lstmac.SimulationResult`."""
+        if not isinstance(uncertainty, Uncertainty):
+            raise ConfigError(f"run() takes one Uncertainty, got {type(uncertainty).__name__} (use run_batch for several)")
+        recs, _ = self.rollout(uncertainty, duration=duration, keys=None if key is None else [key],
+                               seeds=[check_seed(seed)], x_p0=x_p0)
+        return SimulationResult(recs, self.design, uncertainty, self.reference, self.dt, seed, config,
+                                roles=self.signal_roles())
+
+    def run_batch(self, uncertainties: Sequence[Uncertainty], *, duration: float, seeds: Sequence[int] | None = None,
+                  record: Sequence[str] | None = None) -> BatchResult:
+        """Simulate a batch (one run per uncertainty) and return a :class:`~lstmac.BatchResult`."""
+        uncs = list(uncertainties)
+        seeds = [0] * len(uncs) if seeds is None else list(seeds)
+        if len(seeds) == 1:
+            seeds = seeds * len(uncs)
+        recs, _ = self.rollout(uncs, duration=duration, seeds=seeds, record=record)
+        return BatchResult(recs, self.design, uncs, self.reference, self.dt, seeds, roles=self.signal_roles())

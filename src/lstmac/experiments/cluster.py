@@ -1,0 +1,183 @@
+"""Where the long jobs run: a Dask distributed cluster (the ``cluster`` extra).
+
+:class:`Cluster` is the one place that knows Dask.  A sweep's cells (:mod:`lstmac.experiments.sweep`),
+a tuning search's trials (:func:`lstmac.experiments.tuning.tune`) and a benchmark's chunks of
+schedules (:func:`lstmac.experiments.benchmark.run_benchmarks`) are handed to it as plain functions
+of picklable arguments, and it gives back their results in order, calling a progress function
+as each task finishes.
+
+* With no address it starts a ``LocalCluster`` on this machine: one worker *process* per core
+  (``workers``), one thread each, nothing to set up.
+* With ``scheduler="tcp://HOST:PORT"`` it connects to a running cluster (``dask scheduler`` on
+  one machine, ``dask worker tcp://HOST:PORT --nworkers N --nthreads 1`` on each of the
+  others; docs/cluster.md).  The workers must see the same file system as the client (the run
+  folders are written by the workers).
+
+Each task sets up its worker before it computes (:func:`worker_setup`): one XLA CPU device
+(``LSTMAC_CPU_DEVICES`` on the worker overrides it), since the worker processes share the cores
+among themselves, and matplotlib's file-only backend.
+
+A worker that dies in the middle of a task (killed, out of memory) is survived: the scheduler
+gives its task to another worker (up to Dask's ``distributed.scheduler.allowed-failures``
+times, default 3), and a task that resumes from its own checkpoints ends as an undisturbed one.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from lstmac._errors import ConfigError
+
+__all__ = ["Cluster", "worker_setup", "cluster_available"]
+
+#: the environment of a local cluster's worker processes: one CPU device and one BLAS thread each
+WORKER_ENV = {"LSTMAC_CPU_DEVICES": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def cluster_available() -> bool:
+    """Whether Dask distributed is installed (``pip install 'lstmac[cluster]'``)."""
+    try:
+        import distributed  # noqa: F401, PLC0415
+    except ImportError:
+        return False
+    return True
+
+
+def _distributed() -> Any:
+    try:
+        import distributed  # noqa: PLC0415 - optional extra
+    except ImportError:
+        raise ConfigError("running on a cluster needs Dask distributed: pip install 'lstmac[cluster]'") from None
+    return distributed
+
+
+def worker_setup() -> int:
+    """What a task does first on its worker: one XLA CPU device (or ``LSTMAC_CPU_DEVICES``) and the
+    Agg backend of matplotlib.  Returns the number of CPU devices in effect."""
+    import matplotlib  # noqa: PLC0415
+
+    from lstmac._jax import configure_cpu_devices  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    return configure_cpu_devices(int(os.environ.get("LSTMAC_CPU_DEVICES") or 1))
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
+    worker_setup()
+    return fn(*args, **kwargs)
+
+
+class Cluster:
+    """A Dask client over a local or remote cluster, used as a context manager.
+
+    Arguments:
+        scheduler: ``tcp://HOST:PORT`` of a running Dask scheduler, or None for a ``LocalCluster``.
+        workers: the local cluster's worker processes (default: one per core); with a scheduler,
+            how many workers to wait for before the first task (default: none).
+        timeout: seconds to wait for the scheduler and the workers.
+
+    Example:
+        >>> with Cluster(workers=2) as cluster:                      # doctest: +SKIP
+        ...     squares = cluster.map(pow, [(2, 2), (3, 2)])
+    """
+
+    def __init__(self, scheduler: str | None = None, *, workers: int | None = None, timeout: float = 120.0) -> None:
+        if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
+            raise ConfigError(f"workers must be a positive integer, got {workers!r}")
+        if scheduler is not None and not str(scheduler).strip():
+            raise ConfigError("the scheduler address is empty (give tcp://HOST:PORT, or leave it out for a local "
+                              "cluster)")
+        self.scheduler = scheduler
+        self.workers = None if workers is None else int(workers)
+        self.timeout = float(timeout)
+        self.client: Any = None
+        self._local: Any = None
+
+    def __enter__(self) -> Cluster:
+        distributed = _distributed()
+        if self.scheduler is None:
+            n = self.workers or os.cpu_count() or 1
+            self._local = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                   dashboard_address=None, env=dict(WORKER_ENV))
+            self.client = distributed.Client(self._local, timeout=self.timeout)
+        else:
+            try:
+                self.client = distributed.Client(self.scheduler, timeout=self.timeout)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from None
+        if self.workers is not None:
+            self.client.wait_for_workers(self.workers if self.scheduler is not None else self.workers,
+                                         timeout=self.timeout)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self._local is not None:
+            self._local.close()
+        self.client = self._local = None
+
+    @property
+    def n_workers(self) -> int:
+        """The workers the scheduler knows now."""
+        return len(self.client.scheduler_info()["workers"]) if self.client is not None else 0
+
+    @property
+    def address(self) -> str:
+        return self.client.scheduler.address if self.client is not None else ""
+
+    def map(self, fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], *,
+            kwargs: Sequence[dict[str, Any]] | None = None, keys: Sequence[str] | None = None,
+            progress: Callable[[int, int, str, Any], None] | None = None,
+            poll: Callable[[], None] | None = None, poll_every: float = 2.0) -> list[Any]:
+        """Run ``fn(*args[i], **kwargs[i])`` for every ``i`` on the workers; their results, in order.
+
+        Arguments:
+            fn: a module-level function (it is pickled to the workers).
+            args, kwargs: the calls' arguments.
+            keys: a name per task (shown in progress and in errors; default ``fn``'s name and ``i``).
+            progress: called with ``(finished, total, key, result)`` as each task finishes.
+            poll: called every ``poll_every`` seconds while tasks run (e.g. to report the trials of a
+                shared Optuna study).
+
+        Raises:
+            Exception: the first failed task's error, re-raised here (the other tasks are cancelled).
+        """
+        if self.client is None:
+            raise RuntimeError("Cluster.map outside its with block")
+        kwargs = list(kwargs) if kwargs is not None else [{} for _ in args]
+        keys = list(keys) if keys is not None else [f"{getattr(fn, '__name__', 'task')}-{i}" for i in range(len(args))]
+        if not (len(kwargs) == len(args) == len(keys)):
+            raise ValueError("args, kwargs and keys differ in length")
+        distributed = _distributed()
+        stamp = f"{time.time_ns():x}"
+        futures = [self.client.submit(_call, fn, tuple(a), dict(k), key=f"lstmac-{key}-{stamp}", pure=False)
+                   for a, k, key in zip(args, kwargs, keys)]
+        where = {f.key: i for i, f in enumerate(futures)}
+        out: list[Any] = [None] * len(futures)
+        pending = set(futures)
+        n = 0
+        try:
+            while pending:
+                try:
+                    done, pending = distributed.wait(list(pending), timeout=poll_every if poll else None,
+                                                     return_when="FIRST_COMPLETED")
+                except TimeoutError:            # nothing finished in poll_every seconds
+                    done = set()
+                pending = set(pending)
+                for fut in sorted(done, key=lambda f: where[f.key]):
+                    i = where[fut.key]
+                    out[i] = fut.result()
+                    n += 1
+                    if progress is not None:
+                        progress(n, len(futures), keys[i], out[i])
+                if poll is not None:
+                    poll()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+        return out

@@ -1,0 +1,1 @@
+"""lstmac.store."""

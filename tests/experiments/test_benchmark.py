@@ -1,0 +1,328 @@
+"""The Monte Carlo generator, the benchmark and the tuning searches (small and fast)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import lstmac as L
+from lstmac.experiments.benchmark import batch_metrics, run_benchmark, save_benchmark, tuned_tables
+from lstmac.core.generator import FAMILIES, ScheduleGenerator
+
+
+@pytest.fixture(scope="module")
+def generator(b747_design):
+    return ScheduleGenerator(b747_design, L.Step(0.1, 1.0), duration=30.0)
+
+
+def test_generator_is_seeded_and_splits_are_disjoint(generator):
+    a = generator.schedules(5, seed=3)
+    b = generator.schedules(5, seed=3)
+    assert [u.summary() for u in a] == [u.summary() for u in b]
+    train = generator.schedules(5, seed=3, split="train")
+    other = generator.schedules(5, seed=4)
+    as_text = lambda us: {json.dumps(u.summary()["segments"]) for u in us}  # noqa: E731
+    assert not as_text(a) & as_text(train) and not as_text(a) & as_text(other)
+
+
+def test_generated_schedules_are_contiguous_sized_and_share_one_function_table(generator):
+    uncs = generator.schedules(40, seed=0)
+    fns = set()
+    for u in uncs:
+        segs = u.segments
+        assert segs[0].start == 0.0 and segs[0].label == "0" and 2.0 <= segs[1].start <= 5.0
+        for s0, s1 in zip(segs, segs[1:]):
+            assert math.isclose(s0.end, s1.start)
+        for seg in segs[1:]:
+            value = abs(float(np.asarray(seg.fn.numpy(generator.typical, 0.0)).reshape(-1)[0]))
+            size = abs(seg.gain) * (1.0 if seg.label.split("*(", 1)[-1].startswith("sin(") else value)
+            assert generator.size_min * generator.u_typ * (1 - 1e-9) <= size <= generator.size_max * generator.u_typ * (1 + 1e-9)
+        fns |= {seg.fn for seg in segs}
+    # every family is drawn, from one shared table (one compiled loop for the whole batch)
+    drawn = {seg.label.split("*(", 1)[-1] for u in uncs for seg in u.segments[1:]}
+    assert len(drawn) >= len(FAMILIES)
+    assert len(fns) <= 1 + sum(len(v) for v in generator._table.values())
+
+
+def test_generator_refuses_bad_input(b747_design):
+    with pytest.raises(L.ConfigError, match="family"):
+        ScheduleGenerator(b747_design, L.Step(0.1, 1.0), families=("nope",))
+    with pytest.raises(L.ConfigError, match="positive integer"):
+        ScheduleGenerator(b747_design, L.Step(0.1, 1.0)).schedules(0)
+
+
+def test_batch_metrics_by_hand():
+    t = np.arange(5) * 0.1
+    e = np.zeros((2, 5, 3))
+    e[0, :, 1] = [0, 0.1, -0.2, 0.1, 0]
+    e[1, 2, 1] = np.nan
+    u = np.zeros((2, 5, 1))
+    u[0, :, 0] = [0, 0.1, 0.0, 0.2, 0.2]
+    sig = {"t": t, "e": e, "u": u, "rate_sat": np.zeros((2, 5, 1))}
+    C = np.zeros((3, 1))
+    C[1, 0] = 1.0
+    m = batch_metrics(sig, np.array([-1, -1]), dt=0.1, C_out=C, state_names=("a", "q"), state_units=("rad", "rad/s"),
+                      input_unit="rad")
+    r2d = 180 / math.pi
+    assert math.isclose(m["peak_e_y"][0], 0.2 * r2d)
+    assert math.isclose(m["rms_e_y"][0], math.sqrt(0.06 / 5) * r2d)
+    assert math.isclose(m["peak_dudt"][0], 2.0 * r2d)          # |0.2 - 0.0| / 0.1
+    assert math.isclose(m["tv_u"][0], 0.4 * r2d)
+    assert m["diverged"].tolist() == [0.0, 1.0] and math.isinf(m["peak_e_y"][1])
+
+
+def test_benchmark_runs_every_controller_on_the_same_schedules(tmp_path):
+    res = run_benchmark(controllers=["baseline", "ann", "oracle"], setting="limits", n=3, seed=1, duration=8.0)
+    rows = {r["controller"]: r for r in res.summary()}
+    assert rows["oracle"]["peak_e_y_x_oracle"] in (None, pytest.approx(1.0))   # None where it is exact
+    assert rows["oracle"]["peak_e_y_median"] < rows["baseline"]["peak_e_y_median"]
+    assert all(r["runs"] == 3 for r in rows.values())
+    assert res.rate_limit == pytest.approx(37.0)
+    assert rows["oracle"]["peak_dudt_p90"] <= 37.0 + 1e-6
+    report = save_benchmark([res], tmp_path)
+    text = report.read_text()
+    assert "`oracle`" in text and "seed 1" in text
+    for name in ("table_b747_limits.md", "table_b747_limits.csv", "runs_b747_limits.csv", "benchmark_b747_limits.json",
+                 "run.json", "figures/boxes_b747_limits.png", "figures/tradeoff_b747_limits.png"):
+        assert (tmp_path / name).exists(), name
+    data = json.loads((tmp_path / "benchmark_b747_limits.json").read_text())
+    assert len(data["runs"]["ann"]["peak_e_y"]) == 3
+    from lstmac.experiments.benchmark import BenchmarkResult
+
+    again = BenchmarkResult.from_dict(data)                 # a saved result renders the same table
+    assert again.table_markdown() == res.table_markdown()
+
+
+def test_no_ratio_to_an_exact_canceller():
+    from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns
+
+    def runs(kind, peak):
+        return ControllerRuns(kind, {"peak_e_y": np.array([peak]), "rms_e_y": np.array([peak]),
+                                     "diverged": np.array([0.0])}, 1.0)
+
+    res = BenchmarkResult("b747", "ideal", "x", 1, 0, [0], 1.0, 0.01, "q", {"y": "deg/s", "u": "deg"},
+                          [runs("ann", 0.1), runs("oracle", 1e-15)], None)
+    assert res.summary()[0]["peak_e_y_x_oracle"] is None
+    res.controllers[1] = runs("oracle", 0.05)
+    assert res.summary()[0]["peak_e_y_x_oracle"] == pytest.approx(2.0)
+
+
+
+def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
+    from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns
+
+    def runs(kind, peak, rms, members=()):
+        k = max(1, len(members))
+        return ControllerRuns(kind, {"peak_e_y": np.tile(peak, k), "rms_e_y": np.tile(rms, k),
+                                     "diverged": np.zeros(3 * k)}, 1.0, {}, list(members),
+                              None if not members else np.repeat(np.arange(k), 3))
+
+    ref = np.array([1.0, 2.0, 4.0])
+    res = BenchmarkResult("b747", "limits", "x", 3, 0, [0, 1, 2], 1.0, 0.01, "q", {"y": "deg/s", "u": "deg"},
+                          [runs("l1", ref * [1.5, 1.1, 1.2], ref), runs("cl-mrac", ref * [1.0, 1.3, np.inf], ref * 2),
+                           runs("ann+lstm", ref * [1.05, 1.05, 1.05], ref, members=("s0", "s1")),
+                           runs("oracle", ref * 0.9, ref), runs("mpc-measured", ref, ref)], None)
+    gap = res.gap()
+    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]      # the references left out
+    l1 = gap[1]
+    assert l1["runs"] == 3 and l1["peak_ratio_median"] == pytest.approx(1.2) and l1["peak_ratio_p90"] == 1.5
+    assert gap[2]["peak_ratio_p90"] == np.inf and gap[2]["rms_ratio_median"] == pytest.approx(2.0)
+    assert gap[0]["runs"] == 6 and gap[0]["peak_ratio_p90"] == pytest.approx(1.05)
+    assert res.subset([0]).gap("oracle")[0]["controller"] == "cl-mrac"
+    res.controllers.pop()
+    assert res.gap() == []
+
+def test_tuned_tables_reach_the_controllers(tmp_path):
+    p = tmp_path / "t.toml"
+    p.write_text('[b747.limits.l1.l1]\nomega = 55.0\n')
+    assert tuned_tables("b747", "limits", p) == {"l1": {"l1": {"omega": 55.0}}}
+    res = run_benchmark(controllers=["l1"], setting="limits", n=1, seed=0, duration=2.0,
+                        tuned=tuned_tables("b747", "limits", p))
+    assert res.controllers[0].config["l1"]["omega"] == 55.0
+    p.write_text("[b747\n")
+    with pytest.raises(L.ConfigError, match="malformed"):
+        tuned_tables("b747", "limits", p)
+
+
+def test_tuning_search_improves_on_the_defaults_on_training_schedules():
+    pytest.importorskip("optuna")
+    from lstmac.experiments.tuning import tune, tuning_objective
+
+    res = tune("l1", setting="ideal", trials=4, duration=10.0)
+    assert res.schedule == "paper-train" and res.scales == (0.2, 2.0)
+    assert res.trials[0]["params"] == {"l1.omega": 20.0, "l1.predictor_input": "commanded"}   # the defaults first
+    assert res.best_value == min(t["J"] for t in res.trials) <= res.trials[0]["J"]
+    assert res.best["l1"]["omega"] > 0
+    # the objective of a table found elsewhere: the search's best scores its own J again
+    assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
+
+
+
+@pytest.mark.slow
+def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_error(monkeypatch):
+    """A trial whose values give the controller no design (kf-dob's Riccati equation unsolved, say)
+    scores DIVERGED_J with its reason and the search goes on; a search where no trial builds fails."""
+    pytest.importorskip("optuna")
+    from lstmac import ConfigError
+    from lstmac.paper import tuning
+
+    real_build = tuning.build
+
+    def build(cfg):
+        if cfg.controller.kind == "l1" and cfg.controller.component_config("l1").omega != 20.0:
+            raise ConfigError("no design for this omega")          # all but the defaults
+        return real_build(cfg)
+
+    monkeypatch.setattr(tuning, "build", build)
+    res = tuning.tune("l1", setting="ideal", trials=5, duration=2.0)
+    failed = [t for t in res.trials if "error" in t]
+    assert failed and all(t["J"] == tuning.DIVERGED_J and "omega" in t["error"] for t in failed)
+    assert len(failed) == 4 and res.best_value < tuning.DIVERGED_J and res.best["l1"]["omega"] == 20.0
+    def never(cfg):
+        if cfg.controller.kind == "l1":
+            raise ConfigError("never")
+        return real_build(cfg)
+
+    monkeypatch.setattr(tuning, "build", never)
+    with pytest.raises(ConfigError, match="no trial of the l1 search built a controller; the first: never"):
+        tuning.tune("l1", setting="ideal", trials=2, duration=2.0)
+
+def test_the_objective_on_the_generators_train_split_draws_schedules_the_canceller_holds_never_the_test_split():
+    pytest.importorskip("optuna")
+    from lstmac._errors import ConfigError
+    from lstmac.config.assembly import build
+    from lstmac.core.generator import ScheduleGenerator
+    from lstmac.experiments.setup import controller_config
+    from lstmac.experiments.tuning import generator_schedules, plan_tuning, tune
+
+    base = build(controller_config("b747", "baseline", "limits"))
+    uncs, idx = generator_schedules(base, "limits", duration=10.0, dt=0.01, n=3)
+    gen = ScheduleGenerator(base.design, base.reference, duration=10.0)
+    assert len(uncs) == 3 and idx == sorted(idx)
+    for u, i in zip(uncs, idx):
+        assert u.name == gen.schedule(i, seed=0, split="train").name != gen.schedule(i, seed=0, split="test").name
+    res = tune("l1", setting="limits", trials=2, duration=10.0, schedules="generator")
+    assert res.scales == () and res.schedule.startswith("the generator's train split") and np.isfinite(res.best_value)
+    assert res.to_dict()["objective_schedules"] == "generator"
+    assert plan_tuning(kinds=["l1"], schedules="generator").identity()["schedules"] == "generator"
+    assert "schedules" not in plan_tuning(kinds=["l1"]).identity()        # earlier tune folders stay valid
+    with pytest.raises(ConfigError, match="schedules"):
+        plan_tuning(kinds=["l1"], schedules="test")
+
+
+def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
+    from lstmac._errors import ConfigError
+    from lstmac.cli import build_parser
+    from lstmac.experiments.tuning import NYQUIST_PARAMETERS, RATE_PARAMETERS, SPACES, space_for
+
+    for kind, space in SPACES.items():
+        fine = space_for(kind, 0.0025)
+        for name, rng in space.items():
+            if name in RATE_PARAMETERS:
+                # a digital filter's cut-off also stays under 0.9 of the step's Nyquist frequency
+                top = min(4 * rng[1], 0.9 * np.pi / 0.0025) if name in NYQUIST_PARAMETERS else 4 * rng[1]
+                assert fine[name] == (rng[0], top)
+            else:
+                assert fine[name] == rng                    # sizes, scales, bounds and choices stay
+    assert space_for("l1", 0.01) == SPACES["l1"]
+    with pytest.raises(ConfigError, match="dt"):
+        space_for("l1", 0.0)
+    args = build_parser().parse_args(["tune", "--dt", "0.0025", "--out", "x"])
+    assert args.dt == 0.0025
+
+
+def _result(setting, rows):
+    """A hand-made benchmark result: ``rows`` is {kind: (peak_e_y runs, tv_u runs)}."""
+    from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns
+
+    runs = []
+    for kind, (peak, tv) in rows.items():
+        peak, tv = np.asarray(peak, float), np.asarray(tv, float)
+        met = {"peak_e_y": peak, "rms_e_y": peak / 3, "peak_dudt": tv / 10, "tv_u": tv, "rate_sat": 0 * tv,
+               "diverged": np.isinf(peak).astype(float)}
+        runs.append(ControllerRuns(kind, met, 1.0))
+    return BenchmarkResult("b747", setting, "random schedules", len(peak), 0, list(range(len(peak))), 60.0, 0.01, "q",
+                           {"y": "deg/s", "u": "deg"}, runs, 37.0 if setting != "ideal" else None)
+
+
+def test_tradeoff_figure_has_a_panel_per_setting_one_legend_and_a_floor_for_exact_zeros(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from lstmac.experiments.benchmark import tradeoff_figure
+
+    ideal = _result("ideal", {"oracle": ([1e-14, 2e-14, 1e-14], [50, 60, 55]), "l1": ([0.1, 0.2, 0.3], [70, 80, 90]),
+                              "ann": ([np.inf, np.inf, 1.0], [100, 100, 100])})
+    limits = _result("limits", {"oracle": ([0.5, 0.6, 0.7], [60, 70, 80]), "l1": ([0.6, 0.7, 0.8], [90, 95, 99]),
+                                "ann": ([1.0, 2.0, 3.0], [300, 400, 500])})
+    fig = tradeoff_figure({"ideal": ideal, "limits": limits}, title="t")
+    panels = [ax for ax in fig.axes if ax.get_xlabel()]
+    assert [ax.get_title().split(",")[0] for ax in panels] == ["ideal", "limits"]
+    assert all(ax.get_xlabel().startswith("median total variation of u") for ax in panels)
+    legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert legend == ["oracle", "l1", "ann"]                       # one legend names every controller
+    texts = [t.get_text() for t in panels[0].texts]
+    assert not any(t in ("oracle", "l1", "ann") for t in texts)    # no labels on the points to overlap
+    assert any(t.startswith("exact: peak error") for t in texts) and "median diverged: ann" in texts
+    floor = min(ax_y for ax_y in (line.get_ydata()[0] for line in panels[0].get_lines()))
+    ys = sorted(float(c.get_offsets()[0][1]) for c in panels[0].collections)
+    assert math.isclose(ys[0], floor) and 1e-9 < ys[0] < 0.1        # the exact zero sits on the floor line
+    assert len(panels[1].collections) == 3 and not panels[1].texts
+    boxes = ideal.plot(tmp_path)
+    assert set(boxes) == {"boxes", "tradeoff"} and (tmp_path / boxes["boxes"]).exists()
+
+
+def test_box_labels_count_the_diverged_runs(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import lstmac.experiments.benchmark as bm
+
+    seen = {}
+    real_save = bm.save_figure
+
+    def keep(fig, path, *a, **k):
+        seen[str(path)] = [t.get_text() for ax in fig.axes for t in ax.get_xticklabels()] + [fig._suptitle.get_text()]
+        return real_save(fig, path, *a, **k)
+
+    monkeypatch.setattr(bm, "save_figure", keep)
+    res = _result("limits", {"ann": ([np.inf, 1.0, 2.0], [10, 20, 30]), "l1": ([0.5, 0.6, 0.7], [9, 8, 7])})
+    res.plot(tmp_path)
+    labels = next(v for k, v in seen.items() if "boxes" in k)
+    assert "ann\n(1 diverged)" in labels and "l1" in labels
+    assert "1 diverged runs left out of the boxes, counted under the labels" in labels[-1]
+
+
+def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_static_settings():
+    """A trial reuses the compiled loop only when the components' tree (static fields included) and
+    every leaf's shape agree: L1's predictor input is static, its omega is a leaf."""
+    from lstmac.experiments.tuning import _Objective
+
+    obj = _Objective("b747", "l1", "limits", dt=0.01, models=None, duration=3.0)
+    j1, _ = obj.evaluate({"l1": {"omega": 20.0}})
+    j2, _ = obj.evaluate({"l1": {"omega": 40.0}})
+    assert len(obj._fns) == 1 and j1 != j2
+    j3, _ = obj.evaluate({"l1": {"omega": 20.0, "predictor_input": "applied"}})
+    assert len(obj._fns) == 2 and j3 != j1          # a reused loop would have run the commanded variant: j1
+
+
+def test_a_resumed_benchmark_runs_again_only_the_rows_whose_settings_changed():
+    """After a retune, `unchanged_runs` keeps the rows that would repeat exactly (peers.py --resume):
+    the new table equals one run from scratch with the new values, and only the retuned row ran."""
+    from lstmac.experiments.benchmark import BenchmarkResult, unchanged_runs
+
+    kw = dict(controllers=["baseline", "l1"], setting="limits", n=2, seed=0, duration=8.0)
+    old = BenchmarkResult.from_dict(json.loads(json.dumps(run_benchmark(**kw).to_dict())))   # as saved on disk
+    assert set(unchanged_runs(old)) == {"baseline", "l1"}
+    retuned = {"l1": {"l1": {"omega": 7.0}}}
+    kept = unchanged_runs(old, tuned=retuned)
+    assert set(kept) == {"baseline"}
+    assert unchanged_runs(old, run_seeds=[5, 6]) == {}                 # other runs: nothing is kept
+    again = run_benchmark(**kw, tuned=retuned, done=kept)
+    fresh = run_benchmark(**kw, tuned=retuned)
+    assert again.get("baseline") is kept["baseline"]
+    for kind in ("baseline", "l1"):
+        for key, vals in fresh.get(kind).metrics.items():
+            assert np.array_equal(np.asarray(again.get(kind).metrics[key]), np.asarray(vals)), (kind, key)
+    assert not np.array_equal(again.get("l1").metrics["peak_e_y"], old.get("l1").metrics["peak_e_y"])

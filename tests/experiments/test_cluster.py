@@ -1,0 +1,89 @@
+"""lstmac.experiments.cluster and the long jobs on it: the chunks of a benchmark, the errors, and (slow tier)
+a benchmark and a tuning search on a 2-worker local cluster."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lstmac._errors import ConfigError
+from lstmac.experiments.cluster import Cluster
+from lstmac.experiments.benchmark import benchmark_chunks, run_benchmark
+
+
+@pytest.mark.parametrize("n, workers", [(1, 2), (7, 2), (8, 1), (200, 2), (200, 16), (33, 4)])
+def test_benchmark_chunks_cover_every_run_once(n, workers):
+    chunks = benchmark_chunks(n, workers)
+    runs = [i for a, b in chunks for i in range(a, b)]
+    assert runs == list(range(n))
+    assert len(chunks) <= 2 * workers
+    assert all(b - a >= min(8, n) for a, b in chunks[:-1])
+
+
+@pytest.mark.parametrize("kw, words", [({"workers": 0}, "positive"), ({"scheduler": " "}, "empty")])
+def test_bad_cluster_arguments(kw, words):
+    with pytest.raises(ConfigError, match=words):
+        Cluster(**kw)
+
+
+def test_map_outside_the_with_block_is_refused():
+    with pytest.raises(RuntimeError, match="outside"):
+        Cluster(workers=1).map(abs, [(1,)])
+
+
+def test_an_unreachable_scheduler_is_named():
+    with pytest.raises(ConfigError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        with Cluster("tcp://127.0.0.1:9", timeout=2):
+            pass
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with Cluster(workers=2) as c:
+        yield c
+
+
+def _square(x):
+    if x < 0:
+        raise ValueError(f"negative: {x}")
+    return x * x
+
+
+@pytest.mark.slow
+def test_map_keeps_the_order_and_reports_each_task(cluster):
+    seen = []
+    out = cluster.map(_square, [(i,) for i in range(6)], progress=lambda n, t, k, r: seen.append((n, t, r)))
+    assert out == [i * i for i in range(6)]
+    assert [n for n, _, _ in seen] == list(range(1, 7)) and sorted(r for *_, r in seen) == out
+    with pytest.raises(ValueError, match="negative: -1"):
+        cluster.map(_square, [(2,), (-1,)])
+
+
+@pytest.mark.slow
+def test_a_benchmark_on_the_cluster_gives_every_run_the_same_numbers(cluster):
+    kw = dict(controllers=["ann", "mrac"], setting="limits", n=16, duration=6.0)
+    here = run_benchmark(**kw)
+    chunks = []
+    there = run_benchmark(cluster=cluster, on_chunk=lambda k, i, n: chunks.append((k, i, n)), **kw)
+    assert [c.kind for c in there.controllers] == ["ann", "mrac"]
+    for a, b in zip(here.controllers, there.controllers):
+        for key in a.metrics:
+            np.testing.assert_array_equal(a.metrics[key], b.metrics[key])
+    assert ("ann", 2, 2) in chunks and ("mrac", 2, 2) in chunks
+
+
+@pytest.mark.slow
+def test_a_tuning_search_on_the_cluster_shares_one_study(cluster, tmp_path):
+    from lstmac.experiments.tuning import tune
+
+    seen = []
+    res = tune("mrac", setting="limits", trials=5, duration=6.0, cluster=cluster, storage=tmp_path / "s.journal",
+               progress=lambda i, n, best: seen.append((i, n, best)))
+    assert len(res.trials) == 5
+    assert res.best_value == min(t["J"] for t in res.trials)
+    assert res.trials[0]["params"] == tune("mrac", setting="limits", trials=1, duration=6.0).trials[0]["params"]
+    assert (tmp_path / "s.journal").stat().st_size > 0
+    assert seen and seen[-1][0] == 5 and seen[-1][2] == res.best_value
+    json.dumps(res.to_dict())

@@ -1,0 +1,127 @@
+"""Output folders (lstmac.store.runfolder): one writer at a time, a manifest that refuses or cleanly
+replaces another run, resumable units; and the two-writer case of the real commands."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+import lstmac as L
+from lstmac.store.runfolder import MANIFEST, RunFolder, lock_folder
+
+IDENT = {"plant": "b747", "settings": ["ideal"], "n": 3}
+
+
+def _holder(folder) -> subprocess.Popen:
+    """Another process that holds the folder's lock until it is killed."""
+    code = ("import sys, time; from lstmac.store.runfolder import lock_folder\n"
+            f"with lock_folder({str(folder)!r}):\n    print('locked', flush=True); time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_second_writer_is_refused_and_the_lock_dies_with_its_process(tmp_path):
+    out = tmp_path / "run"
+    proc = _holder(out)
+    try:
+        with pytest.raises(L.LstmacError, match=f"another lstmac process is writing to {out}"):
+            with RunFolder(out, command="benchmark", identity=IDENT):
+                pass
+        with pytest.raises(L.LstmacError, match="another lstmac process"):
+            with lock_folder(out):
+                pass
+    finally:
+        proc.kill()
+        proc.wait()
+    with RunFolder(out, command="benchmark", identity=IDENT) as folder:   # SIGKILL released it
+        with lock_folder(out):            # the same process may open it again (a study inside a command)
+            folder.save_unit("ideal/ann", {"x": 1.0})
+    assert json.loads((out / MANIFEST).read_text())["units"] == ["ideal/ann"]
+
+
+def test_another_run_is_refused_naming_the_difference_or_cleanly_replaced(tmp_path):
+    out = tmp_path / "run"
+    with RunFolder(out, command="benchmark", identity=IDENT) as f:
+        f.save_unit("ideal/ann", {"x": 1.0})
+        (out / "table_b747_ideal.md").write_text("old")
+        (out / "figures").mkdir()
+        (out / "figures" / "boxes_b747_ideal.png").write_bytes(b"png")
+        f.finish(["table_b747_ideal.md", out / "figures" / "boxes_b747_ideal.png"])
+    (out / "notes.txt").write_text("the user's own file")
+    other = {**IDENT, "settings": ["limits"]}
+    with pytest.raises(L.LstmacError, match=r"other inputs \(differs in: settings\).*--overwrite"):
+        with RunFolder(out, command="benchmark", identity=other):
+            pass
+    with pytest.raises(L.LstmacError, match=r"--resume continues only the same run"):
+        with RunFolder(out, command="benchmark", identity=other, resume=True):
+            pass
+    with pytest.raises(L.LstmacError, match="output of `lstmac benchmark`, not of `lstmac tune`"):
+        with RunFolder(out, command="tune", identity=IDENT):
+            pass
+    with pytest.raises(L.LstmacError, match="already holds this finished run: pass --resume"):
+        with RunFolder(out, command="benchmark", identity=IDENT):
+            pass
+    with RunFolder(out, command="benchmark", identity=IDENT, resume=True) as f:     # a finished run is reused
+        assert f.unit("ideal/ann") == {"x": 1.0} and f.unit("ideal/l1") is None
+    with RunFolder(out, command="benchmark", identity=other, overwrite=True) as f:
+        assert sorted(f.replaced) == ["figures/boxes_b747_ideal.png", "manifest.json", "table_b747_ideal.md"]
+        assert f.units == [] and f.unit("ideal/ann") is None
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert left == ["manifest.json", "notes.txt"]          # nothing stale; the user's own file stays
+
+
+def test_an_unfinished_run_resumes_and_a_folder_of_before_manifests_is_refused(tmp_path):
+    out = tmp_path / "run"
+    with RunFolder(out, command="tune", identity=IDENT) as f:
+        f.save_unit("limits/l1", {"best": 1})
+    with pytest.raises(L.LstmacError, match=r"unfinished run of this command \(1 unit\(s\) done\): pass --resume"):
+        with RunFolder(out, command="tune", identity=IDENT):
+            pass
+    with RunFolder(out, command="tune", identity=IDENT, resume=True) as f:
+        assert f.units == ["limits/l1"] and f.unit("limits/l1") == {"best": 1}
+    with pytest.raises(L.LstmacError, match="not both"):
+        RunFolder(out, command="tune", identity=IDENT, resume=True, overwrite=True)
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "tuned.toml").write_text("")
+    (old / "trials_b747_limits_l1.json").write_text("{}")
+    with pytest.raises(L.LstmacError, match="files of an lstmac run without a manifest"):
+        with RunFolder(old, command="tune", identity=IDENT, outputs=("tuned.toml", "trials_*.json")):
+            pass
+    with RunFolder(old, command="tune", identity=IDENT, outputs=("tuned.toml", "trials_*.json"), overwrite=True):
+        pass
+    assert not (old / "tuned.toml").exists() and not (old / "trials_b747_limits_l1.json").exists()
+    (tmp_path / "file").write_text("")
+    with pytest.raises(L.LstmacError, match="is a file, not a folder"):
+        with RunFolder(tmp_path / "file", command="tune", identity=IDENT):
+            pass
+
+
+@pytest.mark.slow
+def test_two_benchmark_processes_on_one_folder_lose_nothing(tmp_path):
+    """Two real `lstmac benchmark` processes on the same --out: exactly one writes it, the other
+    is refused with a message (before this, both exited 0 and one result was lost)."""
+    out = tmp_path / "bench"
+    cmd = [sys.executable, "-m", "lstmac.cli", "benchmark", "--controllers", "baseline", "oracle", "--n", "2",
+           "--duration", "2", "--quiet", "--out", str(out)]
+    env = {**os.environ, "LSTMAC_CPU_DEVICES": "1"}
+    first = subprocess.Popen([*cmd, "--setting", "ideal"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=env)
+    deadline = time.time() + 120
+    while not (out / "manifest.json").exists() and time.time() < deadline:    # the first one holds the folder
+        time.sleep(0.05)
+    second = subprocess.run([*cmd, "--setting", "limits"], capture_output=True, text=True, env=env)
+    first_err = first.communicate()[1]
+    assert first.returncode == 0, first_err
+    assert second.returncode == 2
+    assert ("another lstmac process is writing to" in second.stderr
+            or "holds the output of `lstmac benchmark` with other inputs (differs in: settings" in second.stderr)
+    assert len(second.stderr.strip().splitlines()) == 1
+    report = (out / "report.md").read_text()
+    assert "ideal" in report and not list(out.glob("*limits*"))
