@@ -38,8 +38,9 @@ def main() -> None:
             folders = [args.recipe / f"seed-{s}" / "model" for s in seeds]
             logs[method] = None
         else:
-            cfg = load_config(overrides={"train": {"method": method, "episodes": args.episodes}},
-                              base=experiment_defaults("train"))
+            cfg = load_config(
+                overrides={"train": {"method": method, "episodes": args.episodes}}, base=experiment_defaults("train")
+            )
             run = run_training(cfg, args.out / method, seeds=seeds, seed_folders=True, progress=True)
             folders = run.model_dirs
             logs[method] = run.logs
@@ -57,16 +58,26 @@ def main() -> None:
         u = ev.lstm[label]["small"]["u_lstm"][:, 0]
         row["start_kick_deg"] = float(np.max(np.abs(u[:100])) * 180 / np.pi)
         rows[label] = row
-    ann = {sl: {k: ev.metrics[sl]["windows"]["0-60"]["ann"][k] for k in ("peak_e_q_deg", "rms_e_q_deg", "peak_e_alpha_deg")}
-           for sl in ("large", "small")}
-    print(f"{'':22s} {'large: peak e_q':>16s} {'rms e_q':>9s} {'peak e_a':>9s} | {'small: peak e_q':>16s} "
-          f"{'rms e_q':>9s} | kick [deg]")
-    print(f"{'ANN only':22s} {ann['large']['peak_e_q_deg']:16.3f} {ann['large']['rms_e_q_deg']:9.4f} "
-          f"{ann['large']['peak_e_alpha_deg']:9.3f} | {ann['small']['peak_e_q_deg']:16.4f} {ann['small']['rms_e_q_deg']:9.4f} |")
+    ann = {
+        sl: {
+            k: ev.metrics[sl]["windows"]["0-60"]["ann"][k] for k in ("peak_e_q_deg", "rms_e_q_deg", "peak_e_alpha_deg")
+        }
+        for sl in ("large", "small")
+    }
+    print(
+        f"{'':22s} {'large: peak e_q':>16s} {'rms e_q':>9s} {'peak e_a':>9s} | {'small: peak e_q':>16s} "
+        f"{'rms e_q':>9s} | kick [deg]"
+    )
+    print(
+        f"{'ANN only':22s} {ann['large']['peak_e_q_deg']:16.3f} {ann['large']['rms_e_q_deg']:9.4f} "
+        f"{ann['large']['peak_e_alpha_deg']:9.3f} | {ann['small']['peak_e_q_deg']:16.4f} {ann['small']['rms_e_q_deg']:9.4f} |"
+    )
     for label, r in rows.items():
-        print(f"{label:22s} {r['large']['peak_e_q_deg']:16.3f} {r['large']['rms_e_q_deg']:9.4f} "
-              f"{r['large']['peak_e_alpha_deg']:9.3f} | {r['small']['peak_e_q_deg']:16.4f} {r['small']['rms_e_q_deg']:9.4f} "
-              f"| {r['start_kick_deg']:.3g}")
+        print(
+            f"{label:22s} {r['large']['peak_e_q_deg']:16.3f} {r['large']['rms_e_q_deg']:9.4f} "
+            f"{r['large']['peak_e_alpha_deg']:9.3f} | {r['small']['peak_e_q_deg']:16.4f} {r['small']['rms_e_q_deg']:9.4f} "
+            f"| {r['start_kick_deg']:.3g}"
+        )
     curves = {}
     for method, lg in logs.items():
         if not lg:
@@ -75,10 +86,14 @@ def main() -> None:
             val = [(r["episode"], r["val_score"]) for r in rows_ if np.isfinite(r["val_score"])]
             curves[f"{method} seed {s}"] = val
             v = np.array([x[1] for x in val])
-            print(f"validation {method} seed {s}: min {v.min():.3f} at episode {val[int(v.argmin())][0]}, "
-                  f"last {v[-1]:.3f}, max after episode 100 {v[[e > 100 for e, _ in val]].max():.3f}")
+            print(
+                f"validation {method} seed {s}: min {v.min():.3f} at episode {val[int(v.argmin())][0]}, "
+                f"last {v[-1]:.3f}, max after episode 100 {v[[e > 100 for e, _ in val]].max():.3f}"
+            )
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "comparison.json").write_text(json.dumps({"ann_only": ann, "models": rows, "validation": curves}, indent=1))
+    (args.out / "comparison.json").write_text(
+        json.dumps({"ann_only": ann, "models": rows, "validation": curves}, indent=1)
+    )
 
 
 if __name__ == "__main__":

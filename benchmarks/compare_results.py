@@ -54,8 +54,10 @@ def main() -> int:
         a, b = headline(old, setting), headline(new, setting)
         for kind in args.kinds:
             if kind in a and kind in b:
-                print(f"| {setting} | `{kind}` | {cell(a[kind], 1)} -> {cell(b[kind], 1)} | "
-                      f"{cell(a[kind], 4)} -> {cell(b[kind], 4)} | {a[kind][7]} -> {b[kind][7]} |")
+                print(
+                    f"| {setting} | `{kind}` | {cell(a[kind], 1)} -> {cell(b[kind], 1)} | "
+                    f"{cell(a[kind], 4)} -> {cell(b[kind], 4)} | {a[kind][7]} -> {b[kind][7]} |"
+                )
     return 0
 
 

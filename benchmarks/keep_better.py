@@ -16,8 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-from lstmac.store.io import atomic_write_text
 from lstmac.experiments.tuned import check_merge_target, merge_tuned, read_tuned
+from lstmac.store.io import atomic_write_text
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import keep_better  # noqa: E402  (the same choice peers.py --tune makes)
@@ -44,11 +44,16 @@ def main() -> int:
                     trials = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())
                     old = earlier.get(plant, {}).get(setting, {}).get(kind)
                     c = keep_better(plant, setting, kind, old, tables, folder, dt=float(trials.get("dt", 0.01)))
-                    merged.setdefault(plant, {}).setdefault(setting, {})[kind] = old if c["kept"] == "earlier" else tables
+                    merged.setdefault(plant, {}).setdefault(setting, {})[kind] = (
+                        old if c["kept"] == "earlier" else tables
+                    )
                     report.append({"plant": plant, "setting": setting, "kind": kind, **c})
                     old_text = "same values" if c["earlier"] is None else f"{c['earlier']:.4f}"
-                    print(f"{plant} / {setting} / {kind}: J {c['search']:.4f} (search) against {old_text} "
-                          f"(earlier): {c['kept']} kept", flush=True)
+                    print(
+                        f"{plant} / {setting} / {kind}: J {c['search']:.4f} (search) against {old_text} "
+                        f"(earlier): {c['kept']} kept",
+                        flush=True,
+                    )
     merge_tuned(args.into, merged)
     if args.report:
         atomic_write_text(args.report, json.dumps(report, indent=1))

@@ -47,10 +47,10 @@ import time
 from pathlib import Path
 
 from lstmac import configure_cpu_devices
-from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
 from lstmac.experiments.tuned import tuned_tables
-from lstmac.core.uncertainty import get_uncertainty
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import RECIPES  # noqa: E402  (the comparison's own training presets, per plant)
@@ -62,9 +62,10 @@ BASES = ("ann", "cl-mrac", "l1", "mrac")
 #: plant -> setting -> the training preset of its stage (peers.py's)
 PRESETS = {plant: dict(zip(("ideal", "limits", "real"), presets)) for plant, presets in RECIPES.items()}
 #: plant -> case (peers.py's folder) -> (schedule, scale or None for random)
-CASES = {"b747": {"b747-large": ("paper-test", 1.0), "b747-small": ("paper-test", 0.1),
-                  "b747-random": ("random", None)},
-         "wing-rock": {"wing-rock": ("wing-rock-test", 0.5), "wing-rock-random": ("random", None)}}
+CASES = {
+    "b747": {"b747-large": ("paper-test", 1.0), "b747-small": ("paper-test", 0.1), "b747-random": ("random", None)},
+    "wing-rock": {"wing-rock": ("wing-rock-test", 0.5), "wing-rock-random": ("random", None)},
+}
 
 
 def label(base: str, net: str, method: str) -> str:
@@ -86,8 +87,16 @@ def _train(cfg, folder: Path, seeds: list[int], *, normalisation, init_from, pro
     from lstmac.store.model import load_model
     from lstmac.training.runs import experiment_for_training, run_training
 
-    run = run_training(cfg, folder, seeds=seeds, resume=True, progress=progress, seed_folders=True,
-                       normalisation=normalisation, init_from=init_from)
+    run = run_training(
+        cfg,
+        folder,
+        seeds=seeds,
+        resume=True,
+        progress=progress,
+        seed_folders=True,
+        normalisation=normalisation,
+        init_from=init_from,
+    )
     exp = experiment_for_training(cfg)
     nets = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
     return run, nets
@@ -101,15 +110,30 @@ def _training_seconds(folder: Path) -> float:
         return float("nan")
 
 
-def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list[int], *, episodes: int,
-                generator: int, settings: list[str], peers: Path | None, progress: bool,
-                quick: bool = False, scales: list[float] | None = None,
-                val_generator: int = 0, plant: str = "b747", diff_lr: float | None = None,
-                surrogate: str | None = None, diff_train: dict | None = None) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
+def train_chain(
+    root: Path,
+    base: str,
+    net: str,
+    methods: list[str],
+    seeds: list[int],
+    *,
+    episodes: int,
+    generator: int,
+    settings: list[str],
+    peers: Path | None,
+    progress: bool,
+    quick: bool = False,
+    scales: list[float] | None = None,
+    val_generator: int = 0,
+    plant: str = "b747",
+    diff_lr: float | None = None,
+    surrogate: str | None = None,
+    diff_train: dict | None = None,
+) -> tuple[dict[str, dict[str, list[str]]], dict[str, float]]:
     """Train one base law's compensators: ``({setting: {method: [model folder per seed]}}, {stage: seconds})``.
     ``val_generator`` generator schedules join the differentiable stages' validation set (at scale 1)."""
-    from lstmac.paper.reproduce import quick_overrides
     from lstmac.config.schema import experiment_defaults, load_config
+    from lstmac.paper.reproduce import quick_overrides
 
     seconds: dict[str, float] = {}
     small = {**quick_overrides()["train"], "duration": 10.0} if quick else {}
@@ -119,11 +143,12 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
     # peers.py's models (the ANN's rows): PEERS/models/<net>/ for the b747, PEERS/models/<plant>/<net>/ else
     theirs = None if peers is None else peers / "models" / ("" if plant == "b747" else plant) / net
     own = theirs / "ideal" if theirs is not None and base == "ann" and not quick else None
-    ideal, ideal_nets = _train(cfg, own or root / f"{base}+{net}" / "ideal", seeds, normalisation=None,
-                               init_from=None, progress=progress)
+    ideal, ideal_nets = _train(
+        cfg, own or root / f"{base}+{net}" / "ideal", seeds, normalisation=None, init_from=None, progress=progress
+    )
     seconds["ideal"] = _training_seconds(ideal.out)
     out: dict[str, dict[str, list[str]]] = {s: {} for s in settings}
-    supervised_nets: dict[str, list] = {}       # setting -> the supervised method's models (fine's start)
+    supervised_nets: dict[str, list] = {}  # setting -> the supervised method's models (fine's start)
     if "fine" in methods and "supervised" not in methods:
         methods = ["supervised", *methods]
     for method in sorted(methods, key=lambda m: m != "supervised"):
@@ -131,26 +156,34 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
         for setting in ("ideal", "limits", "real"):
             if setting not in settings and not (setting == "limits" and "real" in settings):
                 continue
-            chain = prev                # the ideal stage starts from the pretraining and leaves the chain as it is
-            train = {**small, "hidden_size": cfg.train.hidden_size, "precision": cfg.train.precision,
-                     "network": net, "rate_info": setting != "ideal", "base": base}
-            if setting == "ideal":      # the other stages' optimiser: constant 1e-3, a 15-episode ramp
+            chain = prev  # the ideal stage starts from the pretraining and leaves the chain as it is
+            train = {
+                **small,
+                "hidden_size": cfg.train.hidden_size,
+                "precision": cfg.train.precision,
+                "network": net,
+                "rate_info": setting != "ideal",
+                "base": base,
+            }
+            if setting == "ideal":  # the other stages' optimiser: constant 1e-3, a 15-episode ramp
                 train.update(lr=1e-3, lr_schedule="constant", ramp_episodes=15)
             if quick:
                 train["episodes"] = max(2, episodes)
-            if scales:                  # the setting stage's training scales instead of the preset's
+            if scales:  # the setting stage's training scales instead of the preset's
                 train["scales"] = list(scales)
             over = {"train": train, **_base_values(base, setting, plant)}
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
-            if base == "ann" and setting in ("ideal", "limits"):   # peers.py's rows: the ideal training's ANN
+            if base == "ann" and setting in ("ideal", "limits"):  # peers.py's rows: the ideal training's ANN
                 keep["controller"] = cfg.controller
-            stages = {"supervised": [("recipe", episodes, 0)],
-                      "differentiable": [("differentiable", episodes, generator)],
-                      "differentiable-ftrain": [("differentiable", episodes, 0)],
-                      "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)],
-                      "fine": [("differentiable", episodes, generator)]}
+            stages = {
+                "supervised": [("recipe", episodes, 0)],
+                "differentiable": [("differentiable", episodes, generator)],
+                "differentiable-ftrain": [("differentiable", episodes, 0)],
+                "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, generator)],
+                "fine": [("differentiable", episodes, generator)],
+            }
             seconds[f"{method}_{setting}"] = 0.0
-            if method == "fine":                # from the supervised model of this setting, without a ramp
+            if method == "fine":  # from the supervised model of this setting, without a ramp
                 prev = supervised_nets[setting]
             for j, (how, n_ep, gen) in enumerate(stages[method]):
                 extra = {"ramp_episodes": min(15, n_ep)} if how == "recipe" else {}
@@ -167,11 +200,18 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
                 scfg = load_config(None, {**over, **layer}, base=experiment_defaults(presets[setting]))
                 scfg = scfg.model_copy(update=keep)
-                where = (theirs / setting if theirs is not None and base == "ann" and not quick
-                         and method == "supervised" and setting != "ideal" else root / f"{base}+{net}" / method / setting
-                         / (f"stage-{j}" if len(stages[method]) > 1 else ""))
-                run, prev = _train(scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev,
-                                   progress=progress)
+                where = (
+                    theirs / setting
+                    if theirs is not None
+                    and base == "ann"
+                    and not quick
+                    and method == "supervised"
+                    and setting != "ideal"
+                    else root / f"{base}+{net}" / method / setting / (f"stage-{j}" if len(stages[method]) > 1 else "")
+                )
+                run, prev = _train(
+                    scfg, where, seeds, normalisation=ideal.normalisation, init_from=prev, progress=progress
+                )
                 seconds[f"{method}_{setting}"] += _training_seconds(run.out)
             if method == "supervised":
                 supervised_nets[setting] = prev
@@ -182,8 +222,17 @@ def train_chain(root: Path, base: str, net: str, methods: list[str], seeds: list
     return out, seconds
 
 
-def run_rows(plant: str, setting: str, case: str, rows: dict[str, tuple[str, str, list[str]]], peer: BenchmarkResult,
-             *, saved: Path, resume: bool, log) -> list[ControllerRuns]:
+def run_rows(
+    plant: str,
+    setting: str,
+    case: str,
+    rows: dict[str, tuple[str, str, list[str]]],
+    peer: BenchmarkResult,
+    *,
+    saved: Path,
+    resume: bool,
+    log,
+) -> list[ControllerRuns]:
     """Every learned row on one case's schedules (those of ``peer``, peers.py's saved table), each
     saved to ``saved/<label>.json`` with its model folders (a resumed run takes it back)."""
     from lstmac.core.plant import get_plant
@@ -198,8 +247,14 @@ def run_rows(plant: str, setting: str, case: str, rows: dict[str, tuple[str, str
                 out.append(ControllerRuns.from_dict(data["row"]))
                 continue
         log(f"  {case} {setting}: {name}")
-        kw = dict(plant=plant, controllers=[kind], setting=setting, models={net: dirs},
-                  tuned=tuned_tables(plant, setting), duration=peer.duration)
+        kw = dict(
+            plant=plant,
+            controllers=[kind],
+            setting=setting,
+            models={net: dirs},
+            tuned=tuned_tables(plant, setting),
+            duration=peer.duration,
+        )
         if sched == "random":
             res = run_benchmark(n=peer.n, seed=peer.seed, **kw)
         else:
@@ -216,16 +271,17 @@ def run_rows(plant: str, setting: str, case: str, rows: dict[str, tuple[str, str
     return out
 
 
-def switch_peaks(setting: str, rows: dict[str, tuple[str, str | None, list[str | None]]], *, seed: int,
-                 refs: dict) -> tuple[list[float], dict[str, list[float]]]:
+def switch_peaks(
+    setting: str, rows: dict[str, tuple[str, str | None, list[str | None]]], *, seed: int, refs: dict
+) -> tuple[list[float], dict[str, list[float]]]:
     """The peak of |e_q| (deg/s) after each switch of b747 paper-test x 1 (0-60 s), per row (a learned
     row: the median over its models): ``(segment starts, {row: [peak per segment]})``."""
     import numpy as np
 
     from lstmac.config.assembly import build
     from lstmac.core.plant import get_plant
-    from lstmac.experiments.setup import controller_config
     from lstmac.core.units import RAD2DEG
+    from lstmac.experiments.setup import controller_config
 
     pl = get_plant("b747")
     unc = get_uncertainty("paper-test", pl.state_names, scale=1.0, m=pl.m)
@@ -249,35 +305,68 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--peers", type=Path, required=True, help="peers.py's output folder (its saved tables)")
-    ap.add_argument("--plant", default="b747", choices=sorted(CASES),
-                    help="the plant (default b747; wing-rock: wing-rock-test x 0.5 and the Monte Carlo schedules)")
+    ap.add_argument(
+        "--plant",
+        default="b747",
+        choices=sorted(CASES),
+        help="the plant (default b747; wing-rock: wing-rock-test x 0.5 and the Monte Carlo schedules)",
+    )
     ap.add_argument("--bases", nargs="+", default=list(BASES))
     ap.add_argument("--networks", nargs="+", default=["lstm"])
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=ALL_METHODS)
-    ap.add_argument("--ftrain-alone", action="store_true",
-                    help="also the differentiable method on f_train alone (differentiable-ftrain)")
+    ap.add_argument(
+        "--ftrain-alone",
+        action="store_true",
+        help="also the differentiable method on f_train alone (differentiable-ftrain)",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--episodes", type=int, default=120, help="episodes per setting stage (the recipe's 120)")
     ap.add_argument("--generator", type=int, default=8, help="generator train-split schedules in rotation")
     ap.add_argument("--settings", nargs="+", default=["limits", "real"])
-    ap.add_argument("--train-scales", type=float, nargs="+", default=None,
-                    help="the setting stages' f_train scales (default the presets': 0.05 0.12 under the limits)")
-    ap.add_argument("--val-generator", type=int, default=0,
-                    help="the differentiable stages also validate on this many generator train-split schedules "
-                         "at their own scale (after the training ones; default 0: the presets' validation set)")
-    ap.add_argument("--diff-lr", type=float, default=None,
-                    help="the differentiable stages' Adam learning rate, constant (default the preset's: 1e-3)")
-    ap.add_argument("--surrogate", default=None, choices=["straight-through", "smooth"],
-                    help="the differentiable stages' backward pass of the actuator's clips (default the config's: "
-                         "straight-through)")
-    ap.add_argument("--diff-train", nargs="+", default=[], metavar="KEY=VALUE",
-                    help="more [train] settings of the differentiable stages (TOML values), e.g. tracking_rate=0.1")
+    ap.add_argument(
+        "--train-scales",
+        type=float,
+        nargs="+",
+        default=None,
+        help="the setting stages' f_train scales (default the presets': 0.05 0.12 under the limits)",
+    )
+    ap.add_argument(
+        "--val-generator",
+        type=int,
+        default=0,
+        help="the differentiable stages also validate on this many generator train-split schedules "
+        "at their own scale (after the training ones; default 0: the presets' validation set)",
+    )
+    ap.add_argument(
+        "--diff-lr",
+        type=float,
+        default=None,
+        help="the differentiable stages' Adam learning rate, constant (default the preset's: 1e-3)",
+    )
+    ap.add_argument(
+        "--surrogate",
+        default=None,
+        choices=["straight-through", "smooth"],
+        help="the differentiable stages' backward pass of the actuator's clips (default the config's: "
+        "straight-through)",
+    )
+    ap.add_argument(
+        "--diff-train",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="more [train] settings of the differentiable stages (TOML values), e.g. tracking_rate=0.1",
+    )
     ap.add_argument("--cases", nargs="+", default=None, help="peers.py's case folders (default: the plant's)")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny trainings")
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--work", type=Path, default=None,
-                    help="where the models and the rows live (default OUT): runs into other OUT folders over the "
-                         "same --work share them (one process per base law at a time)")
+    ap.add_argument(
+        "--work",
+        type=Path,
+        default=None,
+        help="where the models and the rows live (default OUT): runs into other OUT folders over the "
+        "same --work share them (one process per base law at a time)",
+    )
     return ap
 
 
@@ -289,14 +378,16 @@ def main() -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from peers import _results, headline, compact_table      # the comparison's own tables
+    from peers import _results, compact_table, headline  # the comparison's own tables
 
     ap = parser()
     args = ap.parse_args()
     import tomllib
 
     try:
-        diff_train = {k.strip(): tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.diff_train)}
+        diff_train = {
+            k.strip(): tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.diff_train)
+        }
     except (ValueError, tomllib.TOMLDecodeError) as exc:
         ap.error(f"--diff-train takes KEY=VALUE with a TOML value (strings quoted): {exc}")
     plant = args.plant
@@ -317,11 +408,25 @@ def main() -> int:
     cost: dict[str, dict[str, float]] = {}
     for base in args.bases:
         for net in args.networks:
-            found, secs = train_chain(work / "models", base, net, methods, args.seeds, episodes=args.episodes,
-                                      generator=args.generator, settings=args.settings, peers=args.peers,
-                                      progress=False, quick=args.quick, scales=args.train_scales,
-                                      val_generator=args.val_generator, plant=plant, diff_lr=args.diff_lr,
-                                      surrogate=args.surrogate, diff_train=diff_train)
+            found, secs = train_chain(
+                work / "models",
+                base,
+                net,
+                methods,
+                args.seeds,
+                episodes=args.episodes,
+                generator=args.generator,
+                settings=args.settings,
+                peers=args.peers,
+                progress=False,
+                quick=args.quick,
+                scales=args.train_scales,
+                val_generator=args.val_generator,
+                plant=plant,
+                diff_lr=args.diff_lr,
+                surrogate=args.surrogate,
+                diff_train=diff_train,
+            )
             models[f"{base}+{net}"] = found
             cost[f"{base}+{net}"] = secs
             log(f"models: {base}+{net} " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items()))
@@ -332,11 +437,16 @@ def main() -> int:
             if peer is None:
                 log(f"{case} {setting}: no peers.py table in {args.peers / case}; passed over")
                 continue
-            rows = {label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
-                    for b in args.bases for n in args.networks for m in methods
-                    if m in models[f"{b}+{n}"].get(setting, {})}
-            learned = run_rows(plant, setting, case, rows, peer, saved=work / "rows" / case / setting, resume=args.resume,
-                               log=log)
+            rows = {
+                label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
+                for b in args.bases
+                for n in args.networks
+                for m in methods
+                if m in models[f"{b}+{n}"].get(setting, {})
+            }
+            learned = run_rows(
+                plant, setting, case, rows, peer, saved=work / "rows" / case / setting, resume=args.resume, log=log
+            )
             merged = BenchmarkResult.from_dict(peer.to_dict())
             merged.controllers += learned
             (out / case).mkdir(parents=True, exist_ok=True)
@@ -346,29 +456,46 @@ def main() -> int:
                 pos = {s: i for i, s in enumerate(merged.run_seeds)}
                 sub = merged.subset([pos[s] for s in refs.run_seeds], schedule=refs.schedule)
                 sub.controllers = [c for c in sub.controllers if c.kind not in ("mpc", "clairvoyant")] + [
-                    c for c in refs.controllers if c.kind in ("mpc", "clairvoyant")]
+                    c for c in refs.controllers if c.kind in ("mpc", "clairvoyant")
+                ]
                 write_json(out / case / f"refs_{plant}_{setting}.json", sub.to_dict())
             summary["cases"][f"{case}_{setting}"] = merged.summary()
             write_json(out / "summary.json", summary)
-    lines = ["# The training methods over the base laws, against every peer", "",
-             "`python benchmarks/learned.py " + " ".join(sys.argv[1:]) + "`", "",
-             f"Seeds {' '.join(map(str, args.seeds))}; {args.episodes} episodes per setting stage; "
-             f"the differentiable method on the training schedule and {args.generator} generator train-split "
-             "schedules" + (f", validated also on {args.val_generator} more at their own scale" if args.val_generator
-                            else "") + (f", learning rate {args.diff_lr:g}" if args.diff_lr else "")
-             + (f", the {args.surrogate} surrogate" if args.surrogate else "")
-             + "".join(f", {k} = {v}" for k, v in diff_train.items())
-             + f"; plant {plant}.", ""]
+    lines = [
+        "# The training methods over the base laws, against every peer",
+        "",
+        "`python benchmarks/learned.py " + " ".join(sys.argv[1:]) + "`",
+        "",
+        f"Seeds {' '.join(map(str, args.seeds))}; {args.episodes} episodes per setting stage; "
+        f"the differentiable method on the training schedule and {args.generator} generator train-split "
+        "schedules"
+        + (f", validated also on {args.val_generator} more at their own scale" if args.val_generator else "")
+        + (f", learning rate {args.diff_lr:g}" if args.diff_lr else "")
+        + (f", the {args.surrogate} surrogate" if args.surrogate else "")
+        + "".join(f", {k} = {v}" for k, v in diff_train.items())
+        + f"; plant {plant}.",
+        "",
+    ]
     for setting in args.settings:
         table = headline(out, setting) if plant == "b747" else []
         if table:
-            lines += [f"## b747 in the {setting} setting (peak and RMS e_q in deg/s, TV of u in deg; 0-60 s)", "",
-                      *table, ""]
+            lines += [
+                f"## b747 in the {setting} setting (peak and RMS e_q in deg/s, TV of u in deg; 0-60 s)",
+                "",
+                *table,
+                "",
+            ]
         for case in args.cases:
             res = _results(out / case).get(setting)
             if res is not None:
-                lines += [f"### {case}, {setting}: {res.schedule}", "", *compact_table([res]), "",
-                          res.table_markdown(), ""]
+                lines += [
+                    f"### {case}, {setting}: {res.schedule}",
+                    "",
+                    *compact_table([res]),
+                    "",
+                    res.table_markdown(),
+                    "",
+                ]
     if "b747-large" in args.cases:
         from peers import references_for
 
@@ -377,9 +504,15 @@ def main() -> int:
             if peer is None:
                 continue
             chosen = {k: (k, None, [None]) for k in ("cl-mrac", "l1", "oracle", "mpc")}
-            chosen.update({label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
-                           for b in args.bases for n in args.networks for m in methods
-                           if m in models[f"{b}+{n}"].get(setting, {})})
+            chosen.update(
+                {
+                    label(b, n, m): (f"{b}+{n}", n, models[f"{b}+{n}"][setting][m])
+                    for b in args.bases
+                    for n in args.networks
+                    for m in methods
+                    if m in models[f"{b}+{n}"].get(setting, {})
+                }
+            )
             key = {k: v[2] for k, v in chosen.items()}
             saved = work / "rows" / f"switch_peaks_{setting}.json"
             old = json.loads(saved.read_text()) if args.resume and saved.exists() else {}
@@ -388,29 +521,42 @@ def main() -> int:
                 starts, peaks = switch_peaks(setting, chosen, seed=peer.run_seeds[0], refs=references_for("b747"))
                 old = {"rows": key, "starts": starts, "peaks": peaks}
                 write_json(saved, old)
-            starts = old["starts"]      # a segment the run never reaches: NaN (null in the JSON file)
+            starts = old["starts"]  # a segment the run never reaches: NaN (null in the JSON file)
             peaks = {k: [float("nan") if v is None else float(v) for v in vals] for k, vals in old["peaks"].items()}
             mpc = peaks["mpc"]
             top = max(v for v in mpc if v == v)
-            if top < 1e-9:              # no limits: mpc cancels f exactly, a ratio to it means nothing
-                lines += [f"## Peak e_q after each switch, paper-test x 1, {setting}", "",
-                          f"Not shown: `mpc` is exact in the {setting} setting (its peak {top:.1e} deg/s).", ""]
+            if top < 1e-9:  # no limits: mpc cancels f exactly, a ratio to it means nothing
+                lines += [
+                    f"## Peak e_q after each switch, paper-test x 1, {setting}",
+                    "",
+                    f"Not shown: `mpc` is exact in the {setting} setting (its peak {top:.1e} deg/s).",
+                    "",
+                ]
                 continue
             shown = [i for i in range(1, len(starts)) if mpc[i] == mpc[i] and mpc[i] > 0.02 * top]
-            lines += [f"## Peak e_q after each switch, paper-test x 1, {setting} (deg/s [x mpc]; learned rows: "
-                      "median over the seeds' models)", "",
-                      "| controller | " + " | ".join(f"from {starts[i]:g} s" for i in shown) + " | worst x mpc |",
-                      "| --- |" + " --- |" * (len(shown) + 1)]
+            lines += [
+                f"## Peak e_q after each switch, paper-test x 1, {setting} (deg/s [x mpc]; learned rows: "
+                "median over the seeds' models)",
+                "",
+                "| controller | " + " | ".join(f"from {starts[i]:g} s" for i in shown) + " | worst x mpc |",
+                "| --- |" + " --- |" * (len(shown) + 1),
+            ]
             for name, vals in peaks.items():
                 worst = max(vals[i] / mpc[i] for i in shown)
-                lines.append(f"| `{name}` | " + " | ".join(f"{vals[i]:.3f} [{vals[i] / mpc[i]:.2f}]" for i in shown)
-                             + f" | {worst:.2f} |")
+                lines.append(
+                    f"| `{name}` | "
+                    + " | ".join(f"{vals[i]:.3f} [{vals[i] / mpc[i]:.2f}]" for i in shown)
+                    + f" | {worst:.2f} |"
+                )
             lines.append("")
-    lines += ["## Training cost (s for 3 seeds at once: each training folder's own run.json; this machine, "
-              "shared with another job, one CPU device; the ANN's ideal and supervised rows are peers.py's, on "
-              "two)", "",
-              "| compensator | " + " | ".join(sorted({k for v in cost.values() for k in v})) + " |",
-              "| --- |" + " --- |" * len({k for v in cost.values() for k in v})]
+    lines += [
+        "## Training cost (s for 3 seeds at once: each training folder's own run.json; this machine, "
+        "shared with another job, one CPU device; the ANN's ideal and supervised rows are peers.py's, on "
+        "two)",
+        "",
+        "| compensator | " + " | ".join(sorted({k for v in cost.values() for k in v})) + " |",
+        "| --- |" + " --- |" * len({k for v in cost.values() for k in v}),
+    ]
     keys = sorted({k for v in cost.values() for k in v})
     for name, secs in cost.items():
         lines.append(f"| `{name}` | " + " | ".join(f"{secs[k]:.0f}" if k in secs else "" for k in keys) + " |")

@@ -12,11 +12,11 @@ from lstmac import configure_cpu_devices
 
 
 def main(folder: str = "runs/learned/models/cl-mrac+lstm/differentiable/limits") -> int:
-    configure_cpu_devices(1)        # as learned.py (the SVD-stack hang on several CPU devices)
+    configure_cpu_devices(1)  # as learned.py (the SVD-stack hang on several CPU devices)
     from lstmac.core.plant import get_plant
+    from lstmac.core.uncertainty import get_uncertainty
     from lstmac.experiments.benchmark import run_benchmark
     from lstmac.experiments.tuned import tuned_tables
-    from lstmac.core.uncertainty import get_uncertainty
 
     pl = get_plant("b747")
     dirs = sorted(glob.glob(f"{folder}/seed-*"))
@@ -26,12 +26,22 @@ def main(folder: str = "runs/learned/models/cl-mrac+lstm/differentiable/limits")
     print("| --- | --- | --- |")
     for scale in (0.12, 0.25, 0.5, 1.0):
         unc = get_uncertainty("paper-test", pl.state_names, scale=scale, m=pl.m)
-        res = run_benchmark(plant="b747", controllers=["cl-mrac", "cl-mrac+lstm"], setting="limits",
-                            schedules=[unc], schedule_name=f"paper-test x {scale:g}", duration=60.0,
-                            models={"lstm": dirs}, tuned=tuned_tables("b747", "limits"))
+        res = run_benchmark(
+            plant="b747",
+            controllers=["cl-mrac", "cl-mrac+lstm"],
+            setting="limits",
+            schedules=[unc],
+            schedule_name=f"paper-test x {scale:g}",
+            duration=60.0,
+            models={"lstm": dirs},
+            tuned=tuned_tables("b747", "limits"),
+        )
         base, comp = res.summary()
-        print(f"| {scale:g} | {base['peak_e_y_median']:.3f} | {comp['peak_e_y_median']:.3f} "
-              f"({comp['peak_e_y_seed_min']:.3f}-{comp['peak_e_y_seed_max']:.3f}) |", flush=True)
+        print(
+            f"| {scale:g} | {base['peak_e_y_median']:.3f} | {comp['peak_e_y_median']:.3f} "
+            f"({comp['peak_e_y_seed_min']:.3f}-{comp['peak_e_y_seed_max']:.3f}) |",
+            flush=True,
+        )
     return 0
 
 

@@ -22,8 +22,8 @@ import json
 import sys
 from pathlib import Path
 
-from lstmac.store.io import atomic_write_text, run_metadata, write_json
 from lstmac.experiments.benchmark import BenchmarkResult
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
 
 sys.path.insert(0, str(Path(__file__).parent))
 from learned import CASES, parser  # noqa: E402
@@ -78,7 +78,7 @@ def merge(runs: list[Path], plant: str, case: str, setting: str, stem: str) -> B
             if " (" not in c.kind:
                 continue
             kind, method = c.kind[:-1].split(" (", 1)
-            if kind in peers and _same(c, peers[kind]):     # the ANN's supervised rows: peers.py's own
+            if kind in peers and _same(c, peers[kind]):  # the ANN's supervised rows: peers.py's own
                 continue
             name = c.kind if not tag or method == "supervised" else f"{kind} ({method}, {tag})"
             if name in seen:
@@ -98,13 +98,18 @@ def main() -> int:
     missing = [str(r) for r in args.runs if not (r / "run.json").exists()]
     if missing:
         ap.error(f"not a learned.py run folder (no run.json): {', '.join(missing)}")
-    lines = ["# Every learned row against every peer", "",
-             "`python benchmarks/learned_summary.py " + " ".join(sys.argv[1:]) + "`", "",
-             "Each learned row: the median over its 3 training seeds' models (the seed spread in brackets), "
-             "named by its method and its run's training flags (the ANN's supervised rows are the peers' table's "
-             "`ann+lstm` and `ann+gru`); the Monte Carlo 90th percentile and the "
-             "diverged count pool the runs of all 3 models.  Peak and RMS e_y in the plant's output units "
-             "(b747: e_q in deg/s; wing rock: roll angle in deg), TV of u in deg.", ""]
+    lines = [
+        "# Every learned row against every peer",
+        "",
+        "`python benchmarks/learned_summary.py " + " ".join(sys.argv[1:]) + "`",
+        "",
+        "Each learned row: the median over its 3 training seeds' models (the seed spread in brackets), "
+        "named by its method and its run's training flags (the ANN's supervised rows are the peers' table's "
+        "`ann+lstm` and `ann+gru`); the Monte Carlo 90th percentile and the "
+        "diverged count pool the runs of all 3 models.  Peak and RMS e_y in the plant's output units "
+        "(b747: e_q in deg/s; wing rock: roll angle in deg), TV of u in deg.",
+        "",
+    ]
     for plant, cases in CASES.items():
         large_case, mc_case = list(cases)[0], list(cases)[-1]
         sched, scale = cases[large_case]
@@ -118,11 +123,12 @@ def main() -> int:
                         found = True
             if not found:
                 continue
-            table = headline(args.out, setting, large_case=large_case, mc_case=mc_case,
-                             large_name=f"{sched} x {scale:g}")
+            table = headline(
+                args.out, setting, large_case=large_case, mc_case=mc_case, large_name=f"{sched} x {scale:g}"
+            )
             if table:
                 lines += [f"## {plant}, {setting}", "", *table, ""]
-            for case in list(cases)[1:-1]:      # the other schedules (the b747's paper-test x 0.1)
+            for case in list(cases)[1:-1]:  # the other schedules (the b747's paper-test x 0.1)
                 res = _results(args.out / case).get(setting)
                 if res is not None:
                     lines += [f"### {plant}, {setting}: {res.schedule}", "", *compact_table([res]), ""]

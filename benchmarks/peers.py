@@ -49,14 +49,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lstmac import configure_cpu_devices
+from lstmac import ConfigError, configure_cpu_devices
 from lstmac.config.settings import SETTINGS
-from lstmac.store.io import atomic_write_text, run_metadata, write_json
-from lstmac import ConfigError
+from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark, save_benchmark, unchanged_runs
 from lstmac.experiments.tuned import tuned_tables
 from lstmac.experiments.tuning import gain_sweep
-from lstmac.core.uncertainty import get_uncertainty
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
 
 PEERS = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
 #: the references: the canceller told at once and one sample late, the bound on the information (mpc), the
@@ -86,24 +85,35 @@ FINE_DT = 0.0025
 #: on its upper end at dt = 0.01) and wing rock's limits (L1's omega on its upper end)
 FINE_CELLS = (("b747", "ideal"), ("wing-rock", "ideal"), ("wing-rock", "limits"))
 #: case -> (plant, schedule, scale or None for random, settings), run at FINE_DT
-FINE_CASES = {"b747-large-fine": ("b747", "paper-test", 1.0, ("ideal",)),
-              "b747-random-fine": ("b747", "random", None, ("ideal",)),
-              "wing-rock-fine": ("wing-rock", "wing-rock-test", 0.5, ("ideal", "limits")),
-              "wing-rock-random-fine": ("wing-rock", "random", None, ("ideal", "limits"))}
+FINE_CASES = {
+    "b747-large-fine": ("b747", "paper-test", 1.0, ("ideal",)),
+    "b747-random-fine": ("b747", "random", None, ("ideal",)),
+    "wing-rock-fine": ("wing-rock", "wing-rock-test", 0.5, ("ideal", "limits")),
+    "wing-rock-random-fine": ("wing-rock", "random", None, ("ideal", "limits")),
+}
 FINE_N = 50
 #: plant -> the training presets of the learned rows in the ideal, limits and real settings
-RECIPES = {"b747": ("reproduce", "train_saturation", "train_real"),
-           "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real")}
+RECIPES = {
+    "b747": ("reproduce", "train_saturation", "train_real"),
+    "wing-rock": ("train_wing_rock", "train_wing_rock_saturation", "train_wing_rock_real"),
+}
 
 
 # ------------------------------------------------------------------ 1. models
-def train_models(root: Path, *, plant: str = "b747", seeds: list[int], networks: tuple[str, ...] = NETWORKS,
-                 quick: bool = False, progress: bool = True) -> dict[str, dict[str, list[str]]]:
+def train_models(
+    root: Path,
+    *,
+    plant: str = "b747",
+    seeds: list[int],
+    networks: tuple[str, ...] = NETWORKS,
+    quick: bool = False,
+    progress: bool = True,
+) -> dict[str, dict[str, list[str]]]:
     """Train (or take back) a plant's learned models: ``{setting: {network: [model folder per seed]}}``
     (b747 in ``root``, another plant in ``root/<plant>``; the presets of :data:`RECIPES`)."""
-    from lstmac.store.model import load_model
-    from lstmac.paper.reproduce import quick_overrides, saturation_quick_overrides
     from lstmac.config.schema import experiment_defaults, load_config
+    from lstmac.paper.reproduce import quick_overrides, saturation_quick_overrides
+    from lstmac.store.model import load_model
     from lstmac.training.runs import experiment_for_training, run_training
 
     out: dict[str, dict[str, list[str]]] = {s: {} for s in SETTINGS}
@@ -114,22 +124,34 @@ def train_models(root: Path, *, plant: str = "b747", seeds: list[int], networks:
         small = quick_overrides()["train"] if quick else {}
         cfg = load_config(None, {"train": {**small, "network": net}}, base=experiment_defaults(ideal_preset))
         t0 = time.perf_counter()
-        ideal = run_training(cfg, root / net / "ideal", seeds=seeds, resume=True, progress=progress,
-                             seed_folders=True)
+        ideal = run_training(cfg, root / net / "ideal", seeds=seeds, resume=True, progress=progress, seed_folders=True)
         exp = experiment_for_training(cfg)
         nets = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in ideal.model_dirs]
         out["ideal"][net] = [str(d) for d in ideal.model_dirs]
-        train = {**(saturation_quick_overrides() if quick else {}), "hidden_size": cfg.train.hidden_size,
-                 "precision": cfg.train.precision, "network": net, "rate_info": True}
+        train = {
+            **(saturation_quick_overrides() if quick else {}),
+            "hidden_size": cfg.train.hidden_size,
+            "precision": cfg.train.precision,
+            "network": net,
+            "rate_info": True,
+        }
         prev = nets
         for setting, preset in (("limits", limits_preset), ("real", real_preset)):
             scfg = load_config(None, {"train": train}, base=experiment_defaults(preset))
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
-            if setting == "limits":      # the ANN of the ideal training; real keeps its preset's ANN gains
+            if setting == "limits":  # the ANN of the ideal training; real keeps its preset's ANN gains
                 keep["controller"] = cfg.controller
             scfg = scfg.model_copy(update=keep)
-            run = run_training(scfg, root / net / setting, seeds=seeds, resume=True, progress=progress,
-                               seed_folders=True, normalisation=ideal.normalisation, init_from=prev)
+            run = run_training(
+                scfg,
+                root / net / setting,
+                seeds=seeds,
+                resume=True,
+                progress=progress,
+                seed_folders=True,
+                normalisation=ideal.normalisation,
+                init_from=prev,
+            )
             out[setting][net] = [str(d) for d in run.model_dirs]
             prev = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
         print(f"models: {plant} {net} trained or found in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -151,8 +173,9 @@ def extra_models(specs: list[str], plant: str, setting: str) -> dict[str, list[s
     return out
 
 
-def keep_better(plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path,
-                dt: float = 0.01) -> dict:
+def keep_better(
+    plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path, dt: float = 0.01
+) -> dict:
     """The search's best against the values the package had (tuned.toml): the lower objective J on the
     training schedules wins (as if the earlier values had been one more trial), so a new search never
     makes a peer weaker by its own measure.  Returns both J and which was kept."""
@@ -180,16 +203,17 @@ def on_upper_end(kind: str, best: dict, dt: float = 0.01, within: float = 0.05) 
     return out
 
 
-def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
-              log) -> tuple[str, dict[str, dict[str, list[str]]], dict[str, dict[str, dict]]]:
+def tune_fine(
+    out: Path, tuned_path: str | None, *, trials: int | None, log
+) -> tuple[str, dict[str, dict[str, list[str]]], dict[str, dict[str, dict]]]:
     """Search again at :data:`FINE_DT`, in each cell of :data:`FINE_CELLS`, every peer whose dt = 0.01
     optimum sits on the upper end of a rate (:func:`on_upper_end`), into OUT/tune/<plant>-<setting>-fine.
     Returns the fine tuned file (the dt = 0.01 values for the others), per cell (``"plant/setting"``)
     the parameters found on an end, and each search's :func:`keep_better` choice against the dt = 0.01
     values run at the fine step."""
     from lstmac.cli import main as lstmac_main
-    from lstmac.store.io import write_toml
     from lstmac.experiments.tuned import read_tuned
+    from lstmac.store.io import write_toml
 
     merged, _ = read_tuned(tuned_path)
     all_ends: dict[str, dict[str, list[str]]] = {}
@@ -203,12 +227,27 @@ def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
         choices = all_choices.setdefault(cell, {})
         if not kinds:
             continue
-        log(f"fine step, {cell}: {', '.join(kinds)} sit on an upper end at dt = 0.01; searched again at "
-            f"dt = {FINE_DT:g}")
-        for kind in kinds:         # a folder per search: a later tuned.toml may put other kinds on an end
+        log(
+            f"fine step, {cell}: {', '.join(kinds)} sit on an upper end at dt = 0.01; searched again at "
+            f"dt = {FINE_DT:g}"
+        )
+        for kind in kinds:  # a folder per search: a later tuned.toml may put other kinds on an end
             folder = out / "tune" / f"{plant}-{setting}-fine" / kind
-            cmd = ["tune", "--plant", plant, "--setting", setting, "--dt", str(FINE_DT), "--controllers", kind,
-                   "--out", str(folder), "--resume", "--quiet"] + ([] if trials is None else ["--trials", str(trials)])
+            cmd = [
+                "tune",
+                "--plant",
+                plant,
+                "--setting",
+                setting,
+                "--dt",
+                str(FINE_DT),
+                "--controllers",
+                kind,
+                "--out",
+                str(folder),
+                "--resume",
+                "--quiet",
+            ] + ([] if trials is None else ["--trials", str(trials)])
             if lstmac_main(cmd) != 0:
                 raise SystemExit(f"lstmac {' '.join(cmd)} failed")
             found, _ = read_tuned(str(folder / "tuned.toml"))
@@ -217,15 +256,15 @@ def tune_fine(out: Path, tuned_path: str | None, *, trials: int | None,
             choice = keep_better(plant, setting, kind, coarse.get(kind), tables, folder, dt=FINE_DT)
             choices[kind] = choice
             merged.setdefault(plant, {}).setdefault(setting, {})[kind] = (
-                coarse[kind] if choice["kept"] == "earlier" else tables)
+                coarse[kind] if choice["kept"] == "earlier" else tables
+            )
     path = out / "tune" / "tuned_fine.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_toml(str(path), merged)
     return str(path), all_ends, all_choices
 
 
-def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log,
-             resume: bool) -> BenchmarkResult:
+def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log, resume: bool) -> BenchmarkResult:
     """A plant's peers and the canceller in one setting at :data:`FINE_DT` (no learned rows: they
     are trained at 0.01 s); the case's plant and schedule from :data:`FINE_CASES`."""
     plant, sched, scale, _ = FINE_CASES[case]
@@ -236,8 +275,15 @@ def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log
     def progress(kind: str, i: int, total: int) -> None:
         log(f"  {case} {setting} at dt = {FINE_DT:g}: {kind} ({i + 1}/{total})")
 
-    kw = dict(plant=plant, controllers=[*PEERS, "oracle"], setting=setting, dt=FINE_DT, tuned=tuned,
-              progress=progress, done=_kept(before, tuned, {}, log, case, setting))
+    kw = dict(
+        plant=plant,
+        controllers=[*PEERS, "oracle"],
+        setting=setting,
+        dt=FINE_DT,
+        tuned=tuned,
+        progress=progress,
+        done=_kept(before, tuned, {}, log, case, setting),
+    )
     if sched == "random":
         res = run_benchmark(n=n, seed=0, **kw)
     else:
@@ -245,8 +291,12 @@ def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log
 
         pl = get_plant(plant)
         unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
-        res = run_benchmark(schedules=[unc], schedule_name=f"{sched} x {scale:g} at dt = {FINE_DT:g} s",
-                            duration=CASE_DURATION[plant], **kw)
+        res = run_benchmark(
+            schedules=[unc],
+            schedule_name=f"{sched} x {scale:g} at dt = {FINE_DT:g} s",
+            duration=CASE_DURATION[plant],
+            **kw,
+        )
     (out / case).mkdir(parents=True, exist_ok=True)
     write_json(saved, res.to_dict())
     return res
@@ -258,8 +308,11 @@ def references_for(plant: str) -> dict[str, dict]:
     canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without
     its baseline)."""
     laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
-    return {"mpc": {"mpc": {"horizon": MPC_HORIZON}}, "mpc-measured": {"mpc-measured": {"horizon": MPC_HORIZON}},
-            "clairvoyant": {"clairvoyant": {"laws": laws}}}
+    return {
+        "mpc": {"mpc": {"horizon": MPC_HORIZON}},
+        "mpc-measured": {"mpc-measured": {"horizon": MPC_HORIZON}},
+        "clairvoyant": {"clairvoyant": {"laws": laws}},
+    }
 
 
 def ref_kinds(plant: str, setting: str) -> list[str]:
@@ -269,21 +322,32 @@ def ref_kinds(plant: str, setting: str) -> list[str]:
 
 def subset_label(idx: list[int], runs: int, note: str = "") -> str:
     """The references' subset of the Monte Carlo schedules, described."""
-    return (f"the first {len(idx)} of the {runs} random schedules (each drawn independently by the generator: a "
-            f"random sample; indices {', '.join(map(str, idx))}{note})")
+    return (
+        f"the first {len(idx)} of the {runs} random schedules (each drawn independently by the generator: a "
+        f"random sample; indices {', '.join(map(str, idx))}{note})"
+    )
 
 
-def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, ref_n: int, tuned_path: str | None,
-             log, saved: BenchmarkResult | None = None,
-             saved_refs: BenchmarkResult | None = None) -> tuple[BenchmarkResult, BenchmarkResult | None]:
+def run_case(
+    case: str,
+    setting: str,
+    *,
+    models: dict[str, list[str]],
+    n: int,
+    ref_n: int,
+    tuned_path: str | None,
+    log,
+    saved: BenchmarkResult | None = None,
+    saved_refs: BenchmarkResult | None = None,
+) -> tuple[BenchmarkResult, BenchmarkResult | None]:
     """One case in one setting: the table, and (random schedules) the references' subset table.
 
     ``saved``, ``saved_refs``: the case's earlier tables (a resumed run): their rows whose controller
     would run with the same settings and models on the same runs are taken back, and only the others
     run (after a retune, the retuned peers); the numbers are those of a run from scratch."""
     from lstmac.config.assembly import build
-    from lstmac.core.plant import get_plant
     from lstmac.core.generator import ScheduleGenerator
+    from lstmac.core.plant import get_plant
     from lstmac.experiments.setup import controller_config
 
     plant, sched, scale = CASES[case]
@@ -298,14 +362,31 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     if sched != "random":
         unc = get_uncertainty(sched, pl.state_names, scale=scale, m=pl.m)
         dur = CASE_DURATION[plant]
-        res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + refs, setting=setting,
-                            schedules=[unc], schedule_name=f"{sched} x {scale:g}", duration=dur, tuned=tuned,
-                            models=models, progress=progress, done=_kept(saved, tuned, models, log, case, setting))
+        res = run_benchmark(
+            plant=plant,
+            controllers=PEERS[:2] + learned + PEERS[2:] + refs,
+            setting=setting,
+            schedules=[unc],
+            schedule_name=f"{sched} x {scale:g}",
+            duration=dur,
+            tuned=tuned,
+            models=models,
+            progress=progress,
+            done=_kept(saved, tuned, models, log, case, setting),
+        )
         return res, None
     runs = n if plant == "b747" else max(1, n // 2)
-    res = run_benchmark(plant=plant, controllers=PEERS[:2] + learned + PEERS[2:] + CHEAP_REFS, setting=setting,
-                        n=runs, seed=0, tuned=tuned, models=models, progress=progress,
-                        done=_kept(saved, tuned, models, log, case, setting))
+    res = run_benchmark(
+        plant=plant,
+        controllers=PEERS[:2] + learned + PEERS[2:] + CHEAP_REFS,
+        setting=setting,
+        n=runs,
+        seed=0,
+        tuned=tuned,
+        models=models,
+        progress=progress,
+        done=_kept(saved, tuned, models, log, case, setting),
+    )
     if ref_n == 0:
         return res, None
     kept = _kept(saved_refs, tuned, models, log, case, setting, refs=True)
@@ -317,8 +398,9 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
         sub.controllers += [kept[k] for k in REFS if k in kept and k not in CHEAP_REFS]
         return res, sub
     base = build(controller_config(plant, "baseline", setting))
-    schedules = ScheduleGenerator(base.design, base.reference, duration=res.duration).schedules(runs, seed=0,
-                                                                                               split="test")
+    schedules = ScheduleGenerator(base.design, base.reference, duration=res.duration).schedules(
+        runs, seed=0, split="test"
+    )
     # the clairvoyant, schedule by schedule from the first until ref_n of them hold (the generator draws
     # every schedule independently, so the first ones are a random sample): its start (the canceller's
     # command held over each step) can diverge where f is stiff, and such a schedule is passed over, and named
@@ -327,9 +409,16 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
         if len(idx) == ref_n or "clairvoyant" not in refs:
             break
         try:
-            one = run_benchmark(plant=plant, controllers=["clairvoyant"], setting=setting, schedules=[schedules[i]],
-                                run_seeds=[res.run_seeds[i]], schedule_name="subset", duration=res.duration,
-                                tuned=tuned)
+            one = run_benchmark(
+                plant=plant,
+                controllers=["clairvoyant"],
+                setting=setting,
+                schedules=[schedules[i]],
+                run_seeds=[res.run_seeds[i]],
+                schedule_name="subset",
+                duration=res.duration,
+                tuned=tuned,
+            )
         except ConfigError as exc:
             skipped.append((i, str(exc).split(":")[0]))
             log(f"  {case} {setting}: clairvoyant passes over schedule {i}: {exc}")
@@ -342,12 +431,23 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     idx = [idx[j] for j in order]
     # mpc's saved rows stand where they ran on the same schedules with the same settings
     same = saved_refs is not None and list(saved_refs.run_seeds) == [res.run_seeds[i] for i in idx]
-    refs_res = run_benchmark(plant=plant, controllers=HORIZON_REFS, setting=setting,
-                             schedules=[schedules[i] for i in idx], run_seeds=[res.run_seeds[i] for i in idx],
-                             schedule_name="subset", duration=res.duration, tuned=tuned, progress=progress,
-                             done={k: v for k, v in kept.items() if k in HORIZON_REFS} if same else None)
-    note = "" if not skipped else (f"; passed over, where the clairvoyant's start diverges: "
-                                   f"{', '.join(str(i) for i, _ in skipped)}")
+    refs_res = run_benchmark(
+        plant=plant,
+        controllers=HORIZON_REFS,
+        setting=setting,
+        schedules=[schedules[i] for i in idx],
+        run_seeds=[res.run_seeds[i] for i in idx],
+        schedule_name="subset",
+        duration=res.duration,
+        tuned=tuned,
+        progress=progress,
+        done={k: v for k, v in kept.items() if k in HORIZON_REFS} if same else None,
+    )
+    note = (
+        ""
+        if not skipped
+        else (f"; passed over, where the clairvoyant's start diverges: {', '.join(str(i) for i, _ in skipped)}")
+    )
     sub = res.subset(idx, schedule=subset_label(idx, runs, note))
     sub.controllers += refs_res.controllers
     if clair:
@@ -356,8 +456,9 @@ def run_case(case: str, setting: str, *, models: dict[str, list[str]], n: int, r
     return res, sub
 
 
-def _kept(saved: BenchmarkResult | None, tuned: dict, models: dict, log, case: str, setting: str, *,
-          refs: bool = False) -> dict[str, ControllerRuns]:
+def _kept(
+    saved: BenchmarkResult | None, tuned: dict, models: dict, log, case: str, setting: str, *, refs: bool = False
+) -> dict[str, ControllerRuns]:
     """The rows of an earlier table that a run now would repeat exactly (see ``run_case``), logged."""
     if saved is None:
         return {}
@@ -365,14 +466,23 @@ def _kept(saved: BenchmarkResult | None, tuned: dict, models: dict, log, case: s
     if refs:
         keep = {k: v for k, v in keep.items() if k in REFS}
     rerun = [c.kind for c in saved.controllers if c.kind not in keep and (not refs or c.kind in REFS)]
-    log(f"  {case} {setting}{' references' if refs else ''}: {len(keep)} row(s) kept"
-        + (f", run again (their settings changed): {', '.join(rerun)}" if rerun else ""))
+    log(
+        f"  {case} {setting}{' references' if refs else ''}: {len(keep)} row(s) kept"
+        + (f", run again (their settings changed): {', '.join(rerun)}" if rerun else "")
+    )
     return keep
 
 
 # ------------------------------------------------------------------ 5. L1 at equal effort
-def l1_at_effort(plant: str, setting: str, target_dudt: float, omegas: list[float], schedule: str, scale: float,
-                 tuned_path: str | None) -> dict:
+def l1_at_effort(
+    plant: str,
+    setting: str,
+    target_dudt: float,
+    omegas: list[float],
+    schedule: str,
+    scale: float,
+    tuned_path: str | None,
+) -> dict:
     """L1 swept over omega on one schedule (its other settings the tuned ones); the lowest peak error
     within a peak |du/dt|."""
     from lstmac.core.plant import get_plant
@@ -382,13 +492,29 @@ def l1_at_effort(plant: str, setting: str, target_dudt: float, omegas: list[floa
     base = l1_base(plant, setting, tuned_path)
     pts = []
     for om in omegas:
-        res = run_benchmark(plant=plant, controllers=["l1"], setting=setting, schedules=[unc],
-                            schedule_name=f"{schedule} x {scale:g}", tuned={"l1": {"l1": {**base, "omega": om}}})
+        res = run_benchmark(
+            plant=plant,
+            controllers=["l1"],
+            setting=setting,
+            schedules=[unc],
+            schedule_name=f"{schedule} x {scale:g}",
+            tuned={"l1": {"l1": {**base, "omega": om}}},
+        )
         row = res.summary()[0]
-        pts.append({"omega": om, "peak_dudt": row["peak_dudt_median"], "peak_e_y": row["peak_e_y_median"],
-                    "rms_e_y": row["rms_e_y_median"]})
-    return {"points": pts, "target_dudt": target_dudt, "l1_peak_at_target": l1_best_within(pts, target_dudt),
-            "l1_settings": base}
+        pts.append(
+            {
+                "omega": om,
+                "peak_dudt": row["peak_dudt_median"],
+                "peak_e_y": row["peak_e_y_median"],
+                "rms_e_y": row["rms_e_y_median"],
+            }
+        )
+    return {
+        "points": pts,
+        "target_dudt": target_dudt,
+        "l1_peak_at_target": l1_best_within(pts, target_dudt),
+        "l1_settings": base,
+    }
 
 
 def l1_base(plant: str, setting: str, tuned_path: str | None) -> dict:
@@ -399,8 +525,14 @@ def l1_base(plant: str, setting: str, tuned_path: str | None) -> dict:
 
 def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
     """The lowest L1 peak error among the bandwidths whose peak |du/dt| is within the target's (+1 %)."""
-    ok = [p["peak_e_y"] for p in points if p["peak_e_y"] is not None and p["peak_dudt"] is not None
-          and math.isfinite(p["peak_e_y"]) and p["peak_dudt"] <= target_dudt * 1.01]
+    ok = [
+        p["peak_e_y"]
+        for p in points
+        if p["peak_e_y"] is not None
+        and p["peak_dudt"] is not None
+        and math.isfinite(p["peak_e_y"])
+        and p["peak_dudt"] <= target_dudt * 1.01
+    ]
     return min(ok) if ok else None
 
 
@@ -421,10 +553,14 @@ def compact_table(results: list[BenchmarkResult]) -> list[str]:
     names = list(dict.fromkeys(c.kind for r in results for c in r.controllers))
     header = ["controller"]
     for r in results:
-        ref = next(label for name, label in (("mpc-measured", "measured"), ("mpc", "mpc"), ("oracle", "oracle"))
-                   if r.get(name) is not None or name == "oracle")
-        header.append(f"{r.setting}: peak e_{r.output} ({r.units['y']}) [x {ref}] @ peak du/dt ({r.units['u']}/s), "
-                      "diverged")
+        ref = next(
+            label
+            for name, label in (("mpc-measured", "measured"), ("mpc", "mpc"), ("oracle", "oracle"))
+            if r.get(name) is not None or name == "oracle"
+        )
+        header.append(
+            f"{r.setting}: peak e_{r.output} ({r.units['y']}) [x {ref}] @ peak du/dt ({r.units['u']}/s), diverged"
+        )
     rows = []
     for name in names:
         row = [f"`{name}`"]
@@ -434,14 +570,23 @@ def compact_table(results: list[BenchmarkResult]) -> list[str]:
                 row.append("")
                 continue
             ratio = srow.get("peak_e_y_x_measured", srow.get("peak_e_y_x_mpc", srow.get("peak_e_y_x_oracle")))
-            row.append(f"{fmt(srow['peak_e_y_median'])}" + (f" [{fmt(ratio, 2)}]" if ratio is not None else "")
-                       + f" @ {fmt(srow['peak_dudt_median'], 1)}, {srow['diverged']}/{srow['runs']}")
+            row.append(
+                f"{fmt(srow['peak_e_y_median'])}"
+                + (f" [{fmt(ratio, 2)}]" if ratio is not None else "")
+                + f" @ {fmt(srow['peak_dudt_median'], 1)}, {srow['diverged']}/{srow['runs']}"
+            )
         rows.append(row)
     return markdown_table(header, rows)
 
 
-def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case: str = "b747-random",
-             large_name: str = "paper-test x 1") -> list[str]:
+def headline(
+    out: Path,
+    setting: str,
+    *,
+    large_case: str = "b747-large",
+    mc_case: str = "b747-random",
+    large_name: str = "paper-test x 1",
+) -> list[str]:
     """The b747 in one setting, one row per controller: paper-test x 1 read against mpc, the Monte
     Carlo medians (and 90th percentiles) read against the canceller, and the references' subset read
     against mpc and the clairvoyant; ordered by the Monte Carlo median peak error.  ``large_case``,
@@ -468,24 +613,49 @@ def headline(out: Path, setting: str, *, large_case: str = "b747-large", mc_case
     def spread(r: dict, key: str) -> str:
         return "" if f"{key}_seed_min" not in r else f" ({fmt(r[key + '_seed_min'])}-{fmt(r[key + '_seed_max'])})"
 
-    header = ["controller", f"{large_name}: peak [x measured, x mpc] (seeds)", "RMS [x measured, x mpc]", "TV u",
-              f"Monte Carlo ({mc.n}): peak median / p90 [x oracle]", "RMS median / p90 [x oracle]", "TV u",
-              "diverged", f"subset ({sub.n if sub else 0}): peak [x measured, x mpc, x clairvoyant]",
-              "RMS [x measured, x mpc, x clairvoyant]"]
+    header = [
+        "controller",
+        f"{large_name}: peak [x measured, x mpc] (seeds)",
+        "RMS [x measured, x mpc]",
+        "TV u",
+        f"Monte Carlo ({mc.n}): peak median / p90 [x oracle]",
+        "RMS median / p90 [x oracle]",
+        "TV u",
+        "diverged",
+        f"subset ({sub.n if sub else 0}): peak [x measured, x mpc, x clairvoyant]",
+        "RMS [x measured, x mpc, x clairvoyant]",
+    ]
     rows = []
     for k in names:
         a, b, c = L.get(k), M.get(k), S.get(k)
         row = [f"`{k}`"]
-        row += ["", "", ""] if a is None else [
-            fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
-            fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "measured", "mpc"), fmt(a["tv_u_median"], 0)]
-        row += ["", "", "", ""] if b is None else [
-            f"{fmt(b['peak_e_y_median'])} / {fmt(b['peak_e_y_p90'])}" + ratio(b, "peak_e_y", "oracle"),
-            f"{fmt(b['rms_e_y_median'])} / {fmt(b['rms_e_y_p90'])}" + ratio(b, "rms_e_y", "oracle"),
-            fmt(b["tv_u_median"], 0), f"{b['diverged']}/{b['runs']}"]
-        row += ["", ""] if c is None else [
-            fmt(c["peak_e_y_median"]) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
-            fmt(c["rms_e_y_median"]) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant")]
+        row += (
+            ["", "", ""]
+            if a is None
+            else [
+                fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
+                fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "measured", "mpc"),
+                fmt(a["tv_u_median"], 0),
+            ]
+        )
+        row += (
+            ["", "", "", ""]
+            if b is None
+            else [
+                f"{fmt(b['peak_e_y_median'])} / {fmt(b['peak_e_y_p90'])}" + ratio(b, "peak_e_y", "oracle"),
+                f"{fmt(b['rms_e_y_median'])} / {fmt(b['rms_e_y_p90'])}" + ratio(b, "rms_e_y", "oracle"),
+                fmt(b["tv_u_median"], 0),
+                f"{b['diverged']}/{b['runs']}",
+            ]
+        )
+        row += (
+            ["", ""]
+            if c is None
+            else [
+                fmt(c["peak_e_y_median"]) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
+                fmt(c["rms_e_y_median"]) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant"),
+            ]
+        )
         rows.append(row)
     return markdown_table(header, rows)
 
@@ -508,38 +678,67 @@ def gap_table(out: Path) -> list[str]:
             def cell(g: dict | None) -> list[str]:
                 if g is None:
                     return ["", "", ""]
-                return [f"`{g['controller']}`", f"{fmt(g['peak_ratio_median'], 3)} / {fmt(g['peak_ratio_p90'], 3)}",
-                        f"{fmt(g['rms_ratio_median'], 3)} / {fmt(g['rms_ratio_p90'], 3)}"]
+                return [
+                    f"`{g['controller']}`",
+                    f"{fmt(g['peak_ratio_median'], 3)} / {fmt(g['peak_ratio_p90'], 3)}",
+                    f"{fmt(g['rms_ratio_median'], 3)} / {fmt(g['rms_ratio_p90'], 3)}",
+                ]
 
-            rows.append([case, setting, str(res.n), *cell(peers[0] if peers else None),
-                         *cell(learned[0] if learned else None)])
+            rows.append(
+                [case, setting, str(res.n), *cell(peers[0] if peers else None), *cell(learned[0] if learned else None)]
+            )
     if not rows:
         return []
-    return markdown_table(["case", "setting", "runs", "best peer", "peak x measured: median / p90",
-                           "RMS x measured: median / p90", "best learned row", "peak x measured: median / p90",
-                           "RMS x measured: median / p90"], rows)
+    return markdown_table(
+        [
+            "case",
+            "setting",
+            "runs",
+            "best peer",
+            "peak x measured: median / p90",
+            "RMS x measured: median / p90",
+            "best learned row",
+            "peak x measured: median / p90",
+            "RMS x measured: median / p90",
+        ],
+        rows,
+    )
 
 
 def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
     """The sentence on the best LSTM-based controller against L1 at the same peak |du/dt|."""
     l1p = l1_best_within(eff["points"], eff["target_dudt"])
     o = oracle["peak_e_y_median"]
-    text = (f"- {setting}: `{best['controller']}` peak e_y {best['peak_e_y_median']:.3f} at peak |du/dt| "
-            f"{best['peak_dudt_median']:.1f}" + (f" ({best['peak_e_y_median'] / o:.2f}x the canceller's {o:.3f}); "
-                                                 if o > 1e-9 else " (the canceller is exact here); "))
+    text = (
+        f"- {setting}: `{best['controller']}` peak e_y {best['peak_e_y_median']:.3f} at peak |du/dt| "
+        f"{best['peak_dudt_median']:.1f}"
+        + (
+            f" ({best['peak_e_y_median'] / o:.2f}x the canceller's {o:.3f}); "
+            if o > 1e-9
+            else " (the canceller is exact here); "
+        )
+    )
     if l1p is None:
         text += "no L1 bandwidth stays within that peak |du/dt|"
     else:
         verdict = "the LSTM-based controller is lower" if best["peak_e_y_median"] < l1p else "L1 is lower"
         ratio = f" ({l1p / o:.2f}x the canceller)" if o > 1e-9 else ""
-        text += (f"the best L1 within the same peak |du/dt| (over its bandwidths): {l1p:.3f}{ratio}; {verdict} by "
-                 f"{abs(best['peak_e_y_median'] - l1p) / max(l1p, best['peak_e_y_median']) * 100:.0f} %.")
+        text += (
+            f"the best L1 within the same peak |du/dt| (over its bandwidths): {l1p:.3f}{ratio}; {verdict} by "
+            f"{abs(best['peak_e_y_median'] - l1p) / max(l1p, best['peak_e_y_median']) * 100:.0f} %."
+        )
 
     def show(x: float | None, d: int) -> str:
         return "diverged" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
 
-    return text + "\n  L1 sweep: " + "; ".join(f"omega {p['omega']:g}: peak |du/dt| {show(p['peak_dudt'], 1)}, "
-                                               f"peak e_y {show(p['peak_e_y'], 3)}" for p in eff["points"])
+    return (
+        text
+        + "\n  L1 sweep: "
+        + "; ".join(
+            f"omega {p['omega']:g}: peak |du/dt| {show(p['peak_dudt'], 1)}, peak e_y {show(p['peak_e_y'], 3)}"
+            for p in eff["points"]
+        )
+    )
 
 
 def render(out: Path) -> Path:
@@ -550,32 +749,49 @@ def render(out: Path) -> Path:
     t = summary.get("timings", {})
     lines = ["# lstmac: every controller on the same benchmark", ""]
     if any(models for per in (summary.get("models") or {}).values() for models in per.values()):
-        lines += ["Learned rows: the median over the models of the training seeds "
-                  f"{', '.join(map(str, summary.get('seeds', [])))}, each trained in the setting it runs in (ideal: "
-                  "the reproduction's recipe; limits: rate-informed, warm-started from the ideal model of its seed; "
-                  "real: with the lag, the delay, the noise and the ANN gains it runs with, warm-started from the "
-                  "limits model).", ""]
+        lines += [
+            "Learned rows: the median over the models of the training seeds "
+            f"{', '.join(map(str, summary.get('seeds', [])))}, each trained in the setting it runs in (ideal: "
+            "the reproduction's recipe; limits: rate-informed, warm-started from the ideal model of its seed; "
+            "real: with the lag, the delay, the noise and the ANN gains it runs with, warm-started from the "
+            "limits model).",
+            "",
+        ]
     else:
         lines += ["No learned rows: this run trained no compensator (`--networks` with none).", ""]
-    lines += ["References: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
-              "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
-              f"(receding horizon {MPC_HORIZON:g} s with a perfect model told at once: the bound on the information), "
-              "`mpc-measured` (the same told one sample late: the measured limit, the limit a controller can reach; "
-              "`x measured`) and `clairvoyant` (the best input sequence knowing f and r over the whole run; RMS "
-              "objective). The real setting samples every controller once per step (`sampling = \"step\"`), the "
-              "ideal and limits settings at every solver stage.", ""]
+    lines += [
+        "References: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
+        "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
+        f"(receding horizon {MPC_HORIZON:g} s with a perfect model told at once: the bound on the information), "
+        "`mpc-measured` (the same told one sample late: the measured limit, the limit a controller can reach; "
+        "`x measured`) and `clairvoyant` (the best input sequence knowing f and r over the whole run; RMS "
+        'objective). The real setting samples every controller once per step (`sampling = "step"`), the '
+        "ideal and limits settings at every solver stage.",
+        "",
+    ]
     gaps = gap_table(out)
     if gaps:
-        lines += ["## The gap each setting leaves: the best peer against the measured limit", "",
-                  "Per run, the ratio of a controller's peak (and RMS) e_y to `mpc-measured`'s on the same schedule "
-                  "and run seed; its median and 90th percentile over the runs (the Monte Carlo cases: the "
-                  "references' subset). The best peer is the one of the lowest median peak ratio; the best learned "
-                  "row beside it where there is one.", "", *gaps, ""]
+        lines += [
+            "## The gap each setting leaves: the best peer against the measured limit",
+            "",
+            "Per run, the ratio of a controller's peak (and RMS) e_y to `mpc-measured`'s on the same schedule "
+            "and run seed; its median and 90th percentile over the runs (the Monte Carlo cases: the "
+            "references' subset). The best peer is the one of the lowest median peak ratio; the best learned "
+            "row beside it where there is one.",
+            "",
+            *gaps,
+            "",
+        ]
     for setting in ("limits", "real"):
         table = headline(out, setting)
         if table:
-            lines += [f"## b747 in the {setting} setting, every controller (peak and RMS e_q in deg/s, total "
-                      "variation of u in deg; 0-60 s)", "", *table, ""]
+            lines += [
+                f"## b747 in the {setting} setting, every controller (peak and RMS e_q in deg/s, total "
+                "variation of u in deg; 0-60 s)",
+                "",
+                *table,
+                "",
+            ]
     for setting in ("ideal", "limits"):
         sw = summary["cases"].get(f"sweep_{setting}")
         if sw:
@@ -583,24 +799,36 @@ def render(out: Path) -> Path:
             lines += [f"## ANN high-gain sweep ({setting})", "", gs.to_markdown(), ""]
     fine = summary.get("fine_step")
     if fine:
-        lines += [f"## The fine step (dt = {FINE_DT:g} s)", "",
-                  "At dt = 0.01 s these optima sat on the upper end of a rate (the step, not the loop, limited "
-                  f"them); searched again at dt = {FINE_DT:g} s with the ranges x {0.01 / FINE_DT:g}:", ""]
+        lines += [
+            f"## The fine step (dt = {FINE_DT:g} s)",
+            "",
+            "At dt = 0.01 s these optima sat on the upper end of a rate (the step, not the loop, limited "
+            f"them); searched again at dt = {FINE_DT:g} s with the ranges x {0.01 / FINE_DT:g}:",
+            "",
+        ]
         ends, choices, again_all = fine["ends"], fine.get("choices", {}), fine.get("ends_fine", {})
-        if "b747/ideal" not in ends and "ann" in ends:        # a summary written before the cells
+        if "b747/ideal" not in ends and "ann" in ends:  # a summary written before the cells
             ends, choices, again_all = {"b747/ideal": ends}, {"b747/ideal": choices}, {"b747/ideal": again_all}
         for cell, cell_ends in ends.items():
             for k, v in cell_ends.items():
                 if not v:
                     continue
                 c = choices.get(cell, {}).get(k)
-                kept = "; not searched again" if c is None else (
-                    f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
-                    + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
-                    + f" (the dt = 0.01 values), {c['kept']} kept")
+                kept = (
+                    "; not searched again"
+                    if c is None
+                    else (
+                        f"; at dt = {FINE_DT:g}: J {c['search']:.4f} (search) against "
+                        + ("the same values" if c["earlier"] is None else f"{c['earlier']:.4f}")
+                        + f" (the dt = 0.01 values), {c['kept']} kept"
+                    )
+                )
                 again = again_all.get(cell, {}).get(k)
-                kept += "" if again is None else ("; on an upper end again: " + "; ".join(again) if again else
-                                                  "; inside the wider range")
+                kept += (
+                    ""
+                    if again is None
+                    else ("; on an upper end again: " + "; ".join(again) if again else "; inside the wider range")
+                )
                 lines.append(f"- {cell} `{k}`: {'; '.join(v)}{kept}")
         lines.append("")
     for case in (*CASES, *FINE_CASES):
@@ -615,8 +843,12 @@ def render(out: Path) -> Path:
             lines += compact_table(ordered) + [""]
             for res in ordered:
                 secs = sum(c.seconds for c in res.controllers)
-                lines += [f"### {res.setting} ({res.n} run(s) per controller, {secs:.0f} s)", "", res.table_markdown(),
-                          ""]
+                lines += [
+                    f"### {res.setting} ({res.n} run(s) per controller, {secs:.0f} s)",
+                    "",
+                    res.table_markdown(),
+                    "",
+                ]
     effort = [(s, summary["cases"][f"l1_effort_{s}"]) for s in SETTINGS if f"l1_effort_{s}" in summary["cases"]]
     if effort:
         lines += ["## The best LSTM-based controller against L1 at the same peak |du/dt| (b747 paper-test x 1)", ""]
@@ -625,20 +857,23 @@ def render(out: Path) -> Path:
             rows = large.get(setting, [])
             lstm_rows = [r for r in rows if r["controller"].startswith("ann+")]
             oracle = next((r for r in rows if r["controller"] == "oracle"), None)
-            if oracle is not None:       # every learned row against the same L1 sweep, at its own peak |du/dt|
+            if oracle is not None:  # every learned row against the same L1 sweep, at its own peak |du/dt|
                 for row in sorted(lstm_rows, key=lambda r: r["peak_e_y_median"]):
                     lines.append(effort_text(setting, row, oracle, {**eff, "target_dudt": row["peak_dudt_median"]}))
         lines.append("")
-    for report in sorted((out / "tune").rglob("report.md")):       # the searches behind OUT/tune/tuned.toml
+    for report in sorted((out / "tune").rglob("report.md")):  # the searches behind OUT/tune/tuned.toml
         found = [ln for ln in report.read_text().splitlines() if ln.startswith("- ")]
         where = report.parent.relative_to(out / "tune").as_posix()
         lines += [f"## Tuning: `lstmac tune` into OUT/tune/{where}", "", *found, ""]
     choice = summary.get("tuning_choice", {})
     if choice:
-        lines += ["## Tuning: each search's best against the values tuned.toml had (the lower J on the training "
-                  "schedules is kept and used by the tables)", "",
-                  "| plant / setting / kind | J of the search's best | J of the earlier values | kept |",
-                  "| --- | --- | --- | --- |"]
+        lines += [
+            "## Tuning: each search's best against the values tuned.toml had (the lower J on the training "
+            "schedules is kept and used by the tables)",
+            "",
+            "| plant / setting / kind | J of the search's best | J of the earlier values | kept |",
+            "| --- | --- | --- | --- |",
+        ]
         for k, c in choice.items():
             old = "same values" if c["earlier"] is None else f"{c['earlier']:.4f}"
             lines.append(f"| {k} | {c['search']:.4f} | {old} | {c['kept']} |")
@@ -656,17 +891,21 @@ def write_docs(out: Path, docs: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     total = summary.get("timings", {}).get("total_s")
     commands = "; then ".join(summary.get("commands") or [f"python benchmarks/peers.py --out {out} --docs {docs}"])
-    head = (f"<!-- generated by: {commands} ({'' if total is None else f'{total:.0f} s in all, '}this machine, "
-            f"{time.strftime('%Y-%m-%d')}); figures in docs/figures/benchmark/ -->\n")
+    head = (
+        f"<!-- generated by: {commands} ({'' if total is None else f'{total:.0f} s in all, '}this machine, "
+        f"{time.strftime('%Y-%m-%d')}); figures in docs/figures/benchmark/ -->\n"
+    )
     text = (out / "report.md").read_text()
     atomic_write_text(docs, head + text)
     figs = docs.parent / "figures" / "benchmark"
     figs.mkdir(parents=True, exist_ok=True)
-    for src, dst in (("b747-random/figures/tradeoff_b747_all.png", "tradeoff_b747_random.png"),
-                     ("b747-large/figures/tradeoff_b747_all.png", "tradeoff_b747_paper_test.png"),
-                     ("b747-random/figures/boxes_b747_limits.png", "boxes_b747_random_limits.png"),
-                     ("b747-random/refs/figures/tradeoff_b747_all.png", "tradeoff_b747_random_refs.png"),
-                     ("wing-rock/figures/tradeoff_wing-rock_all.png", "tradeoff_wing_rock.png")):
+    for src, dst in (
+        ("b747-random/figures/tradeoff_b747_all.png", "tradeoff_b747_random.png"),
+        ("b747-large/figures/tradeoff_b747_all.png", "tradeoff_b747_paper_test.png"),
+        ("b747-random/figures/boxes_b747_limits.png", "boxes_b747_random_limits.png"),
+        ("b747-random/refs/figures/tradeoff_b747_all.png", "tradeoff_b747_random_refs.png"),
+        ("wing-rock/figures/tradeoff_wing-rock_all.png", "tradeoff_wing_rock.png"),
+    ):
         if (out / src).exists():
             shutil.copyfile(out / src, figs / dst)
 
@@ -681,21 +920,43 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds of the learned rows")
     ap.add_argument("--networks", nargs="*", default=list(NETWORKS), help="learned compensators to train and run")
-    ap.add_argument("--train-plants", nargs="*", default=list(RECIPES),
-                    help="the plants whose learned rows are trained and run (default: all of RECIPES)")
-    ap.add_argument("--model", action="append", default=[],
-                    help="PLANT:SETTING:KIND=DIR[,DIR...] (SETTING may be *): models given by hand (wing rock's)")
+    ap.add_argument(
+        "--train-plants",
+        nargs="*",
+        default=list(RECIPES),
+        help="the plants whose learned rows are trained and run (default: all of RECIPES)",
+    )
+    ap.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        help="PLANT:SETTING:KIND=DIR[,DIR...] (SETTING may be *): models given by hand (wing rock's)",
+    )
     ap.add_argument("--n", type=int, default=200, help="random schedules of the Monte Carlo benchmark (default 200)")
-    ap.add_argument("--ref-n", type=int, default=10,
-                    help="Monte Carlo schedules (the first ones) that mpc and the clairvoyant run on")
-    ap.add_argument("--ref-cases", nargs="*", default=["b747-random", "wing-rock-random"],
-                    help="the Monte Carlo cases whose first --ref-n schedules mpc and the clairvoyant run on")
+    ap.add_argument(
+        "--ref-n",
+        type=int,
+        default=10,
+        help="Monte Carlo schedules (the first ones) that mpc and the clairvoyant run on",
+    )
+    ap.add_argument(
+        "--ref-cases",
+        nargs="*",
+        default=["b747-random", "wing-rock-random"],
+        help="the Monte Carlo cases whose first --ref-n schedules mpc and the clairvoyant run on",
+    )
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS))
-    ap.add_argument("--cases", nargs="+", default=["sweep", *CASES, "fine", "l1-effort"],
-                    help="the steps to run: sweep, the cases of CASES, fine (the cells of FINE_CELLS searched and run "
-                         f"at dt = {FINE_DT:g}), l1-effort")
+    ap.add_argument(
+        "--cases",
+        nargs="+",
+        default=["sweep", *CASES, "fine", "l1-effort"],
+        help="the steps to run: sweep, the cases of CASES, fine (the cells of FINE_CELLS searched and run "
+        f"at dt = {FINE_DT:g}), l1-effort",
+    )
     ap.add_argument("--tune", action="store_true", help="tune every peer first (OUT/tune), and use its values")
-    ap.add_argument("--trials", type=int, default=None, help="with --tune: trials per search (default 30 per dimension)")
+    ap.add_argument(
+        "--trials", type=int, default=None, help="with --tune: trials per search (default 30 per dimension)"
+    )
     ap.add_argument("--tune-plants", nargs="+", default=["b747", "wing-rock"], help="with --tune: the plants to tune")
     ap.add_argument("--quick", action="store_true", help="a smoke test: tiny training, few runs")
     ap.add_argument("--resume", action="store_true", help="keep the cases OUT already holds")
@@ -719,9 +980,19 @@ def main() -> int:
         print(msg, flush=True)
 
     t0 = time.perf_counter()
-    trained = {plant: train_models(out / "models", plant=plant, seeds=args.seeds, networks=tuple(args.networks),
-                                   quick=args.quick, progress=False) if args.networks else {s: {} for s in SETTINGS}
-               for plant in args.train_plants}
+    trained = {
+        plant: train_models(
+            out / "models",
+            plant=plant,
+            seeds=args.seeds,
+            networks=tuple(args.networks),
+            quick=args.quick,
+            progress=False,
+        )
+        if args.networks
+        else {s: {} for s in SETTINGS}
+        for plant in args.train_plants
+    }
     summary["models"] = trained
     # a resumed run keeps the first run's training time (its own check of the models is counted apart)
     key = "models_s" if "models_s" not in summary["timings"] else "models_check_on_resume_s"
@@ -731,18 +1002,29 @@ def main() -> int:
     tuned_path = None
     if args.tune:
         from lstmac.cli import main as lstmac_main
-        from lstmac.store.io import write_toml
         from lstmac.experiments.tuned import read_tuned
+        from lstmac.store.io import write_toml
 
-        tuned, _ = read_tuned(None)      # what is not searched (ann+lstm's real ANN gains) stays as it is
+        tuned, _ = read_tuned(None)  # what is not searched (ann+lstm's real ANN gains) stays as it is
         for plant in args.tune_plants:
             # `lstmac tune` into OUT/tune/<plant> (<plant>-<setting> for one setting): every finished
             # search is kept there, so an interrupted tune resumes (--resume on a new folder starts it)
             all_settings = list(args.settings) == list(SETTINGS)
             folder = out / "tune" / (plant if all_settings else f"{plant}-{args.settings[0]}")
             t0 = time.perf_counter()
-            cmd = ["tune", "--plant", plant, "--controllers", *PEERS[1:], "--out", str(folder), "--resume", "--quiet",
-                   "--setting", "all" if all_settings else args.settings[0]]
+            cmd = [
+                "tune",
+                "--plant",
+                plant,
+                "--controllers",
+                *PEERS[1:],
+                "--out",
+                str(folder),
+                "--resume",
+                "--quiet",
+                "--setting",
+                "all" if all_settings else args.settings[0],
+            ]
             if len(args.settings) not in (1, len(SETTINGS)):
                 raise SystemExit("--tune takes one setting or all of them")
             if args.trials is not None:
@@ -757,7 +1039,8 @@ def main() -> int:
                         choice = keep_better(plant_key, setting, kind, earlier, tables, folder)
                         summary.setdefault("tuning_choice", {})[f"{plant_key}/{setting}/{kind}"] = choice
                         tuned.setdefault(plant_key, {}).setdefault(setting, {})[kind] = (
-                            earlier if choice["kept"] == "earlier" else tables)
+                            earlier if choice["kept"] == "earlier" else tables
+                        )
             key = f"tune_{plant}_s"
             summary["timings"][key] = summary["timings"].get(key, 0.0) + time.perf_counter() - t0
         tuned_path = str(out / "tune" / "tuned.toml")
@@ -774,29 +1057,46 @@ def main() -> int:
             write_json(out / "summary.json", summary)
 
     n = 4 if args.quick else args.n
-    for case, (plant, sched, _) in CASES.items():
+    for case, (plant, _sched, _) in CASES.items():
         if case not in args.cases:
             continue
         for setting in args.settings:
             saved = out / case / f"benchmark_{plant}_{setting}.json"
             refs_file = out / case / f"refs_{plant}_{setting}.json"
             # a resumed run takes back every row that would be the same (only what changed runs again)
-            before = BenchmarkResult.from_dict(json.loads(saved.read_text())) if args.resume and saved.exists() else None
-            before_refs = (BenchmarkResult.from_dict(json.loads(refs_file.read_text()))
-                           if before is not None and refs_file.exists() else None)
+            before = (
+                BenchmarkResult.from_dict(json.loads(saved.read_text())) if args.resume and saved.exists() else None
+            )
+            before_refs = (
+                BenchmarkResult.from_dict(json.loads(refs_file.read_text()))
+                if before is not None and refs_file.exists()
+                else None
+            )
             models = dict(trained.get(plant, {}).get(setting, {}))
             models.update(extra_models(args.model, plant, setting))
             t0 = time.perf_counter()
             ref_n = min(args.ref_n, n) if case in args.ref_cases else 0
-            res, sub = run_case(case, setting, models=models, n=n, ref_n=ref_n, tuned_path=tuned_path, log=log,
-                                saved=before, saved_refs=before_refs)
+            res, sub = run_case(
+                case,
+                setting,
+                models=models,
+                n=n,
+                ref_n=ref_n,
+                tuned_path=tuned_path,
+                log=log,
+                saved=before,
+                saved_refs=before_refs,
+            )
             if before is not None:
                 ran = [c for c in res.controllers if not any(c is o for o in before.controllers)]
-                if sub is not None and before_refs is not None:     # (the subset's other rows are res's)
-                    ran += [c for c in sub.controllers if c.kind in REFS[1:]
-                            and not any(c is o for o in before_refs.controllers)]
+                if sub is not None and before_refs is not None:  # (the subset's other rows are res's)
+                    ran += [
+                        c
+                        for c in sub.controllers
+                        if c.kind in REFS[1:] and not any(c is o for o in before_refs.controllers)
+                    ]
                 if not ran and (sub is None) == (before_refs is None):
-                    continue                   # every row taken back: the case stands as it was
+                    continue  # every row taken back: the case stands as it was
                 key = f"{case}_{setting}_rerun_s"
                 summary["timings"][key] = summary["timings"].get(key, 0.0) + time.perf_counter() - t0
             else:
@@ -805,7 +1105,7 @@ def main() -> int:
             if sub is not None:
                 (out / case / "refs").mkdir(parents=True, exist_ok=True)
                 write_json(out / case / f"refs_{plant}_{setting}.json", sub.to_dict())
-            write_json(saved, res.to_dict())      # last: a case counts as done once its table is saved
+            write_json(saved, res.to_dict())  # last: a case counts as done once its table is saved
             summary["cases"][f"{case}_{setting}"] = res.summary()
             write_json(out / "summary.json", summary)
             log(res.table_markdown())
@@ -818,15 +1118,19 @@ def main() -> int:
             plant, setting = cell.split("/")
             fine_tables = tuned_tables(plant, setting, fine_path)
             ends_fine[cell] = {k: on_upper_end(k, fine_tables.get(k, {}), dt=FINE_DT) for k in cell_choices}
-        summary["fine_step"] = {"dt": FINE_DT, "ends": ends, "tuned": fine_path, "choices": choices,
-                                "ends_fine": ends_fine}
+        summary["fine_step"] = {
+            "dt": FINE_DT,
+            "ends": ends,
+            "tuned": fine_path,
+            "choices": choices,
+            "ends_fine": ends_fine,
+        }
         for case, (plant, _, _, settings) in FINE_CASES.items():
             for setting in settings:
                 if setting not in args.settings:
                     continue
                 runs = FINE_N if plant == "b747" else FINE_N // 2
-                res = run_fine(out, case, setting, fine_path, n=4 if args.quick else runs, log=log,
-                               resume=args.resume)
+                res = run_fine(out, case, setting, fine_path, n=4 if args.quick else runs, log=log, resume=args.resume)
                 summary["cases"][f"{case}_{setting}"] = res.summary()
                 log(res.table_markdown())
         summary["timings"]["fine_s"] = summary["timings"].get("fine_s", 0.0) + time.perf_counter() - t0
@@ -838,12 +1142,26 @@ def main() -> int:
             lstm_rows = [r for r in res.summary() if r["controller"].startswith("ann+")]
             oracle = next((r for r in res.summary() if r["controller"] == "oracle"), None)
             prev = summary["cases"].get(f"l1_effort_{setting}")
-            if not lstm_rows or oracle is None or (args.resume and prev is not None and prev.get("l1_settings", {})
-                                                   == l1_base("b747", setting, tuned_path)):
+            if (
+                not lstm_rows
+                or oracle is None
+                or (
+                    args.resume
+                    and prev is not None
+                    and prev.get("l1_settings", {}) == l1_base("b747", setting, tuned_path)
+                )
+            ):
                 continue
             best = min(lstm_rows, key=lambda r: r["peak_e_y_median"])
-            eff = l1_at_effort("b747", setting, best["peak_dudt_median"], [1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100],
-                               "paper-test", 1.0, tuned_path)
+            eff = l1_at_effort(
+                "b747",
+                setting,
+                best["peak_dudt_median"],
+                [1, 2, 3, 5, 7, 10, 15, 20, 30, 50, 70, 100],
+                "paper-test",
+                1.0,
+                tuned_path,
+            )
             summary["cases"][f"l1_effort_{setting}"] = eff
             log(effort_text(setting, best, oracle, eff))
         summary["timings"]["l1_effort_s"] = summary["timings"].get("l1_effort_s", 0.0) + time.perf_counter() - t0
@@ -851,9 +1169,19 @@ def main() -> int:
     summary["timings"]["total_s"] = sum(v for k, v in summary["timings"].items() if k != "total_s")
     write_json(out / "summary.json", summary)
     render(out)
-    write_json(out / "run.json", run_metadata(seed=0, seeds=args.seeds, models=trained, extra_models=args.model,
-                                              n=n, ref_n=args.ref_n, tuned=tuned_path or "lstmac/config/presets/tuned.toml",
-                                              total_s=summary["timings"]["total_s"]))
+    write_json(
+        out / "run.json",
+        run_metadata(
+            seed=0,
+            seeds=args.seeds,
+            models=trained,
+            extra_models=args.model,
+            n=n,
+            ref_n=args.ref_n,
+            tuned=tuned_path or "lstmac/config/presets/tuned.toml",
+            total_s=summary["timings"]["total_s"],
+        ),
+    )
     if args.docs:
         write_docs(out, args.docs)
     print(f"wrote {out / 'report.md'} in {summary['timings']['total_s']:.0f} s")

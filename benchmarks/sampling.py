@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from lstmac.config.assembly import build
-from lstmac.store.io import atomic_write_text
 from lstmac.core.metrics import RAD2DEG
 from lstmac.core.plant import get_plant
+from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.benchmark import tuned_tables
 from lstmac.experiments.common import fmt, markdown_table
 from lstmac.experiments.setup import controller_config
-from lstmac.core.uncertainty import get_uncertainty
+from lstmac.store.io import atomic_write_text
 
 sys.path.insert(0, str(Path(__file__).parent))
 from peers import CASE_DURATION, PEERS, references_for  # noqa: E402
@@ -51,8 +51,7 @@ def run(plant: str, kind: str, setting: str, sampling: str, tuned: dict) -> dict
     out = int(np.argmax(np.abs(pl.C_p[:, 0])))
     conv = RAD2DEG if pl.state_units[out].startswith("rad") else 1.0
     y = e[:, out] * conv
-    return {"peak": float(np.max(np.abs(y))), "rms": float(np.sqrt(np.mean(y ** 2))),
-            "seconds": time.perf_counter() - t0}
+    return {"peak": float(np.max(np.abs(y))), "rms": float(np.sqrt(np.mean(y**2))), "seconds": time.perf_counter() - t0}
 
 
 def main() -> int:
@@ -67,8 +66,10 @@ def main() -> int:
     t0 = time.perf_counter()
     for kind in args.controllers:
         rows[kind] = {s: run(args.plant, kind, args.setting, s, tuned) for s in ("stage", "step")}
-        print(f"{kind}: " + "; ".join(f"{s} peak {v['peak']:.4f} RMS {v['rms']:.4f}" for s, v in rows[kind].items()),
-              flush=True)
+        print(
+            f"{kind}: " + "; ".join(f"{s} peak {v['peak']:.4f} RMS {v['rms']:.4f}" for s, v in rows[kind].items()),
+            flush=True,
+        )
     lim = {s: (rows.get("oracle-measured", {}).get(s), rows.get("mpc-measured", {}).get(s)) for s in ("stage", "step")}
 
     def x(v: dict, ref: dict | None, key: str) -> str:
@@ -79,17 +80,24 @@ def main() -> int:
         row = [f"`{kind}`"]
         for s in ("stage", "step"):
             om, mm = lim[s]
-            row += [fmt(per[s]["peak"], 4) + x(per[s], om, "peak") + x(per[s], mm, "peak"),
-                    fmt(per[s]["rms"], 4) + x(per[s], mm, "rms")]
+            row += [
+                fmt(per[s]["peak"], 4) + x(per[s], om, "peak") + x(per[s], mm, "peak"),
+                fmt(per[s]["rms"], 4) + x(per[s], mm, "rms"),
+            ]
         table.append(row)
     pl = get_plant(args.plant)
     sched, scale = TEST[args.plant]
     unit = "deg/s" if args.plant == "b747" else "deg"
-    lines = [f"# Both samplings: {args.plant}, {sched} x {scale:g}, {args.setting} (e_{pl.output_names[0]} in {unit})",
-             "", f"`python benchmarks/sampling.py --plant {args.plant} --setting {args.setting}`, "
-             f"{time.perf_counter() - t0:.0f} s. Peak [x oracle-measured, x mpc-measured] and RMS [x mpc-measured] "
-             "of the same sampling; every peer at its tuned values (tuned.toml).", "",
-             *markdown_table(["controller", "stage: peak", "stage: RMS", "step: peak", "step: RMS"], table), ""]
+    lines = [
+        f"# Both samplings: {args.plant}, {sched} x {scale:g}, {args.setting} (e_{pl.output_names[0]} in {unit})",
+        "",
+        f"`python benchmarks/sampling.py --plant {args.plant} --setting {args.setting}`, "
+        f"{time.perf_counter() - t0:.0f} s. Peak [x oracle-measured, x mpc-measured] and RMS [x mpc-measured] "
+        "of the same sampling; every peer at its tuned values (tuned.toml).",
+        "",
+        *markdown_table(["controller", "stage: peak", "stage: RMS", "step: peak", "step: RMS"], table),
+        "",
+    ]
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"sampling_{args.plant}_{args.setting}"
     atomic_write_text(stem.with_suffix(".md"), "\n".join(lines))

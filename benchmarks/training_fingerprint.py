@@ -26,11 +26,27 @@ from lstmac.training.trainer import Trainer
 def main(out: str) -> None:
     exp = build(controller_config("b747", "ann", "limits"))
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
-    hp = TrainHyperparams.defaults(episodes=3, ramp_episodes=1, duration=6.0, hidden_size=8, val_every=2,
-                                   val_scales=(0.5,), val_random=1, checkpoint_every=2, offset_samples=50,
-                                   rate_info=True)
-    tr = Trainer(exp.design, exp.components[0], (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
-                 unc, hp, [0], actuator=exp.actuator)
+    hp = TrainHyperparams.defaults(
+        episodes=3,
+        ramp_episodes=1,
+        duration=6.0,
+        hidden_size=8,
+        val_every=2,
+        val_scales=(0.5,),
+        val_random=1,
+        checkpoint_every=2,
+        offset_samples=50,
+        rate_info=True,
+    )
+    tr = Trainer(
+        exp.design,
+        exp.components[0],
+        (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
+        unc,
+        hp,
+        [0],
+        actuator=exp.actuator,
+    )
     state = tr.train(progress=False)
     np.save(out, np.concatenate([np.ravel(np.asarray(x)) for x in jax.tree.leaves(state.params)]))
     print([r["loss"] for r in state.log])

@@ -37,7 +37,7 @@ jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 
 
 def pytest_sessionfinish(session, exitstatus):
-    if not hasattr(session.config, "workerinput"):       # the controller, once every worker is done
+    if not hasattr(session.config, "workerinput"):  # the controller, once every worker is done
         shutil.rmtree(_CACHE, ignore_errors=True)
 
 

@@ -16,34 +16,40 @@ from lstmac.training.runs import run_training
 
 def _err(capsys) -> str:
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err, err                      # one line
+    assert "\n" not in err, err  # one line
     return err
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--seed", str(2**64)], "seed"),
-    (["--seed", "-1"], "seed"),
-    (["--dt", "1e-7"], "would record"),
-    (["--scale", "nan"], "scale"),
-    (["--duration", "0.005", "--dt", "0.01"], "whole number of steps"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--seed", str(2**64)], "seed"),
+        (["--seed", "-1"], "seed"),
+        (["--dt", "1e-7"], "would record"),
+        (["--scale", "nan"], "scale"),
+        (["--duration", "0.005", "--dt", "0.01"], "whole number of steps"),
+    ],
+)
 def test_cli_refuses_bad_flags_in_one_line(tmp_path, capsys, args, fragment):
     assert main(["simulate", *args, "--no-figures", "--out", str(tmp_path / "o")]) == 2
     assert fragment in _err(capsys)
 
 
-@pytest.mark.parametrize("toml, fragment", [
-    ("[reference]\nt_start = nan\n", "reference.t_start"),
-    ("[controller.ann]\nV0_low = nan\n", "V0_low"),
-    ("[controller.ann]\nn_hidden = 100000000\n", "n_hidden"),
-    ("[train]\nhidden_size = 100000\n", "hidden_size"),
-    ("[metrics]\nwindows = [[10.0, 5.0]]\n", "run forwards"),
-    ("[metrics]\nwindows = [[500.0, 600.0]]\n", "outside the run"),
-    ("seed = 1.5\n", "seed"),
-    ("[controller]\nkind = \"ann+ann\"\n", "twice"),
-    ("[controller.nope]\nx = 1\n", "unknown table [controller.nope]"),
-    ("[reference]\nkind = \"custom\"\nexpr = \"1/(t - 150)\"\n[simulation]\nduration = 200.0\n", "command r(t)"),
-])
+@pytest.mark.parametrize(
+    "toml, fragment",
+    [
+        ("[reference]\nt_start = nan\n", "reference.t_start"),
+        ("[controller.ann]\nV0_low = nan\n", "V0_low"),
+        ("[controller.ann]\nn_hidden = 100000000\n", "n_hidden"),
+        ("[train]\nhidden_size = 100000\n", "hidden_size"),
+        ("[metrics]\nwindows = [[10.0, 5.0]]\n", "run forwards"),
+        ("[metrics]\nwindows = [[500.0, 600.0]]\n", "outside the run"),
+        ("seed = 1.5\n", "seed"),
+        ('[controller]\nkind = "ann+ann"\n', "twice"),
+        ("[controller.nope]\nx = 1\n", "unknown table [controller.nope]"),
+        ('[reference]\nkind = "custom"\nexpr = "1/(t - 150)"\n[simulation]\nduration = 200.0\n', "command r(t)"),
+    ],
+)
 def test_cli_refuses_bad_configs_in_one_line(tmp_path, capsys, toml, fragment):
     cfg = tmp_path / "c.toml"
     cfg.write_text(toml)
@@ -69,8 +75,12 @@ def test_stale_figures_of_an_earlier_run_are_removed(tmp_path, capsys):
     (out / "mine.txt").write_text("a user's own file")
     assert main(["simulate", "--duration", "4", "--no-figures", "--out", str(out)]) == 0
     assert not (out / "errors.png").exists() and (out / "mine.txt").exists()
-    assert set(json.loads((out / "outputs.json").read_text())["files"]) == {"metrics.json", "trajectory.csv",
-                                                                             "run.json", "config.toml"}
+    assert set(json.loads((out / "outputs.json").read_text())["files"]) == {
+        "metrics.json",
+        "trajectory.csv",
+        "run.json",
+        "config.toml",
+    }
 
 
 def test_internal_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
@@ -115,12 +125,23 @@ def test_python_api_misuse_is_named(b747_design, short_schedule):
         res.metrics([(5.0, 6.0)])
 
 
-TINY = {"train": {"episodes": 2, "ramp_episodes": 1, "duration": 4.0, "hidden_size": 4, "val_every": 1,
-                  "val_scales": [0.5], "val_random": 0, "checkpoint_every": 100, "normalisation_runs": 3,
-                  "offset_samples": 20}}
+TINY = {
+    "train": {
+        "episodes": 2,
+        "ramp_episodes": 1,
+        "duration": 4.0,
+        "hidden_size": 4,
+        "val_every": 1,
+        "val_scales": [0.5],
+        "val_random": 0,
+        "checkpoint_every": 100,
+        "normalisation_runs": 3,
+        "offset_samples": 20,
+    }
+}
 
 
-@pytest.mark.slow   # about 50 s: the end-to-end tier keeps the default tier under 8 minutes
+@pytest.mark.slow  # about 50 s: the end-to-end tier keeps the default tier under 8 minutes
 def test_training_folders_refuse_clearly_and_write_nothing(tmp_path, b747_design):
     cfg = L.load_config(None, TINY)
     # a bad --init-model is found before the normalisation runs

@@ -25,16 +25,22 @@ def blocks(page: str) -> list[tuple[str, str, str]]:
 
 
 #: every page of the site with a block that runs (bash or python)
-GUIDE = sorted(p.name for p in (ROOT / "docs").glob("*.md") if any(lang in ("bash", "python") for lang, _, _ in
-                                                                   blocks(p.name)))
+GUIDE = sorted(
+    p.name for p in (ROOT / "docs").glob("*.md") if any(lang in ("bash", "python") for lang, _, _ in blocks(p.name))
+)
 
 
 @pytest.mark.slow
 def test_the_guide_builds_strict(tmp_path):
     pytest.importorskip("mkdocs")
-    res = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600,
-                         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    res = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     pages = list((tmp_path / "site").rglob("index.html"))
     assert len(pages) >= 25
@@ -88,7 +94,7 @@ def test_the_guide_pages_have_blocks_that_run():
     assert sum(lang in ("bash", "python") for p in GUIDE for lang, _, _ in blocks(p)) >= 15
     assert sum(lang == "toml" and "title=" in attrs for p in GUIDE for lang, attrs, _ in blocks(p)) >= 2
     langs = {lang for p in (ROOT / "docs").glob("*.md") for lang, _, _ in blocks(p.name)}
-    assert langs <= {"bash", "python", "console", "toml", "text"}, langs     # nothing runs unnoticed
+    assert langs <= {"bash", "python", "console", "toml", "text"}, langs  # nothing runs unnoticed
 
 
 DRIVER = """
@@ -113,22 +119,33 @@ for line in sys.stdin:
 @pytest.mark.slow
 @pytest.mark.parametrize("page", GUIDE)
 def test_the_code_blocks_of_the_guide_run(page, tmp_path):
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
-           "MPLBACKEND": "Agg"}
+    env = {
+        **os.environ,
+        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+        "MPLBACKEND": "Agg",
+    }
     env.pop("LSTMAC_FAULT", None)
     err = open(tmp_path / "python-stderr.txt", "w")
-    py = subprocess.Popen([sys.executable, "-c", DRIVER], cwd=tmp_path, env=env, stdin=subprocess.PIPE,
-                          stdout=subprocess.PIPE, stderr=err, text=True)
+    py = subprocess.Popen(
+        [sys.executable, "-c", DRIVER],
+        cwd=tmp_path,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=err,
+        text=True,
+    )
     ran = 0
     try:
-        for lang, attrs, code in blocks(page):     # in the page's order, python in one interpreter
+        for lang, attrs, code in blocks(page):  # in the page's order, python in one interpreter
             if lang == "toml":
                 m = re.search(r'title="([^"]+)"', attrs)
                 if m:
                     (tmp_path / m.group(1)).write_text(code)
             elif lang == "bash":
-                res = subprocess.run(["bash", "-e", "-c", code], cwd=tmp_path, env=env, capture_output=True,
-                                     text=True, timeout=900)
+                res = subprocess.run(
+                    ["bash", "-e", "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900
+                )
                 assert res.returncode == 0, f"{page}: {code}\n{res.stderr[-3000:]}"
                 ran += 1
             elif lang == "python":
@@ -136,11 +153,14 @@ def test_the_code_blocks_of_the_guide_run(page, tmp_path):
                 py.stdin.flush()
                 while True:
                     line = py.stdout.readline()
-                    assert line, f"{page}: the interpreter ended: {(tmp_path / 'python-stderr.txt').read_text()[-3000:]}"
+                    assert line, (
+                        f"{page}: the interpreter ended: {(tmp_path / 'python-stderr.txt').read_text()[-3000:]}"
+                    )
                     if line.startswith("#--OK--"):
                         break
-                    assert not line.startswith("#--FAIL--"), \
+                    assert not line.startswith("#--FAIL--"), (
                         f"{page}: {code}\n{(tmp_path / 'python-stderr.txt').read_text()[-3000:]}"
+                    )
                 ran += 1
     finally:
         py.stdin.close()

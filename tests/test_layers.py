@@ -18,8 +18,15 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "lstmac"
 
-UTILITIES = {"lstmac._errors", "lstmac._jax", "lstmac._strict", "lstmac._threads", "lstmac._faults",
-             "lstmac._version", "lstmac.store.io"}
+UTILITIES = {
+    "lstmac._errors",
+    "lstmac._jax",
+    "lstmac._strict",
+    "lstmac._threads",
+    "lstmac._faults",
+    "lstmac._version",
+    "lstmac.store.io",
+}
 ORDER = ["core", "controllers", "references", "store", "config", "training", "experiments", "paper", "speed", "top"]
 
 
@@ -56,8 +63,9 @@ def imports(path: Path) -> list[tuple[int, str]]:
                 continue
             for a in node.names:  # ``from lstmac.core import plots`` names the module lstmac.core.plots
                 sub = f"{base}.{a.name}"
-                is_module = (SRC.parent / Path(*sub.split("."))).with_suffix(".py").exists() or \
-                    (SRC.parent / Path(*sub.split("."))).is_dir()
+                is_module = (SRC.parent / Path(*sub.split("."))).with_suffix(".py").exists() or (
+                    SRC.parent / Path(*sub.split("."))
+                ).is_dir()
                 out.append((node.lineno, sub if is_module else base))
     return out
 
@@ -84,9 +92,14 @@ def test_a_module_imports_only_its_layer_and_those_below(path: Path) -> None:
 
 def test_the_truth_reaches_the_references_alone() -> None:
     """``Context.truth`` (the true uncertainty) is read in the loop and in ``references/`` only."""
-    readers = sorted(module_name(p) for p in SOURCES if ".truth" in p.read_text()
-                     and layer_of(module_name(p)) not in ("references",) and module_name(p) != "lstmac.core.simulator"
-                     and module_name(p) != "lstmac.core.component")
+    readers = sorted(
+        module_name(p)
+        for p in SOURCES
+        if ".truth" in p.read_text()
+        and layer_of(module_name(p)) not in ("references",)
+        and module_name(p) != "lstmac.core.simulator"
+        and module_name(p) != "lstmac.core.component"
+    )
     assert not readers, f"modules outside references/ read the truth: {readers}"
 
 

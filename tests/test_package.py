@@ -63,8 +63,16 @@ def test_reading_a_config_never_imports_the_trainer():
     for module in ("lstmac.config.schema", "lstmac.config.training"):
         deps = _closure(module)
         assert "lstmac.config.training" in deps or module == "lstmac.config.training"
-        banned = {"lstmac.training.trainer", "lstmac.training.seeds", "lstmac.training.runs", "lstmac.config.assembly",
-                  "lstmac.core.simulator", "optax", "concurrent.futures", "threading"}
+        banned = {
+            "lstmac.training.trainer",
+            "lstmac.training.seeds",
+            "lstmac.training.runs",
+            "lstmac.config.assembly",
+            "lstmac.core.simulator",
+            "optax",
+            "concurrent.futures",
+            "threading",
+        }
         assert not deps & banned, (module, deps & banned)
 
 
@@ -79,8 +87,8 @@ def test_one_max_seed_and_the_version_read_without_the_package():
 
 def test_every_plant_preset_has_its_experiments():
     """A plant preset brings its schedule, command and design to every command."""
-    from lstmac.core.plant import PLANT_PRESETS
     from lstmac.config.schema import PLANT_EXPERIMENTS, load_config
+    from lstmac.core.plant import PLANT_PRESETS
 
     assert set(PLANT_EXPERIMENTS) == set(PLANT_PRESETS)
     wr = load_config(None, {"plant": {"preset": "wing-rock"}}, command="simulate")
@@ -130,11 +138,13 @@ def test_import_changes_no_process_state():
     """Importing lstmac sets float64 only: no XLA device flags, no matplotlib backend."""
     import os
 
-    code = ("import os, lstmac, lstmac.core.plots, lstmac.paper.reproduce, matplotlib, jax; "
-            "print(os.environ.get('XLA_FLAGS'), len(jax.devices('cpu')), jax.config.jax_enable_x64, "
-            "matplotlib.get_backend())")
+    code = (
+        "import os, lstmac, lstmac.core.plots, lstmac.paper.reproduce, matplotlib, jax; "
+        "print(os.environ.get('XLA_FLAGS'), len(jax.devices('cpu')), jax.config.jax_enable_x64, "
+        "matplotlib.get_backend())"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "LSTMAC_CPU_DEVICES")} | {"MPLBACKEND": "svg"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    ).stdout.split()
     assert out == ["None", "1", "True", "svg"]
-
-

@@ -24,10 +24,6 @@ process-wide state; :func:`configure_cpu_devices` (called by the command line) s
 batches over one XLA CPU device per core.
 """
 
-from lstmac._jax import configure_cpu_devices  # (enables float64 first)
-
-from lstmac._version import __version__  # noqa: F401  (lstmac.__version__)
-
 from lstmac._errors import (
     CheckpointError,
     ConfigError,
@@ -37,37 +33,102 @@ from lstmac._errors import (
     PlantError,
     SimulationDiverged,
 )
-from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
-from lstmac.core.sensors import Sensors
-from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.controllers import AdaptiveNN, Compensator, Component, Context, LSTMCompensator, LSTMNet, RobustifyingTerm
-from lstmac.references.oracle import Oracle
+from lstmac._jax import configure_cpu_devices  # (enables float64 first)
+from lstmac._version import __version__  # noqa: F401  (lstmac.__version__)
+from lstmac.config import Config, build, load_config
+from lstmac.config.assembly import register_plant
+from lstmac.controllers import (
+    AdaptiveNN,
+    Compensator,
+    Component,
+    Context,
+    LSTMCompensator,
+    LSTMNet,
+    RobustifyingTerm,
+    register,
+)
 from lstmac.controllers import kinds as controller_kinds
-from lstmac.controllers import register
-from lstmac.core.plant import ActuatorLimits, LinearPlant, b747, get_plant, matching_gain
+from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
+from lstmac.core.plant import ActuatorLimits, LinearPlant, b747, get_plant, matching_gain
 from lstmac.core.result import BatchResult, SimulationResult
+from lstmac.core.sensors import Sensors
 from lstmac.core.signals import Role
 from lstmac.core.simulator import SIGNALS, RolloutFn, Runs, Simulator, Trajectory, execute
 from lstmac.core.solvers import RK4, Euler, Solver
 from lstmac.core.uncertainty import Segment, Uncertainty, get_uncertainty
-from lstmac.training import TrainConfig, TrainHyperparams
-from lstmac.training.trainer import Trainer
-from lstmac.store.model import LoadedModel, load_model, save_model
-from lstmac.config import Config, build, load_config
-from lstmac.config.assembly import register_plant
 from lstmac.paper.evaluation import Evaluation, evaluate_models
+from lstmac.references.oracle import Oracle
+from lstmac.store.model import LoadedModel, load_model, save_model
+from lstmac.training import TrainConfig, TrainHyperparams
 from lstmac.training.normalisation import Normalisation, normalisation_constants
 from lstmac.training.runs import TrainingRun, run_training
+from lstmac.training.trainer import Trainer
 
 __all__ = [
-    "Actuator", "ActuatorLimits", "AdaptiveNN", "BatchResult", "CheckpointError", "ClosedLoopDesign", "Compensator",
-    "Component", "Config", "ConfigError", "Context", "CustomReference", "DesignError", "Doublet", "Euler", "Evaluation",
-    "ExpressionError", "IdealActuator", "LSTMCompensator", "LSTMNet", "LinearPlant", "LoadedModel", "LstmacError",
-    "Normalisation", "Oracle", "PlantError", "RK4", "Reference", "RobustifyingTerm", "Role", "RolloutFn", "Runs",
-    "SIGNALS", "SaturatingActuator", "Sensors", "Segment", "SimulationDiverged", "SimulationResult", "Simulator", "Solver",
-    "SquareWave", "Step", "TrainConfig", "TrainHyperparams", "Trainer", "TrainingRun", "Trajectory", "Uncertainty",
-    "b747", "build", "configure_cpu_devices", "register_plant", "controller_kinds", "evaluate_models", "execute", "get_plant",
-    "get_uncertainty", "load_config", "load_model", "matching_gain", "normalisation_constants", "register",
-    "run_training", "save_model",
+    "Actuator",
+    "ActuatorLimits",
+    "AdaptiveNN",
+    "BatchResult",
+    "CheckpointError",
+    "ClosedLoopDesign",
+    "Compensator",
+    "Component",
+    "Config",
+    "ConfigError",
+    "Context",
+    "CustomReference",
+    "DesignError",
+    "Doublet",
+    "Euler",
+    "Evaluation",
+    "ExpressionError",
+    "IdealActuator",
+    "LSTMCompensator",
+    "LSTMNet",
+    "LinearPlant",
+    "LoadedModel",
+    "LstmacError",
+    "Normalisation",
+    "Oracle",
+    "PlantError",
+    "RK4",
+    "Reference",
+    "RobustifyingTerm",
+    "Role",
+    "RolloutFn",
+    "Runs",
+    "SIGNALS",
+    "SaturatingActuator",
+    "Sensors",
+    "Segment",
+    "SimulationDiverged",
+    "SimulationResult",
+    "Simulator",
+    "Solver",
+    "SquareWave",
+    "Step",
+    "TrainConfig",
+    "TrainHyperparams",
+    "Trainer",
+    "TrainingRun",
+    "Trajectory",
+    "Uncertainty",
+    "b747",
+    "build",
+    "configure_cpu_devices",
+    "register_plant",
+    "controller_kinds",
+    "evaluate_models",
+    "execute",
+    "get_plant",
+    "get_uncertainty",
+    "load_config",
+    "load_model",
+    "matching_gain",
+    "normalisation_constants",
+    "register",
+    "run_training",
+    "save_model",
 ]

@@ -45,8 +45,8 @@ def _models(model: Any, prefix: str, out: list[tuple[str, type[BaseModel]]]) -> 
 
 def config_reference() -> str:
     """Markdown: every table and key of a config file, with its type, default and description."""
-    from lstmac.controllers.registry import config_for, kinds
     from lstmac.config.schema import Config
+    from lstmac.controllers.registry import config_for, kinds
 
     tables: list[tuple[str, type[BaseModel]]] = []
     _models(Config, "", tables)
@@ -55,11 +55,15 @@ def config_reference() -> str:
         if model is not None:
             _models(model, f"controller.{kind}", tables)
     seen = set()
-    lines = ["# Config reference", "",
-             "Generated from the pydantic models (`lstmac.config.schema.Config`, the controllers' config models and "
-             "`lstmac.config.training.TrainConfig`) when the guide is built: every key a config file may set, its "
-             "type, its default and what it means. Unknown keys are errors; values are SI (radians). "
-             "See [Configuration files](../configuration.md) for how the layers merge.", ""]
+    lines = [
+        "# Config reference",
+        "",
+        "Generated from the pydantic models (`lstmac.config.schema.Config`, the controllers' config models and "
+        "`lstmac.config.training.TrainConfig`) when the guide is built: every key a config file may set, its "
+        "type, its default and what it means. Unknown keys are errors; values are SI (radians). "
+        "See [Configuration files](../configuration.md) for how the layers merge.",
+        "",
+    ]
     for prefix, model in tables:
         if prefix in seen:
             continue
@@ -71,15 +75,25 @@ def config_reference() -> str:
             lines += [_cell(doc), ""]
         lines += ["| key | type | default | description |", "| --- | --- | --- | --- |"]
         for name, field in model.model_fields.items():
-            sub = next((a for a in (field.annotation, *typing.get_args(field.annotation))
-                        if isinstance(a, type) and issubclass(a, BaseModel)), None)
+            sub = next(
+                (
+                    a
+                    for a in (field.annotation, *typing.get_args(field.annotation))
+                    if isinstance(a, type) and issubclass(a, BaseModel)
+                ),
+                None,
+            )
             if sub is not None:
                 key = f"{prefix}.{name}" if prefix else name
-                lines.append(f"| `{field.alias or name}` | table | the table `[{key}]` below | "
-                             f"{_cell(field.description or '')} |")
+                lines.append(
+                    f"| `{field.alias or name}` | table | the table `[{key}]` below | "
+                    f"{_cell(field.description or '')} |"
+                )
                 continue
-            lines.append(f"| `{field.alias or name}` | {_cell(_type(field.annotation))} | {_cell(_default(field))} | "
-                         f"{_cell(field.description or '')} |")
+            lines.append(
+                f"| `{field.alias or name}` | {_cell(_type(field.annotation))} | {_cell(_default(field))} | "
+                f"{_cell(field.description or '')} |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -89,18 +103,32 @@ def cli_reference() -> str:
     from lstmac.cli import build_parser
 
     parser = build_parser()
-    lines = ["# Command-line reference", "",
-             "Generated from the parsers of `lstmac.cli` when the guide is built. Every command also takes "
-             "`--debug` (the traceback of an error). Exit status: 0 done, 2 a user error (one line on stderr), "
-             "1 an internal error, 130 interrupted.", ""]
+    lines = [
+        "# Command-line reference",
+        "",
+        "Generated from the parsers of `lstmac.cli` when the guide is built. Every command also takes "
+        "`--debug` (the traceback of an error). Exit status: 0 done, 2 a user error (one line on stderr), "
+        "1 an internal error, 130 interrupted.",
+        "",
+    ]
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     done = set()
     for name, p in sub.choices.items():
         if id(p) in done:
             continue
         done.add(id(p))
-        lines += [f"## `lstmac {name}`", "", _cell(p.description or ""), "", "```text", p.format_usage().strip(), "```",
-                  "", "| option | meaning |", "| --- | --- |"]
+        lines += [
+            f"## `lstmac {name}`",
+            "",
+            _cell(p.description or ""),
+            "",
+            "```text",
+            p.format_usage().strip(),
+            "```",
+            "",
+            "| option | meaning |",
+            "| --- | --- |",
+        ]
         for act in p._actions:
             if isinstance(act, argparse._HelpAction) or act.dest == "debug":
                 continue

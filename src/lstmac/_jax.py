@@ -16,9 +16,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp
-import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+import jax.numpy as jnp  # noqa: E402  (after float64 is on)
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 Array = jax.Array
 FLOAT = jnp.float64
@@ -125,6 +125,15 @@ def replicate(tree, size: int):
     return jax.tree.map(lambda x: jax.device_put(x, replicated) if isinstance(x, (jax.Array, np.ndarray)) else x, tree)
 
 
-__all__ = ["Array", "FLOAT", "batch_devices", "configure_cpu_devices", "enable_compilation_cache", "jax", "jnp",
-           "replicate", "shard_batch",
-           "task_device"]
+__all__ = [
+    "Array",
+    "FLOAT",
+    "batch_devices",
+    "configure_cpu_devices",
+    "enable_compilation_cache",
+    "jax",
+    "jnp",
+    "replicate",
+    "shard_batch",
+    "task_device",
+]

@@ -28,8 +28,10 @@ __all__ = ["StrictModel", "scalar_kinds", "format_errors"]
 
 def format_errors(exc: ValidationError) -> str:
     """A pydantic error as one line: ``field: message; other.field: message``."""
-    return "; ".join(f"{'.'.join(map(str, e['loc'])) or '(table)'}: "
-                     f"{'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}" for e in exc.errors())
+    return "; ".join(
+        f"{'.'.join(map(str, e['loc'])) or '(table)'}: {'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}"
+        for e in exc.errors()
+    )
 
 
 def scalar_kinds(annotation: Any) -> frozenset[type]:
@@ -95,5 +97,10 @@ class StrictModel(BaseModel):
 
 
 def _article(names: str) -> str:
-    return {"float": "a number", "int": "an integer", "float or int": "a number", "str": "a string",
-            "bool": "true or false"}.get(names, names)
+    return {
+        "float": "a number",
+        "int": "an integer",
+        "float or int": "a number",
+        "str": "a string",
+        "bool": "true or false",
+    }.get(names, names)

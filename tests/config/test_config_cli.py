@@ -73,8 +73,21 @@ def test_dump_and_reload_roundtrip(tmp_path):
 
 def test_cli_simulate_writes_contract_files(tmp_path, capsys):
     out = tmp_path / "run"
-    code = main(["simulate", "--uncertainty", "paper-train", "--scale", "0.2", "--duration", "12", "--seed", "3",
-                 "--out", str(out)])
+    code = main(
+        [
+            "simulate",
+            "--uncertainty",
+            "paper-train",
+            "--scale",
+            "0.2",
+            "--duration",
+            "12",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     met = json.loads((out / "metrics.json").read_text())
     for name in ("alpha", "q", "xi"):
@@ -82,9 +95,14 @@ def test_cli_simulate_writes_contract_files(tmp_path, capsys):
     assert [sw["t"] for sw in met["switches"]] == [5.0, 10.0]
     assert "energy_share" in met and "frac_rate_sat" in met and "total_variation_u" in met
     assert {"tracking.png", "errors.png", "controls.png", "trajectory.csv", "config.toml", "run.json"} <= {
-        p.name for p in out.iterdir()}
+        p.name for p in out.iterdir()
+    }
     header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert header[:4] == ["t", "x_alpha", "x_q", "x_xi"] and {"u_ad_elevator", "v_elevator", "f_hat_ann_elevator"} <= set(header)
+    assert header[:4] == ["t", "x_alpha", "x_q", "x_xi"] and {
+        "u_ad_elevator",
+        "v_elevator",
+        "f_hat_ann_elevator",
+    } <= set(header)
     assert "u_lstm_elevator" not in header  # the ANN-only loop has no compensator signal
     run = json.loads((out / "run.json").read_text())
     assert run["seed"] == 3 and run["lstmac_version"] == L.__version__ and "git_revision" in run
@@ -98,8 +116,23 @@ def test_cli_simulate_writes_contract_files(tmp_path, capsys):
 def test_cli_flags_override_file(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text("seed = 1\n[uncertainty]\nscale = 5.0\n[simulation]\nduration = 4.0\n")
-    assert main(["simulate", "--config", str(f), "--scale", "0.0", "--controller", "baseline", "--no-figures",
-                 "--out", str(tmp_path / "o")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--config",
+                str(f),
+                "--scale",
+                "0.0",
+                "--controller",
+                "baseline",
+                "--no-figures",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 0
+    )
     cfg = load_config(tmp_path / "o" / "config.toml")
     assert cfg.uncertainty.scale == 0.0 and cfg.seed == 1 and cfg.controller.kind == "baseline"
 
@@ -116,7 +149,9 @@ def test_cli_errors_are_one_line_with_status_2(tmp_path, capsys):
 
 def test_cli_reports_divergence(tmp_path, capsys):
     f = tmp_path / "c.toml"
-    f.write_text('[uncertainty]\nsegments = [{start = 0, end = 2, expr = "0"}, {start = 2, end = 4, expr = "sqrt(x1 - 1)"}]\n')
+    f.write_text(
+        '[uncertainty]\nsegments = [{start = 0, end = 2, expr = "0"}, {start = 2, end = 4, expr = "sqrt(x1 - 1)"}]\n'
+    )
     assert main(["simulate", "--config", str(f), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "diverged" in err and "t = 2.0000 s" in err and "segment 1 [2, 4)" in err

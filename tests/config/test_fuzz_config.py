@@ -35,14 +35,46 @@ SECTIONS = {
     "train": ["episodes", "scales", "hidden_size", "lr", "T", "method", "network", "bogus"],
     "stability": ["eps_N", "b_x", "C_m", "bogus"],
 }
-scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**70, 2**70), st.floats(allow_nan=True, allow_infinity=True),
-                    st.sampled_from(["b747", "paper-test", "ann", "ann+lstm", "oracle", "rk4", "step", "x1*x2", "nope",
-                                     "", "baseline", "recipe", "lstm", "none", "1/0", "limits", "real", "ideal",
-                                     "command", "measurement", "10", "true"]))
-values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
-                                                      st.dictionaries(st.sampled_from(["a", "n_hidden", "F", "start",
-                                                                                       "end", "expr", "model"]),
-                                                                      inner, max_size=3)), max_leaves=8)
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from(
+        [
+            "b747",
+            "paper-test",
+            "ann",
+            "ann+lstm",
+            "oracle",
+            "rk4",
+            "step",
+            "x1*x2",
+            "nope",
+            "",
+            "baseline",
+            "recipe",
+            "lstm",
+            "none",
+            "1/0",
+            "limits",
+            "real",
+            "ideal",
+            "command",
+            "measurement",
+            "10",
+            "true",
+        ]
+    ),
+)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.dictionaries(st.sampled_from(["a", "n_hidden", "F", "start", "end", "expr", "model"]), inner, max_size=3),
+    ),
+    max_leaves=8,
+)
 
 
 @st.composite
@@ -73,10 +105,10 @@ FOUND: dict[str, int] = {}
 def test_fuzz_configs_validate_and_build_or_fail_clearly(data):
     FOUND["configs"] = FOUND.get("configs", 0) + 1
     try:
-        text = tomli_w.dumps(_drop_none(data))      # what a TOML file could hold
+        text = tomli_w.dumps(_drop_none(data))  # what a TOML file could hold
         data = tomllib.loads(text)
     except (TypeError, ValueError, OverflowError):
-        data = _drop_none(data)                     # not TOML-representable: still a Python dict layer
+        data = _drop_none(data)  # not TOML-representable: still a Python dict layer
     try:
         cfg = resolve_config(data, source="fuzz")
     except L.LstmacError as exc:
@@ -100,13 +132,19 @@ def model_folder(tmp_path_factory, b747_design):
     return folder
 
 
-@settings(max_examples=300, deadline=3000, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                 HealthCheck.too_slow])
-@given(target=st.sampled_from(["weights.eqx", "model.json", "config.toml"]),
-       action=st.sampled_from(["truncate", "flip", "delete", "replace-json", "format"]),
-       where=st.floats(0, 1), bit=st.integers(0, 7), junk=values)
-def test_fuzz_model_folders_load_or_fail_clearly(model_folder, tmp_path_factory, b747_design, target, action, where,
-                                                 bit, junk):
+@settings(
+    max_examples=300, deadline=3000, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+@given(
+    target=st.sampled_from(["weights.eqx", "model.json", "config.toml"]),
+    action=st.sampled_from(["truncate", "flip", "delete", "replace-json", "format"]),
+    where=st.floats(0, 1),
+    bit=st.integers(0, 7),
+    junk=values,
+)
+def test_fuzz_model_folders_load_or_fail_clearly(
+    model_folder, tmp_path_factory, b747_design, target, action, where, bit, junk
+):
     FOUND["models"] = FOUND.get("models", 0) + 1
     folder = tmp_path_factory.mktemp("case") / "m"
     shutil.copytree(model_folder, folder)
@@ -136,12 +174,13 @@ def test_fuzz_model_folders_load_or_fail_clearly(model_folder, tmp_path_factory,
         return
     # what loads is the intact model (a flip that changes nothing, e.g. in JSON whitespace)
     ref = L.load_model(model_folder)
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net),
-                                                     jax.tree.leaves(ref.component.net)))
+    assert all(
+        np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net), jax.tree.leaves(ref.component.net))
+    )
 
 
 # ------------------------------------------------------------------ component tables
-KINDS = [k for k in kinds() if k not in ("lstm", "gru")]          # the compensators need a model folder
+KINDS = [k for k in kinds() if k not in ("lstm", "gru")]  # the compensators need a model folder
 
 
 @st.composite
@@ -177,8 +216,9 @@ def constructor_calls(draw):
     return kind, {k: draw(values) for k in keys}
 
 
-@settings(max_examples=200, deadline=5000, suppress_health_check=[HealthCheck.too_slow,
-                                                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=5000, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(call=constructor_calls())
 def test_fuzz_component_constructors_build_or_fail_clearly(b747_design, call):
     FOUND["constructors"] = FOUND.get("constructors", 0) + 1
@@ -189,21 +229,45 @@ def test_fuzz_component_constructors_build_or_fail_clearly(b747_design, call):
             L.Sensors(noise, **kwargs)
         elif kind == "ann":
             L.AdaptiveNN(b747_design, **{k: v for k, v in kwargs.items() if k not in ("V0_low", "V0_high", "dt")})
-        elif kind in ("oracle", "oracle-measured"):      # the cancellers take no design
+        elif kind in ("oracle", "oracle-measured"):  # the cancellers take no design
             get(kind)(**kwargs)
         else:
             get(kind)(b747_design, **kwargs)
     except L.LstmacError as exc:
         assert str(exc)
-    except TypeError as exc:       # an unknown keyword (e.g. "bogus"): Python's own error names it
+    except TypeError as exc:  # an unknown keyword (e.g. "bogus"): Python's own error names it
         assert "unexpected keyword argument" in str(exc) or "positional argument" in str(exc), exc
 
 
 # ------------------------------------------------------------------ tuned tables and --model specs
-names = st.sampled_from(["b747", "wing-rock", "b474", "limits", "ideal", "real", "all", "l1", "mrac", "ann",
-                         "ann+lstm", "cl-mrac", "lstm", "omega", "gamma", "F", "features", "bogus", ""])
-tuned_values = st.recursive(st.one_of(scalars, st.dictionaries(names, scalars, max_size=2)),
-                            lambda inner: st.dictionaries(names, inner, max_size=3), max_leaves=10)
+names = st.sampled_from(
+    [
+        "b747",
+        "wing-rock",
+        "b474",
+        "limits",
+        "ideal",
+        "real",
+        "all",
+        "l1",
+        "mrac",
+        "ann",
+        "ann+lstm",
+        "cl-mrac",
+        "lstm",
+        "omega",
+        "gamma",
+        "F",
+        "features",
+        "bogus",
+        "",
+    ]
+)
+tuned_values = st.recursive(
+    st.one_of(scalars, st.dictionaries(names, scalars, max_size=2)),
+    lambda inner: st.dictionaries(names, inner, max_size=3),
+    max_leaves=10,
+)
 
 
 @settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
@@ -215,15 +279,16 @@ def test_fuzz_tuned_tables_check_or_fail_clearly(data):
     except L.LstmacError as exc:
         assert str(exc).startswith("fuzz.toml: [")
         return
-    for plant, per in out.items():        # what passes is a plant, a setting, a kind and its components
+    for plant, per in out.items():  # what passes is a plant, a setting, a kind and its components
         for setting, kinds_ in per.items():
             assert plant in ("b747", "wing-rock") and setting in ("ideal", "limits", "real")
             for kind, comps in kinds_.items():
                 assert set(comps) <= set(kind.split("+"))
 
 
-specs = st.lists(st.one_of(st.builds(lambda k, d: f"{k}={d}", names, st.sampled_from(["runs/m", "", "a=b", "x"])),
-                           names), max_size=3)
+specs = st.lists(
+    st.one_of(st.builds(lambda k, d: f"{k}={d}", names, st.sampled_from(["runs/m", "", "a=b", "x"])), names), max_size=3
+)
 
 
 @settings(max_examples=200, deadline=1000)

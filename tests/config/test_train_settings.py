@@ -35,9 +35,20 @@ def seed_folder(tmp_path_factory, b747_design):
     for s in (0, 1):
         net = L.LSTMNet(3, 4, 1, key=jax.random.PRNGKey(10 + s))
         comp = L.Compensator(net, [-0.05, -0.2, -0.08], [0.07, 0.19, 0.08], offset_samples=20)
-        L.save_model(root / f"seed-{s}" / "model", comp, design=b747_design, dt=0.01, seed=s,
-                     normalisation={"e_min": [-0.05, -0.2, -0.08], "e_max": [0.07, 0.19, 0.08], "runs": 1,
-                                    "seed": 0, "uncertainty": "paper-train"})
+        L.save_model(
+            root / f"seed-{s}" / "model",
+            comp,
+            design=b747_design,
+            dt=0.01,
+            seed=s,
+            normalisation={
+                "e_min": [-0.05, -0.2, -0.08],
+                "e_max": [0.07, 0.19, 0.08],
+                "runs": 1,
+                "seed": 0,
+                "uncertainty": "paper-train",
+            },
+        )
     return root
 
 
@@ -49,13 +60,29 @@ def test_a_multi_seed_init_folder_warm_starts_each_seed_from_its_own(seed_folder
         init_model_dirs(seed_folder, [3])
 
 
-@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
+@pytest.mark.slow  # whole commands, interrupts and resumes: the end-to-end tier
 def test_train_real_from_a_seed_folder_keeps_the_warm_starts_normalisation(tmp_path, seed_folder, capsys):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[train]\nepisodes = 1\nramp_episodes = 0\nduration = 2.0\nhidden_size = 4\nval_every = 1\n"
-                   "val_scales = [0.08]\nval_random = 0\n")
-    rc = main(["train", "--setting", "real", "--init-model", str(seed_folder), "--seed", "1", "--config", str(cfg),
-               "--quiet", "--out", str(tmp_path / "o")])
+    cfg.write_text(
+        "[train]\nepisodes = 1\nramp_episodes = 0\nduration = 2.0\nhidden_size = 4\nval_every = 1\n"
+        "val_scales = [0.08]\nval_random = 0\n"
+    )
+    rc = main(
+        [
+            "train",
+            "--setting",
+            "real",
+            "--init-model",
+            str(seed_folder),
+            "--seed",
+            "1",
+            "--config",
+            str(cfg),
+            "--quiet",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     model = L.load_model(tmp_path / "o")
     assert model.meta["normalisation"]["e_min"] == [-0.05, -0.2, -0.08]

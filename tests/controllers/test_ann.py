@@ -2,13 +2,12 @@
 
 import math
 
+import jax.numpy as jnp  # noqa: E402
 import numpy as np
 import pytest
 
 import lstmac as L
 from lstmac.controllers import Context
-
-import jax.numpy as jnp  # noqa: E402
 
 
 def hand_ann(W, V, x_p, e, PB, F, G, kappa, k_z, Z_M):
@@ -18,7 +17,7 @@ def hand_ann(W, V, x_p, e, PB, F, G, kappa, k_z, Z_M):
     sb = np.append(sig, 1.0)
     n_h = len(z)
     Sp = np.vstack([np.diag(sig * (1 - sig)), np.zeros((1, n_h))])  # (n_h+1) x n_h, last row zero
-    ePB = (e @ PB).reshape(1, -1)                                     # e^T P B
+    ePB = (e @ PB).reshape(1, -1)  # e^T P B
     ne = np.linalg.norm(e)
     dW = F @ (np.outer(sb - Sp @ V.T @ xb, ePB) - kappa * ne * W)
     dV = G @ (xb.reshape(-1, 1) @ ePB @ W.T @ Sp - kappa * ne * V)
@@ -34,8 +33,20 @@ def _ctx(x_p, e):
 
     x = jnp.asarray(np.append(x_p, 0.2))
     zero = jnp.zeros(1)
-    return Context(t=jnp.asarray(0.0), x=x, x_m=x - jnp.asarray(e), e=jnp.asarray(e), x_p=jnp.asarray(x_p), r=zero,
-                   step=jnp.asarray(0), u_bl=zero, u_prev=zero, rate_flag=zero, mag_flag=zero, f_true=zero)
+    return Context(
+        t=jnp.asarray(0.0),
+        x=x,
+        x_m=x - jnp.asarray(e),
+        e=jnp.asarray(e),
+        x_p=jnp.asarray(x_p),
+        r=zero,
+        step=jnp.asarray(0),
+        u_bl=zero,
+        u_prev=zero,
+        rate_flag=zero,
+        mag_flag=zero,
+        f_true=zero,
+    )
 
 
 @pytest.mark.parametrize("kappa, k_z, matrix_gains", [(0.0, 0.0, False), (0.7, 0.3, False), (1.0, 0.5, True)])
@@ -44,8 +55,16 @@ def test_update_law_matches_hand_computation(b747_design, kappa, k_z, matrix_gai
     n_h = 3
     F = np.diag([10.0, 8.0, 6.0, 4.0]) if matrix_gains else 10.0 * np.eye(n_h + 1)
     G = np.array([[5.0, 1.0, 0.0], [1.0, 4.0, 0.5], [0.0, 0.5, 3.0]]) if matrix_gains else 10.0 * np.eye(3)
-    ann = L.AdaptiveNN(b747_design, n_hidden=n_h, F=F if matrix_gains else 10.0, G=G if matrix_gains else 10.0,
-                       kappa=kappa, k_z=k_z, W_M=2.0, V_M=3.0)
+    ann = L.AdaptiveNN(
+        b747_design,
+        n_hidden=n_h,
+        F=F if matrix_gains else 10.0,
+        G=G if matrix_gains else 10.0,
+        kappa=kappa,
+        k_z=k_z,
+        W_M=2.0,
+        V_M=3.0,
+    )
     W = rng.normal(size=(n_h + 1, 1))
     V = rng.normal(size=(3, n_h))
     x_p = np.array([0.2, -0.1])

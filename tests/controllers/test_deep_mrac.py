@@ -19,18 +19,30 @@ from lstmac.core.uncertainty import PAPER_TEST
 def _ctx(x, e, *, step=0, u_prev=0.0, r=0.0, t=0.0):
     x = jnp.asarray(x)
     zero = jnp.zeros(1)
-    return L.Context(t=jnp.asarray(t), x=x, x_m=x - jnp.asarray(e), e=jnp.asarray(e), x_p=x[:2], r=jnp.asarray([r]),
-                     step=jnp.asarray(step), u_bl=zero, u_prev=jnp.asarray([u_prev]), rate_flag=zero, mag_flag=zero,
-                     f_true=zero)
+    return L.Context(
+        t=jnp.asarray(t),
+        x=x,
+        x_m=x - jnp.asarray(e),
+        e=jnp.asarray(e),
+        x_p=x[:2],
+        r=jnp.asarray([r]),
+        step=jnp.asarray(step),
+        u_bl=zero,
+        u_prev=jnp.asarray([u_prev]),
+        rate_flag=zero,
+        mag_flag=zero,
+        f_true=zero,
+    )
 
 
 def test_outer_layer_follows_the_mrac_law_on_hand_computed_features(b747_design):
     dm = DeepMRAC(b747_design, hidden=[3, 2], gamma=4.0, input_scale=2.0, theta_max=100.0, sgd_steps=0)
     W, disc = dm.init(jax.random.PRNGKey(0))
-    assert W.shape == (3, 1) and not np.any(W)                     # n_phi = 2 + 1, W(0) = 0
+    assert W.shape == (3, 1) and not np.any(W)  # n_phi = 2 + 1, W(0) = 0
     rng = np.random.default_rng(1)
-    params = tuple((jnp.asarray(rng.normal(size=A.shape)), jnp.asarray(rng.normal(size=b.shape)))
-                   for A, b in disc[3][0])                            # non-zero biases too
+    params = tuple(
+        (jnp.asarray(rng.normal(size=A.shape)), jnp.asarray(rng.normal(size=b.shape))) for A, b in disc[3][0]
+    )  # non-zero biases too
     disc = (*disc[:3], (params, *disc[3][1:]), disc[4])
     W = jnp.asarray(rng.normal(size=(3, 1)))
     x, e = np.array([0.2, -0.1, 0.05]), np.array([0.01, -0.03, 0.02])
@@ -40,7 +52,7 @@ def test_outer_layer_follows_the_mrac_law_on_hand_computed_features(b747_design)
     PB = b747_design.P @ b747_design.B
     assert np.allclose(sig["f_hat_dmrac"], np.asarray(W).T @ phi, rtol=1e-13)
     assert np.allclose(sig["u_dmrac"], -np.asarray(W).T @ phi, rtol=1e-13)
-    assert np.allclose(dW, 4.0 * np.outer(phi, e @ PB), rtol=1e-13)          # inside the bound: no projection
+    assert np.allclose(dW, 4.0 * np.outer(phi, e @ PB), rtol=1e-13)  # inside the bound: no projection
     # frozen inner layers: sample() records data but never changes them
     new = dm.sample(W, disc, _ctx(x, e, step=10))
     for (A, b), (A0, b0) in zip(new[3][0], params):
@@ -97,8 +109,10 @@ def test_builds_from_a_config_and_from_its_settings(tmp_path):
     assert "deep-mrac" in L.controller_kinds()
     assert config_for("deep-mrac") == DeepMRACConfig()
     toml = tmp_path / "dmrac.toml"
-    toml.write_text('[controller]\nkind = "deep-mrac"\n\n[controller.deep-mrac]\nhidden = [8, 4]\ngamma = 5.0\n'
-                    'targets = "generative"\n\n[simulation]\nduration = 2.0\n')
+    toml.write_text(
+        '[controller]\nkind = "deep-mrac"\n\n[controller.deep-mrac]\nhidden = [8, 4]\ngamma = 5.0\n'
+        'targets = "generative"\n\n[simulation]\nduration = 2.0\n'
+    )
     exp = L.build(L.load_config(toml))
     dm = exp.components[0]
     assert isinstance(dm, DeepMRAC) and dm.hidden == (8, 4) and dm.n_phi == 5 and float(dm.gamma) == 5.0
@@ -117,7 +131,7 @@ def test_reduces_the_tracking_error_of_the_lqr_alone_on_paper_test(b747_design):
     res = L.Simulator(b747_design, [DeepMRAC(b747_design)]).run(unc, duration=20.0)
     dm = res.metrics()
     assert np.isfinite(res["e"]).all() and "rms_u_dmrac" in dm
-    assert dm["rms_e_q"] < 0.6 * base["rms_e_q"]               # measured 0.40 against 1.00 deg/s
-    assert dm["rms_e_alpha"] < 0.3 * base["rms_e_alpha"]       # 0.20 against 1.65 deg
-    assert dm["peak_e_q"] < base["peak_e_q"]                   # 1.45 against 2.39 deg/s
-    assert np.all(np.isfinite(res["dmrac_loss"])) and np.max(res["dmrac_loss"]) > 0   # the inner layers trained
+    assert dm["rms_e_q"] < 0.6 * base["rms_e_q"]  # measured 0.40 against 1.00 deg/s
+    assert dm["rms_e_alpha"] < 0.3 * base["rms_e_alpha"]  # 0.20 against 1.65 deg
+    assert dm["peak_e_q"] < base["peak_e_q"]  # 1.45 against 2.39 deg/s
+    assert np.all(np.isfinite(res["dmrac_loss"])) and np.max(res["dmrac_loss"]) > 0  # the inner layers trained

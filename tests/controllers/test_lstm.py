@@ -1,10 +1,9 @@
 """The LSTM compensator: equations, in-loop vs offline consistency, zero offset, export, normalisation."""
 
-import numpy as np
-import pytest
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 import lstmac as L
 from lstmac.controllers.lstm import LSTMCompensator, LSTMNet, numpy_lstm_reference, to_torch_state_dict
@@ -30,8 +29,13 @@ def test_torch_state_dict_layout():
     net = LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0))
     sd = to_torch_state_dict(net)
     assert {k: v.shape for k, v in sd.items()} == {
-        "lstm.weight_ih_l0": (32, 3), "lstm.weight_hh_l0": (32, 8), "lstm.bias_ih_l0": (32,),
-        "lstm.bias_hh_l0": (32,), "fc.weight": (1, 8), "fc.bias": (1,)}
+        "lstm.weight_ih_l0": (32, 3),
+        "lstm.weight_hh_l0": (32, 8),
+        "lstm.bias_ih_l0": (32,),
+        "lstm.bias_hh_l0": (32,),
+        "fc.weight": (1, 8),
+        "fc.bias": (1,),
+    }
     # the values, not only the types: torch's two biases add up to equinox's one
     cell = net.cell
     assert np.array_equal(sd["lstm.weight_ih_l0"], np.asarray(cell.weight_ih))

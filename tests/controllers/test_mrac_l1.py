@@ -16,9 +16,20 @@ from lstmac.controllers.mrac import MRAC, projection
 def _ctx(x_p, e, t=0.0):
     x = jnp.asarray(np.append(x_p, 0.1))
     zero = jnp.zeros(1)
-    return L.Context(t=jnp.asarray(t), x=x, x_m=x - jnp.asarray(e), e=jnp.asarray(e), x_p=jnp.asarray(x_p),
-                     r=jnp.asarray([0.1]), step=jnp.asarray(0), u_bl=zero, u_prev=zero, rate_flag=zero,
-                     mag_flag=zero, f_true=zero)
+    return L.Context(
+        t=jnp.asarray(t),
+        x=x,
+        x_m=x - jnp.asarray(e),
+        e=jnp.asarray(e),
+        x_p=jnp.asarray(x_p),
+        r=jnp.asarray([0.1]),
+        step=jnp.asarray(0),
+        u_bl=zero,
+        u_prev=zero,
+        rate_flag=zero,
+        mag_flag=zero,
+        f_true=zero,
+    )
 
 
 def test_mrac_law_matches_a_hand_computation(b747_design):
@@ -30,18 +41,18 @@ def test_mrac_law_matches_a_hand_computation(b747_design):
     PB = b747_design.P @ b747_design.B
     assert np.allclose(sig["f_hat_mrac"], theta.T @ phi, rtol=1e-13)
     assert np.allclose(sig["u_mrac"], -theta.T @ phi, rtol=1e-13)
-    assert np.allclose(dtheta, 3.0 * np.outer(phi, e @ PB), rtol=1e-13)   # inside the bound: no projection
+    assert np.allclose(dtheta, 3.0 * np.outer(phi, e @ PB), rtol=1e-13)  # inside the bound: no projection
 
 
 def test_projection_stops_the_outward_part_on_the_boundary():
     theta_max, eps = 2.0, 0.1
-    theta = jnp.asarray([[2.0], [0.0]])                        # |theta| = theta_max: g = 1, the boundary
-    y = jnp.asarray([[1.0], [1.0]])                            # pointing outwards
+    theta = jnp.asarray([[2.0], [0.0]])  # |theta| = theta_max: g = 1, the boundary
+    y = jnp.asarray([[1.0], [1.0]])  # pointing outwards
     p = np.asarray(projection(theta, y, theta_max, eps))
-    assert abs(p[0, 0]) < 1e-12 and p[1, 0] == pytest.approx(1.0)   # only the tangential part is left
+    assert abs(p[0, 0]) < 1e-12 and p[1, 0] == pytest.approx(1.0)  # only the tangential part is left
     inward = -y
     assert np.array_equal(np.asarray(projection(theta, inward, theta_max, eps)), np.asarray(inward))
-    inside = jnp.asarray([[1.8], [0.0]])                       # below theta_max / sqrt(1 + eps): g < 0
+    inside = jnp.asarray([[1.8], [0.0]])  # below theta_max / sqrt(1 + eps): g < 0
     assert np.array_equal(np.asarray(projection(inside, y, theta_max, eps)), np.asarray(y))
 
 
@@ -68,8 +79,13 @@ def test_l1_estimates_a_constant_matched_uncertainty(b747_design):
 
 def test_peers_are_registered_and_run_from_a_config(tmp_path):
     assert {"mrac", "l1"} <= set(L.controller_kinds())
-    cfg = L.load_config(None, {"controller": {"kind": "mrac", "mrac": {"gamma": 5.0, "features": ["alpha*q"]}},
-                               "simulation": {"duration": 4.0}})
+    cfg = L.load_config(
+        None,
+        {
+            "controller": {"kind": "mrac", "mrac": {"gamma": 5.0, "features": ["alpha*q"]}},
+            "simulation": {"duration": 4.0},
+        },
+    )
     exp = L.build(cfg)
     assert isinstance(exp.components[0], MRAC) and exp.components[0].n_phi == 4
     res = exp.simulator.run(exp.uncertainty, duration=4.0)
@@ -84,8 +100,16 @@ def test_gru_compensator_trains_runs_and_loads_by_the_same_recipe(tmp_path, b747
     from lstmac.training import TrainHyperparams
     from lstmac.training.trainer import Trainer
 
-    settings = TrainHyperparams.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=6, val_random=0,
-                                      val_scales=[0.5], offset_samples=20, network="gru")
+    settings = TrainHyperparams.defaults(
+        episodes=2,
+        ramp_episodes=1,
+        duration=4.0,
+        hidden_size=6,
+        val_random=0,
+        val_scales=[0.5],
+        offset_samples=20,
+        network="gru",
+    )
     e_min, e_max = np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 4, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
     trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (e_min, e_max), unc, settings, [0])
@@ -98,7 +122,9 @@ def test_gru_compensator_trains_runs_and_loads_by_the_same_recipe(tmp_path, b747
     off = np.asarray(comp.offline_outputs(net, jnp.asarray(recs["e"])))
     assert np.max(np.abs(0.7 * off - recs["u_gru"])) < 1e-12 and np.max(np.abs(recs["u_gru"])) > 0
     folder = L.save_model(tmp_path / "gru", comp, design=b747_design, dt=0.01, seed=0, normalisation={})
-    cfg = L.load_config(None, {"controller": {"kind": "ann+gru", "model": str(folder)}, "simulation": {"duration": 4.0}})
+    cfg = L.load_config(
+        None, {"controller": {"kind": "ann+gru", "model": str(folder)}, "simulation": {"duration": 4.0}}
+    )
     exp = L.build(cfg)
     assert isinstance(exp.components[1].net, GRUNet)
     wrong = L.load_config(None, {"controller": {"kind": "ann+lstm", "model": str(folder)}})
@@ -118,7 +144,7 @@ def test_concurrent_learning_moves_the_parameters_to_the_true_ones(b747_design):
     for comp in (MRAC(b747_design, gamma=10.0), ConcurrentLearningMRAC(b747_design, gamma=10.0, gamma_c=5.0)):
         res = L.Simulator(b747_design, [comp], reference=ref).run(unc, duration=30.0)
         dist[comp.kind] = float(np.linalg.norm(res["theta_mrac"][-1] - true))
-    assert dist["cl-mrac"] < 0.5 * dist["mrac"]            # measured 0.16 against 0.36
+    assert dist["cl-mrac"] < 0.5 * dist["mrac"]  # measured 0.16 against 0.36
     # the model error it records from two measured states matches the true f
     cl = ConcurrentLearningMRAC(b747_design)
     x0, x1 = jnp.asarray([0.01, 0.02, 0.0]), jnp.asarray([0.0102, 0.0199, -0.0002])
@@ -142,13 +168,14 @@ def test_singular_value_selection_keeps_a_richer_stack_and_the_rank_check_waits_
         comp = ConcurrentLearningMRAC(b747_design, selection=sel, rank_check=sel == "fifo", **kw)
         res = L.Simulator(b747_design, [comp], reference=ref).run(unc, duration=20.0)
         sigma[sel] = np.asarray(res["sigma_min_clmrac"])
-    full = 8 * 10 + 1                                   # the stack is full after 8 recorded points
-    assert np.all(np.diff(sigma["svd"][full + 10:]) >= -1e-12)    # the least singular value never falls
+    full = 8 * 10 + 1  # the stack is full after 8 recorded points
+    assert np.all(np.diff(sigma["svd"][full + 10 :]) >= -1e-12)  # the least singular value never falls
     assert sigma["svd"][-1] > sigma["fifo"][-1]
     # the rank check: until the stack spans the regressor, the law is the plain MRAC's
     plain = L.Simulator(b747_design, [MRAC(b747_design, gamma=10.0)], reference=ref).run(unc, duration=0.3)
-    checked = L.Simulator(b747_design, [ConcurrentLearningMRAC(b747_design, rank_check=True, **kw)],
-                          reference=ref).run(unc, duration=0.3)
+    checked = L.Simulator(b747_design, [ConcurrentLearningMRAC(b747_design, rank_check=True, **kw)], reference=ref).run(
+        unc, duration=0.3
+    )
     assert np.array_equal(plain["theta_mrac"], checked["theta_mrac"])
     with pytest.raises(L.ConfigError, match="selection"):
         ConcurrentLearningMRAC(b747_design, selection="lifo")
@@ -169,8 +196,8 @@ def test_l1_fed_the_applied_input_agrees_without_limits_and_does_not_wind_up_und
     free_c, free_a = runs["commanded"]["f_hat_l1"][late, 0], runs["applied"]["f_hat_l1"][late, 0]
     assert np.max(np.abs(free_a - 0.05)) < 2e-3 and np.max(np.abs(free_a - free_c)) < 1e-3
     lim_c, lim_a = runs["commanded", "limits"], runs["applied", "limits"]
-    assert np.all(np.abs(lim_a["u"][late, 0]) >= 0.03 - 1e-12)             # held at the limit
-    assert np.max(np.abs(lim_a["f_hat_l1"][late, 0] - 0.05)) < 2e-3        # still estimates f
-    assert np.max(np.abs(lim_c["f_hat_l1"][late, 0])) > 1.0                # winds up
+    assert np.all(np.abs(lim_a["u"][late, 0]) >= 0.03 - 1e-12)  # held at the limit
+    assert np.max(np.abs(lim_a["f_hat_l1"][late, 0] - 0.05)) < 2e-3  # still estimates f
+    assert np.max(np.abs(lim_c["f_hat_l1"][late, 0])) > 1.0  # winds up
     with pytest.raises(L.ConfigError, match="predictor_input"):
         L1Adaptive(b747_design, predictor_input="measured")

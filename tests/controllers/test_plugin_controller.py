@@ -44,11 +44,13 @@ L.register(PitchDamper)  # the registry line
 
 def test_plugin_runs_from_toml_through_simulate_and_metrics(tmp_path, capsys):
     cfg = tmp_path / "damper.toml"
-    cfg.write_text('[controller]\nkind = "ann+test-damper"\n\n[controller.test-damper]\ngain = 0.8\n\n'
-                   "[simulation]\nduration = 6.0\n")
+    cfg.write_text(
+        '[controller]\nkind = "ann+test-damper"\n\n[controller.test-damper]\ngain = 0.8\n\n'
+        "[simulation]\nduration = 6.0\n"
+    )
     assert main(["simulate", "--config", str(cfg), "--no-figures", "--out", str(tmp_path / "run")]) == 0
     met = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert met["rms_u_damp"] > 0 and "rms_u_damp_deg" in met       # its part is a metric by role
+    assert met["rms_u_damp"] > 0 and "rms_u_damp_deg" in met  # its part is a metric by role
     header = (tmp_path / "run" / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert "u_damp_elevator" in header
     # the part really reaches the plant: u_cmd is the sum of all CONTROL parts

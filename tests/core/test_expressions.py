@@ -16,7 +16,10 @@ NAMES = ("alpha", "q", "x1", "x2", "t")
         ("0.1*abs(x2)^x1", 0.1 * abs(-0.2) ** 0.3),
         ("0.1*abs(x2)**x1", 0.1 * abs(-0.2) ** 0.3),
         ("-x1*x2*(2*tan(2*x1*x2) + x2^2)", -0.3 * -0.2 * (2 * math.tan(2 * 0.3 * -0.2) + 0.04)),
-        ("sqrt(cos(q)^2) + exp(alpha) - log(2) + tanh(t) + sin(pi)", abs(math.cos(-0.2)) + math.exp(0.3) - math.log(2) + math.tanh(1.5) + math.sin(math.pi)),
+        (
+            "sqrt(cos(q)^2) + exp(alpha) - log(2) + tanh(t) + sin(pi)",
+            abs(math.cos(-0.2)) + math.exp(0.3) - math.log(2) + math.tanh(1.5) + math.sin(math.pi),
+        ),
         ("max(x1, x2) - min(x1, x2)", 0.5),
         ("+x1 - -x2", 0.1),
     ],

@@ -38,11 +38,17 @@ STATES = (np.array([0.3, -0.2]), np.array([0.0, 0.0]), np.array([-1.5, 2.0]))
 EXAMPLES: Counter[str] = Counter()
 # the sizes of the targets: together about 30 s on one core (plants ~12 s, grammar ~7 s, deep ~5 s)
 _SCALE = float(os.environ.get("LSTMAC_FUZZ_SCALE", "1"))  # e.g. 10 for a longer fuzzing session
-MAX_EXAMPLES = {k: max(1, int(v * _SCALE)) for k, v in
-                {"plants": 1500, "tokens": 3000, "grammar": 1000, "deep": 300, "injection": 600}.items()}
+MAX_EXAMPLES = {
+    k: max(1, int(v * _SCALE))
+    for k, v in {"plants": 1500, "tokens": 3000, "grammar": 1000, "deep": 300, "injection": 600}.items()
+}
 
-FUZZ = dict(deadline=2000, database=None, print_blob=True,
-            suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
+FUZZ = dict(
+    deadline=2000,
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+)
 
 # where an injected command would leave its mark
 _SENTINEL_DIR = tempfile.mkdtemp(prefix="lstmac-fuzz-")
@@ -61,15 +67,19 @@ atexit.register(_report)
 # --------------------------------------------------------------------------- (a) plants
 _FLOATS = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
 _SMALL_INTS = st.integers(-3, 3).map(float)
-_EXTREME = st.sampled_from([1e300, -1e300, 1e150, 1e100, -1e100, 1e-300, -1e-300, 1e-150, 5e-324,
-                            1.7976931348623157e308, 1e15, 1e-15])
+_EXTREME = st.sampled_from(
+    [1e300, -1e300, 1e150, 1e100, -1e100, 1e-300, -1e-300, 1e-150, 5e-324, 1.7976931348623157e308, 1e15, 1e-15]
+)
 _NONFINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 
 
 @st.composite
 def _matrix(draw: st.DrawFn, rows: int, cols: int) -> object:
-    kind = draw(st.sampled_from(["dense"] * 12 + ["ints"] * 4 + ["zero", "rank1", "scaled", "extreme",
-                                                                   "nonfinite", "ragged", "junk"]))
+    kind = draw(
+        st.sampled_from(
+            ["dense"] * 12 + ["ints"] * 4 + ["zero", "rank1", "scaled", "extreme", "nonfinite", "ragged", "junk"]
+        )
+    )
     size = rows * cols
     if kind == "zero":
         return np.zeros((rows, cols))
@@ -80,8 +90,25 @@ def _matrix(draw: st.DrawFn, rows: int, cols: int) -> object:
     if kind == "ragged":
         return [draw(st.lists(_FLOATS, min_size=1, max_size=cols + 1)) for _ in range(rows)]
     if kind == "junk":
-        return draw(st.sampled_from([None, "abc", [["1", "2"]], [[True]], [[1j]], {"a": 1}, [[None]], 3.0, [],
-                                     [[[1.0]]], np.ones((rows, cols, 2)), object(), np.ones((rows, cols)) + 0j]))
+        return draw(
+            st.sampled_from(
+                [
+                    None,
+                    "abc",
+                    [["1", "2"]],
+                    [[True]],
+                    [[1j]],
+                    {"a": 1},
+                    [[None]],
+                    3.0,
+                    [],
+                    [[[1.0]]],
+                    np.ones((rows, cols, 2)),
+                    object(),
+                    np.ones((rows, cols)) + 0j,
+                ]
+            )
+        )
     values = _SMALL_INTS if kind == "ints" else _FLOATS
     if kind == "extreme":
         values = st.one_of(_FLOATS, _EXTREME, st.just(0.0))
@@ -105,8 +132,12 @@ def plants(draw: st.DrawFn) -> dict:
     return {"A_p": draw(_matrix(n, cols_A)), "B_p": draw(_matrix(rows_B, m)), "C_p": draw(_matrix(rows_C, s))}
 
 
-_WEIGHT = st.one_of(st.floats(-1, 100, allow_nan=False), _EXTREME, _NONFINITE,
-                    st.sampled_from([None, "1", True, 1j, [1.0, 2.0], [[1.0, 2.0], [3.0]], [[1.0, 2.0], [0.0, 1.0]]]))
+_WEIGHT = st.one_of(
+    st.floats(-1, 100, allow_nan=False),
+    _EXTREME,
+    _NONFINITE,
+    st.sampled_from([None, "1", True, 1j, [1.0, 2.0], [[1.0, 2.0], [3.0]], [[1.0, 2.0], [0.0, 1.0]]]),
+)
 
 
 @st.composite
@@ -117,8 +148,13 @@ def weights(draw: st.DrawFn) -> dict:
         if not draw(st.integers(0, 5)):
             out[key] = draw(_WEIGHT)
     if not draw(st.integers(0, 7)):
-        out["K"] = draw(st.one_of(_WEIGHT, st.lists(_FLOATS, min_size=1, max_size=6),
-                                  st.lists(st.one_of(_FLOATS, _EXTREME, _NONFINITE), min_size=3, max_size=3)))
+        out["K"] = draw(
+            st.one_of(
+                _WEIGHT,
+                st.lists(_FLOATS, min_size=1, max_size=6),
+                st.lists(st.one_of(_FLOATS, _EXTREME, _NONFINITE), min_size=3, max_size=3),
+            )
+        )
     return out
 
 
@@ -141,13 +177,107 @@ def test_fuzz_plant_matrices_end_in_a_design_or_an_lstmac_error(kw, options):
 
 
 # ---------------------------------------------------------------------- (b) expressions
-_ALLOWED = ["alpha", "q", "x1", "x2", "t", "pi", "0", "1", "2", "0.5", "10", "1e308", "1e-320", "3.5e2", "0x1f",
-            "1_000", "+", "-", "*", "/", "^", "**", "(", ")", "(", ")", ",", " ", "sin(", "cos(", "exp(",
-            "log(", "sqrt(", "abs(", "tan(", "min(", "max(", "sign(", "arcsin(", "cosh("]
-_HOSTILE = ["__import__", "'os'", ".", "__class__", "lambda", ":", "[", "]", "for", "in", "if", "else", "%", "//",
-            "@", "<", "==", "and", "not", "~", "|", "&", "<<", ";", "\x00", "\n", "\t", "#", "$", "`", "{", "}",
-            "1j", "...", "None", "True", "=", ":=", "\\", '"', "'", "ｑ", "α", "\u200b", "\xa0", "yield", "await",
-            "*", "**", "exec(", "eval(", "open(", "globals()", "9" * 400, "1e999", "0" * 50 + "1", "f'{q}'"]
+_ALLOWED = [
+    "alpha",
+    "q",
+    "x1",
+    "x2",
+    "t",
+    "pi",
+    "0",
+    "1",
+    "2",
+    "0.5",
+    "10",
+    "1e308",
+    "1e-320",
+    "3.5e2",
+    "0x1f",
+    "1_000",
+    "+",
+    "-",
+    "*",
+    "/",
+    "^",
+    "**",
+    "(",
+    ")",
+    "(",
+    ")",
+    ",",
+    " ",
+    "sin(",
+    "cos(",
+    "exp(",
+    "log(",
+    "sqrt(",
+    "abs(",
+    "tan(",
+    "min(",
+    "max(",
+    "sign(",
+    "arcsin(",
+    "cosh(",
+]
+_HOSTILE = [
+    "__import__",
+    "'os'",
+    ".",
+    "__class__",
+    "lambda",
+    ":",
+    "[",
+    "]",
+    "for",
+    "in",
+    "if",
+    "else",
+    "%",
+    "//",
+    "@",
+    "<",
+    "==",
+    "and",
+    "not",
+    "~",
+    "|",
+    "&",
+    "<<",
+    ";",
+    "\x00",
+    "\n",
+    "\t",
+    "#",
+    "$",
+    "`",
+    "{",
+    "}",
+    "1j",
+    "...",
+    "None",
+    "True",
+    "=",
+    ":=",
+    "\\",
+    '"',
+    "'",
+    "ｑ",
+    "α",
+    "\u200b",
+    "\xa0",
+    "yield",
+    "await",
+    "*",
+    "**",
+    "exec(",
+    "eval(",
+    "open(",
+    "globals()",
+    "9" * 400,
+    "1e999",
+    "0" * 50 + "1",
+    "f'{q}'",
+]
 _TOKENS = st.sampled_from(_ALLOWED + _HOSTILE)
 
 
@@ -197,11 +327,32 @@ def _grammar() -> st.SearchStrategy[str]:
     )
 
     def extend(inner: st.SearchStrategy[str]) -> st.SearchStrategy[str]:
-        binop = st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "^", "**"]), inner).map(lambda p: f"{p[0]}{p[1]}{p[2]}")
+        binop = st.tuples(inner, st.sampled_from(["+", "-", "*", "/", "^", "**"]), inner).map(
+            lambda p: f"{p[0]}{p[1]}{p[2]}"
+        )
         unary = st.tuples(st.sampled_from(["-", "+"]), inner).map("".join)
         paren = inner.map(lambda e: f"({e})")
-        call1 = st.tuples(st.sampled_from(["sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh",
-                                           "arcsin", "arccos", "arctan", "sign"]), inner).map(lambda p: f"{p[0]}({p[1]})")
+        call1 = st.tuples(
+            st.sampled_from(
+                [
+                    "sin",
+                    "cos",
+                    "tan",
+                    "exp",
+                    "log",
+                    "sqrt",
+                    "abs",
+                    "tanh",
+                    "sinh",
+                    "cosh",
+                    "arcsin",
+                    "arccos",
+                    "arctan",
+                    "sign",
+                ]
+            ),
+            inner,
+        ).map(lambda p: f"{p[0]}({p[1]})")
         call2 = st.tuples(st.sampled_from(["min", "max"]), inner, inner).map(lambda p: f"{p[0]}({p[1]}, {p[2]})")
         return st.one_of(binop, unary, paren, call1, call2)
 
@@ -235,7 +386,9 @@ def _deep(draw: st.DrawFn) -> str:
     if shape == "product":
         return "*".join(["q"] * min(n, 2000))
     if shape == "mixed":
-        return "+".join(["-q*x1^2"] * (n // 4 + 1)) + draw(st.sampled_from(["", "+1/0", "+(lambda: 1)", "+sin(", "+zz"]))
+        return "+".join(["-q*x1^2"] * (n // 4 + 1)) + draw(
+            st.sampled_from(["", "+1/0", "+(lambda: 1)", "+sin(", "+zz"])
+        )
     if shape == "long":
         return draw(st.sampled_from(["q", "1", "+", " "])) * (n * 5)
     return "".join(draw(st.lists(_TOKENS, min_size=100, max_size=600)))
@@ -254,20 +407,44 @@ _INJECTIONS = [
     f"__import__('os').system('touch {SENTINEL}')",
     f"open('{SENTINEL}', 'w')",
     "globals().__setitem__('PWNED', True)",
-    "exec('import os')", "eval('1')", "compile('1', '', 'eval')", "breakpoint()",
+    "exec('import os')",
+    "eval('1')",
+    "compile('1', '', 'eval')",
+    "breakpoint()",
     "().__class__.__bases__[0].__subclasses__()",
     "[c for c in ().__class__.__base__.__subclasses__()]",
-    "(lambda: __import__('os'))()", "q.__class__", "sin.__globals__", "x1.real", "__builtins__",
-    "getattr(q, '__class__')", "vars()", "locals()", "type(q)", "q if __import__('os') else q",
-    "{**globals()}", "(PWNED := True)", "sin(q)(1)", "abs.__call__(q)", "__import__", "f'{__import__(\"os\")}'",
-    "[].append", "q;import os", "import os", "q\nimport os", "#", "'\\x00'",
+    "(lambda: __import__('os'))()",
+    "q.__class__",
+    "sin.__globals__",
+    "x1.real",
+    "__builtins__",
+    "getattr(q, '__class__')",
+    "vars()",
+    "locals()",
+    "type(q)",
+    "q if __import__('os') else q",
+    "{**globals()}",
+    "(PWNED := True)",
+    "sin(q)(1)",
+    "abs.__call__(q)",
+    "__import__",
+    "f'{__import__(\"os\")}'",
+    "[].append",
+    "q;import os",
+    "import os",
+    "q\nimport os",
+    "#",
+    "'\\x00'",
 ]
 
 
 @pytest.mark.filterwarnings("error")
 @settings(max_examples=MAX_EXAMPLES["injection"], **FUZZ)
-@given(st.sampled_from(_INJECTIONS), st.sampled_from(["", "q + ", "sin(", "-", "(q)*"]),
-       st.sampled_from(["", ")", " + q", "*0"]))
+@given(
+    st.sampled_from(_INJECTIONS),
+    st.sampled_from(["", "q + ", "sin(", "-", "(q)*"]),
+    st.sampled_from(["", ")", " + q", "*0"]),
+)
 def test_fuzz_injection_attempts_are_refused_and_run_nothing(payload, prefix, suffix):
     EXAMPLES["injection"] += 1
     assert _check_expression(prefix + payload + suffix) == "ExpressionError"

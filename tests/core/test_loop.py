@@ -20,18 +20,18 @@ def test_robustifying_term_reaches_the_plant(b747_design, short_schedule):
     assert np.allclose(on["u_cmd"], on["u_bl"] + on["u_ad"] + on["v"], rtol=0, atol=1e-15)
     assert np.max(np.abs(on["e"] - off["e"])) > 1e-4
     assert on.roles == {"u_ad": L.Role.CONTROL, "v": L.Role.CONTROL, "f_hat_ann": L.Role.ESTIMATE}
-    assert np.array_equal(on["f_hat"], on["f_hat_ann"])   # the loop's f_hat is the sum of the estimates
+    assert np.array_equal(on["f_hat"], on["f_hat_ann"])  # the loop's f_hat is the sum of the estimates
 
 
 def test_rate_flag_is_not_raised_while_held_at_a_magnitude_limit():
     """Bug 2: at u_max with the command beyond it, the input is magnitude- not rate-saturated."""
     act = L.SaturatingActuator(u_min=-1.0, u_max=1.0, rate_max=10.0)
     dt = 0.01
-    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([1.0]), dt)     # pinned at +1
+    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([1.0]), dt)  # pinned at +1
     assert float(applied[0]) == 1.0 and float(rate[0]) == 0.0 and float(mag[0]) == 1.0
-    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([0.5]), dt)     # moving up at R
+    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([0.5]), dt)  # moving up at R
     assert float(applied[0]) == pytest.approx(0.6) and float(rate[0]) == 1.0 and float(mag[0]) == 0.0
-    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([0.95]), dt)    # reaches the limit part-way
+    applied, rate, mag = act.sample(jnp.array([5.0]), jnp.array([0.95]), dt)  # reaches the limit part-way
     assert float(applied[0]) == 1.0 and float(rate[0]) == 0.0 and float(mag[0]) == 1.0
     applied, rate, mag = act.sample(jnp.array([-5.0]), jnp.array([-0.5]), dt)
     assert float(rate[0]) == -1.0
@@ -48,10 +48,10 @@ def test_rate_flag_means_the_rate_clip_binds_in_a_saturated_loop(b747_design):
     R = float(limits.rate_max[0]) * sim.dt
     moved = np.abs(np.diff(u))
     flagged = rate[1:] != 0
-    assert mag.any() and flagged.any()                       # both kinds of saturation happen here
+    assert mag.any() and flagged.any()  # both kinds of saturation happen here
     assert np.allclose(moved[flagged], R, rtol=1e-9)
     assert np.all(np.sign(np.diff(u))[flagged] == rate[1:][flagged])
-    assert not np.any(flagged & (mag[1:] != 0))              # never both at once
+    assert not np.any(flagged & (mag[1:] != 0))  # never both at once
 
 
 def test_oracle_cancels_f_exactly_without_limits_and_is_finite_with_them(b747_design, short_schedule):
@@ -69,10 +69,10 @@ def test_rollout_fn_is_jittable_batched_and_differentiable(b747_design, short_sc
     ann = L.AdaptiveNN(b747_design)
     sim = L.Simulator(b747_design, [ann, comp])
     fn, runs = sim.rollout_fn(short_schedule, duration=4.0, record=("e", "u_lstm"))
-    traj = jax.jit(lambda r: fn(r))(runs)   # a closure, or eqx.filter_jit(fn)
+    traj = jax.jit(lambda r: fn(r))(runs)  # a closure, or eqx.filter_jit(fn)
     assert isinstance(traj, L.Trajectory) and traj["e"].shape == (401, 3) and int(traj.diverged_step) == -1
     recs, _ = sim.rollout(short_schedule, duration=4.0, record=("e",))
-    assert np.allclose(np.asarray(traj["e"]), recs["e"], rtol=0, atol=1e-15)   # the loop of Simulator.rollout
+    assert np.allclose(np.asarray(traj["e"]), recs["e"], rtol=0, atol=1e-15)  # the loop of Simulator.rollout
 
     def loss(scale, weights):
         t = fn(runs._replace(scale=scale), (ann, comp.with_network(weights)))

@@ -19,11 +19,26 @@ def _fake_result(design, e_q, dt=0.01):
     n = e_q.size
     t = np.arange(n) * dt
     zeros = np.zeros((n, 1))
-    sig = {"t": t, "x": np.zeros((n, 3)), "x_m": np.zeros((n, 3)), "e": np.zeros((n, 3)), "r": zeros,
-           "u_bl": zeros, "u_ad": zeros, "v": zeros, "u_lstm": zeros, "f_hat": zeros, "u_cmd": zeros, "u": zeros,
-           "f": zeros, "rate_sat": zeros, "mag_sat": zeros, "segment": np.zeros(n, int)}
+    sig = {
+        "t": t,
+        "x": np.zeros((n, 3)),
+        "x_m": np.zeros((n, 3)),
+        "e": np.zeros((n, 3)),
+        "r": zeros,
+        "u_bl": zeros,
+        "u_ad": zeros,
+        "v": zeros,
+        "u_lstm": zeros,
+        "f_hat": zeros,
+        "u_cmd": zeros,
+        "u": zeros,
+        "f": zeros,
+        "rate_sat": zeros,
+        "mag_sat": zeros,
+        "segment": np.zeros(n, int),
+    }
     sig["e"][:, 1] = e_q
-    sig["x"][:, 1] = e_q            # a real run has e = x - x_m (the metrics take x - x_m: with sensors e is measured)
+    sig["x"][:, 1] = e_q  # a real run has e = x - x_m (the metrics take x - x_m: with sensors e is measured)
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 5, "x1"), (5, 10, "x2")], ("alpha", "q"))
     return L.SimulationResult(sig, design, unc, L.Step(0.1), dt)
 

@@ -1,10 +1,9 @@
 """A MIMO plant (3 states, 2 inputs, 2 outputs) with a Python-callable uncertainty."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sla
-
-import jax.numpy as jnp
 
 import lstmac as L
 
@@ -15,7 +14,9 @@ def mimo():
         A_p=[[-0.5, 1.0, 0.0], [-1.0, -0.4, 0.3], [0.0, 0.2, -1.5]],
         B_p=[[0.0, 0.0], [1.0, 0.2], [0.1, 1.0]],
         C_p=[[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
-        state_names=("a", "b", "c"), output_names=("ya", "yc"), input_names=("u1", "u2"),
+        state_names=("a", "b", "c"),
+        output_names=("ya", "yc"),
+        input_names=("u1", "u2"),
     )
     return L.ClosedLoopDesign.from_plant(plant)
 
@@ -56,8 +57,24 @@ def test_cli_saturation_flag(tmp_path):
 
     from lstmac.cli import main
 
-    assert main(["simulate", "--saturation", "--uncertainty", "paper-train", "--scale", "0.2", "--duration", "12",
-                 "--no-figures", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--saturation",
+                "--uncertainty",
+                "paper-train",
+                "--scale",
+                "0.2",
+                "--duration",
+                "12",
+                "--no-figures",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     met = json.loads((tmp_path / "metrics.json").read_text())
     assert met["frac_rate_sat"] > 0 and met["frac_mag_sat"] > 0
     assert met["peak_rate_u_deg"] <= 37.0 + 1e-6

@@ -26,7 +26,10 @@ def test_b747_preset_matches_spec():
         (dict(A_p=np.diag([-1.0, -2.0]), B_p=[[1.0], [0.0]], C_p=[[1.0], [0.0]]), "not controllable"),
         (dict(A_p=np.eye(2), B_p=[[1.0], [1.0]], C_p=np.eye(2)), "at least as many inputs as outputs"),
         (dict(A_p=[[0.0, 1.0], [0.0, 0.0]], B_p=[[0.0], [1.0]], C_p=[[1.0], [0.0]], state_names=("a", "a")), "unique"),
-        (dict(A_p=[[0.0, 1.0], [0.0, 0.0]], B_p=[[0.0], [1.0]], C_p=[[1.0], [0.0]], state_names=("t", "v")), "reserved"),
+        (
+            dict(A_p=[[0.0, 1.0], [0.0, 0.0]], B_p=[[0.0], [1.0]], C_p=[[1.0], [0.0]], state_names=("t", "v")),
+            "reserved",
+        ),
     ],
 )
 def test_plant_validation_errors(kwargs, message):

@@ -4,11 +4,10 @@ the plant, reference model, adaptive laws and ``u_lstm`` in float64, within 1 % 
 import json
 
 import equinox as eqx
-import numpy as np
-import pytest
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 import lstmac as L
 from lstmac.config import resolve_config
@@ -17,7 +16,7 @@ from lstmac.controllers.lstm import LSTMCompensator, LSTMNet
 from lstmac.controllers.networks import NETWORKS
 from lstmac.store.model import load_model, save_model
 
-E_MIN, E_MAX = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])   # as lstmac speed
+E_MIN, E_MAX = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])  # as lstmac speed
 METRICS = ("peak_e_q", "rms_e_q", "peak_e_alpha", "rms_e_alpha")
 
 
@@ -53,7 +52,9 @@ def test_float32_loop_metrics_within_one_percent_of_float64(paper_test_runs):
     for sw32, sw64 in zip(m32["switches"], m64["switches"]):
         assert sw32["peak_e_q"] == pytest.approx(sw64["peak_e_q"], rel=0.01)
     # not the float64 run again: the float32 network rounds differently
-    assert not np.array_equal(paper_test_runs["float32"].signals["u_lstm"], paper_test_runs["float64"].signals["u_lstm"])
+    assert not np.array_equal(
+        paper_test_runs["float32"].signals["u_lstm"], paper_test_runs["float64"].signals["u_lstm"]
+    )
 
 
 def test_float32_network_inside_float64_loop_outside(paper_test_runs, net128):
@@ -62,19 +63,24 @@ def test_float32_network_inside_float64_loop_outside(paper_test_runs, net128):
     assert prepared.net.cell.weight_hh.dtype == jnp.float32 and prepared.net.head.weight.dtype == jnp.float32
     assert prepared.proj0.dtype == jnp.float32 and prepared.w_delta.dtype == jnp.float32
     assert prepared.offset.dtype == jnp.float32
-    assert comp.net.cell.weight_hh.dtype == jnp.float64            # the master weights are left alone
+    assert comp.net.cell.weight_hh.dtype == jnp.float64  # the master weights are left alone
     _, (state, held, internals) = comp.init(jax.random.PRNGKey(0))
     assert all(s.dtype == jnp.float32 for s in state) and held.dtype == jnp.float64
     assert all(v.dtype == jnp.float32 for v in internals.values())
     sig = paper_test_runs["float32"].signals
-    for name in ("lstm_c", "lstm_gates"):   # recorded in float64 rows, but float32 numbers
+    for name in ("lstm_c", "lstm_gates"):  # recorded in float64 rows, but float32 numbers
         assert np.array_equal(sig[name].astype(np.float32).astype(np.float64), sig[name])
-        assert not np.array_equal(paper_test_runs["float64"].signals[name].astype(np.float32).astype(np.float64),
-                                  paper_test_runs["float64"].signals[name])
+        assert not np.array_equal(
+            paper_test_runs["float64"].signals[name].astype(np.float32).astype(np.float64),
+            paper_test_runs["float64"].signals[name],
+        )
     # the loop's own signals are float64 numbers (u_lstm = k_lstm * a float32 output minus the offset, in float64)
     for name in ("x", "x_m", "e", "u_ad", "u_cmd"):
         assert not np.array_equal(sig[name].astype(np.float32).astype(np.float64), sig[name]), name
-    assert comp.summary()["precision"] == "float32" and LSTMCompensator(net128, E_MIN, E_MAX).summary()["precision"] == "float64"
+    assert (
+        comp.summary()["precision"] == "float32"
+        and LSTMCompensator(net128, E_MIN, E_MAX).summary()["precision"] == "float64"
+    )
 
 
 def _f64_ops(jaxpr, found):
@@ -92,8 +98,10 @@ def _f64_ops(jaxpr, found):
 
 @pytest.mark.parametrize("kind", ["lstm", "gru"])
 def test_float32_networks_compute_in_float32(kind):
-    net32 = jax.tree.map(lambda a: a.astype(jnp.float32) if eqx.is_inexact_array(a) else a,
-                         NETWORKS[kind].create(3, 8, 1, key=jax.random.PRNGKey(0)))
+    net32 = jax.tree.map(
+        lambda a: a.astype(jnp.float32) if eqx.is_inexact_array(a) else a,
+        NETWORKS[kind].create(3, 8, 1, key=jax.random.PRNGKey(0)),
+    )
     xs = jax.random.normal(jax.random.PRNGKey(1), (20, 3), dtype=jnp.float32)
     assert jax.tree.map(lambda a: a.dtype, net32.init_state()) in (jnp.float32, (jnp.float32, jnp.float32))
     assert net32.sequence(xs).dtype == jnp.float32
@@ -103,7 +111,7 @@ def test_float32_networks_compute_in_float32(kind):
 
     assert _f64_ops(jax.make_jaxpr(jax.grad(loss))(net32).jaxpr, []) == []
     assert {leaf.dtype for leaf in jax.tree.leaves(jax.grad(loss)(net32))} == {jnp.dtype(jnp.float32)}
-    if kind == "lstm":   # the recorded-internals path (training) too
+    if kind == "lstm":  # the recorded-internals path (training) too
         proj = xs @ net32.cell.weight_ih.T + net32.cell.bias
         gates, cs, state = [], [], net32.init_state()
         for p in proj:
@@ -115,13 +123,32 @@ def test_float32_networks_compute_in_float32(kind):
 
 
 def test_float32_compensator_step_is_float32_but_its_output_float64():
-    comp = LSTMCompensator(LSTMNet(4, 8, 1, key=jax.random.PRNGKey(0)), E_MIN, E_MAX, rate_input=True,
-                           precision="float32", period=2, record_internal=True)
+    comp = LSTMCompensator(
+        LSTMNet(4, 8, 1, key=jax.random.PRNGKey(0)),
+        E_MIN,
+        E_MAX,
+        rate_input=True,
+        precision="float32",
+        period=2,
+        record_internal=True,
+    )
     prepared = comp.prepare(10)
     _, disc = comp.init(jax.random.PRNGKey(0))
     z = jnp.zeros(3)
-    ctx = L.controllers.Context(jnp.float64(0.0), z, z, z + 0.01, jnp.zeros(2), jnp.zeros(1), jnp.int32(0),
-                                jnp.zeros(1), jnp.zeros(1), jnp.ones(1), jnp.zeros(1), jnp.zeros(1))
+    ctx = L.controllers.Context(
+        jnp.float64(0.0),
+        z,
+        z,
+        z + 0.01,
+        jnp.zeros(2),
+        jnp.zeros(1),
+        jnp.int32(0),
+        jnp.zeros(1),
+        jnp.zeros(1),
+        jnp.ones(1),
+        jnp.zeros(1),
+        jnp.zeros(1),
+    )
     jaxpr = jax.make_jaxpr(lambda d, c: prepared.sample(None, d, c))(disc, ctx).jaxpr
     cond = [eqn for eqn in jaxpr.eqns if str(eqn.primitive) == "cond"]
     assert len(cond) == 1
@@ -137,7 +164,7 @@ def test_float32_u_lstm_exactly_zero_while_e_exactly_zero(b747_design):
     comp = LSTMCompensator(net, E_MIN, E_MAX, precision="float32")
     sim = L.Simulator(b747_design, [L.AdaptiveNN(b747_design), comp])
     recs, _ = sim.rollout(L.Uncertainty.none(), duration=3.0, record=("u_lstm", "e"))
-    exact = np.cumsum(np.any(recs["e"] != 0.0, axis=1)) == 0   # until the command step at 1 s
+    exact = np.cumsum(np.any(recs["e"] != 0.0, axis=1)) == 0  # until the command step at 1 s
     assert exact.sum() >= 100 and np.all(recs["u_lstm"][exact] == 0.0)
     assert np.max(np.abs(recs["u_lstm"])) < 1e-6
 
@@ -174,8 +201,14 @@ def test_gradient_through_offline_outputs_float32_vs_float64(paper_test_runs, ne
 
 def test_model_folder_keeps_precision_and_old_folders_load_as_float64(tmp_path, b747_design):
     comp = LSTMCompensator(LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0)), -np.ones(3), np.ones(3), precision="float32")
-    path = save_model(tmp_path / "model", comp, design=b747_design, dt=0.01, seed=4,
-                      normalisation={"e_min": [-1, -1, -1], "e_max": [1, 1, 1]})
+    path = save_model(
+        tmp_path / "model",
+        comp,
+        design=b747_design,
+        dt=0.01,
+        seed=4,
+        normalisation={"e_min": [-1, -1, -1], "e_max": [1, 1, 1]},
+    )
     meta = json.loads((path / "model.json").read_text())
     assert meta["precision"] == "float32"
     loaded = load_model(path, design=b747_design, dt=0.01).component
@@ -184,8 +217,9 @@ def test_model_folder_keeps_precision_and_old_folders_load_as_float64(tmp_path, 
     # [controller.lstm] precision overrides the folder's own; None keeps it
     build = BuildContext(b747_design, 0.01, load_model=lambda p: load_model(p).component)
     assert Compensator.from_config(CompensatorConfig(model=str(path)), build).precision == "float32"
-    assert Compensator.from_config(CompensatorConfig(model=str(path), precision="float64"),
-                                     build).precision == "float64"
+    assert (
+        Compensator.from_config(CompensatorConfig(model=str(path), precision="float64"), build).precision == "float64"
+    )
     # a folder written before the option: float64
     del meta["precision"]
     (path / "model.json").write_text(json.dumps(meta))
@@ -221,9 +255,18 @@ def test_float32_training_result_within_one_percent_of_float64(b747_design):
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 10, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="short")
     states = {}
     for precision in ("float64", "float32"):
-        settings = TrainHyperparams.defaults(episodes=6, ramp_episodes=2, duration=10.0, hidden_size=32, val_every=2,
-                                          val_scales=(0.5,), val_random=1, checkpoint_every=6, offset_samples=100,
-                                          precision=precision)
+        settings = TrainHyperparams.defaults(
+            episodes=6,
+            ramp_episodes=2,
+            duration=10.0,
+            hidden_size=32,
+            val_every=2,
+            val_scales=(0.5,),
+            val_random=1,
+            checkpoint_every=6,
+            offset_samples=100,
+            precision=precision,
+        )
         trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (E_MIN, E_MAX), unc, settings, [0])
         states[precision] = trainer.train(progress=False)
         assert trainer.component(states[precision].best_params[0]).precision == precision

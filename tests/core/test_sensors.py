@@ -26,7 +26,7 @@ def _exact_with_lag(d, tau, amplitude, t_step, dt, n_steps):
     z = np.zeros(n + 2)
     out = np.empty((n_steps + 1, n + 1))
     for k in range(n_steps + 1):
-        out[k] = z[:n + 1]
+        out[k] = z[: n + 1]
         z[n + 1] = amplitude if (k + 0.5) * dt >= t_step else 0.0
         z = E @ z
     return out
@@ -40,7 +40,7 @@ def test_actuator_lag_equals_the_exact_first_order_servo(b747_design):
     assert np.max(np.abs(recs["x"] - exact[:, :3])) < 1e-6
     assert np.max(np.abs(recs["u"][:, 0] - exact[:, 3])) < 1e-6
     plain, _ = L.Simulator(b747_design, []).rollout(L.Uncertainty.none(), duration=5.0, record=("x",))
-    assert np.max(np.abs(recs["x"] - plain["x"])) > 1e-4       # the lag changes the response
+    assert np.max(np.abs(recs["x"] - plain["x"])) > 1e-4  # the lag changes the response
 
 
 def test_lag_after_the_limiter_keeps_the_limits(b747_design):
@@ -79,7 +79,7 @@ def test_noise_is_band_limited_with_the_given_std_and_seeded(b747_design):
     sens = L.Sensors(std, bandwidth_hz=10.0, n_p=2)
     sim = L.Simulator(b747_design, [], sensors=sens)
     recs, _ = sim.rollout(L.Uncertainty.none(), duration=60.0, record=("x", "x_m", "e"), seeds=[4])
-    noise = recs["e"] - (recs["x"] - recs["x_m"])         # the controllers see x + [n; 0]
+    noise = recs["e"] - (recs["x"] - recs["x_m"])  # the controllers see x + [n; 0]
     assert np.allclose(noise[:, 2], 0.0)
     n = noise[:, :2]
     assert np.allclose(n.std(axis=0), std, rtol=0.08)
@@ -94,8 +94,9 @@ def test_noise_is_band_limited_with_the_given_std_and_seeded(b747_design):
 
 def test_noise_reaches_the_integrator_but_not_the_plant(b747_design):
     sens = L.Sensors([0.0, 0.5 * DEG], n_p=2)
-    noisy, _ = L.Simulator(b747_design, [], sensors=sens).rollout(L.Uncertainty.none(), duration=10.0,
-                                                                    record=("x", "u_bl"))
+    noisy, _ = L.Simulator(b747_design, [], sensors=sens).rollout(
+        L.Uncertainty.none(), duration=10.0, record=("x", "u_bl")
+    )
     clean, _ = L.Simulator(b747_design, []).rollout(L.Uncertainty.none(), duration=10.0, record=("x", "u_bl"))
     # the integrator integrates the measured q, so the true states differ, but stay close
     diff = np.abs(noisy["x"] - clean["x"]).max(axis=0)
@@ -132,7 +133,7 @@ def test_the_three_settings_from_a_config(tmp_path):
     p.write_text('setting = "real"\n[sensors]\ndelay = 0.02\n')
     with pytest.raises(L.ConfigError, match="not both"):
         build(load_config(p))
-    p.write_text('[actuator]\nlag = 0.03\n[sensors]\ndelay = 0.02\nnoise_std = [0.001, 0.002]\n')
+    p.write_text("[actuator]\nlag = 0.03\n[sensors]\ndelay = 0.02\nnoise_std = [0.001, 0.002]\n")
     exp = build(load_config(p))
     assert exp.actuator.lag == 0.03 and exp.simulator.sensors.delay == 0.02
 
@@ -146,8 +147,16 @@ def test_training_runs_its_loops_with_the_configs_sensors(tmp_path):
     from lstmac.training import TrainHyperparams
     from lstmac.training.trainer import Trainer
 
-    tr = Trainer(exp.design, exp.components[0], (-np.ones(3), np.ones(3)), L.get_uncertainty("paper-train"),
-                 TrainHyperparams.defaults(), [0], actuator=exp.actuator, sensors=exp.simulator.sensors)
+    tr = Trainer(
+        exp.design,
+        exp.components[0],
+        (-np.ones(3), np.ones(3)),
+        L.get_uncertainty("paper-train"),
+        TrainHyperparams.defaults(),
+        [0],
+        actuator=exp.actuator,
+        sensors=exp.simulator.sensors,
+    )
     assert all(sim.sensors is exp.simulator.sensors for sim in (tr.sim, tr.train_sim))
 
 

@@ -90,7 +90,9 @@ def test_batched_runs_equal_single_runs(b747_design, short_schedule):
         single, ext1 = sim.rollout(unc, duration=8.0, seeds=[seed], record=("e", "u", "segment"), extrema=("e",))
         assert np.max(np.abs(batch["e"][i] - single["e"])) < 1e-13
         assert np.array_equal(batch["segment"][i], single["segment"])
-        assert np.allclose(ext["e_min"][i], single["e"].min(axis=0)) and np.allclose(ext1["e_max"], single["e"].max(axis=0))
+        assert np.allclose(ext["e_min"][i], single["e"].min(axis=0)) and np.allclose(
+            ext1["e_max"], single["e"].max(axis=0)
+        )
     # same schedule, different scales and seeds: the fast (unbatched switch) path
     same, _ = sim.rollout(runs[:2], duration=8.0, seeds=seeds[:2], record=("e",))
     assert np.max(np.abs(same["e"] - batch["e"][:2])) < 1e-13

@@ -35,7 +35,7 @@ def test_plant_preset_matrices_names_and_limits():
     assert p.error_names == ("phi", "p", "xi") and p.error_units == ("rad", "rad/s", "rad*s")
     lim = p.limits
     assert lim.u_min.tolist() == [-0.8] and lim.u_max.tolist() == [0.8] and lim.rate_max.tolist() == [4.0]
-    assert L.get_plant("b747").name == "b747"   # the paper's preset is untouched
+    assert L.get_plant("b747").name == "b747"  # the paper's preset is untouched
     # the documented design of the preset: LQR Q = diag(10, 1, 10), R = 1
     d = build(load_config(PRESET, base=experiment_defaults("simulate"))).design
     assert np.allclose(d.K, [[4.7908, 2.0479, -3.1623]], atol=1e-4)
@@ -43,26 +43,30 @@ def test_plant_preset_matrices_names_and_limits():
 
 
 def test_f_is_delta_over_l_delta_at_a_hand_computed_state():
-    unc = L.get_uncertainty("wing-rock-test")          # the plant's own names by default
+    unc = L.get_uncertainty("wing-rock-test")  # the plant's own names by default
     phi, p = 0.3, -0.7
     delta = 0.8 + 0.2314 * 0.3 + 0.6918 * (-0.7) - 0.6245 * 0.3 * (-0.7) + 0.0095 * 0.7 * (-0.7) + 0.0214 * 0.3**3
-    assert float(unc(np.array([phi, p]), 5.0)[0]) == pytest.approx(delta / 3.0, rel=1e-12)   # the nominal W* at 5 s
+    assert float(unc(np.array([phi, p]), 5.0)[0]) == pytest.approx(delta / 3.0, rel=1e-12)  # the nominal W* at 5 s
     # matched and in input units: B_p f puts exactly Delta into the roll acceleration
     plant = L.get_plant("wing-rock")
     assert np.allclose(plant.B_p @ np.asarray(unc(np.array([phi, p]), 5.0)), [0.0, delta])
     # the expression names the plant's states; x1, x2 are not needed
-    assert WING_ROCK_TEST[1][2] == ("(0.8 + 0.2314*phi + 0.6918*p - 0.6245*abs(phi)*p + 0.0095*abs(p)*p "
-                                    "+ 0.0214*phi^3)/3")
-    assert float(unc(np.array([phi, p]), 1.0)[0]) == 0.0    # no uncertainty before the first switch
+    assert WING_ROCK_TEST[1][2] == (
+        "(0.8 + 0.2314*phi + 0.6918*p - 0.6245*abs(phi)*p + 0.0095*abs(p)*p + 0.0214*phi^3)/3"
+    )
+    assert float(unc(np.array([phi, p]), 1.0)[0]) == 0.0  # no uncertainty before the first switch
     # the nonlinear-only segment of the test (13-17 s): 3 x (W3 |phi| p + W4 |p| p + W5 phi^3) / 3
     nl = 3 * (-0.6245 * 0.3 * (-0.7) + 0.0095 * 0.7 * (-0.7) + 0.0214 * 0.3**3) / 3
     assert float(unc(np.array([phi, p]), 15.0)[0]) == pytest.approx(nl, rel=1e-12)
 
 
-@pytest.mark.parametrize("name, table, coeffs, end", [
-    ("wing-rock-train", WING_ROCK_TRAIN, WING_ROCK_TRAIN_COEFFICIENTS, 60.0),
-    ("wing-rock-test", WING_ROCK_TEST, WING_ROCK_TEST_COEFFICIENTS, 110.0),
-])
+@pytest.mark.parametrize(
+    "name, table, coeffs, end",
+    [
+        ("wing-rock-train", WING_ROCK_TRAIN, WING_ROCK_TRAIN_COEFFICIENTS, 60.0),
+        ("wing-rock-test", WING_ROCK_TEST, WING_ROCK_TEST_COEFFICIENTS, 110.0),
+    ],
+)
 def test_schedules_are_contiguous_and_written_from_their_coefficients(name, table, coeffs, end):
     unc = L.get_uncertainty(name, ("phi", "p"), scale=2.0)
     assert unc.name == name and unc.scale == 2.0 and unc.segments[0].start == 0.0 and unc.segments[-1].end == end
@@ -71,14 +75,14 @@ def test_schedules_are_contiguous_and_written_from_their_coefficients(name, tabl
     assert [(a, b, e) for a, b, e in table] == [(a, b, wing_rock_expression(w)) for a, b, w in coeffs]
     assert [s.label for s in unc.segments] == [e for _, _, e in table]
     assert any(w == W_STAR for _, _, w in coeffs) or name == "wing-rock-train"
-    assert any(w[:3] == (0.0, 0.0, 0.0) and any(w[3:]) for _, _, w in coeffs)   # a nonlinear-only segment
-    assert any(all(c < 0 for c in np.sign(w) * np.sign(W_STAR)) for _, _, w in coeffs)   # a sign-changed W*
+    assert any(w[:3] == (0.0, 0.0, 0.0) and any(w[3:]) for _, _, w in coeffs)  # a nonlinear-only segment
+    assert any(all(c < 0 for c in np.sign(w) * np.sign(W_STAR)) for _, _, w in coeffs)  # a sign-changed W*
 
 
 def test_train_and_test_schedules_differ():
     train, test = L.get_uncertainty("wing-rock-train"), L.get_uncertainty("wing-rock-test")
     assert set(train.switch_times).isdisjoint(test.switch_times)
-    sets = lambda c: {w for _, _, w in c if any(w)}   # noqa: E731  (the zero segments aside)
+    sets = lambda c: {w for _, _, w in c if any(w)}  # noqa: E731  (the zero segments aside)
     assert sets(WING_ROCK_TRAIN_COEFFICIENTS).isdisjoint(sets(WING_ROCK_TEST_COEFFICIENTS))
     # no switch coincides with a transition of the preset's square wave (1, 11, 21, ... s)
     transitions = {1.0 + 10.0 * k for k in range(11)}
@@ -94,8 +98,9 @@ def test_presets_refuse_a_plant_without_phi_and_p():
     with pytest.raises(L.ConfigError, match="1 input"):
         L.get_uncertainty("wing-rock-test", ("phi", "p"), m=2)
     with pytest.raises(L.ConfigError, match="states named phi and p"):
-        build(load_config(overrides={"uncertainty": {"preset": "wing-rock-test"}},
-                          base=experiment_defaults("simulate")))       # the b747 plant
+        build(
+            load_config(overrides={"uncertainty": {"preset": "wing-rock-test"}}, base=experiment_defaults("simulate"))
+        )  # the b747 plant
     assert {"wing-rock-test", "wing-rock-train"} <= set(L.core.uncertainty.UNCERTAINTY_PRESETS)
 
 
@@ -136,8 +141,9 @@ def test_baseline_and_ann_finite_over_110_s_and_the_ann_reduces_the_error():
 
 
 def test_ann_finite_under_the_preset_limits_and_they_bind():
-    cfg = load_config(PRESET, {"simulation": {"dt": 0.02}, "actuator": {"saturation": True}},
-                      base=experiment_defaults("simulate"))
+    cfg = load_config(
+        PRESET, {"simulation": {"dt": 0.02}, "actuator": {"saturation": True}}, base=experiment_defaults("simulate")
+    )
     res = build(cfg).run()
     met = res.metrics()
     assert np.all(np.isfinite(np.asarray(res["e"]))) and met["frac_mag_sat"] > 0
@@ -153,7 +159,8 @@ def test_cli_simulate_with_the_preset(tmp_path, capsys):
     assert "wing-rock / ann / wing-rock-test" in text and "e_phi" in text
     met = json.loads((out / "metrics.json").read_text())
     assert math.isfinite(met["rms_e_phi"]) and [s["t"] for s in met["switches"]] == list(
-        L.get_uncertainty("wing-rock-test").switch_times)
+        L.get_uncertainty("wing-rock-test").switch_times
+    )
     resolved = tomllib.loads((out / "config.toml").read_text())
     assert resolved["plant"]["preset"] == "wing-rock" and resolved["reference"]["kind"] == "square"
 

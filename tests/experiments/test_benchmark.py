@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import lstmac as L
-from lstmac.experiments.benchmark import batch_metrics, run_benchmark, save_benchmark, tuned_tables
 from lstmac.core.generator import FAMILIES, ScheduleGenerator
+from lstmac.experiments.benchmark import batch_metrics, run_benchmark, save_benchmark, tuned_tables
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,11 @@ def test_generated_schedules_are_contiguous_sized_and_share_one_function_table(g
         for seg in segs[1:]:
             value = abs(float(np.asarray(seg.fn.numpy(generator.typical, 0.0)).reshape(-1)[0]))
             size = abs(seg.gain) * (1.0 if seg.label.split("*(", 1)[-1].startswith("sin(") else value)
-            assert generator.size_min * generator.u_typ * (1 - 1e-9) <= size <= generator.size_max * generator.u_typ * (1 + 1e-9)
+            assert (
+                generator.size_min * generator.u_typ * (1 - 1e-9)
+                <= size
+                <= generator.size_max * generator.u_typ * (1 + 1e-9)
+            )
         fns |= {seg.fn for seg in segs}
     # every family is drawn, from one shared table (one compiled loop for the whole batch)
     drawn = {seg.label.split("*(", 1)[-1] for u in uncs for seg in u.segments[1:]}
@@ -62,12 +66,13 @@ def test_batch_metrics_by_hand():
     sig = {"t": t, "e": e, "u": u, "rate_sat": np.zeros((2, 5, 1))}
     C = np.zeros((3, 1))
     C[1, 0] = 1.0
-    m = batch_metrics(sig, np.array([-1, -1]), dt=0.1, C_out=C, state_names=("a", "q"), state_units=("rad", "rad/s"),
-                      input_unit="rad")
+    m = batch_metrics(
+        sig, np.array([-1, -1]), dt=0.1, C_out=C, state_names=("a", "q"), state_units=("rad", "rad/s"), input_unit="rad"
+    )
     r2d = 180 / math.pi
     assert math.isclose(m["peak_e_y"][0], 0.2 * r2d)
     assert math.isclose(m["rms_e_y"][0], math.sqrt(0.06 / 5) * r2d)
-    assert math.isclose(m["peak_dudt"][0], 2.0 * r2d)          # |0.2 - 0.0| / 0.1
+    assert math.isclose(m["peak_dudt"][0], 2.0 * r2d)  # |0.2 - 0.0| / 0.1
     assert math.isclose(m["tv_u"][0], 0.4 * r2d)
     assert m["diverged"].tolist() == [0.0, 1.0] and math.isinf(m["peak_e_y"][1])
 
@@ -75,7 +80,7 @@ def test_batch_metrics_by_hand():
 def test_benchmark_runs_every_controller_on_the_same_schedules(tmp_path):
     res = run_benchmark(controllers=["baseline", "ann", "oracle"], setting="limits", n=3, seed=1, duration=8.0)
     rows = {r["controller"]: r for r in res.summary()}
-    assert rows["oracle"]["peak_e_y_x_oracle"] in (None, pytest.approx(1.0))   # None where it is exact
+    assert rows["oracle"]["peak_e_y_x_oracle"] in (None, pytest.approx(1.0))  # None where it is exact
     assert rows["oracle"]["peak_e_y_median"] < rows["baseline"]["peak_e_y_median"]
     assert all(r["runs"] == 3 for r in rows.values())
     assert res.rate_limit == pytest.approx(37.0)
@@ -83,14 +88,21 @@ def test_benchmark_runs_every_controller_on_the_same_schedules(tmp_path):
     report = save_benchmark([res], tmp_path)
     text = report.read_text()
     assert "`oracle`" in text and "seed 1" in text
-    for name in ("table_b747_limits.md", "table_b747_limits.csv", "runs_b747_limits.csv", "benchmark_b747_limits.json",
-                 "run.json", "figures/boxes_b747_limits.png", "figures/tradeoff_b747_limits.png"):
+    for name in (
+        "table_b747_limits.md",
+        "table_b747_limits.csv",
+        "runs_b747_limits.csv",
+        "benchmark_b747_limits.json",
+        "run.json",
+        "figures/boxes_b747_limits.png",
+        "figures/tradeoff_b747_limits.png",
+    ):
         assert (tmp_path / name).exists(), name
     data = json.loads((tmp_path / "benchmark_b747_limits.json").read_text())
     assert len(data["runs"]["ann"]["peak_e_y"]) == 3
     from lstmac.experiments.benchmark import BenchmarkResult
 
-    again = BenchmarkResult.from_dict(data)                 # a saved result renders the same table
+    again = BenchmarkResult.from_dict(data)  # a saved result renders the same table
     assert again.table_markdown() == res.table_markdown()
 
 
@@ -98,15 +110,27 @@ def test_no_ratio_to_an_exact_canceller():
     from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns
 
     def runs(kind, peak):
-        return ControllerRuns(kind, {"peak_e_y": np.array([peak]), "rms_e_y": np.array([peak]),
-                                     "diverged": np.array([0.0])}, 1.0)
+        return ControllerRuns(
+            kind, {"peak_e_y": np.array([peak]), "rms_e_y": np.array([peak]), "diverged": np.array([0.0])}, 1.0
+        )
 
-    res = BenchmarkResult("b747", "ideal", "x", 1, 0, [0], 1.0, 0.01, "q", {"y": "deg/s", "u": "deg"},
-                          [runs("ann", 0.1), runs("oracle", 1e-15)], None)
+    res = BenchmarkResult(
+        "b747",
+        "ideal",
+        "x",
+        1,
+        0,
+        [0],
+        1.0,
+        0.01,
+        "q",
+        {"y": "deg/s", "u": "deg"},
+        [runs("ann", 0.1), runs("oracle", 1e-15)],
+        None,
+    )
     assert res.summary()[0]["peak_e_y_x_oracle"] is None
     res.controllers[1] = runs("oracle", 0.05)
     assert res.summary()[0]["peak_e_y_x_oracle"] == pytest.approx(2.0)
-
 
 
 def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
@@ -114,17 +138,38 @@ def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
 
     def runs(kind, peak, rms, members=()):
         k = max(1, len(members))
-        return ControllerRuns(kind, {"peak_e_y": np.tile(peak, k), "rms_e_y": np.tile(rms, k),
-                                     "diverged": np.zeros(3 * k)}, 1.0, {}, list(members),
-                              None if not members else np.repeat(np.arange(k), 3))
+        return ControllerRuns(
+            kind,
+            {"peak_e_y": np.tile(peak, k), "rms_e_y": np.tile(rms, k), "diverged": np.zeros(3 * k)},
+            1.0,
+            {},
+            list(members),
+            None if not members else np.repeat(np.arange(k), 3),
+        )
 
     ref = np.array([1.0, 2.0, 4.0])
-    res = BenchmarkResult("b747", "limits", "x", 3, 0, [0, 1, 2], 1.0, 0.01, "q", {"y": "deg/s", "u": "deg"},
-                          [runs("l1", ref * [1.5, 1.1, 1.2], ref), runs("cl-mrac", ref * [1.0, 1.3, np.inf], ref * 2),
-                           runs("ann+lstm", ref * [1.05, 1.05, 1.05], ref, members=("s0", "s1")),
-                           runs("oracle", ref * 0.9, ref), runs("mpc-measured", ref, ref)], None)
+    res = BenchmarkResult(
+        "b747",
+        "limits",
+        "x",
+        3,
+        0,
+        [0, 1, 2],
+        1.0,
+        0.01,
+        "q",
+        {"y": "deg/s", "u": "deg"},
+        [
+            runs("l1", ref * [1.5, 1.1, 1.2], ref),
+            runs("cl-mrac", ref * [1.0, 1.3, np.inf], ref * 2),
+            runs("ann+lstm", ref * [1.05, 1.05, 1.05], ref, members=("s0", "s1")),
+            runs("oracle", ref * 0.9, ref),
+            runs("mpc-measured", ref, ref),
+        ],
+        None,
+    )
     gap = res.gap()
-    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]      # the references left out
+    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]  # the references left out
     l1 = gap[1]
     assert l1["runs"] == 3 and l1["peak_ratio_median"] == pytest.approx(1.2) and l1["peak_ratio_p90"] == 1.5
     assert gap[2]["peak_ratio_p90"] == np.inf and gap[2]["rms_ratio_median"] == pytest.approx(2.0)
@@ -133,12 +178,14 @@ def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
     res.controllers.pop()
     assert res.gap() == []
 
+
 def test_tuned_tables_reach_the_controllers(tmp_path):
     p = tmp_path / "t.toml"
-    p.write_text('[b747.limits.l1.l1]\nomega = 55.0\n')
+    p.write_text("[b747.limits.l1.l1]\nomega = 55.0\n")
     assert tuned_tables("b747", "limits", p) == {"l1": {"l1": {"omega": 55.0}}}
-    res = run_benchmark(controllers=["l1"], setting="limits", n=1, seed=0, duration=2.0,
-                        tuned=tuned_tables("b747", "limits", p))
+    res = run_benchmark(
+        controllers=["l1"], setting="limits", n=1, seed=0, duration=2.0, tuned=tuned_tables("b747", "limits", p)
+    )
     assert res.controllers[0].config["l1"]["omega"] == 55.0
     p.write_text("[b747\n")
     with pytest.raises(L.ConfigError, match="malformed"):
@@ -151,12 +198,11 @@ def test_tuning_search_improves_on_the_defaults_on_training_schedules():
 
     res = tune("l1", setting="ideal", trials=4, duration=10.0)
     assert res.schedule == "paper-train" and res.scales == (0.2, 2.0)
-    assert res.trials[0]["params"] == {"l1.omega": 20.0, "l1.predictor_input": "commanded"}   # the defaults first
+    assert res.trials[0]["params"] == {"l1.omega": 20.0, "l1.predictor_input": "commanded"}  # the defaults first
     assert res.best_value == min(t["J"] for t in res.trials) <= res.trials[0]["J"]
     assert res.best["l1"]["omega"] > 0
     # the objective of a table found elsewhere: the search's best scores its own J again
     assert tuning_objective("l1", res.best, setting="ideal", duration=10.0) == res.best_value
-
 
 
 @pytest.mark.slow
@@ -171,7 +217,7 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
 
     def build(cfg):
         if cfg.controller.kind == "l1" and cfg.controller.component_config("l1").omega != 20.0:
-            raise ConfigError("no design for this omega")          # all but the defaults
+            raise ConfigError("no design for this omega")  # all but the defaults
         return real_build(cfg)
 
     monkeypatch.setattr(tuning, "build", build)
@@ -179,6 +225,7 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
     failed = [t for t in res.trials if "error" in t]
     assert failed and all(t["J"] == tuning.DIVERGED_J and "omega" in t["error"] for t in failed)
     assert len(failed) == 4 and res.best_value < tuning.DIVERGED_J and res.best["l1"]["omega"] == 20.0
+
     def never(cfg):
         if cfg.controller.kind == "l1":
             raise ConfigError("never")
@@ -187,6 +234,7 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
     monkeypatch.setattr(tuning, "build", never)
     with pytest.raises(ConfigError, match="no trial of the l1 search built a controller; the first: never"):
         tuning.tune("l1", setting="ideal", trials=2, duration=2.0)
+
 
 def test_the_objective_on_the_generators_train_split_draws_schedules_the_canceller_holds_never_the_test_split():
     pytest.importorskip("optuna")
@@ -206,7 +254,7 @@ def test_the_objective_on_the_generators_train_split_draws_schedules_the_cancell
     assert res.scales == () and res.schedule.startswith("the generator's train split") and np.isfinite(res.best_value)
     assert res.to_dict()["objective_schedules"] == "generator"
     assert plan_tuning(kinds=["l1"], schedules="generator").identity()["schedules"] == "generator"
-    assert "schedules" not in plan_tuning(kinds=["l1"]).identity()        # earlier tune folders stay valid
+    assert "schedules" not in plan_tuning(kinds=["l1"]).identity()  # earlier tune folders stay valid
     with pytest.raises(ConfigError, match="schedules"):
         plan_tuning(kinds=["l1"], schedules="test")
 
@@ -224,7 +272,7 @@ def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
                 top = min(4 * rng[1], 0.9 * np.pi / 0.0025) if name in NYQUIST_PARAMETERS else 4 * rng[1]
                 assert fine[name] == (rng[0], top)
             else:
-                assert fine[name] == rng                    # sizes, scales, bounds and choices stay
+                assert fine[name] == rng  # sizes, scales, bounds and choices stay
     assert space_for("l1", 0.01) == SPACES["l1"]
     with pytest.raises(ConfigError, match="dt"):
         space_for("l1", 0.0)
@@ -239,11 +287,29 @@ def _result(setting, rows):
     runs = []
     for kind, (peak, tv) in rows.items():
         peak, tv = np.asarray(peak, float), np.asarray(tv, float)
-        met = {"peak_e_y": peak, "rms_e_y": peak / 3, "peak_dudt": tv / 10, "tv_u": tv, "rate_sat": 0 * tv,
-               "diverged": np.isinf(peak).astype(float)}
+        met = {
+            "peak_e_y": peak,
+            "rms_e_y": peak / 3,
+            "peak_dudt": tv / 10,
+            "tv_u": tv,
+            "rate_sat": 0 * tv,
+            "diverged": np.isinf(peak).astype(float),
+        }
         runs.append(ControllerRuns(kind, met, 1.0))
-    return BenchmarkResult("b747", setting, "random schedules", len(peak), 0, list(range(len(peak))), 60.0, 0.01, "q",
-                           {"y": "deg/s", "u": "deg"}, runs, 37.0 if setting != "ideal" else None)
+    return BenchmarkResult(
+        "b747",
+        setting,
+        "random schedules",
+        len(peak),
+        0,
+        list(range(len(peak))),
+        60.0,
+        0.01,
+        "q",
+        {"y": "deg/s", "u": "deg"},
+        runs,
+        37.0 if setting != "ideal" else None,
+    )
 
 
 def test_tradeoff_figure_has_a_panel_per_setting_one_legend_and_a_floor_for_exact_zeros(tmp_path):
@@ -252,22 +318,34 @@ def test_tradeoff_figure_has_a_panel_per_setting_one_legend_and_a_floor_for_exac
     matplotlib.use("Agg")
     from lstmac.experiments.benchmark import tradeoff_figure
 
-    ideal = _result("ideal", {"oracle": ([1e-14, 2e-14, 1e-14], [50, 60, 55]), "l1": ([0.1, 0.2, 0.3], [70, 80, 90]),
-                              "ann": ([np.inf, np.inf, 1.0], [100, 100, 100])})
-    limits = _result("limits", {"oracle": ([0.5, 0.6, 0.7], [60, 70, 80]), "l1": ([0.6, 0.7, 0.8], [90, 95, 99]),
-                                "ann": ([1.0, 2.0, 3.0], [300, 400, 500])})
+    ideal = _result(
+        "ideal",
+        {
+            "oracle": ([1e-14, 2e-14, 1e-14], [50, 60, 55]),
+            "l1": ([0.1, 0.2, 0.3], [70, 80, 90]),
+            "ann": ([np.inf, np.inf, 1.0], [100, 100, 100]),
+        },
+    )
+    limits = _result(
+        "limits",
+        {
+            "oracle": ([0.5, 0.6, 0.7], [60, 70, 80]),
+            "l1": ([0.6, 0.7, 0.8], [90, 95, 99]),
+            "ann": ([1.0, 2.0, 3.0], [300, 400, 500]),
+        },
+    )
     fig = tradeoff_figure({"ideal": ideal, "limits": limits}, title="t")
     panels = [ax for ax in fig.axes if ax.get_xlabel()]
     assert [ax.get_title().split(",")[0] for ax in panels] == ["ideal", "limits"]
     assert all(ax.get_xlabel().startswith("median total variation of u") for ax in panels)
     legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
-    assert legend == ["oracle", "l1", "ann"]                       # one legend names every controller
+    assert legend == ["oracle", "l1", "ann"]  # one legend names every controller
     texts = [t.get_text() for t in panels[0].texts]
-    assert not any(t in ("oracle", "l1", "ann") for t in texts)    # no labels on the points to overlap
+    assert not any(t in ("oracle", "l1", "ann") for t in texts)  # no labels on the points to overlap
     assert any(t.startswith("exact: peak error") for t in texts) and "median diverged: ann" in texts
     floor = min(ax_y for ax_y in (line.get_ydata()[0] for line in panels[0].get_lines()))
     ys = sorted(float(c.get_offsets()[0][1]) for c in panels[0].collections)
-    assert math.isclose(ys[0], floor) and 1e-9 < ys[0] < 0.1        # the exact zero sits on the floor line
+    assert math.isclose(ys[0], floor) and 1e-9 < ys[0] < 0.1  # the exact zero sits on the floor line
     assert len(panels[1].collections) == 3 and not panels[1].texts
     boxes = ideal.plot(tmp_path)
     assert set(boxes) == {"boxes", "tradeoff"} and (tmp_path / boxes["boxes"]).exists()
@@ -304,7 +382,7 @@ def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_st
     j2, _ = obj.evaluate({"l1": {"omega": 40.0}})
     assert len(obj._fns) == 1 and j1 != j2
     j3, _ = obj.evaluate({"l1": {"omega": 20.0, "predictor_input": "applied"}})
-    assert len(obj._fns) == 2 and j3 != j1          # a reused loop would have run the commanded variant: j1
+    assert len(obj._fns) == 2 and j3 != j1  # a reused loop would have run the commanded variant: j1
 
 
 def test_a_resumed_benchmark_runs_again_only_the_rows_whose_settings_changed():
@@ -313,12 +391,12 @@ def test_a_resumed_benchmark_runs_again_only_the_rows_whose_settings_changed():
     from lstmac.experiments.benchmark import BenchmarkResult, unchanged_runs
 
     kw = dict(controllers=["baseline", "l1"], setting="limits", n=2, seed=0, duration=8.0)
-    old = BenchmarkResult.from_dict(json.loads(json.dumps(run_benchmark(**kw).to_dict())))   # as saved on disk
+    old = BenchmarkResult.from_dict(json.loads(json.dumps(run_benchmark(**kw).to_dict())))  # as saved on disk
     assert set(unchanged_runs(old)) == {"baseline", "l1"}
     retuned = {"l1": {"l1": {"omega": 7.0}}}
     kept = unchanged_runs(old, tuned=retuned)
     assert set(kept) == {"baseline"}
-    assert unchanged_runs(old, run_seeds=[5, 6]) == {}                 # other runs: nothing is kept
+    assert unchanged_runs(old, run_seeds=[5, 6]) == {}  # other runs: nothing is kept
     again = run_benchmark(**kw, tuned=retuned, done=kept)
     fresh = run_benchmark(**kw, tuned=retuned)
     assert again.get("baseline") is kept["baseline"]

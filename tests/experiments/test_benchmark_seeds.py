@@ -8,7 +8,6 @@ import pytest
 
 import lstmac as L
 from lstmac.core.actuator import SaturatingActuator
-from lstmac.paper.evaluation import evaluate_models
 from lstmac.experiments.benchmark import (
     BenchmarkResult,
     expand_model_dirs,
@@ -18,6 +17,7 @@ from lstmac.experiments.benchmark import (
     run_benchmark,
 )
 from lstmac.experiments.setup import controller_config
+from lstmac.paper.evaluation import evaluate_models
 
 DURATION = 6.0
 
@@ -49,8 +49,14 @@ def test_model_specs_expand_seed_folders_and_settings(seed_models):
 def seeded(seed_models):
     """ann+lstm with the three models on paper-test x 1 under the limits: one run per model."""
     sched = L.get_uncertainty("paper-test", ("alpha", "q"), m=1)
-    return run_benchmark(controllers=["ann+lstm"], setting="limits", schedules=[sched], schedule_name="paper-test x 1",
-                         duration=DURATION, models={"lstm": expand_model_dirs(seed_models)})
+    return run_benchmark(
+        controllers=["ann+lstm"],
+        setting="limits",
+        schedules=[sched],
+        schedule_name="paper-test x 1",
+        duration=DURATION,
+        models={"lstm": expand_model_dirs(seed_models)},
+    )
 
 
 def test_a_learned_row_is_the_median_over_its_models(seed_models, seeded):
@@ -60,14 +66,14 @@ def test_a_learned_row_is_the_median_over_its_models(seed_models, seeded):
     row = seeded.get("ann+lstm")
     peaks = np.asarray(row.metrics["peak_e_y"])
     assert row.members == dirs and list(row.member) == [0, 1, 2] and len(peaks) == 3
-    assert len(set(np.round(peaks, 12))) == 3                          # three different models
+    assert len(set(np.round(peaks, 12))) == 3  # three different models
     summ = seeded.summary()[0]
     assert summ["peak_e_y_median"] == np.sort(peaks)[1] and summ["models"] == 3 and summ["runs"] == 3
     assert (summ["peak_e_y_seed_min"], summ["peak_e_y_seed_max"]) == (peaks.min(), peaks.max())
-    back = BenchmarkResult.from_dict(seeded.to_dict())                 # the seeds survive the JSON
+    back = BenchmarkResult.from_dict(seeded.to_dict())  # the seeds survive the JSON
     assert back.get("ann+lstm").members == dirs and back.summary()[0]["peak_e_y_median"] == summ["peak_e_y_median"]
     assert "3: " in seeded.table_markdown() and ",model," in seeded.runs_csv().splitlines()[0]
-    sub = seeded.subset([0])                                           # a subset keeps every model's run
+    sub = seeded.subset([0])  # a subset keeps every model's run
     assert list(sub.get("ann+lstm").metrics["peak_e_y"]) == list(peaks)
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from lstmac._errors import ConfigError
-from lstmac.experiments.cluster import Cluster
 from lstmac.experiments.benchmark import benchmark_chunks, run_benchmark
+from lstmac.experiments.cluster import Cluster
 
 
 @pytest.mark.parametrize("n, workers", [(1, 2), (7, 2), (8, 1), (200, 2), (200, 16), (33, 4)])
@@ -79,8 +79,15 @@ def test_a_tuning_search_on_the_cluster_shares_one_study(cluster, tmp_path):
     from lstmac.experiments.tuning import tune
 
     seen = []
-    res = tune("mrac", setting="limits", trials=5, duration=6.0, cluster=cluster, storage=tmp_path / "s.journal",
-               progress=lambda i, n, best: seen.append((i, n, best)))
+    res = tune(
+        "mrac",
+        setting="limits",
+        trials=5,
+        duration=6.0,
+        cluster=cluster,
+        storage=tmp_path / "s.journal",
+        progress=lambda i, n, best: seen.append((i, n, best)),
+    )
     assert len(res.trials) == 5
     assert res.best_value == min(t["J"] for t in res.trials)
     assert res.trials[0]["params"] == tune("mrac", setting="limits", trials=1, duration=6.0).trials[0]["params"]

@@ -45,23 +45,35 @@ def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
 
 
 def test_grid_cells_and_names(tmp_path):
-    spec = load_sweep(_write(tmp_path, TINY.replace("seeds = [0]", "seeds = [0, 5]")
-                             .replace('"train.lr" = [0.001, 0.003]', '"train.lr" = [0.001, 0.003]\n"train.hidden_size" = [4, 8, 16]')
-                             .replace('"train.hidden_size" = 4\n', "")))
+    spec = load_sweep(
+        _write(
+            tmp_path,
+            TINY.replace("seeds = [0]", "seeds = [0, 5]")
+            .replace('"train.lr" = [0.001, 0.003]', '"train.lr" = [0.001, 0.003]\n"train.hidden_size" = [4, 8, 16]')
+            .replace('"train.hidden_size" = 4\n', ""),
+        )
+    )
     cells = sweep_cells(spec)
     assert len(cells) == 2 * 3 * 2
     assert len({c.name for c in cells}) == len(cells)
     assert {(c.point["train.lr"], c.point["train.hidden_size"], c.seed) for c in cells} == {
-        (lr, h, s) for lr in (0.001, 0.003) for h in (4, 8, 16) for s in (0, 5)}
+        (lr, h, s) for lr in (0.001, 0.003) for h in (4, 8, 16) for s in (0, 5)
+    }
     plan = plan_cell(spec, cells[-1])
     assert plan.config["train"]["hidden_size"] == cells[-1].point["train.hidden_size"]
     assert plan.config["seed"] == cells[-1].seed and plan.kind == "ann+lstm" and plan.network == "lstm"
 
 
 def test_random_draw_is_seeded_and_in_range(tmp_path):
-    text = TINY.replace('"train.lr" = [0.001, 0.003]', '"train.lr" = {low = 1e-4, high = 1e-2, log = true}\n'
-                        '"train.hidden_size" = {low = 4, high = 32, integer = true}').replace(
-        '"train.hidden_size" = 4\n', "").replace("seeds = [0]", 'seeds = [0]\nmode = "random"\nsamples = 7')
+    text = (
+        TINY.replace(
+            '"train.lr" = [0.001, 0.003]',
+            '"train.lr" = {low = 1e-4, high = 1e-2, log = true}\n'
+            '"train.hidden_size" = {low = 4, high = 32, integer = true}',
+        )
+        .replace('"train.hidden_size" = 4\n', "")
+        .replace("seeds = [0]", 'seeds = [0]\nmode = "random"\nsamples = 7')
+    )
     a, b = (sweep_cells(load_sweep(_write(tmp_path, text, f"s{i}.toml"))) for i in range(2))
     assert [c.point for c in a] == [c.point for c in b] and len(a) == 7
     assert all(1e-4 <= c.point["train.lr"] <= 1e-2 and 4 <= c.point["train.hidden_size"] <= 32 for c in a)
@@ -69,17 +81,20 @@ def test_random_draw_is_seeded_and_in_range(tmp_path):
     assert len({c.point["train.lr"] for c in a}) == 7
 
 
-@pytest.mark.parametrize("text, words", [
-    ("seeds = [0]\n", "at least one axis"),
-    ('[axes]\n"train.lr" = []\n', "no values"),
-    ('[axes]\n"train.lr" = {low = 1.0, high = 0.1}\n', "must be below"),
-    ('[axes]\n"train.lr" = {low = 0.1, high = 1.0}\n', "a grid needs a list"),
-    ('mode = "spiral"\n[axes]\n"train.lr" = [0.1]\n', "mode"),
-    ('seeds = [1, 1]\n[axes]\n"train.lr" = [0.1]\n', "distinct"),
-    ('[set]\n"train.lr" = 0.1\n[axes]\n"train.lr" = [0.1]\n', "both an axis"),
-    ('colour = 3\n[axes]\n"train.lr" = [0.1]\n', "colour"),
-    ("[axes\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("seeds = [0]\n", "at least one axis"),
+        ('[axes]\n"train.lr" = []\n', "no values"),
+        ('[axes]\n"train.lr" = {low = 1.0, high = 0.1}\n', "must be below"),
+        ('[axes]\n"train.lr" = {low = 0.1, high = 1.0}\n', "a grid needs a list"),
+        ('mode = "spiral"\n[axes]\n"train.lr" = [0.1]\n', "mode"),
+        ('seeds = [1, 1]\n[axes]\n"train.lr" = [0.1]\n', "distinct"),
+        ('[set]\n"train.lr" = 0.1\n[axes]\n"train.lr" = [0.1]\n', "both an axis"),
+        ('colour = 3\n[axes]\n"train.lr" = [0.1]\n', "colour"),
+        ("[axes\n", "not valid TOML"),
+    ],
+)
 def test_bad_sweep_files_are_named(tmp_path, text, words):
     with pytest.raises(ConfigError, match=words):
         load_sweep(_write(tmp_path, text))
@@ -95,29 +110,40 @@ def test_a_bad_config_key_is_refused_before_any_work(tmp_path):
     with pytest.raises(ConfigError, match="lrr"):
         plan_cell(spec, sweep_cells(spec)[0])
     from lstmac.experiments.sweep import run_sweep
+
     with pytest.raises(ConfigError, match="lrr"):
         run_sweep(spec, tmp_path / "out")
     assert not (tmp_path / "out").exists()
 
 
 def test_peer_cells_evaluate_the_cell_values_without_training(tmp_path):
-    spec = load_sweep(_write(tmp_path, 'controller = "cl-mrac"\nsetting = "limits"\n[axes]\n'
-                                       '"controller.cl-mrac.gamma" = [10.0, 100.0]\n'))
+    spec = load_sweep(
+        _write(
+            tmp_path, 'controller = "cl-mrac"\nsetting = "limits"\n[axes]\n"controller.cl-mrac.gamma" = [10.0, 100.0]\n'
+        )
+    )
     plans = [plan_cell(spec, c) for c in sweep_cells(spec)]
     assert [p.config for p in plans] == [None, None]
     assert [p.tuned["cl-mrac"]["cl-mrac"]["gamma"] for p in plans] == [10.0, 100.0]
 
 
 def test_result_tables_and_figures(tmp_path):
-    spec = SweepSpec.model_validate({"seeds": [0, 1], "axes": {"train.lr": [0.001, 0.01], "train.method": ["recipe",
-                                                                                                          "paper"]}})
+    spec = SweepSpec.model_validate(
+        {"seeds": [0, 1], "axes": {"train.lr": [0.001, 0.01], "train.method": ["recipe", "paper"]}}
+    )
     cells = []
     for c in sweep_cells(spec):
         v = c.point["train.lr"] * 100 + (c.point["train.method"] == "paper") + c.seed
-        cells.append({**c.to_dict(), "name": c.name, "setting": "ideal", "controller": "ann+lstm",
-                      "metrics": {"paper-test-x1": {"peak_e_y": v, "rms_e_y": v / 10, "tv_u": 1.0, "diverged": 0,
-                                                    "runs": 1}},
-                      "train": {"seconds": 1.0, "episodes": 3, "best_score": 0.5, "best_episode": 2}})
+        cells.append(
+            {
+                **c.to_dict(),
+                "name": c.name,
+                "setting": "ideal",
+                "controller": "ann+lstm",
+                "metrics": {"paper-test-x1": {"peak_e_y": v, "rms_e_y": v / 10, "tv_u": 1.0, "diverged": 0, "runs": 1}},
+                "train": {"seconds": 1.0, "episodes": 3, "best_score": 0.5, "best_episode": 2},
+            }
+        )
     res = SweepResult(spec, cells, 3.0, 2)
     df = res.to_dataframe()
     assert len(df) == 8 and {"train.lr", "train.method", "seed", "paper-test-x1.peak_e_y"} <= set(df.columns)
@@ -130,12 +156,15 @@ def test_result_tables_and_figures(tmp_path):
     files = res.save(tmp_path)
     assert (tmp_path / "figures" / "axis_train_lr.png").stat().st_size > 0
     assert (tmp_path / "figures" / "axis_train_method.png").stat().st_size > 0
-    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "results.csv").drop(columns="cell_seconds"),
-                                  df.drop(columns="cell_seconds"), check_dtype=False)
+    pd.testing.assert_frame_equal(
+        pd.read_csv(tmp_path / "results.csv").drop(columns="cell_seconds"),
+        df.drop(columns="cell_seconds"),
+        check_dtype=False,
+    )
     if "results.parquet" in files:
         assert len(pd.read_parquet(tmp_path / "results.parquet")) == 8
     md = (tmp_path / "report.md").read_text()
-    assert "| 0.001 | recipe | 0.6 [0.1, 1.1] |" in md          # the median of the seeds' 0.1 and 1.1
+    assert "| 0.001 | recipe | 0.6 [0.1, 1.1] |" in md  # the median of the seeds' 0.1 and 1.1
 
 
 # ------------------------------------------------------------------ end to end (slow tier)
@@ -147,8 +176,13 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 def _sweep(spec: Path, out: Path, *extra: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "lstmac.cli", "sweep", str(spec), "--out", str(out), "--quiet", *extra],
-                          capture_output=True, text=True, env=env or _env(), timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", "lstmac.cli", "sweep", str(spec), "--out", str(out), "--quiet", *extra],
+        capture_output=True,
+        text=True,
+        env=env or _env(),
+        timeout=900,
+    )
 
 
 def _numbers(out: Path) -> pd.DataFrame:
@@ -189,8 +223,8 @@ def test_a_killed_sweep_restarted_skips_finished_cells_and_resumes_the_others(un
     assert (out / "cells" / "cell-0001-seed0" / "train" / "checkpoint" / "state.json").exists()
     again = _sweep(spec, out, "--no-cluster")
     assert again.returncode == 0, again.stderr
-    assert len(_attempts(out, "cell-0000-seed0")) == 1          # finished: not run again
-    assert len(_attempts(out, "cell-0001-seed0")) == 2          # resumed from its checkpoint
+    assert len(_attempts(out, "cell-0000-seed0")) == 1  # finished: not run again
+    assert len(_attempts(out, "cell-0001-seed0")) == 2  # resumed from its checkpoint
     log = pd.read_csv(out / "cells" / "cell-0001-seed0" / "train" / "training_log.csv")
     assert len(log) == 6
     pd.testing.assert_frame_equal(_numbers(out), straight)
@@ -200,8 +234,13 @@ def test_a_killed_sweep_restarted_skips_finished_cells_and_resumes_the_others(un
 def test_a_worker_killed_in_a_cell_is_survived_on_a_two_worker_cluster(undisturbed):
     spec, root, straight = undisturbed
     out = root / "cluster"
-    proc = subprocess.Popen([sys.executable, "-m", "lstmac.cli", "sweep", str(spec), "--out", str(out), "--quiet",
-                             "--workers", "2"], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lstmac.cli", "sweep", str(spec), "--out", str(out), "--quiet", "--workers", "2"],
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     killed = None
     deadline = time.time() + 600
     try:
@@ -210,7 +249,7 @@ def test_a_worker_killed_in_a_cell_is_survived_on_a_two_worker_cluster(undisturb
                 folder = out / "cells" / cell
                 if _episodes_done(folder) >= 2 and not (folder / "result.json").exists():
                     killed = (cell, _attempts(out, cell)[-1])
-                    os.kill(killed[1], signal.SIGKILL)                       # the worker computing it
+                    os.kill(killed[1], signal.SIGKILL)  # the worker computing it
                     break
             time.sleep(0.2)
         stdout, stderr = proc.communicate(timeout=600)
@@ -220,7 +259,7 @@ def test_a_worker_killed_in_a_cell_is_survived_on_a_two_worker_cluster(undisturb
     assert killed is not None, "no cell was seen in the middle of its training"
     assert proc.returncode == 0, stderr
     pids = _attempts(out, killed[0])
-    assert len(pids) == 2 and pids[0] == killed[1] and pids[1] != killed[1]     # retried by another process
+    assert len(pids) == 2 and pids[0] == killed[1] and pids[1] != killed[1]  # retried by another process
     assert json.loads((out / "run.json").read_text())["workers"] >= 1
     pd.testing.assert_frame_equal(_numbers(out), straight)
     assert (out / "results.parquet").exists() and (out / "figures" / "axis_train_lr.png").exists()
@@ -234,18 +273,35 @@ def test_a_sweep_on_an_existing_cluster_started_from_the_dask_command_line(undis
     file = root / "scheduler.json"
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     env = _env()
-    sched = subprocess.Popen(dask + ["--scheduler-file", str(file), "--port", "0", "--no-dashboard",
-                                     "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+    sched = subprocess.Popen(
+        dask + ["--scheduler-file", str(file), "--port", "0", "--no-dashboard", "--host", "127.0.0.1"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     worker = None
     try:
         deadline = time.time() + 60
         while not file.exists() and time.time() < deadline:
             time.sleep(0.2)
         address = json.loads(file.read_text())["address"]
-        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(file),
-                                   "--nworkers", "2", "--nthreads", "1", "--no-dashboard"], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        worker = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_worker",
+                "--scheduler-file",
+                str(file),
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         out = root / "external"
         res = _sweep(spec, out, "--scheduler", address, "--workers", "2")
         assert res.returncode == 0, res.stderr
@@ -253,7 +309,7 @@ def test_a_sweep_on_an_existing_cluster_started_from_the_dask_command_line(undis
         run = json.loads((out / "run.json").read_text())
         assert run["scheduler"] == address and run["workers"] == 2
         pids = {_attempts(out, c)[0] for c in ("cell-0000-seed0", "cell-0001-seed0")}
-        assert len(pids) == 2                       # the two cells ran in the two worker processes
+        assert len(pids) == 2  # the two cells ran in the two worker processes
     finally:
         for p in (worker, sched):
             if p is not None:

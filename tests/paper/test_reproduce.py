@@ -13,13 +13,29 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     out = tmp_path / "rep"
     assert main(["reproduce", "--quick", "--quiet", "--out", str(out)]) == 0
     report = (out / "report.md").read_text()
-    for heading in ("## Headline", "## Comparison tables", "## Oscillation after the switches",
-                    "## Per-segment comparison", "## Training stability", "## Frequency roles",
-                    "## Saturation study", "## Stability (Theorem 1"):
+    for heading in (
+        "## Headline",
+        "## Comparison tables",
+        "## Oscillation after the switches",
+        "## Per-segment comparison",
+        "## Training stability",
+        "## Frequency roles",
+        "## Saturation study",
+        "## Stability (Theorem 1",
+    ):
         assert heading in report
     figs = {p.name for p in (out / "figures").iterdir()}
-    assert {"tracking_large.png", "errors_small.png", "controls_large.png", "learning_curves.png", "spectra.png",
-            "saturation_controls.png", "saturation_tracking.png", "saturation_errors.png", "lyapunov.png"} <= figs
+    assert {
+        "tracking_large.png",
+        "errors_small.png",
+        "controls_large.png",
+        "learning_curves.png",
+        "spectra.png",
+        "saturation_controls.png",
+        "saturation_tracking.png",
+        "saturation_errors.png",
+        "lyapunov.png",
+    } <= figs
     for fig in figs:
         assert f"figures/{fig}" in report or fig.startswith("errors_small_110")
     comp = json.loads((out / "comparison.json").read_text())
@@ -28,11 +44,11 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     # the saturation study reads every controller against the perfect-knowledge canceller
     sat = json.loads((out / "studies.json").read_text())["saturation"]
     assert "oracle" in sat["table"] and "oracle" in sat["switch_peaks"]
-    assert 0.4 < sat["table"]["oracle"]["peak_e_q_deg"] < 0.7          # SPEC section 3: about 0.5 deg/s
+    assert 0.4 < sat["table"]["oracle"]["peak_e_q_deg"] < 0.7  # SPEC section 3: about 0.5 deg/s
     medians = [v["median"] for v in sat["peak_e_q_ratio_to_oracle"].values()]
     per_switch = [r for rows in sat["switch_ratios_to_oracle"].values() for r in rows if r is not None]
     assert medians and per_switch and all(math.isfinite(r) and r >= 0.9 for r in medians + per_switch)
-    section = report[report.index("## Saturation study"):report.index("## Stability")]
+    section = report[report.index("## Saturation study") : report.index("## Stability")]
     assert "| oracle (perfect knowledge) |" in section and "| peak abs(e_q) / oracle's |" in section
     for text in (report, json.dumps(sat)):
         assert "rate-limit floor" not in text and "within a few per cent" not in text

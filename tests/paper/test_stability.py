@@ -24,7 +24,7 @@ def test_bounds_match_hand_computation(small_design):
     BtP = np.linalg.norm(d.B.T @ d.P)
     lam = np.linalg.eigvalsh(d.Q).min()
     Z_M = math.sqrt(1 + 4)
-    C_sig, C_sigp = math.sqrt(n_h + 1), 1.0   # tanh
+    C_sig, C_sigp = math.sqrt(n_h + 1), 1.0  # tanh
     C0 = 2 * C_sig * Z_M + 0.1
     C1 = 2 * C_sigp * 0.3 * Z_M
     C2 = 2 * C_sigp * Z_M
@@ -39,8 +39,15 @@ def test_bounds_match_hand_computation(small_design):
     assert rep.lambda_min_Q_required_paper == pytest.approx((kappa * q1**2 + 4 * q0) / (2 * (50.0 + 0.3)))
     # k_z = 2 is not > C_2 = 2 sqrt(5): violated, and said so
     assert not rep.assumptions_hold and any("k_z" in v for v in rep.violated)
-    ok = analyse(d, kappa=kappa, k_z=1.01 * C2, activation="tanh", n_hidden=n_h,
-                 constants=StabilityConstants(eps_N=0.1, W_M=1.0, V_M=2.0, b_x=1e4, C_m=0.3), u_lstm_bound=0.7)
+    ok = analyse(
+        d,
+        kappa=kappa,
+        k_z=1.01 * C2,
+        activation="tanh",
+        n_hidden=n_h,
+        constants=StabilityConstants(eps_N=0.1, W_M=1.0, V_M=2.0, b_x=1e4, C_m=0.3),
+        u_lstm_bound=0.7,
+    )
     assert ok.assumptions_hold and ok.violated == []
 
 
@@ -66,8 +73,19 @@ def test_cli_stability_json(tmp_path, capsys):
     import json
 
     data = json.loads((tmp_path / "stability.json").read_text())
-    for key in ("lambda_min_Q", "C0", "C1", "C2", "q0", "q1", "e_bound", "z_bound", "u_lstm_bound", "assumptions_hold",
-                "violated"):
+    for key in (
+        "lambda_min_Q",
+        "C0",
+        "C1",
+        "C2",
+        "q0",
+        "q1",
+        "e_bound",
+        "z_bound",
+        "u_lstm_bound",
+        "assumptions_hold",
+        "violated",
+    ):
         assert key in data
     assert data["u_lstm_bound"] is None and data["assumptions_hold"] is False
     cfg = tmp_path / "ok.toml"
@@ -86,7 +104,7 @@ def test_fit_ideal_weights_padding_rows_do_not_count():
     f = (np.tanh(x @ np.array([0.7, -0.4])) + 0.1 * x[:, 0])[:, None]
     V0 = rng.uniform(size=(3, 4))
     W, V, resid = fit_ideal_weights(x, f, n_hidden=4, init_V=V0, steps=50)
-    assert resid < np.std(f)                      # it fits something
+    assert resid < np.std(f)  # it fits something
     # the same samples padded to 128 rows instead of 64
     X = np.zeros((128, 3))
     X[:37, :2], X[:37, 2] = x, 1.0

@@ -10,20 +10,21 @@ import pytest
 import lstmac as L
 from lstmac.cli import main
 from lstmac.config.settings import setting_models
-from lstmac.references.clairvoyant import Clairvoyant
-from lstmac.references.mpc import MPC
 from lstmac.experiments.benchmark import run_benchmark
 from lstmac.experiments.setup import run_metrics
+from lstmac.references.clairvoyant import Clairvoyant
+from lstmac.references.mpc import MPC
 
 DT = 0.01
-DURATION = 2.6          # the command step at 1 s and the switch to -0.1 exp(alpha q) at 2 s
+DURATION = 2.6  # the command step at 1 s and the switch to -0.1 exp(alpha q) at 2 s
 SMALL_MPC = {"horizon": 0.15, "moves": 4, "iterations": 2, "sweeps": 10}
 
 
 def _switch(design):
     """paper-test's first switch alone (one function after 2 s: the references compile one branch)."""
-    return L.Uncertainty.from_expressions([(0.0, 2.0, "0"), (2.0, 8.0, "-0.1*exp(x1*x2)")],
-                                          design.plant.state_names, name="first-switch")
+    return L.Uncertainty.from_expressions(
+        [(0.0, 2.0, "0"), (2.0, 8.0, "-0.1*exp(x1*x2)")], design.plant.state_names, name="first-switch"
+    )
 
 
 def _run(design, comps, setting="limits", duration=DURATION):
@@ -37,8 +38,10 @@ def _run(design, comps, setting="limits", duration=DURATION):
 
 @pytest.fixture(scope="module")
 def limits_runs(b747_design):
-    return {name: _run(b747_design, comps) for name, comps in
-            (("baseline", []), ("oracle", [L.Oracle()]), ("mpc", [MPC(b747_design, **SMALL_MPC)]))}
+    return {
+        name: _run(b747_design, comps)
+        for name, comps in (("baseline", []), ("oracle", [L.Oracle()]), ("mpc", [MPC(b747_design, **SMALL_MPC)]))
+    }
 
 
 def test_mpc_beats_the_canceller_on_rms_and_its_peak_is_certified_least(limits_runs, b747_design):
@@ -51,9 +54,9 @@ def test_mpc_beats_the_canceller_on_rms_and_its_peak_is_certified_least(limits_r
     assert np.max(np.abs(np.diff(rec["u"][:, 0]))) <= rate * DT * (1 + 1e-9)
     for name in ("mpc", "oracle"):
         _, rec, sim, unc = limits_runs[name]
-        (cert,) = peak_certificates(sim, unc, rec, duration=DURATION)      # the switch at 2 s
+        (cert,) = peak_certificates(sim, unc, rec, duration=DURATION)  # the switch at 2 s
         assert cert.start == 2.0 and cert.minimum <= cert.peak * (1 + 1e-9)
-        assert cert.ratio < 1.01                  # the rate-limited catch-up: nobody can do better from there
+        assert cert.ratio < 1.01  # the rate-limited catch-up: nobody can do better from there
 
 
 def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_references(limits_runs, b747_design):
@@ -78,8 +81,9 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
     """No held command matches the stage-evaluated canceller where the limits barely bind: the
     clairvoyant searches both families and keeps the better, so it is never above the canceller."""
     pytest.importorskip("cvxpy")
-    small = L.Uncertainty.from_expressions([(0.0, 2.0, "0"), (2.0, 8.0, "-0.01*exp(x1*x2)")],
-                                           b747_design.plant.state_names, name="small-switch")
+    small = L.Uncertainty.from_expressions(
+        [(0.0, 2.0, "0"), (2.0, 8.0, "-0.01*exp(x1*x2)")], b747_design.plant.state_names, name="small-switch"
+    )
 
     def run(comps):
         act, sens = setting_models(b747_design.plant, "limits")
@@ -102,7 +106,7 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
     assert report["verified"] and report["law"] == "canceller" and report["laws_not_needed"] == ["held"]
     assert best["rms_e_y"] <= oracle["rms_e_y"] * (1 + 1e-9)
     held, hsim, _ = run([Clairvoyant(b747_design, iterations=5, laws=["held"])])
-    assert hsim.plan_reports[0]["verified"] and held["rms_e_y"] > 100 * best["rms_e_y"]       # no held command matches it
+    assert hsim.plan_reports[0]["verified"] and held["rms_e_y"] > 100 * best["rms_e_y"]  # no held command matches it
     with pytest.raises(ValueError, match="laws"):
         Clairvoyant(b747_design, feedback=True)
 
@@ -110,17 +114,24 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
 def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(tmp_path, b747_design):
     pytest.importorskip("cvxpy")
     unc = _switch(b747_design)
-    res = run_benchmark(controllers=["oracle", "mpc", "clairvoyant"], setting="real", schedules=[unc],
-                        schedule_name="first switch", duration=2.5,
-                        tuned={"mpc": {"mpc": {"horizon": 0.05, "moves": 2, "iterations": 1, "sweeps": 5}},
-                               "clairvoyant": {"clairvoyant": {"iterations": 2}}})
+    res = run_benchmark(
+        controllers=["oracle", "mpc", "clairvoyant"],
+        setting="real",
+        schedules=[unc],
+        schedule_name="first switch",
+        duration=2.5,
+        tuned={
+            "mpc": {"mpc": {"horizon": 0.05, "moves": 2, "iterations": 1, "sweeps": 5}},
+            "clairvoyant": {"clairvoyant": {"iterations": 2}},
+        },
+    )
     table = res.table_markdown()
     for col in ("peak x oracle", "RMS x mpc", "peak x clairvoyant"):
         assert col in table
     rows = {r["controller"]: r for r in res.summary()}
     assert rows["mpc"]["rms_e_y_x_mpc"] == 1.0
     assert all(np.isfinite(rows[k]["rms_e_y_median"]) for k in rows)
-    assert main(["benchmark", "--controllers", "mpc", "mpc", "--out", str(tmp_path / "b")]) == 2   # a kind like any
+    assert main(["benchmark", "--controllers", "mpc", "mpc", "--out", str(tmp_path / "b")]) == 2  # a kind like any
 
 
 def test_the_references_refuse_bad_settings_naming_them(b747_design):

@@ -9,8 +9,8 @@ numba = pytest.importorskip("numba")
 
 import lstmac as L  # noqa: E402
 from lstmac import _numba_reference as nr  # noqa: E402
-from lstmac.speed._numpy_loop import numpy_ann_rollout  # noqa: E402
 from lstmac.core.uncertainty import PAPER_TEST  # noqa: E402
+from lstmac.speed._numpy_loop import numpy_ann_rollout  # noqa: E402
 
 
 def _v0(design, seed):
@@ -37,16 +37,17 @@ def test_paper_test_expressions_are_the_preset():
     f = nr.kernels().paper_test_f
     unc = L.get_uncertainty("paper-test")
     rng = np.random.default_rng(1)
-    pts = np.concatenate([rng.uniform([-0.5, -1.0], [0.5, 1.0], (200, 2)),
-                          [[0.3, -0.7], [-0.4, 0.6], [0.2, 0.0], [0.0, -0.3]]])   # signs of x2^3, |x2|^x1
+    pts = np.concatenate(
+        [rng.uniform([-0.5, -1.0], [0.5, 1.0], (200, 2)), [[0.3, -0.7], [-0.4, 0.6], [0.2, 0.0], [0.0, -0.3]]]
+    )  # signs of x2^3, |x2|^x1
     for i, (start, end, src) in enumerate(PAPER_TEST):
         got = np.array([f(i, a, q) for a, q in pts])
         fn = unc.segments[i].fn
         assert fn.sources == (src,)
-        want = fn.numpy(pts, 0.0)[:, 0]                         # the expression itself, vectorised
+        want = fn.numpy(pts, 0.0)[:, 0]  # the expression itself, vectorised
         assert np.allclose(got, want, rtol=1e-14, atol=1e-300), src
         t = 0.5 * (start + end)
-        for a, q in pts[::25]:                                   # Uncertainty.__call__ at a time in the segment
+        for a, q in pts[::25]:  # Uncertainty.__call__ at a time in the segment
             assert f(i, a, q) == pytest.approx(float(unc(np.array([a, q]), t)[0]), rel=1e-14, abs=1e-300), src
     # the segment index from the starts, at the step midpoints around every switch
     seg = nr.kernels().segment
@@ -57,12 +58,12 @@ def test_paper_test_expressions_are_the_preset():
 def test_numba_ann_loop_equals_numpy_reference(b747_design):
     V0 = _v0(b747_design, 5)
     unc = L.get_uncertainty("paper-test")
-    for scale, steps in ((1.0, 300), (3.0, 1300)):              # the second crosses the switches at 2, 8 and 12 s
+    for scale, steps in ((1.0, 300), (3.0, 1300)):  # the second crosses the switches at 2, 8 and 12 s
         got = nr.numba_ann_rollout(b747_design, V0, n_steps=steps, uncertainty=unc.with_scale(scale))
         ref = numpy_ann_rollout(b747_design, unc.with_scale(scale), V0, n_steps=steps)
         assert got["e"].shape == (steps + 1, 3)
         assert np.max(np.abs(got["e"] - ref["e"][0])) < 1e-10
-        assert np.max(np.abs(got["e"])) > 1e-3                  # the loop moved
+        assert np.max(np.abs(got["e"])) > 1e-3  # the loop moved
     base = nr.numba_ann_rollout(b747_design, V0, n_steps=300, use_ann=False)
     ref = numpy_ann_rollout(b747_design, unc, V0, n_steps=300, use_ann=False)
     assert np.max(np.abs(base["e"] - ref["e"][0])) < 1e-10
@@ -84,18 +85,18 @@ def test_numba_lstm_loop_equals_numpy_reference(b747_design):
     V0 = _v0(b747_design, 0)
     sd = _small_lstm()
     unc = L.get_uncertainty("paper-test")
-    steps = 1200   # past the 1000 offset samples and the 2 s, 8 s switches
+    steps = 1200  # past the 1000 offset samples and the 2 s, 8 s switches
     got = nr.numba_ann_rollout(b747_design, V0, n_steps=steps, lstm=sd)
     ref = numpy_ann_rollout(b747_design, unc, V0, n_steps=steps, lstm=sd)
     assert np.max(np.abs(got["e"] - ref["e"][0])) < 1e-10
     ann = nr.numba_ann_rollout(b747_design, V0, n_steps=steps)
-    assert np.max(np.abs(got["e"] - ann["e"])) > 1e-4             # the LSTM acted
-    assert not np.any(got["e"][:101])                            # e = 0 before the command: the offset is exact
+    assert np.max(np.abs(got["e"] - ann["e"])) > 1e-4  # the LSTM acted
+    assert not np.any(got["e"][:101])  # e = 0 before the command: the offset is exact
 
 
 def test_matvec_kernel_and_stream_timing():
     rng = np.random.default_rng(0)
-    W = rng.standard_normal((512, 131))                          # 131: the remainder columns too
+    W = rng.standard_normal((512, 131))  # 131: the remainder columns too
     v = rng.standard_normal(131)
     z = np.zeros(512)
     nr.kernels().matvec_repeat(np.ascontiguousarray(W.T), v, z, 2)

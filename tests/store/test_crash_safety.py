@@ -63,12 +63,16 @@ def test_killed_at_every_moment_then_resumed_is_bit_identical(tiny):
     cfg, root, reference = tiny
     out = root / "killed"
     env = {k: v for k, v in os.environ.items() if k != "LSTMAC_FAULT"}
-    proc = subprocess.Popen([sys.executable, "-m", "lstmac.cli", "train", "--config", str(cfg), "--quiet", "--out",
-                             str(out)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lstmac.cli", "train", "--config", str(cfg), "--quiet", "--out", str(out)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 240
     while not (out / "checkpoint" / "state.json").exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)          # from outside, while the next episodes compute
+    proc.send_signal(signal.SIGKILL)  # from outside, while the next episodes compute
     proc.wait()
     episodes = [json.loads((out / "checkpoint" / "state.json").read_text())["episode"]]
     for fault in ("episode:2", "update:1", "checkpoint-write:1", "checkpoint-commit:1"):
@@ -76,11 +80,11 @@ def test_killed_at_every_moment_then_resumed_is_bit_identical(tiny):
         assert killed.returncode == -signal.SIGKILL, (fault, killed.stderr)
         assert not (out / "model" / "model.json").exists()
         episodes.append(json.loads((out / "checkpoint" / "state.json").read_text())["episode"])
-    assert episodes == sorted(episodes) and episodes[-1] < 6          # each kill lost at most its own work
+    assert episodes == sorted(episodes) and episodes[-1] < 6  # each kill lost at most its own work
     resumed = _train(cfg, out, resume=True)
     assert resumed.returncode == 0, resumed.stderr
     assert _weights_sha(out) == reference
-    assert not list((out / "checkpoint").glob(".*.tmp"))     # no debris of the killed writes
+    assert not list((out / "checkpoint").glob(".*.tmp"))  # no debris of the killed writes
 
 
 def test_failed_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch, b747_design):
@@ -89,10 +93,17 @@ def test_failed_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch, 
     from lstmac.training.trainer import Trainer
 
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 4, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
-    settings = TrainHyperparams.defaults(episodes=2, ramp_episodes=1, duration=4.0, hidden_size=4, val_random=0,
-                                      val_scales=[0.5], offset_samples=20)
-    trainer = Trainer(b747_design, L.AdaptiveNN(b747_design), (np.array([-0.05, -0.2, -0.08]),
-                      np.array([0.07, 0.19, 0.08])), unc, settings, [0])
+    settings = TrainHyperparams.defaults(
+        episodes=2, ramp_episodes=1, duration=4.0, hidden_size=4, val_random=0, val_scales=[0.5], offset_samples=20
+    )
+    trainer = Trainer(
+        b747_design,
+        L.AdaptiveNN(b747_design),
+        (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
+        unc,
+        settings,
+        [0],
+    )
     state = trainer.train(progress=False, stop_after=1)
     save_checkpoint(tmp_path, state, fingerprint={"x": 1})
     first = (tmp_path / "state.json").read_bytes()
@@ -107,6 +118,7 @@ def test_failed_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch, 
         return real(path, writer, mode)
 
     import lstmac.store.model as model_mod
+
     monkeypatch.setattr(model_mod, "atomic_write", failing)
     monkeypatch.setattr(lio, "atomic_write", failing)
     with pytest.raises(OSError):
@@ -122,8 +134,24 @@ def test_same_seed_same_metrics_in_two_processes(tmp_path):
     outs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        res = subprocess.run([sys.executable, "-m", "lstmac.cli", "simulate", "--duration", "12", "--seed", "4",
-                              "--no-figures", "--out", str(out)], capture_output=True, text=True, timeout=300)
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "lstmac.cli",
+                "simulate",
+                "--duration",
+                "12",
+                "--seed",
+                "4",
+                "--no-figures",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert res.returncode == 0, res.stderr
         outs.append((out / "metrics.json").read_bytes())
     assert outs[0] == outs[1] and len(outs[0]) > 1000

@@ -12,8 +12,15 @@ from lstmac.store.model import load_model, save_model
 @pytest.fixture()
 def saved(tmp_path, b747_design):
     comp = LSTMCompensator(LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0)), -np.ones(3), np.ones(3))
-    path = save_model(tmp_path / "model", comp, design=b747_design, dt=0.01, seed=4,
-                      normalisation={"e_min": [-1, -1, -1], "e_max": [1, 1, 1]}, config={"seed": 4})
+    path = save_model(
+        tmp_path / "model",
+        comp,
+        design=b747_design,
+        dt=0.01,
+        seed=4,
+        normalisation={"e_min": [-1, -1, -1], "e_max": [1, 1, 1]},
+        config={"seed": 4},
+    )
     return path, comp
 
 
@@ -64,9 +71,13 @@ def test_model_folder_of_format_1_still_loads(tmp_path, b747_design):
     comp = L.Compensator(net, [-0.05, -0.2, -0.08], [0.07, 0.19, 0.08], offset_samples=20)
     folder = L.save_model(tmp_path / "m", comp, design=b747_design, dt=0.01, seed=0, normalisation={})
     meta = json.loads((folder / "model.json").read_text())
-    assert meta["format"] == 2 and meta["network"] == {"kind": "lstm", "input_size": 3, "hidden_size": 8,
-                                                       "output_size": 1}
-    old = {k: v for k, v in meta.items() if k != "network"} | {"format": 1, "kind": "lstm"}   # what lstmac 0.1 wrote
+    assert meta["format"] == 2 and meta["network"] == {
+        "kind": "lstm",
+        "input_size": 3,
+        "hidden_size": 8,
+        "output_size": 1,
+    }
+    old = {k: v for k, v in meta.items() if k != "network"} | {"format": 1, "kind": "lstm"}  # what lstmac 0.1 wrote
     (folder / "model.json").write_text(json.dumps(old))
     loaded = L.load_model(folder, design=b747_design, dt=0.01)
     assert isinstance(loaded.component.net, L.LSTMNet)

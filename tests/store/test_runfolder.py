@@ -19,8 +19,10 @@ IDENT = {"plant": "b747", "settings": ["ideal"], "n": 3}
 
 def _holder(folder) -> subprocess.Popen:
     """Another process that holds the folder's lock until it is killed."""
-    code = ("import sys, time; from lstmac.store.runfolder import lock_folder\n"
-            f"with lock_folder({str(folder)!r}):\n    print('locked', flush=True); time.sleep(600)")
+    code = (
+        "import sys, time; from lstmac.store.runfolder import lock_folder\n"
+        f"with lock_folder({str(folder)!r}):\n    print('locked', flush=True); time.sleep(600)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "locked"
     return proc
@@ -39,8 +41,8 @@ def test_a_second_writer_is_refused_and_the_lock_dies_with_its_process(tmp_path)
     finally:
         proc.kill()
         proc.wait()
-    with RunFolder(out, command="benchmark", identity=IDENT) as folder:   # SIGKILL released it
-        with lock_folder(out):            # the same process may open it again (a study inside a command)
+    with RunFolder(out, command="benchmark", identity=IDENT) as folder:  # SIGKILL released it
+        with lock_folder(out):  # the same process may open it again (a study inside a command)
             folder.save_unit("ideal/ann", {"x": 1.0})
     assert json.loads((out / MANIFEST).read_text())["units"] == ["ideal/ann"]
 
@@ -67,13 +69,13 @@ def test_another_run_is_refused_naming_the_difference_or_cleanly_replaced(tmp_pa
     with pytest.raises(L.LstmacError, match="already holds this finished run: pass --resume"):
         with RunFolder(out, command="benchmark", identity=IDENT):
             pass
-    with RunFolder(out, command="benchmark", identity=IDENT, resume=True) as f:     # a finished run is reused
+    with RunFolder(out, command="benchmark", identity=IDENT, resume=True) as f:  # a finished run is reused
         assert f.unit("ideal/ann") == {"x": 1.0} and f.unit("ideal/l1") is None
     with RunFolder(out, command="benchmark", identity=other, overwrite=True) as f:
         assert sorted(f.replaced) == ["figures/boxes_b747_ideal.png", "manifest.json", "table_b747_ideal.md"]
         assert f.units == [] and f.unit("ideal/ann") is None
     left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
-    assert left == ["manifest.json", "notes.txt"]          # nothing stale; the user's own file stays
+    assert left == ["manifest.json", "notes.txt"]  # nothing stale; the user's own file stays
 
 
 def test_an_unfinished_run_resumes_and_a_folder_of_before_manifests_is_refused(tmp_path):
@@ -108,20 +110,37 @@ def test_two_benchmark_processes_on_one_folder_lose_nothing(tmp_path):
     """Two real `lstmac benchmark` processes on the same --out: exactly one writes it, the other
     is refused with a message (before this, both exited 0 and one result was lost)."""
     out = tmp_path / "bench"
-    cmd = [sys.executable, "-m", "lstmac.cli", "benchmark", "--controllers", "baseline", "oracle", "--n", "2",
-           "--duration", "2", "--quiet", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lstmac.cli",
+        "benchmark",
+        "--controllers",
+        "baseline",
+        "oracle",
+        "--n",
+        "2",
+        "--duration",
+        "2",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
     env = {**os.environ, "LSTMAC_CPU_DEVICES": "1"}
-    first = subprocess.Popen([*cmd, "--setting", "ideal"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env=env)
+    first = subprocess.Popen(
+        [*cmd, "--setting", "ideal"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     deadline = time.time() + 120
-    while not (out / "manifest.json").exists() and time.time() < deadline:    # the first one holds the folder
+    while not (out / "manifest.json").exists() and time.time() < deadline:  # the first one holds the folder
         time.sleep(0.05)
     second = subprocess.run([*cmd, "--setting", "limits"], capture_output=True, text=True, env=env)
     first_err = first.communicate()[1]
     assert first.returncode == 0, first_err
     assert second.returncode == 2
-    assert ("another lstmac process is writing to" in second.stderr
-            or "holds the output of `lstmac benchmark` with other inputs (differs in: settings" in second.stderr)
+    assert (
+        "another lstmac process is writing to" in second.stderr
+        or "holds the output of `lstmac benchmark` with other inputs (differs in: settings" in second.stderr
+    )
     assert len(second.stderr.strip().splitlines()) == 1
     report = (out / "report.md").read_text()
     assert "ideal" in report and not list(out.glob("*limits*"))

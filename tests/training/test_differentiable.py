@@ -2,11 +2,10 @@
 cost of the closed loop, its gradient through the whole loop, and the trainer's seeds and resume
 (tiny runs: the real comparison is in benchmarks/ and docs/training.md)."""
 
-import numpy as np
-import pytest
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 import lstmac as L
 from lstmac._errors import ConfigError
@@ -14,8 +13,19 @@ from lstmac.core.actuator import SURROGATES, SaturatingActuator, clip
 from lstmac.training import TrainHyperparams
 from lstmac.training.trainer import Trainer
 
-TINY = dict(method="differentiable", episodes=4, ramp_episodes=1, duration=6.0, hidden_size=8, val_every=2,
-            val_scales=(0.5,), val_random=1, checkpoint_every=2, offset_samples=50, scales=[1.0])
+TINY = dict(
+    method="differentiable",
+    episodes=4,
+    ramp_episodes=1,
+    duration=6.0,
+    hidden_size=8,
+    val_every=2,
+    val_scales=(0.5,),
+    val_random=1,
+    checkpoint_every=2,
+    offset_samples=50,
+    scales=[1.0],
+)
 NORMALISATION = (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08]))
 
 
@@ -29,7 +39,7 @@ def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
         assert np.array_equal(np.asarray(clip(xs, -1.0, 1.0, sg)), np.asarray(jnp.clip(xs, -1.0, 1.0)))
     grad = {sg: np.asarray(jax.vmap(jax.grad(lambda x, sg=sg: clip(x, -1.0, 1.0, sg)))(xs)) for sg in SURROGATES}
     assert np.array_equal(grad["exact"], [0, 1, 1, 1, 0])
-    assert np.array_equal(grad["straight-through"], np.ones(5))             # as if the clip were not there
+    assert np.array_equal(grad["straight-through"], np.ones(5))  # as if the clip were not there
     assert 0 < grad["smooth"][0] < 1e-3 and 0.9 < grad["smooth"][2] <= 1 and 0 < grad["smooth"][3] < 0.9
     # an infinite bound (no magnitude limit) leaves no NaN in the smooth derivative
     assert np.all(np.isfinite(np.asarray(jax.grad(lambda x: clip(x, -jnp.inf, 1.0, "smooth"))(0.3))))
@@ -37,7 +47,7 @@ def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
     st = act.with_surrogate("straight-through")
     u, prev = jnp.array([0.5]), jnp.zeros(1)
     assert np.array_equal(np.asarray(st.sample(u, prev, 0.01)[0]), np.asarray(act.sample(u, prev, 0.01)[0]))
-    assert float(jax.grad(lambda v: act.sample(v, prev, 0.01)[0].sum())(u)[0]) == 0.0     # the rate clip binds
+    assert float(jax.grad(lambda v: act.sample(v, prev, 0.01)[0].sum())(u)[0]) == 0.0  # the rate clip binds
     assert float(jax.grad(lambda v: st.sample(v, prev, 0.01)[0].sum())(u)[0]) == 1.0
     assert act.surrogate == "exact" and st.surrogate == "straight-through"
     with pytest.raises(ConfigError, match="surrogate"):
@@ -77,8 +87,9 @@ def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_
 def diff_trainer(b747_design):
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.1*exp(x1*x2)")], ("alpha", "q"), name="tiny")
     act = SaturatingActuator.from_limits(b747_design.plant.limits)
-    return Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0],
-                   actuator=act)
+    return Trainer(
+        b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0], actuator=act
+    )
 
 
 def test_the_tracking_cost_is_differentiated_through_the_loop_and_lowers_it(diff_trainer):
@@ -106,11 +117,14 @@ def test_differentiable_training_logs_its_gradient_and_resumes_bit_identically(d
     full = diff_trainer.train(progress=False)
     assert [r["episode"] for r in full.log] == [1, 2, 3, 4]
     assert all(np.isfinite(r["loss"]) and np.isfinite(r["gradient_norm"]) for r in full.log)
-    assert full.log[0]["gradient_norm"] == 0.0 and full.log[-1]["gradient_norm"] > 0     # k_lstm ramps from 0
+    assert full.log[0]["gradient_norm"] == 0.0 and full.log[-1]["gradient_norm"] > 0  # k_lstm ramps from 0
     part = diff_trainer.train(progress=False, stop_after=2)
     resumed = diff_trainer.train(part, progress=False)
-    for x, y in zip(_leaves([full.params, full.opt_state, full.best_params]),
-                    _leaves([resumed.params, resumed.opt_state, resumed.best_params]), strict=True):
+    for x, y in zip(
+        _leaves([full.params, full.opt_state, full.best_params]),
+        _leaves([resumed.params, resumed.opt_state, resumed.best_params]),
+        strict=True,
+    ):
         assert np.array_equal(x, y)
     assert np.array_equal(full.best_score, resumed.best_score)
 
@@ -119,8 +133,8 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     """The checkpoints of a supervised run written before these settings existed still resume."""
     from lstmac.config import experiment_defaults, load_config
     from lstmac.config.training import DIFFERENTIABLE_FIELDS
-    from lstmac.training.runs import _fingerprint
     from lstmac.training.normalisation import Normalisation
+    from lstmac.training.runs import _fingerprint
 
     nrm = Normalisation(np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0]), 1, 0, "paper-train")
     sup = load_config(base=experiment_defaults("train"), overrides={"train": {"tracking_peak": 3.0}})
@@ -128,38 +142,57 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     assert not set(DIFFERENTIABLE_FIELDS) & set(_fingerprint(sup, [0], nrm)["config"]["train"])
     # the fields added later are left out at their default, so the differentiable runs written before them resume
     from lstmac.config.training import LATER_DEFAULTS
+
     later = set(DIFFERENTIABLE_FIELDS) & set(LATER_DEFAULTS)
     assert later == {"truncate", "base_gradient"}
     assert set(DIFFERENTIABLE_FIELDS) - later <= set(_fingerprint(diff, [0], nrm)["config"]["train"])
     assert not later & set(_fingerprint(diff, [0], nrm)["config"]["train"])
-    changed = load_config(base=experiment_defaults("train"), overrides={"train": {
-        "method": "differentiable", "truncate": 1.0, "base_gradient": False}})
+    changed = load_config(
+        base=experiment_defaults("train"),
+        overrides={"train": {"method": "differentiable", "truncate": 1.0, "base_gradient": False}},
+    )
     assert later <= set(_fingerprint(changed, [0], nrm)["config"]["train"])
 
 
 #: base law -> (its component class, a value of its own given in the config)
-BASE_LAWS = {"cl-mrac": ("ConcurrentLearningMRAC", ("gamma", 50.0)), "l1": ("L1Adaptive", ("omega", 35.0)),
-             "mrac": ("MRAC", ("gamma", 40.0))}
+BASE_LAWS = {
+    "cl-mrac": ("ConcurrentLearningMRAC", ("gamma", 50.0)),
+    "l1": ("L1Adaptive", ("omega", 35.0)),
+    "mrac": ("MRAC", ("gamma", 40.0)),
+}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["differentiable", "recipe"])
-@pytest.mark.parametrize("base, network", [("cl-mrac", "lstm"), ("l1", "lstm"), ("mrac", "lstm"), ("cl-mrac", "gru"),
-                                           ("l1", "gru"), ("mrac", "gru")])
+@pytest.mark.parametrize(
+    "base, network",
+    [("cl-mrac", "lstm"), ("l1", "lstm"), ("mrac", "lstm"), ("cl-mrac", "gru"), ("l1", "gru"), ("mrac", "gru")],
+)
 def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, method, base, network, capsys):
     """Both methods over CL-MRAC, L1 and MRAC, with either network (the supervised target is
     -f_tilde of the law's own estimate): the model folder names its base, and the compensated loop
     runs with it and with the values it was trained over."""
     from lstmac.cli import main
     from lstmac.config import experiment_defaults, load_config
-    from lstmac.store.model import load_model
     from lstmac.paper.reproduce import quick_overrides
+    from lstmac.store.model import load_model
     from lstmac.training.runs import experiment_for_training, run_training
 
     cls, (key, value) = BASE_LAWS[base]
-    over = {"train": {**quick_overrides()["train"], "episodes": 2, "ramp_episodes": 1, "duration": 4.0,
-                      "hidden_size": 4, "base": base, "network": network, "method": method, "val_scales": [0.2]},
-            "controller": {base: {key: value}}}
+    over = {
+        "train": {
+            **quick_overrides()["train"],
+            "episodes": 2,
+            "ramp_episodes": 1,
+            "duration": 4.0,
+            "hidden_size": 4,
+            "base": base,
+            "network": network,
+            "method": method,
+            "val_scales": [0.2],
+        },
+        "controller": {base: {key: value}},
+    }
     cfg = load_config(base=experiment_defaults("train"), overrides=over)
     assert type(experiment_for_training(cfg).components[0]).__name__ == cls
     run = run_training(cfg, tmp_path / "m", progress=False)
@@ -169,10 +202,25 @@ def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, met
     assert np.all(np.isfinite([r["loss"] for r in run.logs[0]]))
     out = tmp_path / "sim"
     capsys.readouterr()
-    assert main(["simulate", "--controller", f"{base}+{network}", "--model", str(run.model_dirs[0]), "--duration",
-                 "3", "--out", str(out)]) == 0
-    assert f"running {base} with the values" in capsys.readouterr().out       # the law it was trained over
+    assert (
+        main(
+            [
+                "simulate",
+                "--controller",
+                f"{base}+{network}",
+                "--model",
+                str(run.model_dirs[0]),
+                "--duration",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert f"running {base} with the values" in capsys.readouterr().out  # the law it was trained over
     import tomllib
+
     assert tomllib.loads((out / "config.toml").read_text())["controller"][base][key] == value
     with pytest.raises(ConfigError, match="base law"):
         load_config(base=experiment_defaults("train"), overrides={"train": {"base": "lstm"}})
@@ -193,8 +241,19 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
 
     monkeypatch.setattr(cli, "run_training", fake)
     with pytest.raises(Stop):
-        cli.main(["train", "--controller", "cl-mrac+gru", "--setting", "limits", "--method", "differentiable",
-                  "--out", str(tmp_path / "a")])
+        cli.main(
+            [
+                "train",
+                "--controller",
+                "cl-mrac+gru",
+                "--setting",
+                "limits",
+                "--method",
+                "differentiable",
+                "--out",
+                str(tmp_path / "a"),
+            ]
+        )
     cfg = seen["cfg"]
     tuned = tuned_tables("b747", "limits")["cl-mrac"]["cl-mrac"]
     got = cfg.controller.component_config("cl-mrac")
@@ -203,8 +262,19 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
     own = tmp_path / "own.toml"
     own.write_text("[controller.cl-mrac]\ngamma = 7.0\n")
     with pytest.raises(Stop):
-        cli.main(["train", "--controller", "cl-mrac+lstm", "--setting", "limits", "--config", str(own),
-                  "--out", str(tmp_path / "b")])
+        cli.main(
+            [
+                "train",
+                "--controller",
+                "cl-mrac+lstm",
+                "--setting",
+                "limits",
+                "--config",
+                str(own),
+                "--out",
+                str(tmp_path / "b"),
+            ]
+        )
     assert seen["cfg"].controller.component_config("cl-mrac").gamma == 7.0
     assert cli.main(["train", "--controller", "lstm+cl-mrac", "--out", str(tmp_path / "c")]) == 2
 
@@ -212,9 +282,9 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
 def test_the_benchmark_runs_a_compensator_over_the_base_values_it_was_trained_with(tmp_path):
     """controller_config (the benchmark's rows) reads a model's base and values from its config.toml;
     a tuned table for the composite kind wins, and a model trained over the ANN changes nothing."""
+    from lstmac.experiments.setup import controller_config
     from lstmac.store.io import write_toml
     from lstmac.store.model import trained_base
-    from lstmac.experiments.setup import controller_config
 
     folder = tmp_path / "run" / "model"
     folder.mkdir(parents=True)
@@ -223,8 +293,13 @@ def test_the_benchmark_runs_a_compensator_over_the_base_values_it_was_trained_wi
     assert trained_base(tmp_path / "run") == ("cl-mrac", {"gamma": 123.0})
     cfg = controller_config("b747", "cl-mrac+lstm", "limits", models={"lstm": str(tmp_path / "run")})
     assert cfg.controller.component_config("cl-mrac").gamma == 123.0
-    own = controller_config("b747", "cl-mrac+lstm", "limits", models={"lstm": str(tmp_path / "run")},
-                            tuned={"cl-mrac+lstm": {"cl-mrac": {"gamma": 9.0}}})
+    own = controller_config(
+        "b747",
+        "cl-mrac+lstm",
+        "limits",
+        models={"lstm": str(tmp_path / "run")},
+        tuned={"cl-mrac+lstm": {"cl-mrac": {"gamma": 9.0}}},
+    )
     assert own.controller.component_config("cl-mrac").gamma == 9.0
     write_toml(folder / "config.toml", {"train": {"base": "ann"}, "controller": {"ann": {"F": 77.0}}})
     assert trained_base(folder) is None
@@ -252,12 +327,20 @@ def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b
     params = tr.init_params(0)
     key = jax.random.PRNGKey(3)
     one = tr.episode_trajectory(params, key, jnp.asarray(1.0), jnp.asarray(1.0), 2)
-    alone = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, tr.train_uncertainties[2],
-                    TrainHyperparams.defaults(**{**TINY, "scales": [1.0]}), [0], actuator=act)
+    alone = Trainer(
+        b747_design,
+        L.AdaptiveNN(b747_design),
+        NORMALISATION,
+        tr.train_uncertainties[2],
+        TrainHyperparams.defaults(**{**TINY, "scales": [1.0]}),
+        [0],
+        actuator=act,
+    )
     ref = alone.episode_trajectory(params, key, jnp.asarray(1.0), jnp.asarray(1.0))
     assert np.allclose(np.asarray(one["e"]), np.asarray(ref["e"]), rtol=0, atol=1e-12)
-    assert Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0],
-                   actuator=act).train_uncertainties == [unc]
+    assert Trainer(
+        b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc, TrainHyperparams.defaults(**TINY), [0], actuator=act
+    ).train_uncertainties == [unc]
 
 
 def test_validation_also_runs_generator_train_schedules_after_the_training_ones(b747_design):
@@ -272,8 +355,15 @@ def test_validation_also_runs_generator_train_schedules_after_the_training_ones(
     gen = ScheduleGenerator(b747_design, tr.sim.reference, duration=6.0)
     train_names = [u.name for u in tr.train_uncertainties[1:]]
     val_names = [u.name for u in tr.val_uncs]
-    plain = Trainer(b747_design, L.AdaptiveNN(b747_design), NORMALISATION, unc,
-                    TrainHyperparams.defaults(**{**TINY, "generator": 2}), [0], actuator=act)
+    plain = Trainer(
+        b747_design,
+        L.AdaptiveNN(b747_design),
+        NORMALISATION,
+        unc,
+        TrainHyperparams.defaults(**{**TINY, "generator": 2}),
+        [0],
+        actuator=act,
+    )
     assert val_names[:-2] == [u.name for u in plain.val_uncs] and len(val_names) == len(plain.val_uncs) + 2
     split = {gen.schedule(i, seed=0, split="train").name: i for i in range(16)}
     assert all(n in split for n in val_names[-2:]) and not set(val_names[-2:]) & set(train_names)
@@ -297,8 +387,10 @@ def test_training_over_the_svd_stack_on_several_cpu_devices_warns_of_the_known_h
         raise Stop
 
     monkeypatch.setattr(runs, "normalisation_constants", fake)
-    over = {"train": {"episodes": 1, "hidden_size": 4, "base": "cl-mrac"},
-            "controller": {"cl-mrac": {"selection": "svd"}}}
+    over = {
+        "train": {"episodes": 1, "hidden_size": 4, "base": "cl-mrac"},
+        "controller": {"cl-mrac": {"selection": "svd"}},
+    }
     cfg = load_config(base=experiment_defaults("train"), overrides=over)
     if len(jax.devices("cpu")) > 1:
         with pytest.warns(RuntimeWarning, match="LSTMAC_CPU_DEVICES=1"), pytest.raises(Stop):

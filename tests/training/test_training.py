@@ -2,29 +2,43 @@
 
 import json
 
+import jax
 import numpy as np
 import pytest
-
-import jax
 
 import lstmac as L
 from lstmac.cli import main
 from lstmac.config import experiment_defaults, load_config
 from lstmac.store.model import load_model
-from lstmac.training.runs import run_training
 from lstmac.training import TrainHyperparams
 from lstmac.training.optimiser import make_optimizer
+from lstmac.training.runs import run_training
 from lstmac.training.trainer import Trainer, ramp
 
-TINY = dict(episodes=4, ramp_episodes=2, duration=6.0, hidden_size=8, val_every=2, val_scales=(0.5,), val_random=1,
-            checkpoint_every=2, offset_samples=50)
+TINY = dict(
+    episodes=4,
+    ramp_episodes=2,
+    duration=6.0,
+    hidden_size=8,
+    val_every=2,
+    val_scales=(0.5,),
+    val_random=1,
+    checkpoint_every=2,
+    offset_samples=50,
+)
 
 
 @pytest.fixture(scope="module")
 def tiny_trainer(b747_design, short_schedule):
     unc = L.Uncertainty.from_expressions([(0, 2, "0"), (2, 6, "-0.5*exp(x1*x2)")], ("alpha", "q"), name="tiny")
-    return Trainer(b747_design, L.AdaptiveNN(b747_design), (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
-                   unc, TrainHyperparams.defaults(**TINY), [0, 1])
+    return Trainer(
+        b747_design,
+        L.AdaptiveNN(b747_design),
+        (np.array([-0.05, -0.2, -0.08]), np.array([0.07, 0.19, 0.08])),
+        unc,
+        TrainHyperparams.defaults(**TINY),
+        [0, 1],
+    )
 
 
 def _leaves(tree):
@@ -41,8 +55,9 @@ def test_the_validation_reference_is_the_ann_alone_bit_for_bit(b747_design, tiny
     k_lstm = 0; it equals the runs of a loop without the compensator exactly."""
     tr = tiny_trainer
     ann_only = L.Simulator(b747_design, [tr.ann], dt=tr.sim.dt)
-    recs, _ = ann_only.rollout(tr.val_uncs, duration=tr.settings.duration, seeds=tr.val_seeds, record=("e",),
-                               check=False)
+    recs, _ = ann_only.rollout(
+        tr.val_uncs, duration=tr.settings.duration, seeds=tr.val_seeds, record=("e",), check=False
+    )
     assert np.array_equal(tr.val_reference, tr._score_parts(recs["e"]))
     assert np.all(tr.val_reference > 0)
 
@@ -63,9 +78,14 @@ def test_same_seed_same_model_and_seeds_differ(tiny_trainer):
 def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
     # validation every episode; the default rule may keep only episodes >= ramp_episodes (2)
     settings = TrainHyperparams.defaults(**{**TINY, "val_every": 1})
-    trainer = Trainer(b747_design, tiny_trainer.ann, (tiny_trainer.template.e_min,
-                      tiny_trainer.template.e_min + tiny_trainer.template.e_range), tiny_trainer.train_uncertainty,
-                      settings, [0, 1])
+    trainer = Trainer(
+        b747_design,
+        tiny_trainer.ann,
+        (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range),
+        tiny_trainer.train_uncertainty,
+        settings,
+        [0, 1],
+    )
     assert trainer.keep_best_start == 2
     state = trainer.train(progress=False)
     assert np.all(state.best_episode >= 2)
@@ -73,8 +93,14 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
     for i, sd in enumerate(trainer.seeds):
         eligible = [scores[(sd, ep)] for ep in range(2, 5)]
         assert state.best_score[i] == min(eligible)
-    anywhere = Trainer(b747_design, trainer.ann, (trainer.template.e_min, trainer.template.e_min + trainer.template.e_range),
-                       trainer.train_uncertainty, TrainHyperparams.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0}), [0, 1])
+    anywhere = Trainer(
+        b747_design,
+        trainer.ann,
+        (trainer.template.e_min, trainer.template.e_min + trainer.template.e_range),
+        trainer.train_uncertainty,
+        TrainHyperparams.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0}),
+        [0, 1],
+    )
     assert anywhere.keep_best_start == 0
     free = anywhere.train(progress=False)
     free_scores = {(r["seed"], r["episode"]): r["val_score"] for r in free.log}
@@ -98,8 +124,10 @@ def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer
     b = alone.train(progress=False)
     assert seen == [(3, 9), (5, 15)]  # every seed has done the same episodes at a checkpoint
     assert [(r["episode"], r["seed"]) for r in a.log] == [(ep, sd) for ep in range(1, 6) for sd in (0, 1, 2)]
-    for x, y in zip(_leaves([a.params[1], a.opt_state[1], a.best_params[1]]),
-                    _leaves([b.params[0], b.opt_state[0], b.best_params[0]])):
+    for x, y in zip(
+        _leaves([a.params[1], a.opt_state[1], a.best_params[1]]),
+        _leaves([b.params[0], b.opt_state[0], b.best_params[0]]),
+    ):
         assert np.array_equal(x, y)
     rows_a = [r for r in a.log if r["seed"] == 1]
     for ra, rb in zip(rows_a, b.log, strict=True):
@@ -115,8 +143,10 @@ def test_interrupted_and_resumed_equals_uninterrupted(tiny_trainer):
     part = tiny_trainer.train(progress=False, stop_after=2)
     assert part.episode == 2
     resumed = tiny_trainer.train(part, progress=False)
-    for x, y in zip(_leaves([full.params, full.opt_state, full.best_params]),
-                    _leaves([resumed.params, resumed.opt_state, resumed.best_params])):
+    for x, y in zip(
+        _leaves([full.params, full.opt_state, full.best_params]),
+        _leaves([resumed.params, resumed.opt_state, resumed.best_params]),
+    ):
         assert np.array_equal(x, y)
     assert np.array_equal(full.best_score, resumed.best_score)
 
@@ -197,8 +227,9 @@ def test_optimizer_is_coupled_l2_then_clip_then_adam(clip_mode):
     from lstmac.controllers.lstm import LSTMNet
 
     # an object with only the attributes make_optimizer reads (not TrainHyperparams: its defaults may go)
-    s = types.SimpleNamespace(l2=0.5, clip_mode=clip_mode, clip=1.0, beta1=0.8, beta2=0.95, lr=0.01,
-                              lr_schedule="constant")
+    s = types.SimpleNamespace(
+        l2=0.5, clip_mode=clip_mode, clip=1.0, beta1=0.8, beta2=0.95, lr=0.01, lr_schedule="constant"
+    )
     template = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
     rng = np.random.default_rng(1)
     tree_of = lambda d: jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(d[n]) for n in _LEAVES])
@@ -226,24 +257,32 @@ def test_optimizer_is_coupled_l2_then_clip_then_adam(clip_mode):
     def gap(updates):  # largest difference to the optimiser's updates, relative to lr
         return max(np.max(np.abs(a[n] - b[n])) for a, b in zip(got, updates) for n in _LEAVES) / s.lr
 
-    wrong = {"L2 on biases too": _hand_optimizer(params, grads, order=("l2", "clip", "adam"), l2_on=_LEAVES, **hp),
-             "no L2": _hand_optimizer(params, grads, order=("clip", "adam"), **hp),
-             "decoupled decay (AdamW)": _hand_optimizer(params, grads, order=("clip", "adam", "decay"), **hp)}
+    wrong = {
+        "L2 on biases too": _hand_optimizer(params, grads, order=("l2", "clip", "adam"), l2_on=_LEAVES, **hp),
+        "no L2": _hand_optimizer(params, grads, order=("clip", "adam"), **hp),
+        "decoupled decay (AdamW)": _hand_optimizer(params, grads, order=("clip", "adam", "decay"), **hp),
+    }
     if clip_mode != "none":
-        wrong |= {"clip then L2": _hand_optimizer(params, grads, order=("clip", "l2", "adam"), **hp),
-                  "clip after Adam": _hand_optimizer(params, grads, order=("l2", "adam", "clip"), **hp),
-                  "no clipping": _hand_optimizer(params, grads, order=("l2", "adam"), **hp),
-                  "other clip mode": _hand_optimizer(
-                      params, grads, order=("l2", "clip", "adam"),
-                      **{**hp, "clip_mode": "global" if clip_mode == "per-parameter" else "per-parameter"})}
+        wrong |= {
+            "clip then L2": _hand_optimizer(params, grads, order=("clip", "l2", "adam"), **hp),
+            "clip after Adam": _hand_optimizer(params, grads, order=("l2", "adam", "clip"), **hp),
+            "no clipping": _hand_optimizer(params, grads, order=("l2", "adam"), **hp),
+            "other clip mode": _hand_optimizer(
+                params,
+                grads,
+                order=("l2", "clip", "adam"),
+                **{**hp, "clip_mode": "global" if clip_mode == "per-parameter" else "per-parameter"},
+            ),
+        }
     for name, updates in wrong.items():
         assert gap(updates) > 0.1, name  # measured: at least 0.18
 
 
 @pytest.fixture(scope="module")
 def tiny_cfg():
-    over = {"train": {**{k: (list(v) if isinstance(v, tuple) else v) for k, v in TINY.items()},
-                      "normalisation_runs": 4}}
+    over = {
+        "train": {**{k: (list(v) if isinstance(v, tuple) else v) for k, v in TINY.items()}, "normalisation_runs": 4}
+    }
     return load_config(overrides=over, base=experiment_defaults("train"))
 
 
@@ -268,7 +307,7 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     with pytest.raises(L.CheckpointError, match="different training set-up"):
         run_training(other, out, resume=True, progress=False)
-    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before   # a refused resume writes nothing
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before  # a refused resume writes nothing
     # --resume on a finished run does not train again: it checks the model folders and returns them
     stamp = (out / "model" / "weights.eqx").stat().st_mtime_ns
     again = run_training(tiny_cfg, out, resume=True, progress=False)
@@ -276,28 +315,45 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert (out / "model" / "weights.eqx").stat().st_mtime_ns == stamp
     assert again.best_score == done.best_score and again.best_episode == done.best_episode
     rows = again.logs[tiny_cfg.seed]
-    assert len(rows) == 4 and all(isinstance(r["val_score"], float) for r in rows)   # NaN, not JSON's null
+    assert len(rows) == 4 and all(isinstance(r["val_score"], float) for r in rows)  # NaN, not JSON's null
     # --resume with nothing to resume starts fresh (and gives the uninterrupted run)
     fresh = run_training(tiny_cfg, tmp_path / "empty", resume=True, progress=False)
     for x, y in zip(_leaves(a), _leaves(load_model(fresh.model_dirs[0]).component.net)):
         assert np.array_equal(x, y)
 
 
-@pytest.mark.slow      # whole commands, interrupts and resumes: the end-to-end tier
+@pytest.mark.slow  # whole commands, interrupts and resumes: the end-to-end tier
 def test_cli_train_and_simulate_with_model(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[train]\nepisodes = 2\nramp_episodes = 1\nduration = 6.0\nhidden_size = 8\nval_every = 2\n"
-                   "val_scales = [0.5]\nval_random = 0\nnormalisation_runs = 4\noffset_samples = 50\n")
+    cfg.write_text(
+        "[train]\nepisodes = 2\nramp_episodes = 1\nduration = 6.0\nhidden_size = 8\nval_every = 2\n"
+        "val_scales = [0.5]\nval_random = 0\nnormalisation_runs = 4\noffset_samples = 50\n"
+    )
     assert main(["train", "--config", str(cfg), "--seed", "5", "--quiet", "--out", str(tmp_path / "t")]) == 0
     assert "trained seed 5" in capsys.readouterr().out
-    assert main(["simulate", "--controller", "ann+lstm", "--model", str(tmp_path / "t"), "--duration", "8",
-                 "--no-figures", "--out", str(tmp_path / "s")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--controller",
+                "ann+lstm",
+                "--model",
+                str(tmp_path / "t"),
+                "--duration",
+                "8",
+                "--no-figures",
+                "--out",
+                str(tmp_path / "s"),
+            ]
+        )
+        == 0
+    )
     met = json.loads((tmp_path / "s" / "metrics.json").read_text())
     assert met["rms_u_lstm"] > 0
     assert main(["simulate", "--controller", "ann+lstm", "--duration", "8", "--out", str(tmp_path / "x")]) == 2
     assert "needs a trained model folder: --model DIR" in capsys.readouterr().err
     assert main(["train", "--config", str(cfg), "--quiet", "--resume", "--out", str(tmp_path / "none")]) == 0
-    assert "trained seed 0" in capsys.readouterr().out   # nothing to resume: a fresh run
+    assert "trained seed 0" in capsys.readouterr().out  # nothing to resume: a fresh run
 
 
 def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design, tiny_trainer, monkeypatch):
@@ -314,8 +370,14 @@ def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design,
 
     monkeypatch.setitem(NETWORKS, "nan-grad", NanGradLSTM)
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
-    trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty,
-                      TrainHyperparams.defaults(**{**TINY, "network": "nan-grad"}), [0])
+    trainer = Trainer(
+        b747_design,
+        tiny_trainer.ann,
+        nrm,
+        tiny_trainer.train_uncertainty,
+        TrainHyperparams.defaults(**{**TINY, "network": "nan-grad"}),
+        [0],
+    )
     state = trainer.train(progress=False)
     assert [r["gradient_overflow"] for r in state.log] == [True] * 4
     assert all(np.isfinite(r["loss"]) and not r["diverged"] for r in state.log)
@@ -365,8 +427,9 @@ def test_cosine_learning_rate_schedule_goes_from_lr_to_lr_final():
     from lstmac.controllers.lstm import LSTMNet
 
     net = LSTMNet(3, 4, 1, key=jax.random.PRNGKey(0))
-    s = TrainHyperparams.defaults(lr=2e-3, lr_schedule="cosine", lr_final=0.05, episodes=10, grad_steps=2, l2=0.0,
-                               clip_mode="none")
+    s = TrainHyperparams.defaults(
+        lr=2e-3, lr_schedule="cosine", lr_final=0.05, episodes=10, grad_steps=2, l2=0.0, clip_mode="none"
+    )
     opt = make_optimizer(s, net)
     state = opt.init(net)
     grads = jax.tree.map(jnp.ones_like, net)

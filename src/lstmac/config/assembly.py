@@ -6,24 +6,16 @@ Only this module turns config models into objects; the objects know nothing of T
 
 from __future__ import annotations
 
-import math
-import os
 import copy
 import dataclasses
+import math
+import os
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from lstmac._errors import ConfigError, LstmacError
-from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
-from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.config.settings import default_sampling, setting_models
-from lstmac.controllers import AdaptiveNN, ANNConfig, BuildContext, Component
-from lstmac.controllers.registry import build_component
-from lstmac.store.model import load_model
-from lstmac.core.plant import PLANT_PRESETS, ActuatorLimits, LinearPlant, get_plant, matching_gain
-from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
 from lstmac.config.schema import (
     PLANT_EXPERIMENTS,
     REGISTERED_EXPERIMENTS,
@@ -37,13 +29,31 @@ from lstmac.config.schema import (
     read_config_file,
     resolve_config,
 )
+from lstmac.config.settings import default_sampling, setting_models
+from lstmac.controllers import AdaptiveNN, ANNConfig, BuildContext, Component
+from lstmac.controllers.registry import build_component
+from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
+from lstmac.core.plant import PLANT_PRESETS, ActuatorLimits, LinearPlant, get_plant, matching_gain
 from lstmac.core.sensors import Sensors
 from lstmac.core.simulator import Simulator
 from lstmac.core.solvers import SOLVERS
 from lstmac.core.uncertainty import Uncertainty, get_uncertainty
+from lstmac.store.model import load_model
 
-__all__ = ["Experiment", "build", "build_plant", "build_uncertainty", "build_reference", "build_actuator",
-           "build_sensors", "build_ann", "default_duration", "register_plant"]
+__all__ = [
+    "Experiment",
+    "build",
+    "build_plant",
+    "build_uncertainty",
+    "build_reference",
+    "build_actuator",
+    "build_sensors",
+    "build_ann",
+    "default_duration",
+    "register_plant",
+]
 
 
 @dataclass
@@ -62,8 +72,9 @@ class Experiment:
     K_u: np.ndarray | None = None
 
     def run(self) -> Any:
-        return self.simulator.run(self.uncertainty, duration=self.duration, seed=self.config.seed,
-                                  config=config_to_dict(self.config))
+        return self.simulator.run(
+            self.uncertainty, duration=self.duration, seed=self.config.seed, config=config_to_dict(self.config)
+        )
 
 
 def build_plant(cfg: PlantConfig) -> LinearPlant:
@@ -90,8 +101,9 @@ def build_plant(cfg: PlantConfig) -> LinearPlant:
 def build_uncertainty(cfg: UncertaintyConfig, plant: LinearPlant) -> Uncertainty:
     if cfg.segments is not None:
         pieces = [(s.start, s.end, s.expr) for s in cfg.segments]
-        return Uncertainty.from_expressions(pieces, plant.state_names, m=plant.m, scale=cfg.scale,
-                                            name=cfg.name or "custom")
+        return Uncertainty.from_expressions(
+            pieces, plant.state_names, m=plant.m, scale=cfg.scale, name=cfg.name or "custom"
+        )
     return get_uncertainty(str(cfg.preset), plant.state_names, scale=cfg.scale, m=plant.m)
 
 
@@ -121,8 +133,9 @@ def build_actuator(cfg: ActuatorConfig, plant: LinearPlant) -> Actuator:
 def build_sensors(cfg: SensorsConfig, plant: LinearPlant, dt: float) -> Sensors | None:
     if cfg.is_default():
         return None
-    sensors = Sensors(cfg.noise_std, bandwidth_hz=cfg.bandwidth_hz, delay=cfg.delay, delay_on=cfg.delay_on,
-                      n_p=plant.n_p)
+    sensors = Sensors(
+        cfg.noise_std, bandwidth_hz=cfg.bandwidth_hz, delay=cfg.delay, delay_on=cfg.delay_on, n_p=plant.n_p
+    )
     sensors.delay_steps(dt)
     return sensors
 
@@ -147,23 +160,42 @@ def build(config: Config) -> Experiment:
     try:
         plant = build_plant(config.plant)
         b = config.baseline
-        design = ClosedLoopDesign.from_plant(plant, Q_lqr=np.asarray(b.Q_lqr), R_lqr=np.asarray(b.R_lqr),
-                                             Q=np.asarray(b.Q_lyap), K=None if b.K is None else np.asarray(b.K))
+        design = ClosedLoopDesign.from_plant(
+            plant,
+            Q_lqr=np.asarray(b.Q_lqr),
+            R_lqr=np.asarray(b.R_lqr),
+            Q=np.asarray(b.Q_lyap),
+            K=None if b.K is None else np.asarray(b.K),
+        )
         dt = config.simulation.dt
-        ctx = BuildContext(design, dt, plant.limits,
-                           load_model=lambda path: load_model(path, design=design, dt=dt).component)
-        comps: tuple[Component, ...] = tuple(build_component(kind, config.controller.component_config(kind), ctx)
-                                             for kind in config.controller.components())
+        ctx = BuildContext(
+            design, dt, plant.limits, load_model=lambda path: load_model(path, design=design, dt=dt).component
+        )
+        comps: tuple[Component, ...] = tuple(
+            build_component(kind, config.controller.component_config(kind), ctx)
+            for kind in config.controller.components()
+        )
         if config.setting is not None:
             act = config.actuator
-            given = [name for name, on in (("saturation (--saturation)", act.saturation), ("lag", act.lag),
-                                           ("u_min", act.u_min is not None), ("u_max", act.u_max is not None),
-                                           ("rate_max", act.rate_max is not None)) if on]
+            given = [
+                name
+                for name, on in (
+                    ("saturation (--saturation)", act.saturation),
+                    ("lag", act.lag),
+                    ("u_min", act.u_min is not None),
+                    ("u_max", act.u_max is not None),
+                    ("rate_max", act.rate_max is not None),
+                )
+                if on
+            ]
             if given or not config.sensors.is_default():
-                what = ", ".join([f"[actuator] {g}" for g in given] + ([] if config.sensors.is_default() else
-                                                                      ["[sensors]"]))
-                raise ConfigError(f"setting = {config.setting!r} sets the actuator and sensors itself: give either "
-                                  f"it or {what}, not both")
+                what = ", ".join(
+                    [f"[actuator] {g}" for g in given] + ([] if config.sensors.is_default() else ["[sensors]"])
+                )
+                raise ConfigError(
+                    f"setting = {config.setting!r} sets the actuator and sensors itself: give either "
+                    f"it or {what}, not both"
+                )
             actuator, sensors = setting_models(plant, config.setting, dt=dt)
         else:
             actuator = build_actuator(config.actuator, plant)
@@ -174,9 +206,16 @@ def build(config: Config) -> Experiment:
         if config.plant.A_true is not None:
             K_u = matching_gain(plant, np.asarray(config.plant.A_true))
             unc = unc.plus_linear(K_u)
-        sim = Simulator(design, comps, actuator=actuator, reference=reference, dt=config.simulation.dt,
-                        solver=SOLVERS[config.simulation.method](), sensors=sensors,
-                        sampling=config.simulation.sampling or default_sampling(config.setting))
+        sim = Simulator(
+            design,
+            comps,
+            actuator=actuator,
+            reference=reference,
+            dt=config.simulation.dt,
+            solver=SOLVERS[config.simulation.method](),
+            sensors=sensors,
+            sampling=config.simulation.sampling or default_sampling(config.setting),
+        )
         duration = config.simulation.duration or default_duration(unc)
     except LstmacError:
         raise
@@ -213,7 +252,9 @@ def register_plant(name: str, config: str | os.PathLike | dict[str, Any], *, rep
     if not isinstance(name, str) or not name.strip():
         raise ConfigError(f"a plant preset name must be a non-empty string, got {name!r}")
     if name in PLANT_EXPERIMENTS or (name in PLANT_PRESETS and not (replace and name in REGISTERED_EXPERIMENTS)):
-        raise ConfigError(f"the plant preset {name!r} exists" + (" (pass replace=True)" if name in REGISTERED_EXPERIMENTS else ""))
+        raise ConfigError(
+            f"the plant preset {name!r} exists" + (" (pass replace=True)" if name in REGISTERED_EXPERIMENTS else "")
+        )
     data = read_config_file(config) if isinstance(config, (str, os.PathLike)) else copy.deepcopy(dict(config))
     table = data.get("plant")
     if not isinstance(table, dict) or "A_p" not in table or table.get("preset") is not None:

@@ -33,16 +33,28 @@ from pydantic import (
 
 from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel
+from lstmac.config.training import TrainConfig
 from lstmac.controllers import ANNConfig
 from lstmac.controllers.registry import config_for, parse_kind
 from lstmac.controllers.registry import kinds as registered_kinds
-from lstmac.store.io import strip_none, write_toml
 from lstmac.core.budget import MAX_SEED
-from lstmac.config.training import TrainConfig
+from lstmac.store.io import strip_none, write_toml
 
-__all__ = ["Config", "load_config", "dump_config", "experiment_defaults", "resolve_config", "config_to_dict",
-           "read_config_file", "deep_merge", "MAX_SEED", "PLANT_EXPERIMENTS", "plant_experiment", "chosen_plant",
-           "REGISTERED_EXPERIMENTS"]
+__all__ = [
+    "Config",
+    "load_config",
+    "dump_config",
+    "experiment_defaults",
+    "resolve_config",
+    "config_to_dict",
+    "read_config_file",
+    "deep_merge",
+    "MAX_SEED",
+    "PLANT_EXPERIMENTS",
+    "plant_experiment",
+    "chosen_plant",
+    "REGISTERED_EXPERIMENTS",
+]
 
 Matrix = list[list[float]]
 Vector = list[float]
@@ -59,8 +71,11 @@ class LimitsConfig(_Model):
 
 
 class PlantConfig(_Model):
-    preset: str | None = Field("b747", description="plant preset: b747 (default, SPEC section 2) or wing-rock "
-                                                 "(docs/wing_rock.md); set to null to give matrices")
+    preset: str | None = Field(
+        "b747",
+        description="plant preset: b747 (default, SPEC section 2) or wing-rock "
+        "(docs/wing_rock.md); set to null to give matrices",
+    )
     A_p: Matrix | None = Field(None, description="state matrix (n_p x n_p)")
     B_p: Matrix | None = Field(None, description="input matrix (n_p x m)")
     C_p: Matrix | None = Field(None, description="output matrix, paper convention y = C_p^T x_p (n_p x s)")
@@ -98,8 +113,6 @@ class BaselineConfig(_Model):
     K: Matrix | None = Field(None, description="baseline gain to use instead of LQR (m x n)")
 
 
-
-
 class ControllerConfig(_Model):
     """The loop's components and their configs.
 
@@ -112,11 +125,15 @@ class ControllerConfig(_Model):
 
     model_config = ConfigDict(extra="allow", validate_assignment=True, allow_inf_nan=False)
 
-    kind: str = Field("ann", description="components joined by '+' (registered kinds: see `lstmac simulate --help`), "
-                                         "or baseline; default ann (the paper's ANN only)")
+    kind: str = Field(
+        "ann",
+        description="components joined by '+' (registered kinds: see `lstmac simulate --help`), "
+        "or baseline; default ann (the paper's ANN only)",
+    )
     ann: ANNConfig = Field(default_factory=lambda: config_for("ann"))
-    model: str | None = Field(None, description="trained model folder of the compensator (for ann+lstm); the same "
-                                                "as [controller.lstm] model")
+    model: str | None = Field(
+        None, description="trained model folder of the compensator (for ann+lstm); the same as [controller.lstm] model"
+    )
 
     @model_validator(mode="after")
     def _kinds(self) -> ControllerConfig:
@@ -124,8 +141,10 @@ class ControllerConfig(_Model):
             parse_kind(self.kind)
             for key, val in (self.model_extra or {}).items():
                 if key not in registered_kinds():
-                    raise ConfigError(f"unknown table [controller.{key}]; registered controller kinds: "
-                                      f"{', '.join(registered_kinds())}")
+                    raise ConfigError(
+                        f"unknown table [controller.{key}]; registered controller kinds: "
+                        f"{', '.join(registered_kinds())}"
+                    )
                 if not isinstance(val, dict):
                     raise ConfigError(f"[controller.{key}] must be a table of values, got {val!r}")
                 config_for(key, val)
@@ -154,8 +173,11 @@ class SegmentConfig(_Model):
 
 
 class UncertaintyConfig(_Model):
-    preset: str | None = Field("paper-test", description="paper-train, paper-test (default), wing-rock-train, "
-                                                        "wing-rock-test (for the wing-rock plant) or none")
+    preset: str | None = Field(
+        "paper-test",
+        description="paper-train, paper-test (default), wing-rock-train, "
+        "wing-rock-test (for the wing-rock plant) or none",
+    )
     segments: list[SegmentConfig] | None = Field(None, description="a user-defined schedule instead of a preset")
     scale: float = Field(1.0, description="scaling factor of f (default 1)")
     name: str | None = None
@@ -203,19 +225,20 @@ class ActuatorConfig(_Model):
     u_min: float | Vector | None = Field(None, description="override the lower magnitude limit (SI)")
     u_max: float | Vector | None = Field(None, description="override the upper magnitude limit (SI)")
     rate_max: float | Vector | None = Field(None, description="override the rate limit (SI per second)")
-    lag: float = Field(0.0, ge=0, description="time constant (s) of a first-order actuator lag after the limiter "
-                                              "(default 0: none)")
+    lag: float = Field(
+        0.0, ge=0, description="time constant (s) of a first-order actuator lag after the limiter (default 0: none)"
+    )
 
 
 class SensorsConfig(_Model):
     """Measurement noise and transport delay (lstmac.core.sensors); the defaults are perfect sensors."""
 
-    noise_std: float | Vector | None = Field(None, description="noise standard deviation per plant state (SI); "
-                                                               "default none")
+    noise_std: float | Vector | None = Field(
+        None, description="noise standard deviation per plant state (SI); default none"
+    )
     bandwidth_hz: float = Field(10.0, gt=0, description="noise bandwidth f_c (Hz, default 10)")
     delay: float = Field(0.0, ge=0, description="transport delay (s, a whole number of steps; default 0)")
-    delay_on: Literal["measurement", "command"] = Field("command", description="where the delay acts (default "
-                                                                               "command)")
+    delay_on: Literal["measurement", "command"] = Field("command", description="where the delay acts (default command)")
 
     def is_default(self) -> bool:
         return self == SensorsConfig()
@@ -223,16 +246,22 @@ class SensorsConfig(_Model):
 
 class SimulationConfig(_Model):
     dt: float = Field(0.01, gt=0, description="fixed step (default 0.01 s)")
-    duration: float | None = Field(None, gt=0, description="seconds (default: the end of the uncertainty schedule, 60 s for none)")
+    duration: float | None = Field(
+        None, gt=0, description="seconds (default: the end of the uncertainty schedule, 60 s for none)"
+    )
     method: Literal["rk4", "euler"] = Field("rk4", description="rk4 (default) or euler")
     sampling: Literal["stage", "step"] | None = Field(
-        None, description="when the controllers compute their command: stage (at every solver stage, a continuous-time "
-                          "idealisation) or step (once per step from the sample at t_k, held: a digital computer); "
-                          "default: step in the real setting, stage otherwise")
+        None,
+        description="when the controllers compute their command: stage (at every solver stage, a continuous-time "
+        "idealisation) or step (once per step from the sample at t_k, held: a digital computer); "
+        "default: step in the real setting, stage otherwise",
+    )
 
 
 class MetricsConfig(_Model):
-    windows: list[tuple[float, float]] | None = Field(None, description="time windows (default 0-60 s and the whole run)")
+    windows: list[tuple[float, float]] | None = Field(
+        None, description="time windows (default 0-60 s and the whole run)"
+    )
 
     @field_validator("windows")
     @classmethod
@@ -241,6 +270,7 @@ class MetricsConfig(_Model):
             if not lo < hi:
                 raise ValueError(f"a metrics window must run forwards (t0 < t1), got [{lo}, {hi}]")
         return v
+
     band: float = Field(0.02, gt=0, description="settling band, fraction of the command amplitude (default 2 %)")
     cutoff_hz: float | None = Field(None, gt=0, description="low/high cut-off (default: reference-model bandwidth)")
 
@@ -263,8 +293,13 @@ class StabilityConfig(_Model):
 class Config(_Model):
     """The whole configuration of a simulation, and of training (``train``)."""
 
-    seed: int = Field(0, ge=0, le=MAX_SEED, strict=True,
-                      description=f"seed of the ANN's V(0) and of training (an integer, 0 to {MAX_SEED})")
+    seed: int = Field(
+        0,
+        ge=0,
+        le=MAX_SEED,
+        strict=True,
+        description=f"seed of the ANN's V(0) and of training (an integer, 0 to {MAX_SEED})",
+    )
     plant: PlantConfig = Field(default_factory=PlantConfig)
     baseline: BaselineConfig = Field(default_factory=BaselineConfig)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
@@ -273,12 +308,16 @@ class Config(_Model):
     actuator: ActuatorConfig = Field(default_factory=ActuatorConfig)
     sensors: SensorsConfig = Field(default_factory=SensorsConfig)
     setting: Literal["ideal", "limits", "real"] | None = Field(
-        None, description="a comparison setting (lstmac.config.settings): ideal, limits, or real (limits with the plant's "
-                          "lag, delay and noise); replaces [actuator] saturation/lag and [sensors]")
+        None,
+        description="a comparison setting (lstmac.config.settings): ideal, limits, or real (limits with the plant's "
+        "lag, delay and noise); replaces [actuator] saturation/lag and [sensors]",
+    )
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     train: TrainConfig = Field(default_factory=TrainConfig, description="training settings (lstmac train)")
-    stability: StabilityConfig = Field(default_factory=StabilityConfig, description="known constants (lstmac stability)")
+    stability: StabilityConfig = Field(
+        default_factory=StabilityConfig, description="known constants (lstmac stability)"
+    )
 
 
 # ----------------------------------------------------------------- loading
@@ -355,8 +394,13 @@ def resolve_config(*layers: dict[str, Any], source: str = "config") -> Config:
         raise ConfigError(_format_validation(exc, source)) from None
 
 
-def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None,
-                base: dict[str, Any] | None = None, *, command: str | None = None) -> Config:
+def load_config(
+    path: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    base: dict[str, Any] | None = None,
+    *,
+    command: str | None = None,
+) -> Config:
     """Load a config: ``base`` (experiment defaults), then the file, then ``overrides`` (CLI flags).
 
     With ``command`` (``simulate``, ``train``, ``train_saturation``) and no ``base``, the base is
@@ -383,10 +427,18 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
 #: brings its own experiment everywhere.  A plant given by its matrices gets the b747's presets
 #: (which set nothing for ``simulate`` and ``train``: the config models' defaults).
 PLANT_EXPERIMENTS: dict[str, dict[str, str]] = {
-    "b747": {"simulate": "simulate", "train": "train", "train_saturation": "train_saturation",
-             "train_real": "train_real"},
-    "wing-rock": {"simulate": "wing_rock", "train": "train_wing_rock",
-                  "train_saturation": "train_wing_rock_saturation", "train_real": "train_wing_rock_real"},
+    "b747": {
+        "simulate": "simulate",
+        "train": "train",
+        "train_saturation": "train_saturation",
+        "train_real": "train_real",
+    },
+    "wing-rock": {
+        "simulate": "wing_rock",
+        "train": "train_wing_rock",
+        "train_saturation": "train_wing_rock_saturation",
+        "train_real": "train_wing_rock_real",
+    },
 }
 
 
@@ -417,8 +469,10 @@ def plant_experiment(plant: str | None, command: str = "simulate") -> dict[str, 
     presets = PLANT_EXPERIMENTS.get(plant or "b747", PLANT_EXPERIMENTS["b747"])
     if command not in presets:
         if command.startswith("train_"):
-            raise ConfigError(f"the {plant or 'b747'} plant has no training preset for the {command[6:]} setting (its presets: "
-                              f"{', '.join(presets)}); give the setting in a --config file")
+            raise ConfigError(
+                f"the {plant or 'b747'} plant has no training preset for the {command[6:]} setting (its presets: "
+                f"{', '.join(presets)}); give the setting in a --config file"
+            )
         raise ConfigError(f"unknown command {command!r} for the experiment presets; known: {', '.join(presets)}")
     return experiment_defaults(presets[command])
 

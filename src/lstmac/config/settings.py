@@ -60,12 +60,18 @@ class RealModel:
     bandwidth_hz: float = 10.0
 
     def sensors(self, n_p: int) -> Sensors:
-        return Sensors(self.noise_std, bandwidth_hz=self.bandwidth_hz, delay=self.delay, delay_on=self.delay_on,
-                       n_p=n_p)
+        return Sensors(
+            self.noise_std, bandwidth_hz=self.bandwidth_hz, delay=self.delay, delay_on=self.delay_on, n_p=n_p
+        )
 
     def to_dict(self) -> dict:
-        return {"lag": self.lag, "delay": self.delay, "delay_on": self.delay_on,
-                "noise_std": None if self.noise_std is None else list(self.noise_std), "bandwidth_hz": self.bandwidth_hz}
+        return {
+            "lag": self.lag,
+            "delay": self.delay,
+            "delay_on": self.delay_on,
+            "noise_std": None if self.noise_std is None else list(self.noise_std),
+            "bandwidth_hz": self.bandwidth_hz,
+        }
 
 
 #: per plant preset (see the module docstring for the sources).

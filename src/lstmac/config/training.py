@@ -30,25 +30,48 @@ class TrainConfig(StrictModel):
     defaults of training: :class:`TrainHyperparams` resolves them."""
 
     method: Literal["recipe", "paper", "differentiable"] = Field(
-        "recipe", description="recipe (default: zero-error offset, relative loss, EMA 0.9 of the weights, best "
+        "recipe",
+        description="recipe (default: zero-error offset, relative loss, EMA 0.9 of the weights, best "
         "validation after the k_lstm ramp), paper (plain) or differentiable (the tracking cost of the closed loop "
-        "itself, its gradient through the whole loop; the recipe's offset, EMA and best validation)")
-    tracking_peak: float = Field(0.5, ge=0, description="differentiable: weight of the smooth peak of |e_y| "
-                                 "against the mean square tracking error (default 0.5)")
-    tracking_rate: float = Field(0.01, ge=0, description="differentiable: weight of the mean square input rate, "
-                                 "relative to the rate limit (default 0.01)")
-    peak_sharpness: float = Field(20.0, gt=0, description="differentiable: the smooth peak's sharpness "
-                                  "(log-mean-exp of beta |e_y| / e_scale over the samples, over beta; default 20)")
+        "itself, its gradient through the whole loop; the recipe's offset, EMA and best validation)",
+    )
+    tracking_peak: float = Field(
+        0.5,
+        ge=0,
+        description="differentiable: weight of the smooth peak of |e_y| "
+        "against the mean square tracking error (default 0.5)",
+    )
+    tracking_rate: float = Field(
+        0.01,
+        ge=0,
+        description="differentiable: weight of the mean square input rate, relative to the rate limit (default 0.01)",
+    )
+    peak_sharpness: float = Field(
+        20.0,
+        gt=0,
+        description="differentiable: the smooth peak's sharpness "
+        "(log-mean-exp of beta |e_y| / e_scale over the samples, over beta; default 20)",
+    )
     surrogate: Literal["straight-through", "smooth"] = Field(
-        "straight-through", description="differentiable: the actuator clips' backward pass (lstmac.core.actuator)")
-    truncate: float = Field(0.0, ge=0, description="differentiable: truncated backpropagation, in windows of this "
-                            "many seconds (the gradient stops at the loop's state between them; a whole multiple of "
-                            "dt; default 0, the whole episode)")
-    base_gradient: bool = Field(True, description="differentiable: the gradient also flows through the base law's "
-                                "own state (its adaptation) from step to step; false takes that state as given at "
-                                "each step (default true)")
+        "straight-through", description="differentiable: the actuator clips' backward pass (lstmac.core.actuator)"
+    )
+    truncate: float = Field(
+        0.0,
+        ge=0,
+        description="differentiable: truncated backpropagation, in windows of this "
+        "many seconds (the gradient stops at the loop's state between them; a whole multiple of "
+        "dt; default 0, the whole episode)",
+    )
+    base_gradient: bool = Field(
+        True,
+        description="differentiable: the gradient also flows through the base law's "
+        "own state (its adaptation) from step to step; false takes that state as given at "
+        "each step (default true)",
+    )
     episodes: int = Field(600, ge=1, description="training episodes (paper: not given; default 600)")
-    ramp_episodes: int = Field(30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)")
+    ramp_episodes: int = Field(
+        30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)"
+    )
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
     scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
     uncertainty: str = Field("paper-train", description="training schedule preset (default paper-train)")
@@ -57,50 +80,77 @@ class TrainConfig(StrictModel):
     T: float | None = Field(None, gt=0, description="LSTM sampling time in s (default dt)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (default 1e-3, paper)")
     lr_schedule: Literal["constant", "cosine"] = Field(
-        "constant", description="constant (default, paper) or cosine: from lr down to lr * lr_final over the episodes")
-    lr_final: float = Field(0.01, gt=0, le=1, description="the cosine schedule's last rate, a fraction of lr (default 0.01)")
+        "constant", description="constant (default, paper) or cosine: from lr down to lr * lr_final over the episodes"
+    )
+    lr_final: float = Field(
+        0.01, gt=0, le=1, description="the cosine schedule's last rate, a fraction of lr (default 0.01)"
+    )
     l2: float = Field(1e-4, ge=0, description="coupled L2 on the weights (default 1e-4, paper)")
     beta1: float = Field(0.9, gt=0, lt=1, description="Adam gradient decay (default 0.9, paper)")
     beta2: float = Field(0.999, gt=0, lt=1, description="Adam squared-gradient decay (default 0.999, paper)")
     clip: float = Field(1.0, gt=0, description="gradient clipping threshold (default 1, paper)")
     clip_mode: Literal["per-parameter", "global", "none"] = Field(
-        "per-parameter", description="per-parameter L2 norm (MATLAB's default, used by the paper), global or none")
+        "per-parameter", description="per-parameter L2 norm (MATLAB's default, used by the paper), global or none"
+    )
     zero_offset: bool | None = Field(None, description="subtract the zero-error output (default: on for recipe)")
     keep_best: bool | None = Field(None, description="keep the best-validation parameters (default: on for recipe)")
     keep_best_from: int | None = Field(
-        None, ge=0, description="first episode that may be kept as the best (default: ramp_episodes, the end of the ramp)")
+        None,
+        ge=0,
+        description="first episode that may be kept as the best (default: ramp_episodes, the end of the ramp)",
+    )
     output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
     relative_loss: bool | None = Field(
-        None, description="divide each episode's MSE by its target power (default: on for recipe)")
+        None, description="divide each episode's MSE by its target power (default: on for recipe)"
+    )
     ema: float | None = Field(
-        None, ge=0, lt=1, description="moving average of the parameters, validated and kept (default: 0.9 for recipe, 0 = off)")
+        None,
+        ge=0,
+        lt=1,
+        description="moving average of the parameters, validated and kept (default: 0.9 for recipe, 0 = off)",
+    )
     offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
     val_every: int = Field(5, ge=1, description="validate every N episodes (default 5)")
     val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
     val_random: int = Field(4, ge=0, description="random schedules in the validation set")
     val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")
-    val_generator: int = Field(0, ge=0, le=1000, description="validation also on this many schedules of the Monte "
-                               "Carlo generator's train split at their own scale (never its test split): the first "
-                               "ones after the training episodes' (see generator) on which the base law alone holds; "
-                               "a model that breaks one of them scores inf, so the kept model holds at the test's "
-                               "scale (default 0)")
+    val_generator: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="validation also on this many schedules of the Monte "
+        "Carlo generator's train split at their own scale (never its test split): the first "
+        "ones after the training episodes' (see generator) on which the base law alone holds; "
+        "a model that breaks one of them scores inf, so the kept model holds at the test's "
+        "scale (default 0)",
+    )
     checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
     normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")
-    generator: int = Field(0, ge=0, le=1000, description="episodes also run on this many schedules of the Monte "
-                           "Carlo generator's train split (never its test split), in rotation with the scales of "
-                           "the training schedule; the first ones on which the base law alone holds (default 0: "
-                           "the training schedule only)")
-    base: str = Field("ann", description="the adaptive law the compensator is trained over and runs on, any "
-                      "registered kind (ann, the paper's and the default; cl-mrac, l1, mrac, deep-mrac, lb-lstm), "
-                      "with its values from [controller.<base>]; the supervised target is -f_tilde of its "
-                      "estimate f_hat")
+    generator: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="episodes also run on this many schedules of the Monte "
+        "Carlo generator's train split (never its test split), in rotation with the scales of "
+        "the training schedule; the first ones on which the base law alone holds (default 0: "
+        "the training schedule only)",
+    )
+    base: str = Field(
+        "ann",
+        description="the adaptive law the compensator is trained over and runs on, any "
+        "registered kind (ann, the paper's and the default; cl-mrac, l1, mrac, deep-mrac, lb-lstm), "
+        "with its values from [controller.<base>]; the supervised target is -f_tilde of its "
+        "estimate f_hat",
+    )
     precision: Literal["float64", "float32"] = Field(
-        "float64", description="the network's dtype in the training and validation rollouts (and in the saved "
+        "float64",
+        description="the network's dtype in the training and validation rollouts (and in the saved "
         "model); the loss, its BPTT, the weights, the optimiser and everything outside the network stay float64 "
-        "(default float64)")
+        "(default float64)",
+    )
 
     @field_validator("network")
     @classmethod
@@ -114,12 +164,14 @@ class TrainConfig(StrictModel):
     def _known_base(cls, v: str) -> str:
         from lstmac.controllers.registry import kinds, model_kinds
 
-        bases = [k for k in kinds() if k not in model_kinds() and k not in ("oracle", "oracle-measured", "mpc", "mpc-measured",
-                                                                                  "clairvoyant")]
+        bases = [
+            k
+            for k in kinds()
+            if k not in model_kinds() and k not in ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
+        ]
         if v not in bases:
             raise ValueError(f"unknown base law {v!r}; a compensator runs over one of: {', '.join(sorted(bases))}")
         return v
-
 
 
 @dataclass(frozen=True)
@@ -167,7 +219,7 @@ class TrainHyperparams:
     tracking_rate: float = 0.01
     peak_sharpness: float = 20.0
     surrogate: str = "straight-through"
-    truncate: int = 0           # steps of dt per window of truncated backpropagation (0: the whole episode)
+    truncate: int = 0  # steps of dt per window of truncated backpropagation (0: the whole episode)
     base_gradient: bool = True
     generator: int = 0
     val_generator: int = 0
@@ -184,21 +236,45 @@ class TrainHyperparams:
         if abs(truncate * dt - train.truncate) > 1e-9 or (train.truncate > 0 and truncate < 1):
             raise ConfigError(f"[train] truncate = {train.truncate} s must be a whole multiple of dt = {dt} s")
         return cls(
-            episodes=train.episodes, ramp_episodes=train.ramp_episodes, grad_steps=train.grad_steps,
-            scales=tuple(train.scales), duration=train.duration, hidden_size=train.hidden_size, period=period,
-            lr=train.lr, lr_schedule=train.lr_schedule, lr_final=train.lr_final, l2=train.l2, beta1=train.beta1, beta2=train.beta2, clip=train.clip, clip_mode=train.clip_mode,
+            episodes=train.episodes,
+            ramp_episodes=train.ramp_episodes,
+            grad_steps=train.grad_steps,
+            scales=tuple(train.scales),
+            duration=train.duration,
+            hidden_size=train.hidden_size,
+            period=period,
+            lr=train.lr,
+            lr_schedule=train.lr_schedule,
+            lr_final=train.lr_final,
+            l2=train.l2,
+            beta1=train.beta1,
+            beta2=train.beta2,
+            clip=train.clip,
+            clip_mode=train.clip_mode,
             zero_offset=recipe if train.zero_offset is None else train.zero_offset,
-            keep_best=recipe if train.keep_best is None else train.keep_best, keep_best_from=train.keep_best_from,
+            keep_best=recipe if train.keep_best is None else train.keep_best,
+            keep_best_from=train.keep_best_from,
             output_penalty=train.output_penalty,
             relative_loss=recipe if train.relative_loss is None else train.relative_loss,
             ema=(0.9 if recipe else 0.0) if train.ema is None else train.ema,
-            offset_samples=train.offset_samples, val_every=train.val_every, val_scales=tuple(train.val_scales),
-            val_random=train.val_random, val_random_gain=train.val_random_gain,
-            checkpoint_every=train.checkpoint_every, rate_info=train.rate_info, network=train.network,
-            precision=train.precision, method=train.method, tracking_peak=train.tracking_peak,
-            tracking_rate=train.tracking_rate, peak_sharpness=train.peak_sharpness, surrogate=train.surrogate,
-            truncate=truncate, base_gradient=train.base_gradient,
-            generator=train.generator, val_generator=train.val_generator,
+            offset_samples=train.offset_samples,
+            val_every=train.val_every,
+            val_scales=tuple(train.val_scales),
+            val_random=train.val_random,
+            val_random_gain=train.val_random_gain,
+            checkpoint_every=train.checkpoint_every,
+            rate_info=train.rate_info,
+            network=train.network,
+            precision=train.precision,
+            method=train.method,
+            tracking_peak=train.tracking_peak,
+            tracking_rate=train.tracking_rate,
+            peak_sharpness=train.peak_sharpness,
+            surrogate=train.surrogate,
+            truncate=truncate,
+            base_gradient=train.base_gradient,
+            generator=train.generator,
+            val_generator=train.val_generator,
         )
 
     @classmethod

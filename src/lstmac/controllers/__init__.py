@@ -6,13 +6,29 @@ peers (MRAC, CL-MRAC, L1, deep MRAC, Lb-LSTM, INDI, ESO, Kalman DOB); the refere
 (``oracle``, ``mpc``, ``clairvoyant``) live in :mod:`lstmac.references`.
 """
 
-from lstmac.core.component import BuildContext, Component, Context
 from lstmac.controllers.ann import AdaptiveNN, ANNConfig
 from lstmac.controllers.compensator import Compensator, CompensatorConfig, LSTMCompensator
 from lstmac.controllers.networks import NETWORKS, LSTMNet, RecurrentNetwork
-from lstmac.controllers.registry import build_component, kinds, parse_kind, register, config_for
+from lstmac.controllers.registry import build_component, config_for, kinds, parse_kind, register
 from lstmac.controllers.robust import RobustifyingTerm
+from lstmac.core.component import BuildContext, Component, Context
 
-__all__ = ["ANNConfig", "AdaptiveNN", "BuildContext", "Compensator", "CompensatorConfig", "Component", "Context",
-           "LSTMCompensator", "LSTMNet", "NETWORKS", "RecurrentNetwork", "RobustifyingTerm",
-           "build_component", "kinds", "parse_kind", "register", "config_for"]
+__all__ = [
+    "ANNConfig",
+    "AdaptiveNN",
+    "BuildContext",
+    "Compensator",
+    "CompensatorConfig",
+    "Component",
+    "Context",
+    "LSTMCompensator",
+    "LSTMNet",
+    "NETWORKS",
+    "RecurrentNetwork",
+    "RobustifyingTerm",
+    "build_component",
+    "kinds",
+    "parse_kind",
+    "register",
+    "config_for",
+]

@@ -58,11 +58,21 @@ import scipy.linalg as sla
 
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
-from lstmac.core.signals import Role
 from lstmac.core.component import Component, Context, LoopModel
+from lstmac.core.signals import Role
 
-__all__ = ["CurrentEstimator", "EstimatorState", "zoh", "Nominal", "ActuatorModel", "PositionState", "init_position", "last_position",
-           "residual", "POSITIONS"]
+__all__ = [
+    "CurrentEstimator",
+    "EstimatorState",
+    "zoh",
+    "Nominal",
+    "ActuatorModel",
+    "PositionState",
+    "init_position",
+    "last_position",
+    "residual",
+    "POSITIONS",
+]
 
 #: the ways to know the actuator position over the last step
 POSITIONS = ("measured", "modelled")
@@ -81,10 +91,10 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 class Nominal(NamedTuple):
     """The nominal plant over one step (numpy; see the module docstring)."""
 
-    Phi: np.ndarray          # e^(A dt) (n, n)
-    Gamma: np.ndarray        # int e^(A s) ds B (n, m)
-    Gamma_m: np.ndarray      # int e^(A s) ds B_m (n, s)
-    Gamma_pinv: np.ndarray   # pinv(Gamma) (m, n)
+    Phi: np.ndarray  # e^(A dt) (n, n)
+    Gamma: np.ndarray  # int e^(A s) ds B (n, m)
+    Gamma_m: np.ndarray  # int e^(A s) ds B_m (n, s)
+    Gamma_pinv: np.ndarray  # pinv(Gamma) (m, n)
 
     @classmethod
     def of(cls, design: Any, dt: float) -> Nominal:
@@ -100,8 +110,10 @@ class Nominal(NamedTuple):
         except np.linalg.LinAlgError as exc:
             raise ConfigError(f"the plant's input matrix over one step of dt = {dt:g} s: {exc}") from None
         if rank < m or not np.all(np.isfinite(pinv)):
-            raise ConfigError("the plant's input matrix over one step has rank below the input count: the "
-                              "matched uncertainty cannot be solved for")
+            raise ConfigError(
+                "the plant's input matrix over one step has rank below the input count: the "
+                "matched uncertainty cannot be solved for"
+            )
         return cls(Phi, Gamma, Gamma_m, pinv)
 
 
@@ -109,13 +121,13 @@ class ActuatorModel(eqx.Module):
     """A controller's model of the loop's actuator and command delay (:meth:`of`); the default is
     the ideal actuator without a delay (a component not attached to a loop)."""
 
-    rate: Array                                   # rate limit R (m,), inf for none
-    u_min: Array                                  # magnitude limits (m,), -+inf for none
+    rate: Array  # rate limit R (m,), inf for none
+    u_min: Array  # magnitude limits (m,), -+inf for none
     u_max: Array
     dt: float = eqx.field(static=True)
-    lag: float = eqx.field(static=True, default=0.0)        # the first-order lag tau (s), 0 for none
-    delay: int = eqx.field(static=True, default=0)          # command delay d (steps)
-    noise_std: tuple[float, ...] | None = eqx.field(static=True, default=None)   # the sensors' (n_p,), if any
+    lag: float = eqx.field(static=True, default=0.0)  # the first-order lag tau (s), 0 for none
+    delay: int = eqx.field(static=True, default=0)  # command delay d (steps)
+    noise_std: tuple[float, ...] | None = eqx.field(static=True, default=None)  # the sensors' (n_p,), if any
 
     @classmethod
     def ideal(cls, m: int, dt: float) -> ActuatorModel:
@@ -134,8 +146,15 @@ class ActuatorModel(eqx.Module):
         noise = None
         if sens is not None and getattr(sens, "noisy", False):
             noise = tuple(float(v) for v in np.ravel(np.asarray(sens.noise_std)))
-        return cls(vec("rate_max", math.inf), vec("u_min", -math.inf), vec("u_max", math.inf), dt,
-                   float(getattr(act, "lag", 0.0) or 0.0), 0 if sens is None else int(sens.command_delay(dt)), noise)
+        return cls(
+            vec("rate_max", math.inf),
+            vec("u_min", -math.inf),
+            vec("u_max", math.inf),
+            dt,
+            float(getattr(act, "lag", 0.0) or 0.0),
+            0 if sens is None else int(sens.command_delay(dt)),
+            noise,
+        )
 
     @property
     def decay(self) -> float:
@@ -151,10 +170,10 @@ class ActuatorModel(eqx.Module):
 class PositionState(NamedTuple):
     """The actuator model's state in a component's discrete state, after the sample at step k."""
 
-    a: Array            # the modelled limiter output that started the last step, a_(k-1) (m,)
-    surface: Array      # the modelled surface at t_k (m,) (= a without a lag)
-    buffer: Array       # the commands sent and not yet delivered (d, m); (0, m) without a delay
-    measured: Array     # the measured surface at t_k (Context.surface) (m,)
+    a: Array  # the modelled limiter output that started the last step, a_(k-1) (m,)
+    surface: Array  # the modelled surface at t_k (m,) (= a without a lag)
+    buffer: Array  # the commands sent and not yet delivered (d, m); (0, m) without a delay
+    measured: Array  # the measured surface at t_k (Context.surface) (m,)
 
 
 def init_position(act: ActuatorModel, m: int) -> PositionState:
@@ -163,8 +182,9 @@ def init_position(act: ActuatorModel, m: int) -> PositionState:
     return PositionState(z, z, jnp.zeros((act.delay, m)), z)
 
 
-def last_position(act: ActuatorModel, position: str, state: PositionState, last_cmd: Array,
-                  ctx: Context) -> tuple[Array, Array, Array, PositionState]:
+def last_position(
+    act: ActuatorModel, position: str, state: PositionState, last_cmd: Array, ctx: Context
+) -> tuple[Array, Array, Array, PositionState]:
     """The actuator over the step that just ended, at the sample of step k.
 
     Arguments:
@@ -207,8 +227,7 @@ def last_position(act: ActuatorModel, position: str, state: PositionState, last_
     return pick(p), pick(a), pick(delivered), new
 
 
-def residual(Gamma_pinv: Array, Phi: Array, Gamma_m: Array, x: Array, x_prev: Array, r_prev: Array,
-             p: Array) -> Array:
+def residual(Gamma_pinv: Array, Phi: Array, Gamma_m: Array, x: Array, x_prev: Array, r_prev: Array, p: Array) -> Array:
     """``rho_k = pinv(Gamma) (x_k - Phi x_(k-1) - Gamma_m r_(k-1)) - p_(k-1)`` (see the module docstring)."""
     return Gamma_pinv @ (x - Phi @ x_prev - Gamma_m @ r_prev) - p
 
@@ -216,9 +235,9 @@ def residual(Gamma_pinv: Array, Phi: Array, Gamma_m: Array, x: Array, x_prev: Ar
 class EstimatorState(NamedTuple):
     """The discrete state of a current estimator of ``[x; f]`` (after the sample at step k)."""
 
-    z: Array             # [x_hat; f_hat] (n + m,)
-    r_prev: Array        # r_k (s,)
-    last_cmd: Array      # u_bl,k + u_k: the command sent (m,)
+    z: Array  # [x_hat; f_hat] (n + m,)
+    r_prev: Array  # r_k (s,)
+    last_cmd: Array  # u_bl,k + u_k: the command sent (m,)
     position: PositionState
 
 
@@ -262,8 +281,9 @@ class CurrentEstimator(Component):
 
     def check(self, design: Any) -> None:
         if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12):
-            raise ConfigError(f"this {self.kind} controller was built for another design: build it with "
-                              f"{type(self).__name__}(design)")
+            raise ConfigError(
+                f"this {self.kind} controller was built for another design: build it with {type(self).__name__}(design)"
+            )
 
     def sample_time(self) -> float:
         """The step of the nominal model and of the gain."""
@@ -274,8 +294,9 @@ class CurrentEstimator(Component):
 
     def init(self, key: Array) -> tuple[None, EstimatorState]:
         n, m = self.Gamma.shape
-        return None, EstimatorState(jnp.zeros(n + m), jnp.zeros(self.Gamma_m.shape[1]), jnp.zeros(m),
-                                    init_position(self.act, m))
+        return None, EstimatorState(
+            jnp.zeros(n + m), jnp.zeros(self.Gamma_m.shape[1]), jnp.zeros(m), init_position(self.act, m)
+        )
 
     def sample(self, cont: None, disc: EstimatorState, ctx: Context) -> EstimatorState:
         n = self.Phi.shape[0]
@@ -287,5 +308,5 @@ class CurrentEstimator(Component):
         return EstimatorState(z, ctx.r, ctx.u_bl - z[n:], pos)
 
     def evaluate(self, cont: None, disc: EstimatorState, ctx: Context) -> tuple[dict[str, Array], None]:
-        f_hat = disc.z[self.Phi.shape[0]:]
+        f_hat = disc.z[self.Phi.shape[0] :]
         return {f"u_{self.tag}": -f_hat, f"f_hat_{self.tag}": f_hat}, None

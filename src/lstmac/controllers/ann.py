@@ -25,10 +25,10 @@ from pydantic import BaseModel, Field, field_validator, model_validator
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.core.signals import Role
-from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 from lstmac.controllers.robust import RobustifyingTerm
+from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
+from lstmac.core.signals import Role
 
 __all__ = ["AdaptiveNN", "ANNConfig", "ACTIVATIONS"]
 
@@ -42,16 +42,23 @@ MAX_BOUND = 1e100
 class ANNConfig(StrictModel):
     """Settings of the adaptive NN (``[controller.ann]``); every default is the paper's (SPEC section 2)."""
 
-    n_hidden: int = Field(4, ge=1, le=MAX_HIDDEN, description=f"hidden neurons n_h (default 4, paper; at most {MAX_HIDDEN})")
-    activation: Literal["sigmoid", "tanh"] = Field("sigmoid", description="sigmoid (default; matches the paper's figures) or tanh")
+    n_hidden: int = Field(
+        4, ge=1, le=MAX_HIDDEN, description=f"hidden neurons n_h (default 4, paper; at most {MAX_HIDDEN})"
+    )
+    activation: Literal["sigmoid", "tanh"] = Field(
+        "sigmoid", description="sigmoid (default; matches the paper's figures) or tanh"
+    )
     F: Gain = Field(10.0, description="learning rate F: a scalar (times I) or an SPD matrix (default 10 I, paper)")
     G: Gain = Field(10.0, description="learning rate G (default 10 I, paper)")
     kappa: float = Field(0.0, ge=0, description="e-modification gain kappa (default 0, paper)")
     k_z: float = Field(0.0, ge=0, description="robustifying gain k_z (default 0, paper)")
-    W_M: float = Field(5.0, ge=0, description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
-                       "default 5, the b747 value of docs/stability.md")
-    V_M: float = Field(25.0, ge=0, description="bound on the ideal inner weights |V|_F; default 25 "
-                                                          "(b747)")
+    W_M: float = Field(
+        5.0,
+        ge=0,
+        description="bound on the ideal outer weights |W|_F (robustifying term, Theorem 1); "
+        "default 5, the b747 value of docs/stability.md",
+    )
+    V_M: float = Field(25.0, ge=0, description="bound on the ideal inner weights |V|_F; default 25 (b747)")
     V0_low: float = Field(0.0, description="V(0) ~ U(V0_low, V0_high) (default U(0, 1), paper)")
     V0_high: float = Field(1.0, description="see V0_low")
 
@@ -59,8 +66,10 @@ class ANNConfig(StrictModel):
     @classmethod
     def _bounded(cls, v: float) -> float:
         if v > MAX_BOUND:
-            raise ValueError(f"must be at most {MAX_BOUND:g} (a bound on the ideal weights, whose square must stay "
-                             f"finite), got {v:g}")
+            raise ValueError(
+                f"must be at most {MAX_BOUND:g} (a bound on the ideal weights, whose square must stay "
+                f"finite), got {v:g}"
+            )
         return v
 
     @model_validator(mode="after")
@@ -88,8 +97,9 @@ ACTIVATION_BOUNDS = {"sigmoid": (1.0, 0.25), "tanh": (1.0, 1.0)}
 def _gain(name: str, value: Any, size: int) -> Array:
     """A learning rate as given: a positive scalar (times I) or an SPD matrix."""
     bad = isinstance(value, (bool, str, bytes, dict)) or (
-        isinstance(value, (list, tuple)) and any(isinstance(v, (bool, str, bytes, dict)) for v in np.ravel(
-            np.asarray(value, dtype=object))))
+        isinstance(value, (list, tuple))
+        and any(isinstance(v, (bool, str, bytes, dict)) for v in np.ravel(np.asarray(value, dtype=object)))
+    )
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -163,9 +173,20 @@ class AdaptiveNN(Component):
         require_design(design, "AdaptiveNN")
         if not isinstance(V0_range, (tuple, list, np.ndarray)) or len(V0_range) != 2:
             raise ConfigError(f"AdaptiveNN V0_range must be two numbers (low, high), got {V0_range!r:.60}")
-        c = validated(ANNConfig, "AdaptiveNN (ann)", {
-            "n_hidden": n_hidden, "activation": activation, "kappa": kappa, "k_z": k_z, "W_M": W_M, "V_M": V_M,
-            "V0_low": V0_range[0], "V0_high": V0_range[1]})
+        c = validated(
+            ANNConfig,
+            "AdaptiveNN (ann)",
+            {
+                "n_hidden": n_hidden,
+                "activation": activation,
+                "kappa": kappa,
+                "k_z": k_z,
+                "W_M": W_M,
+                "V_M": V_M,
+                "V0_low": V0_range[0],
+                "V0_high": V0_range[1],
+            },
+        )
         n_hidden, activation, kappa, k_z, W_M, V_M = c.n_hidden, c.activation, c.kappa, c.k_z, c.W_M, c.V_M
         V0_range = (c.V0_low, c.V0_high)
         self.n_p = design.plant.n_p
@@ -184,19 +205,32 @@ class AdaptiveNN(Component):
     @classmethod
     def from_config(cls, config: ANNConfig, build: BuildContext, *, record_weights: bool = False) -> AdaptiveNN:
         """The ANN of a validated config (the one factory used by the config, training and the studies)."""
-        return cls(build.design, n_hidden=config.n_hidden, activation=config.activation,
-                   F=np.asarray(config.F, dtype=float), G=np.asarray(config.G, dtype=float), kappa=config.kappa,
-                   k_z=config.k_z, W_M=config.W_M, V_M=config.V_M, V0_range=(config.V0_low, config.V0_high),
-                   record_weights=record_weights)
+        return cls(
+            build.design,
+            n_hidden=config.n_hidden,
+            activation=config.activation,
+            F=np.asarray(config.F, dtype=float),
+            G=np.asarray(config.G, dtype=float),
+            kappa=config.kappa,
+            k_z=config.k_z,
+            W_M=config.W_M,
+            V_M=config.V_M,
+            V0_range=(config.V0_low, config.V0_high),
+            record_weights=record_weights,
+        )
 
     def check(self, design: ClosedLoopDesign) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m):
-            raise ConfigError(f"this AdaptiveNN was built for a plant with {self.n_p} states and {self.m} input(s); "
-                              f"the simulator's plant has {design.plant.n_p} and {design.plant.m}")
+            raise ConfigError(
+                f"this AdaptiveNN was built for a plant with {self.n_p} states and {self.m} input(s); "
+                f"the simulator's plant has {design.plant.n_p} and {design.plant.m}"
+            )
         PB = design.P @ design.B
         if not np.allclose(np.asarray(self.PB), PB, rtol=1e-12, atol=1e-15):
-            raise ConfigError("this AdaptiveNN was built for another design (its P B differs from the simulator's): "
-                              "build it with AdaptiveNN(design) of the same design")
+            raise ConfigError(
+                "this AdaptiveNN was built for another design (its P B differs from the simulator's): "
+                "build it with AdaptiveNN(design) of the same design"
+            )
 
     def signal_roles(self) -> dict[str, Role]:
         """``u_ad`` and ``v`` (CONTROL), ``f_hat_ann`` (ESTIMATE); with ``record_weights`` the weights
@@ -221,19 +255,21 @@ class AdaptiveNN(Component):
         sig, _ = ACTIVATIONS[self.activation](V.T @ xb)
         return W.T @ jnp.append(sig, 1.0)
 
-    def evaluate(self, cont: tuple[Array, Array], disc: None, ctx: Context) -> tuple[dict[str, Array], tuple[Array, Array]]:
+    def evaluate(
+        self, cont: tuple[Array, Array], disc: None, ctx: Context
+    ) -> tuple[dict[str, Array], tuple[Array, Array]]:
         W, V = cont
         e = ctx.e
-        xb = jnp.append(ctx.x_p, 1.0)                 # [x_p; 1]
-        z = V.T @ xb                                   # V^T xb
+        xb = jnp.append(ctx.x_p, 1.0)  # [x_p; 1]
+        z = V.T @ xb  # V^T xb
         sig, dsig = ACTIVATIONS[self.activation](z)
-        sb = jnp.append(sig, 1.0)                      # [sigma(z); 1]
+        sb = jnp.append(sig, 1.0)  # [sigma(z); 1]
         f_hat = W.T @ sb
-        ePB = e @ self.PB                              # e^T P B, (m,)
-        Sp_z = jnp.append(dsig * z, 0.0)               # S' V^T xb  (S' = [diag(sigma'); 0])
-        WtSp = W[:-1, :].T * dsig                      # W^T S', (m, n_h)
+        ePB = e @ self.PB  # e^T P B, (m,)
+        Sp_z = jnp.append(dsig * z, 0.0)  # S' V^T xb  (S' = [diag(sigma'); 0])
+        WtSp = W[:-1, :].T * dsig  # W^T S', (m, n_h)
         dW = jnp.outer(sb - Sp_z, ePB)
-        ePB_WtSp = ePB[0] * WtSp[0]                    # e^T P B W^T S' (n_h,), summed over inputs
+        ePB_WtSp = ePB[0] * WtSp[0]  # e^T P B W^T S' (n_h,), summed over inputs
         for j in range(1, self.m):
             ePB_WtSp = ePB_WtSp + ePB[j] * WtSp[j]
         dV = jnp.outer(xb, ePB_WtSp)

@@ -38,9 +38,9 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from lstmac._jax import Array, jax, jnp
-from lstmac.core.signals import Role
-from lstmac.core.component import BuildContext, Context, check_step, require_design, validated
 from lstmac.controllers.mrac import MAX_EVERY, MRAC, MRACConfig, projection
+from lstmac.core.component import BuildContext, Context, check_step, require_design, validated
+from lstmac.core.signals import Role
 
 __all__ = ["ConcurrentLearningMRAC", "CLMRACConfig"]
 
@@ -50,13 +50,18 @@ class CLMRACConfig(MRACConfig):
 
     gamma_c: float = Field(1.0, ge=0, description="weight of the recorded data in the update (default 1)")
     stack_size: int = Field(20, ge=1, le=1000, description="recorded points p (default 20, at most 1000)")
-    record_every: int = Field(10, ge=1, le=MAX_EVERY, description="look at a new point every N steps (default 10: "
-                                                                  "0.1 s at dt = 0.01)")
-    min_change: float = Field(0.02, ge=0, description="record it only if |Phi - Phi_last| / |Phi| is at least this "
-                                                      "(default 0.02)")
-    selection: Literal["fifo", "svd"] = Field("fifo", description="which points the stack keeps: fifo (the oldest "
-                                              "goes) or svd (Chowdhary and Johnson 2011: the least singular value "
-                                              "of the stack is raised)")
+    record_every: int = Field(
+        10, ge=1, le=MAX_EVERY, description="look at a new point every N steps (default 10: 0.1 s at dt = 0.01)"
+    )
+    min_change: float = Field(
+        0.02, ge=0, description="record it only if |Phi - Phi_last| / |Phi| is at least this (default 0.02)"
+    )
+    selection: Literal["fifo", "svd"] = Field(
+        "fifo",
+        description="which points the stack keeps: fifo (the oldest "
+        "goes) or svd (Chowdhary and Johnson 2011: the least singular value "
+        "of the stack is raised)",
+    )
     rank_check: bool = Field(False, description="use the recorded term only once the stack has full rank")
     rank_tol: float = Field(1e-3, gt=0, lt=1, description="full rank: least / largest singular value above this")
 
@@ -80,15 +85,36 @@ class ConcurrentLearningMRAC(MRAC):
     rank_check: bool = eqx.field(static=True, default=False)
     rank_tol: float = eqx.field(static=True, default=1e-3)
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, gamma_c: float = 1.0, stack_size: int = 20,
-                 record_every: int = 10, min_change: float = 0.02, selection: str = "fifo", rank_check: bool = False,
-                 rank_tol: float = 1e-3, **mrac: Any) -> None:
+    def __init__(
+        self,
+        design: Any = None,
+        *,
+        dt: float = 0.01,
+        gamma_c: float = 1.0,
+        stack_size: int = 20,
+        record_every: int = 10,
+        min_change: float = 0.02,
+        selection: str = "fifo",
+        rank_check: bool = False,
+        rank_tol: float = 1e-3,
+        **mrac: Any,
+    ) -> None:
         owner = type(self).__name__
         require_design(design, owner)
-        c = validated(CLMRACConfig, f"{owner} ({self.kind})", {"gamma_c": gamma_c, "stack_size": stack_size,
-                                            "record_every": record_every, "min_change": min_change,
-                                            "selection": selection, "rank_check": rank_check, "rank_tol": rank_tol,
-                                            **mrac})
+        c = validated(
+            CLMRACConfig,
+            f"{owner} ({self.kind})",
+            {
+                "gamma_c": gamma_c,
+                "stack_size": stack_size,
+                "record_every": record_every,
+                "min_change": min_change,
+                "selection": selection,
+                "rank_check": rank_check,
+                "rank_tol": rank_tol,
+                **mrac,
+            },
+        )
         dt = check_step(dt, owner)
         super().__init__(design, **mrac)
         self.A = jnp.asarray(design.A)
@@ -106,10 +132,21 @@ class ConcurrentLearningMRAC(MRAC):
 
     @classmethod
     def from_config(cls, config: CLMRACConfig, build: BuildContext) -> ConcurrentLearningMRAC:
-        return cls(build.design, dt=build.dt, gamma=config.gamma, features=config.features,
-                   theta_max=config.theta_max, epsilon=config.epsilon, gamma_c=config.gamma_c,
-                   stack_size=config.stack_size, record_every=config.record_every, min_change=config.min_change,
-                   selection=config.selection, rank_check=config.rank_check, rank_tol=config.rank_tol)
+        return cls(
+            build.design,
+            dt=build.dt,
+            gamma=config.gamma,
+            features=config.features,
+            theta_max=config.theta_max,
+            epsilon=config.epsilon,
+            gamma_c=config.gamma_c,
+            stack_size=config.stack_size,
+            record_every=config.record_every,
+            min_change=config.min_change,
+            selection=config.selection,
+            rank_check=config.rank_check,
+            rank_tol=config.rank_tol,
+        )
 
     def sample_time(self) -> float:
         """The step of the model error's finite difference."""
@@ -126,8 +163,7 @@ class ConcurrentLearningMRAC(MRAC):
 
     def init(self, key: Array) -> tuple[Array, tuple]:
         n = self.A.shape[0]
-        stack = (jnp.zeros((self.stack_size, self.n_phi)), jnp.zeros((self.stack_size, self.m)),
-                 jnp.asarray(0))
+        stack = (jnp.zeros((self.stack_size, self.n_phi)), jnp.zeros((self.stack_size, self.m)), jnp.asarray(0))
         if self.selection == "svd" or self.rank_check:
             # the last recorded regressor, and whether the recorded term acts (the rank condition)
             stack = (*stack, jnp.zeros(self.n_phi), jnp.asarray(0.0), jnp.asarray(0.0 if self.rank_check else 1.0))
@@ -141,8 +177,8 @@ class ConcurrentLearningMRAC(MRAC):
 
     def sample(self, cont: Array, disc: tuple, ctx: Context) -> tuple:
         x_prev, r_prev, stack = disc
-        x_mid, f = self.model_error(x_prev, ctx.x, ctx.u_prev, r_prev)   # over the step that just ended
-        phi = self.regressor(x_mid[:self.n_p], ctx.t)
+        x_mid, f = self.model_error(x_prev, ctx.x, ctx.u_prev, r_prev)  # over the step that just ended
+        phi = self.regressor(x_mid[: self.n_p], ctx.t)
         if len(stack) == 3:
             return ctx.x, ctx.r, self._fifo(stack, phi, f, ctx)
         return ctx.x, ctx.r, self._svd(stack, phi, f, ctx)
@@ -196,13 +232,13 @@ class ConcurrentLearningMRAC(MRAC):
         phi = self.regressor(ctx.x_p, ctx.t)
         f_hat = theta.T @ phi
         filled = (jnp.arange(self.stack_size) < count)[:, None]
-        eps = jnp.where(filled, phis @ theta - fs, 0.0)                 # (p, m)
+        eps = jnp.where(filled, phis @ theta - fs, 0.0)  # (p, m)
         n_filled = jnp.maximum(jnp.minimum(count, self.stack_size), 1)
         # the recorded term is averaged over the stack, so gamma_c does not scale with its size
         recorded = (phis.T @ eps) / n_filled
         out = {"u_mrac": -f_hat, "f_hat_mrac": f_hat, "theta_mrac": theta.reshape(-1)}
         if len(stack) > 3:
-            recorded = stack[5] * recorded                                # the rank condition
+            recorded = stack[5] * recorded  # the rank condition
             out["sigma_min_clmrac"] = stack[4]
         y = self.gamma * (jnp.outer(phi, ctx.e @ self.PB) - self.gamma_c * recorded)
         return out, projection(theta, y, self.theta_max, self.epsilon)

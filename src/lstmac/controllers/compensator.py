@@ -34,9 +34,9 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
-from lstmac.core.component import BuildContext, Component, Context
 from lstmac.controllers.networks import RecurrentNetwork
+from lstmac.core.component import BuildContext, Component, Context
+from lstmac.core.signals import Role
 
 __all__ = ["Compensator", "CompensatorConfig", "RATE_FLAG_SCALE", "PRECISIONS", "check_precision", "cast_floating"]
 
@@ -65,7 +65,8 @@ class CompensatorConfig(StrictModel):
     model: str | None = Field(None, description="the trained model folder (lstmac train --out DIR)")
     k_lstm: float = Field(1.0, ge=0, description="gain on the network output (default 1)")
     precision: Literal["float64", "float32"] | None = Field(
-        None, description="the network's precision in the loop (default: the model folder's own)")
+        None, description="the network's precision in the loop (default: the model folder's own)"
+    )
 
 
 class Compensator(Component):
@@ -102,22 +103,37 @@ class Compensator(Component):
     record_internal: bool = eqx.field(static=True)
     precision: str = eqx.field(static=True, default="float64")
 
-    def __init__(self, net: RecurrentNetwork, e_min: Any, e_max: Any, *, k_lstm: float = 1.0, period: int = 1,
-                 rate_input: bool = False, zero_offset: bool = True, offset_samples: int = 1000,
-                 record_internal: bool = False, precision: str = "float64") -> None:
+    def __init__(
+        self,
+        net: RecurrentNetwork,
+        e_min: Any,
+        e_max: Any,
+        *,
+        k_lstm: float = 1.0,
+        period: int = 1,
+        rate_input: bool = False,
+        zero_offset: bool = True,
+        offset_samples: int = 1000,
+        record_internal: bool = False,
+        precision: str = "float64",
+    ) -> None:
         precision = check_precision(precision)
         e_min = np.asarray(e_min, dtype=float)
         e_max = np.asarray(e_max, dtype=float)
         if e_min.shape != e_max.shape or e_min.ndim != 1:
-            raise ConfigError(f"normalisation constants must be vectors of equal length, got {e_min.shape}, {e_max.shape}")
+            raise ConfigError(
+                f"normalisation constants must be vectors of equal length, got {e_min.shape}, {e_max.shape}"
+            )
         rng = e_max - e_min
         if not np.all(np.isfinite(rng)) or np.any(rng <= 0):
             bad = [i for i, v in enumerate(rng) if not (np.isfinite(v) and v > 0)]
             raise ConfigError(f"normalisation range e_max - e_min is zero or invalid for error component(s) {bad}")
         expected = e_min.shape[0] + (1 if rate_input else 0)
         if net.input_size != expected:
-            raise ConfigError(f"the {net.kind.upper()} has {net.input_size} inputs but needs {expected} "
-                              f"({e_min.shape[0]} error components{' + rate flag' if rate_input else ''})")
+            raise ConfigError(
+                f"the {net.kind.upper()} has {net.input_size} inputs but needs {expected} "
+                f"({e_min.shape[0]} error components{' + rate flag' if rate_input else ''})"
+            )
         if int(period) < 1:
             raise ConfigError(f"the compensator period must be >= 1 step, got {period}")
         if int(offset_samples) < 2:
@@ -140,21 +156,27 @@ class Compensator(Component):
     def from_config(cls, config: CompensatorConfig, build: BuildContext) -> Compensator:
         """Load the trained model folder ``config.model`` (checked against the design and dt)."""
         if config.model is None:
-            raise ConfigError(f"the {cls.kind} compensator needs a trained model folder: --model DIR "
-                              f"or [controller.{cls.kind}] model = \"DIR\"")
+            raise ConfigError(
+                f"the {cls.kind} compensator needs a trained model folder: --model DIR "
+                f'or [controller.{cls.kind}] model = "DIR"'
+            )
         if build.load_model is None:
             raise ConfigError("no model loader given to build the compensator")
         comp = build.load_model(config.model)
         if comp.net.kind != cls.kind:
-            raise ConfigError(f"the model folder {config.model} holds a {comp.net.kind.upper()} compensator; "
-                              f"use the controller kind {comp.net.kind!r} for it, not {cls.kind!r}")
+            raise ConfigError(
+                f"the model folder {config.model} holds a {comp.net.kind.upper()} compensator; "
+                f"use the controller kind {comp.net.kind!r} for it, not {cls.kind!r}"
+            )
         comp = eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(config.k_lstm)))
         return comp if config.precision is None else comp.with_precision(config.precision)
 
     def check(self, design: Any) -> None:
         if self.e_min.shape[0] != design.n or self.net.output_size != design.plant.m:
-            raise ConfigError(f"this compensator normalises {self.e_min.shape[0]} error components and has "
-                              f"{self.net.output_size} output(s); the design has {design.n} and {design.plant.m} input(s)")
+            raise ConfigError(
+                f"this compensator normalises {self.e_min.shape[0]} error components and has "
+                f"{self.net.output_size} output(s); the design has {design.n} and {design.plant.m} input(s)"
+            )
 
     # ----------------------------------------------------------- signals
     @property
@@ -226,9 +248,12 @@ class Compensator(Component):
 
     # -------------------------------------------------------- component
     def init(self, key: Array) -> tuple[None, tuple]:
-        held = jnp.zeros(self.net.output_size)   # the held output: float64 in every precision
-        internals = ({name: jnp.zeros(shape, dtype=self.dtype) for name, shape in self.net.internal_signals().items()}
-                     if self.record_internal else None)
+        held = jnp.zeros(self.net.output_size)  # the held output: float64 in every precision
+        internals = (
+            {name: jnp.zeros(shape, dtype=self.dtype) for name, shape in self.net.internal_signals().items()}
+            if self.record_internal
+            else None
+        )
         return None, (self._to_net(self.net.init_state()), held, internals)
 
     def prepare(self, n_steps: int) -> Compensator:
@@ -255,12 +280,15 @@ class Compensator(Component):
         proj0 = W @ self.zero_input() + self.net.input_bias
         w_delta = W.T * scale[:, None]
         if self.precision == "float64":
-            prepared = eqx.tree_at(lambda c: (c.proj0, c.w_delta), self, (proj0, w_delta),
-                                   is_leaf=lambda x: x is None)
+            prepared = eqx.tree_at(lambda c: (c.proj0, c.w_delta), self, (proj0, w_delta), is_leaf=lambda x: x is None)
         else:
             proj0, w_delta = self._to_net((proj0, w_delta))
-            prepared = eqx.tree_at(lambda c: (c.net, c.proj0, c.w_delta), self,
-                                   (self._to_net(self.net), proj0, w_delta), is_leaf=lambda x: x is None)
+            prepared = eqx.tree_at(
+                lambda c: (c.net, c.proj0, c.w_delta),
+                self,
+                (self._to_net(self.net), proj0, w_delta),
+                is_leaf=lambda x: x is None,
+            )
         if not self.zero_offset:
             return prepared
         net = prepared.net
@@ -329,8 +357,9 @@ class Compensator(Component):
             out.update(internals)
         return out, None
 
-    def offline_outputs(self, params: RecurrentNetwork, e: Array, rate_flag: Array | None = None,
-                        record: dict[str, Array] | None = None) -> Array:
+    def offline_outputs(
+        self, params: RecurrentNetwork, e: Array, rate_flag: Array | None = None, record: dict[str, Array] | None = None
+    ) -> Array:
         """The held outputs for a recorded sequence of samples (N, n): what the loop applied / k_lstm.
 
         ``record``: the loop's recorded internals for these samples (skips the forward pass).

@@ -59,7 +59,9 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
+from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
+from lstmac.controllers.mrac import MAX_EVERY, projection
+from lstmac.controllers.networks._base import glorot
 from lstmac.core.component import (
     BuildContext,
     Component,
@@ -68,9 +70,7 @@ from lstmac.core.component import (
     require_design,
     validated,
 )
-from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
-from lstmac.controllers.mrac import MAX_EVERY, projection
-from lstmac.controllers.networks._base import glorot
+from lstmac.core.signals import Role
 
 __all__ = ["DeepMRAC", "DeepMRACConfig", "features", "MAX_SGD_STEPS"]
 
@@ -84,24 +84,38 @@ class DeepMRACConfig(StrictModel):
     """Settings of the deep MRAC (``[controller.deep-mrac]``)."""
 
     hidden: list[Annotated[int, Field(ge=1, le=1024)]] = Field(
-        default_factory=lambda: [16, 16], min_length=1, max_length=8,
-        description="sizes of the inner (tanh) layers (default [16, 16]); phi = [h_L; 1]")
+        default_factory=lambda: [16, 16],
+        min_length=1,
+        max_length=8,
+        description="sizes of the inner (tanh) layers (default [16, 16]); phi = [h_L; 1]",
+    )
     input_scale: float = Field(1.0, gt=0, description="the network's input is input_scale * x_p (default 1)")
     gamma: float = Field(10.0, gt=0, description="MRAC rate Gamma of the outer layer W (times I; default 10)")
     theta_max: float = Field(10.0, gt=0, description="projection bound on each column of W (default 10)")
     epsilon: float = Field(0.1, gt=0, le=1, description="projection tolerance (default 0.1)")
     targets: Literal["model-error", "generative"] = Field(
-        "model-error", description="buffer targets: the measured model error (default) or the current "
-                                   "estimate W^T phi (the paper's generative network)")
+        "model-error",
+        description="buffer targets: the measured model error (default) or the current "
+        "estimate W^T phi (the paper's generative network)",
+    )
     buffer_size: int = Field(200, ge=1, le=100_000, description="replay buffer points (default 200)")
     record_every: int = Field(5, ge=1, le=MAX_EVERY, description="look at a new point every N steps (default 5)")
-    min_change: float = Field(0.0, ge=0, description="record it only if |x - x_last| / |x| is at least this "
-                                                     "(default 0: always)")
+    min_change: float = Field(
+        0.0, ge=0, description="record it only if |x - x_last| / |x| is at least this (default 0: always)"
+    )
     update_every: int = Field(10, ge=1, le=MAX_EVERY, description="train the inner layers every N steps (default 10)")
-    sgd_steps: int = Field(5, ge=0, le=MAX_SGD_STEPS, description="gradient steps per update (default 5; 0 freezes "
-                                                                  f"the inner layers; at most {MAX_SGD_STEPS})")
-    batch_size: int = Field(0, ge=0, le=100_000, description="minibatch size; 0 = the whole buffer (default; at most "
-                                                             "100000, the largest buffer)")
+    sgd_steps: int = Field(
+        5,
+        ge=0,
+        le=MAX_SGD_STEPS,
+        description=f"gradient steps per update (default 5; 0 freezes the inner layers; at most {MAX_SGD_STEPS})",
+    )
+    batch_size: int = Field(
+        0,
+        ge=0,
+        le=100_000,
+        description="minibatch size; 0 = the whole buffer (default; at most 100000, the largest buffer)",
+    )
     min_points: int = Field(20, ge=1, description="train only once the buffer holds this many points (default 20)")
     optimizer: Literal["sgd", "adam"] = Field("adam", description="optimiser of the inner layers (default adam)")
     learning_rate: float = Field(3e-4, gt=0, description="its learning rate (default 3e-4)")
@@ -139,7 +153,7 @@ class DeepMRAC(Component):
     weight_decay: Array
     dt: float = eqx.field(static=True)
     hidden: tuple[int, ...] = eqx.field(static=True)
-    theta_max: Array                  # a leaf, not static: a tuning trial changes it without a recompile
+    theta_max: Array  # a leaf, not static: a tuning trial changes it without a recompile
     epsilon: float = eqx.field(static=True)
     targets: str = eqx.field(static=True)
     buffer_size: int = eqx.field(static=True)
@@ -187,9 +201,11 @@ class DeepMRAC(Component):
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
-                np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15):
-            raise ConfigError("this deep MRAC was built for another design: build it with DeepMRAC(design) "
-                              "of the same design")
+            np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
+        ):
+            raise ConfigError(
+                "this deep MRAC was built for another design: build it with DeepMRAC(design) of the same design"
+            )
 
     def sample_time(self) -> float:
         """The step of the model error's finite difference."""
@@ -204,7 +220,7 @@ class DeepMRAC(Component):
             return 0, 0
         updates = n_steps // self.update_every
         batch = self.batch_size or self.buffer_size
-        width = self.n_p + self.m + 4 * sum(self.hidden)         # inputs, targets, activations and their gradients
+        width = self.n_p + self.m + 4 * sum(self.hidden)  # inputs, targets, activations and their gradients
         return 8 * batch * width, updates * self.sgd_steps * max(1, batch // 4)
 
     def signal_roles(self) -> dict[str, Role]:
@@ -233,14 +249,15 @@ class DeepMRAC(Component):
     def buffer_loss(self, params: tuple, W: Array, xs: Array, ys: Array, weights: Array) -> Array:
         """``sum_j w_j |W^T phi(x_j) - y_j|^2 / sum_j w_j + weight_decay |theta|^2`` (w_j: 1 for the
         points in use, 0 for empty slots)."""
-        pred = jax.vmap(lambda x: W.T @ self.phi(params, x))(xs)                     # (p, m)
+        pred = jax.vmap(lambda x: W.T @ self.phi(params, x))(xs)  # (p, m)
         sq = jnp.sum((pred - ys) ** 2, axis=1)
         fit = jnp.sum(weights * sq) / jnp.maximum(jnp.sum(weights), 1.0)
         reg = sum(jnp.sum(A * A) + jnp.sum(b * b) for A, b in params)
         return fit + self.weight_decay * reg
 
-    def train(self, params: tuple, opt_state: PyTree, W: Array, xs: Array, ys: Array, count: Array,
-              key: Array) -> tuple[tuple, PyTree, Array]:
+    def train(
+        self, params: tuple, opt_state: PyTree, W: Array, xs: Array, ys: Array, count: Array, key: Array
+    ) -> tuple[tuple, PyTree, Array]:
         """``sgd_steps`` steps of the inner layers on the buffer with W fixed as the last layer.
 
         Returns the new parameters, optimiser state and the loss before the last step."""
@@ -251,7 +268,7 @@ class DeepMRAC(Component):
 
         def one(carry: tuple, k: Array) -> tuple:
             p, s, _ = carry
-            if self.batch_size > 0:   # a minibatch drawn uniformly, with replacement, from the filled slots
+            if self.batch_size > 0:  # a minibatch drawn uniformly, with replacement, from the filled slots
                 idx = jax.random.randint(jax.random.fold_in(key, k), (self.batch_size,), 0, jnp.maximum(n, 1))
                 weights = jnp.ones(self.batch_size)
                 bx, by = xs[idx], ys[idx]
@@ -261,8 +278,9 @@ class DeepMRAC(Component):
             updates, s = tx.update(grad, s, p)
             return (optax.apply_updates(p, updates), s, loss), None
 
-        (params, opt_state, loss), _ = jax.lax.scan(one, (params, opt_state, jnp.asarray(0.0)),
-                                                    jnp.arange(self.sgd_steps))
+        (params, opt_state, loss), _ = jax.lax.scan(
+            one, (params, opt_state, jnp.asarray(0.0)), jnp.arange(self.sgd_steps)
+        )
         return params, opt_state, loss
 
     # --------------------------------------------------------------------- loop
@@ -279,7 +297,7 @@ class DeepMRAC(Component):
         x_prev, r_prev, (xs, ys, count), (params, opt_state, loss), key = disc
         # 1. record the step that just ended
         x_mid, f = self.model_error(x_prev, ctx.x, ctx.u_prev, r_prev)
-        xj = x_mid[:self.n_p]
+        xj = x_mid[: self.n_p]
         y = f if self.targets == "model-error" else W.T @ self.phi(params, xj)
         slot = count % self.buffer_size
         last = xs[(count + self.buffer_size - 1) % self.buffer_size]
@@ -308,13 +326,20 @@ class DeepMRAC(Component):
         params, _, loss = disc[3]
         phi = self.phi(params, ctx.x_p)
         f_hat = W.T @ phi
-        y = self.gamma * jnp.outer(phi, ctx.e @ self.PB)                   # Gamma phi e^T P B
-        return ({"u_dmrac": -f_hat, "f_hat_dmrac": f_hat, "dmrac_loss": loss},
-                projection(W, y, self.theta_max, self.epsilon))
+        y = self.gamma * jnp.outer(phi, ctx.e @ self.PB)  # Gamma phi e^T P B
+        return (
+            {"u_dmrac": -f_hat, "f_hat_dmrac": f_hat, "dmrac_loss": loss},
+            projection(W, y, self.theta_max, self.epsilon),
+        )
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "hidden": list(self.hidden), "n_phi": self.n_phi, "targets": self.targets,
-                "parameters": int(sum(math.prod(s) for s in self._param_shapes()))}
+        return {
+            "kind": self.kind,
+            "hidden": list(self.hidden),
+            "n_phi": self.n_phi,
+            "targets": self.targets,
+            "parameters": int(sum(math.prod(s) for s in self._param_shapes())),
+        }
 
     def _param_shapes(self) -> list[tuple[int, ...]]:
         sizes = (self.n_p, *self.hidden)

@@ -51,8 +51,8 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.component import BuildContext, check_step, require_design, validated
 from lstmac.controllers._observer import CurrentEstimator, Nominal
+from lstmac.core.component import BuildContext, check_step, require_design, validated
 
 __all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix"]
 
@@ -60,12 +60,18 @@ __all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix"]
 class ESOConfig(StrictModel):
     """Settings of the extended-state observer (``[controller.eso]``)."""
 
-    bandwidth: float = Field(30.0, gt=0, description="observer bandwidth omega_o in rad/s (default 30): every pole "
-                                                     "of the discrete observer at exp(-omega_o dt)")
+    bandwidth: float = Field(
+        30.0,
+        gt=0,
+        description="observer bandwidth omega_o in rad/s (default 30): every pole "
+        "of the discrete observer at exp(-omega_o dt)",
+    )
     position: Literal["measured", "modelled"] = Field(
-        "measured", description="the actuator position over the last step: the position sensor's (measured, "
-                                "default) or the controller's model of the actuator driven by its own commands "
-                                "(modelled)")
+        "measured",
+        description="the actuator position over the last step: the position sensor's (measured, "
+        "default) or the controller's model of the actuator driven by its own commands "
+        "(modelled)",
+    )
 
 
 def eso_gains(nom: Nominal, bandwidth: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,11 +81,13 @@ def eso_gains(nom: Nominal, bandwidth: float, dt: float) -> tuple[np.ndarray, np
         with np.errstate(all="raise"):
             Phi_inv = np.linalg.inv(nom.Phi)
             H = Phi_inv @ nom.Gamma
-            L1 = np.eye(nom.Phi.shape[0]) - beta ** 2 * Phi_inv
+            L1 = np.eye(nom.Phi.shape[0]) - beta**2 * Phi_inv
             L2 = (1.0 - beta) ** 2 * np.linalg.pinv(H) @ Phi_inv
     except (np.linalg.LinAlgError, FloatingPointError) as exc:
-        raise ConfigError(f"the ESO's gains at dt = {dt:g} s cannot be computed (e^(A dt) is numerically "
-                          f"singular: the step is far too long): {exc}") from None
+        raise ConfigError(
+            f"the ESO's gains at dt = {dt:g} s cannot be computed (e^(A dt) is numerically "
+            f"singular: the step is far too long): {exc}"
+        ) from None
     if not (np.all(np.isfinite(L1)) and np.all(np.isfinite(L2))):
         raise ConfigError(f"the ESO's gains at dt = {dt:g} s are not finite: the step is far too long")
     return L1, L2
@@ -107,10 +115,11 @@ class ExtendedStateObserver(CurrentEstimator):
     Config: ClassVar[type[BaseModel]] = ESOConfig
     tag: ClassVar[str] = "eso"
 
-    bandwidth: Array         # an array, not static: a tuning search compiles the loop once
+    bandwidth: Array  # an array, not static: a tuning search compiles the loop once
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, bandwidth: float = 30.0,
-                 position: str = "measured") -> None:
+    def __init__(
+        self, design: Any = None, *, dt: float = 0.01, bandwidth: float = 30.0, position: str = "measured"
+    ) -> None:
         require_design(design, "ExtendedStateObserver")
         cfg = validated(ESOConfig, "ExtendedStateObserver (eso)", {"bandwidth": bandwidth, "position": position})
         dt = check_step(dt, "ExtendedStateObserver")

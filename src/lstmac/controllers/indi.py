@@ -76,9 +76,9 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
-from lstmac.core.component import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
 from lstmac.controllers._observer import ActuatorModel, Nominal, PositionState, init_position, last_position, residual
+from lstmac.core.component import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
+from lstmac.core.signals import Role
 
 __all__ = ["INDI", "INDIConfig", "butterworth"]
 
@@ -86,16 +86,26 @@ __all__ = ["INDI", "INDIConfig", "butterworth"]
 class INDIConfig(StrictModel):
     """Settings of INDI (``[controller.indi]``)."""
 
-    cutoff: float = Field(60.0, gt=0, description="cut-off of the second-order Butterworth low-pass on the residual "
-                                                  "in rad/s (default 60); below the Nyquist frequency pi / dt")
-    filter: bool = Field(True, description="filter the residual (default true); without it f_hat is the one-step "
-                                           "residual itself")
+    cutoff: float = Field(
+        60.0,
+        gt=0,
+        description="cut-off of the second-order Butterworth low-pass on the residual "
+        "in rad/s (default 60); below the Nyquist frequency pi / dt",
+    )
+    filter: bool = Field(
+        True, description="filter the residual (default true); without it f_hat is the one-step residual itself"
+    )
     position: Literal["measured", "modelled"] = Field(
-        "measured", description="the actuator position over the last step: the position sensor's (measured, "
-                                "default) or the controller's model of the actuator driven by its own commands "
-                                "(modelled)")
-    hedging: bool = Field(False, description="pseudo-control hedging: the baseline acts on the state less the "
-                                             "plant's response to the input the actuator did not deliver")
+        "measured",
+        description="the actuator position over the last step: the position sensor's (measured, "
+        "default) or the controller's model of the actuator driven by its own commands "
+        "(modelled)",
+    )
+    hedging: bool = Field(
+        False,
+        description="pseudo-control hedging: the baseline acts on the state less the "
+        "plant's response to the input the actuator did not deliver",
+    )
 
 
 def butterworth(cutoff: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -107,14 +117,14 @@ def butterworth(cutoff: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
 class INDIState(NamedTuple):
     """INDI's discrete state (after the sample at step k)."""
 
-    x_prev: Array        # x_k (n,)
-    r_prev: Array        # r_k (s,)
-    last_cmd: Array      # u_bl,k + u_indi,k: the command sent (m,)
+    x_prev: Array  # x_k (n,)
+    r_prev: Array  # r_k (s,)
+    last_cmd: Array  # u_bl,k + u_indi,k: the command sent (m,)
     position: PositionState
-    filt: Array          # (4, m): rho_k, rho_(k-1), y_k, y_(k-1)
-    hedge: Array         # h_k (n,), or (0,) without hedging
-    f_hat: Array         # (m,)
-    u: Array             # (m,)
+    filt: Array  # (4, m): rho_k, rho_(k-1), y_k, y_(k-1)
+    hedge: Array  # h_k (n,), or (0,) without hedging
+    f_hat: Array  # (m,)
+    u: Array  # (m,)
 
 
 class INDI(Component):
@@ -139,21 +149,32 @@ class INDI(Component):
     a: Array
     act: ActuatorModel
     dt: float = eqx.field(static=True)
-    cutoff: Array            # an array, not static: a tuning search compiles the loop once
+    cutoff: Array  # an array, not static: a tuning search compiles the loop once
     filtered: bool = eqx.field(static=True)
     position: str = eqx.field(static=True)
     hedging: bool = eqx.field(static=True)
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, cutoff: float = 60.0, filter: bool = True,
-                 position: str = "measured", hedging: bool = False) -> None:
+    def __init__(
+        self,
+        design: Any = None,
+        *,
+        dt: float = 0.01,
+        cutoff: float = 60.0,
+        filter: bool = True,
+        position: str = "measured",
+        hedging: bool = False,
+    ) -> None:
         require_design(design, "INDI")
-        cfg = validated(INDIConfig, "INDI (indi)", {"cutoff": cutoff, "filter": filter, "position": position,
-                                                     "hedging": hedging})
+        cfg = validated(
+            INDIConfig, "INDI (indi)", {"cutoff": cutoff, "filter": filter, "position": position, "hedging": hedging}
+        )
         dt = check_step(dt, "INDI")
         nyquist = math.pi / dt
         if cfg.filter and not cfg.cutoff < nyquist:
-            raise ConfigError(f"invalid INDI (indi) arguments: cutoff: {cfg.cutoff:g} rad/s must be below the "
-                              f"Nyquist frequency pi / dt = {nyquist:.4g} rad/s of the step dt = {dt:g} s")
+            raise ConfigError(
+                f"invalid INDI (indi) arguments: cutoff: {cfg.cutoff:g} rad/s must be below the "
+                f"Nyquist frequency pi / dt = {nyquist:.4g} rad/s of the step dt = {dt:g} s"
+            )
         nom = Nominal.of(design, dt)
         self.Phi, self.Gamma, self.Gamma_m = jnp.asarray(nom.Phi), jnp.asarray(nom.Gamma), jnp.asarray(nom.Gamma_m)
         self.Gamma_pinv = jnp.asarray(nom.Gamma_pinv)
@@ -173,15 +194,24 @@ class INDI(Component):
 
     @classmethod
     def from_config(cls, config: INDIConfig, build: BuildContext) -> INDI:
-        return cls(build.design, dt=build.dt, cutoff=config.cutoff, filter=config.filter, position=config.position,
-                   hedging=config.hedging)
+        return cls(
+            build.design,
+            dt=build.dt,
+            cutoff=config.cutoff,
+            filter=config.filter,
+            position=config.position,
+            hedging=config.hedging,
+        )
 
     def attach(self, model: LoopModel) -> INDI:
         return eqx.tree_at(lambda c: c.act, self, ActuatorModel.of(model, self.K.shape[0]))
 
     def check(self, design: Any) -> None:
-        if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12) \
-                or not np.allclose(np.asarray(self.K), design.K, rtol=1e-12):
+        if (
+            self.A.shape != design.A.shape
+            or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12)
+            or not np.allclose(np.asarray(self.K), design.K, rtol=1e-12)
+        ):
             raise ConfigError("this INDI controller was built for another design: build it with INDI(design)")
 
     def sample_time(self) -> float:
@@ -192,21 +222,36 @@ class INDI(Component):
         return {"u_indi": Role.CONTROL, "f_hat_indi": Role.ESTIMATE}
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "cutoff": float(self.cutoff), "filter": self.filtered, "position": self.position,
-                "hedging": self.hedging, "dt": self.dt}
+        return {
+            "kind": self.kind,
+            "cutoff": float(self.cutoff),
+            "filter": self.filtered,
+            "position": self.position,
+            "hedging": self.hedging,
+            "dt": self.dt,
+        }
 
     def init(self, key: Array) -> tuple[None, INDIState]:
         n, m = self.Gamma.shape
         s = self.Gamma_m.shape[1]
         z = jnp.zeros(m)
-        return None, INDIState(jnp.zeros(n), jnp.zeros(s), z, init_position(self.act, m), jnp.zeros((4, m)),
-                               jnp.zeros(n if self.hedging else 0), z, z)
+        return None, INDIState(
+            jnp.zeros(n),
+            jnp.zeros(s),
+            z,
+            init_position(self.act, m),
+            jnp.zeros((4, m)),
+            jnp.zeros(n if self.hedging else 0),
+            z,
+            z,
+        )
 
     def sample(self, cont: None, disc: INDIState, ctx: Context) -> INDIState:
         first = ctx.step == 0
         p, _, v, pos = last_position(self.act, self.position, disc.position, disc.last_cmd, ctx)
-        rho = jnp.where(first, 0.0, residual(self.Gamma_pinv, self.Phi, self.Gamma_m, ctx.x, disc.x_prev,
-                                             disc.r_prev, p))
+        rho = jnp.where(
+            first, 0.0, residual(self.Gamma_pinv, self.Phi, self.Gamma_m, ctx.x, disc.x_prev, disc.r_prev, p)
+        )
         if self.filtered:
             b, a = self.b, self.a
             r1, r2, y1, y2 = disc.filt

@@ -48,10 +48,17 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.component import BuildContext, LoopModel, check_step, require_design, validated
 from lstmac.controllers._observer import CurrentEstimator, Nominal
+from lstmac.core.component import BuildContext, LoopModel, check_step, require_design, validated
 
-__all__ = ["KalmanDisturbanceObserver", "KFDOBConfig", "kalman_gain", "solve_dare", "MEASUREMENT_FLOOR", "INTEGRATOR_VARIANCE"]
+__all__ = [
+    "KalmanDisturbanceObserver",
+    "KFDOBConfig",
+    "kalman_gain",
+    "solve_dare",
+    "MEASUREMENT_FLOOR",
+    "INTEGRATOR_VARIANCE",
+]
 
 #: the measurement noise (std per plant state) when neither the config nor the loop's sensors give one
 MEASUREMENT_FLOOR = 1e-5
@@ -64,22 +71,30 @@ INTEGRATOR_VARIANCE = 1e-6
 class KFDOBConfig(StrictModel):
     """Settings of the Kalman-filter disturbance observer (``[controller.kf-dob]``)."""
 
-    process_noise: float = Field(1.0, gt=0, description="std of the random-walk uncertainty's increments per sqrt(s), "
-                                                        "in the input's units (default 1)")
-    state_noise: float = Field(1e-4, ge=0, description="std of the state model's process noise per sqrt(s) "
-                                                       "(default 1e-4)")
+    process_noise: float = Field(
+        1.0,
+        gt=0,
+        description="std of the random-walk uncertainty's increments per sqrt(s), in the input's units (default 1)",
+    )
+    state_noise: float = Field(
+        1e-4, ge=0, description="std of the state model's process noise per sqrt(s) (default 1e-4)"
+    )
     measurement_noise: list[float] | None = Field(
-        None, description="std of each plant state's measurement noise (one per plant state); default: the loop's "
-                          "sensor noise, else 1e-5 per state")
+        None,
+        description="std of each plant state's measurement noise (one per plant state); default: the loop's "
+        "sensor noise, else 1e-5 per state",
+    )
     position: Literal["measured", "modelled"] = Field(
-        "measured", description="the actuator position over the last step: the position sensor's (measured, "
-                                "default) or the controller's model of the actuator driven by its own commands "
-                                "(modelled)")
+        "measured",
+        description="the actuator position over the last step: the position sensor's (measured, "
+        "default) or the controller's model of the actuator driven by its own commands "
+        "(modelled)",
+    )
 
 
-
-def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, tol: float = 1e-12,
-               max_iter: int = 100) -> np.ndarray:
+def solve_dare(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, tol: float = 1e-12, max_iter: int = 100
+) -> np.ndarray:
     """The stabilising solution X of ``a^T X a - X - a^T X b (r + b^T X b)^-1 b^T X a + q = 0``:
     scipy's Schur method, and where it gives up (the measurement of the integrator state is nearly
     exact, so ``r`` spans ten decades or more and the pencil's reordering fails) the structure-preserving
@@ -107,7 +122,7 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, to
     A, G, H = a.copy(), b @ np.linalg.solve(r, b.T), q.copy()
     for _ in range(max_iter):
         W = eye + G @ H
-        AW = np.linalg.solve(W.T, A.T).T                       # A W^-1
+        AW = np.linalg.solve(W.T, A.T).T  # A W^-1
         A, G, H_new = AW @ A, G + AW @ G @ A.T, H + A.T @ H @ np.linalg.solve(W, A)
         done = np.linalg.norm(H_new - H) <= tol * max(1.0, np.linalg.norm(H_new))
         H = 0.5 * (H_new + H_new.T)
@@ -118,22 +133,32 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, *, to
             break
     raise np.linalg.LinAlgError("neither the Schur method nor the doubling algorithm solves the Riccati equation")
 
-def kalman_gain(nom: Nominal, n_p: int, dt: float, process_noise: float, state_noise: float,
-                measurement_noise: np.ndarray) -> np.ndarray:
+
+def kalman_gain(
+    nom: Nominal, n_p: int, dt: float, process_noise: float, state_noise: float, measurement_noise: np.ndarray
+) -> np.ndarray:
     """The steady-state gain ``K_f`` (n + m, n) of the current estimator (see the module docstring)."""
     n, m = nom.Gamma.shape
     F = np.block([[nom.Phi, nom.Gamma], [np.zeros((m, n)), np.eye(m)]])
     C = np.hstack([np.eye(n), np.zeros((n, m))])
-    Q = np.diag(np.concatenate([np.full(n, state_noise ** 2 * dt), np.full(m, process_noise ** 2 * dt)]))
-    R = np.diag(np.concatenate([np.asarray(measurement_noise, dtype=float) ** 2,
-                                np.full(n - n_p, INTEGRATOR_VARIANCE * float(np.min(measurement_noise)) ** 2)]))
+    Q = np.diag(np.concatenate([np.full(n, state_noise**2 * dt), np.full(m, process_noise**2 * dt)]))
+    R = np.diag(
+        np.concatenate(
+            [
+                np.asarray(measurement_noise, dtype=float) ** 2,
+                np.full(n - n_p, INTEGRATOR_VARIANCE * float(np.min(measurement_noise)) ** 2),
+            ]
+        )
+    )
     try:
         with np.errstate(all="raise"):
             P = solve_dare(F.T, C.T, Q, R)
             gain = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
-        raise ConfigError(f"the Kalman filter's Riccati equation has no solution for these noise values "
-                          f"(process_noise {process_noise:g}, state_noise {state_noise:g}): {exc}") from None
+        raise ConfigError(
+            f"the Kalman filter's Riccati equation has no solution for these noise values "
+            f"(process_noise {process_noise:g}, state_noise {state_noise:g}): {exc}"
+        ) from None
     if not np.all(np.isfinite(gain)):
         raise ConfigError("the Kalman filter's gain is not finite for these noise values")
     return gain
@@ -153,31 +178,49 @@ class KalmanDisturbanceObserver(CurrentEstimator):
     tag: ClassVar[str] = "kfdob"
 
     n_p: int = eqx.field(static=True)
-    process_noise: Array          # arrays, not static: a tuning search compiles the loop once
+    process_noise: Array  # arrays, not static: a tuning search compiles the loop once
     state_noise: Array
     measurement_noise: tuple[float, ...] | None = eqx.field(static=True)
     noise_used: tuple[float, ...] = eqx.field(static=True)
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, process_noise: float = 1.0, state_noise: float = 1e-4,
-                 measurement_noise: Any = None, position: str = "measured") -> None:
+    def __init__(
+        self,
+        design: Any = None,
+        *,
+        dt: float = 0.01,
+        process_noise: float = 1.0,
+        state_noise: float = 1e-4,
+        measurement_noise: Any = None,
+        position: str = "measured",
+    ) -> None:
         require_design(design, "KalmanDisturbanceObserver")
-        cfg = validated(KFDOBConfig, "KalmanDisturbanceObserver (kf-dob)",
-                        {"process_noise": process_noise, "state_noise": state_noise,
-                         "measurement_noise": measurement_noise, "position": position})
+        cfg = validated(
+            KFDOBConfig,
+            "KalmanDisturbanceObserver (kf-dob)",
+            {
+                "process_noise": process_noise,
+                "state_noise": state_noise,
+                "measurement_noise": measurement_noise,
+                "position": position,
+            },
+        )
         dt = check_step(dt, "KalmanDisturbanceObserver")
         n_p = int(design.plant.n_p)
         meas = cfg.measurement_noise
         if meas is not None and (len(meas) != n_p or any(v <= 0 or not math.isfinite(v) for v in meas)):
-            raise ConfigError(f"invalid KalmanDisturbanceObserver (kf-dob) arguments: measurement_noise: one positive "
-                              f"std per plant state ({n_p}), got {meas}")
+            raise ConfigError(
+                f"invalid KalmanDisturbanceObserver (kf-dob) arguments: measurement_noise: one positive "
+                f"std per plant state ({n_p}), got {meas}"
+            )
         nom = self._set_nominal(design, dt, cfg.position)
         self.n_p = n_p
         self.process_noise = jnp.asarray(float(cfg.process_noise))
         self.state_noise = jnp.asarray(float(cfg.state_noise))
         self.measurement_noise = None if meas is None else tuple(float(v) for v in meas)
         self.noise_used = self._noise(None)
-        self.L = jnp.asarray(kalman_gain(nom, n_p, dt, float(cfg.process_noise), float(cfg.state_noise),
-                                         np.asarray(self.noise_used)))
+        self.L = jnp.asarray(
+            kalman_gain(nom, n_p, dt, float(cfg.process_noise), float(cfg.state_noise), np.asarray(self.noise_used))
+        )
 
     def _noise(self, sensors: tuple[float, ...] | None) -> tuple[float, ...]:
         """The measurement noise of the plant states: the config's, else the sensors', else the floor
@@ -191,20 +234,35 @@ class KalmanDisturbanceObserver(CurrentEstimator):
 
     @classmethod
     def from_config(cls, config: KFDOBConfig, build: BuildContext) -> KalmanDisturbanceObserver:
-        return cls(build.design, dt=build.dt, process_noise=config.process_noise, state_noise=config.state_noise,
-                   measurement_noise=config.measurement_noise, position=config.position)
+        return cls(
+            build.design,
+            dt=build.dt,
+            process_noise=config.process_noise,
+            state_noise=config.state_noise,
+            measurement_noise=config.measurement_noise,
+            position=config.position,
+        )
 
     def attach(self, model: LoopModel) -> KalmanDisturbanceObserver:
         out = super().attach(model)
         noise = self._noise(out.act.noise_std)
         if noise != self.noise_used:
             nom = Nominal.of(model.design, self.dt)
-            gain = jnp.asarray(kalman_gain(nom, self.n_p, self.dt, float(self.process_noise), float(self.state_noise),
-                                           np.asarray(noise)))
+            gain = jnp.asarray(
+                kalman_gain(
+                    nom, self.n_p, self.dt, float(self.process_noise), float(self.state_noise), np.asarray(noise)
+                )
+            )
             out = eqx.tree_at(lambda c: c.L, out, gain)
-            object.__setattr__(out, "noise_used", noise)          # a static field: the gain it was computed for
+            object.__setattr__(out, "noise_used", noise)  # a static field: the gain it was computed for
         return out
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "process_noise": float(self.process_noise), "state_noise": float(self.state_noise),
-                "measurement_noise": list(self.noise_used), "position": self.position, "dt": self.dt}
+        return {
+            "kind": self.kind,
+            "process_noise": float(self.process_noise),
+            "state_noise": float(self.state_noise),
+            "measurement_noise": list(self.noise_used),
+            "position": self.position,
+            "dt": self.dt,
+        }

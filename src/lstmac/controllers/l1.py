@@ -35,7 +35,6 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
 from lstmac.core.component import (
     BuildContext,
     Component,
@@ -44,6 +43,7 @@ from lstmac.core.component import (
     require_design,
     validated,
 )
+from lstmac.core.signals import Role
 
 __all__ = ["L1Adaptive", "L1Config", "adaptation_gain"]
 
@@ -53,8 +53,10 @@ class L1Config(StrictModel):
 
     omega: float = Field(20.0, gt=0, description="bandwidth of the low-pass filter C(s) in rad/s (default 20)")
     predictor_input: Literal["commanded", "applied"] = Field(
-        "commanded", description="what the state predictor is fed: the commanded L1 input (default) or the input "
-                                 "the plant received minus the baseline (applied)")
+        "commanded",
+        description="what the state predictor is fed: the commanded L1 input (default) or the input "
+        "the plant received minus the baseline (applied)",
+    )
 
 
 def adaptation_gain(A_m: np.ndarray, T_s: float) -> np.ndarray:
@@ -86,8 +88,9 @@ class L1Adaptive(Component):
     dt: float = eqx.field(static=True)
     predictor_input: str = eqx.field(static=True)
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, omega: float = 20.0,
-                 predictor_input: str = "commanded") -> None:
+    def __init__(
+        self, design: Any = None, *, dt: float = 0.01, omega: float = 20.0, predictor_input: str = "commanded"
+    ) -> None:
         require_design(design, "L1Adaptive")
         cfg = validated(L1Config, "L1Adaptive (l1)", {"omega": omega, "predictor_input": predictor_input})
         omega = cfg.omega
@@ -118,11 +121,11 @@ class L1Adaptive(Component):
 
     def init(self, key: Array) -> tuple[tuple[Array, Array], Array]:
         n, m = self.B.shape
-        return (jnp.zeros(n), jnp.zeros(m)), jnp.zeros(n)          # (x_hat, filter state), sigma_hat
+        return (jnp.zeros(n), jnp.zeros(m)), jnp.zeros(n)  # (x_hat, filter state), sigma_hat
 
     def sample(self, cont: tuple[Array, Array], disc: Array, ctx: Context) -> Array:
         x_hat, _ = cont
-        return self.gain @ (x_hat - ctx.x)                             # the piecewise-constant law
+        return self.gain @ (x_hat - ctx.x)  # the piecewise-constant law
 
     def evaluate(self, cont: tuple[Array, Array], disc: Array, ctx: Context) -> tuple[dict[str, Array], tuple]:
         x_hat, u_l1 = cont

@@ -72,10 +72,10 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
-from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 from lstmac.controllers.mrac import projection
 from lstmac.controllers.networks.lstm import LSTMNet
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
+from lstmac.core.signals import Role
 
 __all__ = ["LyapunovLSTM", "LbLSTMConfig"]
 
@@ -87,24 +87,39 @@ class LbLSTMConfig(StrictModel):
     """Settings of the Lyapunov-based LSTM (``[controller.lb-lstm]``)."""
 
     hidden_size: int = Field(8, ge=1, le=MAX_HIDDEN, description="LSTM hidden units (default 8)")
-    gamma: float = Field(50.0, gt=0, description="adaptation rate Gamma on the read-out weights (times I; "
-                                                  "default 50, tuned by hand on b747 paper-train)")
-    gate_gain: float = Field(1.0, ge=0, description="the cell weights adapt at gamma * gate_gain (default 1: one "
-                                                    "Gamma for every weight; 0 adapts the read-out only)")
+    gamma: float = Field(
+        50.0,
+        gt=0,
+        description="adaptation rate Gamma on the read-out weights (times I; "
+        "default 50, tuned by hand on b747 paper-train)",
+    )
+    gate_gain: float = Field(
+        1.0,
+        ge=0,
+        description="the cell weights adapt at gamma * gate_gain (default 1: one "
+        "Gamma for every weight; 0 adapts the read-out only)",
+    )
     theta_max: float = Field(50.0, gt=0, description="projection bound on |theta| over all the weights (default 50)")
     epsilon: float = Field(0.1, gt=0, le=1, description="projection tolerance (default 0.1)")
-    init_scale: float = Field(1.0, ge=0, description="the cell's initial weights are LSTMNet's Glorot-uniform "
-                                                     "ones (forget bias 1) times this (default 1)")
-    input_scale: float | list[float] = Field(20.0, description="the cell's input is x_p times this: a scalar or "
-                                                               "one factor per plant state (default 20, which brings "
-                                                               "the b747's alpha and q in rad to order 1-5)")
+    init_scale: float = Field(
+        1.0,
+        ge=0,
+        description="the cell's initial weights are LSTMNet's Glorot-uniform "
+        "ones (forget bias 1) times this (default 1)",
+    )
+    input_scale: float | list[float] = Field(
+        20.0,
+        description="the cell's input is x_p times this: a scalar or "
+        "one factor per plant state (default 20, which brings "
+        "the b747's alpha and q in rad to order 1-5)",
+    )
 
 
 def _init_bound(n_in: int, hidden: int, scale: float) -> float:
     """The largest |theta(0)| the initialisation can draw (uniform weights, zero read-out)."""
     lim_ih = math.sqrt(6.0 / (n_in + 4 * hidden))
     lim_hh = math.sqrt(6.0 / (hidden + 4 * hidden))
-    sq = 4 * hidden * (n_in * lim_ih**2 + hidden * lim_hh**2) + hidden   # + the forget biases (1 each)
+    sq = 4 * hidden * (n_in * lim_ih**2 + hidden * lim_hh**2) + hidden  # + the forget biases (1 each)
     return scale * math.sqrt(sq)
 
 
@@ -125,10 +140,10 @@ class LyapunovLSTM(Component):
     Config: ClassVar[type[BaseModel]] = LbLSTMConfig
 
     PB: Array
-    gain: Array                       # Gamma's diagonal over the flattened weights (p,)
+    gain: Array  # Gamma's diagonal over the flattened weights (p,)
     input_scale: Array
-    template: LSTMNet                 # the network's structure (its arrays are replaced by theta)
-    theta_max: Array                  # a leaf, not static: a tuning trial changes it without a recompile
+    template: LSTMNet  # the network's structure (its arrays are replaced by theta)
+    theta_max: Array  # a leaf, not static: a tuning trial changes it without a recompile
     epsilon: float = eqx.field(static=True)
     init_scale: float = eqx.field(static=True)
     n_p: int = eqx.field(static=True)
@@ -136,27 +151,52 @@ class LyapunovLSTM(Component):
     hidden_size: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
 
-    def __init__(self, design: Any = None, *, hidden_size: int = 8, gamma: float = 50.0, gate_gain: float = 1.0,
-                 theta_max: float = 50.0, epsilon: float = 0.1, init_scale: float = 1.0,
-                 input_scale: float | list[float] | tuple[float, ...] = 20.0) -> None:
+    def __init__(
+        self,
+        design: Any = None,
+        *,
+        hidden_size: int = 8,
+        gamma: float = 50.0,
+        gate_gain: float = 1.0,
+        theta_max: float = 50.0,
+        epsilon: float = 0.1,
+        init_scale: float = 1.0,
+        input_scale: float | list[float] | tuple[float, ...] = 20.0,
+    ) -> None:
         require_design(design, "LyapunovLSTM")
-        c = validated(LbLSTMConfig, "LyapunovLSTM (lb-lstm)", {
-            "hidden_size": hidden_size, "gamma": gamma, "gate_gain": gate_gain, "theta_max": theta_max,
-            "epsilon": epsilon, "init_scale": init_scale,
-            "input_scale": list(input_scale) if isinstance(input_scale, (tuple, np.ndarray)) else input_scale})
+        c = validated(
+            LbLSTMConfig,
+            "LyapunovLSTM (lb-lstm)",
+            {
+                "hidden_size": hidden_size,
+                "gamma": gamma,
+                "gate_gain": gate_gain,
+                "theta_max": theta_max,
+                "epsilon": epsilon,
+                "init_scale": init_scale,
+                "input_scale": list(input_scale) if isinstance(input_scale, (tuple, np.ndarray)) else input_scale,
+            },
+        )
         hidden_size, gamma, gate_gain, theta_max = c.hidden_size, c.gamma, c.gate_gain, c.theta_max
         epsilon, init_scale, input_scale = c.epsilon, c.init_scale, c.input_scale
         self.n_p, self.m = design.plant.n_p, design.plant.m
-        scale = np.broadcast_to(np.asarray(input_scale, dtype=float), (self.n_p,)) if np.ndim(input_scale) == 0 \
+        scale = (
+            np.broadcast_to(np.asarray(input_scale, dtype=float), (self.n_p,))
+            if np.ndim(input_scale) == 0
             else np.asarray(input_scale, dtype=float)
+        )
         if scale.shape != (self.n_p,) or not np.all(np.isfinite(scale)):
-            raise ConfigError(f"lb-lstm input_scale must be a number or {self.n_p} finite numbers (one per plant "
-                              f"state), got {input_scale!r}")
+            raise ConfigError(
+                f"lb-lstm input_scale must be a number or {self.n_p} finite numbers (one per plant "
+                f"state), got {input_scale!r}"
+            )
         bound = _init_bound(self.n_p, int(hidden_size), float(init_scale))
         if bound > theta_max / math.sqrt(1.0 + epsilon):
-            raise ConfigError(f"lb-lstm theta_max = {theta_max} is too small for the initial weights (|theta(0)| "
-                              f"can reach {bound:.3g}): raise theta_max above {bound * math.sqrt(1 + epsilon):.3g} "
-                              "or lower init_scale")
+            raise ConfigError(
+                f"lb-lstm theta_max = {theta_max} is too small for the initial weights (|theta(0)| "
+                f"can reach {bound:.3g}): raise theta_max above {bound * math.sqrt(1 + epsilon):.3g} "
+                "or lower init_scale"
+            )
         self.PB = jnp.asarray(design.P @ design.B)
         self.input_scale = jnp.asarray(scale)
         self.hidden_size = int(hidden_size)
@@ -172,15 +212,24 @@ class LyapunovLSTM(Component):
 
     @classmethod
     def from_config(cls, config: LbLSTMConfig, build: BuildContext) -> LyapunovLSTM:
-        return cls(build.design, hidden_size=config.hidden_size, gamma=config.gamma, gate_gain=config.gate_gain,
-                   theta_max=config.theta_max, epsilon=config.epsilon, init_scale=config.init_scale,
-                   input_scale=config.input_scale)
+        return cls(
+            build.design,
+            hidden_size=config.hidden_size,
+            gamma=config.gamma,
+            gate_gain=config.gate_gain,
+            theta_max=config.theta_max,
+            epsilon=config.epsilon,
+            init_scale=config.init_scale,
+            input_scale=config.input_scale,
+        )
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
-                np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15):
-            raise ConfigError("this lb-lstm was built for another design: build it with LyapunovLSTM(design) of the "
-                              "same design")
+            np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
+        ):
+            raise ConfigError(
+                "this lb-lstm was built for another design: build it with LyapunovLSTM(design) of the same design"
+            )
 
     # ------------------------------------------------------------ the network
     @staticmethod
@@ -216,31 +265,44 @@ class LyapunovLSTM(Component):
     def init(self, key: Array) -> tuple[Array, tuple[Array, Array, Array]]:
         net = LSTMNet(self.n_p, self.hidden_size, self.m, key=key)
         cell = net.cell
-        net = eqx.tree_at(lambda n: (n.cell.weight_ih, n.cell.weight_hh, n.cell.bias, n.head.weight, n.head.bias),
-                          net, (self.init_scale * cell.weight_ih, self.init_scale * cell.weight_hh,
-                                self.init_scale * cell.bias, jnp.zeros_like(net.head.weight),
-                                jnp.zeros_like(net.head.bias)))
+        net = eqx.tree_at(
+            lambda n: (n.cell.weight_ih, n.cell.weight_hh, n.cell.bias, n.head.weight, n.head.bias),
+            net,
+            (
+                self.init_scale * cell.weight_ih,
+                self.init_scale * cell.weight_hh,
+                self.init_scale * cell.bias,
+                jnp.zeros_like(net.head.weight),
+                jnp.zeros_like(net.head.bias),
+            ),
+        )
         zeros = jnp.zeros(self.hidden_size)
-        return self.flatten(net), (zeros, zeros, jnp.zeros(self.n_p))      # theta; (h, c, last sample of x_p)
+        return self.flatten(net), (zeros, zeros, jnp.zeros(self.n_p))  # theta; (h, c, last sample of x_p)
 
     def sample(self, cont: Array, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[Array, Array, Array]:
         h, c, x_last = disc
         _, (h_new, c_new) = self.output(cont, x_last, (h, c))
-        first = ctx.step == 0                                          # nothing sampled before t_0
+        first = ctx.step == 0  # nothing sampled before t_0
         return jnp.where(first, h, h_new), jnp.where(first, c, c_new), ctx.x_p
 
     def evaluate(self, cont: Array, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[dict[str, Array], Array]:
         theta = cont
         h, c, _ = disc
         f_hat, pullback = jax.vjp(lambda th: self.output(th, ctx.x_p, (h, c))[0], theta)
-        (jt_v,) = pullback(ctx.e @ self.PB)                            # Phi'^T B^T P e  (p,)
+        (jt_v,) = pullback(ctx.e @ self.PB)  # Phi'^T B^T P e  (p,)
         y = (self.gain * jt_v)[:, None]
         dtheta = projection(theta[:, None], y, self.theta_max, self.epsilon)[:, 0]
         norm = jnp.sqrt(jnp.sum(theta * theta, keepdims=True))
         return {"u_lblstm": -f_hat, "f_hat_lblstm": f_hat, "theta_norm_lblstm": norm}, dtheta
 
     def summary(self) -> dict[str, Any]:
-        return {"kind": self.kind, "hidden_size": self.hidden_size, "n_weights": self.n_theta,
-                "gamma": np.unique(np.asarray(self.gain)).tolist(), "theta_max": float(self.theta_max),
-                "epsilon": self.epsilon, "init_scale": self.init_scale,
-                "input_scale": np.asarray(self.input_scale).tolist()}
+        return {
+            "kind": self.kind,
+            "hidden_size": self.hidden_size,
+            "n_weights": self.n_theta,
+            "gamma": np.unique(np.asarray(self.gain)).tolist(),
+            "theta_max": float(self.theta_max),
+            "epsilon": self.epsilon,
+            "init_scale": self.init_scale,
+            "input_scale": np.asarray(self.input_scale).tolist(),
+        }

@@ -29,9 +29,9 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
+from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 from lstmac.core.signals import Role
 from lstmac.core.uncertainty import ExpressionFunction
-from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 
 __all__ = ["MRAC", "MRACConfig", "projection", "MAX_EVERY"]
 
@@ -44,17 +44,18 @@ class MRACConfig(StrictModel):
     """Settings of the MRAC (``[controller.mrac]``)."""
 
     gamma: float = Field(10.0, gt=0, description="adaptation rate Gamma (times I; default 10, the paper's ANN rate)")
-    features: list[str] = Field(default_factory=list, description="nonlinear features of the state names added "
-                                                                  "to [x_p; 1] (default none)")
+    features: list[str] = Field(
+        default_factory=list, description="nonlinear features of the state names added to [x_p; 1] (default none)"
+    )
     theta_max: float = Field(10.0, gt=0, description="projection bound on each column of Theta (default 10)")
     epsilon: float = Field(0.1, gt=0, le=1, description="projection tolerance (default 0.1)")
 
 
 def projection(theta: Array, y: Array, theta_max: float, eps: float) -> Array:
     """The smooth projection operator applied to each column of ``theta`` and ``y`` (n_phi x m)."""
-    sq = jnp.sum(theta * theta, axis=0)                                   # (m,)
+    sq = jnp.sum(theta * theta, axis=0)  # (m,)
     g = ((1.0 + eps) * sq - theta_max**2) / (eps * theta_max**2)
-    grad = 2.0 * (1.0 + eps) / (eps * theta_max**2) * theta              # (n_phi, m)
+    grad = 2.0 * (1.0 + eps) / (eps * theta_max**2) * theta  # (n_phi, m)
     gy = jnp.sum(grad * y, axis=0)
     gg = jnp.sum(grad * grad, axis=0)
     active = (g > 0) & (gy > 0)
@@ -84,32 +85,49 @@ class MRAC(Component):
     m: int = eqx.field(static=True)
     n_phi: int = eqx.field(static=True)
 
-    def __init__(self, design: Any = None, *, gamma: float = 10.0, features: tuple[str, ...] | list[str] = (),
-                 theta_max: float = 10.0, epsilon: float = 0.1) -> None:
+    def __init__(
+        self,
+        design: Any = None,
+        *,
+        gamma: float = 10.0,
+        features: tuple[str, ...] | list[str] = (),
+        theta_max: float = 10.0,
+        epsilon: float = 0.1,
+    ) -> None:
         owner = type(self).__name__
         require_design(design, owner)
         if isinstance(features, str):
             raise ConfigError(f"{owner} features must be a list of expressions, got the string {features!r}")
-        c = validated(MRACConfig, f"{owner} ({self.kind})", {"gamma": gamma, "features": features, "theta_max": theta_max,
-                                          "epsilon": epsilon})
+        c = validated(
+            MRACConfig,
+            f"{owner} ({self.kind})",
+            {"gamma": gamma, "features": features, "theta_max": theta_max, "epsilon": epsilon},
+        )
         self.PB = jnp.asarray(design.P @ design.B)
         self.gamma = jnp.asarray(float(c.gamma))
         self.theta_max = float(c.theta_max)
         self.epsilon = float(c.epsilon)
         self.n_p, self.m = design.plant.n_p, design.plant.m
         feats = tuple(c.features)
-        self.features = (ExpressionFunction(feats, tuple(design.plant.state_names), where="MRAC feature")
-                         if feats else None)
+        self.features = (
+            ExpressionFunction(feats, tuple(design.plant.state_names), where="MRAC feature") if feats else None
+        )
         self.n_phi = self.n_p + 1 + len(feats)
 
     @classmethod
     def from_config(cls, config: MRACConfig, build: BuildContext) -> MRAC:
-        return cls(build.design, gamma=config.gamma, features=config.features, theta_max=config.theta_max,
-                   epsilon=config.epsilon)
+        return cls(
+            build.design,
+            gamma=config.gamma,
+            features=config.features,
+            theta_max=config.theta_max,
+            epsilon=config.epsilon,
+        )
 
     def check(self, design: Any) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
-                np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15):
+            np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
+        ):
             raise ConfigError("this MRAC was built for another design: build it with MRAC(design) of the same design")
 
     def signal_roles(self) -> dict[str, Role]:
@@ -134,6 +152,8 @@ class MRAC(Component):
         theta = cont
         phi = self.regressor(ctx.x_p, ctx.t)
         f_hat = theta.T @ phi
-        y = self.gamma * jnp.outer(phi, ctx.e @ self.PB)                 # Gamma Phi e^T P B
-        return ({"u_mrac": -f_hat, "f_hat_mrac": f_hat, "theta_mrac": theta.reshape(-1)},
-                projection(theta, y, self.theta_max, self.epsilon))
+        y = self.gamma * jnp.outer(phi, ctx.e @ self.PB)  # Gamma Phi e^T P B
+        return (
+            {"u_mrac": -f_hat, "f_hat_mrac": f_hat, "theta_mrac": theta.reshape(-1)},
+            projection(theta, y, self.theta_max, self.epsilon),
+        )

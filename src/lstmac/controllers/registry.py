@@ -26,7 +26,17 @@ from lstmac._errors import ConfigError
 from lstmac._strict import format_errors
 from lstmac.core.component import BuildContext, Component
 
-__all__ = ["BUILTIN", "register", "get", "kinds", "model_kinds", "parse_kind", "config_for", "build_component", "default_toml"]
+__all__ = [
+    "BUILTIN",
+    "register",
+    "get",
+    "kinds",
+    "model_kinds",
+    "parse_kind",
+    "config_for",
+    "build_component",
+    "default_toml",
+]
 
 #: kind -> "module:Class" of the built-in controllers (imported on first use).
 BUILTIN: dict[str, str] = {
@@ -143,8 +153,10 @@ def config_for(kind: str, values: Mapping[str, Any] | BaseModel | None = None) -
     if isinstance(values, cls.Config):
         return values
     if values is not None and not isinstance(values, (Mapping, BaseModel)):
-        raise ConfigError(f"the values of [controller.{kind}] must be a table (a mapping of names to values), "
-                          f"got {type(values).__name__ if not isinstance(values, type) else values!r}")
+        raise ConfigError(
+            f"the values of [controller.{kind}] must be a table (a mapping of names to values), "
+            f"got {type(values).__name__ if not isinstance(values, type) else values!r}"
+        )
     data = {**_defaults(kind), **(values.model_dump() if isinstance(values, BaseModel) else dict(values or {}))}
     try:
         return cls.Config.model_validate(data)

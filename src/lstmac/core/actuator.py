@@ -59,7 +59,7 @@ def _straight_through(x: Array, lo: Array, hi: Array) -> Array:
 @_straight_through.defjvp
 def _straight_through_jvp(primals: tuple, tangents: tuple) -> tuple:
     x, lo, hi = primals
-    return jnp.clip(x, lo, hi), tangents[0]            # the value exact, the derivative 1 in x (0 in the bounds)
+    return jnp.clip(x, lo, hi), tangents[0]  # the value exact, the derivative 1 in x (0 in the bounds)
 
 
 def clip(x: Array, lo: Array, hi: Array, surrogate: str = "exact") -> Array:
@@ -71,7 +71,7 @@ def clip(x: Array, lo: Array, hi: Array, surrogate: str = "exact") -> Array:
         x, lo, hi = jnp.broadcast_arrays(x, lo, hi)
         return _straight_through(x, lo, hi)
     fin_lo, fin_hi = jnp.isfinite(lo), jnp.isfinite(hi)
-    lo_s, hi_s = jnp.where(fin_lo, lo, 0.0), jnp.where(fin_hi, hi, 0.0)      # no inf reaches a derivative
+    lo_s, hi_s = jnp.where(fin_lo, lo, 0.0), jnp.where(fin_hi, hi, 0.0)  # no inf reaches a derivative
     width = jnp.where(fin_lo & fin_hi, (hi_s - lo_s) / 20.0, 1.0)
     width = jnp.maximum(width, 1e-12)
     soft = jnp.where(fin_lo, lo_s + width * jax.nn.softplus((x - lo_s) / width), x)
@@ -80,8 +80,12 @@ def clip(x: Array, lo: Array, hi: Array, surrogate: str = "exact") -> Array:
 
 
 def _check_lag(lag: float) -> float:
-    if isinstance(lag, bool) or not isinstance(lag, (int, float, np.floating, np.integer)) or not np.isfinite(lag) \
-            or lag < 0:
+    if (
+        isinstance(lag, bool)
+        or not isinstance(lag, (int, float, np.floating, np.integer))
+        or not np.isfinite(lag)
+        or lag < 0
+    ):
         raise ConfigError(f"the actuator lag must be a time constant >= 0 s, got {lag!r}")
     return float(lag)
 
@@ -98,16 +102,18 @@ class Actuator(eqx.Module):
     def __check_init__(self) -> None:
         _check_lag(self.lag)
         if self.surrogate not in SURROGATES:
-            raise ConfigError(f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, "
-                              f"got {self.surrogate!r}")
+            raise ConfigError(
+                f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, got {self.surrogate!r}"
+            )
 
     def with_surrogate(self, surrogate: str) -> Actuator:
         """The same actuator, its clips differentiated with ``surrogate`` (forward values unchanged)."""
         if surrogate not in SURROGATES:
-            raise ConfigError(f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, "
-                              f"got {surrogate!r}")
+            raise ConfigError(
+                f"the actuator's gradient surrogate must be one of {', '.join(SURROGATES)}, got {surrogate!r}"
+            )
         out = copy.copy(self)
-        object.__setattr__(out, "surrogate", surrogate)          # a static field
+        object.__setattr__(out, "surrogate", surrogate)  # a static field
         return out
 
     def sample(self, u_cmd: Array, previous: Array, dt: float) -> tuple[Array, Array, Array]:
@@ -167,14 +173,22 @@ class SaturatingActuator(Actuator):
     u_max: Array
     rate_max: Array
 
-    def __init__(self, u_min: float | Sequence[float] | None = None, u_max: float | Sequence[float] | None = None,
-                 rate_max: float | Sequence[float] | None = None, m: int = 1, lag: float = 0.0) -> None:
+    def __init__(
+        self,
+        u_min: float | Sequence[float] | None = None,
+        u_max: float | Sequence[float] | None = None,
+        rate_max: float | Sequence[float] | None = None,
+        m: int = 1,
+        lag: float = 0.0,
+    ) -> None:
         self.lag = _check_lag(lag)
         self.u_min = _limit_vec("u_min", u_min, m, -np.inf)
         self.u_max = _limit_vec("u_max", u_max, m, np.inf)
         self.rate_max = _limit_vec("rate_max", rate_max, m, np.inf)
         if np.any(np.asarray(self.u_min) >= np.asarray(self.u_max)):
-            raise ConfigError(f"actuator needs u_min < u_max, got {np.asarray(self.u_min)} and {np.asarray(self.u_max)}")
+            raise ConfigError(
+                f"actuator needs u_min < u_max, got {np.asarray(self.u_min)} and {np.asarray(self.u_max)}"
+            )
         if np.any(np.asarray(self.rate_max) <= 0):
             raise ConfigError(f"actuator rate_max must be positive, got {np.asarray(self.rate_max)}")
 

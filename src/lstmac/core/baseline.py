@@ -48,14 +48,18 @@ def _square(name: str, value: Any, size: int) -> np.ndarray:
     if arr.size and not np.all(np.isfinite(arr)):
         raise DesignError(f"{name} contains non-finite entries (inf or NaN)")
     if arr.size and np.abs(arr).max() > MAX_ENTRY:
-        raise DesignError(f"{name} has an entry of magnitude {np.abs(arr).max():.3g}; weights beyond "
-                          f"{MAX_ENTRY:.0e} overflow the design in float64: rescale them")
+        raise DesignError(
+            f"{name} has an entry of magnitude {np.abs(arr).max():.3g}; weights beyond "
+            f"{MAX_ENTRY:.0e} overflow the design in float64: rescale them"
+        )
     if arr.ndim == 0:
         arr = arr * np.eye(size)
     elif arr.ndim == 1 and arr.shape[0] == size:
         arr = np.diag(arr)
     if arr.shape != (size, size):
-        raise DesignError(f"{name} must be a scalar, a vector of {size}, or a {size}x{size} matrix; got shape {arr.shape}")
+        raise DesignError(
+            f"{name} must be a scalar, a vector of {size}, or a {size}x{size} matrix; got shape {arr.shape}"
+        )
     if not np.allclose(arr, arr.T, atol=1e-12 * max(1.0, np.abs(arr).max())):
         raise DesignError(f"{name} must be symmetric")
     return arr
@@ -92,8 +96,10 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
         raise DesignError(f"the LQR Riccati equation has no stabilising solution: {exc}") from None
     with np.errstate(all="ignore"):
         if not np.all(np.isfinite(X)):
-            raise DesignError("the LQR Riccati equation has no finite solution (the weights or the plant "
-                              f"are too badly scaled){notes}")
+            raise DesignError(
+                "the LQR Riccati equation has no finite solution (the weights or the plant "
+                f"are too badly scaled){notes}"
+            )
         try:
             K = np.linalg.solve(R, B.T @ X)
         except np.linalg.LinAlgError as exc:
@@ -103,8 +109,10 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
         quad = X @ B @ K
         rel = _relative_residual(A.T @ X + X @ A - quad + Q, A.T @ X, X @ A, quad, Q)
     if not rel < _RESIDUAL_TOL:
-        raise DesignError(f"the LQR Riccati solution is inaccurate (relative residual {rel:.2g}): the plant "
-                          f"or the weights are too badly scaled{notes}")
+        raise DesignError(
+            f"the LQR Riccati solution is inaccurate (relative residual {rel:.2g}): the plant "
+            f"or the weights are too badly scaled{notes}"
+        )
     return K
 
 
@@ -124,8 +132,9 @@ def lyapunov_P(A_m: np.ndarray, Q: np.ndarray) -> np.ndarray:
             raise DesignError(f"the Lyapunov solution P is not finite (A_m is too badly scaled){notes}")
         rel = _relative_residual(A_m.T @ P + P @ A_m + Q, A_m.T @ P, P @ A_m, Q)
     if not rel < _RESIDUAL_TOL:
-        raise DesignError(f"the Lyapunov solution P is inaccurate (relative residual {rel:.2g}): A_m is too "
-                          f"badly scaled{notes}")
+        raise DesignError(
+            f"the Lyapunov solution P is inaccurate (relative residual {rel:.2g}): A_m is too badly scaled{notes}"
+        )
     if np.linalg.eigvalsh(P).min() <= 0:
         raise DesignError(f"the Lyapunov solution P is not positive definite{notes}")
     return P
@@ -134,6 +143,7 @@ def lyapunov_P(A_m: np.ndarray, Q: np.ndarray) -> np.ndarray:
 def _zero_test_rank(plant: LinearPlant) -> int:
     """Rank of ``[[A_p, B_p], [C_p^T, 0]]``, each block scaled to unit size (a rank-preserving
     diagonal scaling: the test depends neither on the units nor on the magnitude of entries)."""
+
     def unit(M: np.ndarray) -> np.ndarray:
         big = np.abs(M).max()
         return M / big if big > 0 else M
@@ -216,8 +226,10 @@ class ClosedLoopDesign:
             if not np.all(np.isfinite(K_arr)):
                 raise DesignError("K contains non-finite entries (inf or NaN)")
             if np.abs(K_arr).max() > MAX_ENTRY:
-                raise DesignError(f"K has an entry of magnitude {np.abs(K_arr).max():.3g}; gains beyond "
-                                  f"{MAX_ENTRY:.0e} overflow the design in float64")
+                raise DesignError(
+                    f"K has an entry of magnitude {np.abs(K_arr).max():.3g}; gains beyond "
+                    f"{MAX_ENTRY:.0e} overflow the design in float64"
+                )
         Q_arr = _square("Q", Q, n)
         with np.errstate(all="ignore"):
             A_m = A - B @ K_arr
@@ -238,8 +250,7 @@ class ClosedLoopDesign:
             raise DesignError(
                 "A_m = A - B K is not Hurwitz in float64: an eigenvalue has real part "
                 f"{np.max(eig.real):.3g}, within {_HURWITZ_MARGIN:.0e} x max|A_m| of the imaginary axis "
-                "(the plant or the weights are too badly scaled); eigenvalues "
-                + ", ".join(f"{z:.4g}" for z in eig)
+                "(the plant or the weights are too badly scaled); eigenvalues " + ", ".join(f"{z:.4g}" for z in eig)
             )
         if np.linalg.eigvalsh(Q_arr).min() <= 0:
             raise DesignError("the Lyapunov weight Q must be positive definite")

@@ -81,13 +81,17 @@ def check_bytes(need: float, what: str, *, hint: str = "") -> None:
     """Refuse an allocation of ``need`` bytes above :func:`memory_budget`; ``what`` says what it is."""
     budget = memory_budget()
     if need > budget:
-        raise ConfigError(f"{what} would need {gib(need)}, more than the {gib(budget)} allowed (half of this "
-                          f"machine's memory, or LSTMAC_MAX_BYTES)" + (f": {hint}" if hint else ""))
+        raise ConfigError(
+            f"{what} would need {gib(need)}, more than the {gib(budget)} allowed (half of this "
+            f"machine's memory, or LSTMAC_MAX_BYTES)" + (f": {hint}" if hint else "")
+        )
 
 
 def check_steps(count: float, what: str, *, hint: str = "") -> None:
     """Refuse ``count`` loop iterations above :func:`step_budget`; ``what`` says what they are."""
     budget = step_budget()
     if count > budget:
-        raise ConfigError(f"{what} = {count:.3g} loop iterations, more than the {budget:.3g} allowed in one batch "
-                          "(LSTMAC_MAX_STEPS)" + (f": {hint}" if hint else ""))
+        raise ConfigError(
+            f"{what} = {count:.3g} loop iterations, more than the {budget:.3g} allowed in one batch "
+            "(LSTMAC_MAX_STEPS)" + (f": {hint}" if hint else "")
+        )

@@ -97,7 +97,9 @@ class SquareWave(Reference):
     period: Array
     t_start: Array
 
-    def __init__(self, amplitude: float | Sequence[float] = 0.1, period: float = 20.0, t_start: float = 1.0, s: int = 1) -> None:
+    def __init__(
+        self, amplitude: float | Sequence[float] = 0.1, period: float = 20.0, t_start: float = 1.0, s: int = 1
+    ) -> None:
         self.amplitude = _vec("amplitude", amplitude, _count(s))
         self.period = _time("square-wave period", period, positive=True)
         self.t_start = _time("t_start", t_start)
@@ -115,7 +117,9 @@ class Doublet(Reference):
     t_start: Array
     width: Array
 
-    def __init__(self, amplitude: float | Sequence[float] = 0.1, t_start: float = 1.0, width: float = 2.0, s: int = 1) -> None:
+    def __init__(
+        self, amplitude: float | Sequence[float] = 0.1, t_start: float = 1.0, width: float = 2.0, s: int = 1
+    ) -> None:
         self.amplitude = _vec("amplitude", amplitude, _count(s))
         self.t_start = _time("t_start", t_start)
         self.width = _time("doublet width", width, positive=True)
@@ -144,8 +148,12 @@ class CustomReference(Reference):
 
     fn: Callable[[Array], Array] = eqx.field(static=True)
 
-    def __init__(self, fn: Callable[[Array], Array] | str | Sequence[str], s: int = 1,
-                 amplitude: float | Sequence[float] | None = None) -> None:
+    def __init__(
+        self,
+        fn: Callable[[Array], Array] | str | Sequence[str],
+        s: int = 1,
+        amplitude: float | Sequence[float] | None = None,
+    ) -> None:
         s = _count(s)
         if isinstance(fn, str) or (isinstance(fn, Sequence) and all(isinstance(f, str) for f in fn)):
             sources = (fn,) if isinstance(fn, str) else tuple(fn)
@@ -154,20 +162,22 @@ class CustomReference(Reference):
             exprs = tuple(compile_expression(src, ("t",), f"reference output {i + 1}") for i, src in enumerate(sources))
             fn = _ExprRef(exprs)
         if not callable(fn):
-            raise ConfigError("custom reference fn must be callable or expression strings, "
-                              f"got {type(fn).__name__}")
+            raise ConfigError(f"custom reference fn must be callable or expression strings, got {type(fn).__name__}")
         self.fn = fn
         # sampled on [0, 100] s: the size for the settling band, and a check that r is finite
         ts = np.linspace(0.0, 100.0, 1001)
         vals = _sample(fn, ts)
         if vals.ndim != 2 or vals.shape[1] != s:
-            raise ConfigError(f"custom reference returns {vals.shape[1:] or 'a scalar'} values per time, "
-                              f"the plant has {s} outputs")
+            raise ConfigError(
+                f"custom reference returns {vals.shape[1:] or 'a scalar'} values per time, the plant has {s} outputs"
+            )
         bad = np.argwhere(~np.isfinite(vals))
         if bad.size:
             k, j = bad[0]
-            raise ConfigError(f"custom reference output {j + 1} is not finite at t = {ts[k]:g} s "
-                              f"(r = {vals[k, j]}); the command must be finite on [0, 100] s")
+            raise ConfigError(
+                f"custom reference output {j + 1} is not finite at t = {ts[k]:g} s "
+                f"(r = {vals[k, j]}); the command must be finite on [0, 100] s"
+            )
         if amplitude is None:
             amplitude = np.abs(vals).max(axis=0)
         self.amplitude = _vec("amplitude", amplitude, s)
@@ -184,8 +194,10 @@ def _sample(fn: Callable[[Array], Array], ts: np.ndarray) -> np.ndarray:
     except LstmacError:
         raise
     except Exception as exc:  # a user callable: any failure is a configuration error
-        raise ConfigError(f"custom reference fn cannot be evaluated (it must be a jnp-traceable function of t "
-                          f"returning (s,)): {type(exc).__name__}: {exc}") from None
+        raise ConfigError(
+            f"custom reference fn cannot be evaluated (it must be a jnp-traceable function of t "
+            f"returning (s,)): {type(exc).__name__}: {exc}"
+        ) from None
 
 
 class _ExprRef:

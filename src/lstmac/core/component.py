@@ -33,8 +33,17 @@ from lstmac._strict import format_errors
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.signals import Role
 
-__all__ = ["Component", "Context", "Truth", "LoopModel", "Role", "BuildContext", "require_design", "validated",
-           "check_step"]
+__all__ = [
+    "Component",
+    "Context",
+    "Truth",
+    "LoopModel",
+    "Role",
+    "BuildContext",
+    "require_design",
+    "validated",
+    "check_step",
+]
 
 PyTree = Any
 
@@ -70,7 +79,7 @@ class LoopModel(NamedTuple):
     solver: Any
     sensors: Any
     dt: float
-    sampling: str = "stage"      # "stage" or "step": when the loop evaluates the controllers
+    sampling: str = "stage"  # "stage" or "step": when the loop evaluates the controllers
 
 
 class Context(NamedTuple):
@@ -199,8 +208,9 @@ class Component(eqx.Module):
         """Whether :meth:`plan` must compute this component's discrete state for each run."""
         return False
 
-    def plan(self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any,
-             u0: Any) -> tuple[PyTree, dict[str, Any]]:
+    def plan(
+        self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
+    ) -> tuple[PyTree, dict[str, Any]]:
         """``(discrete state, report)`` of one run, computed before it with full knowledge of the run
         (the ``clairvoyant`` reference's optimal input sequence); only called when
         :meth:`needs_plan` is true.  The simulator keeps the reports in ``plan_reports``."""
@@ -237,8 +247,10 @@ class Component(eqx.Module):
 def require_design(design: Any, owner: str) -> ClosedLoopDesign:
     """``design`` itself, or a ConfigError naming ``owner`` if it is not a ClosedLoopDesign."""
     if not isinstance(design, ClosedLoopDesign):
-        raise ConfigError(f"{owner} needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)) as its first "
-                          f"argument, got {type(design).__name__} {design!r:.60}")
+        raise ConfigError(
+            f"{owner} needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)) as its first "
+            f"argument, got {type(design).__name__} {design!r:.60}"
+        )
     return design
 
 
@@ -253,7 +265,10 @@ def validated(model: type[BaseModel], owner: str, values: Mapping[str, Any]) -> 
 
 def check_step(dt: Any, owner: str) -> float:
     """A positive, finite step in seconds, or a ConfigError naming ``owner``."""
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(dt) and dt > 0):
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, (int, float, np.integer, np.floating))
+        or not (math.isfinite(dt) and dt > 0)
+    ):
         raise ConfigError(f"{owner} needs a positive, finite step dt in seconds, got {dt!r}")
     return float(dt)

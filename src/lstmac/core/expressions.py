@@ -87,8 +87,15 @@ Node = Callable[[Env], Array]
 class CompiledExpression:
     """A parsed expression; call it with keyword arrays, e.g. ``expr(alpha=a, q=q, t=t)``."""
 
-    def __init__(self, source: str, names: tuple[str, ...], fn: Node, used: frozenset[str],
-                 backend: str = "jax", where: str = "expression") -> None:
+    def __init__(
+        self,
+        source: str,
+        names: tuple[str, ...],
+        fn: Node,
+        used: frozenset[str],
+        backend: str = "jax",
+        where: str = "expression",
+    ) -> None:
         self.source = source
         self.names = names
         self.used = used
@@ -104,8 +111,9 @@ class CompiledExpression:
             )
         # plain Python numbers become float64 arrays, so that (-0.5)**0.5 is nan, never complex
         xp = _BACKENDS[self._backend]
-        values = {k: (xp.asarray(v, dtype=xp.float64) if isinstance(v, (bool, int, float)) else v)
-                  for k, v in env.items()}
+        values = {
+            k: (xp.asarray(v, dtype=xp.float64) if isinstance(v, (bool, int, float)) else v) for k, v in env.items()
+        }
         return self._fn(values)
 
     def __repr__(self) -> str:
@@ -157,9 +165,13 @@ def _prescan(text: str, where: str) -> None:
     opened: list[int] = []
     for i, ch in enumerate(text):
         if not ch.isprintable():
-            raise _fail(_short(text.encode("unicode_escape").decode("ascii"), 72), where,
-                        f"unprintable character {ch!r} at column {i + 1} (only numbers, names, "
-                        "operators and parentheses are allowed)", None)
+            raise _fail(
+                _short(text.encode("unicode_escape").decode("ascii"), 72),
+                where,
+                f"unprintable character {ch!r} at column {i + 1} (only numbers, names, "
+                "operators and parentheses are allowed)",
+                None,
+            )
         if ch in "([{":
             depth += 1
             opened.append(i)
@@ -243,8 +255,9 @@ def _split_top_level(text: str, lo: int, hi: int, ops: dict[str, type]) -> list[
 
 
 @functools.lru_cache(maxsize=4096)
-def compile_expression(source: str, names: tuple[str, ...], where: str = "expression",
-                       backend: str = "jax") -> CompiledExpression:
+def compile_expression(
+    source: str, names: tuple[str, ...], where: str = "expression", backend: str = "jax"
+) -> CompiledExpression:
     """Parse ``source`` into a jnp (or NumPy) function of the variables ``names``.
 
     Arguments:
@@ -267,23 +280,21 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
     if backend not in _BACKENDS:
         raise ExpressionError(f"{where}: unknown backend {backend!r}; use 'jax' or 'numpy'")
     if len(source) > 4 * MAX_LENGTH:
-        raise ExpressionError(
-            f"{where}: the expression is {len(source)} characters long; the limit is {MAX_LENGTH}"
-        )
+        raise ExpressionError(f"{where}: the expression is {len(source)} characters long; the limit is {MAX_LENGTH}")
     text = "".join(_SPACES.get(ch, ch) for ch in source).strip()
     if not text:
         raise ExpressionError(f"{where}: the expression is empty")
     if len(text) > MAX_LENGTH:
-        raise ExpressionError(
-            f"{where}: the expression is {len(text)} characters long; the limit is {MAX_LENGTH}"
-        )
+        raise ExpressionError(f"{where}: the expression is {len(text)} characters long; the limit is {MAX_LENGTH}")
     _prescan(text, where)
     # '^' is a power as in the paper (x2^2); rewriting it as '**' also gives it the
     # mathematical precedence (0.1*abs(x2)^x1 is 0.1*(abs(x2)**x1)).
     P = _Parsed(text)
     orig = P.orig
-    too_deep = (f"the expression is nested too deeply to parse (more than {MAX_DEPTH} levels: "
-                "a long power tower or a long run of signs?)")
+    too_deep = (
+        f"the expression is nested too deeply to parse (more than {MAX_DEPTH} levels: "
+        "a long power tower or a long run of signs?)"
+    )
 
     def parse_span(lo: int, hi: int) -> ast.expr:
         """The tree of ``P.text[lo:hi]``, columns relative to the whole text."""
@@ -320,17 +331,21 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
 
     def bad_constant(node: Any, problem: str) -> ExpressionError:
         frag = snippet(node)
-        return _fail(text, where, f"{problem} in {frag!r}" if frag else problem,
-                     orig(getattr(node, "col_offset", None)))
+        return _fail(
+            text, where, f"{problem} in {frag!r}" if frag else problem, orig(getattr(node, "col_offset", None))
+        )
 
     def finite(value: Any, node: Any, call: bool = False) -> float:
         if isinstance(value, complex):
-            raise bad_constant(node, "the constant sub-expression has a complex value "
-                                     f"({value:.6g}); only real values are allowed")
+            raise bad_constant(
+                node, f"the constant sub-expression has a complex value ({value:.6g}); only real values are allowed"
+            )
         value = float(value)
         if math.isnan(value):
-            raise bad_constant(node, "the constant sub-expression is not a real number (nan: "
-                                     "an argument outside the function's domain?)")
+            raise bad_constant(
+                node,
+                "the constant sub-expression is not a real number (nan: an argument outside the function's domain?)",
+            )
         if math.isinf(value):
             reason = "not a finite float64: an overflow, or a pole such as log(0)" if call else "it overflows float64"
             raise bad_constant(node, f"the constant sub-expression is {value} ({reason})")
@@ -343,8 +358,11 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
             if a == 0.0 and b < 0.0:
                 raise bad_constant(node, "0 raised to a negative power")
             if a < 0.0 and b != math.floor(b):
-                raise bad_constant(node, f"a negative number ({a:g}) to a non-integer power ({b:g}) "
-                                         "is complex; only real values are allowed")
+                raise bad_constant(
+                    node,
+                    f"a negative number ({a:g}) to a non-integer power ({b:g}) "
+                    "is complex; only real values are allowed",
+                )
         try:
             value = _BINOPS[op](a, b)
         except OverflowError:
@@ -366,7 +384,7 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
                 acc = fold_binop(op, acc, c, prefix)
                 continue
             if acc is not None and not steps:
-                f0, acc = (lambda value: (lambda env: value))(acc), None
+                f0, acc = (lambda value: lambda env: value)(acc), None
             steps.append((_BINOPS[op], f))
         if not steps:
             value = acc
@@ -394,8 +412,10 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
     def split_chain(lo: int, hi: int, depth: int) -> tuple[Node, float | None]:
         """A span ast cannot parse in one piece: a chain of terms split at + - (or * /), parsed
         in blocks of _BLOCK terms (a block whose terms are still too deep: term by term)."""
-        for ops, group in (({"+": ast.Add, "-": ast.Sub}, {ast.Add, ast.Sub}),
-                           ({"*": ast.Mult, "/": ast.Div}, {ast.Mult, ast.Div})):
+        for ops, _group in (
+            ({"+": ast.Add, "-": ast.Sub}, {ast.Add, ast.Sub}),
+            ({"*": ast.Mult, "/": ast.Div}, {ast.Mult, ast.Div}),
+        ):
             try:
                 parts = _split_top_level(P.text, lo, hi, ops)
             except SyntaxError as exc:
@@ -404,7 +424,7 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
                 continue
             terms: list[tuple[type | None, Any, int]] = []  # (op, node or ("chain", a, b), end column)
             for k in range(0, len(parts), _BLOCK):
-                block = parts[k:k + _BLOCK]
+                block = parts[k : k + _BLOCK]
                 try:
                     tree: Any = parse_span(block[0][1], block[-1][2])
                     # the block's top len(block) - 1 spine nodes are exactly its top-level operators
@@ -435,8 +455,12 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
             return split_chain(node[1], node[2], depth)
         col = orig(getattr(node, "col_offset", None))
         if depth > MAX_DEPTH:
-            raise _fail(text, where, f"the expression is nested more than {MAX_DEPTH} levels deep "
-                                     "(operators, calls and parentheses)", col)
+            raise _fail(
+                text,
+                where,
+                f"the expression is nested more than {MAX_DEPTH} levels deep (operators, calls and parentheses)",
+                col,
+            )
         if isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
                 raise _fail(text, where, f"only numbers are allowed as constants, got {_short(repr(node.value))}", col)
@@ -458,8 +482,10 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
             if name in FUNCTIONS:
                 raise _fail(text, where, f"function {name!r} must be called, e.g. {name}(x)", col)
             raise _fail(
-                text, where,
-                f"unknown name {_short(name)!r}; allowed names: {', '.join(sorted(allowed | set(CONSTANTS)))}", col,
+                text,
+                where,
+                f"unknown name {_short(name)!r}; allowed names: {', '.join(sorted(allowed | set(CONSTANTS)))}",
+                col,
             )
         if isinstance(node, ast.BinOp):
             op_type = type(node.op)
@@ -492,8 +518,10 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
             fname = node.func.id
             if fname not in FUNCTIONS:
                 raise _fail(
-                    text, where,
-                    f"unknown function {_short(fname)!r}; allowed functions: {', '.join(sorted(FUNCTIONS))}", col,
+                    text,
+                    where,
+                    f"unknown function {_short(fname)!r}; allowed functions: {', '.join(sorted(FUNCTIONS))}",
+                    col,
                 )
             attr, arity = FUNCTIONS[fname]
             fn = getattr(xp, attr)
@@ -510,7 +538,8 @@ def compile_expression(source: str, names: tuple[str, ...], where: str = "expres
                 return (lambda env: fn(a0(env))), None
             return (lambda env: fn(*(a(env) for a in args))), None
         raise _fail(
-            text, where,
+            text,
+            where,
             f"unsupported syntax ({type(node).__name__}); only numbers, names, + - * / ** ^ and "
             "function calls are allowed",
             col,

@@ -57,14 +57,24 @@ from lstmac.core.uncertainty import ExpressionFunction, Segment, Uncertainty
 __all__ = ["ScheduleGenerator", "FAMILIES", "typical_sizes"]
 
 #: the families of state functions (see the module docstring).
-FAMILIES: tuple[str, ...] = ("bias", "linear", "square", "cubic", "product", "abs-product", "sine", "exp",
-                             "tanh-product")
+FAMILIES: tuple[str, ...] = (
+    "bias",
+    "linear",
+    "square",
+    "cubic",
+    "product",
+    "abs-product",
+    "sine",
+    "exp",
+    "tanh-product",
+)
 
 SPLITS = {"train": 0, "test": 1}
 
 
-def typical_sizes(design: ClosedLoopDesign, reference: Reference, *, dt: float = 0.01,
-                  horizon: float = 20.0) -> tuple[np.ndarray, float]:
+def typical_sizes(
+    design: ClosedLoopDesign, reference: Reference, *, dt: float = 0.01, horizon: float = 20.0
+) -> tuple[np.ndarray, float]:
     """``(a, u_typ)``: peak ``|x_m,i|`` per plant state and peak ``|K x_m|`` of the reference response."""
 
     n, s = design.A_m.shape[0], design.B_m.shape[1]
@@ -154,7 +164,7 @@ class ScheduleGenerator:
             for expr in _family_exprs(fam, names, self.typical):
                 fn = ExpressionFunction((expr,), names, where=f"generator family {fam}")
                 typical = abs(float(np.asarray(fn.numpy(self.typical, 0.0)).reshape(-1)[0]))
-                if fam == "sine":      # sin(3) is near a zero: a sine's size is its amplitude
+                if fam == "sine":  # sin(3) is near a zero: a sine's size is its amplitude
                     typical = 1.0
                 if typical > 1e-12:
                     entries.append((expr, fn, typical))
@@ -189,6 +199,9 @@ class ScheduleGenerator:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ConfigError(f"the number of schedules must be a positive integer, got {n!r}")
         segments = int(n) * (self.duration / self.min_len + 1)
-        check_steps(segments, f"the number of schedules {n} x up to {self.duration / self.min_len + 1:.0f} segments "
-                              "each", hint="draw fewer schedules")
+        check_steps(
+            segments,
+            f"the number of schedules {n} x up to {self.duration / self.min_len + 1:.0f} segments each",
+            hint="draw fewer schedules",
+        )
         return [self.schedule(i, seed=seed, split=split) for i in range(int(n))]

@@ -56,14 +56,13 @@ def _peak(x: np.ndarray) -> float:
     return float(np.max(np.abs(x))) if x.size else float("nan")
 
 
-
 def welch(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Welch periodogram (scipy): 4096-sample segments, no detrending (the mean counts as low frequency).
 
     Returns:
         ``(frequencies in Hz, power spectral density)``.
     """
-    from scipy import signal as sps      # on first use: scipy.signal takes 0.9 s to import
+    from scipy import signal as sps  # on first use: scipy.signal takes 0.9 s to import
 
     x = np.asarray(x, dtype=float)
     return sps.welch(x, fs=1.0 / dt, nperseg=min(x.size, 4096), detrend=False, scaling="density")

@@ -272,15 +272,11 @@ class LinearPlant:
         object.__setattr__(self, "output_names", _check_names("output_names", self.output_names, s, "y"))
         _check_state_names(self.state_names)
         if s > m:
-            raise PlantError(
-                f"integral action needs at least as many inputs as outputs: m = {m}, s = {s}"
-            )
+            raise PlantError(f"integral action needs at least as many inputs as outputs: m = {m}, s = {s}")
         if self.limits is not None and not isinstance(self.limits, ActuatorLimits):
             raise PlantError(f"limits must be an ActuatorLimits or None, got {type(self.limits).__name__}")
         if self.limits is not None and self.limits.u_min.shape != (m,):
-            raise PlantError(
-                f"actuator limits have {self.limits.u_min.shape[0]} entries but the plant has {m} inputs"
-            )
+            raise PlantError(f"actuator limits have {self.limits.u_min.shape[0]} entries but the plant has {m} inputs")
         rank = controllability_rank(A, B)
         if rank < n_p:
             raise PlantError(
@@ -347,8 +343,11 @@ class LinearPlant:
             raise PlantError(f"the plant must be continuous-time, got a discrete system with dt = {dt}")
         if D.size and np.any(D != 0):
             raise PlantError("the plant must have no feedthrough (D = 0)")
-        for attr, key in (("state_labels", "state_names"), ("input_labels", "input_names"),
-                          ("output_labels", "output_names")):
+        for attr, key in (
+            ("state_labels", "state_names"),
+            ("input_labels", "input_names"),
+            ("output_labels", "output_names"),
+        ):
             labels = getattr(sys, attr, None)
             if key not in kwargs and labels and all(str(lb).isidentifier() for lb in labels):
                 kwargs[key] = tuple(str(lb) for lb in labels)

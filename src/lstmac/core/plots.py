@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lstmac.store.io import atomic_write
 from lstmac.core.signals import control_parts
 from lstmac.core.units import display_unit
+from lstmac.store.io import atomic_write
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -25,11 +25,25 @@ if TYPE_CHECKING:
 #: ``.signals``, ``.design``, ``.roles``, ``.reference``, ``.uncertainty``.
 SimulationResult = Any
 
-__all__ = ["save_figure", "plot_tracking", "plot_errors", "plot_controls", "plot_lstm_contribution", "plot_spectra",
-           "plot_learning_curves", "plot_lyapunov"]
+__all__ = [
+    "save_figure",
+    "plot_tracking",
+    "plot_errors",
+    "plot_controls",
+    "plot_lstm_contribution",
+    "plot_spectra",
+    "plot_learning_curves",
+    "plot_lyapunov",
+]
 
-PART_LABELS = {"u_bl": r"$u_{bl}$", "u_ad": r"$u_{ad}$", "u_lstm": r"$u_{lstm}$", "v": r"$v$", "u_oracle": r"$u_{oracle}$",
-               "u": r"$u$ (applied)"}
+PART_LABELS = {
+    "u_bl": r"$u_{bl}$",
+    "u_ad": r"$u_{ad}$",
+    "u_lstm": r"$u_{lstm}$",
+    "v": r"$v$",
+    "u_oracle": r"$u_{oracle}$",
+    "u": r"$u$ (applied)",
+}
 _deg = display_unit
 
 
@@ -72,15 +86,20 @@ def _grid(rows: int, zoom: tuple[float, float] | None, height: float) -> tuple[A
     if zoom is None:
         fig, axes = plt.subplots(rows, 1, figsize=(8, height * rows), sharex=True, squeeze=False)
         return fig, axes, [None] * rows
-    fig, grid = plt.subplots(rows, 2, figsize=(11, height * rows), squeeze=False,
-                             gridspec_kw={"width_ratios": [2.6, 1.0]})
+    fig, grid = plt.subplots(
+        rows, 2, figsize=(11, height * rows), squeeze=False, gridspec_kw={"width_ratios": [2.6, 1.0]}
+    )
     for r in range(1, rows):
         grid[r, 0].sharex(grid[0, 0])
     return fig, grid[:, :1], list(grid[:, 1])
 
 
-def _inset(ax: Any, zoom: tuple[float, float] | None, lines: Sequence[tuple[np.ndarray, np.ndarray, dict]],
-           axins: Any | None = None) -> None:
+def _inset(
+    ax: Any,
+    zoom: tuple[float, float] | None,
+    lines: Sequence[tuple[np.ndarray, np.ndarray, dict]],
+    axins: Any | None = None,
+) -> None:
     """Draw the zoomed window into ``axins`` (the panel beside ``ax``) and mark it on ``ax``."""
     if zoom is None or axins is None:
         return
@@ -100,8 +119,15 @@ def _inset(ax: Any, zoom: tuple[float, float] | None, lines: Sequence[tuple[np.n
     ax.axvspan(zoom[0], zoom[1], color="0.85", alpha=0.5, lw=0, zorder=0)
 
 
-def _draw(ax: Any, runs: Mapping[str, SimulationResult], signal: str, index: int, factor: float,
-          window: tuple[float, float] | None, styles: Sequence[dict]) -> list[tuple[np.ndarray, np.ndarray, dict]]:
+def _draw(
+    ax: Any,
+    runs: Mapping[str, SimulationResult],
+    signal: str,
+    index: int,
+    factor: float,
+    window: tuple[float, float] | None,
+    styles: Sequence[dict],
+) -> list[tuple[np.ndarray, np.ndarray, dict]]:
     """One line per run of ``signal[:, index] * factor``; returns the lines for the zoomed inset."""
     lines = []
     for (label, res), st in zip(runs.items(), styles):
@@ -126,8 +152,16 @@ def _legend_above(ax: Any) -> None:
     """The legend in one row just above the axes, where it covers no curve."""
     handles, labels = ax.get_legend_handles_labels()
     if handles:
-        ax.legend(handles, labels, fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=min(len(labels), 4),
-                  frameon=False, borderaxespad=0.2)
+        ax.legend(
+            handles,
+            labels,
+            fontsize=7,
+            loc="lower left",
+            bbox_to_anchor=(0.0, 1.0),
+            ncol=min(len(labels), 4),
+            frameon=False,
+            borderaxespad=0.2,
+        )
 
 
 def _styles(n: int) -> list[dict]:
@@ -135,8 +169,13 @@ def _styles(n: int) -> list[dict]:
     return [{"color": colors[i % len(colors)], "lw": 1.0} for i in range(n)]
 
 
-def plot_tracking(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
-                  zoom: tuple[float, float] | None = None, title: str | None = None) -> Figure:
+def plot_tracking(
+    runs: Mapping[str, SimulationResult],
+    *,
+    window: tuple[float, float] | None = None,
+    zoom: tuple[float, float] | None = None,
+    title: str | None = None,
+) -> Figure:
     """States against the reference model (paper Figs 4, 7, 11), in degrees."""
     first = next(iter(runs.values()))
     plant = first.design.plant
@@ -157,8 +196,14 @@ def plot_tracking(runs: Mapping[str, SimulationResult], *, window: tuple[float, 
     return _finish(fig, axes, title or "Tracking", zooms=zooms)
 
 
-def plot_errors(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
-                zoom: tuple[float, float] | None = None, title: str | None = None, include_integral: bool = False) -> Figure:
+def plot_errors(
+    runs: Mapping[str, SimulationResult],
+    *,
+    window: tuple[float, float] | None = None,
+    zoom: tuple[float, float] | None = None,
+    title: str | None = None,
+    include_integral: bool = False,
+) -> Figure:
     """Tracking errors (paper Figs 5, 8, 12), in degrees."""
     first = next(iter(runs.values()))
     plant = first.design.plant
@@ -176,8 +221,14 @@ def plot_errors(runs: Mapping[str, SimulationResult], *, window: tuple[float, fl
     return _finish(fig, axes, title or "Tracking errors", zooms=zooms)
 
 
-def plot_controls(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
-                  zoom: tuple[float, float] | None = None, title: str | None = None, input_index: int = 0) -> Figure:
+def plot_controls(
+    runs: Mapping[str, SimulationResult],
+    *,
+    window: tuple[float, float] | None = None,
+    zoom: tuple[float, float] | None = None,
+    title: str | None = None,
+    input_index: int = 0,
+) -> Figure:
     """Control inputs (paper Figs 6, 9): total applied input, then the parts of each run.
 
     The parts are ``u_bl`` and every signal whose role is CONTROL (``res.roles``); parts that
@@ -218,9 +269,14 @@ def plot_controls(runs: Mapping[str, SimulationResult], *, window: tuple[float, 
     return fig
 
 
-def plot_lstm_contribution(runs: Mapping[str, SimulationResult], *, window: tuple[float, float] | None = None,
-                           zoom: tuple[float, float] | None = None, title: str | None = None,
-                           part: str = "u_lstm") -> Figure:
+def plot_lstm_contribution(
+    runs: Mapping[str, SimulationResult],
+    *,
+    window: tuple[float, float] | None = None,
+    zoom: tuple[float, float] | None = None,
+    title: str | None = None,
+    part: str = "u_lstm",
+) -> Figure:
     """Total applied input and the compensator's contribution (paper Fig 10)."""
     first = next(iter(runs.values()))
     factor, unit = _deg(first.design.plant.input_units[0])
@@ -235,7 +291,9 @@ def plot_lstm_contribution(runs: Mapping[str, SimulationResult], *, window: tupl
     return _finish(fig, axes, title or "Total control and LSTM contribution", zooms=zooms)
 
 
-def plot_spectra(spectra: Mapping[str, tuple[np.ndarray, np.ndarray]], *, cutoff_hz: float, title: str | None = None) -> Figure:
+def plot_spectra(
+    spectra: Mapping[str, tuple[np.ndarray, np.ndarray]], *, cutoff_hz: float, title: str | None = None
+) -> Figure:
     """Welch power spectra of control parts with the low/high cut-off marked."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, (freqs, psd) in spectra.items():

@@ -10,23 +10,30 @@ from typing import Any
 
 import numpy as np
 
-from lstmac.core import plots
 from lstmac._errors import ConfigError
+from lstmac.core import plots
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.store.io import atomic_write, run_metadata, write_json, write_toml
+from lstmac.core.command import Reference
 from lstmac.core.metrics import compute_metrics, tracking_error, window_label
 from lstmac.core.plots import save_figure
-from lstmac.core.command import Reference
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.uncertainty import Uncertainty
+from lstmac.store.io import atomic_write, run_metadata, write_json, write_toml
 
 __all__ = ["SimulationResult", "BatchResult", "OUTPUTS_MANIFEST"]
 
 #: The list of files a save wrote into its folder.
 OUTPUTS_MANIFEST = "outputs.json"
 #: What a save of lstmac 0.1 wrote (folders without a manifest).
-_LEGACY_OUTPUTS = {"metrics.json", "trajectory.csv", "config.toml", "run.json", "tracking.png", "errors.png",
-                   "controls.png"}
+_LEGACY_OUTPUTS = {
+    "metrics.json",
+    "trajectory.csv",
+    "config.toml",
+    "run.json",
+    "tracking.png",
+    "errors.png",
+    "controls.png",
+}
 
 
 def _previous_outputs(out: Path) -> set[str]:
@@ -102,8 +109,13 @@ class SimulationResult:
             windows.insert(0, (0.0, 60.0))
         return windows
 
-    def metrics(self, windows: Sequence[tuple[float, float]] | None = None, *, band: float = 0.02,
-                cutoff_hz: float | None = None) -> dict[str, Any]:
+    def metrics(
+        self,
+        windows: Sequence[tuple[float, float]] | None = None,
+        *,
+        band: float = 0.02,
+        cutoff_hz: float | None = None,
+    ) -> dict[str, Any]:
         """Metrics of SPEC section 4 (see :mod:`lstmac.core.metrics`).
 
         The top level holds the whole-run values (``rms_e_alpha``, ``peak_e_q``...,
@@ -118,12 +130,19 @@ class SimulationResult:
         cutoff = self.design.bandwidth_hz() if cutoff_hz is None else float(cutoff_hz)
         C_out = np.vstack([plant.C_p, np.zeros((plant.s, plant.s))])
         common = dict(
-            dt=self.dt, error_names=plant.error_names, error_units=plant.error_units,
-            output_names=plant.output_names, input_names=plant.input_names, input_units=plant.input_units,
-            C_out=C_out, amplitude=self.reference.band_amplitude(),
+            dt=self.dt,
+            error_names=plant.error_names,
+            error_units=plant.error_units,
+            output_names=plant.output_names,
+            input_names=plant.input_names,
+            input_units=plant.input_units,
+            C_out=C_out,
+            amplitude=self.reference.band_amplitude(),
             switch_times=self.uncertainty.switch_times,
             switch_labels=[self.uncertainty.describe_segment(i + 1) for i in range(len(self.uncertainty.switch_times))],
-            band=band, cutoff_hz=cutoff, roles=self.roles,
+            band=band,
+            cutoff_hz=cutoff,
+            roles=self.roles,
         )
         out = compute_metrics(self.signals, window=None, **common)
         wins = self.default_windows() if windows is None else [self._check_window(w) for w in windows]
@@ -138,8 +157,10 @@ class SimulationResult:
         if not (np.isfinite(t0) and np.isfinite(t1) and t0 < t1):
             raise ConfigError(f"a metrics window must be finite and run forwards (t0 < t1), got [{t0}, {t1}]")
         if t1 <= float(self.t[0]) or t0 >= self.duration:
-            raise ConfigError(f"the metrics window [{t0:g}, {t1:g}] s lies outside the run "
-                              f"[{float(self.t[0]):g}, {self.duration:g}] s")
+            raise ConfigError(
+                f"the metrics window [{t0:g}, {t1:g}] s lies outside the run "
+                f"[{float(self.t[0]):g}, {self.duration:g}] s"
+            )
         return t0, t1
 
     # ------------------------------------------------------------- exports
@@ -147,7 +168,10 @@ class SimulationResult:
         """All signals as a pandas DataFrame, one column per named component (SI units)."""
         plant = self.design.plant
         names_for = {
-            "x": plant.error_names, "x_m": plant.error_names, "e": plant.error_names, "r": plant.output_names,
+            "x": plant.error_names,
+            "x_m": plant.error_names,
+            "e": plant.error_names,
+            "r": plant.output_names,
         }
         cols: dict[str, np.ndarray] = {"t": self.t}
         order = [k for k in LOOP_SIGNALS if k in self.signals] + [k for k in self.signals if k not in LOOP_SIGNALS]
@@ -164,12 +188,18 @@ class SimulationResult:
                 comp = tuple(str(i) for i in range(arr.shape[1]))
             for i, cname in enumerate(comp):
                 cols[f"{key}_{cname}"] = arr[:, i]
-        import pandas as pd      # on first use (0.3 s to import)
+        import pandas as pd  # on first use (0.3 s to import)
 
         return pd.DataFrame(cols)
 
-    def plot(self, kind: str = "all", *, compare: Mapping[str, SimulationResult] | None = None,
-             window: tuple[float, float] | None = None, zoom: tuple[float, float] | None = None) -> Any:
+    def plot(
+        self,
+        kind: str = "all",
+        *,
+        compare: Mapping[str, SimulationResult] | None = None,
+        window: tuple[float, float] | None = None,
+        zoom: tuple[float, float] | None = None,
+    ) -> Any:
         """Figures in the style of the paper's Figs 4-6.
 
         Arguments:
@@ -187,8 +217,14 @@ class SimulationResult:
             raise ConfigError(f"unknown plot kind {kind!r}; choose from {sorted(makers)} or 'all'")
         return makers[kind](runs, window=window, zoom=zoom)
 
-    def save(self, out_dir: str | Path, *, figures: bool = True, metrics: dict | None = None,
-             windows: Sequence[tuple[float, float]] | None = None) -> Path:
+    def save(
+        self,
+        out_dir: str | Path,
+        *,
+        figures: bool = True,
+        metrics: dict | None = None,
+        windows: Sequence[tuple[float, float]] | None = None,
+    ) -> Path:
         """Write metrics.json, trajectory.csv, the figures, config.toml (when known) and run.json.
 
         ``outputs.json`` lists what was written; files that a previous save into the same
@@ -211,9 +247,15 @@ class SimulationResult:
         if self.config is not None:
             write_toml(out / "config.toml", self.config)
             written.append("config.toml")
-        write_json(out / "run.json", run_metadata(self.seed, plant=self.design.plant.summary(),
-                                                  design=self.design.summary(),
-                                                  uncertainty=self.uncertainty.summary()))
+        write_json(
+            out / "run.json",
+            run_metadata(
+                self.seed,
+                plant=self.design.plant.summary(),
+                design=self.design.summary(),
+                uncertainty=self.uncertainty.summary(),
+            ),
+        )
         if figures:
             for name, fig in self.plot("all").items():
                 written.append(save_figure(fig, out / f"{name}.png", dpi=120))
@@ -243,8 +285,9 @@ class BatchResult:
 
     def __getitem__(self, i: int) -> SimulationResult:
         sig = {k: v[i] for k, v in self.signals.items()}
-        return SimulationResult(sig, self.design, self.uncertainties[i], self.reference, self.dt, self.seeds[i],
-                                roles=self.roles)
+        return SimulationResult(
+            sig, self.design, self.uncertainties[i], self.reference, self.dt, self.seeds[i], roles=self.roles
+        )
 
     def __iter__(self) -> Iterator[SimulationResult]:
         return (self[i] for i in range(len(self)))

@@ -64,19 +64,28 @@ class Sensors(eqx.Module):
     delay: float = eqx.field(static=True)
     delay_on: str = eqx.field(static=True)
 
-    def __init__(self, noise_std: float | Sequence[float] | None = None, *, bandwidth_hz: float = 10.0,
-                 delay: float = 0.0, delay_on: Literal["measurement", "command"] = "command", n_p: int | None = None
-                 ) -> None:
+    def __init__(
+        self,
+        noise_std: float | Sequence[float] | None = None,
+        *,
+        bandwidth_hz: float = 10.0,
+        delay: float = 0.0,
+        delay_on: Literal["measurement", "command"] = "command",
+        n_p: int | None = None,
+    ) -> None:
         if n_p is not None and (isinstance(n_p, bool) or not isinstance(n_p, (int, np.integer)) or n_p < 1):
             raise ConfigError(f"Sensors n_p (the plant's state count) must be a positive integer, got {n_p!r:.40}")
-        if noise_std is not None and (isinstance(noise_std, (bool, str, bytes)) or (
-                isinstance(noise_std, (list, tuple)) and any(isinstance(v, (bool, str, bytes)) for v in noise_std))):
+        if noise_std is not None and (
+            isinstance(noise_std, (bool, str, bytes))
+            or (isinstance(noise_std, (list, tuple)) and any(isinstance(v, (bool, str, bytes)) for v in noise_std))
+        ):
             raise ConfigError(f"sensor noise_std must be a number or one number per plant state, got {noise_std!r}")
         try:
             std = np.zeros(n_p or 1) if noise_std is None else np.atleast_1d(np.asarray(noise_std, dtype=float))
         except (TypeError, ValueError):
-            raise ConfigError(f"sensor noise_std must be a number or one number per plant state, "
-                              f"got {noise_std!r}") from None
+            raise ConfigError(
+                f"sensor noise_std must be a number or one number per plant state, got {noise_std!r}"
+            ) from None
         if n_p is not None and std.shape == (1,) and n_p > 1:
             std = np.repeat(std, n_p)
         if std.ndim != 1 or (n_p is not None and std.shape != (n_p,)):
@@ -84,8 +93,11 @@ class Sensors(eqx.Module):
         if not np.all(np.isfinite(std)) or np.any(std < 0):
             raise ConfigError(f"sensor noise_std must be finite and >= 0, got {std.tolist()}")
         for name, value in (("bandwidth_hz", bandwidth_hz), ("delay", delay)):
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-                    or not math.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.floating, np.integer))
+                or not math.isfinite(value)
+            ):
                 raise ConfigError(f"sensor {name} must be a finite number, got {value!r}")
         if bandwidth_hz <= 0:
             raise ConfigError(f"sensor bandwidth_hz must be positive, got {bandwidth_hz}")
@@ -132,5 +144,10 @@ class Sensors(eqx.Module):
         return a * previous + math.sqrt(1.0 - a * a) * self.noise_std * w
 
     def summary(self) -> dict:
-        return {"kind": "Sensors", "noise_std": np.asarray(self.noise_std).tolist(), "bandwidth_hz": self.bandwidth_hz,
-                "delay": self.delay, "delay_on": self.delay_on}
+        return {
+            "kind": "Sensors",
+            "noise_std": np.asarray(self.noise_std).tolist(),
+            "bandwidth_hz": self.bandwidth_hz,
+            "delay": self.delay,
+            "delay_on": self.delay_on,
+        }

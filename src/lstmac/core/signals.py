@@ -18,9 +18,9 @@ LOOP_SIGNALS = ("t", "x", "x_m", "e", "r", "u_bl", "u_cmd", "u", "f", "f_hat", "
 class Role(str, enum.Enum):
     """What a signal of a component is."""
 
-    CONTROL = "control"      #: summed into the commanded input
-    ESTIMATE = "estimate"    #: an estimate of f, summed into ``f_hat``
-    INTERNAL = "internal"    #: recorded only
+    CONTROL = "control"  #: summed into the commanded input
+    ESTIMATE = "estimate"  #: an estimate of f, summed into ``f_hat``
+    INTERNAL = "internal"  #: recorded only
 
 
 def control_parts(roles: Mapping[str, Role]) -> tuple[str, ...]:

@@ -45,17 +45,26 @@ from lstmac._jax import Array, batch_devices, jax, jnp, replicate, shard_batch, 
 from lstmac._threads import run_concurrently
 from lstmac.core.actuator import Actuator, IdealActuator
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.core.component import Component, Context, LoopModel, Truth
 from lstmac.core.budget import check_bytes, check_seed, check_steps, gib, memory_budget
 from lstmac.core.command import Reference, Step
+from lstmac.core.component import Component, Context, LoopModel, Truth
 from lstmac.core.result import BatchResult, SimulationResult
 from lstmac.core.sensors import NOISE_KEY, Sensors
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.solvers import RK4, Solver
 from lstmac.core.uncertainty import Uncertainty
 
-__all__ = ["ClosedLoop", "Simulator", "SIGNALS", "LOOP_SIGNALS", "Runs", "RolloutFn", "Trajectory", "execute",
-           "steps_for"]
+__all__ = [
+    "ClosedLoop",
+    "Simulator",
+    "SIGNALS",
+    "LOOP_SIGNALS",
+    "Runs",
+    "RolloutFn",
+    "Trajectory",
+    "execute",
+    "steps_for",
+]
 
 PyTree = Any
 
@@ -91,15 +100,15 @@ class Runs(NamedTuple):
     ``(continuous, discrete)`` initial states (``component.init(key)``).
     """
 
-    starts: Array      # (S,) segment start times (padded with +inf)
-    fn_ids: Array      # (S,) index into the function table
-    gains: Array       # (S,) per-segment gain
-    scale: Array       # () global scale
-    K_lin: Array       # (m, n_p) matched linear term (Remark 1)
-    x_p0: Array        # (n_p,) initial plant state
-    u0: Array          # (m,) actuator position before t = 0
-    init: tuple        # per component (continuous, discrete) initial states
-    sensor_key: Array | None = None   # PRNG key of the sensor noise (noisy sensors only)
+    starts: Array  # (S,) segment start times (padded with +inf)
+    fn_ids: Array  # (S,) index into the function table
+    gains: Array  # (S,) per-segment gain
+    scale: Array  # () global scale
+    K_lin: Array  # (m, n_p) matched linear term (Remark 1)
+    x_p0: Array  # (n_p,) initial plant state
+    u0: Array  # (m,) actuator position before t = 0
+    init: tuple  # per component (continuous, discrete) initial states
+    sensor_key: Array | None = None  # PRNG key of the sensor noise (noisy sensors only)
 
     def take(self, i: Any) -> Runs:
         """Run ``i`` of a batch whose every field has a leading run axis (the runs of
@@ -163,8 +172,19 @@ def _rollout(
             x_p = x_p + noise
         return jnp.concatenate([x_p, x[n_p:]])
 
-    def evaluate(y: PyTree, discs: tuple, tau: Array, t_mid: Array, k: Array, a_prev: Array,
-                 flags: tuple[Array, Array], fn: Any, gain: Array, meas: tuple, late_seg: Any = None):
+    def evaluate(
+        y: PyTree,
+        discs: tuple,
+        tau: Array,
+        t_mid: Array,
+        k: Array,
+        a_prev: Array,
+        flags: tuple[Array, Array],
+        fn: Any,
+        gain: Array,
+        meas: tuple,
+        late_seg: Any = None,
+    ):
         x_true, x_m, conts = y[0], y[1], y[2]
         x = measure(x_true, meas)
         e = x - x_m
@@ -172,8 +192,11 @@ def _rollout(
         r = loop.reference(tau, t_mid)
         f = true_f(fn, gain, x_true, tau)
         # the segment active `late` steps ago, evaluated here (the references told of a switch late)
-        f_late = None if late_seg is None else _active_f(loop, run, late_seg[0], late_seg[1])(
-            lambda fl, _: fl(x_true[:n_p], tau), None)
+        f_late = (
+            None
+            if late_seg is None
+            else _active_f(loop, run, late_seg[0], late_seg[1])(lambda fl, _: fl(x_true[:n_p], tau), None)
+        )
         u_bl = -(loop.K @ x)
         ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f, None, None, f_late)
         sig: dict[str, Array] = {}
@@ -188,8 +211,8 @@ def _rollout(
                     estimates.append(out[name])
             sig.update(out)
             dconts.append(dc)
-        u_cmd = sum(parts[1:], parts[0])                                          # eq 13: u_bl + every CONTROL
-        f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m        # the sum of the ESTIMATEs
+        u_cmd = sum(parts[1:], parts[0])  # eq 13: u_bl + every CONTROL
+        f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m  # the sum of the ESTIMATEs
         return x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts)
 
     def true_f(fn: Any, gain: Array, x_true: Array, tau: Array) -> Array:
@@ -210,8 +233,8 @@ def _rollout(
             Bmr = loop.B_m @ r
             dx, dxm = loop.A @ x + loop.B @ (u + f) + Bmr, loop.A_m @ x_m + Bmr
         else:
-            dx = ABBm @ jnp.concatenate([x, u + f, r])      # A x + B (u + f) + B_m r
-            dxm = AmBm @ jnp.concatenate([x_m, r])          # A_m x_m + B_m r
+            dx = ABBm @ jnp.concatenate([x, u + f, r])  # A x + B (u + f) + B_m r
+            dxm = AmBm @ jnp.concatenate([x_m, r])  # A_m x_m + B_m r
         if measured:
             dx = dx + A_int @ (x_meas[:n_p] - x[:n_p])
         if lag:
@@ -222,8 +245,9 @@ def _rollout(
         def branch(ops: tuple) -> tuple:
             y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg = ops
             t_mid = t + 0.5 * dt
-            x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(y, discs, t, t_mid, k, a_prev, flags,
-                                                                               fn, gain, meas, late_seg)
+            x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(
+                y, discs, t, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
+            )
             # a command delay hands the actuator the command of d steps ago, held over the step
             a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd if u_late is None else u_late, a_prev, dt)
             k1 = derivative(y, x_meas, x_m, r, a_k, f, dconts)
@@ -236,15 +260,28 @@ def _rollout(
                     xmeas_c, xmc, rc = measure(yc[0], meas), yc[1], loop.reference(tc, t_mid)
                     uc, fc, dc = u_cmd, true_f(fn, gain, yc[0], tc), dconts
                 else:
-                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(yc, discs, tc, t_mid, k, a_prev, flags,
-                                                                           fn, gain, meas, late_seg)
+                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(
+                        yc, discs, tc, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
+                    )
                 ac = loop.actuator.stage(uc if u_late is None else u_late, a_k, c * dt)
                 return derivative(yc, xmeas_c, xmc, rc, ac, fc, dc)
 
             y_new = solver.advance(stage, y, k1, dt)
-            rec = {"t": t, "segment": seg, "x": x, "x_m": x_m, "e": e, "r": r, "u_bl": u_bl, "u_cmd": u_cmd,
-                   "u": a_k if not lag else y[3], "f": f, "f_hat": f_hat, "rate_sat": rate_flag,
-                   "mag_sat": mag_flag}
+            rec = {
+                "t": t,
+                "segment": seg,
+                "x": x,
+                "x_m": x_m,
+                "e": e,
+                "r": r,
+                "u_bl": u_bl,
+                "u_cmd": u_cmd,
+                "u": a_k if not lag else y[3],
+                "f": f,
+                "f_hat": f_hat,
+                "rate_sat": rate_flag,
+                "mag_sat": mag_flag,
+            }
             for name, val in sig.items():
                 rec.setdefault(name, val)
             # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
@@ -274,12 +311,12 @@ def _rollout(
             # (the plant, the reference model, every component, the actuator, the delay lines); the
             # values are the same
             cut = (k % truncate) == 0
-            y, discs, a_prev, real = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a),
-                                                  (y, discs, a_prev, real))
+            y, discs, a_prev, real = jax.tree.map(
+                lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), (y, discs, a_prev, real)
+            )
         if detach:
             # the detached components' own states carry no gradient from one step to the next
-            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])),
-                 *y[3:])
+            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])), *y[3:])
             discs = tuple(jax.lax.stop_gradient(d) if j in detach else d for j, d in enumerate(discs))
         t = k * dt
         x_true, x_m, conts = y[0], y[1], y[2]
@@ -306,11 +343,29 @@ def _rollout(
         # f_true is not known before the segment is chosen: sample() sees zeros there
         truth = None
         if any(comp.reads_truth for comp in comps):
-            truth = Truth(x_true, x_m, y[3] if lag else None,
-                          None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
-                          _active_f(loop, run, *(late_seg if late else (seg, gain))))
-        ctx = Context(t, x, x_m, x - x_m, x[:n_p], loop.reference(t, t + 0.5 * dt), k, -(loop.K @ x), a_prev,
-                      flags[0], flags[1], zeros_m, truth, y[3] if lag else a_prev)
+            truth = Truth(
+                x_true,
+                x_m,
+                y[3] if lag else None,
+                None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
+                _active_f(loop, run, *(late_seg if late else (seg, gain))),
+            )
+        ctx = Context(
+            t,
+            x,
+            x_m,
+            x - x_m,
+            x[:n_p],
+            loop.reference(t, t + 0.5 * dt),
+            k,
+            -(loop.K @ x),
+            a_prev,
+            flags[0],
+            flags[1],
+            zeros_m,
+            truth,
+            y[3] if lag else a_prev,
+        )
         discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
@@ -388,7 +443,7 @@ def _unpack(rows: Any, layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[
     col = 0
     for name, shape in layout:
         width = math.prod(shape) if shape else 1
-        block = rows[..., col:col + width]
+        block = rows[..., col : col + width]
         out[name] = block.reshape(rows.shape[:-1] + shape) if shape else block[..., 0]
         if name == "segment":
             out[name] = out[name].astype("int64")
@@ -423,7 +478,7 @@ class Trajectory(eqx.Module):
         for nm, shape in self.layout:
             width = math.prod(shape) if shape else 1
             if nm == name:
-                return _unpack(self.rows[..., col:col + width], ((nm, shape),))[nm]
+                return _unpack(self.rows[..., col : col + width], ((nm, shape),))[nm]
             col += width
         raise KeyError(f"signal {name!r} was not recorded; recorded: {', '.join(self.names)}")
 
@@ -455,11 +510,11 @@ class RolloutFn(eqx.Module):
     record: tuple[str, ...] | None = eqx.field(static=True)
     extrema: tuple[str, ...] = eqx.field(static=True)
     layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
-    mode: str = eqx.field(static=True)       # "single", "vmap" or "map"
-    axes: Any = eqx.field(static=True)       # a Runs of 0 / None per field (vmap mode)
-    truncate: int = eqx.field(static=True, default=0)   # steps per window of truncated backpropagation (0: none)
-    detach: tuple[int, ...] = eqx.field(static=True, default=())   # components whose state carries no gradient
-    sampling: str = eqx.field(static=True, default="stage")         # "stage" or "step" (Simulator's sampling)
+    mode: str = eqx.field(static=True)  # "single", "vmap" or "map"
+    axes: Any = eqx.field(static=True)  # a Runs of 0 / None per field (vmap mode)
+    truncate: int = eqx.field(static=True, default=0)  # steps per window of truncated backpropagation (0: none)
+    detach: tuple[int, ...] = eqx.field(static=True, default=())  # components whose state carries no gradient
+    sampling: str = eqx.field(static=True, default="stage")  # "stage" or "step" (Simulator's sampling)
 
     @property
     def batched(self) -> bool:
@@ -470,8 +525,10 @@ class RolloutFn(eqx.Module):
         comps = tuple(components)
         old = self.loop.components
         if len(comps) != len(old) or any(type(a) is not type(b) or a.signals != b.signals for a, b in zip(comps, old)):
-            raise ConfigError("a rollout function's components can only be replaced by components of the same kinds, "
-                              f"got {[type(c).__name__ for c in comps]} for {[type(c).__name__ for c in old]}")
+            raise ConfigError(
+                "a rollout function's components can only be replaced by components of the same kinds, "
+                f"got {[type(c).__name__ for c in comps]} for {[type(c).__name__ for c in old]}"
+            )
         return eqx.tree_at(lambda f: f.loop.components, self, comps)
 
     def __call__(self, runs: Runs, components: Sequence[Component] | None = None) -> Trajectory:
@@ -479,8 +536,19 @@ class RolloutFn(eqx.Module):
         loop = fn.loop
 
         def one(r: Runs, batched: bool) -> tuple:
-            return _rollout(loop, r, self.n_steps, self.dt, self.solver, self.record, self.extrema, batched,
-                            self.truncate, self.detach, self.sampling)
+            return _rollout(
+                loop,
+                r,
+                self.n_steps,
+                self.dt,
+                self.solver,
+                self.record,
+                self.extrema,
+                batched,
+                self.truncate,
+                self.detach,
+                self.sampling,
+            )
 
         if self.mode == "single":
             rows, ext, bad = one(runs, False)
@@ -498,6 +566,7 @@ def _call(fn: RolloutFn, runs: Runs, components: tuple | None) -> Trajectory:
 
 def _full_batch(runs: Runs, axes: Runs, size: int) -> Runs:
     """Broadcast the shared (axis None) fields of a batch to a leading run axis."""
+
     def expand(ax: Any, sub: Any) -> Any:
         if ax == 0:
             return sub
@@ -508,14 +577,16 @@ def _full_batch(runs: Runs, axes: Runs, size: int) -> Runs:
 
 def _take(runs: Runs, axes: Any, idx: np.ndarray) -> Runs:
     """The runs ``idx`` of a batch (fields without a run axis are shared)."""
+
     def pick(ax: Any, sub: Any) -> Any:
         return sub if ax is None else jax.tree.map(lambda a: a[idx], sub)
 
     return jax.tree.map(pick, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
 
 
-def execute(fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *,
-            device: Any = None) -> Trajectory:
+def execute(
+    fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *, device: Any = None
+) -> Trajectory:
     """Run a rollout function (jitted), spreading a batch over the devices.
 
     The one batching strategy of lstmac: a single run runs as it is; a batch with one
@@ -662,17 +733,28 @@ class Simulator:
         if sampling not in SAMPLINGS:
             raise ConfigError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, got {sampling!r}")
         if not isinstance(design, ClosedLoopDesign):
-            raise ConfigError(f"Simulator needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)), "
-                              f"got {type(design).__name__}")
-        for name, value, kind in (("actuator", actuator, Actuator), ("reference", reference, Reference),
-                                  ("solver", solver, Solver), ("sensors", sensors, Sensors)):
+            raise ConfigError(
+                f"Simulator needs a ClosedLoopDesign (ClosedLoopDesign.from_plant(...)), got {type(design).__name__}"
+            )
+        for name, value, kind in (
+            ("actuator", actuator, Actuator),
+            ("reference", reference, Reference),
+            ("solver", solver, Solver),
+            ("sensors", sensors, Sensors),
+        ):
             if value is not None and not isinstance(value, kind):
                 raise ConfigError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
         if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
             raise ConfigError(f"dt must be a number of seconds, got {dt!r}")
-        if components is None or isinstance(components, (Component, str, bytes)) or not isinstance(components, Iterable):
-            raise ConfigError("components must be a list of lstmac Components (an empty list for the baseline "
-                              f"alone), got {components!r:.80}")
+        if (
+            components is None
+            or isinstance(components, (Component, str, bytes))
+            or not isinstance(components, Iterable)
+        ):
+            raise ConfigError(
+                "components must be a list of lstmac Components (an empty list for the baseline "
+                f"alone), got {components!r:.80}"
+            )
         self.design = design
         self.components = tuple(components)
         self.actuator = actuator if actuator is not None else IdealActuator()
@@ -683,25 +765,30 @@ class Simulator:
         self.sampling = str(sampling)
         lag = float(self.actuator.lag)
         if 0 < lag < self.dt / 2:
-            raise ConfigError(f"the actuator lag {lag:g} s is shorter than half the step ({self.dt:g} s): the "
-                              "explicit solver cannot integrate it; use a smaller dt or lag = 0")
+            raise ConfigError(
+                f"the actuator lag {lag:g} s is shorter than half the step ({self.dt:g} s): the "
+                "explicit solver cannot integrate it; use a smaller dt or lag = 0"
+            )
         if sensors is not None:
             sensors.check(design.plant.n_p)
             sensors.delay_steps(self.dt)
         model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt, self.sampling)
-        self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp
-                                for comp in self.components)
+        self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp for comp in self.components)
         #: what the components that plan their runs (``clairvoyant``) reported in the last rollout_fn
         self.plan_reports: list[Any] = []
         self._loops: dict[tuple, ClosedLoop] = {}
         self._probed: set[Any] = set()
         steps_for(self.dt, self.dt)
         if self.reference.amplitude.shape != (design.plant.s,):
-            raise ConfigError(f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}")
+            raise ConfigError(
+                f"the command has {self.reference.amplitude.shape[0]} outputs, the plant has {design.plant.s}"
+            )
         lates = sorted({comp.late_truth for comp in self.components if isinstance(comp, Component) and comp.late_truth})
         if len(lates) > 1:
-            raise ConfigError(f"the components are told of the switches {' and '.join(map(str, lates))} samples late: "
-                              "one loop carries one delay of the truth (give them the same late)")
+            raise ConfigError(
+                f"the components are told of the switches {' and '.join(map(str, lates))} samples late: "
+                "one loop carries one delay of the truth (give them the same late)"
+            )
         names: dict[str, str] = {name: "the loop" for name in LOOP_SIGNALS}
         for comp in self.components:
             if not isinstance(comp, Component):
@@ -709,8 +796,10 @@ class Simulator:
             comp.check(design)
             built_for = comp.sample_time()
             if built_for is not None and abs(float(built_for) - self.dt) > 1e-12 * max(1.0, self.dt):
-                raise ConfigError(f"{type(comp).__name__} was built for dt = {float(built_for):g} s, and this "
-                                  f"simulator steps dt = {self.dt:g} s: build it with dt={self.dt:g}")
+                raise ConfigError(
+                    f"{type(comp).__name__} was built for dt = {float(built_for):g} s, and this "
+                    f"simulator steps dt = {self.dt:g} s: build it with dt={self.dt:g}"
+                )
             for sig in comp.signals:
                 if sig in names:
                     raise ConfigError(f"{names[sig]} and {type(comp).__name__} both emit {sig!r}")
@@ -727,9 +816,19 @@ class Simulator:
             return cached
         d = self.design
         loop = ClosedLoop(
-            A=jnp.asarray(d.A), B=jnp.asarray(d.B), B_m=jnp.asarray(d.B_m), A_m=jnp.asarray(d.A_m),
-            K=jnp.asarray(d.K), components=self.components, actuator=self.actuator, reference=self.reference,
-            sensors=self.sensors, table=table, n_p=d.plant.n_p, m=d.plant.m, has_linear=has_linear,
+            A=jnp.asarray(d.A),
+            B=jnp.asarray(d.B),
+            B_m=jnp.asarray(d.B_m),
+            A_m=jnp.asarray(d.A_m),
+            K=jnp.asarray(d.K),
+            components=self.components,
+            actuator=self.actuator,
+            reference=self.reference,
+            sensors=self.sensors,
+            table=table,
+            n_p=d.plant.n_p,
+            m=d.plant.m,
+            has_linear=has_linear,
         )
         self._loops[(table, has_linear)] = loop
         return loop
@@ -746,8 +845,13 @@ class Simulator:
         """
         return _init_states(self.components, key)
 
-    def _inputs(self, uncertainties: Sequence[Uncertainty], keys: Sequence[Array], x_p0: np.ndarray | None,
-                u0: np.ndarray | None) -> tuple[ClosedLoop, Runs, Runs]:
+    def _inputs(
+        self,
+        uncertainties: Sequence[Uncertainty],
+        keys: Sequence[Array],
+        x_p0: np.ndarray | None,
+        u0: np.ndarray | None,
+    ) -> tuple[ClosedLoop, Runs, Runs]:
         """Loop and per-run inputs.  ``axes`` marks the batched fields (0) of a batch;
         the schedule fields are shared (None) when every run has the same schedule."""
         table: dict[Any, int] = {}
@@ -779,12 +883,20 @@ class Simulator:
         a0 = np.zeros(m) if u0 is None else _vector("u0", u0, m)
         batched = len(uncertainties) > 1
         noisy = self.sensors is not None and self.sensors.noisy
-        sensor_keys = (_noise_keys(jnp.asarray(np.stack([np.asarray(k) for k in keys]))) if noisy else None)
+        sensor_keys = _noise_keys(jnp.asarray(np.stack([np.asarray(k) for k in keys]))) if noisy else None
         if not batched:
             sc = schedules[0]
-            run = Runs(jnp.asarray(sc.starts), jnp.asarray(sc.fn_ids), jnp.asarray(sc.gains),
-                       jnp.asarray(uncertainties[0].scale), jnp.asarray(lin[0]), jnp.asarray(x0), jnp.asarray(a0),
-                       self.init_states(keys[0]), None if sensor_keys is None else sensor_keys[0])
+            run = Runs(
+                jnp.asarray(sc.starts),
+                jnp.asarray(sc.fn_ids),
+                jnp.asarray(sc.gains),
+                jnp.asarray(uncertainties[0].scale),
+                jnp.asarray(lin[0]),
+                jnp.asarray(x0),
+                jnp.asarray(a0),
+                self.init_states(keys[0]),
+                None if sensor_keys is None else sensor_keys[0],
+            )
             axes = Runs(None, None, None, None, None, None, None, None, None)
         else:
             if same:
@@ -794,10 +906,17 @@ class Simulator:
                 starts = jnp.asarray(np.stack([pad(sc.starts, np.inf) for sc in schedules]))
                 ids = jnp.asarray(np.stack([pad(sc.fn_ids, 0) for sc in schedules]).astype(int))
                 gains = jnp.asarray(np.stack([pad(sc.gains, 0.0) for sc in schedules]))
-            run = Runs(starts, ids, gains, jnp.asarray([u.scale for u in uncertainties]),
-                       jnp.asarray(np.stack(lin)), jnp.asarray(x0), jnp.asarray(a0),
-                       _init_states_batch(self.components, jnp.asarray(np.stack([np.asarray(k) for k in keys]))),
-                       sensor_keys)
+            run = Runs(
+                starts,
+                ids,
+                gains,
+                jnp.asarray([u.scale for u in uncertainties]),
+                jnp.asarray(np.stack(lin)),
+                jnp.asarray(x0),
+                jnp.asarray(a0),
+                _init_states_batch(self.components, jnp.asarray(np.stack([np.asarray(k) for k in keys]))),
+                sensor_keys,
+            )
             ax = None if same else 0
             axes = Runs(ax, ax, ax, 0, 0, None, None, 0, None if sensor_keys is None else 0)
         return self._loop(tuple(table), any(u.linear is not None for u in uncertainties)), run, axes
@@ -810,25 +929,35 @@ class Simulator:
             if seg.fn in self._probed:
                 return
         except TypeError:
-            raise ConfigError(f"uncertainty '{unc.name}' {unc.describe_segment(i)}: its function must be hashable "
-                              f"(a plain function or an ExpressionFunction), got {type(seg.fn).__name__}") from None
+            raise ConfigError(
+                f"uncertainty '{unc.name}' {unc.describe_segment(i)}: its function must be hashable "
+                f"(a plain function or an ExpressionFunction), got {type(seg.fn).__name__}"
+            ) from None
         n_p, m = self.design.plant.n_p, self.design.plant.m
         where = f"uncertainty '{unc.name}' {unc.describe_segment(i)}"
         if not callable(seg.fn):
             raise ConfigError(f"{where}: its function is not callable ({type(seg.fn).__name__})")
         try:
-            out = jax.eval_shape(seg.fn, jax.ShapeDtypeStruct((n_p,), jnp.float64), jax.ShapeDtypeStruct((), jnp.float64))
+            out = jax.eval_shape(
+                seg.fn, jax.ShapeDtypeStruct((n_p,), jnp.float64), jax.ShapeDtypeStruct((), jnp.float64)
+            )
         except LstmacError:
             raise
         except Exception as exc:  # noqa: BLE001 - a user's function: any error it raises is reported as its own
-            raise ConfigError(f"{where}: its function f(x_p, t) cannot be traced by JAX with x_p of shape ({n_p},) "
-                              f"and a scalar t ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); it must "
-                              "be written with jax.numpy and return one value per input") from None
+            raise ConfigError(
+                f"{where}: its function f(x_p, t) cannot be traced by JAX with x_p of shape ({n_p},) "
+                f"and a scalar t ({type(exc).__name__}: {' '.join(str(exc).split())[:300]}); it must "
+                "be written with jax.numpy and return one value per input"
+            ) from None
         leaves = jax.tree.leaves(out)
         if len(leaves) != 1 or math.prod(leaves[0].shape) != m or not jnp.issubdtype(leaves[0].dtype, jnp.number):
-            got = "a " + type(out).__name__ if len(leaves) != 1 else f"shape {tuple(leaves[0].shape)} ({leaves[0].dtype})"
-            raise ConfigError(f"{where}: its function returns {got}; it must return {m} number(s), one per plant "
-                              f"input (shape ({m},){' or ()' if m == 1 else ''})")
+            got = (
+                "a " + type(out).__name__ if len(leaves) != 1 else f"shape {tuple(leaves[0].shape)} ({leaves[0].dtype})"
+            )
+            raise ConfigError(
+                f"{where}: its function returns {got}; it must return {m} number(s), one per plant "
+                f"input (shape ({m},){' or ()' if m == 1 else ''})"
+            )
         self._probed.add(seg.fn)
 
     def _state_bytes(self) -> int:
@@ -853,24 +982,38 @@ class Simulator:
             raise ConfigError(
                 f"this rollout would record {n_runs} run(s) x {n_steps + 1} steps x {width} values = {gib(need)}, "
                 f"more than the {gib(budget)} allowed (half of this machine's memory, or LSTMAC_MAX_BYTES): "
-                "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch")
+                "record fewer signals (record=...), shorten the duration, raise dt, or run fewer runs per batch"
+            )
         if self.sensors is not None and self.sensors.delay_steps(self.dt) > n_steps:
-            raise ConfigError(f"the transport delay of {self.sensors.delay:g} s is longer than the run "
-                              f"({n_steps * self.dt:g} s): nothing computed would reach the "
-                              f"{'controllers' if self.sensors.delay_on == 'measurement' else 'actuator'}")
+            raise ConfigError(
+                f"the transport delay of {self.sensors.delay:g} s is longer than the run "
+                f"({n_steps * self.dt:g} s): nothing computed would reach the "
+                f"{'controllers' if self.sensors.delay_on == 'measurement' else 'actuator'}"
+            )
         extra_bytes = extra_iters = 0
         for comp in self.components:
             b, it = comp.footprint(n_steps)
             extra_bytes, extra_iters = extra_bytes + int(b), extra_iters + int(it)
-        check_steps(n_runs * (n_steps + 1 + extra_iters),
-                    f"this rollout: {n_runs} run(s) x ({n_steps + 1} steps"
-                    + (f" + {extra_iters:.3g} inner iterations of the components" if extra_iters else "") + ")",
-                    hint="shorten the duration, raise dt, run fewer runs, or lower the components' inner loops")
+        check_steps(
+            n_runs * (n_steps + 1 + extra_iters),
+            f"this rollout: {n_runs} run(s) x ({n_steps + 1} steps"
+            + (f" + {extra_iters:.3g} inner iterations of the components" if extra_iters else "")
+            + ")",
+            hint="shorten the duration, raise dt, run fewer runs, or lower the components' inner loops",
+        )
         per_run = self._state_bytes() + extra_bytes
-        delay = "" if self.sensors is None or not self.sensors.delay else (
-            f", with the {self.sensors.delay:g} s transport delay's buffer of {self.sensors.delay_steps(self.dt)} steps")
-        check_bytes(per_run * n_runs, f"the state of {n_runs} run(s) ({gib(per_run)} per run{delay})",
-                    hint="shorten the transport delay, shrink the components' buffers, or run fewer runs per batch")
+        delay = (
+            ""
+            if self.sensors is None or not self.sensors.delay
+            else (
+                f", with the {self.sensors.delay:g} s transport delay's buffer of {self.sensors.delay_steps(self.dt)} steps"
+            )
+        )
+        check_bytes(
+            per_run * n_runs,
+            f"the state of {n_runs} run(s) ({gib(per_run)} per run{delay})",
+            hint="shorten the transport delay, shrink the components' buffers, or run fewer runs per batch",
+        )
 
     def _check_names(self, names: Sequence[str]) -> None:
         known = (*LOOP_SIGNALS, *self.signal_roles())
@@ -946,8 +1089,11 @@ class Simulator:
             runs = self._planned(runs, uncs, keys, duration, x_p0, u0)
         mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
         if one_run:
-            runs = _full_batch(runs, axes, len(uncs)) if len(uncs) > 1 else jax.tree.map(lambda a: jnp.asarray(a)[None],
-                                                                                       runs)
+            runs = (
+                _full_batch(runs, axes, len(uncs))
+                if len(uncs) > 1
+                else jax.tree.map(lambda a: jnp.asarray(a)[None], runs)
+            )
             mode, axes = "single", Runs(*([None] * len(Runs._fields)))
         if mode == "map":  # lax.map takes every field per run
             runs = _full_batch(runs, axes, len(uncs))
@@ -957,12 +1103,25 @@ class Simulator:
         detach = tuple(sorted({int(j) for j in detach}))
         if any(not 0 <= j < len(self.components) for j in detach):
             raise ConfigError(f"detach names components {list(detach)}, the loop has {len(self.components)}")
-        fn = RolloutFn(loop, self.solver, n_steps, self.dt, rec_names, tuple(extrema), _layout(loop, rec_names), mode,
-                       axes, truncate, detach, self.sampling)
+        fn = RolloutFn(
+            loop,
+            self.solver,
+            n_steps,
+            self.dt,
+            rec_names,
+            tuple(extrema),
+            _layout(loop, rec_names),
+            mode,
+            axes,
+            truncate,
+            detach,
+            self.sampling,
+        )
         return fn, runs
 
-    def _planned(self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float,
-                 x_p0: Any, u0: Any) -> Runs:
+    def _planned(
+        self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float, x_p0: Any, u0: Any
+    ) -> Runs:
         """``runs`` with the discrete state of every planning component computed for each run
         (:meth:`~lstmac.controllers.Component.plan`, with its reports in :attr:`plan_reports`)."""
         self.plan_reports = []
@@ -1001,8 +1160,9 @@ class Simulator:
             ``(records, extremes)``: arrays with a leading run axis when batched.
         """
         uncs = [uncertainty] if isinstance(uncertainty, Uncertainty) else list(uncertainty)
-        fn, runs = self.rollout_fn(uncs, duration=duration, keys=keys, seeds=seeds, record=record, extrema=extrema,
-                                   x_p0=x_p0, u0=u0)
+        fn, runs = self.rollout_fn(
+            uncs, duration=duration, keys=keys, seeds=seeds, record=record, extrema=extrema, x_p0=x_p0, u0=u0
+        )
         if len(uncs) == 1 and fn.batched:
             uncs = uncs * int(jnp.shape(runs.scale)[0])
         traj = execute(fn, runs)
@@ -1021,15 +1181,27 @@ class Simulator:
         """Whether run ``key`` on ``unc`` stays finite for ``n_steps`` steps with the same loop, delay
         included, but no sensor noise (to tell a divergence that the noise causes)."""
         sens = self.sensors
-        quiet = None if not sens.delay else Sensors(None, delay=sens.delay, delay_on=sens.delay_on,
-                                                    n_p=self.design.plant.n_p)
-        sim = Simulator(self.design, self.components, actuator=self.actuator, reference=self.reference, dt=self.dt,
-                        solver=self.solver, sensors=quiet, sampling=self.sampling)
+        quiet = (
+            None
+            if not sens.delay
+            else Sensors(None, delay=sens.delay, delay_on=sens.delay_on, n_p=self.design.plant.n_p)
+        )
+        sim = Simulator(
+            self.design,
+            self.components,
+            actuator=self.actuator,
+            reference=self.reference,
+            dt=self.dt,
+            solver=self.solver,
+            sensors=quiet,
+            sampling=self.sampling,
+        )
         fn, runs = sim.rollout_fn(unc, duration=max(1, n_steps) * self.dt, keys=[key], record=(), x_p0=x_p0, u0=u0)
         return int(execute(fn, runs).diverged_step) < 0
 
-    def _raise_if_diverged(self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool,
-                           noise_free: Any = None) -> None:
+    def _raise_if_diverged(
+        self, bad: np.ndarray, uncs: Sequence[Uncertainty], batched: bool, noise_free: Any = None
+    ) -> None:
         failed = np.nonzero(bad >= 0)[0]
         if failed.size == 0:
             return
@@ -1046,7 +1218,12 @@ class Simulator:
             raise SimulationDiverged(
                 f"simulation diverged: {where}the command r(t) is not finite (inf or NaN) during the step from "
                 f"t = {t0:.4f} s to {t0 + self.dt:.4f} s: check the reference, not the uncertainty",
-                time=t0, step=k, segment=seg, segment_label="reference", run=i if batched else None)
+                time=t0,
+                step=k,
+                segment=seg,
+                segment_label="reference",
+                run=i if batched else None,
+            )
         # with noisy sensors, the same run without the noise tells whether the noise is the cause
         if self.sensors is not None and self.sensors.noisy and noise_free is not None and noise_free(i, k + 1):
             std = ", ".join(f"{v:.3g}" for v in np.asarray(self.sensors.noise_std))
@@ -1054,26 +1231,53 @@ class Simulator:
                 f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step from "
                 f"t = {t0:.4f} s to {t0 + self.dt:.4f} s, and the same run without sensor noise stays finite there: "
                 f"the sensor noise (noise_std = [{std}]) is the cause, not the uncertainty; lower [sensors] noise_std",
-                time=t0, step=k, segment=seg, segment_label="sensor noise", run=i if batched else None)
+                time=t0,
+                step=k,
+                segment=seg,
+                segment_label="sensor noise",
+                run=i if batched else None,
+            )
         raise SimulationDiverged(
             f"simulation diverged: {where}the state became non-finite (inf or NaN) during the step "
             f"from t = {t0:.4f} s to {t0 + self.dt:.4f} s, in uncertainty '{unc.name}' "
             f"{unc.describe_segment(seg)}",
-            time=t0, step=k, segment=seg, segment_label=unc.segments[seg].label, run=i if batched else None,
+            time=t0,
+            step=k,
+            segment=seg,
+            segment_label=unc.segments[seg].label,
+            run=i if batched else None,
         )
 
-    def run(self, uncertainty: Uncertainty, *, duration: float, seed: int = 0, key: Array | None = None,
-            x_p0: np.ndarray | None = None, config: dict | None = None) -> SimulationResult:
+    def run(
+        self,
+        uncertainty: Uncertainty,
+        *,
+        duration: float,
+        seed: int = 0,
+        key: Array | None = None,
+        x_p0: np.ndarray | None = None,
+        config: dict | None = None,
+    ) -> SimulationResult:
         """Simulate one run and return a :class:`~lstmac.SimulationResult`."""
         if not isinstance(uncertainty, Uncertainty):
-            raise ConfigError(f"run() takes one Uncertainty, got {type(uncertainty).__name__} (use run_batch for several)")
-        recs, _ = self.rollout(uncertainty, duration=duration, keys=None if key is None else [key],
-                               seeds=[check_seed(seed)], x_p0=x_p0)
-        return SimulationResult(recs, self.design, uncertainty, self.reference, self.dt, seed, config,
-                                roles=self.signal_roles())
+            raise ConfigError(
+                f"run() takes one Uncertainty, got {type(uncertainty).__name__} (use run_batch for several)"
+            )
+        recs, _ = self.rollout(
+            uncertainty, duration=duration, keys=None if key is None else [key], seeds=[check_seed(seed)], x_p0=x_p0
+        )
+        return SimulationResult(
+            recs, self.design, uncertainty, self.reference, self.dt, seed, config, roles=self.signal_roles()
+        )
 
-    def run_batch(self, uncertainties: Sequence[Uncertainty], *, duration: float, seeds: Sequence[int] | None = None,
-                  record: Sequence[str] | None = None) -> BatchResult:
+    def run_batch(
+        self,
+        uncertainties: Sequence[Uncertainty],
+        *,
+        duration: float,
+        seeds: Sequence[int] | None = None,
+        record: Sequence[str] | None = None,
+    ) -> BatchResult:
         """Simulate a batch (one run per uncertainty) and return a :class:`~lstmac.BatchResult`."""
         uncs = list(uncertainties)
         seeds = [0] * len(uncs) if seeds is None else list(seeds)

@@ -44,7 +44,9 @@ class RK4(Solver):
         k2 = f(_axpy(y, k1, 0.5 * dt), 0.5)
         k3 = f(_axpy(y, k2, 0.5 * dt), 0.5)
         k4 = f(_axpy(y, k3, dt), 1.0)
-        return jax.tree.map(lambda a, b1, b2, b3, b4: a + (dt / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4), y, k1, k2, k3, k4)
+        return jax.tree.map(
+            lambda a, b1, b2, b3, b4: a + (dt / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4), y, k1, k2, k3, k4
+        )
 
 
 class Euler(Solver):

@@ -78,8 +78,9 @@ class ExpressionFunction:
         n = len(self.state_names)
         shape = tuple(getattr(x_p, "shape", ()))
         if not shape or shape[-1] < n:  # (JAX would clamp a missing index silently)
-            raise ConfigError(f"{self.where}: the state needs at least {n} entries ({', '.join(self.state_names)}), "
-                              f"got shape {shape}")
+            raise ConfigError(
+                f"{self.where}: the state needs at least {n} entries ({', '.join(self.state_names)}), got shape {shape}"
+            )
 
     def __call__(self, x_p: Array, t: Array) -> Array:
         self._check_state(x_p)
@@ -100,8 +101,11 @@ class ExpressionFunction:
         for i, name in enumerate(self.state_names):
             env[name] = x_p[..., i]
             env[f"x{i + 1}"] = x_p[..., i]
-        outs = [np.asarray(compile_expression(src, names, self._label(i), "numpy")(**env), dtype=float)
-                + np.zeros(x_p.shape[:-1]) for i, src in enumerate(self.sources)]
+        outs = [
+            np.asarray(compile_expression(src, names, self._label(i), "numpy")(**env), dtype=float)
+            + np.zeros(x_p.shape[:-1])
+            for i, src in enumerate(self.sources)
+        ]
         return np.stack(outs, axis=-1)
 
     @property
@@ -175,12 +179,16 @@ class Uncertainty:
         for i, seg in enumerate(segs):
             if not isinstance(seg, Segment):
                 raise ConfigError(f"uncertainty segment {i} must be a Segment, got {type(seg).__name__}")
-            start, end = _number(f"uncertainty segment {i}: start", seg.start), _number(f"uncertainty segment {i}: end", seg.end)
+            start, end = (
+                _number(f"uncertainty segment {i}: start", seg.start),
+                _number(f"uncertainty segment {i}: end", seg.end),
+            )
             if not math.isfinite(start):
                 raise ConfigError(f"uncertainty segment {i}: start must be a finite time, got {start}")
             if math.isnan(end) or (end == math.inf and i + 1 < len(segs)) or end == -math.inf:
-                raise ConfigError(f"uncertainty segment {i}: end must be a finite time (inf only for the last "
-                                  f"segment), got {end}")
+                raise ConfigError(
+                    f"uncertainty segment {i}: end must be a finite time (inf only for the last segment), got {end}"
+                )
             _number(f"uncertainty segment {i}: gain", seg.gain, finite=True)
         if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
             raise ConfigError(f"the number of inputs m must be a positive integer, got {m!r}")
@@ -226,13 +234,15 @@ class Uncertainty:
         if isinstance(state_names, str):
             raise ConfigError(f"state_names must be a list of names, got the string {state_names!r}")
         if isinstance(pieces, (str, bytes)):
-            raise ConfigError(f"uncertainty pieces must be a list of (start, end, expression), got the string "
-                              f"{pieces!r:.60}")
+            raise ConfigError(
+                f"uncertainty pieces must be a list of (start, end, expression), got the string {pieces!r:.60}"
+            )
         try:
             items = list(pieces)
         except TypeError:
-            raise ConfigError(f"uncertainty pieces must be a list of (start, end, expression), "
-                              f"got {type(pieces).__name__}") from None
+            raise ConfigError(
+                f"uncertainty pieces must be a list of (start, end, expression), got {type(pieces).__name__}"
+            ) from None
         segs = []
         for i, piece in enumerate(items):
             if isinstance(piece, (str, bytes)) or not isinstance(piece, Sequence) or len(piece) != 3:
@@ -245,8 +255,10 @@ class Uncertainty:
             elif isinstance(expr, Sequence) and all(isinstance(e, str) for e in expr):
                 sources = tuple(expr)
             else:
-                raise ConfigError(f"uncertainty segment {i}: the expression must be a string (or a list of "
-                                  f"{m} strings), got {expr!r:.60}")
+                raise ConfigError(
+                    f"uncertainty segment {i}: the expression must be a string (or a list of "
+                    f"{m} strings), got {expr!r:.60}"
+                )
             if len(sources) != m:
                 raise ConfigError(f"uncertainty segment {i}: expected {m} expression(s), got {len(sources)}")
             fn = ExpressionFunction(sources, tuple(state_names), where=f"uncertainty segment {i} [{start}, {end})")
@@ -382,7 +394,7 @@ def wing_rock_expression(coefficients: Sequence[float], l_delta: float = WING_RO
 
 def _w(*scales: float) -> tuple[float, ...]:
     """W* with each coefficient multiplied by its scale (rounded to 6 significant digits)."""
-    return tuple(float(f"{k * w:.6g}") + 0.0 for k, w in zip(scales, WING_ROCK_W))   # + 0.0: no -0.0
+    return tuple(float(f"{k * w:.6g}") + 0.0 for k, w in zip(scales, WING_ROCK_W))  # + 0.0: no -0.0
 
 
 def _all(k: float) -> tuple[float, ...]:
@@ -394,44 +406,46 @@ _ZERO = (0.0,) * 6
 #: wing-rock-train (60 s): coefficient sets W per segment.  Switch times 4, 9, 15, 19, 25, 34, 39, 46,
 #: 55 s: none is a switch of wing-rock-test or a transition of the preset's command (1, 11, 21, ... s).
 WING_ROCK_TRAIN_COEFFICIENTS: tuple[tuple[float, float, tuple[float, ...]], ...] = (
-    (0, 4, _ZERO),                          # no uncertainty
-    (4, 9, _all(1.5)),                      # 1.5 W*
-    (9, 15, _all(-1.0)),                    # -W* (every sign changed)
-    (15, 19, _w(0, 0, 0, 2, 2, 2)),         # only the nonlinear terms, x2
-    (19, 25, _all(0.5)),                    # 0.5 W*
-    (25, 34, _w(1, -1, -1, 1, 1, 1)),       # linear terms sign-changed (roll damping and stiffness)
-    (34, 39, _w(-1, 1, 1, 0, 0, 0)),        # bias sign-changed, no nonlinear terms
-    (39, 46, _all(2.0)),                    # 2 W*
-    (46, 55, _w(0, 1, 1, -1, -1, -1)),      # no bias, nonlinear terms sign-changed
-    (55, 60, _all(-0.5)),                   # -0.5 W*
+    (0, 4, _ZERO),  # no uncertainty
+    (4, 9, _all(1.5)),  # 1.5 W*
+    (9, 15, _all(-1.0)),  # -W* (every sign changed)
+    (15, 19, _w(0, 0, 0, 2, 2, 2)),  # only the nonlinear terms, x2
+    (19, 25, _all(0.5)),  # 0.5 W*
+    (25, 34, _w(1, -1, -1, 1, 1, 1)),  # linear terms sign-changed (roll damping and stiffness)
+    (34, 39, _w(-1, 1, 1, 0, 0, 0)),  # bias sign-changed, no nonlinear terms
+    (39, 46, _all(2.0)),  # 2 W*
+    (46, 55, _w(0, 1, 1, -1, -1, -1)),  # no bias, nonlinear terms sign-changed
+    (55, 60, _all(-0.5)),  # -0.5 W*
 )
 
 #: wing-rock-test (110 s): coefficient sets W per segment, none equal to a wing-rock-train set except
 #: the zero segments.  Switch times 3, 7, 13, 17, 24, 28, 36, 43, 48, 57, 63, 69, 77, 84, 93, 99 s.
 WING_ROCK_TEST_COEFFICIENTS: tuple[tuple[float, float, tuple[float, ...]], ...] = (
-    (0, 3, _ZERO),                          # no uncertainty
-    (3, 7, _all(1.0)),                      # the nominal W*
-    (7, 13, _all(1.75)),                    # 1.75 W*
-    (13, 17, _w(0, 0, 0, 3, 3, 3)),         # only the nonlinear terms, x3
-    (17, 24, _all(-1.5)),                   # -1.5 W*
-    (24, 28, _all(0.25)),                   # 0.25 W*
-    (28, 36, _w(-1, 1, 1, 1, 1, 1)),        # bias sign-changed
-    (36, 43, _all(-2.0)),                   # -2 W*
-    (43, 48, _ZERO),                        # the uncertainty vanishes
-    (48, 57, _w(1, 1, 1, -1, -1, -1)),      # nonlinear terms sign-changed
-    (57, 63, _all(1.25)),                   # 1.25 W*
-    (63, 69, _w(0, 2, 2, 0, 0, 0)),         # only the linear terms, x2 (negative damping 2 W2)
-    (69, 77, _all(-0.75)),                  # -0.75 W*
-    (77, 84, _w(1, -1, -1, 2, 2, 2)),       # linear sign-changed, nonlinear x2
-    (84, 93, _all(0.75)),                   # 0.75 W*
-    (93, 99, _w(-1, -1, 1, 1, 1, 1)),       # bias and roll stiffness sign-changed
-    (99, 110, _all(1.0)),                   # back to the nominal W*
+    (0, 3, _ZERO),  # no uncertainty
+    (3, 7, _all(1.0)),  # the nominal W*
+    (7, 13, _all(1.75)),  # 1.75 W*
+    (13, 17, _w(0, 0, 0, 3, 3, 3)),  # only the nonlinear terms, x3
+    (17, 24, _all(-1.5)),  # -1.5 W*
+    (24, 28, _all(0.25)),  # 0.25 W*
+    (28, 36, _w(-1, 1, 1, 1, 1, 1)),  # bias sign-changed
+    (36, 43, _all(-2.0)),  # -2 W*
+    (43, 48, _ZERO),  # the uncertainty vanishes
+    (48, 57, _w(1, 1, 1, -1, -1, -1)),  # nonlinear terms sign-changed
+    (57, 63, _all(1.25)),  # 1.25 W*
+    (63, 69, _w(0, 2, 2, 0, 0, 0)),  # only the linear terms, x2 (negative damping 2 W2)
+    (69, 77, _all(-0.75)),  # -0.75 W*
+    (77, 84, _w(1, -1, -1, 2, 2, 2)),  # linear sign-changed, nonlinear x2
+    (84, 93, _all(0.75)),  # 0.75 W*
+    (93, 99, _w(-1, -1, 1, 1, 1, 1)),  # bias and roll stiffness sign-changed
+    (99, 110, _all(1.0)),  # back to the nominal W*
 )
 
 WING_ROCK_TRAIN: tuple[tuple[float, float, str], ...] = tuple(
-    (a, b, wing_rock_expression(w)) for a, b, w in WING_ROCK_TRAIN_COEFFICIENTS)
+    (a, b, wing_rock_expression(w)) for a, b, w in WING_ROCK_TRAIN_COEFFICIENTS
+)
 WING_ROCK_TEST: tuple[tuple[float, float, str], ...] = tuple(
-    (a, b, wing_rock_expression(w)) for a, b, w in WING_ROCK_TEST_COEFFICIENTS)
+    (a, b, wing_rock_expression(w)) for a, b, w in WING_ROCK_TEST_COEFFICIENTS
+)
 
 UNCERTAINTY_PRESETS = ("paper-train", "paper-test", "wing-rock-train", "wing-rock-test", "none")
 
@@ -439,8 +453,9 @@ UNCERTAINTY_PRESETS = ("paper-train", "paper-test", "wing-rock-train", "wing-roc
 WING_ROCK_STATES = ("phi", "p")
 
 
-def get_uncertainty(name: str, state_names: Sequence[str] | None = None, *, scale: float = 1.0,
-                    m: int = 1) -> Uncertainty:
+def get_uncertainty(
+    name: str, state_names: Sequence[str] | None = None, *, scale: float = 1.0, m: int = 1
+) -> Uncertainty:
     """A preset schedule by name: ``paper-train``, ``paper-test``, ``wing-rock-train``,
     ``wing-rock-test`` or ``none``.
 
@@ -457,8 +472,12 @@ def get_uncertainty(name: str, state_names: Sequence[str] | None = None, *, scal
         state_names = WING_ROCK_STATES if wing else ("alpha", "q")
     if name == "none":
         return Uncertainty.none(m).with_scale(scale)
-    table = {"paper-train": PAPER_TRAIN, "paper-test": PAPER_TEST,
-             "wing-rock-train": WING_ROCK_TRAIN, "wing-rock-test": WING_ROCK_TEST}.get(name)
+    table = {
+        "paper-train": PAPER_TRAIN,
+        "paper-test": PAPER_TEST,
+        "wing-rock-train": WING_ROCK_TRAIN,
+        "wing-rock-test": WING_ROCK_TEST,
+    }.get(name)
     if table is None:
         raise ConfigError(f"unknown uncertainty preset {name!r}; available: {list(UNCERTAINTY_PRESETS)}")
     if wing:
@@ -466,8 +485,10 @@ def get_uncertainty(name: str, state_names: Sequence[str] | None = None, *, scal
         missing = [n for n in WING_ROCK_STATES if n not in names]
         if missing or m != 1:
             gap = f" (missing {', '.join(missing)})" if missing else ""
-            raise ConfigError(f"the {name} preset needs a plant with states named phi and p and 1 input (the "
-                              f"wing-rock plant); got states {list(names)} and {m} input(s){gap}")
+            raise ConfigError(
+                f"the {name} preset needs a plant with states named phi and p and 1 input (the "
+                f"wing-rock plant); got states {list(names)} and {m} input(s){gap}"
+            )
         return Uncertainty.from_expressions(table, state_names, m=m, scale=scale, name=name)
     if len(state_names) < 2 or m != 1:
         raise ConfigError(f"the {name} preset needs a plant with >= 2 states and 1 input (x1, x2, scalar u)")

@@ -43,17 +43,14 @@ from lstmac._errors import ConfigError, LstmacError
 from lstmac._jax import jax
 from lstmac.config.assembly import build, default_duration
 from lstmac.controllers.registry import model_kinds, parse_kind
-from lstmac.store.io import atomic_write_text, run_metadata, to_jsonable, write_json
 from lstmac.core.budget import check_seed, check_steps
-from lstmac.store.model import load_model
+from lstmac.core.generator import ScheduleGenerator
 from lstmac.core.plots import plt, save_figure
-from lstmac.store.runfolder import RunFolder
 from lstmac.core.simulator import execute, steps_for
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.core.units import RAD2DEG
 from lstmac.experiments.common import fmt as _fmt
 from lstmac.experiments.common import markdown_table
-from lstmac.core.generator import ScheduleGenerator
 from lstmac.experiments.setup import (
     METRIC_SIGNALS,
     batch_metrics,
@@ -63,6 +60,9 @@ from lstmac.experiments.setup import (
     run_metrics,
 )
 from lstmac.experiments.tuned import read_tuned, tuned_tables
+from lstmac.store.io import atomic_write_text, run_metadata, to_jsonable, write_json
+from lstmac.store.model import load_model
+from lstmac.store.runfolder import RunFolder
 
 
 def fmt(x: Any, d: int = 3) -> str:
@@ -70,18 +70,58 @@ def fmt(x: Any, d: int = 3) -> str:
     return "inf" if isinstance(x, float) and math.isinf(x) else _fmt(x, d)
 
 
-__all__ = ["BenchmarkResult", "BenchmarkPlan", "ControllerRuns", "METRICS", "run_benchmark", "run_benchmarks",
-           "plan_benchmark", "save_benchmark", "controller_config", "batch_metrics", "run_metrics", "tuned_tables",
-           "tradeoff_figure", "parse_model_specs", "expand_model_dirs", "models_for", "controller_settings",
-           "unchanged_runs", "DEFAULT_PEERS", "BENCHMARK_OUTPUTS", "REFERENCES", "RATIO_REFERENCES"]
+__all__ = [
+    "BenchmarkResult",
+    "BenchmarkPlan",
+    "ControllerRuns",
+    "METRICS",
+    "run_benchmark",
+    "run_benchmarks",
+    "plan_benchmark",
+    "save_benchmark",
+    "controller_config",
+    "batch_metrics",
+    "run_metrics",
+    "tuned_tables",
+    "tradeoff_figure",
+    "parse_model_specs",
+    "expand_model_dirs",
+    "models_for",
+    "controller_settings",
+    "unchanged_runs",
+    "DEFAULT_PEERS",
+    "BENCHMARK_OUTPUTS",
+    "REFERENCES",
+    "RATIO_REFERENCES",
+]
 
 #: the controllers of ``lstmac benchmark`` by default.
-DEFAULT_PEERS = ("baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob", "oracle",
-                 "oracle-measured")
+DEFAULT_PEERS = (
+    "baseline",
+    "ann",
+    "mrac",
+    "cl-mrac",
+    "l1",
+    "deep-mrac",
+    "lb-lstm",
+    "indi",
+    "eso",
+    "kf-dob",
+    "oracle",
+    "oracle-measured",
+)
 
 #: the files a benchmark folder holds (to recognise one written before manifests).
-BENCHMARK_OUTPUTS = ("report.md", "run.json", "benchmark_*.json", "table_*.md", "table_*.csv", "runs_*.csv",
-                     "figures/boxes_*.png", "figures/tradeoff_*.png")
+BENCHMARK_OUTPUTS = (
+    "report.md",
+    "run.json",
+    "benchmark_*.json",
+    "table_*.md",
+    "table_*.csv",
+    "runs_*.csv",
+    "figures/boxes_*.png",
+    "figures/tradeoff_*.png",
+)
 
 #: below this (display units) the canceller's error is round-off, and no ratio to it is given.
 ORACLE_FLOOR = 1e-9
@@ -117,8 +157,12 @@ class ControllerRuns:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (a diverged run's inf is null; :meth:`from_dict` reads it back as inf)."""
-        data = {"kind": self.kind, "seconds": self.seconds, "config": self.config,
-                "metrics": {k: np.asarray(v).tolist() for k, v in self.metrics.items()}}
+        data = {
+            "kind": self.kind,
+            "seconds": self.seconds,
+            "config": self.config,
+            "metrics": {k: np.asarray(v).tolist() for k, v in self.metrics.items()},
+        }
         if self.members:
             data["members"] = {"labels": list(self.members), "index": np.asarray(self.member).tolist()}
         return to_jsonable(data)
@@ -126,9 +170,14 @@ class ControllerRuns:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ControllerRuns:
         mem = data.get("members") or {}
-        return cls(str(data["kind"]), {k: _floats(v) for k, v in data["metrics"].items()}, float(data["seconds"]),
-                   dict(data.get("config") or data.get("settings") or {}), list(mem.get("labels", [])),
-                   None if not mem else np.asarray(mem["index"], dtype=int))
+        return cls(
+            str(data["kind"]),
+            {k: _floats(v) for k, v in data["metrics"].items()},
+            float(data["seconds"]),
+            dict(data.get("config") or data.get("settings") or {}),
+            list(mem.get("labels", [])),
+            None if not mem else np.asarray(mem["index"], dtype=int),
+        )
 
     @property
     def n_members(self) -> int:
@@ -188,13 +237,33 @@ class BenchmarkResult:
         runs = []
         for c in self.controllers:
             take = idx if not c.members else np.concatenate([j * n + idx for j in range(len(c.members))])
-            runs.append(ControllerRuns(c.kind, {k: np.asarray(v)[take] for k, v in c.metrics.items()}, c.seconds,
-                                       c.config, list(c.members),
-                                       None if c.member is None else np.asarray(c.member)[take]))
+            runs.append(
+                ControllerRuns(
+                    c.kind,
+                    {k: np.asarray(v)[take] for k, v in c.metrics.items()},
+                    c.seconds,
+                    c.config,
+                    list(c.members),
+                    None if c.member is None else np.asarray(c.member)[take],
+                )
+            )
         seeds = [self.run_seeds[i] for i in idx] if self.run_seeds else []
-        return BenchmarkResult(self.plant, self.setting, schedule or f"{self.schedule} (runs {idx.tolist()})",
-                               len(idx), self.seed, seeds, self.duration, self.dt, self.output, self.units, runs,
-                               self.rate_limit, [], self.key)
+        return BenchmarkResult(
+            self.plant,
+            self.setting,
+            schedule or f"{self.schedule} (runs {idx.tolist()})",
+            len(idx),
+            self.seed,
+            seeds,
+            self.duration,
+            self.dt,
+            self.output,
+            self.units,
+            runs,
+            self.rate_limit,
+            [],
+            self.key,
+        )
 
     def get(self, kind: str) -> ControllerRuns | None:
         return next((c for c in self.controllers if c.kind == kind), None)
@@ -206,8 +275,12 @@ class BenchmarkResult:
         refs = [(RATIO_REFERENCES[name], self.get(name)) for name in RATIO_REFERENCES if self.get(name) is not None]
         rows = []
         for c in self.controllers:
-            row: dict[str, Any] = {"controller": c.kind, "runs": len(c.metrics["diverged"]),
-                                   "diverged": c.n_diverged, "seconds": c.seconds}
+            row: dict[str, Any] = {
+                "controller": c.kind,
+                "runs": len(c.metrics["diverged"]),
+                "diverged": c.n_diverged,
+                "seconds": c.seconds,
+            }
             if c.members:
                 row["models"] = c.n_members
             for key in c.metrics:
@@ -223,8 +296,13 @@ class BenchmarkResult:
                     ref = ref_runs.stat(key, 0.5)
                     val = c.stat(key, 0.5)
                     # without limits the canceller is exact (round-off): no ratio is meaningful
-                    row[f"{key}_x_{name}"] = (None if not (math.isfinite(ref) and ref > ORACLE_FLOOR) else
-                                              val / ref if math.isfinite(val) else math.inf)
+                    row[f"{key}_x_{name}"] = (
+                        None
+                        if not (math.isfinite(ref) and ref > ORACLE_FLOOR)
+                        else val / ref
+                        if math.isfinite(val)
+                        else math.inf
+                    )
             rows.append(row)
         return rows
 
@@ -253,7 +331,7 @@ class BenchmarkResult:
                 mine, base = np.asarray(c.metrics[key], dtype=float), np.asarray(ref.metrics[key], dtype=float)
                 if mine.size % base.size:
                     raise ValueError(f"{c.kind}'s {mine.size} runs are not {reference}'s {base.size} per model")
-                theirs = np.tile(base, mine.size // base.size)       # a learned row: each model's runs in turn
+                theirs = np.tile(base, mine.size // base.size)  # a learned row: each model's runs in turn
                 with np.errstate(divide="ignore", invalid="ignore"):
                     ratio = np.where(np.isfinite(mine), mine / theirs, math.inf)
                 row["runs"] = int(ratio.size)
@@ -263,34 +341,73 @@ class BenchmarkResult:
         return sorted(rows, key=lambda r: (r["peak_ratio_median"], r["peak_ratio_p90"]))
 
     def to_dict(self) -> dict[str, Any]:
-        return to_jsonable({
-            "plant": self.plant, "setting": self.setting, "schedule": self.schedule, "n": self.n, "seed": self.seed,
-            "run_seeds": ([self.run_seeds[0], self.run_seeds[-1]] if self.run_seeds and self.run_seeds == list(
-                range(self.run_seeds[0], self.run_seeds[-1] + 1)) else list(self.run_seeds)),   # a range: its ends
-            "duration": self.duration, "dt": self.dt, "output": self.output, "units": self.units,
-            "rate_limit": self.rate_limit, "summary": self.summary(),
-            "config": {c.kind: c.config for c in self.controllers},
-            "runs": {c.kind: {k: np.asarray(v).tolist() for k, v in c.metrics.items()} for c in self.controllers},
-            **({"members": {c.kind: {"labels": c.members, "index": np.asarray(c.member).tolist()}
-                            for c in self.controllers if c.members}}
-               if any(c.members for c in self.controllers) else {}),
-        })
+        return to_jsonable(
+            {
+                "plant": self.plant,
+                "setting": self.setting,
+                "schedule": self.schedule,
+                "n": self.n,
+                "seed": self.seed,
+                "run_seeds": (
+                    [self.run_seeds[0], self.run_seeds[-1]]
+                    if self.run_seeds and self.run_seeds == list(range(self.run_seeds[0], self.run_seeds[-1] + 1))
+                    else list(self.run_seeds)
+                ),  # a range: its ends
+                "duration": self.duration,
+                "dt": self.dt,
+                "output": self.output,
+                "units": self.units,
+                "rate_limit": self.rate_limit,
+                "summary": self.summary(),
+                "config": {c.kind: c.config for c in self.controllers},
+                "runs": {c.kind: {k: np.asarray(v).tolist() for k, v in c.metrics.items()} for c in self.controllers},
+                **(
+                    {
+                        "members": {
+                            c.kind: {"labels": c.members, "index": np.asarray(c.member).tolist()}
+                            for c in self.controllers
+                            if c.members
+                        }
+                    }
+                    if any(c.members for c in self.controllers)
+                    else {}
+                ),
+            }
+        )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BenchmarkResult:
         """A result back from its :meth:`to_dict` (benchmark_*.json), to render it again."""
-        configs = data.get("config") or data.get("settings") or {}     # "settings" before lstmac 0.1's issue 17
+        configs = data.get("config") or data.get("settings") or {}  # "settings" before lstmac 0.1's issue 17
         members = data.get("members") or {}
-        runs = [ControllerRuns(kind, {k: _floats(v) for k, v in met.items()},
-                               next(r["seconds"] for r in data["summary"] if r["controller"] == kind),
-                               configs.get(kind, {}), list(members.get(kind, {}).get("labels", [])),
-                               np.asarray(members[kind]["index"], dtype=int) if kind in members else None)
-                for kind, met in data["runs"].items()]
+        runs = [
+            ControllerRuns(
+                kind,
+                {k: _floats(v) for k, v in met.items()},
+                next(r["seconds"] for r in data["summary"] if r["controller"] == kind),
+                configs.get(kind, {}),
+                list(members.get(kind, {}).get("labels", [])),
+                np.asarray(members[kind]["index"], dtype=int) if kind in members else None,
+            )
+            for kind, met in data["runs"].items()
+        ]
         seeds = data.get("run_seeds") or []
         if seeds and len(seeds) != data["n"]:
             seeds = list(range(seeds[0], seeds[-1] + 1))
-        return cls(data["plant"], data["setting"], data["schedule"], data["n"], data["seed"], seeds, data["duration"],
-                   data["dt"], data["output"], data["units"], runs, data.get("rate_limit"))
+        return cls(
+            data["plant"],
+            data["setting"],
+            data["schedule"],
+            data["n"],
+            data["seed"],
+            seeds,
+            data["duration"],
+            data["dt"],
+            data["output"],
+            data["units"],
+            runs,
+            data.get("rate_limit"),
+        )
 
     def to_csv(self) -> str:
         """The summary table as CSV."""
@@ -312,7 +429,7 @@ class BenchmarkResult:
         w.writerow(["controller", "run", *(["model"] if with_models else []), *keys])
         for c in self.controllers:
             for i in range(len(c.metrics["diverged"])):
-                model = ([c.members[int(c.member[i])] if c.members else ""] if with_models else [])
+                model = [c.members[int(c.member[i])] if c.members else ""] if with_models else []
                 w.writerow([c.kind, i, *model, *[repr(float(c.metrics[k][i])) for k in keys]])
         return buf.getvalue()
 
@@ -320,51 +437,86 @@ class BenchmarkResult:
     def table_markdown(self) -> str:
         uy, uu = self.units["y"], self.units["u"]
         refs = [RATIO_REFERENCES[name] for name in RATIO_REFERENCES if self.get(name) is not None]
-        header = ["controller", f"peak e_{self.output} ({uy}) median / p90", f"RMS e_{self.output} ({uy}) median / p90",
-                  f"peak abs du/dt ({uu}/s) median / p90", f"total variation u ({uu}) median",
-                  "time in rate saturation median", "diverged"]
+        header = [
+            "controller",
+            f"peak e_{self.output} ({uy}) median / p90",
+            f"RMS e_{self.output} ({uy}) median / p90",
+            f"peak abs du/dt ({uu}/s) median / p90",
+            f"total variation u ({uu}) median",
+            "time in rate saturation median",
+            "diverged",
+        ]
         header[3:3] = [f"{what} x {name}" for name in refs for what in ("peak", "RMS")]
         seeded = any(c.members for c in self.controllers)
         if seeded:
             header.append(f"models: peak / RMS e_{self.output} over the models (min-max of their medians)")
         rows = []
         for r in self.summary():
-            row = [f"`{r['controller']}`",
-                   f"{fmt(r['peak_e_y_median'])} / {fmt(r['peak_e_y_p90'])}",
-                   f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])}",
-                   f"{fmt(r['peak_dudt_median'], 1)} / {fmt(r['peak_dudt_p90'], 1)}",
-                   fmt(r["tv_u_median"], 1), fmt(r["rate_sat_median"]), f"{r['diverged']}/{r['runs']}"]
+            row = [
+                f"`{r['controller']}`",
+                f"{fmt(r['peak_e_y_median'])} / {fmt(r['peak_e_y_p90'])}",
+                f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])}",
+                f"{fmt(r['peak_dudt_median'], 1)} / {fmt(r['peak_dudt_p90'], 1)}",
+                fmt(r["tv_u_median"], 1),
+                fmt(r["rate_sat_median"]),
+                f"{r['diverged']}/{r['runs']}",
+            ]
             row[3:3] = [fmt(r.get(f"{key}_x_{name}"), 2) for name in refs for key in ("peak_e_y", "rms_e_y")]
             if seeded:
-                row.append("" if "models" not in r else
-                           f"{r['models']}: {fmt(r['peak_e_y_seed_min'])}-{fmt(r['peak_e_y_seed_max'])} / "
-                           f"{fmt(r['rms_e_y_seed_min'])}-{fmt(r['rms_e_y_seed_max'])}")
+                row.append(
+                    ""
+                    if "models" not in r
+                    else f"{r['models']}: {fmt(r['peak_e_y_seed_min'])}-{fmt(r['peak_e_y_seed_max'])} / "
+                    f"{fmt(r['rms_e_y_seed_min'])}-{fmt(r['rms_e_y_seed_max'])}"
+                )
             rows.append(row)
         return "\n".join(markdown_table(header, rows))
 
     def to_markdown(self, figures: Mapping[str, str] | None = None) -> str:
         figures = figures or {}
-        lim = "" if self.rate_limit is None else f" The actuator's rate limit is {self.rate_limit:.4g} {self.units['u']}/s."
-        lines = [f"## Benchmark: {self.plant}, {self.setting} setting, {self.schedule}", "",
-                 f"{self.n} run(s) of {self.duration:g} s at dt = {self.dt:g} s per controller; medians and 90th "
-                 f"percentiles over the runs (empirical quantiles without interpolation; a diverged run counts as inf).{lim}"
-                 + (" A row run with several trained models (one per training seed) gives the median over the models "
-                    "of each model's median and 90th percentile, and the models' spread; its diverged count is over "
-                    "all its runs." if any(c.members for c in self.controllers) else ""), "",
-                 self.table_markdown(), ""]
+        lim = (
+            ""
+            if self.rate_limit is None
+            else f" The actuator's rate limit is {self.rate_limit:.4g} {self.units['u']}/s."
+        )
+        lines = [
+            f"## Benchmark: {self.plant}, {self.setting} setting, {self.schedule}",
+            "",
+            f"{self.n} run(s) of {self.duration:g} s at dt = {self.dt:g} s per controller; medians and 90th "
+            f"percentiles over the runs (empirical quantiles without interpolation; a diverged run counts as inf).{lim}"
+            + (
+                " A row run with several trained models (one per training seed) gives the median over the models "
+                "of each model's median and 90th percentile, and the models' spread; its diverged count is over "
+                "all its runs."
+                if any(c.members for c in self.controllers)
+                else ""
+            ),
+            "",
+            self.table_markdown(),
+            "",
+        ]
         if self.schedule.startswith("random"):
-            lines += [f"Schedules: the generator's test split, seed {self.seed}, indices 0 to {self.n - 1} "
-                      "(lstmac.core.generator); run seeds (initial weights, sensor noise) "
-                      f"{self.run_seeds[0]} to {self.run_seeds[-1]}. No learned controller was trained, tuned or "
-                      "selected on them: training and tuning use the fixed training schedules only.", ""]
+            lines += [
+                f"Schedules: the generator's test split, seed {self.seed}, indices 0 to {self.n - 1} "
+                "(lstmac.core.generator); run seeds (initial weights, sensor noise) "
+                f"{self.run_seeds[0]} to {self.run_seeds[-1]}. No learned controller was trained, tuned or "
+                "selected on them: training and tuning use the fixed training schedules only.",
+                "",
+            ]
         elif self.run_seeds and self.run_seeds == list(range(self.run_seeds[0], self.run_seeds[-1] + 1)):
-            lines += [f"Run seeds (initial weights, sensor noise) {self.run_seeds[0]} to {self.run_seeds[-1]}: run 0 is "
-                      f"`lstmac simulate --seed {self.run_seeds[0]}`'s run.", ""]
+            lines += [
+                f"Run seeds (initial weights, sensor noise) {self.run_seeds[0]} to {self.run_seeds[-1]}: run 0 is "
+                f"`lstmac simulate --seed {self.run_seeds[0]}`'s run.",
+                "",
+            ]
         elif self.run_seeds:
             lines += [f"Run seeds (initial weights, sensor noise): {', '.join(map(str, self.run_seeds))}.", ""]
         times = ", ".join(f"`{c.kind}` {c.seconds:.1f} s" for c in self.controllers)
-        lines += [f"Wall-clock per controller (build, compile and all runs): {times}; total "
-                  f"{sum(c.seconds for c in self.controllers):.1f} s.", ""]
+        lines += [
+            f"Wall-clock per controller (build, compile and all runs): {times}; total "
+            f"{sum(c.seconds for c in self.controllers):.1f} s.",
+            "",
+        ]
         for key, title in (("boxes", "Per-run distributions"), ("tradeoff", "Peak error against peak |du/dt|")):
             if key in figures:
                 lines += [f"![{title}]({figures[key]})", ""]
@@ -378,24 +530,40 @@ class BenchmarkResult:
         tag = f"{self.plant}_{self.setting}"
         names = [f"{c.kind}\n({c.n_diverged} diverged)" if c.n_diverged else c.kind for c in self.controllers]
         fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
-        for ax, (key, label) in zip(axes, (("peak_e_y", f"peak |e_{self.output}| ({self.units['y']})"),
-                                           ("rms_e_y", f"RMS e_{self.output} ({self.units['y']})"),
-                                           ("tv_u", f"total variation of u ({self.units['u']})"))):
+        for ax, (key, label) in zip(
+            axes,
+            (
+                ("peak_e_y", f"peak |e_{self.output}| ({self.units['y']})"),
+                ("rms_e_y", f"RMS e_{self.output} ({self.units['y']})"),
+                ("tv_u", f"total variation of u ({self.units['u']})"),
+            ),
+        ):
             data = [np.asarray(c.metrics[key])[np.isfinite(c.metrics[key])] for c in self.controllers]
             floor = _floor([v for d in data for v in d])
             # an exact zero (the canceller without limits) is drawn on the floor line, marked
             ax.boxplot([np.maximum(d, floor) if d.size else [np.nan] for d in data], showfliers=True)
             if any(np.any(d <= ORACLE_FLOOR) for d in data):
                 ax.axhline(floor, color="0.5", ls=":", lw=0.8)
-                ax.annotate(f"exact (<= {ORACLE_FLOOR:g})", (0.01, floor), xycoords=("axes fraction", "data"),
-                            xytext=(0, 3), textcoords="offset points", fontsize=7, color="0.4")
+                ax.annotate(
+                    f"exact (<= {ORACLE_FLOOR:g})",
+                    (0.01, floor),
+                    xycoords=("axes fraction", "data"),
+                    xytext=(0, 3),
+                    textcoords="offset points",
+                    fontsize=7,
+                    color="0.4",
+                )
             ax.set_xticks(range(1, len(names) + 1), names, rotation=45, ha="right", fontsize=8)
             ax.set_yscale("log")
             ax.set_title(label, fontsize=9)
         total = sum(c.n_diverged for c in self.controllers)
-        fig.suptitle(f"{self.plant}, {self.setting}, {self.schedule} ({self.n} runs per controller; "
-                     + (f"{total} diverged runs left out of the boxes, counted under the labels)" if total else
-                        "none diverged)"), fontsize=10)
+        fig.suptitle(
+            f"{self.plant}, {self.setting}, {self.schedule} ({self.n} runs per controller; "
+            + (
+                f"{total} diverged runs left out of the boxes, counted under the labels)" if total else "none diverged)"
+            ),
+            fontsize=10,
+        )
         fig.tight_layout()
         boxes = save_figure(fig, fig_dir / f"boxes_{tag}.png")
         plt.close(fig)
@@ -421,8 +589,9 @@ def _styles(kinds: Sequence[str]) -> dict[str, tuple[Any, str]]:
     return {k: (cmap(i % cmap.N), _STYLE_MARKERS[i % len(_STYLE_MARKERS)]) for i, k in enumerate(kinds)}
 
 
-def tradeoff_figure(results: Mapping[str, BenchmarkResult], *, extra: Sequence[dict[str, Any]] = (),
-                    title: str = "") -> Any:
+def tradeoff_figure(
+    results: Mapping[str, BenchmarkResult], *, extra: Sequence[dict[str, Any]] = (), title: str = ""
+) -> Any:
     """Median peak error against the median total variation of u: one panel per setting, one point
     per controller, in one colour and marker per controller named in one legend (no labels on the
     points, so none overlap).
@@ -450,29 +619,48 @@ def tradeoff_figure(results: Mapping[str, BenchmarkResult], *, extra: Sequence[d
                 continue
             colour, marker = styles[r["controller"]]
             on_floor = y <= ORACLE_FLOOR or x <= ORACLE_FLOOR
-            ax.scatter([max(x, x_floor) if x <= ORACLE_FLOOR else x], [max(y, y_floor) if y <= ORACLE_FLOOR else y],
-                       color=colour, marker=marker, s=48, edgecolors="k" if on_floor else "none",
-                       linewidths=1.2 if on_floor else 0.0, zorder=3)
+            ax.scatter(
+                [max(x, x_floor) if x <= ORACLE_FLOOR else x],
+                [max(y, y_floor) if y <= ORACLE_FLOOR else y],
+                color=colour,
+                marker=marker,
+                s=48,
+                edgecolors="k" if on_floor else "none",
+                linewidths=1.2 if on_floor else 0.0,
+                zorder=3,
+            )
         if any(y <= ORACLE_FLOOR for y in ys if math.isfinite(y)):
             ax.axhline(y_floor, color="0.5", ls=":", lw=0.8)
-            ax.annotate(f"exact: peak error <= {ORACLE_FLOOR:g}", (0.01, y_floor), xycoords=("axes fraction", "data"),
-                        xytext=(0, 3), textcoords="offset points", fontsize=7, color="0.4")
+            ax.annotate(
+                f"exact: peak error <= {ORACLE_FLOOR:g}",
+                (0.01, y_floor),
+                xycoords=("axes fraction", "data"),
+                xytext=(0, 3),
+                textcoords="offset points",
+                fontsize=7,
+                color="0.4",
+            )
         for pt in extra:
             if pt.get("setting", setting) == setting:
                 ax.scatter([pt["tv_u"]], [pt["peak_e_y"]], marker=".", color="0.6", s=14, zorder=2)
         if hidden:
-            ax.annotate("median diverged: " + ", ".join(hidden), (0.01, 0.99), xycoords="axes fraction",
-                        va="top", fontsize=7, color="0.3")
+            ax.annotate(
+                "median diverged: " + ", ".join(hidden),
+                (0.01, 0.99),
+                xycoords="axes fraction",
+                va="top",
+                fontsize=7,
+                color="0.3",
+            )
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.tick_params(which="minor", labelsize=6)       # a range under a decade labels its minor ticks
+        ax.tick_params(which="minor", labelsize=6)  # a range under a decade labels its minor ticks
         ax.set_xlabel(f"median total variation of u ({res.units['u']})")
         ax.set_ylabel(f"median peak |e_{res.output}| ({res.units['y']})")
         lim = "" if res.rate_limit is None else f", rate limit {res.rate_limit:.3g} {res.units['u']}/s"
         ax.set_title(f"{setting}{lim}", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
-    handles = [plt.Line2D([], [], color=styles[k][0], marker=styles[k][1], ls="", markersize=7, label=k)
-               for k in kinds]
+    handles = [plt.Line2D([], [], color=styles[k][0], marker=styles[k][1], ls="", markersize=7, label=k) for k in kinds]
     fig.legend(handles=handles, loc="center right", fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1 - 1.6 / fig.get_figwidth(), 1))
@@ -563,11 +751,14 @@ def run_benchmark(
         t0 = time.perf_counter()
         members = _model_members(kind, models or {})
         per_member = []
-        for member in members:      # a learned controller: once per trained model (training seed)
+        for member in members:  # a learned controller: once per trained model (training seed)
             cfg = controller_config(plant, kind, setting, tuned=tuned, models=member, dt=dt)
             if cluster is not None and len(schedules) > 1:
-                per_member.append(_on_cluster(cluster, plant, kind, setting, tuned, member, schedules, run_seeds,
-                                              duration, dt, on_chunk))
+                per_member.append(
+                    _on_cluster(
+                        cluster, plant, kind, setting, tuned, member, schedules, run_seeds, duration, dt, on_chunk
+                    )
+                )
                 continue
             per_member.append(benchmark_chunk(plant, kind, setting, tuned, member, schedules, run_seeds, duration, dt))
         config = _settings_of(cfg)
@@ -584,24 +775,46 @@ def run_benchmark(
     if rate_max is not None and np.all(np.isfinite(np.asarray(rate_max))):
         rate = float(np.asarray(rate_max)[0]) * (RAD2DEG if pl.input_units[0].startswith("rad") else 1.0)
     summ = [] if not schedule_name.startswith("random") else [u.summary() for u in schedules[:5]]
-    return BenchmarkResult(plant, setting, schedule_name, len(schedules), seed, run_seeds, duration, dt,
-                           pl.output_names[0], units, runs, rate, summ)
+    return BenchmarkResult(
+        plant,
+        setting,
+        schedule_name,
+        len(schedules),
+        seed,
+        run_seeds,
+        duration,
+        dt,
+        pl.output_names[0],
+        units,
+        runs,
+        rate,
+        summ,
+    )
 
 
-def benchmark_chunk(plant: str, kind: str, setting: str, tuned: Mapping[str, Any] | None, member: Mapping[str, str],
-                    schedules: Sequence[Any], run_seeds: Sequence[int], duration: float,
-                    dt: float) -> dict[str, np.ndarray]:
+def benchmark_chunk(
+    plant: str,
+    kind: str,
+    setting: str,
+    tuned: Mapping[str, Any] | None,
+    member: Mapping[str, str],
+    schedules: Sequence[Any],
+    run_seeds: Sequence[int],
+    duration: float,
+    dt: float,
+) -> dict[str, np.ndarray]:
     """One controller (with one trained model) on some schedules, batched: the per-run metrics
     (:func:`lstmac.paper.evaluation.run_metrics`).  The unit a cluster's worker runs."""
     cfg = controller_config(plant, kind, setting, tuned=tuned, models=member, dt=dt)
     exp = build(cfg)
-    fn, rruns = exp.simulator.rollout_fn(list(schedules), duration=duration, seeds=list(run_seeds),
-                                         record=METRIC_SIGNALS)
+    fn, rruns = exp.simulator.rollout_fn(
+        list(schedules), duration=duration, seeds=list(run_seeds), record=METRIC_SIGNALS
+    )
     traj = execute(fn, rruns)
     sig, _ = traj.to_numpy()
     met = run_metrics(sig, traj.diverged_step, design=exp.design, dt=dt)
     del traj, sig, fn, rruns, exp
-    jax.clear_caches()      # no other controller reuses this one's compiled loop: free it
+    jax.clear_caches()  # no other controller reuses this one's compiled loop: free it
     return {k: np.asarray(v) for k, v in met.items()}
 
 
@@ -613,19 +826,32 @@ def benchmark_chunks(n_runs: int, workers: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
-def _on_cluster(cluster: Any, plant: str, kind: str, setting: str, tuned: Mapping[str, Any] | None,
-                member: Mapping[str, str], schedules: Sequence[Any], run_seeds: Sequence[int], duration: float,
-                dt: float, on_chunk: Callable[[str, int, int], None] | None) -> dict[str, np.ndarray]:
+def _on_cluster(
+    cluster: Any,
+    plant: str,
+    kind: str,
+    setting: str,
+    tuned: Mapping[str, Any] | None,
+    member: Mapping[str, str],
+    schedules: Sequence[Any],
+    run_seeds: Sequence[int],
+    duration: float,
+    dt: float,
+    on_chunk: Callable[[str, int, int], None] | None,
+) -> dict[str, np.ndarray]:
     chunks = benchmark_chunks(len(schedules), cluster.n_workers)
-    args = [(plant, kind, setting, tuned, dict(member), list(schedules[a:b]), list(run_seeds[a:b]), duration, dt)
-            for a, b in chunks]
+    args = [
+        (plant, kind, setting, tuned, dict(member), list(schedules[a:b]), list(run_seeds[a:b]), duration, dt)
+        for a, b in chunks
+    ]
 
     def step(done: int, total: int, key: str, _res: Any) -> None:
         if on_chunk is not None:
             on_chunk(kind, done, total)
 
-    parts = cluster.map(benchmark_chunk, args, keys=[f"benchmark-{setting}-{kind}-{a}-{b}" for a, b in chunks],
-                        progress=step)
+    parts = cluster.map(
+        benchmark_chunk, args, keys=[f"benchmark-{setting}-{kind}-{a}-{b}" for a, b in chunks], progress=step
+    )
     return {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
 
 
@@ -644,8 +870,9 @@ def _floats(v: Any) -> np.ndarray:
     return np.array([math.inf if x is None else x for x in v], dtype=float)
 
 
-def save_benchmark(results: Sequence[BenchmarkResult], out: str | Path, *, meta: Mapping[str, Any] | None = None,
-                   run_json: bool = True) -> Path:
+def save_benchmark(
+    results: Sequence[BenchmarkResult], out: str | Path, *, meta: Mapping[str, Any] | None = None, run_json: bool = True
+) -> Path:
     """Write the tables (markdown, JSON, CSV), per-run CSV, figures, report.md and run.json into ``out``
     (``run_json=False`` keeps an existing run.json: a re-render does not change what produced the numbers).
 
@@ -668,8 +895,12 @@ def save_benchmark(results: Sequence[BenchmarkResult], out: str | Path, *, meta:
         plt.close(fig)
         sections.append(f"![Peak error against the total variation of u, every setting](figures/{Path(name).name})\n")
     total = sum(c.seconds for r in results for c in r.controllers)
-    head = [f"# lstmac benchmark: {results[0].plant}, {results[0].schedule}", "",
-            f"Settings: {', '.join(r.setting for r in results)}; wall-clock {total:.1f} s in all.", ""]
+    head = [
+        f"# lstmac benchmark: {results[0].plant}, {results[0].schedule}",
+        "",
+        f"Settings: {', '.join(r.setting for r in results)}; wall-clock {total:.1f} s in all.",
+        "",
+    ]
     atomic_write_text(out / "report.md", "\n".join(head + sections))
     if run_json or not (out / "run.json").exists():
         write_json(out / "run.json", run_metadata(seed=results[0].seed, total_s=total, **dict(meta or {})))
@@ -681,8 +912,14 @@ def benchmark_files(results: Sequence[BenchmarkResult]) -> list[str]:
     names = ["report.md", "run.json"]
     for res in results:
         tag = f"{res.plant}_{res.setting}"
-        names += [f"table_{tag}.md", f"table_{tag}.csv", f"runs_{tag}.csv", f"benchmark_{tag}.json",
-                  f"figures/boxes_{tag}.png", f"figures/tradeoff_{tag}.png"]
+        names += [
+            f"table_{tag}.md",
+            f"table_{tag}.csv",
+            f"runs_{tag}.csv",
+            f"benchmark_{tag}.json",
+            f"figures/boxes_{tag}.png",
+            f"figures/tradeoff_{tag}.png",
+        ]
     if len(results) > 1:
         names.append(f"figures/tradeoff_{results[0].plant}_all.png")
     return names
@@ -709,16 +946,20 @@ def parse_model_specs(specs: Sequence[str] | None, *, several: bool = True) -> d
         key, sep, paths = str(spec).partition("=")
         setting, colon, kind = key.rpartition(":")
         if not sep or not kind or not paths or (colon and not setting):
-            raise ConfigError(f"--model takes [SETTING:]KIND=DIR[,DIR...] (e.g. lstm=runs/paper/train/seed-0/model), "
-                              f"got {spec!r}")
+            raise ConfigError(
+                f"--model takes [SETTING:]KIND=DIR[,DIR...] (e.g. lstm=runs/paper/train/seed-0/model), got {spec!r}"
+            )
         if kind not in known:
-            raise ConfigError(f"--model {spec}: {kind!r} is not a controller kind that runs a trained model; "
-                              f"those are: {', '.join(known)}")
+            raise ConfigError(
+                f"--model {spec}: {kind!r} is not a controller kind that runs a trained model; "
+                f"those are: {', '.join(known)}"
+            )
         if setting:
             check_setting(setting)
             if not several:
-                raise ConfigError(f"--model {spec}: this command takes one model per kind, for every setting "
-                                  "(KIND=DIR)")
+                raise ConfigError(
+                    f"--model {spec}: this command takes one model per kind, for every setting (KIND=DIR)"
+                )
         dirs = [d for part in paths.split(",") if part for d in expand_model_dirs(part)]
         if not dirs:
             raise ConfigError(f"--model takes [SETTING:]KIND=DIR[,DIR...], got {spec!r}")
@@ -766,8 +1007,15 @@ def _settings_of(cfg: Any) -> dict[str, Any]:
     return {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
 
 
-def controller_settings(plant: str, kind: str, setting: str, *, tuned: Mapping[str, Any] | None = None,
-                        models: Mapping[str, Any] | None = None, dt: float = 0.01) -> tuple[dict[str, Any], list[str]]:
+def controller_settings(
+    plant: str,
+    kind: str,
+    setting: str,
+    *,
+    tuned: Mapping[str, Any] | None = None,
+    models: Mapping[str, Any] | None = None,
+    dt: float = 0.01,
+) -> tuple[dict[str, Any], list[str]]:
     """What :func:`run_benchmark` would run ``kind`` with: its row's ``config`` and its models' labels
     (``ControllerRuns.config`` and ``.members``; no labels for one model or none)."""
     members = _model_members(kind, models or {})
@@ -780,9 +1028,13 @@ def _member_labels(members: Sequence[Mapping[str, str]]) -> list[str]:
     return [next(iter(m.values())) for m in members]
 
 
-def unchanged_runs(saved: BenchmarkResult, *, tuned: Mapping[str, Any] | None = None,
-                   models: Mapping[str, Any] | None = None,
-                   run_seeds: Sequence[int] | None = None) -> dict[str, ControllerRuns]:
+def unchanged_runs(
+    saved: BenchmarkResult,
+    *,
+    tuned: Mapping[str, Any] | None = None,
+    models: Mapping[str, Any] | None = None,
+    run_seeds: Sequence[int] | None = None,
+) -> dict[str, ControllerRuns]:
     """The rows of a saved benchmark that would be the same if run again: those whose controller
     runs with the same settings and models (:func:`controller_settings`), on the same runs.  Pass
     them as ``done`` to :func:`run_benchmark` to run only what changed (a new tuned table).
@@ -796,8 +1048,9 @@ def unchanged_runs(saved: BenchmarkResult, *, tuned: Mapping[str, Any] | None = 
         return {}
     keep = {}
     for runs in saved.controllers:
-        config, labels = controller_settings(saved.plant, runs.kind, saved.setting, tuned=tuned, models=models,
-                                             dt=saved.dt)
+        config, labels = controller_settings(
+            saved.plant, runs.kind, saved.setting, tuned=tuned, models=models, dt=saved.dt
+        )
         if to_jsonable(config) == to_jsonable(runs.config) and labels == list(runs.members):
             keep[runs.kind] = runs
     return keep
@@ -809,8 +1062,10 @@ def _model_members(kind: str, models: Mapping[str, Any]) -> list[dict[str, str]]
     n = max((len(v) for v in lists.values()), default=1)
     bad = [c for c, v in lists.items() if len(v) not in (1, n)]
     if bad:
-        raise ConfigError(f"{kind} runs {', '.join(lists)} models, and their numbers of folders differ "
-                          f"({', '.join(f'{c}: {len(v)}' for c, v in lists.items())})")
+        raise ConfigError(
+            f"{kind} runs {', '.join(lists)} models, and their numbers of folders differ "
+            f"({', '.join(f'{c}: {len(v)}' for c, v in lists.items())})"
+        )
     return [{c: v[j if len(v) > 1 else 0] for c, v in lists.items()} for j in range(n)]
 
 
@@ -827,12 +1082,12 @@ class BenchmarkPlan:
     seed: int
     duration: float
     dt: float
-    tuned: dict[str, dict[str, Any]]           # setting -> {kind: {component: values}}
+    tuned: dict[str, dict[str, Any]]  # setting -> {kind: {component: values}}
     tuned_source: str
-    models: dict[str, list[str]]                # [setting:]kind -> model folders (parse_model_specs)
+    models: dict[str, list[str]]  # [setting:]kind -> model folders (parse_model_specs)
     model_digests: dict[str, list[str]]
-    schedules: list[Any] | None                 # a preset schedule's runs; None: the generator's
-    run_seed_base: int = 0                      # run i's seed: run_seed_base + i (run_benchmark)
+    schedules: list[Any] | None  # a preset schedule's runs; None: the generator's
+    run_seed_base: int = 0  # run i's seed: run_seed_base + i (run_benchmark)
 
     @property
     def label(self) -> str:
@@ -840,21 +1095,42 @@ class BenchmarkPlan:
 
     def identity(self) -> dict[str, Any]:
         """Every input that decides the numbers (a run folder refuses another benchmark's)."""
-        return {"plant": self.plant, "settings": self.settings, "controllers": self.controllers,
-                "schedule": self.schedule, "scale": self.scale, "n": self.n, "seed": self.seed,
-                "duration": self.duration, "dt": self.dt, "tuned": self.tuned,
-                "models": {k: [{"path": str(p), "weights_sha256": d} for p, d in zip(v, self.model_digests[k])]
-                           for k, v in self.models.items()},
-                "run_seed_base": self.run_seed_base}
+        return {
+            "plant": self.plant,
+            "settings": self.settings,
+            "controllers": self.controllers,
+            "schedule": self.schedule,
+            "scale": self.scale,
+            "n": self.n,
+            "seed": self.seed,
+            "duration": self.duration,
+            "dt": self.dt,
+            "tuned": self.tuned,
+            "models": {
+                k: [{"path": str(p), "weights_sha256": d} for p, d in zip(v, self.model_digests[k])]
+                for k, v in self.models.items()
+            },
+            "run_seed_base": self.run_seed_base,
+        }
 
     def units(self) -> list[str]:
         return [f"{s}/{k}" for s in self.settings for k in self.controllers]
 
 
-def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",),
-                   controllers: Sequence[str] | None = None, schedule: str = "random", scale: float = 1.0,
-                   n: int | None = None, seed: int = 0, duration: float | None = None, dt: float = 0.01,
-                   tuned: str | Path | None = None, models: Mapping[str, Any] | None = None) -> BenchmarkPlan:
+def plan_benchmark(
+    *,
+    plant: str = "b747",
+    settings: Sequence[str] = ("limits",),
+    controllers: Sequence[str] | None = None,
+    schedule: str = "random",
+    scale: float = 1.0,
+    n: int | None = None,
+    seed: int = 0,
+    duration: float | None = None,
+    dt: float = 0.01,
+    tuned: str | Path | None = None,
+    models: Mapping[str, Any] | None = None,
+) -> BenchmarkPlan:
     """Check every input of a benchmark before any work, and return its plan.
 
     Arguments:
@@ -884,8 +1160,10 @@ def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",)
     models = {str(k): _folders(v) for k, v in dict(models or {}).items()}
     bad = [k for k in models if k.rpartition(":")[2] not in model_kinds()]
     if bad:
-        raise ConfigError(f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
-                          f"those are: {', '.join(model_kinds())}")
+        raise ConfigError(
+            f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
+            f"those are: {', '.join(model_kinds())}"
+        )
     stray = [k for k in models if ":" in k and k.partition(":")[0] not in settings]
     if stray:
         raise ConfigError(f"--model {', '.join(stray)}: this benchmark runs the settings {', '.join(settings)} only")
@@ -903,20 +1181,26 @@ def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",)
         raise ConfigError("no controllers given")
     dup = sorted({c for c in ctrls if ctrls.count(c) > 1})
     if dup:
-        raise ConfigError(f"the controllers name {', '.join(dup)} twice: each would be one table row and one JSON "
-                          "entry")
+        raise ConfigError(
+            f"the controllers name {', '.join(dup)} twice: each would be one table row and one JSON entry"
+        )
     for c in ctrls:
         parse_kind(c)
     used = {comp for c in ctrls for comp in parse_kind(c)}
     unused = [k for k in models if k.rpartition(":")[2] not in used]
     if unused:
-        raise ConfigError(f"--model {', '.join(f'{k}={models[k][0]}' for k in unused)}: no controller of this "
-                          f"benchmark ({', '.join(ctrls)}) uses a "
-                          f"{'/'.join(sorted({k.rpartition(':')[2] for k in unused}))} model")
+        raise ConfigError(
+            f"--model {', '.join(f'{k}={models[k][0]}' for k in unused)}: no controller of this "
+            f"benchmark ({', '.join(ctrls)}) uses a "
+            f"{'/'.join(sorted({k.rpartition(':')[2] for k in unused}))} model"
+        )
     seed = check_seed(seed, "the generator's seed")
     for name, value in (("scale", scale), ("dt", dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float, np.integer, np.floating))
+            or not math.isfinite(value)
+        ):
             raise ConfigError(f"{name} must be a finite number, got {value!r}")
     if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
         raise ConfigError(f"--n must be a positive integer, got {n!r}")
@@ -936,8 +1220,7 @@ def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",)
         duration = min(default_duration(unc), 110.0) if duration is None else duration
         schedules = [unc]
     n_steps = steps_for(duration, dt)
-    check_steps(n * (n_steps + 1), f"{n} run(s) of {n_steps + 1} steps per controller",
-                hint="lower --n or --duration")
+    check_steps(n * (n_steps + 1), f"{n} run(s) of {n_steps + 1} steps per controller", hint="lower --n or --duration")
     digests: dict[str, list[str]] = {}
     # every controller in every setting (with each of its models) is built now: a bad tuned value,
     # a missing or mismatched model folder, a GRU folder given as an LSTM... is refused before the first run
@@ -956,14 +1239,33 @@ def plan_benchmark(*, plant: str = "b747", settings: Sequence[str] = ("limits",)
                 digests[k].append(str(load_model(path).meta.get("weights_sha256")))
             except LstmacError as exc:
                 raise ConfigError(f"--model {k}={path}: {exc}") from None
-    return BenchmarkPlan(plant, settings, ctrls, schedule, float(scale), int(n), seed, float(duration), float(dt),
-                         per_setting, source, models, digests, None if schedules is None else schedules * int(n),
-                         RANDOM_RUN_SEED_BASE if schedules is None else seed)
+    return BenchmarkPlan(
+        plant,
+        settings,
+        ctrls,
+        schedule,
+        float(scale),
+        int(n),
+        seed,
+        float(duration),
+        float(dt),
+        per_setting,
+        source,
+        models,
+        digests,
+        None if schedules is None else schedules * int(n),
+        RANDOM_RUN_SEED_BASE if schedules is None else seed,
+    )
 
 
-def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
-                   progress: Callable[[str, str, int, int], None] | None = None, cluster: Any = None,
-                   on_chunk: Callable[[str, str, int, int], None] | None = None) -> list[BenchmarkResult]:
+def run_benchmarks(
+    plan: BenchmarkPlan,
+    *,
+    folder: RunFolder | None = None,
+    progress: Callable[[str, str, int, int], None] | None = None,
+    cluster: Any = None,
+    on_chunk: Callable[[str, str, int, int], None] | None = None,
+) -> list[BenchmarkResult]:
     """Run a plan, one setting after the other (see :func:`run_benchmark`).
 
     With a ``folder``, each finished controller is saved there as a unit (``<setting>/<kind>``)
@@ -994,10 +1296,25 @@ def run_benchmarks(plan: BenchmarkPlan, *, folder: RunFolder | None = None,
             if progress is not None:
                 progress(setting, kind, i, total)
 
-        results.append(run_benchmark(
-            plant=plan.plant, controllers=plan.controllers, setting=setting, schedules=plan.schedules,
-            schedule_name=plan.label, n=plan.n, seed=plan.seed, duration=plan.duration, dt=plan.dt,
-            tuned=plan.tuned[setting], models=models_for(plan.models, setting), run_seed_base=plan.run_seed_base,
-            progress=step, done=done, on_controller=save, cluster=cluster,
-            on_chunk=None if on_chunk is None else (lambda k, i, n, setting=setting: on_chunk(setting, k, i, n))))
+        results.append(
+            run_benchmark(
+                plant=plan.plant,
+                controllers=plan.controllers,
+                setting=setting,
+                schedules=plan.schedules,
+                schedule_name=plan.label,
+                n=plan.n,
+                seed=plan.seed,
+                duration=plan.duration,
+                dt=plan.dt,
+                tuned=plan.tuned[setting],
+                models=models_for(plan.models, setting),
+                run_seed_base=plan.run_seed_base,
+                progress=step,
+                done=done,
+                on_controller=save,
+                cluster=cluster,
+                on_chunk=None if on_chunk is None else (lambda k, i, n, setting=setting: on_chunk(setting, k, i, n)),
+            )
+        )
     return results

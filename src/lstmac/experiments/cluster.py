@@ -88,8 +88,9 @@ class Cluster:
         if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
             raise ConfigError(f"workers must be a positive integer, got {workers!r}")
         if scheduler is not None and not str(scheduler).strip():
-            raise ConfigError("the scheduler address is empty (give tcp://HOST:PORT, or leave it out for a local "
-                              "cluster)")
+            raise ConfigError(
+                "the scheduler address is empty (give tcp://HOST:PORT, or leave it out for a local cluster)"
+            )
         self.scheduler = scheduler
         self.workers = None if workers is None else int(workers)
         self.timeout = float(timeout)
@@ -100,8 +101,9 @@ class Cluster:
         distributed = _distributed()
         if self.scheduler is None:
             n = self.workers or os.cpu_count() or 1
-            self._local = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                   dashboard_address=None, env=dict(WORKER_ENV))
+            self._local = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, env=dict(WORKER_ENV)
+            )
             self.client = distributed.Client(self._local, timeout=self.timeout)
         else:
             try:
@@ -109,8 +111,9 @@ class Cluster:
             except (OSError, TimeoutError) as exc:
                 raise ConfigError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from None
         if self.workers is not None:
-            self.client.wait_for_workers(self.workers if self.scheduler is not None else self.workers,
-                                         timeout=self.timeout)
+            self.client.wait_for_workers(
+                self.workers if self.scheduler is not None else self.workers, timeout=self.timeout
+            )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -129,10 +132,17 @@ class Cluster:
     def address(self) -> str:
         return self.client.scheduler.address if self.client is not None else ""
 
-    def map(self, fn: Callable[..., Any], args: Sequence[tuple[Any, ...]], *,
-            kwargs: Sequence[dict[str, Any]] | None = None, keys: Sequence[str] | None = None,
-            progress: Callable[[int, int, str, Any], None] | None = None,
-            poll: Callable[[], None] | None = None, poll_every: float = 2.0) -> list[Any]:
+    def map(
+        self,
+        fn: Callable[..., Any],
+        args: Sequence[tuple[Any, ...]],
+        *,
+        kwargs: Sequence[dict[str, Any]] | None = None,
+        keys: Sequence[str] | None = None,
+        progress: Callable[[int, int, str, Any], None] | None = None,
+        poll: Callable[[], None] | None = None,
+        poll_every: float = 2.0,
+    ) -> list[Any]:
         """Run ``fn(*args[i], **kwargs[i])`` for every ``i`` on the workers; their results, in order.
 
         Arguments:
@@ -154,8 +164,10 @@ class Cluster:
             raise ValueError("args, kwargs and keys differ in length")
         distributed = _distributed()
         stamp = f"{time.time_ns():x}"
-        futures = [self.client.submit(_call, fn, tuple(a), dict(k), key=f"lstmac-{key}-{stamp}", pure=False)
-                   for a, k, key in zip(args, kwargs, keys)]
+        futures = [
+            self.client.submit(_call, fn, tuple(a), dict(k), key=f"lstmac-{key}-{stamp}", pure=False)
+            for a, k, key in zip(args, kwargs, keys)
+        ]
         where = {f.key: i for i, f in enumerate(futures)}
         out: list[Any] = [None] * len(futures)
         pending = set(futures)
@@ -163,9 +175,10 @@ class Cluster:
         try:
             while pending:
                 try:
-                    done, pending = distributed.wait(list(pending), timeout=poll_every if poll else None,
-                                                     return_when="FIRST_COMPLETED")
-                except TimeoutError:            # nothing finished in poll_every seconds
+                    done, pending = distributed.wait(
+                        list(pending), timeout=poll_every if poll else None, return_when="FIRST_COMPLETED"
+                    )
+                except TimeoutError:  # nothing finished in poll_every seconds
                     done = set()
                 pending = set(pending)
                 for fut in sorted(done, key=lambda f: where[f.key]):

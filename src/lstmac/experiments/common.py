@@ -14,8 +14,20 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["StudyResult", "fmt", "fmt_g", "pct", "finite", "median", "ratio", "ratio_phrase", "change_phrase",
-           "attribution_sentence", "figure_block", "markdown_table"]
+__all__ = [
+    "StudyResult",
+    "fmt",
+    "fmt_g",
+    "pct",
+    "finite",
+    "median",
+    "ratio",
+    "ratio_phrase",
+    "change_phrase",
+    "attribution_sentence",
+    "figure_block",
+    "markdown_table",
+]
 
 #: Relative differences below this read as "unchanged" / "at the same level" in the prose.
 SAME = 0.01
@@ -113,26 +125,38 @@ def attribution_sentence(none: float, blind: float, informed: float, what: str) 
     negative share means zeroing the flag is worse than no information at all.
     """
     total = none - informed
-    if not all(finite(v) for v in (none, blind, informed)) or abs(total) <= SAME * max(abs(none), abs(informed), 1e-300):
-        return (f"The rate-informed LSTM leaves the {what} where the LSTM without information has it "
-                f"({fmt_g(none, 3)} vs {fmt_g(informed, 3)}), so there is no change to attribute.")
+    if not all(finite(v) for v in (none, blind, informed)) or abs(total) <= SAME * max(
+        abs(none), abs(informed), 1e-300
+    ):
+        return (
+            f"The rate-informed LSTM leaves the {what} where the LSTM without information has it "
+            f"({fmt_g(none, 3)} vs {fmt_g(informed, 3)}), so there is no change to attribute."
+        )
     kind = "reduction" if total > 0 else "increase"
     share = (none - blind) / total
-    head = (f"Of the {kind} in {what} from the LSTM without information to the rate-informed one "
-            f"({fmt_g(none, 3)} -> {fmt_g(informed, 3)}), ")
+    head = (
+        f"Of the {kind} in {what} from the LSTM without information to the rate-informed one "
+        f"({fmt_g(none, 3)} -> {fmt_g(informed, 3)}), "
+    )
     if share > 1.0 + SAME:
-        return head + (f"the networks with u_r zeroed already achieve {100 * share:.0f} % "
-                       f"({fmt_g(blind, 3)}): the flag gives back {100 * (share - 1.0):.0f} % of it.")
+        return head + (
+            f"the networks with u_r zeroed already achieve {100 * share:.0f} % "
+            f"({fmt_g(blind, 3)}): the flag gives back {100 * (share - 1.0):.0f} % of it."
+        )
     if share < -SAME:
-        return head + (f"none is there with u_r zeroed ({fmt_g(blind, 3)}, on the other side of the LSTM without "
-                       f"information): the flag accounts for all of it and more.")
+        return head + (
+            f"none is there with u_r zeroed ({fmt_g(blind, 3)}, on the other side of the LSTM without "
+            f"information): the flag accounts for all of it and more."
+        )
     share = min(max(share, 0.0), 1.0)
     if share >= 1.0 - SAME:
         return head + f"all is already there with u_r zeroed ({fmt_g(blind, 3)}): the flag adds nothing to it."
     if share <= SAME:
         return head + f"nothing is there with u_r zeroed ({fmt_g(blind, 3)}): it is all the flag's."
-    return head + (f"{100 * share:.0f} % is already there with u_r zeroed ({fmt_g(blind, 3)}, training under "
-                   f"the limits), the other {100 * (1.0 - share):.0f} % is the flag's.")
+    return head + (
+        f"{100 * share:.0f} % is already there with u_r zeroed ({fmt_g(blind, 3)}, training under "
+        f"the limits), the other {100 * (1.0 - share):.0f} % is the flag's."
+    )
 
 
 # ------------------------------------------------------------------ markdown
@@ -146,5 +170,8 @@ def figure_block(figures: Mapping[str, str] | None, key: str, title: str | None 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     """A markdown table's lines."""
-    return ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |",
-            *("| " + " | ".join(r) + " |" for r in rows)]
+    return [
+        "| " + " | ".join(header) + " |",
+        "| " + " | ".join("---" for _ in header) + " |",
+        *("| " + " | ".join(r) + " |" for r in rows),
+    ]

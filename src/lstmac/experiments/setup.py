@@ -15,16 +15,23 @@ from typing import Any
 import numpy as np
 
 from lstmac._errors import ConfigError
+from lstmac.config.schema import Config, load_config, plant_experiment
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.core.metrics import tracking_error
-from lstmac.store.model import trained_base
 from lstmac.core.plant import PLANT_PRESETS
-from lstmac.config.schema import Config, load_config, plant_experiment
 from lstmac.core.units import RAD2DEG
+from lstmac.store.model import trained_base
 
-__all__ = ["experiment_for_plant", "controller_config", "batch_metrics", "run_metrics", "METRIC_SIGNALS",
-           "check_plant", "check_setting"]
+__all__ = [
+    "experiment_for_plant",
+    "controller_config",
+    "batch_metrics",
+    "run_metrics",
+    "METRIC_SIGNALS",
+    "check_plant",
+    "check_setting",
+]
 
 #: the signals :func:`batch_metrics` reads.
 METRIC_SIGNALS = ("x", "x_m", "u", "rate_sat")
@@ -53,8 +60,16 @@ def experiment_for_plant(plant: str) -> dict[str, Any]:
     return base
 
 
-def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str, Any] | None = None,
-                      models: Mapping[str, str] | None = None, dt: float = 0.01, seed: int = 0) -> Config:
+def controller_config(
+    plant: str,
+    kind: str,
+    setting: str,
+    *,
+    tuned: Mapping[str, Any] | None = None,
+    models: Mapping[str, str] | None = None,
+    dt: float = 0.01,
+    seed: int = 0,
+) -> Config:
     """The validated :class:`~lstmac.config.Config` of one controller in one setting.
 
     Arguments:
@@ -77,12 +92,15 @@ def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str
         raise ConfigError(f"tuned values must be a table {{kind: {{component: values}}}}, got {tuned!r:.80}")
     tables = (tuned or {}).get(kind) or {}
     if not isinstance(tables, Mapping) or not all(isinstance(v, Mapping) for v in tables.values()):
-        raise ConfigError(f"the tuned values of {kind} must be a table {{component: {{name: value}}}}, got "
-                          f"{tables!r:.80}")
+        raise ConfigError(
+            f"the tuned values of {kind} must be a table {{component: {{name: value}}}}, got {tables!r:.80}"
+        )
     stray = [c for c in tables if c not in comps]
     if stray:
-        raise ConfigError(f"the tuned values of {kind} name the component(s) {', '.join(stray)}, which are not part "
-                          f"of {kind} (its components: {', '.join(comps) or 'none'})")
+        raise ConfigError(
+            f"the tuned values of {kind} name the component(s) {', '.join(stray)}, which are not part "
+            f"of {kind} (its components: {', '.join(comps) or 'none'})"
+        )
     if models is not None and not isinstance(models, Mapping):
         raise ConfigError(f"models must be a table {{component kind: model folder}}, got {models!r:.80}")
     data = experiment_for_plant(plant)
@@ -112,20 +130,30 @@ def controller_config(plant: str, kind: str, setting: str, *, tuned: Mapping[str
     return load_config(None, data, base={})
 
 
-def batch_metrics(sig: Mapping[str, np.ndarray], diverged: np.ndarray, *, dt: float, C_out: np.ndarray,
-                  state_names: Sequence[str], state_units: Sequence[str], input_unit: str) -> dict[str, np.ndarray]:
+def batch_metrics(
+    sig: Mapping[str, np.ndarray],
+    diverged: np.ndarray,
+    *,
+    dt: float,
+    C_out: np.ndarray,
+    state_names: Sequence[str],
+    state_units: Sequence[str],
+    input_unit: str,
+) -> dict[str, np.ndarray]:
     """Per-run metrics of a batch of records (arrays with a leading run axis).
 
     The definitions are :func:`lstmac.core.metrics.compute_metrics`' (``peak_rate_u``,
     ``total_variation_u``, ``frac_rate_sat``), vectorised over the runs.
     """
     missing = [name for name in METRIC_SIGNALS if name not in sig]
-    if "e" in sig and "x" in missing and "x_m" in missing:        # the error itself stands in for x - x_m
+    if "e" in sig and "x" in missing and "x_m" in missing:  # the error itself stands in for x - x_m
         missing = [name for name in missing if name not in ("x", "x_m")]
     if missing:
-        raise ConfigError(f"the run metrics need the recorded signals {', '.join(METRIC_SIGNALS)}; missing: "
-                          f"{', '.join(missing)} (record them: record=({', '.join(repr(n) for n in METRIC_SIGNALS)}))")
-    e = tracking_error(sig)                 # x - x_m: with sensors, e is the measured error
+        raise ConfigError(
+            f"the run metrics need the recorded signals {', '.join(METRIC_SIGNALS)}; missing: "
+            f"{', '.join(missing)} (record them: record=({', '.join(repr(n) for n in METRIC_SIGNALS)}))"
+        )
+    e = tracking_error(sig)  # x - x_m: with sensors, e is the measured error
     u = np.asarray(sig["u"])[..., 0]
     with np.errstate(invalid="ignore", over="ignore"):
         y = e @ C_out[:, 0]
@@ -159,7 +187,12 @@ def run_metrics(sig: Mapping[str, np.ndarray], diverged: Any, *, design: Any, dt
         sig = {k: np.asarray(v)[None] for k, v in sig.items()}
     C_out = np.zeros((design.A.shape[0], pl.s))
     C_out[: pl.n_p] = pl.C_p
-    return batch_metrics(sig, np.asarray(diverged).reshape(-1), dt=dt, C_out=C_out, state_names=pl.state_names,
-                         state_units=pl.state_units, input_unit=pl.input_units[0])
-
-
+    return batch_metrics(
+        sig,
+        np.asarray(diverged).reshape(-1),
+        dt=dt,
+        C_out=C_out,
+        state_names=pl.state_names,
+        state_units=pl.state_units,
+        input_unit=pl.input_units[0],
+    )

@@ -55,8 +55,8 @@ from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel, format_errors
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
-from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 from lstmac.core.budget import MAX_SEED
+from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 
 __all__ = ["SweepSpec", "SweepCell", "SweepResult", "load_sweep", "sweep_cells", "run_cell", "run_sweep"]
 
@@ -90,12 +90,15 @@ class Evaluation(StrictModel):
 
     kind: Literal["paper-test", "schedule", "benchmark"] = Field(
         description="paper-test (the plant's test schedule), schedule (a preset by name) or benchmark (the "
-                    "Monte Carlo generator's test split)")
+        "Monte Carlo generator's test split)"
+    )
     schedule: str | None = Field(None, description="the preset schedule of kind = schedule")
     scale: float = Field(1.0, description="the preset schedule's scale")
     n: int = Field(20, ge=1, le=10_000, description="benchmark: how many test schedules")
     seed: int = Field(0, ge=0, le=MAX_SEED, description="benchmark: the generator's seed")
-    duration: float | None = Field(None, gt=0, description="seconds (default: the schedule's length; 60 s for benchmark)")
+    duration: float | None = Field(
+        None, gt=0, description="seconds (default: the schedule's length; 60 s for benchmark)"
+    )
     setting: Literal["ideal", "limits", "real"] | None = Field(None, description="default: the cell's setting")
 
     @property
@@ -112,8 +115,9 @@ class SweepSpec(StrictModel):
     plant: str = "b747"
     setting: Literal["ideal", "limits", "real"] = "ideal"
     controller: str = "ann+lstm"
-    base: str | None = Field(None, description="experiment preset or TOML file (default: the plant's training "
-                                               "preset of the setting)")
+    base: str | None = Field(
+        None, description="experiment preset or TOML file (default: the plant's training preset of the setting)"
+    )
     seeds: list[int] = Field(default_factory=lambda: [0])
     mode: Literal["grid", "random"] = "grid"
     samples: int = Field(8, ge=1, le=100_000, description="random mode: points drawn")
@@ -137,7 +141,7 @@ class SweepSpec(StrictModel):
             if isinstance(values, list) and not values:
                 raise ValueError(f"axis {key!r} has no values")
             if isinstance(values, AxisRange) and self.mode == "grid":
-                raise ValueError(f"axis {key!r} is a range; a grid needs a list of values (or mode = \"random\")")
+                raise ValueError(f'axis {key!r} is a range; a grid needs a list of values (or mode = "random")')
             if key in self.set:
                 raise ValueError(f"{key!r} is both an axis and in [set]")
         names = [e.name for e in self.evaluate]
@@ -236,8 +240,8 @@ class CellPlan:
     setting: str
     kind: str
     network: str | None
-    config: dict[str, Any] | None            # the training config (resolved, JSON-ready), or None
-    tuned: dict[str, Any]                    # {kind: {component: values}} for the evaluation
+    config: dict[str, Any] | None  # the training config (resolved, JSON-ready), or None
+    tuned: dict[str, Any]  # {kind: {component: values}} for the evaluation
 
 
 def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
@@ -258,18 +262,22 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
     nets = [p for p in parts if p in model_kinds()]
     layer = _nested(values)
     tables = {c: dict(v) for c, v in (layer.get("controller") or {}).items() if isinstance(v, dict)}
-    tuned = {k: {c: dict(v) for c, v in t.items()} for k, t in tuned_tables(spec.plant, setting).items()} \
-        if spec.plant in ("b747", "wing-rock") else {}
+    tuned = (
+        {k: {c: dict(v) for c, v in t.items()} for k, t in tuned_tables(spec.plant, setting).items()}
+        if spec.plant in ("b747", "wing-rock")
+        else {}
+    )
     own = {c: {**(tuned.get(kind, {}).get(c) or {}), **v} for c, v in tables.items() if c in parts}
     if own:
         tuned[kind] = {**tuned.get(kind, {}), **own}
     if not nets:
         return CellPlan(setting, kind, None, None, tuned)
     if len(parts) != 2 or parts[1] != nets[0]:
-        raise ConfigError(f"{cell.name}: a trained controller is a base law and a network, e.g. cl-mrac+lstm; got "
-                          f"{kind!r}")
+        raise ConfigError(
+            f"{cell.name}: a trained controller is a base law and a network, e.g. cl-mrac+lstm; got {kind!r}"
+        )
     base_law, net = parts
-    if base_law != "ann" and base_law not in tables:     # over a peer at its strongest, as lstmac train does
+    if base_law != "ann" and base_law not in tables:  # over a peer at its strongest, as lstmac train does
         found = (tuned.get(base_law) or {}).get(base_law)
         if found:
             layer.setdefault("controller", {})[base_law] = dict(found)
@@ -280,6 +288,7 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
         base = plant_experiment(spec.plant, TRAIN_COMMANDS[setting])
     elif spec.base.endswith(".toml"):
         from lstmac.config.schema import read_config_file
+
         base = read_config_file(spec.base)
     else:
         base = experiment_defaults(spec.base)
@@ -296,8 +305,9 @@ def _evaluate(spec: SweepSpec, plan: CellPlan, ev: Evaluation, models: dict[str,
     from lstmac.experiments.benchmark import run_benchmark
 
     setting = ev.setting or plan.setting
-    kw: dict[str, Any] = dict(plant=spec.plant, controllers=[plan.kind], setting=setting, models=models or None,
-                              tuned=plan.tuned)
+    kw: dict[str, Any] = dict(
+        plant=spec.plant, controllers=[plan.kind], setting=setting, models=models or None, tuned=plan.tuned
+    )
     if ev.kind == "benchmark":
         res = run_benchmark(n=ev.n, seed=ev.seed, duration=ev.duration or 60.0, **kw)
     else:
@@ -306,8 +316,9 @@ def _evaluate(spec: SweepSpec, plan: CellPlan, ev: Evaluation, models: dict[str,
         pl = get_plant(spec.plant)
         name = ev.schedule or TEST_SCHEDULES.get(spec.plant, "paper-test")
         unc = get_uncertainty(name, pl.state_names, scale=ev.scale, m=pl.m)
-        res = run_benchmark(schedules=[unc], schedule_name=f"{name} x {ev.scale:g}",
-                            duration=ev.duration or default_duration(unc), **kw)
+        res = run_benchmark(
+            schedules=[unc], schedule_name=f"{name} x {ev.scale:g}", duration=ev.duration or default_duration(unc), **kw
+        )
     row = res.controllers[0]
     out: dict[str, Any] = {"diverged": row.n_diverged, "runs": len(row.metrics["diverged"])}
     for key in CELL_METRICS:
@@ -319,7 +330,9 @@ def _evaluate(spec: SweepSpec, plan: CellPlan, ev: Evaluation, models: dict[str,
     return out
 
 
-def run_cell(spec_data: dict[str, Any], cell_data: dict[str, Any], out: str, cache: str | None = None) -> dict[str, Any]:
+def run_cell(
+    spec_data: dict[str, Any], cell_data: dict[str, Any], out: str, cache: str | None = None
+) -> dict[str, Any]:
     """Compute one cell in ``out`` (its run folder): train (resuming from its checkpoints), evaluate,
     write ``result.json``.  A finished cell's result is read back.  This is the task a worker runs.
     ``cache``: the sweep's compilation cache (:func:`lstmac._jax.enable_compilation_cache`), shared
@@ -345,20 +358,29 @@ def run_cell(spec_data: dict[str, Any], cell_data: dict[str, Any], out: str, cac
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with lock_folder(folder):
-        attempts = folder / "attempts.jsonl"          # every start of the cell, on which worker
+        attempts = folder / "attempts.jsonl"  # every start of the cell, on which worker
         with open(attempts, "a") as fh:
             fh.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}) + "\n")
         plan = plan_cell(spec, cell)
         write_json(folder / "cell.json", {**cell.to_dict(), "setting": plan.setting, "controller": plan.kind})
-        result: dict[str, Any] = {**cell.to_dict(), "name": cell.name, "setting": plan.setting,
-                                  "controller": plan.kind, "metrics": {}}
+        result: dict[str, Any] = {
+            **cell.to_dict(),
+            "name": cell.name,
+            "setting": plan.setting,
+            "controller": plan.kind,
+            "metrics": {},
+        }
         models: dict[str, list[str]] = {}
         if plan.config is not None:
             cfg = resolve_config(plan.config, source=f"{cell.name}'s config")
             run = run_training(cfg, folder / "train", resume=True, progress=False)
             models = {plan.network: [str(d) for d in run.model_dirs]}
-            result["train"] = {"seconds": run.seconds, "episodes": len(run.logs[run.seeds[0]]),
-                               "best_score": float(run.best_score[0]), "best_episode": int(run.best_episode[0])}
+            result["train"] = {
+                "seconds": run.seconds,
+                "episodes": len(run.logs[run.seeds[0]]),
+                "best_score": float(run.best_score[0]),
+                "best_episode": int(run.best_episode[0]),
+            }
         t_eval = time.perf_counter()
         for ev in spec.evaluate:
             result["metrics"][ev.name] = _evaluate(spec, plan, ev, models)
@@ -420,6 +442,7 @@ class SweepResult:
                 row[f"{m} min"], row[f"{m} max"] = float(np.min(vals)), float(np.max(vals))
             rows.append(row)
         import pandas as pd
+
         return pd.DataFrame(rows)
 
     def plot(self, fig_dir: str | Path) -> dict[str, str]:
@@ -442,7 +465,9 @@ class SweepResult:
                     grp = grp.sort_values(axis) if numeric else grp
                     x = grp[axis].to_numpy(dtype=float) if numeric else np.arange(len(grp))
                     y = grp[m].to_numpy(dtype=float)
-                    err = np.vstack([y - grp[f"{m} min"].to_numpy(dtype=float), grp[f"{m} max"].to_numpy(dtype=float) - y])
+                    err = np.vstack(
+                        [y - grp[f"{m} min"].to_numpy(dtype=float), grp[f"{m} max"].to_numpy(dtype=float) - y]
+                    )
                     key = key if isinstance(key, tuple) else (key,)
                     lab = ", ".join(f"{o.split('.')[-1]}={k}" for o, k in zip(others, key)) or None
                     ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=lab)
@@ -455,8 +480,9 @@ class SweepResult:
                 ax.grid(alpha=0.3)
                 if others:
                     ax.legend(fontsize=7)
-            fig.suptitle(f"sweep over {axis} (median over {len(self.spec.seeds)} seed(s); bars: seed min-max)",
-                         fontsize=9)
+            fig.suptitle(
+                f"sweep over {axis} (median over {len(self.spec.seeds)} seed(s); bars: seed min-max)", fontsize=9
+            )
             fig.tight_layout()
             name = f"axis_{axis.replace('.', '_')}.png"
             fig.savefig(fig_dir / name, dpi=110)
@@ -474,21 +500,30 @@ class SweepResult:
     def to_markdown(self, figures: Mapping[str, str] | None = None) -> str:
         summ = self.summary()
         metrics = [m for m in self.metric_columns()]
-        lines = [f"# Sweep: {', '.join(self.axes)}", "",
-                 f"{len(self.cells)} cells ({len(summ)} points x {len(self.spec.seeds)} seed(s)), plant "
-                 f"{self.spec.plant}, setting {self.spec.setting}, controller {self.spec.controller}, mode "
-                 f"{self.spec.mode}; {self.workers} worker(s), {self.seconds:.0f} s.", "",
-                 "Each metric: the median over the seeds [lowest, highest]; peak and RMS of e_y and the total "
-                 "variation of u in the plant's display units (deg, deg/s).", "",
-                 "| " + " | ".join(self.axes) + " | " + " | ".join(metrics) + " |",
-                 "|" + " --- |" * (len(self.axes) + len(metrics))]
+        lines = [
+            f"# Sweep: {', '.join(self.axes)}",
+            "",
+            f"{len(self.cells)} cells ({len(summ)} points x {len(self.spec.seeds)} seed(s)), plant "
+            f"{self.spec.plant}, setting {self.spec.setting}, controller {self.spec.controller}, mode "
+            f"{self.spec.mode}; {self.workers} worker(s), {self.seconds:.0f} s.",
+            "",
+            "Each metric: the median over the seeds [lowest, highest]; peak and RMS of e_y and the total "
+            "variation of u in the plant's display units (deg, deg/s).",
+            "",
+            "| " + " | ".join(self.axes) + " | " + " | ".join(metrics) + " |",
+            "|" + " --- |" * (len(self.axes) + len(metrics)),
+        ]
         for _, row in summ.iterrows():
             cells = [f"{row[m]:.4g} [{row[f'{m} min']:.4g}, {row[f'{m} max']:.4g}]" for m in metrics]
             lines.append("| " + " | ".join(str(row[a]) for a in self.axes) + " | " + " | ".join(cells) + " |")
         if metrics:
             b = self.best()
-            lines += ["", f"Lowest median {b['metric']}: {b['value']:.4g} at "
-                      + ", ".join(f"{a} = {b[a]}" for a in self.axes) + "."]
+            lines += [
+                "",
+                f"Lowest median {b['metric']}: {b['value']:.4g} at "
+                + ", ".join(f"{a} = {b[a]}" for a in self.axes)
+                + ".",
+            ]
         for axis, name in (figures or {}).items():
             lines += ["", f"![{axis}](figures/{name})"]
         return "\n".join(lines) + "\n"
@@ -512,8 +547,14 @@ class SweepResult:
         return files + [f"figures/{n}" for n in figs.values()]
 
 
-def run_sweep(spec: SweepSpec, out: str | Path, *, cluster: Any = None,
-              progress: Callable[[int, int, str], None] | None = None, source: str = "") -> SweepResult:
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    *,
+    cluster: Any = None,
+    progress: Callable[[int, int, str], None] | None = None,
+    source: str = "",
+) -> SweepResult:
     """Run every cell of a sweep (on ``cluster``, a :class:`lstmac.experiments.cluster.Cluster` that is open, or
     one after the other in this process), then write the tables, the figures and report.md.
 
@@ -535,7 +576,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, cluster: Any = None,
 
     out = Path(out)
     cells = sweep_cells(spec)
-    for c in cells:               # every cell's config checked before any work
+    for c in cells:  # every cell's config checked before any work
         plan_cell(spec, c)
     spec_data = spec.model_dump(mode="json")
     t0 = time.perf_counter()
@@ -567,10 +608,22 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, cluster: Any = None,
                 step(i, len(args), todo[i - 1].name, run_cell(*a))
         else:
             cluster.map(run_cell, args, keys=[c.name for c in todo], progress=step)
-        result = SweepResult(spec, [results[c.name] for c in cells], time.perf_counter() - t0,
-                             cluster.n_workers if cluster is not None else 1)
+        result = SweepResult(
+            spec,
+            [results[c.name] for c in cells],
+            time.perf_counter() - t0,
+            cluster.n_workers if cluster is not None else 1,
+        )
         result.save(out)
-        write_json(out / "run.json", run_metadata(seed=spec.seeds[0], seconds=result.seconds, workers=result.workers,
-                                                  cells=len(cells), ran=len(todo),
-                                                  scheduler=getattr(cluster, "address", None)))
+        write_json(
+            out / "run.json",
+            run_metadata(
+                seed=spec.seeds[0],
+                seconds=result.seconds,
+                workers=result.workers,
+                cells=len(cells),
+                ran=len(todo),
+                scheduler=getattr(cluster, "address", None),
+            ),
+        )
     return result

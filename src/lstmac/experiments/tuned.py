@@ -20,8 +20,8 @@ from typing import Any
 from lstmac._errors import ConfigError, LstmacError
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import config_for, parse_kind
-from lstmac.store.io import atomic_write_text, toml_text
 from lstmac.core.plant import PLANT_PRESETS
+from lstmac.store.io import atomic_write_text, toml_text
 
 __all__ = ["DEFAULT_TUNED", "read_tuned", "check_tuned", "tuned_tables", "merge_tuned", "check_merge_target"]
 
@@ -35,6 +35,7 @@ def check_tuned(data: Any, source: str) -> dict[str, Any]:
     Raises:
         ConfigError: naming the first table that matches nothing or holds a refused value.
     """
+
     def table(value: Any, where: str, what: str) -> Mapping[str, Any]:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{source}: [{where}] must be a table of {what}, got {value!r:.60}")
@@ -55,8 +56,10 @@ def check_tuned(data: Any, source: str) -> dict[str, Any]:
                 where = f"{plant}.{setting}.{kind}"
                 for comp, values in table(per_kind, where, f"component tables ({', '.join(comps) or 'none'})").items():
                     if comp not in comps:
-                        raise ConfigError(f"{source}: [{where}.{comp}]: {comp} is not a component of {kind} (its "
-                                          f"components: {', '.join(comps) or 'none'})")
+                        raise ConfigError(
+                            f"{source}: [{where}.{comp}]: {comp} is not a component of {kind} (its "
+                            f"components: {', '.join(comps) or 'none'})"
+                        )
                     values = table(values, f"{where}.{comp}", f"{comp} values")
                     try:
                         config_for(comp, dict(values))
@@ -74,8 +77,9 @@ def read_tuned(path: str | Path | None = None) -> tuple[dict[str, Any], str]:
     else:
         p = Path(path)
         if p.is_dir():
-            raise ConfigError(f"the tuned values {p} are a folder; give a tuned TOML file (lstmac tune writes "
-                              "DIR/tuned.toml)")
+            raise ConfigError(
+                f"the tuned values {p} are a folder; give a tuned TOML file (lstmac tune writes DIR/tuned.toml)"
+            )
         try:
             text = p.read_text()
         except (OSError, UnicodeDecodeError) as exc:
@@ -100,7 +104,9 @@ def check_merge_target(target: str | Path) -> Path:
     writable folder.  Checked before any search, so that a bad target costs nothing."""
     p = Path(target)
     if p.is_dir():
-        raise ConfigError(f"--merge-into {p} is a folder; give a tuned TOML file (e.g. src/lstmac/config/presets/tuned.toml)")
+        raise ConfigError(
+            f"--merge-into {p} is a folder; give a tuned TOML file (e.g. src/lstmac/config/presets/tuned.toml)"
+        )
     if p.exists():
         try:
             data = tomllib.loads(p.read_text())
@@ -111,8 +117,9 @@ def check_merge_target(target: str | Path) -> Path:
         try:
             check_tuned(data, f"--merge-into {p}")
         except ConfigError as exc:
-            raise ConfigError(f"{exc} (--merge-into takes a file of tuned tables "
-                              "[<plant>.<setting>.<kind>.<component>])") from None
+            raise ConfigError(
+                f"{exc} (--merge-into takes a file of tuned tables [<plant>.<setting>.<kind>.<component>])"
+            ) from None
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
         raise ConfigError(f"--merge-into {p}: the folder {folder} does not exist")

@@ -40,8 +40,6 @@ from lstmac.config.assembly import build
 from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import check_seed
 from lstmac.core.metrics import energy_shares
-from lstmac.store.model import load_model
-from lstmac.store.runfolder import RunFolder
 from lstmac.core.simulator import Simulator, execute
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.common import fmt, markdown_table
@@ -53,9 +51,27 @@ from lstmac.experiments.setup import (
     run_metrics,
 )
 from lstmac.experiments.tuned import check_merge_target
+from lstmac.store.model import load_model
+from lstmac.store.runfolder import RunFolder
 
-__all__ = ["SPACES", "TRIALS_PER_DIMENSION", "trials_for", "TRAIN_SCHEDULES", "TuningResult", "tune", "gain_sweep", "GainSweep", "feature_sets",
-           "TuningPlan", "plan_tuning", "tune_all", "tuned_from", "tuning_objective", "MAX_TRIALS", "TUNE_OUTPUTS"]
+__all__ = [
+    "SPACES",
+    "TRIALS_PER_DIMENSION",
+    "trials_for",
+    "TRAIN_SCHEDULES",
+    "TuningResult",
+    "tune",
+    "gain_sweep",
+    "GainSweep",
+    "feature_sets",
+    "TuningPlan",
+    "plan_tuning",
+    "tune_all",
+    "tuned_from",
+    "tuning_objective",
+    "MAX_TRIALS",
+    "TUNE_OUTPUTS",
+]
 
 #: trials per searched dimension when no trial count is given (issue 18: at least 30 per dimension).
 TRIALS_PER_DIMENSION = 30
@@ -77,9 +93,13 @@ TUNE_OUTPUTS = ("tuned.toml", "trials_*.json", "report.md", "run.json")
 TRAIN_SCHEDULES = {"b747": "paper-train", "wing-rock": "wing-rock-train"}
 TRAIN_SCALES = (0.2, 2.0)
 #: (plant, setting) -> training scales where they differ from TRAIN_SCALES.
-LIMITED_SCALES = {("b747", "limits"): (0.05, 0.12), ("b747", "real"): (0.05, 0.12),
-                  # wing-rock-train x 1 under the aileron limits defeats the perfect-knowledge canceller too
-                  ("wing-rock", "limits"): (0.2, 0.5), ("wing-rock", "real"): (0.2, 0.5)}
+LIMITED_SCALES = {
+    ("b747", "limits"): (0.05, 0.12),
+    ("b747", "real"): (0.05, 0.12),
+    # wing-rock-train x 1 under the aileron limits defeats the perfect-knowledge canceller too
+    ("wing-rock", "limits"): (0.2, 0.5),
+    ("wing-rock", "real"): (0.2, 0.5),
+}
 
 
 def tuning_scales(plant: str, setting: str) -> tuple[float, ...]:
@@ -111,11 +131,16 @@ SPACES: dict[str, dict[str, Any]] = {
     # at dt = 0.01 and 0.0025 agrees within 1 % up to F = G = 3000, 5 % at 1e4 and differs by 74 % at
     # 3e4; L1's filter at omega dt = 2.75 (omega = 275) is a discrete pole at 0.95, a 5 rad/s filter
     # in effect.  So the rates stop at 1e4 and omega at 100 (omega dt = 1).
-    "ann": {"ann.F": (0.3, 1e4)},                    # G = F (the paper raises both)
+    "ann": {"ann.F": (0.3, 1e4)},  # G = F (the paper raises both)
     "mrac": {"mrac.gamma": (0.1, 1e4), "features": "mrac"},
     # the data stack: FIFO or the singular-value-maximising selection, with or without the rank check
-    "cl-mrac": {"cl-mrac.gamma": (0.1, 1e4), "cl-mrac.gamma_c": (1e-4, 300.0), "features": "cl-mrac",
-                "cl-mrac.selection": ["fifo", "svd"], "cl-mrac.rank_check": [False, True]},
+    "cl-mrac": {
+        "cl-mrac.gamma": (0.1, 1e4),
+        "cl-mrac.gamma_c": (1e-4, 300.0),
+        "features": "cl-mrac",
+        "cl-mrac.selection": ["fifo", "svd"],
+        "cl-mrac.rank_check": [False, True],
+    },
     "l1": {"l1.omega": (1.0, 100.0), "l1.predictor_input": ["commanded", "applied"]},
     # every setting that decides how fast and how far the network adapts: the outer rate, the inner
     # learning rate, the input scale and the projection bound (deep MRAC, Joshi and Chowdhary
@@ -124,26 +149,51 @@ SPACES: dict[str, dict[str, Any]] = {
     # real-setting optima sat on them (1.08 and 0.0127, 2026-12-21); CL-MRAC's gamma_c (from 0.01) and
     # deep MRAC's learning rate (from 1e-5) where wing rock's sat on them (0.0104-0.011, 1.0-1.2e-5);
     # the input scales' upper ends (from 100) where the b747's ideal optima sat on them (95, 96)
-    "deep-mrac": {"deep-mrac.gamma": (0.1, 1e4), "deep-mrac.learning_rate": (1e-7, 1e-2),
-                  "deep-mrac.input_scale": (0.1, 1e3), "deep-mrac.theta_max": (0.01, 1e3)},
-    "lb-lstm": {"lb-lstm.gamma": (1.0, 1e4), "lb-lstm.gate_gain": (1e-4, 10.0), "lb-lstm.hidden_size": [4, 8, 16],
-                "lb-lstm.input_scale": (1.0, 1e3), "lb-lstm.theta_max": (15.0, 500.0)},
+    "deep-mrac": {
+        "deep-mrac.gamma": (0.1, 1e4),
+        "deep-mrac.learning_rate": (1e-7, 1e-2),
+        "deep-mrac.input_scale": (0.1, 1e3),
+        "deep-mrac.theta_max": (0.01, 1e3),
+    },
+    "lb-lstm": {
+        "lb-lstm.gamma": (1.0, 1e4),
+        "lb-lstm.gate_gain": (1e-4, 10.0),
+        "lb-lstm.hidden_size": [4, 8, 16],
+        "lb-lstm.input_scale": (1.0, 1e3),
+        "lb-lstm.theta_max": (15.0, 500.0),
+    },
     # the sampled-data flight-control peers: INDI's filter cut-off (kept under the step's Nyquist
     # frequency by space_for), the ESO's bandwidth (omega_o dt = 10 at the upper end: poles at e^-10,
     # the one-step residual in effect), the Kalman filter's noise intensities; each with the measured
     # or the modelled actuator position
-    "indi": {"indi.cutoff": (1.0, 300.0), "indi.filter": [True, False], "indi.position": ["measured", "modelled"],
-             "indi.hedging": [False, True]},
+    "indi": {
+        "indi.cutoff": (1.0, 300.0),
+        "indi.filter": [True, False],
+        "indi.position": ["measured", "modelled"],
+        "indi.hedging": [False, True],
+    },
     "eso": {"eso.bandwidth": (1.0, 1e3), "eso.position": ["measured", "modelled"]},
-    "kf-dob": {"kf-dob.process_noise": (1e-3, 1e3), "kf-dob.state_noise": (1e-6, 1e-1),
-               "kf-dob.position": ["measured", "modelled"]},
+    "kf-dob": {
+        "kf-dob.process_noise": (1e-3, 1e3),
+        "kf-dob.state_noise": (1e-6, 1e-1),
+        "kf-dob.position": ["measured", "modelled"],
+    },
 }
 
 
 #: the searched parameters that are rates (or a bandwidth): their upper ends, chosen at dt = 0.01
 #: where RK4 still integrates the loop faithfully, scale with 0.01 / dt (:func:`space_for`)
-RATE_PARAMETERS = ("ann.F", "mrac.gamma", "cl-mrac.gamma", "cl-mrac.gamma_c", "l1.omega", "deep-mrac.gamma",
-                   "lb-lstm.gamma", "indi.cutoff", "eso.bandwidth")
+RATE_PARAMETERS = (
+    "ann.F",
+    "mrac.gamma",
+    "cl-mrac.gamma",
+    "cl-mrac.gamma_c",
+    "l1.omega",
+    "deep-mrac.gamma",
+    "lb-lstm.gamma",
+    "indi.cutoff",
+    "eso.bandwidth",
+)
 #: the searched frequencies of a discrete filter (rad/s): their upper ends stay below this share of the
 #: step's Nyquist frequency pi / dt (a digital filter's cut-off must lie below it)
 NYQUIST_PARAMETERS = ("indi.cutoff",)
@@ -188,27 +238,49 @@ class TuningResult:
     objective_schedules: str = "paper"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "plant": self.plant, "setting": self.setting, "best": self.best,
-                "best_value": self.best_value, "seconds": self.seconds, "schedule": self.schedule,
-                "scales": list(self.scales), "dt": self.dt, "objective_schedules": self.objective_schedules,
-                "space": _space_json(self.kind, self.dt),
-                "trials": self.trials}
+        return {
+            "kind": self.kind,
+            "plant": self.plant,
+            "setting": self.setting,
+            "best": self.best,
+            "best_value": self.best_value,
+            "seconds": self.seconds,
+            "schedule": self.schedule,
+            "scales": list(self.scales),
+            "dt": self.dt,
+            "objective_schedules": self.objective_schedules,
+            "space": _space_json(self.kind, self.dt),
+            "trials": self.trials,
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TuningResult:
         """A result back from :meth:`to_dict` (a trials file, or a resumed tune folder's unit)."""
-        return cls(data["kind"], data["plant"], data["setting"], data["best"], float(data["best_value"]),
-                   list(data["trials"]), float(data["seconds"]), data["schedule"], tuple(data["scales"]),
-                   dt=float(data.get("dt", SPACE_DT)), objective_schedules=data.get("objective_schedules", "paper"))
+        return cls(
+            data["kind"],
+            data["plant"],
+            data["setting"],
+            data["best"],
+            float(data["best_value"]),
+            list(data["trials"]),
+            float(data["seconds"]),
+            data["schedule"],
+            tuple(data["scales"]),
+            dt=float(data.get("dt", SPACE_DT)),
+            objective_schedules=data.get("objective_schedules", "paper"),
+        )
 
     def to_markdown(self) -> str:
-        best = "; ".join(f"{comp}: " + ", ".join(f"{k} = {_short(v)}" for k, v in vals.items())
-                         for comp, vals in self.best.items())
+        best = "; ".join(
+            f"{comp}: " + ", ".join(f"{k} = {_short(v)}" for k, v in vals.items()) for comp, vals in self.best.items()
+        )
         at = "" if self.dt == SPACE_DT else f" at dt = {self.dt:g} s"
         scales = f" x {', '.join(f'{s:g}' for s in self.scales)}" if self.scales else ""
-        return (f"- `{self.kind}` ({self.plant}, {self.setting}{at}): {len(self.trials)} trials on {self.schedule}"
-                f"{scales} in {self.seconds:.0f} s; best J = {self.best_value:.3f} "
-                f"with {best}")
+        return (
+            f"- `{self.kind}` ({self.plant}, {self.setting}{at}): {len(self.trials)} trials on {self.schedule}"
+            f"{scales} in {self.seconds:.0f} s; best J = {self.best_value:.3f} "
+            f"with {best}"
+        )
 
 
 def _short(v: Any) -> str:
@@ -228,12 +300,15 @@ GENERATOR_SCHEDULES = 8
 
 def check_objective_schedules(schedules: str) -> str:
     if schedules not in OBJECTIVE_SCHEDULES:
-        raise ConfigError(f"the objective's schedules must be one of {', '.join(OBJECTIVE_SCHEDULES)}, got {schedules!r}")
+        raise ConfigError(
+            f"the objective's schedules must be one of {', '.join(OBJECTIVE_SCHEDULES)}, got {schedules!r}"
+        )
     return schedules
 
 
-def generator_schedules(base: Any, setting: str, *, duration: float, dt: float,
-                        n: int = GENERATOR_SCHEDULES) -> tuple[list[Any], list[int]]:
+def generator_schedules(
+    base: Any, setting: str, *, duration: float, dt: float, n: int = GENERATOR_SCHEDULES
+) -> tuple[list[Any], list[int]]:
     """The first ``n`` schedules of the generator's train split (seed 0) on which the LQR baseline and
     the perfect-knowledge canceller both hold in ``setting`` (a schedule that defeats the canceller
     tells the search nothing: every peer diverges there, and J would be 1000 whatever the values).
@@ -241,34 +316,53 @@ def generator_schedules(base: Any, setting: str, *, duration: float, dt: float,
     Returns:
         The schedules and their indices in the split.
     """
-    from lstmac.references.oracle import Oracle
     from lstmac.core.generator import ScheduleGenerator
+    from lstmac.references.oracle import Oracle
 
     gen = ScheduleGenerator(base.design, base.reference, duration=duration)
-    oracle = Simulator(base.design, [Oracle()], actuator=base.actuator, reference=base.reference, dt=dt,
-                       sensors=base.simulator.sensors, sampling=base.simulator.sampling)
+    oracle = Simulator(
+        base.design,
+        [Oracle()],
+        actuator=base.actuator,
+        reference=base.reference,
+        dt=dt,
+        sensors=base.simulator.sensors,
+        sampling=base.simulator.sampling,
+    )
     drawn, chosen_idx = 0, []
-    for _ in range(5):                  # candidates in batches of 2 n (each batch compiles once per loop)
+    for _ in range(5):  # candidates in batches of 2 n (each batch compiles once per loop)
         cands = [gen.schedule(i, seed=0, split="train") for i in range(drawn, drawn + 2 * n)]
         ok = np.ones(len(cands), dtype=bool)
         for sim in (base.simulator, oracle):
-            fn, runs = sim.rollout_fn(cands, duration=duration, seeds=list(range(drawn, drawn + len(cands))),
-                                      record=("x",))
+            fn, runs = sim.rollout_fn(
+                cands, duration=duration, seeds=list(range(drawn, drawn + len(cands))), record=("x",)
+            )
             ok &= np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
         chosen_idx += [drawn + int(j) for j in np.flatnonzero(ok)]
         drawn += len(cands)
         if len(chosen_idx) >= n:
             idx = chosen_idx[:n]
             return [gen.schedule(i, seed=0, split="train") for i in idx], idx
-    raise ConfigError(f"fewer than {n} of the generator's first {drawn} train schedules hold for the baseline and "
-                      f"the canceller in the {setting} setting")
+    raise ConfigError(
+        f"fewer than {n} of the generator's first {drawn} train schedules hold for the baseline and "
+        f"the canceller in the {setting} setting"
+    )
 
 
 class _Objective:
     """Runs one kind on the training schedules; reuses the compiled loop across trials."""
 
-    def __init__(self, plant: str, kind: str, setting: str, *, dt: float, models: Mapping[str, str] | None,
-                 duration: float, schedules: str = "paper") -> None:
+    def __init__(
+        self,
+        plant: str,
+        kind: str,
+        setting: str,
+        *,
+        dt: float,
+        models: Mapping[str, str] | None,
+        duration: float,
+        schedules: str = "paper",
+    ) -> None:
         self.plant, self.kind, self.setting, self.dt, self.models = plant, kind, setting, dt, models
         base = build(controller_config(plant, "baseline", setting, dt=dt))
         pl = base.plant
@@ -290,24 +384,28 @@ class _Objective:
         self.base_metrics = self._run(base)
         bm = self.base_metrics
         if not (np.all(np.isfinite(bm["rms_e_y"])) and np.all(bm["rms_e_y"] > 0) and np.all(bm["peak_e_y"] > 0)):
-            raise ConfigError(f"the LQR baseline diverged (or is exact) on {self.schedule}"
-                              + "".join(f" x {', '.join(f'{s:g}' for s in self.scales)}" for _ in self.scales[:1])
-                              + f" in the {setting} setting: the objective is relative to it, so these tuning "
-                              "schedules cannot be used")
+            raise ConfigError(
+                f"the LQR baseline diverged (or is exact) on {self.schedule}"
+                + "".join(f" x {', '.join(f'{s:g}' for s in self.scales)}" for _ in self.scales[:1])
+                + f" in the {setting} setting: the objective is relative to it, so these tuning "
+                "schedules cannot be used"
+            )
         self._fns: dict[Any, Any] = {}
 
     def _run(self, exp: Any, fn_runs: Any = None) -> dict[str, np.ndarray]:
         if fn_runs is None:
-            fn_runs = exp.simulator.rollout_fn(self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))),
-                                               record=METRIC_SIGNALS)
+            fn_runs = exp.simulator.rollout_fn(
+                self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS
+            )
         fn, runs = fn_runs
         traj = execute(fn, runs, exp.components if exp.components else None)
         sig, _ = traj.to_numpy()
         return run_metrics(sig, traj.diverged_step, design=self.design, dt=self.dt)
 
     def evaluate(self, tables: Mapping[str, Mapping[str, Any]]) -> tuple[float, dict[str, np.ndarray]]:
-        cfg = controller_config(self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models,
-                                dt=self.dt)
+        cfg = controller_config(
+            self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models, dt=self.dt
+        )
         try:
             exp = build(cfg)
         except ConfigError as exc:
@@ -317,11 +415,14 @@ class _Objective:
             return DIVERGED_J, {"error": str(exc)}
         # one compiled loop per structure (the components' tree with its static fields, and every
         # leaf's shape: a feature set, a network size, L1's predictor input...); trials swap the values
-        struct = (jax.tree_util.tree_structure(exp.components),
-                  tuple((np.shape(leaf), np.asarray(leaf).dtype.str) for leaf in jax.tree_util.tree_leaves(exp.components)))
+        struct = (
+            jax.tree_util.tree_structure(exp.components),
+            tuple((np.shape(leaf), np.asarray(leaf).dtype.str) for leaf in jax.tree_util.tree_leaves(exp.components)),
+        )
         if struct not in self._fns:
-            self._fns[struct] = exp.simulator.rollout_fn(self.uncs, duration=self.duration,
-                                                         seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS)
+            self._fns[struct] = exp.simulator.rollout_fn(
+                self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS
+            )
         met = self._run(exp, self._fns[struct])
         if np.any(met["diverged"] > 0):
             return DIVERGED_J, met
@@ -330,9 +431,17 @@ class _Objective:
         return float(np.mean(j)), met
 
 
-def tuning_objective(kind: str, tables: Mapping[str, Mapping[str, Any]], *, plant: str = "b747",
-                     setting: str = "limits", dt: float = 0.01, duration: float = 60.0,
-                     models: Mapping[str, str] | None = None, schedules: str = "paper") -> float:
+def tuning_objective(
+    kind: str,
+    tables: Mapping[str, Mapping[str, Any]],
+    *,
+    plant: str = "b747",
+    setting: str = "limits",
+    dt: float = 0.01,
+    duration: float = 60.0,
+    models: Mapping[str, str] | None = None,
+    schedules: str = "paper",
+) -> float:
     """The search's objective J for one set of values (lower is better; 1000 for a diverged run): how
     a table found elsewhere (an earlier tune) scores against a search's best.
 
@@ -341,8 +450,9 @@ def tuning_objective(kind: str, tables: Mapping[str, Mapping[str, Any]], *, plan
         tables: ``{component kind: values}``, as in tuned.toml.
         plant, setting, dt, duration, models, schedules: as for :func:`tune`.
     """
-    return _Objective(plant, kind, check_setting(setting), dt=dt, models=models, duration=duration,
-                      schedules=schedules).evaluate(tables)[0]
+    return _Objective(
+        plant, kind, check_setting(setting), dt=dt, models=models, duration=duration, schedules=schedules
+    ).evaluate(tables)[0]
 
 
 def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[str, Any]]:
@@ -376,8 +486,11 @@ def _record(params: Mapping[str, Any], value: float, met: Mapping[str, np.ndarra
     """A trial as the trials file keeps it: its values, J and the largest scale's metrics."""
     if "error" in met:
         return {"params": dict(params), "J": value, "error": met["error"]}
-    return {"params": dict(params), "J": value,
-            **{f"{k}_large": float(met[k][-1]) for k in ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")}}
+    return {
+        "params": dict(params),
+        "J": value,
+        **{f"{k}_large": float(met[k][-1]) for k in ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")},
+    }
 
 
 def _journal(path: str) -> Any:
@@ -388,13 +501,26 @@ def _journal(path: str) -> Any:
 
 def _complete(study: Any) -> list[Any]:
     optuna = _optuna()
-    return sorted((t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE),
-                  key=lambda t: t.number)
+    return sorted(
+        (t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE),
+        key=lambda t: t.number,
+    )
 
 
-def tune_worker(storage: str, name: str, kind: str, plant: str, setting: str, dt: float, duration: float,
-                models: Mapping[str, str] | None, schedules: str, trials: int, seed: int,
-                cache: str | None = None) -> int:
+def tune_worker(
+    storage: str,
+    name: str,
+    kind: str,
+    plant: str,
+    setting: str,
+    dt: float,
+    duration: float,
+    models: Mapping[str, str] | None,
+    schedules: str,
+    trials: int,
+    seed: int,
+    cache: str | None = None,
+) -> int:
     """The task of one cluster worker in a distributed search: trials of the shared study ``name`` in
     the journal file ``storage`` until ``trials`` are complete (TPE with the constant liar, seeded per
     worker).  ``cache``: a compilation cache the workers share (a loop of one structure, a feature
@@ -405,8 +531,9 @@ def tune_worker(storage: str, name: str, kind: str, plant: str, setting: str, dt
         enable_compilation_cache(cache)
     optuna = _optuna()
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    study = optuna.load_study(study_name=name, storage=_journal(storage),
-                              sampler=optuna.samplers.TPESampler(seed=seed, constant_liar=True))
+    study = optuna.load_study(
+        study_name=name, storage=_journal(storage), sampler=optuna.samplers.TPESampler(seed=seed, constant_liar=True)
+    )
     obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
     space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
@@ -425,9 +552,22 @@ def tune_worker(storage: str, name: str, kind: str, plant: str, setting: str, dt
     return mine
 
 
-def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str, setting: str, trials: int,
-             seed: int, dt: float, duration: float, models: Mapping[str, str] | None, schedules: str,
-             first: Sequence[Mapping[str, Any]], progress: Callable[[int, int, float], None] | None) -> list[dict]:
+def _tune_on(
+    cluster: Any,
+    storage: str | Path | None,
+    *,
+    kind: str,
+    plant: str,
+    setting: str,
+    trials: int,
+    seed: int,
+    dt: float,
+    duration: float,
+    models: Mapping[str, str] | None,
+    schedules: str,
+    first: Sequence[Mapping[str, Any]],
+    progress: Callable[[int, int, float], None] | None,
+) -> list[dict]:
     """A search whose trials run on a cluster's workers, over a shared journal storage: the first
     ``trials`` complete trials (by number; a worker may finish one more in flight), as records."""
     import tempfile
@@ -439,12 +579,16 @@ def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str,
         storage = Path(tmp.name) / "study.journal"
     storage = Path(storage)
     storage.parent.mkdir(parents=True, exist_ok=True)
-    if storage.exists():            # an unfinished search of an interrupted tune starts over
+    if storage.exists():  # an unfinished search of an interrupted tune starts over
         storage.unlink()
     name = f"{plant}-{setting}-{kind}"
     try:
-        study = optuna.create_study(study_name=name, storage=_journal(str(storage)), direction="minimize",
-                                    sampler=optuna.samplers.TPESampler(seed=seed))
+        study = optuna.create_study(
+            study_name=name,
+            storage=_journal(str(storage)),
+            direction="minimize",
+            sampler=optuna.samplers.TPESampler(seed=seed),
+        )
         for params in first:
             study.enqueue_trial(dict(params))
         n = max(1, min(cluster.n_workers, trials))
@@ -456,9 +600,28 @@ def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str,
                     progress(min(len(done), trials), trials, min(t.value for t in done[:trials]))
 
         cache = str(storage.parent / "jax-cache")
-        cluster.map(tune_worker, [(str(storage), name, kind, plant, setting, dt, duration, dict(models or {}),
-                                   schedules, trials, seed + 1 + i, cache) for i in range(n)],
-                    keys=[f"tune-{name}-{i}" for i in range(n)], poll=poll)
+        cluster.map(
+            tune_worker,
+            [
+                (
+                    str(storage),
+                    name,
+                    kind,
+                    plant,
+                    setting,
+                    dt,
+                    duration,
+                    dict(models or {}),
+                    schedules,
+                    trials,
+                    seed + 1 + i,
+                    cache,
+                )
+                for i in range(n)
+            ],
+            keys=[f"tune-{name}-{i}" for i in range(n)],
+            poll=poll,
+        )
         poll()
         return [t.user_attrs["record"] for t in _complete(study)[:trials]]
     finally:
@@ -466,11 +629,22 @@ def _tune_on(cluster: Any, storage: str | Path | None, *, kind: str, plant: str,
             tmp.cleanup()
 
 
-def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int = 24, seed: int = 0,
-         dt: float = 0.01, duration: float = 60.0, models: Mapping[str, str] | None = None,
-         schedules: str = "paper", starts: Sequence[Mapping[str, Any]] = (),
-         progress: Callable[[int, int, float], None] | None = None, cluster: Any = None,
-         storage: str | Path | None = None) -> TuningResult:
+def tune(
+    kind: str,
+    *,
+    plant: str = "b747",
+    setting: str = "limits",
+    trials: int = 24,
+    seed: int = 0,
+    dt: float = 0.01,
+    duration: float = 60.0,
+    models: Mapping[str, str] | None = None,
+    schedules: str = "paper",
+    starts: Sequence[Mapping[str, Any]] = (),
+    progress: Callable[[int, int, float], None] | None = None,
+    cluster: Any = None,
+    storage: str | Path | None = None,
+) -> TuningResult:
     """Search one kind's config values on the training schedules (see the module docstring).
 
     Arguments:
@@ -513,13 +687,36 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     defaults = _defaults(kind, feats, space)
     first = [*starts, *([defaults] if defaults else [])]
     if cluster is not None:
-        records = _tune_on(cluster, storage, kind=kind, plant=plant, setting=setting, trials=trials, seed=seed, dt=dt,
-                           duration=duration, models=models, schedules=schedules, first=first, progress=progress)
+        records = _tune_on(
+            cluster,
+            storage,
+            kind=kind,
+            plant=plant,
+            setting=setting,
+            trials=trials,
+            seed=seed,
+            dt=dt,
+            duration=duration,
+            models=models,
+            schedules=schedules,
+            first=first,
+            progress=progress,
+        )
         _check_designs(kind, records)
         best_rec = min(records, key=lambda r: r["J"])
-        return TuningResult(kind, plant, setting, _tables(kind, best_rec["params"], obj.pl), float(best_rec["J"]),
-                            records, time.perf_counter() - t0, obj.schedule, obj.scales, dt=float(dt),
-                            objective_schedules=schedules)
+        return TuningResult(
+            kind,
+            plant,
+            setting,
+            _tables(kind, best_rec["params"], obj.pl),
+            float(best_rec["J"]),
+            records,
+            time.perf_counter() - t0,
+            obj.schedule,
+            obj.scales,
+            dt=float(dt),
+            objective_schedules=schedules,
+        )
 
     def objective(trial: Any) -> float:
         params = _suggest(trial, space, feats)
@@ -535,15 +732,26 @@ def tune(kind: str, *, plant: str = "b747", setting: str = "limits", trials: int
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     try:
         study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
-        for start in first:                 # an earlier best first (a search run again over wider ranges), the defaults
+        for start in first:  # an earlier best first (a search run again over wider ranges), the defaults
             study.enqueue_trial(dict(start))
         study.optimize(objective, n_trials=trials)
     finally:
         optuna.logging.set_verbosity(level)
     _check_designs(kind, records)
     best = _tables(kind, study.best_params, obj.pl)
-    return TuningResult(kind, plant, setting, best, float(study.best_value), records, time.perf_counter() - t0,
-                        obj.schedule, obj.scales, dt=float(dt), objective_schedules=schedules)
+    return TuningResult(
+        kind,
+        plant,
+        setting,
+        best,
+        float(study.best_value),
+        records,
+        time.perf_counter() - t0,
+        obj.schedule,
+        obj.scales,
+        dt=float(dt),
+        objective_schedules=schedules,
+    )
 
 
 def _check_designs(kind: str, records: Sequence[Mapping[str, Any]]) -> None:
@@ -571,7 +779,7 @@ def _defaults(kind: str, feats: Mapping[str, list[str]], space: Mapping[str, Any
             continue
         comp, _, par = name.partition(".")
         value = getattr(config_for(comp), par)
-        if isinstance(rng, list):                     # a categorical: its default when it is a choice
+        if isinstance(rng, list):  # a categorical: its default when it is a choice
             out[name] = value if value in rng else rng[0]
         elif isinstance(value, (int, float)):
             out[name] = float(min(max(value, rng[0]), rng[1]))
@@ -596,20 +804,38 @@ class TuningPlan:
 
     def identity(self) -> dict[str, Any]:
         """Every input that decides the searches (a run folder refuses another tune's)."""
-        extra = {} if self.schedules == "paper" else {"schedules": self.schedules}   # earlier folders stay valid
-        return {"plant": self.plant, "settings": self.settings, "kinds": self.kinds, "trials": self.trials,
-                "seed": self.seed, "dt": self.dt, "duration": self.duration, **extra,
-                "models": {k: {"path": str(v), "weights_sha256": self.model_digests.get(k)} for k, v in
-                           self.models.items()}}
+        extra = {} if self.schedules == "paper" else {"schedules": self.schedules}  # earlier folders stay valid
+        return {
+            "plant": self.plant,
+            "settings": self.settings,
+            "kinds": self.kinds,
+            "trials": self.trials,
+            "seed": self.seed,
+            "dt": self.dt,
+            "duration": self.duration,
+            **extra,
+            "models": {
+                k: {"path": str(v), "weights_sha256": self.model_digests.get(k)} for k, v in self.models.items()
+            },
+        }
 
     def units(self) -> list[tuple[str, str]]:
         return [(s, k) for s in self.settings for k in self.kinds]
 
 
-def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence[str] = ("limits",),
-                trials: int | None = None, seed: int = 0, models: Mapping[str, str] | None = None,
-                merge_into: str | None = None, dt: float = 0.01, duration: float = 60.0,
-                schedules: str = "paper") -> TuningPlan:
+def plan_tuning(
+    *,
+    kinds: Sequence[str],
+    plant: str = "b747",
+    settings: Sequence[str] = ("limits",),
+    trials: int | None = None,
+    seed: int = 0,
+    models: Mapping[str, str] | None = None,
+    merge_into: str | None = None,
+    dt: float = 0.01,
+    duration: float = 60.0,
+    schedules: str = "paper",
+) -> TuningPlan:
     """Check every input of a set of searches before any work (see :class:`TuningPlan`).
 
     Raises:
@@ -631,21 +857,26 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
     dup = sorted({k for k in kinds if kinds.count(k) > 1})
     if dup or len(set(settings)) != len(settings):
         raise ConfigError(f"the kinds or settings name {', '.join(dup) or 'a setting'} twice")
-    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, (int, np.integer))
-                               or not 1 <= trials <= MAX_TRIALS):
+    if trials is not None and (
+        isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS
+    ):
         raise ConfigError(f"--trials must be an integer from 1 to {MAX_TRIALS}, got {trials!r}")
     seed = check_seed(seed, "the sampler's seed")
     check_objective_schedules(schedules)
     models = dict(models or {})
     bad = [k for k in models if k not in model_kinds()]
     if bad:
-        raise ConfigError(f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
-                          f"those are: {', '.join(model_kinds())}")
+        raise ConfigError(
+            f"models are given for {', '.join(bad)}, which are not kinds that run a trained model; "
+            f"those are: {', '.join(model_kinds())}"
+        )
     used = {comp for k in kinds for comp in parse_kind(k)}
     unused = [k for k in models if k not in used]
     if unused:
-        raise ConfigError(f"--model {', '.join(f'{k}={models[k]}' for k in unused)}: none of the kinds to tune "
-                          f"({', '.join(kinds)}) uses a {'/'.join(unused)} model")
+        raise ConfigError(
+            f"--model {', '.join(f'{k}={models[k]}' for k in unused)}: none of the kinds to tune "
+            f"({', '.join(kinds)}) uses a {'/'.join(unused)} model"
+        )
     if merge_into is not None:
         check_merge_target(merge_into)
     digests = {}
@@ -654,16 +885,30 @@ def plan_tuning(*, kinds: Sequence[str], plant: str = "b747", settings: Sequence
             digests[k] = str(load_model(path).meta.get("weights_sha256"))
         except LstmacError as exc:
             raise ConfigError(f"--model {k}={path}: {exc}") from None
-    for s in settings:               # each search's controller, with its defaults, builds
+    for s in settings:  # each search's controller, with its defaults, builds
         for k in kinds:
             build(controller_config(plant, k, s, models=models, dt=dt))
-    return TuningPlan(plant, settings, kinds, None if trials is None else int(trials), seed, float(dt), float(duration),
-                      models, digests, schedules)
+    return TuningPlan(
+        plant,
+        settings,
+        kinds,
+        None if trials is None else int(trials),
+        seed,
+        float(dt),
+        float(duration),
+        models,
+        digests,
+        schedules,
+    )
 
 
-def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
-             progress: Callable[[str, str, int, int, float], None] | None = None,
-             cluster: Any = None) -> list[TuningResult]:
+def tune_all(
+    plan: TuningPlan,
+    *,
+    folder: RunFolder | None = None,
+    progress: Callable[[str, str, int, int, float], None] | None = None,
+    cluster: Any = None,
+) -> list[TuningResult]:
     """Run every search of a plan, setting by setting and kind by kind.
 
     With a ``folder``, each finished search is saved there as a unit (``<setting>/<kind>``) the
@@ -693,12 +938,23 @@ def tune_all(plan: TuningPlan, *, folder: RunFolder | None = None,
             if progress is not None:
                 progress(setting, kind, i, n, best)
 
-        res = tune(kind, plant=plan.plant, setting=setting, trials=trials_for(kind, plan.trials), seed=plan.seed,
-                   dt=plan.dt,
-                   duration=plan.duration, models=plan.models, schedules=plan.schedules, starts=starts,
-                   progress=step, cluster=cluster,
-                   storage=None if folder is None or cluster is None else
-                   Path(folder.path) / "optuna" / f"{setting}-{kind}.journal")
+        res = tune(
+            kind,
+            plant=plan.plant,
+            setting=setting,
+            trials=trials_for(kind, plan.trials),
+            seed=plan.seed,
+            dt=plan.dt,
+            duration=plan.duration,
+            models=plan.models,
+            schedules=plan.schedules,
+            starts=starts,
+            progress=step,
+            cluster=cluster,
+            storage=None
+            if folder is None or cluster is None
+            else Path(folder.path) / "optuna" / f"{setting}-{kind}.journal",
+        )
         if folder is not None:
             folder.save_unit(unit, res.to_dict())
         out.append(res)
@@ -723,9 +979,13 @@ def widened_at_its_optimum(saved: Mapping[str, Any], kind: str, dt: float) -> bo
         was = old.get(name)
         if was == rng:
             continue
-        if not (isinstance(was, list) and isinstance(rng, list) and len(was) == len(rng) == 2
-                and all(isinstance(v, (int, float)) for v in (*was, *rng))):
-            return True                       # a new dimension, or other choices
+        if not (
+            isinstance(was, list)
+            and isinstance(rng, list)
+            and len(was) == len(rng) == 2
+            and all(isinstance(v, (int, float)) for v in (*was, *rng))
+        ):
+            return True  # a new dimension, or other choices
         comp, _, par = name.partition(".")
         value = saved.get("best", {}).get(comp, {}).get(par)
         if not isinstance(value, (int, float)) or value <= 0:
@@ -780,29 +1040,58 @@ class GainSweep:
         return None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"rates": self.rates, "rows": self.rows, "setting": self.setting, "schedule": self.schedule,
-                "oscillation_threshold": self.oscillation_threshold, "oscillation_onset": self.oscillation_onset,
-                "unstable_from": self.unstable_from}
+        return {
+            "rates": self.rates,
+            "rows": self.rows,
+            "setting": self.setting,
+            "schedule": self.schedule,
+            "oscillation_threshold": self.oscillation_threshold,
+            "oscillation_onset": self.oscillation_onset,
+            "unstable_from": self.unstable_from,
+        }
 
     def to_markdown(self) -> str:
-        rows = [[f"{r['rate']:g}", "diverged" if r["diverged"] else fmt(r["peak_e_y"]),
-                 "" if r["diverged"] else fmt(r["rms_e_y"]), "" if r["diverged"] else fmt(r["peak_dudt"], 1),
-                 "" if r["diverged"] else fmt(r["tv_u"], 1), "" if r["diverged"] else fmt(r["hf_share"])]
-                for r in self.rows]
+        rows = [
+            [
+                f"{r['rate']:g}",
+                "diverged" if r["diverged"] else fmt(r["peak_e_y"]),
+                "" if r["diverged"] else fmt(r["rms_e_y"]),
+                "" if r["diverged"] else fmt(r["peak_dudt"], 1),
+                "" if r["diverged"] else fmt(r["tv_u"], 1),
+                "" if r["diverged"] else fmt(r["hf_share"]),
+            ]
+            for r in self.rows
+        ]
         onset, unst = self.oscillation_onset, self.unstable_from
-        lines = [f"ANN with F = G on {self.schedule}, {self.setting} setting (0-60 s):", "",
-                 *markdown_table(["F = G", "peak e_y", "RMS e_y", "peak abs du/dt", "total variation u",
-                                  "high-frequency share of u_ad"], rows), "",
-                 f"Oscillation (high-frequency share of u_ad above {self.oscillation_threshold:g}) starts at F = G = "
-                 + (f"{onset:g}" if onset is not None else "none of the rates") + "; the loop is unstable from "
-                 + (f"F = G = {unst:g}" if unst is not None else "none of the rates") + "."]
+        lines = [
+            f"ANN with F = G on {self.schedule}, {self.setting} setting (0-60 s):",
+            "",
+            *markdown_table(
+                ["F = G", "peak e_y", "RMS e_y", "peak abs du/dt", "total variation u", "high-frequency share of u_ad"],
+                rows,
+            ),
+            "",
+            f"Oscillation (high-frequency share of u_ad above {self.oscillation_threshold:g}) starts at F = G = "
+            + (f"{onset:g}" if onset is not None else "none of the rates")
+            + "; the loop is unstable from "
+            + (f"F = G = {unst:g}" if unst is not None else "none of the rates")
+            + ".",
+        ]
         return "\n".join(lines)
 
 
-def gain_sweep(rates: Sequence[float] = (1, 3, 10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000), *,
-               plant: str = "b747",
-               setting: str = "ideal", schedule: str = "paper-test", scale: float = 1.0, duration: float = 60.0,
-               dt: float = 0.01, cutoff_hz: float = 1.0, threshold: float = 0.05) -> GainSweep:
+def gain_sweep(
+    rates: Sequence[float] = (1, 3, 10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000),
+    *,
+    plant: str = "b747",
+    setting: str = "ideal",
+    schedule: str = "paper-test",
+    scale: float = 1.0,
+    duration: float = 60.0,
+    dt: float = 0.01,
+    cutoff_hz: float = 1.0,
+    threshold: float = 0.05,
+) -> GainSweep:
     """Run the ANN with F = G = each rate (see :class:`GainSweep`).
 
     Oscillation is measured by the share of u_ad's energy above ``cutoff_hz`` (Welch; 1 Hz
@@ -812,18 +1101,28 @@ def gain_sweep(rates: Sequence[float] = (1, 3, 10, 30, 100, 300, 1000, 3000, 100
     """
     rows = []
     for rate in rates:
-        cfg = controller_config(plant, "ann", setting, tuned={"ann": {"ann": {"F": float(rate), "G": float(rate)}}},
-                                dt=dt)
+        cfg = controller_config(
+            plant, "ann", setting, tuned={"ann": {"ann": {"F": float(rate), "G": float(rate)}}}, dt=dt
+        )
         exp = build(cfg)
         unc = get_uncertainty(schedule, exp.plant.state_names, scale=scale, m=exp.plant.m)
-        recs, _ = exp.simulator.rollout(unc, duration=duration, seeds=[0], record=("x", "x_m", "u", "u_ad", "rate_sat"),
-                                        check=False)
+        recs, _ = exp.simulator.rollout(
+            unc, duration=duration, seeds=[0], record=("x", "x_m", "u", "u_ad", "rate_sat"), check=False
+        )
         met = run_metrics(recs, np.array([-1]), design=exp.design, dt=dt)
         diverged = bool(met["diverged"][0]) or not np.all(np.isfinite(recs["u_ad"]))
         hf = math.nan if diverged else float(energy_shares(recs["u_ad"][:, 0], dt, cutoff_hz)[1])
-        rows.append({"rate": float(rate), "diverged": diverged, "peak_e_y": float(met["peak_e_y"][0]),
-                     "rms_e_y": float(met["rms_e_y"][0]), "peak_dudt": float(met["peak_dudt"][0]),
-                     "tv_u": float(met["tv_u"][0]), "hf_share": hf})
+        rows.append(
+            {
+                "rate": float(rate),
+                "diverged": diverged,
+                "peak_e_y": float(met["peak_e_y"][0]),
+                "rms_e_y": float(met["rms_e_y"][0]),
+                "peak_dudt": float(met["peak_dudt"][0]),
+                "tv_u": float(met["tv_u"][0]),
+                "hf_share": hf,
+            }
+        )
     ref = next((r["peak_e_y"] for r in rows if r["rate"] == 10.0 and not r["diverged"]), None)
     for r in rows:
         r["unstable"] = bool(r["diverged"] or (ref is not None and r["peak_e_y"] > 10 * ref))

@@ -13,13 +13,45 @@ and :func:`lstmac.paper.reproduce.reproduce` orchestrates.
 """
 
 from lstmac.experiments.common import StudyResult
-from lstmac.paper.comparison import KEYS, TARGETS, PaperComparison, RunSetup, check_targets, paper_comparison, segment_check
+from lstmac.paper.comparison import (
+    KEYS,
+    TARGETS,
+    PaperComparison,
+    RunSetup,
+    check_targets,
+    paper_comparison,
+    segment_check,
+)
 from lstmac.paper.frequency import FrequencyRoles, frequency_roles
 from lstmac.paper.saturation import SaturationStudy, saturation_study
-from lstmac.paper.theorem import (LyapunovTrace, StabilityStudy, lyapunov_figure, lyapunov_run, lyapunov_trace, stability_study,
-                      theorem_configuration)
+from lstmac.paper.theorem import (
+    LyapunovTrace,
+    StabilityStudy,
+    lyapunov_figure,
+    lyapunov_run,
+    lyapunov_trace,
+    stability_study,
+    theorem_configuration,
+)
 
-__all__ = ["FrequencyRoles", "KEYS", "LyapunovTrace", "PaperComparison", "RunSetup", "SaturationStudy",
-           "StabilityStudy", "StudyResult", "TARGETS", "check_targets", "frequency_roles", "lyapunov_figure",
-           "lyapunov_run", "lyapunov_trace", "paper_comparison", "saturation_study", "segment_check",
-           "stability_study", "theorem_configuration"]
+__all__ = [
+    "FrequencyRoles",
+    "KEYS",
+    "LyapunovTrace",
+    "PaperComparison",
+    "RunSetup",
+    "SaturationStudy",
+    "StabilityStudy",
+    "StudyResult",
+    "TARGETS",
+    "check_targets",
+    "frequency_roles",
+    "lyapunov_figure",
+    "lyapunov_run",
+    "lyapunov_trace",
+    "paper_comparison",
+    "saturation_study",
+    "segment_check",
+    "stability_study",
+    "theorem_configuration",
+]

@@ -17,17 +17,25 @@ from typing import Any
 
 import numpy as np
 
+from lstmac.controllers import AdaptiveNN, Compensator
 from lstmac.core.actuator import Actuator
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.controllers import AdaptiveNN, Compensator
-from lstmac.references.oracle import Oracle
 from lstmac.core.metrics import tracking_error, window_label
 from lstmac.core.result import SimulationResult
 from lstmac.core.simulator import Simulator
 from lstmac.core.uncertainty import Uncertainty, get_uncertainty
+from lstmac.references.oracle import Oracle
 
-__all__ = ["evaluate_models", "Evaluation", "oscillation_count", "segment_table", "headline", "summarise_seeds",
-           "EVAL_SCALES", "EVAL_WINDOWS"]
+__all__ = [
+    "evaluate_models",
+    "Evaluation",
+    "oscillation_count",
+    "segment_table",
+    "headline",
+    "summarise_seeds",
+    "EVAL_SCALES",
+    "EVAL_WINDOWS",
+]
 
 EVAL_SCALES = {"small": 0.1, "large": 1.0}
 EVAL_WINDOWS = ((0.0, 60.0), (0.0, 110.0))
@@ -45,8 +53,9 @@ class Evaluation:
     oracle: dict[str, SimulationResult] = field(default_factory=dict)
 
 
-def oscillation_count(res: SimulationResult, *, output: int = 0, band: float | None = None,
-                      horizon: float = 10.0) -> list[int]:
+def oscillation_count(
+    res: SimulationResult, *, output: int = 0, band: float | None = None, horizon: float = 10.0
+) -> list[int]:
     """Sign changes of the output error with |e| above the band, within ``horizon`` s after each switch.
 
     A well-damped return to zero gives 0 or 1; the ANN's lightly damped ringing gives many.
@@ -68,8 +77,9 @@ def oscillation_count(res: SimulationResult, *, output: int = 0, band: float | N
     return counts
 
 
-def segment_table(ann: SimulationResult, lstm: SimulationResult, *, output: int = 0,
-                  floor: float | None = None) -> list[dict[str, Any]]:
+def segment_table(
+    ann: SimulationResult, lstm: SimulationResult, *, output: int = 0, floor: float | None = None
+) -> list[dict[str, Any]]:
     """Per uncertainty segment: RMS and peak of the output error, ANN only vs ANN + LSTM, and the ratios.
 
     A ratio divides by ``max(ANN-only value, floor)``; the floor (default the 2 % settling
@@ -91,9 +101,20 @@ def segment_table(ann: SimulationResult, lstm: SimulationResult, *, output: int 
             continue
         ra, rl = float(np.sqrt(np.mean(ya[sel] ** 2))), float(np.sqrt(np.mean(yl[sel] ** 2)))
         pa, pl = float(np.max(np.abs(ya[sel]))), float(np.max(np.abs(yl[sel])))
-        rows.append({"segment": i, "start": seg.start, "end": seg.end, "expr": seg.label,
-                     "rms_ann": ra, "rms_lstm": rl, "rms_ratio": rl / max(ra, floor),
-                     "peak_ann": pa, "peak_lstm": pl, "peak_ratio": pl / max(pa, floor)})
+        rows.append(
+            {
+                "segment": i,
+                "start": seg.start,
+                "end": seg.end,
+                "expr": seg.label,
+                "rms_ann": ra,
+                "rms_lstm": rl,
+                "rms_ratio": rl / max(ra, floor),
+                "peak_ann": pa,
+                "peak_lstm": pl,
+                "peak_ratio": pl / max(pa, floor),
+            }
+        )
     return rows
 
 
@@ -118,10 +139,19 @@ def headline(met: Mapping[str, Any], plant_state_names: Sequence[str], output_na
     return out
 
 
-def evaluate_models(design: ClosedLoopDesign, ann: AdaptiveNN, models: Mapping[str, Compensator], *,
-                    actuator: Actuator | None = None, scales: Mapping[str, float] = EVAL_SCALES,
-                    duration: float = 110.0, seed: int = 0, dt: float = 0.01,
-                    test: Uncertainty | None = None, oracle: bool = False) -> Evaluation:
+def evaluate_models(
+    design: ClosedLoopDesign,
+    ann: AdaptiveNN,
+    models: Mapping[str, Compensator],
+    *,
+    actuator: Actuator | None = None,
+    scales: Mapping[str, float] = EVAL_SCALES,
+    duration: float = 110.0,
+    seed: int = 0,
+    dt: float = 0.01,
+    test: Uncertainty | None = None,
+    oracle: bool = False,
+) -> Evaluation:
     """Run ANN only and ANN + each model on f_test at each scale; compute the metrics.
 
     Arguments:
@@ -142,8 +172,9 @@ def evaluate_models(design: ClosedLoopDesign, ann: AdaptiveNN, models: Mapping[s
         ev.ann[slabel] = ann_sim.run(unc, duration=duration, seed=seed)
         ev.ann[slabel].label = "ANN only"
         if oracle:
-            ev.oracle[slabel] = Simulator(design, [Oracle()], actuator=actuator, dt=dt).run(unc, duration=duration,
-                                                                                           seed=seed)
+            ev.oracle[slabel] = Simulator(design, [Oracle()], actuator=actuator, dt=dt).run(
+                unc, duration=duration, seed=seed
+            )
             ev.oracle[slabel].label = "oracle (perfect knowledge)"
         for label, comp in models.items():
             sim = Simulator(design, [ann, comp], actuator=actuator, dt=dt)
@@ -178,9 +209,12 @@ def _metrics(ev: Evaluation) -> dict[str, Any]:
             entry["windows"][wl] = win
         entry["lstm_oscillations"] = {label: oscillation_count(ev.lstm[label][slabel]) for label in ev.lstm}
         entry["segments"] = {label: segment_table(ev.ann[slabel], ev.lstm[label][slabel]) for label in ev.lstm}
-        entry["energy_share"] = {"ann": ann_m["windows"][window_label(EVAL_WINDOWS[-1])]["energy_share"],
-                                 "lstm": {label: m["windows"][window_label(EVAL_WINDOWS[-1])]["energy_share"]
-                                          for label, m in per_model.items()}}
+        entry["energy_share"] = {
+            "ann": ann_m["windows"][window_label(EVAL_WINDOWS[-1])]["energy_share"],
+            "lstm": {
+                label: m["windows"][window_label(EVAL_WINDOWS[-1])]["energy_share"] for label, m in per_model.items()
+            },
+        }
         out[slabel] = entry
     return out
 
@@ -205,9 +239,13 @@ def summarise_seeds(metrics: Mapping[str, Any], keys: Sequence[str]) -> dict[str
                     continue
                 vals_f = np.array(vals, dtype=float)
                 med = float(np.median(vals_f))
-                rows[key] = {"ann": a, "median": med, "worst": float(np.max(vals_f)),
-                             "per_model": dict(zip(win["lstm"], map(float, vals_f))),
-                             "improvement_median": 1.0 - med / a if a else float("nan"),
-                             "improvement_worst": 1.0 - float(np.max(vals_f)) / a if a else float("nan")}
+                rows[key] = {
+                    "ann": a,
+                    "median": med,
+                    "worst": float(np.max(vals_f)),
+                    "per_model": dict(zip(win["lstm"], map(float, vals_f))),
+                    "improvement_median": 1.0 - med / a if a else float("nan"),
+                    "improvement_worst": 1.0 - float(np.max(vals_f)) / a if a else float("nan"),
+                }
             out[slabel][wl] = rows
     return out

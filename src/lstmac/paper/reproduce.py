@@ -25,11 +25,6 @@ from pathlib import Path
 from typing import Any
 
 from lstmac.config import Config, experiment_defaults, load_config
-from lstmac.paper.evaluation import evaluate_models
-from lstmac.store.io import atomic_write_text, run_metadata, write_json
-from lstmac.store.model import load_model
-from lstmac.paper.report import assemble_report
-from lstmac.store.runfolder import lock_folder
 from lstmac.paper import (
     TARGETS,
     RunSetup,
@@ -39,6 +34,11 @@ from lstmac.paper import (
     saturation_study,
     stability_study,
 )
+from lstmac.paper.evaluation import evaluate_models
+from lstmac.paper.report import assemble_report
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
+from lstmac.store.model import load_model
+from lstmac.store.runfolder import lock_folder
 from lstmac.training.runs import experiment_for_training, run_training
 
 __all__ = ["reproduce", "quick_overrides", "saturation_quick_overrides", "TARGETS"]
@@ -69,8 +69,17 @@ class _Beside:
 
 def quick_overrides() -> dict[str, Any]:
     """A small version for smoke tests and CI: few episodes and runs, same code paths."""
-    return {"train": {"episodes": 4, "ramp_episodes": 2, "val_every": 2, "checkpoint_every": 2,
-                      "normalisation_runs": 16, "val_random": 1, "val_scales": [0.5]}}
+    return {
+        "train": {
+            "episodes": 4,
+            "ramp_episodes": 2,
+            "val_every": 2,
+            "checkpoint_every": 2,
+            "normalisation_runs": 16,
+            "val_random": 1,
+            "val_scales": [0.5],
+        }
+    }
 
 
 def saturation_quick_overrides() -> dict[str, Any]:
@@ -78,16 +87,33 @@ def saturation_quick_overrides() -> dict[str, Any]:
     return {**quick_overrides()["train"], "val_scales": [0.08]}
 
 
-def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None, resume: bool = False,
-              progress: bool = True, config: str | Path | None = None, saturation: bool = True) -> Path:
+def reproduce(
+    out: str | Path,
+    *,
+    quick: bool = False,
+    seeds: int | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    config: str | Path | None = None,
+    saturation: bool = True,
+) -> Path:
     """Run the paper's experiments and write ``out/report.md`` (see the module docstring)."""
-    with lock_folder(out):           # one writer at a time (a second process is refused at once)
-        return _reproduce(Path(out), quick=quick, seeds=seeds, resume=resume, progress=progress, config=config,
-                          saturation=saturation)
+    with lock_folder(out):  # one writer at a time (a second process is refused at once)
+        return _reproduce(
+            Path(out), quick=quick, seeds=seeds, resume=resume, progress=progress, config=config, saturation=saturation
+        )
 
 
-def _reproduce(out: Path, *, quick: bool, seeds: int | None, resume: bool, progress: bool,
-               config: str | Path | None, saturation: bool) -> Path:
+def _reproduce(
+    out: Path,
+    *,
+    quick: bool,
+    seeds: int | None,
+    resume: bool,
+    progress: bool,
+    config: str | Path | None,
+    saturation: bool,
+) -> Path:
     t0 = time.perf_counter()
     cfg: Config = load_config(config, quick_overrides() if quick else {}, base=experiment_defaults("reproduce"))
     n_seeds = seeds if seeds is not None else (2 if quick else 3)
@@ -99,7 +125,9 @@ def _reproduce(out: Path, *, quick: bool, seeds: int | None, resume: bool, progr
     timings["normalisation_and_training_s"] = time.perf_counter() - t
     exp = experiment_for_training(cfg)
     labels = [f"seed {sd}" for sd in seed_list]
-    models = {lb: load_model(d, design=exp.design, dt=cfg.simulation.dt).component for lb, d in zip(labels, run.model_dirs)}
+    models = {
+        lb: load_model(d, design=exp.design, dt=cfg.simulation.dt).component for lb, d in zip(labels, run.model_dirs)
+    }
 
     def timed(name: str, fn: Any) -> Any:
         ts = time.perf_counter()
@@ -112,22 +140,60 @@ def _reproduce(out: Path, *, quick: bool, seeds: int | None, resume: bool, progr
     # numbers do not depend on it (measured: --quick 82.7 -> 66.2 s; the studies of the full
     # reproduction about 120 -> 112 s).
     t_studies = time.perf_counter()
-    beside = _Beside(lambda: timed("saturation", lambda: saturation_study(
-        cfg, out, models=models, labels=labels, seed_list=seed_list, normalisation=run.normalisation,
-        resume=resume, progress=progress, train_overrides=saturation_quick_overrides() if quick else None))
-        ) if saturation else None
+    beside = (
+        _Beside(
+            lambda: timed(
+                "saturation",
+                lambda: saturation_study(
+                    cfg,
+                    out,
+                    models=models,
+                    labels=labels,
+                    seed_list=seed_list,
+                    normalisation=run.normalisation,
+                    resume=resume,
+                    progress=progress,
+                    train_overrides=saturation_quick_overrides() if quick else None,
+                ),
+            )
+        )
+        if saturation
+        else None
+    )
 
     t = time.perf_counter()
     ev = evaluate_models(exp.design, exp.components[0], models, dt=cfg.simulation.dt, seed=cfg.seed)
     timings["evaluation_s"] = time.perf_counter() - t
     tr, nrm, ann = cfg.train, run.normalisation, cfg.controller.ann
-    setup = RunSetup(plant=exp.plant.name, n_hidden=ann.n_hidden, F=ann.F, G=ann.G, hidden_size=tr.hidden_size,
-                     dt=cfg.simulation.dt, method=tr.method, episodes=tr.episodes, ramp_episodes=tr.ramp_episodes,
-                     scales=list(tr.scales), seeds=list(run.seeds), train_seconds=run.seconds,
-                     normalisation_runs=nrm.runs, e_min=[float(v) for v in nrm.e_min],
-                     e_max=[float(v) for v in nrm.e_max], val_scales=list(tr.val_scales), val_random=tr.val_random)
-    comparison = paper_comparison(ev, setup=setup, labels=labels, logs=run.logs, best_episode=run.best_episode,
-                                  best_score=run.best_score, episodes=tr.episodes, seconds=run.seconds)
+    setup = RunSetup(
+        plant=exp.plant.name,
+        n_hidden=ann.n_hidden,
+        F=ann.F,
+        G=ann.G,
+        hidden_size=tr.hidden_size,
+        dt=cfg.simulation.dt,
+        method=tr.method,
+        episodes=tr.episodes,
+        ramp_episodes=tr.ramp_episodes,
+        scales=list(tr.scales),
+        seeds=list(run.seeds),
+        train_seconds=run.seconds,
+        normalisation_runs=nrm.runs,
+        e_min=[float(v) for v in nrm.e_min],
+        e_max=[float(v) for v in nrm.e_max],
+        val_scales=list(tr.val_scales),
+        val_random=tr.val_random,
+    )
+    comparison = paper_comparison(
+        ev,
+        setup=setup,
+        labels=labels,
+        logs=run.logs,
+        best_episode=run.best_episode,
+        best_score=run.best_score,
+        episodes=tr.episodes,
+        seconds=run.seconds,
+    )
 
     t = time.perf_counter()
     fig_dir = out / "figures"
@@ -138,8 +204,12 @@ def _reproduce(out: Path, *, quick: bool, seeds: int | None, resume: bool, progr
 
     studies: list[StudyResult] = [timed("frequency", lambda: frequency_roles(ev, labels, comparison.median_label))]
     # quick: the theorem runs over 10 s (the divergence at dt = 0.01 s comes at 1.27 s)
-    stability = timed("stability", lambda: stability_study(cfg, models=models, median_label=comparison.median_label,
-                                                           theorem_duration=10.0 if quick else 60.0))
+    stability = timed(
+        "stability",
+        lambda: stability_study(
+            cfg, models=models, median_label=comparison.median_label, theorem_duration=10.0 if quick else 60.0
+        ),
+    )
     if beside is not None:
         studies.append(beside.result())
     studies.append(stability)

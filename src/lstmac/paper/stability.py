@@ -42,11 +42,18 @@ import scipy.linalg as sla
 
 from lstmac._errors import ConfigError
 from lstmac._jax import jax, jnp
-from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.controllers.ann import ACTIVATION_BOUNDS, ACTIVATIONS
+from lstmac.core.baseline import ClosedLoopDesign
 
-__all__ = ["StabilityConstants", "StabilityReport", "analyse", "reference_bound", "B747_CONSTANTS",
-           "lyapunov_function", "fit_ideal_weights"]
+__all__ = [
+    "StabilityConstants",
+    "StabilityReport",
+    "analyse",
+    "reference_bound",
+    "B747_CONSTANTS",
+    "lyapunov_function",
+    "fit_ideal_weights",
+]
 
 
 @dataclass(frozen=True)
@@ -68,8 +75,13 @@ class StabilityConstants:
     @classmethod
     def from_config(cls, cfg: Any) -> StabilityConstants:
         """From a :class:`lstmac.config.Config`: W_M, V_M of the ANN, the rest from ``[stability]``."""
-        return cls(eps_N=cfg.stability.eps_N, W_M=cfg.controller.ann.W_M, V_M=cfg.controller.ann.V_M,
-                   b_x=cfg.stability.b_x, C_m=cfg.stability.C_m)
+        return cls(
+            eps_N=cfg.stability.eps_N,
+            W_M=cfg.controller.ann.W_M,
+            V_M=cfg.controller.ann.V_M,
+            b_x=cfg.stability.b_x,
+            C_m=cfg.stability.C_m,
+        )
 
     def __post_init__(self) -> None:
         for name in ("eps_N", "W_M", "V_M", "b_x"):
@@ -83,7 +95,9 @@ class StabilityConstants:
 B747_CONSTANTS = StabilityConstants()
 
 
-def reference_bound(design: ClosedLoopDesign, amplitude: np.ndarray, *, horizon: float = 200.0, dt: float = 0.01) -> dict[str, float]:
+def reference_bound(
+    design: ClosedLoopDesign, amplitude: np.ndarray, *, horizon: float = 200.0, dt: float = 0.01
+) -> dict[str, float]:
     """Bounds on |x_m(t)| for a command with |r_j| <= amplitude_j (Remark 4).
 
     Returns ``{"guaranteed": ..., "step": ...}``: the guaranteed bound
@@ -154,7 +168,8 @@ class StabilityReport:
             f"  C_m = {f(self.C_m)} (guaranteed; a step of the command reaches {f(self.C_m_step)})",
             f"  C_0 = {f(self.C0)}   C_1 = {f(self.C1)}   C_2 = {f(self.C2)}",
             f"  q_0 = {f(self.q0)}   q_1 = {f(self.q1)}",
-            f"  u_bar_lstm = {f(self.u_lstm_bound)}" + ("" if self.u_lstm_bound is not None else " (no model given: 0 used)"),
+            f"  u_bar_lstm = {f(self.u_lstm_bound)}"
+            + ("" if self.u_lstm_bound is not None else " (no model given: 0 used)"),
             f"  ultimate bound on |e|        : {f(self.e_bound)}",
             f"  ultimate bound on |Z_tilde|_F: {f(self.z_bound)}",
             f"  lambda_min(Q) needed         : {f(self.lambda_min_Q_required)} "
@@ -168,9 +183,17 @@ class StabilityReport:
         return "\n".join(lines)
 
 
-def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: str = "sigmoid", n_hidden: int = 4,
-            constants: StabilityConstants = B747_CONSTANTS, amplitude: np.ndarray | None = None,
-            u_lstm_bound: float | None = None) -> StabilityReport:
+def analyse(
+    design: ClosedLoopDesign,
+    *,
+    kappa: float,
+    k_z: float,
+    activation: str = "sigmoid",
+    n_hidden: int = 4,
+    constants: StabilityConstants = B747_CONSTANTS,
+    amplitude: np.ndarray | None = None,
+    u_lstm_bound: float | None = None,
+) -> StabilityReport:
     """Compute the constants, bounds and conditions of Theorem 1.
 
     Arguments:
@@ -206,38 +229,64 @@ def analyse(design: ClosedLoopDesign, *, kappa: float, k_z: float, activation: s
             need = (kappa * q1 * q1 + 4.0 * q0) / (2.0 * (constants.b_x - C_m))
         need_paper = (kappa * q1 * q1 + 4.0 * q0) / (2.0 * (constants.b_x + C_m))
     else:
-        violated.append(f"kappa = {kappa:g}: the theorem needs kappa > 0 (q_1 and the bound on Z_tilde divide by kappa)")
+        violated.append(
+            f"kappa = {kappa:g}: the theorem needs kappa > 0 (q_1 and the bound on Z_tilde divide by kappa)"
+        )
     if not k_z > C2:
         violated.append(f"k_z = {k_z:g} is not > C_2 = {C2:.4g}: the robustifying term does not cancel the C_2 term")
     if not constants.b_x > C_m:
         violated.append(f"b_x = {constants.b_x:g} is not > C_m = {C_m:.4g}: S_e = {{|e| <= b_x - C_m}} is empty")
     elif need is not None and not lam > need:
-        violated.append(f"lambda_min(Q) = {lam:.4g} is not > {need:.4g} = (kappa q_1^2 + 4 q_0) / (2 (b_x - C_m)): "
-                        "the ultimate bound on |e| is larger than the set where the NN approximation holds")
+        violated.append(
+            f"lambda_min(Q) = {lam:.4g} is not > {need:.4g} = (kappa q_1^2 + 4 q_0) / (2 (b_x - C_m)): "
+            "the ultimate bound on |e| is larger than the set where the NN approximation holds"
+        )
     return StabilityReport(
-        lambda_min_Q=lam, BtP_F=BtP, C_sigma=C_sigma, C_sigma_prime=c_sigma_p, Z_M=Z_M, C_m=C_m,
-        C_m_step=bounds["step"], C0=C0, C1=C1, C2=C2, q0=q0, q1=q1, e_bound=e_bound, z_bound=z_bound,
-        u_lstm_bound=u_lstm_bound, lambda_min_Q_required=need, lambda_min_Q_required_paper=need_paper,
-        assumptions_hold=not violated, violated=violated,
-        inputs={"kappa": kappa, "k_z": k_z, "activation": activation, "n_hidden": n_hidden,
-                "eps_N": constants.eps_N, "W_M": constants.W_M, "V_M": constants.V_M, "b_x": constants.b_x,
-                "command_amplitude": amp.tolist()},
+        lambda_min_Q=lam,
+        BtP_F=BtP,
+        C_sigma=C_sigma,
+        C_sigma_prime=c_sigma_p,
+        Z_M=Z_M,
+        C_m=C_m,
+        C_m_step=bounds["step"],
+        C0=C0,
+        C1=C1,
+        C2=C2,
+        q0=q0,
+        q1=q1,
+        e_bound=e_bound,
+        z_bound=z_bound,
+        u_lstm_bound=u_lstm_bound,
+        lambda_min_Q_required=need,
+        lambda_min_Q_required_paper=need_paper,
+        assumptions_hold=not violated,
+        violated=violated,
+        inputs={
+            "kappa": kappa,
+            "k_z": k_z,
+            "activation": activation,
+            "n_hidden": n_hidden,
+            "eps_N": constants.eps_N,
+            "W_M": constants.W_M,
+            "V_M": constants.V_M,
+            "b_x": constants.b_x,
+            "command_amplitude": amp.tolist(),
+        },
     )
 
 
 # ----------------------------------------------------------- Lyapunov monitor
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fit_kernel(activation: str, steps: int) -> Any:
     """The jitted fit of :func:`fit_ideal_weights` (one per activation and step count; it
     compiles once per padded row count, not once per call)."""
-
 
     act = ACTIVATIONS[activation]
     opt = optax.adam(0.05)
 
     def outer(V: Any, X: Any, F: Any, w: Any, ridge: Any) -> tuple[Any, Any]:
         S = jnp.concatenate([act(X @ V)[0], jnp.ones((X.shape[0], 1))], axis=1)
-        Sw = S * w[:, None]                                   # padding rows weigh 0
+        Sw = S * w[:, None]  # padding rows weigh 0
         n = jnp.sum(w)
         W = jnp.linalg.solve(S.T @ Sw + ridge * n * jnp.eye(S.shape[1]), Sw.T @ F)
         return W, S
@@ -261,9 +310,17 @@ def _fit_kernel(activation: str, steps: int) -> Any:
     return run
 
 
-def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activation: str = "sigmoid",
-                      init_V: np.ndarray | None = None, steps: int = 400, seed: int = 0,
-                      ridge: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float]:
+def fit_ideal_weights(
+    x_p: np.ndarray,
+    f: np.ndarray,
+    *,
+    n_hidden: int,
+    activation: str = "sigmoid",
+    init_V: np.ndarray | None = None,
+    steps: int = 400,
+    seed: int = 0,
+    ridge: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Stand-in ideal weights: fit ``W^T [sigma(V^T [x_p; 1]); 1]`` to f on visited states.
 
     V is optimised by Adam (optax); for each V the outer weights W are the ridge
@@ -291,9 +348,17 @@ def fit_ideal_weights(x_p: np.ndarray, f: np.ndarray, *, n_hidden: int, activati
     return np.asarray(W), np.asarray(V), float(resid)
 
 
-def lyapunov_function(result: Any, *, F: float | np.ndarray = 10.0, G: float | np.ndarray = 10.0,
-                      n_hidden: int = 4, activation: str = "sigmoid", W_traj: np.ndarray | None = None,
-                      V_traj: np.ndarray | None = None, steps: int = 300) -> dict[str, Any]:
+def lyapunov_function(
+    result: Any,
+    *,
+    F: float | np.ndarray = 10.0,
+    G: float | np.ndarray = 10.0,
+    n_hidden: int = 4,
+    activation: str = "sigmoid",
+    W_traj: np.ndarray | None = None,
+    V_traj: np.ndarray | None = None,
+    steps: int = 300,
+) -> dict[str, Any]:
     """V(t) = e^T P e + tr(W~^T F^-1 W~) + tr(V~^T G^-1 V~) along a simulated trajectory.
 
     The ideal weights are unknown; the stand-in is, per uncertainty segment, the
@@ -322,12 +387,19 @@ def lyapunov_function(result: Any, *, F: float | np.ndarray = 10.0, G: float | n
         sel = seg_idx == i
         xs = sig["x"][sel, :n_p]
         fs = sig["f"][sel].reshape(-1, m)
-        W_star, V_star, resid = fit_ideal_weights(xs, fs, n_hidden=n_hidden, activation=activation,
-                                                  init_V=V_traj[sel][-1], steps=steps)
+        W_star, V_star, resid = fit_ideal_weights(
+            xs, fs, n_hidden=n_hidden, activation=activation, init_V=V_traj[sel][-1], steps=steps
+        )
         Wt = W_star[None] - W_traj[sel]
         Vt = V_star[None] - V_traj[sel]
         V_w[sel] = np.einsum("tij,ik,tkj->t", Wt, Finv, Wt)
         V_v[sel] = np.einsum("tij,ik,tkj->t", Vt, Ginv, Vt)
-        fits.append({"segment": int(i), "rms_residual": resid, "W_norm": float(np.linalg.norm(W_star)),
-                     "V_norm": float(np.linalg.norm(V_star))})
+        fits.append(
+            {
+                "segment": int(i),
+                "rms_residual": resid,
+                "W_norm": float(np.linalg.norm(W_star)),
+                "V_norm": float(np.linalg.norm(V_star)),
+            }
+        )
     return {"t": t, "V": V_e + V_w + V_v, "e_term": V_e, "W_term": V_w, "V_term": V_v, "fits": fits}

@@ -16,15 +16,24 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-import numpy as np
-
 import equinox as eqx
+import numpy as np
 
 from lstmac._jax import Array, jax, jnp
 from lstmac.core.component import LoopModel
 
-__all__ = ["PerfectModel", "PredictionState", "advance", "move_step", "magnitude", "predict", "predict_policy",
-           "move_bounds", "command_of", "blocks"]
+__all__ = [
+    "PerfectModel",
+    "PredictionState",
+    "advance",
+    "move_step",
+    "magnitude",
+    "predict",
+    "predict_policy",
+    "move_bounds",
+    "command_of",
+    "blocks",
+]
 
 
 class PerfectModel(eqx.Module):
@@ -40,20 +49,37 @@ class PerfectModel(eqx.Module):
     reference: Any
     n_p: int = eqx.field(static=True)
     dt: float = eqx.field(static=True)
-    sensors_delay: int = eqx.field(static=True, default=0)     # steps of the command delay
-    held: bool = eqx.field(static=True, default=False)         # the loop samples its controllers once per step
+    sensors_delay: int = eqx.field(static=True, default=0)  # steps of the command delay
+    held: bool = eqx.field(static=True, default=False)  # the loop samples its controllers once per step
 
     @classmethod
     def of(cls, loop: LoopModel) -> PerfectModel:
         d = loop.design
-        return cls(jnp.asarray(d.A), jnp.asarray(d.B), jnp.asarray(d.B_m), jnp.asarray(d.A_m),
-                   jnp.asarray(d.plant.C_p), loop.actuator, loop.solver, loop.reference, d.plant.n_p,
-                   float(loop.dt), 0 if loop.sensors is None else loop.sensors.command_delay(loop.dt),
-                   loop.sampling == "step")
+        return cls(
+            jnp.asarray(d.A),
+            jnp.asarray(d.B),
+            jnp.asarray(d.B_m),
+            jnp.asarray(d.A_m),
+            jnp.asarray(d.plant.C_p),
+            loop.actuator,
+            loop.solver,
+            loop.reference,
+            d.plant.n_p,
+            float(loop.dt),
+            0 if loop.sensors is None else loop.sensors.command_delay(loop.dt),
+            loop.sampling == "step",
+        )
 
 
-def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
-            y: tuple, u: Array | Callable[[tuple, Array], Array], a: Array, t: Array) -> tuple:
+def advance(
+    model: PerfectModel,
+    f: Callable[[Array, Array], Array],
+    r_of: Callable[[Array, Array], Array],
+    y: tuple,
+    u: Array | Callable[[tuple, Array], Array],
+    a: Array,
+    t: Array,
+) -> tuple:
     """One step of the loop from ``y = (x, x_m, surface)`` at ``t``: the command ``u`` held over the
     step (or ``u(y_stage, tau)``, a law evaluated at every solver stage, as the loop evaluates a
     controller), ``a`` the limiter's output at the step start; inside the step the plant sees
@@ -82,10 +108,10 @@ def advance(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Calla
 class PredictionState(NamedTuple):
     """The loop's state at a step start, as the model needs it."""
 
-    x: Array            # augmented state [x_p; x_e] (n,)
-    x_m: Array          # reference-model state (n,)
-    surface: Array      # lagged surface (m,) (unused without a lag)
-    a_prev: Array       # the limiter's output at the previous step start (m,)
+    x: Array  # augmented state [x_p; x_e] (n,)
+    x_m: Array  # reference-model state (n,)
+    surface: Array  # lagged surface (m,) (unused without a lag)
+    a_prev: Array  # the limiter's output at the previous step start (m,)
 
 
 def move_bounds(model: PerfectModel, m: int) -> tuple[Array, Array]:
@@ -111,8 +137,15 @@ def magnitude(act: Any, a: Array) -> Array:
     return a if lo is None else jnp.clip(a, lo, hi)
 
 
-def move_step(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Callable[[Array, Array], Array],
-              y: tuple, a_prev: Array, move: Array, t: Array) -> tuple[tuple, Array, Array]:
+def move_step(
+    model: PerfectModel,
+    f: Callable[[Array, Array], Array],
+    r_of: Callable[[Array, Array], Array],
+    y: tuple,
+    a_prev: Array,
+    move: Array,
+    t: Array,
+) -> tuple[tuple, Array, Array]:
     """One step of a move ``|d| <= R dt``: the applied input ``a = a_prev + d`` (within the magnitude
     limits), the command :func:`command_of` (so a move on its bound ramps on inside the step), and the
     loop's step.  Inside the box the rate clip of the actuator never binds, so ``a`` is written without
@@ -126,8 +159,15 @@ def move_step(model: PerfectModel, f: Callable[[Array, Array], Array], r_of: Cal
     return advance(model, f, r_of, y, u, a, t), a, u
 
 
-def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: PredictionState, t0: Array, r: Array,
-            moves: Array, pending: Array | None) -> tuple[Array, Array, Array]:
+def predict(
+    model: PerfectModel,
+    f: Callable[[Array, Array], Array],
+    state: PredictionState,
+    t0: Array,
+    r: Array,
+    moves: Array,
+    pending: Array | None,
+) -> tuple[Array, Array, Array]:
     """Predict the loop over ``len(moves)`` steps from ``state`` at ``t0``.
 
     Arguments:
@@ -152,7 +192,7 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
         t = t0 + j * dt
         r_of = lambda tau, t_mid: r  # noqa: E731 - the command held over the horizon
         y_new, a, u = move_step(model, f, r_of, y, a_prev, moves[j], t)
-        if n_pending:                       # a command already sent: the actuator takes it as it is
+        if n_pending:  # a command already sent: the actuator takes it as it is
             u_p = pending[jnp.minimum(j, n_pending - 1)]
             a_p = act.sample(u_p, a_prev, dt)[0]
             y_p = advance(model, f, r_of, y, u_p, a_p, t)
@@ -166,8 +206,16 @@ def predict(model: PerfectModel, f: Callable[[Array, Array], Array], state: Pred
     return xs, xms, us, PredictionState(y_end[0], y_end[1], y_end[2], a_end)
 
 
-def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Array], state: PredictionState,
-                   t0: Array, r: Array, offsets: Array, pending: Array | None) -> tuple[Array, Array, Array]:
+def predict_policy(
+    model: PerfectModel,
+    K: Array,
+    f: Callable[[Array, Array], Array],
+    state: PredictionState,
+    t0: Array,
+    r: Array,
+    offsets: Array,
+    pending: Array | None,
+) -> tuple[Array, Array, Array]:
     """Predict the loop under the canceller's law plus an offset held over each step,
     ``u = -K x - f(x_p, t) + delta_j``, over ``len(offsets)`` steps from ``state`` at ``t0``.
 
@@ -197,7 +245,7 @@ def predict_policy(model: PerfectModel, K: Array, f: Callable[[Array, Array], Ar
                 u_p = pending[jnp.minimum(j, n_pending - 1)]
                 u0 = jnp.where(j < n_pending, u_p, u0)
             a, _, _ = act.sample(u0, a_prev, dt)
-            y_new = advance(model, f, r_of, y, u0, a, t)            # held: sent earlier, or delayed
+            y_new = advance(model, f, r_of, y, u0, a, t)  # held: sent earlier, or delayed
         else:
             a, _, _ = act.sample(u0, a_prev, dt)
             y_new = advance(model, f, r_of, y, lambda yc, tau: law(yc[0], tau, delta), a, t)
@@ -218,5 +266,5 @@ def blocks(n_steps: int, n_moves: int) -> np.ndarray:
     edges[-1] = n_steps
     idx = np.zeros(n_steps, dtype=int)
     for b in range(n_moves):
-        idx[edges[b]:edges[b + 1]] = b
+        idx[edges[b] : edges[b + 1]] = b
     return idx

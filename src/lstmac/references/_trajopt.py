@@ -60,16 +60,31 @@ def _cvxpy() -> Any:
     try:
         import cvxpy  # optional: the references' extra
     except ImportError:  # pragma: no cover - depends on the environment
-        raise ConfigError("the clairvoyant reference and the mpc peak certificate need cvxpy: pip install "
-                          "'lstmac[refs]'") from None
+        raise ConfigError(
+            "the clairvoyant reference and the mpc peak certificate need cvxpy: pip install 'lstmac[refs]'"
+        ) from None
     return cvxpy
 
 
-def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: Array, *, k0: int, n_steps: int,
-                   a_init: np.ndarray, fixed: Sequence[Any] = (), objective: str = "rms", iterations: int = 30,
-                   tol: float = 1e-7, trust: float = 0.05, feedback: Array | None = None,
-                   cancel: bool = False, v_init: np.ndarray | None = None,
-                   progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+def optimal_inputs(
+    model: PerfectModel,
+    schedule: Schedule,
+    y0: tuple,
+    a_prev: Array,
+    *,
+    k0: int,
+    n_steps: int,
+    a_init: np.ndarray,
+    fixed: Sequence[Any] = (),
+    objective: str = "rms",
+    iterations: int = 30,
+    tol: float = 1e-7,
+    trust: float = 0.05,
+    feedback: Array | None = None,
+    cancel: bool = False,
+    v_init: np.ndarray | None = None,
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
     """The optimal inputs over ``n_steps`` steps from ``y0 = (x, x_m, surface)`` at step ``k0``.
 
     The variables are the moves ``d_k = a_k - a_(k-1)``, ``|d_k| <= R dt``, of the applied input; a
@@ -111,15 +126,24 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     m = int(np.size(a_prev))
     n = model.A.shape[0]
     lagged = bool(act.lag)
-    ns = 2 * n + 2 * m                       # [x; x_m; surface; a]
+    ns = 2 * n + 2 * m  # [x; x_m; surface; a]
     C = np.asarray(model.C_p)[:, 0]
-    e_row = np.zeros(ns)                     # e_y = C^T (x_p - x_m,p) on the flat state
+    e_row = np.zeros(ns)  # e_y = C^T (x_p - x_m,p) on the flat state
     e_row[:n_p] = C
-    e_row[n:n + n_p] = -C
-    prob_ = _StepProblem(model, jnp.asarray(schedule.fn_ids), jnp.asarray(schedule.gains),
-                         None if schedule.K_lin is None else jnp.asarray(schedule.K_lin), jnp.asarray(k0),
-                         None if feedback is None else jnp.asarray(feedback), tuple(schedule.table), m, n, lagged,
-                         bool(cancel))
+    e_row[n : n + n_p] = -C
+    prob_ = _StepProblem(
+        model,
+        jnp.asarray(schedule.fn_ids),
+        jnp.asarray(schedule.gains),
+        None if schedule.K_lin is None else jnp.asarray(schedule.K_lin),
+        jnp.asarray(k0),
+        None if feedback is None else jnp.asarray(feedback),
+        tuple(schedule.table),
+        m,
+        n,
+        lagged,
+        bool(cancel),
+    )
     if cancel and feedback is None:
         raise ConfigError("the canceller's law (cancel = True) is an offset over -K x: give feedback = K")
     if feedback is not None and len(fixed):
@@ -128,8 +152,9 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     # the commands already sent are applied first, as the loop applies them
     fixed = np.asarray(fixed, dtype=float).reshape(-1, m)[:n_steps]
     n_fixed = fixed.shape[0]
-    s = jnp.concatenate([jnp.asarray(y0[0]), jnp.asarray(y0[1]), jnp.asarray(y0[2]) if lagged else zeros_m,
-                         jnp.asarray(a_prev)])
+    s = jnp.concatenate(
+        [jnp.asarray(y0[0]), jnp.asarray(y0[1]), jnp.asarray(y0[2]) if lagged else zeros_m, jnp.asarray(a_prev)]
+    )
     S_fixed = [np.asarray(s)]
     for j in range(n_fixed):
         s = _sent(prob_, s, jnp.asarray(fixed[j]), jnp.asarray(j))
@@ -144,7 +169,7 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     def linearise(S: Array, d: Array) -> tuple[Array, Array]:
         return _linearise(prob_, S, d, ks)
 
-    e_fixed = np.asarray(S_fixed[:-1]).reshape(-1, ns) @ e_row          # the samples before the free steps
+    e_fixed = np.asarray(S_fixed[:-1]).reshape(-1, ns) @ e_row  # the samples before the free steps
 
     def errors(S: np.ndarray) -> np.ndarray:
         return np.concatenate([e_fixed, S @ e_row])
@@ -157,11 +182,11 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     u_min = np.asarray(getattr(act, "u_min", np.full(m, -np.inf)), dtype=float)
     u_max = np.asarray(getattr(act, "u_max", np.full(m, np.inf)), dtype=float)
     a_init = np.asarray(a_init, dtype=float).reshape(n_steps, m)[n_fixed:]
-    a_start = np.asarray(s0)[2 * n + m:]
+    a_start = np.asarray(s0)[2 * n + m :]
     if feedback is None:
         d_bar = np.diff(np.concatenate([a_start[None], a_init]), axis=0)
         d_bar = np.clip(d_bar, -rate * dt, rate * dt)
-    else:                                     # the inputs over the baseline: no box, the actuator limits
+    else:  # the inputs over the baseline: no box, the actuator limits
         d_bar = np.asarray(v_init, dtype=float).reshape(n_steps, m)
         rate = np.full(m, np.inf)
         u_min, u_max = np.full(m, -np.inf), np.full(m, np.inf)
@@ -169,9 +194,11 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     J = value(S_bar)
     if not np.isfinite(J):
         k_bad = int(np.argmax(~np.all(np.isfinite(S_bar), axis=1)))
-        raise ConfigError(f"the start of the input optimisation diverges at t = {(k0 + n_fixed + k_bad) * dt:.2f} s: "
-                          "the starting inputs (the canceller's, held over each step) do not hold this loop; lower "
-                          "the uncertainty's scale or give another start")
+        raise ConfigError(
+            f"the start of the input optimisation diverges at t = {(k0 + n_fixed + k_bad) * dt:.2f} s: "
+            "the starting inputs (the canceller's, held over each step) do not hold this loop; lower "
+            "the uncertainty's scale or give another start"
+        )
     history = [{"iteration": 0, "objective": J, "accepted": True}]
     solve_seconds = 0.0
     radius = float(trust)
@@ -185,9 +212,11 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
         S = cp.Variable((n_free + 1) * ns)
         d = cp.Variable(n_free * m)
         S_flat, d_flat = S_bar.ravel(), d_bar.ravel()
-        cons = [S[:ns] == np.asarray(s0),
-                S[ns:] == S_flat[ns:] + A_blk @ (S[:-ns] - S_flat[:-ns]) + B_blk @ (d - d_flat),
-                cp.abs(d - d_flat) <= radius]
+        cons = [
+            S[:ns] == np.asarray(s0),
+            S[ns:] == S_flat[ns:] + A_blk @ (S[:-ns] - S_flat[:-ns]) + B_blk @ (d - d_flat),
+            cp.abs(d - d_flat) <= radius,
+        ]
         if np.all(np.isfinite(rate)):
             cons.append(cp.abs(d) <= np.tile(rate * dt, n_free))
         a_all = P_a @ S
@@ -202,14 +231,16 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
             prob = cp.Problem(cp.Minimize((cp.sum_squares(err) + float(e_fix @ e_fix)) / (n_steps + 1)), cons)
         else:
             t_peak = cp.Variable()
-            prob = cp.Problem(cp.Minimize(t_peak), cons + [err <= t_peak, -err <= t_peak,
-                                                           t_peak >= float(np.max(np.abs(e_fix), initial=0.0))])
+            prob = cp.Problem(
+                cp.Minimize(t_peak),
+                cons + [err <= t_peak, -err <= t_peak, t_peak >= float(np.max(np.abs(e_fix), initial=0.0))],
+            )
         t0 = time.perf_counter()
         try:
-            with warnings.catch_warnings():      # an inaccurate solution is judged by the loop below
+            with warnings.catch_warnings():  # an inaccurate solution is judged by the loop below
                 warnings.simplefilter("ignore", UserWarning)
                 prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError as exc:                 # pragma: no cover - numerical trouble
+        except cp.error.SolverError as exc:  # pragma: no cover - numerical trouble
             history.append({"iteration": it, "objective": J, "accepted": False, "status": f"solver: {exc}"})
             radius *= 0.25
             continue
@@ -224,8 +255,9 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
         S_new = np.asarray(rollout(jnp.asarray(d_new)))
         J_new = value(S_new)
         accepted = J_new < J
-        history.append({"iteration": it, "objective": J_new, "accepted": bool(accepted), "radius": radius,
-                        "status": prob.status})
+        history.append(
+            {"iteration": it, "objective": J_new, "accepted": bool(accepted), "radius": radius, "status": prob.status}
+        )
         if progress is not None:
             progress(it, min(J, J_new))
         if accepted:
@@ -246,10 +278,17 @@ def optimal_inputs(model: PerfectModel, schedule: Schedule, y0: tuple, a_prev: A
     ext = np.where(on_hi, np.where(np.isfinite(hi), hi, 0.0), np.where(on_lo, np.where(np.isfinite(lo), lo, 0.0), 0.0))
     commands = np.concatenate([fixed, a_seq[:-1] + d_bar + ext]) if n_free else fixed
     if feedback is not None:
-        commands = d_bar                      # the inputs added to the baseline's
+        commands = d_bar  # the inputs added to the baseline's
     applied = np.concatenate([np.asarray(S_fixed[1:]).reshape(-1, ns)[:, a_idx], S_bar[1:, a_idx]])
-    info = {"objective": objective, "value": J, "history": history, "solver_seconds": solve_seconds,
-            "seconds": time.perf_counter() - t_start, "e_y": errors(S_bar), "applied": applied}
+    info = {
+        "objective": objective,
+        "value": J,
+        "history": history,
+        "solver_seconds": solve_seconds,
+        "seconds": time.perf_counter() - t_start,
+        "e_y": errors(S_bar),
+        "applied": applied,
+    }
     return commands, info
 
 
@@ -273,9 +312,11 @@ class _StepProblem(eqx.Module):
         m = self.m
 
         def f(x_p: Array, tau: Array) -> Array:
-            out = self.gains[j] * jax.lax.switch(self.fn_ids[j], [lambda xp, tt, fn=fn: jnp.reshape(fn(xp, tt), (m,))
-                                                                  for fn in self.table], x_p, tau)
+            out = self.gains[j] * jax.lax.switch(
+                self.fn_ids[j], [lambda xp, tt, fn=fn: jnp.reshape(fn(xp, tt), (m,)) for fn in self.table], x_p, tau
+            )
             return out if self.K_lin is None else out + self.K_lin @ x_p
+
         return f
 
     def flat(self, y: tuple, a: Array) -> Array:
@@ -283,17 +324,18 @@ class _StepProblem(eqx.Module):
 
     def unflat(self, s: Array) -> tuple[tuple, Array]:
         n, m = self.n, self.m
-        return (s[:n], s[n:2 * n], s[2 * n:2 * n + m]), s[2 * n + m:]
+        return (s[:n], s[n : 2 * n], s[2 * n : 2 * n + m]), s[2 * n + m :]
 
     def step(self, s: Array, d: Array, j: Array) -> Array:
         y, a_prev = self.unflat(s)
         t = (self.k0 + j) * self.model.dt
-        if self.K is not None:                # d: the input added to the baseline's -K x (and -f)
+        if self.K is not None:  # d: the input added to the baseline's -K x (and -f)
             f = self.f_of(j)
 
             def law(yc: tuple, tau: Array) -> Array:
                 u = -(self.K @ yc[0]) + d
                 return u - f(yc[0][: self.model.n_p], tau) if self.cancel else u
+
             a = self.model.actuator.sample(law(y, t), a_prev, self.model.dt)[0]
             return self.flat(advance(self.model, self.f_of(j), self.model.reference, y, law, a, t), a)
         y_new, a, _ = move_step(self.model, self.f_of(j), self.model.reference, y, a_prev, d, t)
@@ -311,6 +353,7 @@ def _rollout(prob: _StepProblem, s0: Array, d: Array, ks: Array) -> Array:
     def body(s: Array, inp: tuple) -> tuple:
         s_new = prob.step(s, inp[0], inp[1])
         return s_new, s_new
+
     _, S = jax.lax.scan(body, s0, (d, ks))
     return jnp.concatenate([s0[None], S])
 
@@ -335,5 +378,3 @@ def _within_magnitude(d: np.ndarray, a_start: np.ndarray, lo: np.ndarray, hi: np
         out[k] = nxt - a
         a = nxt
     return out
-
-

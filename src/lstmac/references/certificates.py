@@ -30,10 +30,10 @@ import numpy as np
 from lstmac._errors import ConfigError
 from lstmac._jax import jnp
 from lstmac.core.component import LoopModel
-from lstmac.references._prediction import PerfectModel
-from lstmac.references._trajopt import optimal_inputs, schedule_of
 from lstmac.core.simulator import Simulator
 from lstmac.core.units import RAD2DEG
+from lstmac.references._prediction import PerfectModel
+from lstmac.references._trajopt import optimal_inputs, schedule_of
 
 __all__ = ["PeakCertificate", "peak_certificates", "authority_bound", "segment_steps"]
 
@@ -58,10 +58,18 @@ class PeakCertificate:
         return self.peak / self.minimum if self.minimum > 0 else float("inf")
 
 
-def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[str, np.ndarray], *,
-                      duration: float, iterations: int = 30, skip_below: float = 0.02,
-                      output_unit: str | None = None,
-                      laws: tuple[str, ...] = ("held", "canceller"), late: int = 0) -> list[PeakCertificate]:
+def peak_certificates(
+    simulator: Simulator,
+    uncertainty: Any,
+    records: Mapping[str, np.ndarray],
+    *,
+    duration: float,
+    iterations: int = 30,
+    skip_below: float = 0.02,
+    output_unit: str | None = None,
+    laws: tuple[str, ...] = ("held", "canceller"),
+    late: int = 0,
+) -> list[PeakCertificate]:
     """The least peak of ``|e_y|`` after each switch, from the state that a run reached there.
 
     Arguments:
@@ -99,15 +107,18 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
     pl = design.plant
     unit = output_unit or pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))]
     conv = RAD2DEG if unit.startswith("rad") else 1.0
-    model = LoopModel(design, simulator.actuator, simulator.reference, simulator.solver, simulator.sensors, dt,
-                      simulator.sampling)
+    model = LoopModel(
+        design, simulator.actuator, simulator.reference, simulator.solver, simulator.sensors, dt, simulator.sampling
+    )
     perfect = PerfectModel.of(model)
     act = simulator.actuator
     lag = bool(act.lag)
     delay = 0 if simulator.sensors is None else simulator.sensors.command_delay(dt)
     if lag:
-        raise ConfigError("peak certificates need the limiter's output at the switch, which a lagged actuator does "
-                          "not record: certify in the ideal or limits setting")
+        raise ConfigError(
+            "peak certificates need the limiter's output at the switch, which a lagged actuator does "
+            "not record: certify in the ideal or limits setting"
+        )
     if (delay or late) and "u_cmd" not in records:
         raise ConfigError("under a command delay, or told late, the certificate needs the recorded commands 'u_cmd'")
     if isinstance(late, bool) or not isinstance(late, (int, np.integer)) or late < 0:
@@ -124,7 +135,7 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
         if k0 >= n_total:
             break
         k1 = min(n_total, int(round(starts[i + 1] / dt)) if i + 1 < len(starts) else n_total)
-        peak = float(np.max(np.abs(e[k0:k1 + 1])))
+        peak = float(np.max(np.abs(e[k0 : k1 + 1])))
         if peak < floor or k1 <= k0:
             continue
         t0 = time.perf_counter()
@@ -134,21 +145,34 @@ def peak_certificates(simulator: Simulator, uncertainty: Any, records: Mapping[s
         a_init = u[k0:k1].copy()
         # the commands sent before the switch reach the actuator first (a delay); told late, the run's
         # own next `late` commands are fixed too
-        sent = (np.asarray(records["u_cmd"])[max(0, k0 - delay):k0 + late][:n] if delay or late
-                else np.zeros((0, pl.m)))
+        sent = (
+            np.asarray(records["u_cmd"])[max(0, k0 - delay) : k0 + late][:n] if delay or late else np.zeros((0, pl.m))
+        )
         sched = schedule_of(uncertainty, n, dt, k0=k0)
         least = np.inf
         for law in laws:
             if law != "held" and held_only:
                 continue
             stage = law != "held"
-            _, info = optimal_inputs(perfect, sched, (x[k0], x_m[k0], u[k0]), jnp.asarray(a_prev), k0=k0,
-                                     n_steps=n, a_init=a_init, fixed=() if stage else sent, objective="peak",
-                                     iterations=iterations, feedback=np.asarray(design.K) if stage else None,
-                                     cancel=law == "canceller", v_init=np.zeros((n, pl.m)) if stage else None)
+            _, info = optimal_inputs(
+                perfect,
+                sched,
+                (x[k0], x_m[k0], u[k0]),
+                jnp.asarray(a_prev),
+                k0=k0,
+                n_steps=n,
+                a_init=a_init,
+                fixed=() if stage else sent,
+                objective="peak",
+                iterations=iterations,
+                feedback=np.asarray(design.K) if stage else None,
+                cancel=law == "canceller",
+                v_init=np.zeros((n, pl.m)) if stage else None,
+            )
             least = min(least, float(info["value"]))
-        out.append(PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, least * conv, time.perf_counter() - t0,
-                                   int(late)))
+        out.append(
+            PeakCertificate(i, starts[i], k1 * dt, seg.label, peak, least * conv, time.perf_counter() - t0, int(late))
+        )
     return out
 
 
@@ -166,8 +190,9 @@ def segment_steps(uncertainty: Any, duration: float, dt: float) -> list[tuple[in
     return out
 
 
-def authority_bound(records: Mapping[str, np.ndarray], uncertainty: Any, *, duration: float,
-                    dt: float) -> dict[int, bool]:
+def authority_bound(
+    records: Mapping[str, np.ndarray], uncertainty: Any, *, duration: float, dt: float
+) -> dict[int, bool]:
     """Per segment of a run of the canceller (``oracle``): whether the rate or the position limit binds in
     it (``rate_sat`` or ``mag_sat`` nonzero at some step).  There the actuator's authority decides the peak
     after the switch: no controller, told at once or late, can do better than the limits allow.

@@ -52,9 +52,9 @@ from tqdm.auto import tqdm
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
+from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
 from lstmac.core.signals import Role
 from lstmac.core.simulator import Simulator, execute, steps_for
-from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
 from lstmac.references._prediction import PerfectModel
 from lstmac.references._trajopt import optimal_inputs, schedule_of
 from lstmac.references.oracle import Oracle
@@ -74,22 +74,28 @@ class ClairvoyantConfig(StrictModel):
 
     objective: Literal["rms", "peak"] = Field("rms", description="what it minimises: RMS e_y or peak e_y")
     iterations: int = Field(60, ge=1, le=1000, description="sequential convex programming iterations (at most)")
-    tolerance: float = Field(1e-7, gt=0, le=1.0,
-                             description="stop when an accepted iteration lowers the objective by less (relative)")
+    tolerance: float = Field(
+        1e-7, gt=0, le=1.0, description="stop when an accepted iteration lowers the objective by less (relative)"
+    )
     trust: float = Field(0.05, gt=0, le=1e3, description="initial trust-region radius on the inputs (input unit)")
-    laws: list[Law] = Field(["held", "canceller"], min_length=1,
-                            description="the input families optimised, the best kept: 'held' (the input of each "
-                            "step, held over it), 'baseline' (an offset held over each step, added to -K x evaluated "
-                            "at every solver stage: for a plant unstable without its baseline, whose inputs replayed "
-                            "open loop amplify every difference), 'canceller' (an offset over the canceller's "
-                            "-K x - f(x, t), evaluated at every stage: it holds the canceller itself)")
+    laws: list[Law] = Field(
+        ["held", "canceller"],
+        min_length=1,
+        description="the input families optimised, the best kept: 'held' (the input of each "
+        "step, held over it), 'baseline' (an offset held over each step, added to -K x evaluated "
+        "at every solver stage: for a plant unstable without its baseline, whose inputs replayed "
+        "open loop amplify every difference), 'canceller' (an offset over the canceller's "
+        "-K x - f(x, t), evaluated at every stage: it holds the canceller itself)",
+    )
 
     @model_validator(mode="before")
     @classmethod
     def _renamed(cls, data: Any) -> Any:
         if isinstance(data, dict) and "feedback" in data:
-            raise ValueError("clairvoyant's 'feedback' is now 'laws': feedback = true is laws = ['baseline'], "
-                             "feedback = false laws = ['held']")
+            raise ValueError(
+                "clairvoyant's 'feedback' is now 'laws': feedback = true is laws = ['baseline'], "
+                "feedback = false laws = ['held']"
+            )
         return data
 
     @field_validator("laws")
@@ -125,8 +131,9 @@ class Clairvoyant(Component):
     loop: Any = eqx.field(static=True, default=None)
     law: str = eqx.field(static=True, default="held")
 
-    def __init__(self, design: Any, *, commands: Array | None = None, loop: Any = None, law: str = "held",
-                 **values: Any) -> None:
+    def __init__(
+        self, design: Any, *, commands: Array | None = None, loop: Any = None, law: str = "held", **values: Any
+    ) -> None:
         design = require_design(design, "Clairvoyant")
         self.config = validated(ClairvoyantConfig, "Clairvoyant (clairvoyant)", values)
         self.C_p = jnp.asarray(design.plant.C_p)
@@ -147,7 +154,7 @@ class Clairvoyant(Component):
 
     def attach(self, model: LoopModel) -> Clairvoyant:
         attached = copy.copy(self)
-        object.__setattr__(attached, "loop", _Loop(model))       # a static field: not a tree leaf
+        object.__setattr__(attached, "loop", _Loop(model))  # a static field: not a tree leaf
         return attached
 
     def signal_roles(self) -> dict[str, Role]:
@@ -171,16 +178,21 @@ class Clairvoyant(Component):
     def evaluate(self, cont: None, disc: tuple[Array, Array] | None, ctx: Context) -> tuple[dict[str, Array], None]:
         if disc is None:
             raise ConfigError("Clairvoyant has no commands: it plans them in Simulator.rollout_fn")
-        cmd, law = disc           # this step's command and its family (each run plans its own; streamed per step)
-        u = jnp.select([law == LAWS.index("baseline"), law == LAWS.index("canceller")],
-                       [cmd,                     # added to the baseline's -K x
-                        cmd - ctx.f_true],       # and the true -f, at every stage
-                       cmd - ctx.u_bl)           # held: the loop hands it this step's command
+        cmd, law = disc  # this step's command and its family (each run plans its own; streamed per step)
+        u = jnp.select(
+            [law == LAWS.index("baseline"), law == LAWS.index("canceller")],
+            [
+                cmd,  # added to the baseline's -K x
+                cmd - ctx.f_true,
+            ],  # and the true -f, at every stage
+            cmd - ctx.u_bl,
+        )  # held: the loop hands it this step's command
         return {"u_clairvoyant": u}, None
 
     # ------------------------------------------------------------------ the plan
-    def plan(self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any,
-             u0: Any) -> tuple[tuple[Array, Array], dict[str, Any]]:
+    def plan(
+        self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
+    ) -> tuple[tuple[Array, Array], dict[str, Any]]:
         if self.loop is None:
             raise ConfigError("Clairvoyant plans inside a Simulator, which gives it the loop")
         t_start = time.perf_counter()
@@ -190,26 +202,39 @@ class Clairvoyant(Component):
         n = steps_for(duration, dt)
         delay = 0 if model.sensors is None else model.sensors.command_delay(dt)
         a0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
-        kw = dict(actuator=model.actuator, reference=model.reference, dt=dt, solver=model.solver,
-                  sensors=model.sensors, sampling=model.sampling)
+        kw = dict(
+            actuator=model.actuator,
+            reference=model.reference,
+            dt=dt,
+            solver=model.solver,
+            sensors=model.sensors,
+            sampling=model.sampling,
+        )
         # the start: the perfect-knowledge canceller's command at each step start, as applied
         canceller = Simulator(model.design, [Oracle()], **kw)
-        fn_c, runs_c = canceller.rollout_fn(uncertainty, duration=duration, keys=[key], record=("u_cmd", "x", "x_m"),
-                                            x_p0=x_p0, u0=u0)
+        fn_c, runs_c = canceller.rollout_fn(
+            uncertainty, duration=duration, keys=[key], record=("u_cmd", "x", "x_m"), x_p0=x_p0, u0=u0
+        )
         traj_c = execute(fn_c, runs_c)
         u_cancel = np.asarray(traj_c["u_cmd"])
         arrivals0 = np.concatenate([np.broadcast_to(a0, (delay, m)), u_cancel[: n + 1 - delay]])
         act = model.actuator
         a_init = _applied(act, arrivals0, jnp.asarray(a0), dt)[:n]
-        x0 = np.concatenate([np.zeros(self.n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(self.n_p),
-                             np.zeros(model.design.A.shape[0] - self.n_p)])
+        x0 = np.concatenate(
+            [
+                np.zeros(self.n_p) if x_p0 is None else np.asarray(x_p0, dtype=float).reshape(self.n_p),
+                np.zeros(model.design.A.shape[0] - self.n_p),
+            ]
+        )
         perfect = PerfectModel.of(model)
         K = np.asarray(model.design.K)
         stage_laws = [law for law in cfg.laws if law != "held"]
         if delay and stage_laws:
             if "held" not in cfg.laws:
-                raise ConfigError(f"the clairvoyant's laws {stage_laws} are evaluated at every solver stage, which a "
-                                  "command delay does not allow: use laws = ['held']")
+                raise ConfigError(
+                    f"the clairvoyant's laws {stage_laws} are evaluated at every solver stage, which a "
+                    "command delay does not allow: use laws = ['held']"
+                )
         laws = [law for law in cfg.laws if law == "held" or not delay]
         # the canceller's family first: where its start is already exact (no limit binds, e_y at
         # round-off), no family can do better, and the others are not run
@@ -219,22 +244,39 @@ class Clairvoyant(Component):
         x_c = np.asarray(traj_c["x"])
         starts = {"held": None, "baseline": (u_cancel + x_c @ K.T)[:n], "canceller": np.zeros((n, m))}
         sched = schedule_of(uncertainty, n, dt)
-        stages = ["rms"] if cfg.objective == "rms" else ["rms", "peak"]      # the peak starts from the RMS optimum
+        stages = ["rms"] if cfg.objective == "rms" else ["rms", "peak"]  # the peak starts from the RMS optimum
         history: list[dict[str, Any]] = []
         solver_seconds = 0.0
         families: dict[str, float] = {}
         best: tuple[float, str, np.ndarray, dict[str, Any]] | None = None
-        bar = tqdm(total=cfg.iterations * len(stages) * len(laws), desc=f"clairvoyant {uncertainty.name}",
-                   leave=False, disable=None)                  # shown on a terminal only
+        bar = tqdm(
+            total=cfg.iterations * len(stages) * len(laws),
+            desc=f"clairvoyant {uncertainty.name}",
+            leave=False,
+            disable=None,
+        )  # shown on a terminal only
         for law in laws:
             fb = law != "held"
             a_start, v_start = a_init, starts[law]
             for objective in stages:
-                cmds, info = optimal_inputs(perfect, sched, (x0, x0, a0), jnp.asarray(a0), k0=0, n_steps=n,
-                                            a_init=a_start, fixed=np.broadcast_to(a0, (0 if fb else min(delay, n), m)),
-                                            objective=objective, iterations=cfg.iterations, tol=cfg.tolerance,
-                                            trust=cfg.trust, feedback=K if fb else None, cancel=law == "canceller",
-                                            v_init=v_start, progress=lambda i, J: bar.update(1))
+                cmds, info = optimal_inputs(
+                    perfect,
+                    sched,
+                    (x0, x0, a0),
+                    jnp.asarray(a0),
+                    k0=0,
+                    n_steps=n,
+                    a_init=a_start,
+                    fixed=np.broadcast_to(a0, (0 if fb else min(delay, n), m)),
+                    objective=objective,
+                    iterations=cfg.iterations,
+                    tol=cfg.tolerance,
+                    trust=cfg.trust,
+                    feedback=K if fb else None,
+                    cancel=law == "canceller",
+                    v_init=v_start,
+                    progress=lambda i, J: bar.update(1),
+                )
                 history += [{"law": law, "stage": objective, **h} for h in info["history"]]
                 solver_seconds += info["solver_seconds"]
                 a_start, v_start = info["applied"], cmds
@@ -248,21 +290,32 @@ class Clairvoyant(Component):
         _, law, cmds, info = best
         info = {**info, "history": history, "solver_seconds": solver_seconds}
         if law == "held":
-            arrivals = np.concatenate([cmds, cmds[-1:]])                # the last step's input reaches no sample
+            arrivals = np.concatenate([cmds, cmds[-1:]])  # the last step's input reaches no sample
             commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
         else:
             commands = jnp.asarray(np.concatenate([cmds, cmds[-1:]]))
         player = Clairvoyant(model.design, commands=commands, law=law, **cfg.model_dump())
         fn, runs = Simulator(model.design, [player], **kw).rollout_fn(
-            uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0)
+            uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0
+        )
         report = self._verify(fn, runs, model, info["e_y"])
         e_c = self._output_error(traj_c)
         report.update({k: info[k] for k in ("objective", "value", "history", "solver_seconds")})
-        report.update({"law": law, "families": families,
-                       "laws_skipped": [x for x in cfg.laws if x not in laws],
-                       "laws_not_needed": [x for x in laws if x not in families]})
-        report.update({"seconds": time.perf_counter() - t_start, "canceller_rms_e_y": float(np.sqrt(np.mean(e_c ** 2))),
-                       "canceller_peak_e_y": float(np.max(np.abs(e_c)))})
+        report.update(
+            {
+                "law": law,
+                "families": families,
+                "laws_skipped": [x for x in cfg.laws if x not in laws],
+                "laws_not_needed": [x for x in laws if x not in families],
+            }
+        )
+        report.update(
+            {
+                "seconds": time.perf_counter() - t_start,
+                "canceller_rms_e_y": float(np.sqrt(np.mean(e_c**2))),
+                "canceller_peak_e_y": float(np.max(np.abs(e_c))),
+            }
+        )
         return (commands, jnp.full(commands.shape[0], LAWS.index(law))), report
 
     def _output_error(self, traj: Any) -> np.ndarray:
@@ -286,11 +339,18 @@ class Clairvoyant(Component):
         tol_rate = 1e-9 * float(np.max(np.where(np.isfinite(rate), rate, 1.0))) * model.dt
         ok = excess_rate <= tol_rate and excess_mag <= 1e-12 and mismatch <= 1e-7 * scale + 1e-12
         if not ok:
-            raise ConfigError(f"the clairvoyant optimum failed its check in the plain loop: rate excess "
-                              f"{excess_rate:.3g}, magnitude excess {excess_mag:.3g}, error mismatch {mismatch:.3g} "
-                              f"(peak error {scale:.3g})")
-        return {"verified": True, "rate_excess": excess_rate, "magnitude_excess": excess_mag,
-                "error_mismatch": mismatch, "error_mismatch_relative": mismatch / scale}
+            raise ConfigError(
+                f"the clairvoyant optimum failed its check in the plain loop: rate excess "
+                f"{excess_rate:.3g}, magnitude excess {excess_mag:.3g}, error mismatch {mismatch:.3g} "
+                f"(peak error {scale:.3g})"
+            )
+        return {
+            "verified": True,
+            "rate_excess": excess_rate,
+            "magnitude_excess": excess_mag,
+            "error_mismatch": mismatch,
+            "error_mismatch_relative": mismatch / scale,
+        }
 
 
 class _Loop:
@@ -308,6 +368,7 @@ class _Loop:
 
 def _applied(act: Any, commands: np.ndarray, a0: Array, dt: float) -> np.ndarray:
     """The limiter's output for a command sequence (the actuator at each step start)."""
+
     def step(a: Array, u: Array) -> tuple[Array, Array]:
         a = act.sample(u, a, dt)[0]
         return a, a

@@ -50,8 +50,8 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
+from lstmac.core.signals import Role
 from lstmac.references._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
 
 __all__ = ["MPC", "MPCConfig", "MeasuredMPC", "MeasuredMPCConfig"]
@@ -69,8 +69,9 @@ class MPCConfig(StrictModel):
     moves: int = Field(8, ge=1, le=50, description="free moves over the horizon (move blocking; default 8)")
     iterations: int = Field(3, ge=1, le=20, description="Gauss-Newton iterations per step (default 3)")
     sweeps: int = Field(30, ge=1, le=1000, description="coordinate-descent sweeps per least-squares problem")
-    state_weight: float = Field(0.01, ge=0, le=1e6,
-                                description="weight of every plant state's error beside the output's (default 0.01)")
+    state_weight: float = Field(
+        0.01, ge=0, le=1e6, description="weight of every plant state's error beside the output's (default 0.01)"
+    )
     move_weight: float = Field(1e-6, ge=0, le=1e6, description="weight rho of the moves (regularisation)")
 
 
@@ -124,8 +125,10 @@ class MPC(Component):
     def _check_horizon(self, n_pending: int) -> int:
         H = self.steps()
         if H <= n_pending:
-            raise ConfigError(f"the MPC horizon of {H} step(s) does not reach past the command delay of {n_pending} "
-                              "step(s): lengthen [controller.mpc] horizon")
+            raise ConfigError(
+                f"the MPC horizon of {H} step(s) does not reach past the command delay of {n_pending} "
+                "step(s): lengthen [controller.mpc] horizon"
+            )
         return H
 
     def footprint(self, n_steps: int) -> tuple[int, int]:
@@ -141,7 +144,7 @@ class MPC(Component):
     def evaluate(self, cont: None, disc: tuple[Array, Array, Array], ctx: Context) -> tuple[dict[str, Array], None]:
         held = disc[1] - ctx.u_bl
         if self.model is not None and (self.model.sensors_delay or self.model.held):
-            return {"u_mpc": held}, None                 # under a command delay every command is held
+            return {"u_mpc": held}, None  # under a command delay every command is held
         # the canceller's law is evaluated at every stage, as the loop evaluates the canceller
         f = ctx.f_late if self.late_truth else ctx.f_true
         return {"u_mpc": jnp.where(disc[2] > 0, -f, held)}, None
@@ -193,6 +196,7 @@ class MPC(Component):
                         grad_i = g[i] + Hm[i] @ dz
                         new = jnp.clip(dz[i] - grad_i / diag[i], lo[i] - z[i], hi[i] - z[i])
                         return dz.at[i].set(new)
+
                     return jax.lax.fori_loop(0, z.shape[0], coord, dz)
 
                 dz = jax.lax.fori_loop(0, cfg.sweeps, sweep, jnp.zeros_like(z))
@@ -204,11 +208,11 @@ class MPC(Component):
             # the start: the last plan, or the canceller's moves (averaged over each block), whichever
             # predicts less
             zero_offsets = jnp.zeros((H, m))
-            xs_c, xms_c, us_c, end_c, a_c = predict_policy(model, self.K, f, state, ctx.t, ctx.r, zero_offsets,
-                                                           pending)
+            xs_c, xms_c, us_c, end_c, a_c = predict_policy(model, self.K, f, state, ctx.t, ctx.r, zero_offsets, pending)
             d_c = jnp.diff(jnp.concatenate([ctx.u_prev[None], a_c]), axis=0)[n_pending:]
-            z_c = jnp.clip((jax.ops.segment_sum(d_c, idx, n_moves)
-                            / jnp.bincount(idx, length=n_moves)[:, None]).ravel(), lo, hi)
+            z_c = jnp.clip(
+                (jax.ops.segment_sum(d_c, idx, n_moves) / jnp.bincount(idx, length=n_moves)[:, None]).ravel(), lo, hi
+            )
             z_last = jnp.clip(D0.ravel(), lo, hi)
             z0 = jnp.where(cost(z_c) < cost(z_last), z_c, z_last)
             z = jax.lax.fori_loop(0, cfg.iterations, gauss_newton, z0)
@@ -222,8 +226,7 @@ class MPC(Component):
             xs_t, xms_t, _, _, _ = predict_policy(model, self.K, f, end, t_end, ctx.r, tail, None)
             xs_ct, xms_ct, _, _, _ = predict_policy(model, self.K, f, end_c, t_end, ctx.r, tail, None)
             J_plan = _cost(xs[:, :n_p] - xms[:, :n_p], C, sw) + _cost(xs_t[:, :n_p] - xms_t[:, :n_p], C, sw)
-            J_cancel = (_cost(xs_c[:, :n_p] - xms_c[:, :n_p], C, sw)
-                        + _cost(xs_ct[:, :n_p] - xms_ct[:, :n_p], C, sw))
+            J_cancel = _cost(xs_c[:, :n_p] - xms_c[:, :n_p], C, sw) + _cost(xs_ct[:, :n_p] - xms_ct[:, :n_p], C, sw)
             cancel = J_cancel <= J_plan
             u_send = jnp.where(cancel, us_c[n_pending], us[n_pending])
             return z.reshape(n_moves, m), u_send, cancel.astype(jnp.float64)
@@ -234,8 +237,13 @@ class MPC(Component):
 class MeasuredMPCConfig(MPCConfig):
     """Settings of the receding-horizon reference told late (``[controller.mpc-measured]``)."""
 
-    late: int = Field(1, ge=1, le=100, description="samples by which it learns of each change of the uncertainty "
-                                                   "(default 1: what a measurement reveals)")
+    late: int = Field(
+        1,
+        ge=1,
+        le=100,
+        description="samples by which it learns of each change of the uncertainty "
+        "(default 1: what a measurement reveals)",
+    )
 
 
 class MeasuredMPC(MPC):

@@ -32,8 +32,8 @@ from pydantic import BaseModel, Field
 
 from lstmac._jax import Array
 from lstmac._strict import StrictModel
-from lstmac.core.signals import Role
 from lstmac.core.component import BuildContext, Component, Context
+from lstmac.core.signals import Role
 
 __all__ = ["Oracle", "OracleConfig", "MeasuredOracle", "MeasuredOracleConfig"]
 
@@ -65,8 +65,13 @@ class Oracle(Component):
 class MeasuredOracleConfig(StrictModel):
     """Settings of the canceller told late (``[controller.oracle-measured]``)."""
 
-    late: int = Field(1, ge=1, le=MAX_LATE, description="samples by which it learns of each change of the "
-                                                        "uncertainty (default 1: what a measurement reveals)")
+    late: int = Field(
+        1,
+        ge=1,
+        le=MAX_LATE,
+        description="samples by which it learns of each change of the "
+        "uncertainty (default 1: what a measurement reveals)",
+    )
 
 
 class MeasuredOracle(Oracle):
@@ -84,6 +89,7 @@ class MeasuredOracle(Oracle):
 
     def __init__(self, late: int = 1) -> None:
         from lstmac.core.component import validated
+
         self.late = int(validated(MeasuredOracleConfig, "MeasuredOracle (oracle-measured)", {"late": late}).late)
 
     @classmethod

@@ -33,17 +33,17 @@ import numpy as np
 
 from lstmac._errors import ConfigError
 from lstmac._jax import jax, jnp
-from lstmac.speed._numba_loop import matvec_stream_us, numba_ann_rollout, numba_available
-from lstmac.speed._numpy_loop import numpy_ann_rollout
-from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.controllers import AdaptiveNN, LSTMCompensator, LSTMNet
 from lstmac.controllers.networks import to_torch_state_dict
-from lstmac.paper.reproduce import reproduce
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.simulator import Simulator
+from lstmac.core.uncertainty import get_uncertainty
+from lstmac.paper.reproduce import reproduce
+from lstmac.speed._numba_loop import matvec_stream_us, numba_ann_rollout, numba_available
+from lstmac.speed._numpy_loop import numpy_ann_rollout
 from lstmac.training import TrainHyperparams
 from lstmac.training.normalisation import Normalisation
 from lstmac.training.trainer import Trainer
-from lstmac.core.uncertainty import get_uncertainty
 
 __all__ = ["run_speed_benchmarks", "BENCHMARKS"]
 
@@ -62,8 +62,9 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 _NO_NUMBA = "numba is not installed (pip install 'lstmac[bench]'): no compiled reference"
 
 
-def _time_rollout(sim: Simulator, duration: float, repeats: int, numpy_steps: int,
-                  lstm: dict[str, np.ndarray] | None = None) -> tuple[float, float, float, float | None]:
+def _time_rollout(
+    sim: Simulator, duration: float, repeats: int, numpy_steps: int, lstm: dict[str, np.ndarray] | None = None
+) -> tuple[float, float, float, float | None]:
     """One paper-test rollout of seed 0, every signal recorded, and the NumPy and Numba loops of the same model.
 
     Returns:
@@ -83,9 +84,10 @@ def _time_rollout(sim: Simulator, duration: float, repeats: int, numpy_steps: in
     us_np = (time.perf_counter() - t0) / numpy_steps * 1e6
     us_nb = None
     if numba_available():
+
         def go() -> Any:
-            return numba_ann_rollout(sim.design, V0, n_steps=n - 1, dt=sim.dt, uncertainty=unc,
-                                                      lstm=lstm)
+            return numba_ann_rollout(sim.design, V0, n_steps=n - 1, dt=sim.dt, uncertainty=unc, lstm=lstm)
+
         go()
         us_nb = _best(go, repeats) / n * 1e6
     return best / n * 1e6, max(first - best, 0.0), us_np, us_nb
@@ -103,8 +105,16 @@ def _numba_record(name: str, us_nb: float | None, us_np: float) -> list[Record]:
         return []
     import numba  # noqa: PLC0415
 
-    return [{"name": name, "value": us_nb, "unit": "us/step", "numpy_ratio": us_np / us_nb, "compiled_ratio": 1.0,
-             "numba": numba.__version__}]
+    return [
+        {
+            "name": name,
+            "value": us_nb,
+            "unit": "us/step",
+            "numpy_ratio": us_np / us_nb,
+            "compiled_ratio": 1.0,
+            "numba": numba.__version__,
+        }
+    ]
 
 
 def bench_rollout_ann(repeats: int = 7, numpy_steps: int = 1500) -> list[Record]:
@@ -113,8 +123,13 @@ def bench_rollout_ann(repeats: int = 7, numpy_steps: int = 1500) -> list[Record]
     sim = Simulator(design, [AdaptiveNN(design)])
     us, compile_s, us_np, us_nb = _time_rollout(sim, 110.0, repeats, numpy_steps)
     return [
-        {"name": "rollout_ann_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us,
-         **_compiled_fields(us, us_nb)},
+        {
+            "name": "rollout_ann_us_per_step",
+            "value": us,
+            "unit": "us/step",
+            "numpy_ratio": us_np / us,
+            **_compiled_fields(us, us_nb),
+        },
         {"name": "rollout_ann_compile_s", "value": compile_s, "unit": "s", "numpy_ratio": None},
         {"name": "rollout_ann_numpy_us_per_step", "value": us_np, "unit": "us/step", "numpy_ratio": 1.0},
         *_numba_record("rollout_ann_numba_us_per_step", us_nb, us_np),
@@ -144,7 +159,12 @@ def bench_batch_normalisation(runs: int = 1000, repeats: int = 3, numpy_steps: i
     np_s = (time.perf_counter() - t0) / numpy_steps * 6001
     return [
         {"name": "batch1000_normalisation_s", "value": best, "unit": "s", "numpy_ratio": np_s / best},
-        {"name": "batch1000_normalisation_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
+        {
+            "name": "batch1000_normalisation_compile_s",
+            "value": max(first - best, 0.0),
+            "unit": "s",
+            "numpy_ratio": None,
+        },
         {"name": "batch1000_rollouts_per_s", "value": runs / best, "unit": "rollouts/s", "numpy_ratio": np_s / best},
     ]
 
@@ -165,12 +185,25 @@ def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]
     sim32.rollout(unc, duration=60.0, seeds=[0])
     us32 = _best(lambda: sim32.rollout(unc, duration=60.0, seeds=[0]), repeats) / (round(60.0 / sim.dt) + 1) * 1e6
     return [
-        {"name": "rollout_lstm_us_per_step", "value": us, "unit": "us/step", "numpy_ratio": us_np / us,
-         **_compiled_fields(us, us_nb), "stream_ratio": us / stream["value"]},
+        {
+            "name": "rollout_lstm_us_per_step",
+            "value": us,
+            "unit": "us/step",
+            "numpy_ratio": us_np / us,
+            **_compiled_fields(us, us_nb),
+            "stream_ratio": us / stream["value"],
+        },
         {"name": "rollout_lstm_compile_s", "value": compile_s, "unit": "s", "numpy_ratio": None},
         *_numba_record("rollout_lstm_numba_us_per_step", us_nb, us_np),
-        {"name": "rollout_lstm_f32_us_per_step", "value": us32, "unit": "us/step", "numpy_ratio": us_np / us32,
-         **_compiled_fields(us32, us_nb), "stream_ratio": us32 / stream["value"], "precision": "float32"},
+        {
+            "name": "rollout_lstm_f32_us_per_step",
+            "value": us32,
+            "unit": "us/step",
+            "numpy_ratio": us_np / us32,
+            **_compiled_fields(us32, us_nb),
+            "stream_ratio": us32 / stream["value"],
+            "precision": "float32",
+        },
         stream,
     ]
 
@@ -182,9 +215,17 @@ def _weight_stream_record(W_hh: np.ndarray) -> Record:
     candidates = {k: v for k, v in (("numba", t["numba_us"]), ("numpy", t["numpy_us"])) if v is not None}
     method = min(candidates, key=candidates.__getitem__)
     value = candidates[method]
-    rec: Record = {"name": "lstm_weight_stream_us", "value": value, "unit": "us", "numpy_ratio": None,
-                   "method": method, "numba_us": t["numba_us"], "numpy_us": t["numpy_us"],
-                   "bytes": int(W_hh.size * W_hh.itemsize), "GB_per_s": W_hh.size * W_hh.itemsize / value * 1e-3}
+    rec: Record = {
+        "name": "lstm_weight_stream_us",
+        "value": value,
+        "unit": "us",
+        "numpy_ratio": None,
+        "method": method,
+        "numba_us": t["numba_us"],
+        "numpy_us": t["numpy_us"],
+        "bytes": int(W_hh.size * W_hh.itemsize),
+        "GB_per_s": W_hh.size * W_hh.itemsize / value * 1e-3,
+    }
     if t["numba_us"] is None:
         rec["note"] = _NO_NUMBA
     return rec
@@ -201,24 +242,36 @@ def bench_train_episode(repeats: int = 5) -> list[Record]:
     design = ClosedLoopDesign.from_plant("b747")
     ann = AdaptiveNN(design)
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
-    trainer = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), TrainHyperparams.defaults(),
-                      [0])
+    trainer = Trainer(
+        design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), TrainHyperparams.defaults(), [0]
+    )
     state = trainer.init_state()
     t0 = time.perf_counter()
     trainer.run_episode(state)
     first = time.perf_counter() - t0
     best = min(_timed(lambda: trainer.run_episode(state)) for _ in range(repeats))
     naive = _naive_episode_time(trainer, state, repeats)
-    t32 = Trainer(design, ann, (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"),
-                  TrainHyperparams.defaults(precision="float32"), [0])
+    t32 = Trainer(
+        design,
+        ann,
+        (nrm.e_min, nrm.e_max),
+        get_uncertainty("paper-train"),
+        TrainHyperparams.defaults(precision="float32"),
+        [0],
+    )
     st32 = t32.init_state()
     t32.run_episode(st32)
     best32 = min(_timed(lambda: t32.run_episode(st32)) for _ in range(repeats))
     return [
         {"name": "train_episode_s", "value": best, "unit": "s/episode", "numpy_ratio": naive / best},
         {"name": "train_episode_compile_s", "value": max(first - best, 0.0), "unit": "s", "numpy_ratio": None},
-        {"name": "train_episode_f32_s", "value": best32, "unit": "s/episode", "numpy_ratio": naive / best32,
-         "precision": "float32"},
+        {
+            "name": "train_episode_f32_s",
+            "value": best32,
+            "unit": "s/episode",
+            "numpy_ratio": naive / best32,
+            "precision": "float32",
+        },
     ]
 
 
@@ -234,8 +287,9 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
     design = ClosedLoopDesign.from_plant("b747")
     nrm = Normalisation(np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083]), 0, 0, "paper-train")
     hp = TrainHyperparams.defaults(episodes=5 + 2 * episodes, ramp_episodes=5, checkpoint_every=episodes)
-    trainer = Trainer(design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), hp,
-                      list(range(seeds)))
+    trainer = Trainer(
+        design, AdaptiveNN(design), (nrm.e_min, nrm.e_max), get_uncertainty("paper-train"), hp, list(range(seeds))
+    )
     state = trainer.train(progress=False, stop_after=5)  # compiles, ends the ramp
     t0 = time.perf_counter()
     state = trainer.train(state, progress=False, stop_after=episodes)
@@ -259,7 +313,6 @@ def _timed(fn: Callable[[], Any]) -> float:
 def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
     """The same rollout + loss, differentiated by plain JAX autodiff through an lax.scan LSTM."""
 
-
     tmpl = trainer.template
     params = state.params[0]
     key = jax.random.PRNGKey(0)
@@ -268,6 +321,7 @@ def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
         def body(carry: Any, x: Any) -> Any:
             h, c = p.cell(x, carry)
             return (h, c), h
+
         zeros = jnp.zeros(p.hidden_size)
         _, H = jax.lax.scan(body, (zeros, zeros), xs)
         return H @ p.head.weight.T + p.head.bias
@@ -291,7 +345,6 @@ def _naive_episode_time(trainer: Any, state: Any, repeats: int) -> float:
 def bench_reproduce(seeds: int = 3, preset: str | None = None) -> list[Record]:
     """The full default ``lstmac reproduce`` with 3 seeds, in a temporary folder (or with the
     experiment preset ``preset``, e.g. ``reproduce_fast``)."""
-
 
     with tempfile.TemporaryDirectory(prefix="lstmac-bench-") as tmp:
         t0 = time.perf_counter()
@@ -336,8 +389,9 @@ FULL_ONLY: set[str] = {"reproduce", "reproduce_fast"}
 ON_REQUEST: set[str] = {"reproduce_reference"}
 
 
-def run_speed_benchmarks(names: list[str] | None = None, *, full: bool = False,
-                   progress: Callable[[str], None] | None = None) -> list[Record]:
+def run_speed_benchmarks(
+    names: list[str] | None = None, *, full: bool = False, progress: Callable[[str], None] | None = None
+) -> list[Record]:
     """Run the named benchmarks (default: all but :data:`ON_REQUEST`, the :data:`FULL_ONLY` ones only
     with ``full``)."""
     chosen = names or [k for k in BENCHMARKS if k not in ON_REQUEST and (full or k not in FULL_ONLY)]

@@ -30,8 +30,14 @@ import numpy as np
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.uncertainty import PAPER_TEST, Uncertainty, get_uncertainty
 
-__all__ = ["numba_available", "kernels", "numba_ann_rollout", "matvec_stream_us", "PAPER_TEST_SOURCES",
-           "OFFSET_SAMPLES"]
+__all__ = [
+    "numba_available",
+    "kernels",
+    "numba_ann_rollout",
+    "matvec_stream_us",
+    "PAPER_TEST_SOURCES",
+    "OFFSET_SAMPLES",
+]
 
 #: the expressions that :func:`_paper_test_f` implements, segment by segment (must equal PAPER_TEST)
 PAPER_TEST_SOURCES: tuple[str, ...] = (
@@ -64,13 +70,13 @@ def _paper_test_f(seg: int, x1: float, x2: float) -> float:
     if seg == 1:
         return -0.1 * math.exp(x1 * x2)
     if seg == 2:
-        return 0.5 * x2 ** 2
+        return 0.5 * x2**2
     if seg == 3:
         return 0.05 * math.exp(x1 + 2.0 * x2)
     if seg == 4:
         return -0.1 * math.sin(0.05 * x1 * x2)
     if seg == 5:
-        return 0.1 * (x1 ** 2 + x2 ** 3)
+        return 0.1 * (x1**2 + x2**3)
     if seg == 6:
         return -0.1 * abs(math.cos(x2))
     if seg == 7:
@@ -86,8 +92,8 @@ def _paper_test_f(seg: int, x1: float, x2: float) -> float:
     if seg == 12:
         return 0.01 * math.exp(x1)
     if seg == 13:
-        return -0.4 * x1 ** 2
-    return 0.2 * x2 ** 2
+        return -0.4 * x1**2
+    return 0.2 * x2**2
 
 
 def _segment(tm: float, starts: np.ndarray) -> int:
@@ -113,8 +119,17 @@ def _matvec_acc(WT, v, z):  # noqa: ANN001
         w0, w1, w2, w3 = WT[j], WT[j + 1], WT[j + 2], WT[j + 3]
         w4, w5, w6, w7 = WT[j + 4], WT[j + 5], WT[j + 6], WT[j + 7]
         for i in range(ni):
-            z[i] = (z[i] + w0[i] * v0 + w1[i] * v1 + w2[i] * v2 + w3[i] * v3
-                    + w4[i] * v4 + w5[i] * v5 + w6[i] * v6 + w7[i] * v7)
+            z[i] = (
+                z[i]
+                + w0[i] * v0
+                + w1[i] * v1
+                + w2[i] * v2
+                + w3[i] * v3
+                + w4[i] * v4
+                + w5[i] * v5
+                + w6[i] * v6
+                + w7[i] * v7
+            )
     for j in range(nb, nj):
         vj = v[j]
         for i in range(ni):
@@ -147,8 +162,34 @@ def _head(h, W_fc, b_fc, out):  # noqa: ANN001
         out[j] = acc + b_fc[j]
 
 
-def _closed_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude, t_step, F, G,  # noqa: ANN001
-                 use_ann, lstm_on, WihT, WhhT, b_l, W_fc, b_fc, e_min, e_rng, n_offset, es):
+def _closed_loop(
+    A,
+    B,
+    Bm,
+    K,
+    Am,
+    PB,
+    V0,
+    n_steps,
+    dt,
+    starts,
+    gains,
+    amplitude,
+    t_step,
+    F,
+    G,  # noqa: ANN001
+    use_ann,
+    lstm_on,
+    WihT,
+    WhhT,
+    b_l,
+    W_fc,
+    b_fc,
+    e_min,
+    e_rng,
+    n_offset,
+    es,
+):
     """``n_steps + 1`` RK4 steps of the closed loop, e recorded before each into ``es`` (n_steps+1, n).
 
     The state is packed as y = [x (n), x_m (n), W ((n_h+1) x m), V ((n_p+1) x n_h)], row-major.
@@ -283,20 +324,113 @@ def _closed_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude,
             y[i] = y[i] + c6 * (kk[0, i] + 2.0 * kk[1, i] + 2.0 * kk[2, i] + kk[3, i])
 
 
-def _ann_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude, t_step, F, G,  # noqa: ANN001
-              use_ann, es):
+def _ann_loop(
+    A,
+    B,
+    Bm,
+    K,
+    Am,
+    PB,
+    V0,
+    n_steps,
+    dt,
+    starts,
+    gains,
+    amplitude,
+    t_step,
+    F,
+    G,  # noqa: ANN001
+    use_ann,
+    es,
+):
     """(a) The baseline + ANN loop."""
     e2 = np.empty((0, 0))
     e1 = np.empty(0)
-    _closed_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude, t_step, F, G, use_ann, False,
-                 e2, e2, e1, e2, e1, e1, e1, 0, es)
+    _closed_loop(
+        A,
+        B,
+        Bm,
+        K,
+        Am,
+        PB,
+        V0,
+        n_steps,
+        dt,
+        starts,
+        gains,
+        amplitude,
+        t_step,
+        F,
+        G,
+        use_ann,
+        False,
+        e2,
+        e2,
+        e1,
+        e2,
+        e1,
+        e1,
+        e1,
+        0,
+        es,
+    )
 
 
-def _ann_lstm_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude, t_step, F, G,  # noqa: ANN001
-                   WihT, WhhT, b_l, W_fc, b_fc, e_min, e_rng, n_offset, es):
+def _ann_lstm_loop(
+    A,
+    B,
+    Bm,
+    K,
+    Am,
+    PB,
+    V0,
+    n_steps,
+    dt,
+    starts,
+    gains,
+    amplitude,
+    t_step,
+    F,
+    G,  # noqa: ANN001
+    WihT,
+    WhhT,
+    b_l,
+    W_fc,
+    b_fc,
+    e_min,
+    e_rng,
+    n_offset,
+    es,
+):
     """(b) The baseline + ANN + LSTM loop (k_lstm = 1, zero-error offset over ``n_offset`` samples)."""
-    _closed_loop(A, B, Bm, K, Am, PB, V0, n_steps, dt, starts, gains, amplitude, t_step, F, G, True, True,
-                 WihT, WhhT, b_l, W_fc, b_fc, e_min, e_rng, n_offset, es)
+    _closed_loop(
+        A,
+        B,
+        Bm,
+        K,
+        Am,
+        PB,
+        V0,
+        n_steps,
+        dt,
+        starts,
+        gains,
+        amplitude,
+        t_step,
+        F,
+        G,
+        True,
+        True,
+        WihT,
+        WhhT,
+        b_l,
+        W_fc,
+        b_fc,
+        e_min,
+        e_rng,
+        n_offset,
+        es,
+    )
 
 
 def _matvec_repeat(WT, v, z, reps):  # noqa: ANN001
@@ -306,8 +440,17 @@ def _matvec_repeat(WT, v, z, reps):  # noqa: ANN001
 
 
 # in dependency order: a kernel's callees are compiled (replaced by dispatchers) before it
-_KERNELS = ("_paper_test_f", "_segment", "_matvec_acc", "_lstm_cell", "_head", "_closed_loop", "_ann_loop",
-            "_ann_lstm_loop", "_matvec_repeat")
+_KERNELS = (
+    "_paper_test_f",
+    "_segment",
+    "_matvec_acc",
+    "_lstm_cell",
+    "_head",
+    "_closed_loop",
+    "_ann_loop",
+    "_ann_lstm_loop",
+    "_matvec_repeat",
+)
 _COMPILED: SimpleNamespace | None = None
 
 
@@ -334,8 +477,13 @@ def kernels() -> SimpleNamespace:
         for name in _KERNELS:
             if not isinstance(g[name], numba.core.registry.CPUDispatcher):
                 g[name] = numba.njit(cache=True, fastmath=False, error_model="numpy")(g[name])
-        _COMPILED = SimpleNamespace(paper_test_f=g["_paper_test_f"], segment=g["_segment"], ann_loop=g["_ann_loop"],
-                                    ann_lstm_loop=g["_ann_lstm_loop"], matvec_repeat=g["_matvec_repeat"])
+        _COMPILED = SimpleNamespace(
+            paper_test_f=g["_paper_test_f"],
+            segment=g["_segment"],
+            ann_loop=g["_ann_loop"],
+            ann_lstm_loop=g["_ann_lstm_loop"],
+            matvec_repeat=g["_matvec_repeat"],
+        )
     return _COMPILED
 
 
@@ -378,8 +526,10 @@ def numba_ann_rollout(
     V0 = np.ascontiguousarray(np.asarray(V0, dtype=float))
     if V0.ndim != 2 or V0.shape[0] != design.plant.n_p + 1:
         raise ValueError(f"V0 must be (n_p+1, n_h), got shape {V0.shape}")
-    mats = tuple(np.ascontiguousarray(np.asarray(a, dtype=float))
-                 for a in (design.A, design.B, design.B_m, design.K, design.A_m, design.P @ design.B))
+    mats = tuple(
+        np.ascontiguousarray(np.asarray(a, dtype=float))
+        for a in (design.A, design.B, design.B_m, design.K, design.A_m, design.P @ design.B)
+    )
     starts = np.ascontiguousarray(unc.starts, dtype=float)
     gains = np.array([unc.scale * seg.gain for seg in unc.segments], dtype=float)
     es = np.empty((int(n_steps) + 1, design.A.shape[0]))
@@ -389,14 +539,25 @@ def numba_ann_rollout(
     else:
         W_ih = np.asarray(lstm["lstm.weight_ih_l0"], dtype=float)
         W_hh = np.asarray(lstm["lstm.weight_hh_l0"], dtype=float)
-        b_l = np.ascontiguousarray(np.asarray(lstm["lstm.bias_ih_l0"], dtype=float)
-                                   + np.asarray(lstm["lstm.bias_hh_l0"], dtype=float))
+        b_l = np.ascontiguousarray(
+            np.asarray(lstm["lstm.bias_ih_l0"], dtype=float) + np.asarray(lstm["lstm.bias_hh_l0"], dtype=float)
+        )
         W_fc = np.ascontiguousarray(np.asarray(lstm["fc.weight"], dtype=float))
         b_fc = np.ascontiguousarray(np.asarray(lstm["fc.bias"], dtype=float))
         e_min = np.ascontiguousarray(np.asarray(lstm["e_min"], dtype=float))
         e_rng = np.ascontiguousarray(np.asarray(lstm["e_max"], dtype=float) - e_min)
-        k.ann_lstm_loop(*common, np.ascontiguousarray(W_ih.T), np.ascontiguousarray(W_hh.T), b_l, W_fc, b_fc,
-                        e_min, e_rng, OFFSET_SAMPLES, es)
+        k.ann_lstm_loop(
+            *common,
+            np.ascontiguousarray(W_ih.T),
+            np.ascontiguousarray(W_hh.T),
+            b_l,
+            W_fc,
+            b_fc,
+            e_min,
+            e_rng,
+            OFFSET_SAMPLES,
+            es,
+        )
     return {"e": es, "e_min": es.min(axis=0), "e_max": es.max(axis=0)}
 
 
@@ -421,7 +582,7 @@ def matvec_stream_us(W: np.ndarray, *, reps: int = 2000, repeats: int = 5) -> di
         k = kernels()
         WT = np.ascontiguousarray(W.T)
         z = np.zeros(W.shape[0])
-        k.matvec_repeat(WT, h, z, 1)   # compile
+        k.matvec_repeat(WT, h, z, 1)  # compile
         best = math.inf
         for _ in range(repeats):
             t0 = time.perf_counter()

@@ -100,8 +100,12 @@ def numpy_ann_rollout(
 
         def cell(xin, h, c):
             z = W_ih @ xin + W_hh @ h + b_l
-            i, f, g, o = (_sigmoid(z[:hs])[0], _sigmoid(z[hs:2 * hs])[0], np.tanh(z[2 * hs:3 * hs]),
-                          _sigmoid(z[3 * hs:])[0])
+            i, f, g, o = (
+                _sigmoid(z[:hs])[0],
+                _sigmoid(z[hs : 2 * hs])[0],
+                np.tanh(z[2 * hs : 3 * hs]),
+                _sigmoid(z[3 * hs :])[0],
+            )
             c = f * c + i * g
             h = o * np.tanh(c)
             return h, c

@@ -19,8 +19,16 @@ import tomli_w
 
 from lstmac._version import __version__
 
-__all__ = ["atomic_write", "atomic_write_text", "write_json", "read_json", "run_metadata", "to_jsonable", "toml_text",
-           "write_toml"]
+__all__ = [
+    "atomic_write",
+    "atomic_write_text",
+    "write_json",
+    "read_json",
+    "run_metadata",
+    "to_jsonable",
+    "toml_text",
+    "write_toml",
+]
 
 
 def atomic_write(path: str | os.PathLike, writer: Callable[[Any], None], mode: str = "w") -> Path:
@@ -106,8 +114,13 @@ def git_revision() -> str | None:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
         if rev.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
         return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -119,7 +132,7 @@ def run_metadata(seed: int | None = None, **extra: Any) -> dict[str, Any]:
         "lstmac_version": __version__,
         "git_revision": git_revision(),
         "seed": seed,
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "python": sys.version.split()[0],
         "jax_version": jax.__version__,
         "command": " ".join(sys.argv),

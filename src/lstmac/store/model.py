@@ -31,17 +31,25 @@ import numpy as np
 from lstmac._errors import CheckpointError, ConfigError
 from lstmac._faults import fault_point
 from lstmac._jax import jax
-from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.controllers.compensator import Compensator, cast_floating, check_precision
 from lstmac.controllers.networks import NETWORKS
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.store.io import atomic_write, run_metadata, to_jsonable, write_json, write_toml
 
-__all__ = ["save_model", "load_model", "LoadedModel", "save_checkpoint", "load_checkpoint", "read_checkpoint_meta",
-           "MODEL_FORMAT",
-           "resolve_model_dir", "trained_base"]
+__all__ = [
+    "save_model",
+    "load_model",
+    "LoadedModel",
+    "save_checkpoint",
+    "load_checkpoint",
+    "read_checkpoint_meta",
+    "MODEL_FORMAT",
+    "resolve_model_dir",
+    "trained_base",
+]
 
 MODEL_FORMAT = 2
-READABLE_FORMATS = (1, 2)   # 1: lstmac 0.1 (always an LSTM; no "network" entry)
+READABLE_FORMATS = (1, 2)  # 1: lstmac 0.1 (always an LSTM; no "network" entry)
 CHECKPOINT_FORMAT = 1
 
 
@@ -64,23 +72,39 @@ def _deserialise(path: Path, template: Any, what: str) -> Any:
         with open(path, "rb") as fh:
             return eqx.tree_deserialise_leaves(fh, template)
     except Exception as exc:  # equinox/numpy raise various errors on bad bytes or shapes
-        raise CheckpointError(f"{what} {path} does not match the expected network ({type(exc).__name__}: {exc})") from None
+        raise CheckpointError(
+            f"{what} {path} does not match the expected network ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def _design_fingerprint(design: ClosedLoopDesign) -> dict[str, Any]:
     p = design.plant
-    return {"plant": p.name, "A_p": p.A_p.tolist(), "B_p": p.B_p.tolist(), "C_p": p.C_p.tolist(), "K": design.K.tolist()}
+    return {
+        "plant": p.name,
+        "A_p": p.A_p.tolist(),
+        "B_p": p.B_p.tolist(),
+        "C_p": p.C_p.tolist(),
+        "K": design.K.tolist(),
+    }
 
 
-def save_model(path: str | Path, comp: Compensator, *, design: ClosedLoopDesign, dt: float, seed: int,
-               normalisation: dict[str, Any], config: dict[str, Any] | None = None,
-               training: dict[str, Any] | None = None) -> Path:
+def save_model(
+    path: str | Path,
+    comp: Compensator,
+    *,
+    design: ClosedLoopDesign,
+    dt: float,
+    seed: int,
+    normalisation: dict[str, Any],
+    config: dict[str, Any] | None = None,
+    training: dict[str, Any] | None = None,
+) -> Path:
     """Write a model folder (atomically, ``model.json`` last)."""
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
     net = comp.net
     if any(eqx.is_inexact_array(leaf) and leaf.dtype != np.float64 for leaf in jax.tree.leaves(net)):
-        net = cast_floating(net, np.float64)   # the folder holds float64 weights in every precision
+        net = cast_floating(net, np.float64)  # the folder holds float64 weights in every precision
     data = _serialise(net)
     atomic_write(out / "weights.eqx", lambda fh: fh.write(data), mode="wb")
     if config is not None:
@@ -88,27 +112,29 @@ def save_model(path: str | Path, comp: Compensator, *, design: ClosedLoopDesign,
     meta = run_metadata(seed)
     if config is not None:
         meta["config_sha256"] = _sha256(out / "config.toml")
-    meta.update({
-        "format": MODEL_FORMAT,
-        "kind": "compensator",
-        "network": {"kind": comp.net.kind, **comp.net.hyperparameters()},
-        "input_size": comp.net.input_size,
-        "hidden_size": comp.net.hidden_size,
-        "output_size": comp.net.output_size,
-        "period_steps": comp.period,
-        "dt": dt,
-        "rate_input": comp.rate_input,
-        "zero_offset": comp.zero_offset,
-        "offset_samples": comp.offset_samples,
-        "precision": comp.precision,
-        "e_min": np.asarray(comp.e_min).tolist(),
-        "e_max": (np.asarray(comp.e_min) + np.asarray(comp.e_range)).tolist(),
-        "normalisation": normalisation,
-        "design": _design_fingerprint(design),
-        "output_bound": comp.net.output_bound(),
-        "training": training or {},
-        "weights_sha256": hashlib.sha256(data).hexdigest(),
-    })
+    meta.update(
+        {
+            "format": MODEL_FORMAT,
+            "kind": "compensator",
+            "network": {"kind": comp.net.kind, **comp.net.hyperparameters()},
+            "input_size": comp.net.input_size,
+            "hidden_size": comp.net.hidden_size,
+            "output_size": comp.net.output_size,
+            "period_steps": comp.period,
+            "dt": dt,
+            "rate_input": comp.rate_input,
+            "zero_offset": comp.zero_offset,
+            "offset_samples": comp.offset_samples,
+            "precision": comp.precision,
+            "e_min": np.asarray(comp.e_min).tolist(),
+            "e_max": (np.asarray(comp.e_min) + np.asarray(comp.e_range)).tolist(),
+            "normalisation": normalisation,
+            "design": _design_fingerprint(design),
+            "output_bound": comp.net.output_bound(),
+            "training": training or {},
+            "weights_sha256": hashlib.sha256(data).hexdigest(),
+        }
+    )
     write_json(out / "model.json", meta)
     return out
 
@@ -177,16 +203,30 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
         meta = json.loads(meta_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{meta_path} is corrupt: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("kind") not in ("compensator", "lstm"):   # "lstm": lstmac 0.1
+    if not isinstance(meta, dict) or meta.get("kind") not in ("compensator", "lstm"):  # "lstm": lstmac 0.1
         raise CheckpointError(f"{meta_path} does not describe an lstmac compensator model")
     if meta.get("format") not in READABLE_FORMATS:
-        raise CheckpointError(f"{meta_path} has format {meta.get('format')!r}; this lstmac reads formats "
-                              f"{list(READABLE_FORMATS)} (a newer lstmac wrote it: upgrade lstmac)")
+        raise CheckpointError(
+            f"{meta_path} has format {meta.get('format')!r}; this lstmac reads formats "
+            f"{list(READABLE_FORMATS)} (a newer lstmac wrote it: upgrade lstmac)"
+        )
     network = meta.get("network") if meta.get("format") != 1 else {"kind": "lstm"}
     if not isinstance(network, dict) or network.get("kind") not in NETWORKS:
         raise CheckpointError(f"{meta_path} names an unknown network {network!r}; known: {sorted(NETWORKS)}")
-    required = ("input_size", "hidden_size", "output_size", "period_steps", "dt", "rate_input", "zero_offset",
-                "offset_samples", "e_min", "e_max", "design", "weights_sha256")
+    required = (
+        "input_size",
+        "hidden_size",
+        "output_size",
+        "period_steps",
+        "dt",
+        "rate_input",
+        "zero_offset",
+        "offset_samples",
+        "e_min",
+        "e_max",
+        "design",
+        "weights_sha256",
+    )
     missing = [k for k in required if k not in meta]
     if missing:
         raise CheckpointError(f"{meta_path} lacks the keys {missing}")
@@ -198,36 +238,54 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
     if "config_sha256" in meta:  # the configuration that produced the weights is part of the model
         cfg_path = folder / "config.toml"
         if not cfg_path.exists():
-            raise CheckpointError(f"{folder}: config.toml is missing (the model records the configuration it was "
-                                  "trained with)")
+            raise CheckpointError(
+                f"{folder}: config.toml is missing (the model records the configuration it was trained with)"
+            )
         if _sha256(cfg_path) != meta["config_sha256"]:
-            raise CheckpointError(f"{cfg_path} was edited after training (its SHA-256 does not match model.json); "
-                                  "restore it, or retrain")
+            raise CheckpointError(
+                f"{cfg_path} was edited after training (its SHA-256 does not match model.json); restore it, or retrain"
+            )
     try:
-        template = NETWORKS[network["kind"]].create(int(meta["input_size"]), int(meta["hidden_size"]),
-                                                    int(meta["output_size"]), key=jax.random.PRNGKey(0))
+        template = NETWORKS[network["kind"]].create(
+            int(meta["input_size"]), int(meta["hidden_size"]), int(meta["output_size"]), key=jax.random.PRNGKey(0)
+        )
     except (ConfigError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{meta_path} has invalid sizes: {exc}") from None
     net = _deserialise(weights, template, "weights")
     if not all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves(net)):
         raise CheckpointError(f"{weights} contains non-finite weights")
     try:
-        precision = check_precision(meta.get("precision", "float64"))   # absent before issue 11: float64
-        comp = Compensator(net, meta["e_min"], meta["e_max"], k_lstm=1.0, period=int(meta["period_steps"]),
-                           rate_input=bool(meta["rate_input"]), zero_offset=bool(meta["zero_offset"]),
-                           offset_samples=int(meta["offset_samples"]), precision=precision)
+        precision = check_precision(meta.get("precision", "float64"))  # absent before issue 11: float64
+        comp = Compensator(
+            net,
+            meta["e_min"],
+            meta["e_max"],
+            k_lstm=1.0,
+            period=int(meta["period_steps"]),
+            rate_input=bool(meta["rate_input"]),
+            zero_offset=bool(meta["zero_offset"]),
+            offset_samples=int(meta["offset_samples"]),
+            precision=precision,
+        )
     except ConfigError as exc:
         raise CheckpointError(f"{meta_path}: {exc}") from None
     if design is not None:
         fp = _design_fingerprint(design)
         mine = meta["design"]
         for key in ("A_p", "B_p", "C_p", "K"):
-            if key not in mine or np.shape(mine[key]) != np.shape(fp[key]) or not np.allclose(mine[key], fp[key], rtol=1e-9, atol=1e-12):
+            if (
+                key not in mine
+                or np.shape(mine[key]) != np.shape(fp[key])
+                or not np.allclose(mine[key], fp[key], rtol=1e-9, atol=1e-12)
+            ):
                 raise CheckpointError(
                     f"the model in {folder} was trained for another plant or baseline ({key} differs: "
-                    f"model plant {mine.get('plant')!r}, this plant {fp['plant']!r})")
+                    f"model plant {mine.get('plant')!r}, this plant {fp['plant']!r})"
+                )
         if len(meta["e_min"]) != design.n:
-            raise CheckpointError(f"the model normalises {len(meta['e_min'])} error components, the plant has {design.n}")
+            raise CheckpointError(
+                f"the model normalises {len(meta['e_min'])} error components, the plant has {design.n}"
+            )
     if dt is not None and abs(float(meta["dt"]) - float(dt)) > 1e-12:
         raise CheckpointError(f"the model was trained with dt = {meta['dt']} s, the simulation uses dt = {dt} s")
     return LoadedModel(comp, meta, folder)
@@ -241,8 +299,12 @@ def save_checkpoint(folder: str | Path, state: Any, *, fingerprint: dict[str, An
     # left by a process killed while writing: the arrays' .state-*.tmp and state.json's .state.json.*.tmp
     for stale in folder.glob(".state*.tmp"):
         stale.unlink(missing_ok=True)
-    arrays = {"params": state.params, "opt_state": state.opt_state, "best_params": state.best_params,
-              "average": state.average}
+    arrays = {
+        "params": state.params,
+        "opt_state": state.opt_state,
+        "best_params": state.best_params,
+        "average": state.average,
+    }
     data = _serialise(jax.tree.map(np.asarray, arrays))
     name = f"state-{state.episode:06d}.eqx"
 
@@ -283,15 +345,21 @@ def read_checkpoint_meta(folder: str | Path, *, fingerprint: dict[str, Any]) -> 
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"checkpoint {path} is corrupt: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"checkpoint {path} has an unknown format "
-                              f"{meta.get('format') if isinstance(meta, dict) else None!r}")
+        raise CheckpointError(
+            f"checkpoint {path} has an unknown format {meta.get('format') if isinstance(meta, dict) else None!r}"
+        )
     theirs = to_jsonable(meta.get("fingerprint"))
     mine = to_jsonable(fingerprint)
     if theirs != mine:
-        diff = sorted(k for k in set(theirs if isinstance(theirs, dict) else {}) | set(mine)
-                      if (theirs if isinstance(theirs, dict) else {}).get(k) != mine.get(k))
-        raise CheckpointError(f"checkpoint {path} was written by a different training set-up (differs in: {diff}); "
-                              "resume with the same configuration, or start a new --out folder")
+        diff = sorted(
+            k
+            for k in set(theirs if isinstance(theirs, dict) else {}) | set(mine)
+            if (theirs if isinstance(theirs, dict) else {}).get(k) != mine.get(k)
+        )
+        raise CheckpointError(
+            f"checkpoint {path} was written by a different training set-up (differs in: {diff}); "
+            "resume with the same configuration, or start a new --out folder"
+        )
     return meta
 
 
@@ -304,8 +372,15 @@ def load_checkpoint(folder: str | Path, template: Any, *, fingerprint: dict[str,
         raise CheckpointError(f"checkpoint arrays {arrays_path} are missing")
     if _sha256(arrays_path) != meta.get("arrays_sha256"):
         raise CheckpointError(f"checkpoint arrays {arrays_path} are corrupt or truncated (SHA-256 mismatch)")
-    tmpl = jax.tree.map(np.asarray, {"params": template.params, "opt_state": template.opt_state,
-                                     "best_params": template.best_params, "average": template.average})
+    tmpl = jax.tree.map(
+        np.asarray,
+        {
+            "params": template.params,
+            "opt_state": template.opt_state,
+            "best_params": template.best_params,
+            "average": template.average,
+        },
+    )
     arrays = _deserialise(arrays_path, tmpl, "checkpoint arrays")
     template.params = list(arrays["params"])
     template.opt_state = list(arrays["opt_state"])

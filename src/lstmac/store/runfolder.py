@@ -71,8 +71,10 @@ def _acquire(folder: Path) -> None:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 os.close(fd)
-                raise RunFolderError(f"another lstmac process is writing to {folder} (it holds the folder's lock): "
-                                     "wait for it to finish, or choose another --out") from None
+                raise RunFolderError(
+                    f"another lstmac process is writing to {folder} (it holds the folder's lock): "
+                    "wait for it to finish, or choose another --out"
+                ) from None
         _HELD[key] = [fd, 1]
 
 
@@ -84,7 +86,7 @@ def _release(folder: Path) -> None:
             return
         held[1] -= 1
         if held[1] == 0:
-            os.close(held[0])          # closing the descriptor releases the flock
+            os.close(held[0])  # closing the descriptor releases the flock
             del _HELD[key]
 
 
@@ -138,8 +140,16 @@ class RunFolder:
     Use it as a context manager: the lock is held inside the ``with`` block.
     """
 
-    def __init__(self, path: str | os.PathLike, *, command: str, identity: Mapping[str, Any], resume: bool = False,
-                 overwrite: bool = False, outputs: Sequence[str] = ()) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        command: str,
+        identity: Mapping[str, Any],
+        resume: bool = False,
+        overwrite: bool = False,
+        outputs: Sequence[str] = (),
+    ) -> None:
         if resume and overwrite:
             raise RunFolderError("give --resume or --overwrite, not both")
         self.path = Path(path)
@@ -169,8 +179,14 @@ class RunFolder:
         _release(self.path)
 
     def _fresh(self) -> dict[str, Any]:
-        return {"format": MANIFEST_FORMAT, "command": self.command, "identity": self.identity, "units": [],
-                "files": [], "complete": False}
+        return {
+            "format": MANIFEST_FORMAT,
+            "command": self.command,
+            "identity": self.identity,
+            "units": [],
+            "files": [],
+            "complete": False,
+        }
 
     def _read_manifest(self) -> dict[str, Any] | None:
         path = self.path / MANIFEST
@@ -181,18 +197,25 @@ class RunFolder:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             if self.overwrite:
                 return {"files": [], "units": []}
-            raise RunFolderError(f"{path} is corrupt ({exc}): pass --overwrite to replace the folder's run, or "
-                                 "choose another --out") from None
+            raise RunFolderError(
+                f"{path} is corrupt ({exc}): pass --overwrite to replace the folder's run, or choose another --out"
+            ) from None
         if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT:
             if self.overwrite:
                 return {"files": [], "units": []}
-            raise RunFolderError(f"{path} is not a manifest this lstmac reads: pass --overwrite to replace the "
-                                 "folder's run, or choose another --out")
+            raise RunFolderError(
+                f"{path} is not a manifest this lstmac reads: pass --overwrite to replace the "
+                "folder's run, or choose another --out"
+            )
         return data
 
     def _old_outputs(self) -> list[str]:
-        found = {p.relative_to(self.path).as_posix() for pattern in self.outputs for p in self.path.glob(pattern)
-                 if p.is_file()}
+        found = {
+            p.relative_to(self.path).as_posix()
+            for pattern in self.outputs
+            for p in self.path.glob(pattern)
+            if p.is_file()
+        }
         return sorted(found)
 
     def _open(self) -> None:
@@ -201,8 +224,10 @@ class RunFolder:
             stale = self._old_outputs()
             if stale and not self.overwrite:
                 shown = ", ".join(stale[:4]) + (f" and {len(stale) - 4} more" if len(stale) > 4 else "")
-                raise RunFolderError(f"{self.path} holds files of an lstmac run without a manifest ({shown}): choose "
-                                     "another --out, or pass --overwrite to replace them")
+                raise RunFolderError(
+                    f"{self.path} holds files of an lstmac run without a manifest ({shown}): choose "
+                    "another --out, or pass --overwrite to replace them"
+                )
             self._clear({"files": stale, "units": []})
             self._manifest = self._fresh()
             self._write()
@@ -221,15 +246,22 @@ class RunFolder:
                 diff = _differences(to_jsonable(old.get("identity")), self.identity)
                 shown = ", ".join(diff[:6]) + (f" and {len(diff) - 6} more" if len(diff) > 6 else "")
                 detail = f"the output of {what} with other inputs (differs in: {shown})"
-            raise RunFolderError(f"{self.path} holds {detail}: choose another --out, or pass --overwrite to replace "
-                                 "it" + ("; --resume continues only the same run" if self.resume else ""))
+            raise RunFolderError(
+                f"{self.path} holds {detail}: choose another --out, or pass --overwrite to replace "
+                "it" + ("; --resume continues only the same run" if self.resume else "")
+            )
         if not self.resume:
             done = len(old.get("units", []))
-            state = ("this finished run" if old.get("complete") else
-                     f"an unfinished run of this command ({done} unit(s) done)")
-            raise RunFolderError(f"{self.path} already holds {state}: pass --resume to "
-                                 + ("reuse it" if old.get("complete") else "continue it")
-                                 + ", --overwrite to start again, or choose another --out")
+            state = (
+                "this finished run"
+                if old.get("complete")
+                else f"an unfinished run of this command ({done} unit(s) done)"
+            )
+            raise RunFolderError(
+                f"{self.path} already holds {state}: pass --resume to "
+                + ("reuse it" if old.get("complete") else "continue it")
+                + ", --overwrite to start again, or choose another --out"
+            )
         self._manifest = old
         self._manifest["complete"] = False
         self._write()
@@ -237,7 +269,7 @@ class RunFolder:
     def _clear(self, old: Mapping[str, Any]) -> None:
         """Delete every file an older run listed (and its units): nothing stale stays."""
         for name in old.get("files", []):
-            target = (self.path / name)
+            target = self.path / name
             if target.is_file() and self.path.resolve() in target.resolve().parents:
                 target.unlink()
                 self.replaced.append(name)
@@ -302,7 +334,7 @@ class RunFolder:
         """A written file's name inside the folder: ``out / name``, an absolute path, or a bare name."""
         p = Path(f)
         base = self.path.parts
-        if not p.is_absolute() and p.parts[:len(base)] != base:
+        if not p.is_absolute() and p.parts[: len(base)] != base:
             p = self.path / p
         try:
             return p.resolve().relative_to(self.path.resolve()).as_posix()

@@ -45,13 +45,23 @@ class Normalisation:
             )
 
     def to_dict(self) -> dict:
-        return {"e_min": np.asarray(self.e_min).tolist(), "e_max": np.asarray(self.e_max).tolist(),
-                "runs": self.runs, "seed": self.seed, "uncertainty": self.uncertainty}
+        return {
+            "e_min": np.asarray(self.e_min).tolist(),
+            "e_max": np.asarray(self.e_max).tolist(),
+            "runs": self.runs,
+            "seed": self.seed,
+            "uncertainty": self.uncertainty,
+        }
 
     @classmethod
     def from_dict(cls, data: dict) -> Normalisation:
-        return cls(np.asarray(data["e_min"], float), np.asarray(data["e_max"], float), int(data["runs"]),
-                   int(data["seed"]), str(data["uncertainty"]))
+        return cls(
+            np.asarray(data["e_min"], float),
+            np.asarray(data["e_max"], float),
+            int(data["runs"]),
+            int(data["seed"]),
+            str(data["uncertainty"]),
+        )
 
 
 def normalisation_constants(

@@ -8,8 +8,8 @@ from typing import Any
 import optax
 
 from lstmac._jax import Array, jax, jnp
-from lstmac.controllers.networks import RecurrentNetwork
 from lstmac.config.training import TrainHyperparams
+from lstmac.controllers.networks import RecurrentNetwork
 
 __all__ = ["make_optimizer"]
 

@@ -27,9 +27,14 @@ import numpy as np
 from lstmac._errors import CheckpointError
 from lstmac._jax import jax
 from lstmac.config.assembly import Experiment, build
+from lstmac.config.schema import Config, config_to_dict, dump_config
 from lstmac.config.settings import default_sampling
-from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
+from lstmac.config.training import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
 from lstmac.core.budget import check_seed
+from lstmac.core.plots import plot_learning_curves, save_figure
+from lstmac.core.simulator import Simulator
+from lstmac.core.uncertainty import get_uncertainty
+from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 from lstmac.store.model import (
     load_checkpoint,
     load_model,
@@ -37,12 +42,7 @@ from lstmac.store.model import (
     save_checkpoint,
     save_model,
 )
-from lstmac.core.plots import plot_learning_curves, save_figure
 from lstmac.store.runfolder import lock_folder
-from lstmac.config.schema import Config, config_to_dict, dump_config
-from lstmac.core.simulator import Simulator
-from lstmac.core.uncertainty import get_uncertainty
-from lstmac.config.training import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
 from lstmac.training.normalisation import Normalisation, normalisation_constants
 from lstmac.training.trainer import Trainer
 
@@ -73,10 +73,10 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     data = config_to_dict(cfg)
     data.get("train", {}).pop("episodes", None)  # a resumed run may be extended
     data.get("train", {}).pop("checkpoint_every", None)
-    if data.get("train", {}).get("method") != "differentiable":       # settings another method never reads
+    if data.get("train", {}).get("method") != "differentiable":  # settings another method never reads
         for name in DIFFERENTIABLE_FIELDS:
             data["train"].pop(name, None)
-    for name, value in LATER_DEFAULTS.items():          # so that the runs written before they existed resume
+    for name, value in LATER_DEFAULTS.items():  # so that the runs written before they existed resume
         if data.get("train", {}).get(name) == value:
             data["train"].pop(name)
     data.pop("seed", None)
@@ -88,9 +88,18 @@ def _fingerprint(cfg: Config, seeds: Sequence[int], nrm: Normalisation) -> dict[
     return {"config": data, "seeds": list(seeds), "normalisation": nrm.to_dict()}
 
 
-def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], hp: TrainHyperparams, seeds: Sequence[int],
-              seed_folders: bool, normalisation: Normalisation, design: Any, dt: float,
-              t_start: float) -> TrainingRun | None:
+def _finished(
+    out: Path,
+    ckpt: Path,
+    fingerprint: dict[str, Any],
+    hp: TrainHyperparams,
+    seeds: Sequence[int],
+    seed_folders: bool,
+    normalisation: Normalisation,
+    design: Any,
+    dt: float,
+    t_start: float,
+) -> TrainingRun | None:
     """The run of a folder whose training finished (checkpoint at the last episode, every model
     folder loads), or None when there is training left to do."""
     meta = read_checkpoint_meta(ckpt, fingerprint=fingerprint)
@@ -109,19 +118,34 @@ def _finished(out: Path, ckpt: Path, fingerprint: dict[str, Any], hp: TrainHyper
         trained_s = float(read_json(out / "run.json")["seconds"])
     except (OSError, ValueError, KeyError, TypeError):
         trained_s = float(sum(r.get("seconds", 0.0) for r in logs[seeds[0]]))
-    return TrainingRun(out, list(seeds), dirs, logs, normalisation, trained_s, 0,
-                       [int(x) for x in meta["best_episode"]],
-                       [float("inf") if x is None else float(x) for x in meta["best_score"]])
+    return TrainingRun(
+        out,
+        list(seeds),
+        dirs,
+        logs,
+        normalisation,
+        trained_s,
+        0,
+        [int(x) for x in meta["best_episode"]],
+        [float("inf") if x is None else float(x) for x in meta["best_score"]],
+    )
 
 
 def _normalisation_settings(cfg: Config, exp: Experiment, hp: TrainHyperparams) -> dict[str, Any]:
     """What the normalisation constants depend on: reused from a folder only when all of it matches."""
     d = exp.design
-    return {"runs": cfg.train.normalisation_runs, "seed": cfg.seed, "uncertainty": cfg.train.uncertainty,
-            "duration": hp.duration, "dt": cfg.simulation.dt, "ann": cfg.controller.ann.model_dump(mode="json"),
-            **({} if cfg.train.base == "ann" else {"base": {cfg.train.base: _base_values(cfg)}}),
-            "plant": {"A_p": d.plant.A_p.tolist(), "B_p": d.plant.B_p.tolist(), "C_p": d.plant.C_p.tolist()},
-            "K": d.K.tolist(), "reference": cfg.reference.model_dump(mode="json")}
+    return {
+        "runs": cfg.train.normalisation_runs,
+        "seed": cfg.seed,
+        "uncertainty": cfg.train.uncertainty,
+        "duration": hp.duration,
+        "dt": cfg.simulation.dt,
+        "ann": cfg.controller.ann.model_dump(mode="json"),
+        **({} if cfg.train.base == "ann" else {"base": {cfg.train.base: _base_values(cfg)}}),
+        "plant": {"A_p": d.plant.A_p.tolist(), "B_p": d.plant.B_p.tolist(), "C_p": d.plant.C_p.tolist()},
+        "K": d.K.tolist(),
+        "reference": cfg.reference.model_dump(mode="json"),
+    }
 
 
 def _net_digest(nets: Sequence[Any] | None) -> str | None:
@@ -146,8 +170,11 @@ def _write_log(path: Path, rows: list[dict]) -> None:
 
 
 def _learning_curve(path: Path, logs: dict[int, list[dict]], title: str) -> None:
-    curves = {f"seed {sd}": {k: np.array([r[k] for r in rows], dtype=float) for k in ("episode", "loss", "val_score")}
-              for sd, rows in logs.items() if rows}
+    curves = {
+        f"seed {sd}": {k: np.array([r[k] for r in rows], dtype=float) for k in ("episode", "loss", "val_score")}
+        for sd, rows in logs.items()
+        if rows
+    }
     if curves:
         save_figure(plot_learning_curves(curves, title=title), path)
 
@@ -166,8 +193,9 @@ def init_model_dirs(path: str | Path, seeds: Sequence[int]) -> list[Path]:
     missing = [s for s in seeds if not (p / f"seed-{s}" / "model").is_dir()]
     if missing:
         have = sorted(d.parent.name for d in p.glob("seed-*/model"))
-        raise CheckpointError(f"--init-model {p} holds the models of {', '.join(have)}, none for seed(s) "
-                              f"{', '.join(map(str, missing))}")
+        raise CheckpointError(
+            f"--init-model {p} holds the models of {', '.join(have)}, none for seed(s) {', '.join(map(str, missing))}"
+        )
     return [p / f"seed-{s}" / "model" for s in seeds]
 
 
@@ -182,9 +210,18 @@ def _base_values(cfg: Config) -> Any:
     return cfg.controller.component_config(cfg.train.base).model_dump(mode="json")
 
 
-def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = None, resume: bool = False,
-                 progress: bool = True, stop_after: int | None = None, seed_folders: bool | None = None,
-                 normalisation: Normalisation | None = None, init_from: Sequence[Any] | None = None) -> TrainingRun:
+def run_training(
+    cfg: Config,
+    out: str | Path,
+    *,
+    seeds: Sequence[int] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after: int | None = None,
+    seed_folders: bool | None = None,
+    normalisation: Normalisation | None = None,
+    init_from: Sequence[Any] | None = None,
+) -> TrainingRun:
     """Normalise, train (all seeds concurrently), checkpoint, and write the model folders.
 
     Arguments:
@@ -202,22 +239,42 @@ def run_training(cfg: Config, out: str | Path, *, seeds: Sequence[int] | None = 
         CheckpointError: ``out`` already holds a run and ``resume`` is off, or the checkpoint
             does not match this configuration.
     """
-    with lock_folder(out):       # one writer at a time (a second process is refused at once)
-        return _run_training(cfg, Path(out), seeds=seeds, resume=resume, progress=progress, stop_after=stop_after,
-                             seed_folders=seed_folders, normalisation=normalisation, init_from=init_from)
+    with lock_folder(out):  # one writer at a time (a second process is refused at once)
+        return _run_training(
+            cfg,
+            Path(out),
+            seeds=seeds,
+            resume=resume,
+            progress=progress,
+            stop_after=stop_after,
+            seed_folders=seed_folders,
+            normalisation=normalisation,
+            init_from=init_from,
+        )
 
 
-def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume: bool, progress: bool,
-                  stop_after: int | None, seed_folders: bool | None, normalisation: Normalisation | None,
-                  init_from: Sequence[Any] | None) -> TrainingRun:
+def _run_training(
+    cfg: Config,
+    out: Path,
+    *,
+    seeds: Sequence[int] | None,
+    resume: bool,
+    progress: bool,
+    stop_after: int | None,
+    seed_folders: bool | None,
+    normalisation: Normalisation | None,
+    init_from: Sequence[Any] | None,
+) -> TrainingRun:
     t_start = time.perf_counter()
     out = Path(out)
     seeds = [cfg.seed] if seeds is None else [check_seed(s, "a training seed") for s in seeds]
     seed_folders = len(seeds) > 1 if seed_folders is None else seed_folders
     ckpt = out / "checkpoint"
     if (ckpt / "state.json").exists() and not resume:
-        raise CheckpointError(f"{out} already holds a training run; pass --resume to continue it, or choose another --out")
-    resume = resume and (ckpt / "state.json").exists()   # --resume with nothing to resume starts fresh
+        raise CheckpointError(
+            f"{out} already holds a training run; pass --resume to continue it, or choose another --out"
+        )
+    resume = resume and (ckpt / "state.json").exists()  # --resume with nothing to resume starts fresh
     exp = experiment_for_training(cfg)
     dt = cfg.simulation.dt
     hp = hyperparams_from_config(cfg.train, dt)
@@ -240,29 +297,48 @@ def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume
         if to_jsonable(stored.get("settings")) == to_jsonable(nrm_settings):
             normalisation = Normalisation.from_dict(stored)
         elif resume:
-            raise CheckpointError(f"{nrm_path} was computed for other settings than this run's; resume with the "
-                                  "same configuration, or start a new --out folder")
+            raise CheckpointError(
+                f"{nrm_path} was computed for other settings than this run's; resume with the "
+                "same configuration, or start a new --out folder"
+            )
     out.mkdir(parents=True, exist_ok=True)
     if normalisation is None:
-        if getattr(ann, "selection", None) == "svd" and len(jax.devices("cpu")) > 1 and \
-                jax.devices()[0].platform == "cpu":
+        if (
+            getattr(ann, "selection", None) == "svd"
+            and len(jax.devices("cpu")) > 1
+            and jax.devices()[0].platform == "cpu"
+        ):
             # measured on a 2-core machine (docs/training.md): never returned, every thread idle
-            warnings.warn("the normalisation rollouts over CL-MRAC with the SVD stack selection, batched over "
-                          f"{len(jax.devices('cpu'))} CPU devices, have hung (XLA waiting with every thread idle); "
-                          "if this run makes no progress, run it again with LSTMAC_CPU_DEVICES=1", RuntimeWarning,
-                          stacklevel=2)
+            warnings.warn(
+                "the normalisation rollouts over CL-MRAC with the SVD stack selection, batched over "
+                f"{len(jax.devices('cpu'))} CPU devices, have hung (XLA waiting with every thread idle); "
+                "if this run makes no progress, run it again with LSTMAC_CPU_DEVICES=1",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         # without actuator limits in every variant: the error ranges of the ANN loop on f_train
         ann_sim = Simulator(exp.design, [ann], dt=dt)
-        normalisation = normalisation_constants(ann_sim, train_unc, runs=cfg.train.normalisation_runs,
-                                                duration=hp.duration, seed=cfg.seed)
+        normalisation = normalisation_constants(
+            ann_sim, train_unc, runs=cfg.train.normalisation_runs, duration=hp.duration, seed=cfg.seed
+        )
     fingerprint = {**_fingerprint(cfg, seeds, normalisation), "init_from": _net_digest(init_from)}
     if resume:  # a finished run is not redone: its model folders are checked and returned
         done = _finished(out, ckpt, fingerprint, hp, seeds, seed_folders, normalisation, exp.design, dt, t_start)
         if done is not None:
             return done
-    trainer = Trainer(exp.design, ann, (normalisation.e_min, normalisation.e_max), train_unc, hp, seeds,
-                      actuator=exp.actuator, dt=dt, init_from=init_from, sensors=exp.simulator.sensors,
-                      sampling=exp.simulator.sampling)
+    trainer = Trainer(
+        exp.design,
+        ann,
+        (normalisation.e_min, normalisation.e_max),
+        train_unc,
+        hp,
+        seeds,
+        actuator=exp.actuator,
+        dt=dt,
+        init_from=init_from,
+        sensors=exp.simulator.sensors,
+        sampling=exp.simulator.sampling,
+    )
     state = trainer.init_state()
     if resume:  # a refused resume writes nothing
         state = load_checkpoint(ckpt, state, fingerprint=fingerprint)
@@ -289,16 +365,44 @@ def _run_training(cfg: Config, out: Path, *, seeds: Sequence[int] | None, resume
         _learning_curve(folder / "learning_curve.png", {sd: logs[sd]}, f"Learning curve, seed {sd}")
         if finished:
             comp = trainer.component(trainer.final_params(state)[i], 1.0)
-            training = {"episodes": state.episode, "best_episode": int(state.best_episode[i]),
-                        "best_val_score": float(state.best_score[i]), "method": cfg.train.method,
-                        "base": cfg.train.base, "settings": hp.__dict__}
-            save_model(folder / "model", comp, design=exp.design, dt=dt, seed=sd,
-                       normalisation=normalisation.to_dict(), config=config_to_dict(cfg), training=training)
+            training = {
+                "episodes": state.episode,
+                "best_episode": int(state.best_episode[i]),
+                "best_val_score": float(state.best_score[i]),
+                "method": cfg.train.method,
+                "base": cfg.train.base,
+                "settings": hp.__dict__,
+            }
+            save_model(
+                folder / "model",
+                comp,
+                design=exp.design,
+                dt=dt,
+                seed=sd,
+                normalisation=normalisation.to_dict(),
+                config=config_to_dict(cfg),
+                training=training,
+            )
             model_dirs.append(folder / "model")
     seconds = time.perf_counter() - t_start
-    write_json(out / "run.json", run_metadata(seeds[0] if len(seeds) == 1 else None, seeds=seeds,
-                                              episodes=state.episode, resumed_from=start_episode if resume else None,
-                                              seconds=seconds))
-    return TrainingRun(out, seeds, model_dirs, logs, normalisation, seconds,
-                       state.episode - start_episode, [int(x) for x in state.best_episode],
-                       [float(x) for x in state.best_score])
+    write_json(
+        out / "run.json",
+        run_metadata(
+            seeds[0] if len(seeds) == 1 else None,
+            seeds=seeds,
+            episodes=state.episode,
+            resumed_from=start_episode if resume else None,
+            seconds=seconds,
+        ),
+    )
+    return TrainingRun(
+        out,
+        seeds,
+        model_dirs,
+        logs,
+        normalisation,
+        seconds,
+        state.episode - start_episode,
+        [int(x) for x in state.best_episode],
+        [float(x) for x in state.best_score],
+    )

@@ -83,8 +83,14 @@ class SeedPool:
 
         # on an error or an interrupt the state goes back to the block's start (the last checkpoint's
         # state), not a mix of seeds at different episodes
-        saved = (list(state.params), list(state.opt_state), list(state.average), list(state.best_params),
-                 state.best_score.copy(), state.best_episode.copy())
+        saved = (
+            list(state.params),
+            list(state.opt_state),
+            list(state.average),
+            list(state.best_params),
+            state.best_score.copy(),
+            state.best_episode.copy(),
+        )
 
         def restore() -> None:
             state.params, state.opt_state, state.average, state.best_params = (list(x) for x in saved[:4])
@@ -99,6 +105,7 @@ class SeedPool:
                 restore()
                 raise
         else:
+
             def worker() -> None:
                 while True:
                     with lock:

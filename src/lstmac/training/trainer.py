@@ -39,13 +39,13 @@ from lstmac._errors import ConfigError
 from lstmac._faults import fault_point
 from lstmac._jax import Array, batch_devices, jax, jnp, task_device
 from lstmac._threads import run_concurrently
-from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.config.training import TrainHyperparams
 from lstmac.controllers.ann import AdaptiveNN
 from lstmac.controllers.compensator import Compensator
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
-from lstmac.config.training import TrainHyperparams
 from lstmac.training.optimiser import make_optimizer
 from lstmac.training.seeds import SeedPool
 from lstmac.training.validation import validation_set
@@ -101,10 +101,21 @@ class Trainer:
     nothing here depends on which network it is.
     """
 
-    def __init__(self, design: ClosedLoopDesign, ann: AdaptiveNN, normalisation: tuple[np.ndarray, np.ndarray],
-                 train_uncertainty: Uncertainty, settings: TrainHyperparams, seeds: Sequence[int], *,
-                 actuator: Any = None, dt: float = 0.01, init_from: Sequence[RecurrentNetwork] | None = None,
-                 sensors: Any = None, sampling: str = "stage") -> None:
+    def __init__(
+        self,
+        design: ClosedLoopDesign,
+        ann: AdaptiveNN,
+        normalisation: tuple[np.ndarray, np.ndarray],
+        train_uncertainty: Uncertainty,
+        settings: TrainHyperparams,
+        seeds: Sequence[int],
+        *,
+        actuator: Any = None,
+        dt: float = 0.01,
+        init_from: Sequence[RecurrentNetwork] | None = None,
+        sensors: Any = None,
+        sampling: str = "stage",
+    ) -> None:
         self.design = design
         self.settings = s = settings
         self.seeds = [int(x) for x in seeds]
@@ -118,22 +129,29 @@ class Trainer:
         if self.n_steps % s.period:
             raise ConfigError(f"the duration must be a whole number of compensator periods ({s.period} steps)")
         self.network = NETWORKS[s.network]
-        net0 = self.network.create(design.n + (1 if s.rate_info else 0), s.hidden_size, design.plant.m,
-                                   key=jax.random.PRNGKey(0))
-        opts = dict(period=s.period, rate_input=s.rate_info, zero_offset=s.zero_offset, offset_samples=s.offset_samples,
-                    precision=s.precision)
+        net0 = self.network.create(
+            design.n + (1 if s.rate_info else 0), s.hidden_size, design.plant.m, key=jax.random.PRNGKey(0)
+        )
+        opts = dict(
+            period=s.period,
+            rate_input=s.rate_info,
+            zero_offset=s.zero_offset,
+            offset_samples=s.offset_samples,
+            precision=s.precision,
+        )
         self.template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0, **opts)
         # the training loop also records the network's internals, so the loss skips a forward pass
-        self.train_template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0,
-                                          record_internal=True, **opts)
-        self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors,
-                             sampling=sampling)
+        self.train_template = Compensator(
+            net0, normalisation[0], normalisation[1], k_lstm=0.0, record_internal=True, **opts
+        )
+        self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors, sampling=sampling)
         self.differentiable = s.method == "differentiable"
         # the differentiable method's loop differentiates the actuator's clips with a surrogate
         # (backward pass only: its forward values, and every evaluation, stay exact)
         train_act = actuator.with_surrogate(s.surrogate) if self.differentiable and actuator is not None else actuator
-        self.train_sim = Simulator(design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors,
-                                   sampling=sampling)
+        self.train_sim = Simulator(
+            design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors, sampling=sampling
+        )
         self.dt = dt
         self.normalisation = (np.asarray(normalisation[0], dtype=float), np.asarray(normalisation[1], dtype=float))
         rate = np.asarray(getattr(actuator, "rate_max", np.full(design.plant.m, np.inf)), dtype=float)
@@ -143,24 +161,29 @@ class Trainer:
         # the generator's train-split schedules, selected once: the first `generator` for the episodes,
         # the next `val_generator` (at their own scale) for the validation
         picked = self._generator_schedules(s.generator + s.val_generator)
-        self.val_uncs += picked[s.generator:]
+        self.val_uncs += picked[s.generator :]
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
         record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
         # the episodes' schedules: the training schedule at each of its scales, then (generator > 0)
         # schedules of the generator's train split, in rotation; one compiled loop serves them all
-        self.train_uncertainties = [train_uncertainty] + picked[:s.generator]
-        self.rotation = [(0, float(sc)) for sc in s.scales] + [(j, 1.0) for j in
-                                                              range(1, len(self.train_uncertainties))]
+        self.train_uncertainties = [train_uncertainty] + picked[: s.generator]
+        self.rotation = [(0, float(sc)) for sc in s.scales] + [
+            (j, 1.0) for j in range(1, len(self.train_uncertainties))
+        ]
         self.one_run = len(self.train_uncertainties) > 1
         self.train_fn, self.train_runs = self.train_sim.rollout_fn(
-            self.train_uncertainties if self.one_run else train_uncertainty, duration=s.duration,
-            keys=[jax.random.PRNGKey(0)] * len(self.train_uncertainties), record=record, one_run=self.one_run,
+            self.train_uncertainties if self.one_run else train_uncertainty,
+            duration=s.duration,
+            keys=[jax.random.PRNGKey(0)] * len(self.train_uncertainties),
+            record=record,
+            one_run=self.one_run,
             truncate=s.truncate if self.differentiable else 0,
-            detach=(0,) if self.differentiable and not s.base_gradient else ())       # component 0: the base law
-        self.val_fn, self.val_runs = self.sim.rollout_fn(self.val_uncs, duration=s.duration,
-                                                         keys=[jax.random.PRNGKey(k) for k in self.val_seeds],
-                                                         record=("e",))
+            detach=(0,) if self.differentiable and not s.base_gradient else (),
+        )  # component 0: the base law
+        self.val_fn, self.val_runs = self.sim.rollout_fn(
+            self.val_uncs, duration=s.duration, keys=[jax.random.PRNGKey(k) for k in self.val_seeds], record=("e",)
+        )
         self.optimizer = make_optimizer(s, self.template.net)
         self._seeds = SeedPool(len(batch_devices()))
         self._kernels = self._build()
@@ -169,8 +192,12 @@ class Trainer:
     # --------------------------------------------------------- model pieces
     def init_params(self, seed: int, i: int | None = None) -> RecurrentNetwork:
         """Glorot-initialised network for a seed, or the warm start ``init_from[i]``."""
-        fresh = self.network.create(self.template.net.input_size, self.settings.hidden_size, self.design.plant.m,
-                                    key=jax.random.fold_in(jax.random.PRNGKey(seed), 1))
+        fresh = self.network.create(
+            self.template.net.input_size,
+            self.settings.hidden_size,
+            self.design.plant.m,
+            key=jax.random.fold_in(jax.random.PRNGKey(seed), 1),
+        )
         if self.init_from is None or i is None:
             return fresh
         return fresh.warm_start(self.init_from[i])
@@ -179,8 +206,9 @@ class Trainer:
         """The compensator with these weights (as used in evaluation and saved in model folders)."""
         return self.template.with_network(params, k_lstm)
 
-    def episode_trajectory(self, params: RecurrentNetwork, key: Array, scale: Array, k: Array,
-                           schedule: Array | int = 0) -> Any:
+    def episode_trajectory(
+        self, params: RecurrentNetwork, key: Array, scale: Array, k: Array, schedule: Array | int = 0
+    ) -> Any:
         """The training rollout of one episode (a :class:`~lstmac.Trajectory`) on schedule ``schedule``
         of ``train_uncertainties`` (0: the training schedule); jittable and differentiable."""
         k_ann, k_lstm = jax.random.split(key)
@@ -198,8 +226,15 @@ class Trainer:
 
         s = self.settings
         gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
-        base = Simulator(self.design, [self.ann], actuator=self.sim.actuator, dt=self.sim.dt,
-                         sensors=self.sim.sensors, reference=self.sim.reference, sampling=self.sim.sampling)
+        base = Simulator(
+            self.design,
+            [self.ann],
+            actuator=self.sim.actuator,
+            dt=self.sim.dt,
+            sensors=self.sim.sensors,
+            reference=self.sim.reference,
+            sampling=self.sim.sampling,
+        )
         chosen: list[Uncertainty] = []
         # batches of twice the training's count (as before val_generator existed: the same runs, since
         # a run's seed is its place in the batch, so the training episodes keep their schedules)
@@ -211,8 +246,10 @@ class Trainer:
             chosen += [u for u, good in zip(cands, ok) if good]
             if len(chosen) >= n:
                 return chosen[:n]
-        raise ConfigError(f"fewer than {n} of the generator's first {start + batch} train schedules hold for the base "
-                          "law alone in the training loop: lower [train] generator or val_generator")
+        raise ConfigError(
+            f"fewer than {n} of the generator's first {start + batch} train schedules hold for the base "
+            "law alone in the training loop: lower [train] generator or val_generator"
+        )
 
     def _ann_only_reference(self) -> np.ndarray:
         """The validation runs' score parts with the ANN alone: the validation loop itself with
@@ -249,11 +286,18 @@ class Trainer:
                 mse = mse / jax.lax.stop_gradient(jnp.mean(target**2) + 1e-12)
             return mse
 
-        def episode(params: RecurrentNetwork, opt_state: Any, avg: RecurrentNetwork, key: Array, scale: Array,
-                    k: Array, schedule: Array) -> tuple:
+        def episode(
+            params: RecurrentNetwork,
+            opt_state: Any,
+            avg: RecurrentNetwork,
+            key: Array,
+            scale: Array,
+            k: Array,
+            schedule: Array,
+        ) -> tuple:
             traj = self.episode_trajectory(params, key, scale, k, schedule)
             e = traj["e"]
-            target = traj["f_hat"] - traj["f"]                                # -f_tilde (eq 31)
+            target = traj["f_hat"] - traj["f"]  # -f_tilde (eq 31)
             rate = traj["rate_sat"]
             prev_rate = jnp.concatenate([jnp.zeros_like(rate[:1]), rate[:-1]])  # the flag the network saw
             e_s, flags, target = e[::period], prev_rate[::period], target[::period]
@@ -267,17 +311,24 @@ class Trainer:
                 loss, grads = jax.lax.cond(
                     i == 0,
                     lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, rec),
-                    lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, None))
+                    lambda: jax.value_and_grad(loss_fn)(p, e_s, flags, target, None),
+                )
                 p_new, o_new, good = _guarded_update(optimizer, p, o, grads, loss, ok)
                 return (p_new, o_new), (loss, ok & ~good)
 
-            (params, opt_state), (losses, skipped) = jax.lax.scan(one_step, (params, opt_state),
-                                                                  jnp.arange(s.grad_steps))
+            (params, opt_state), (losses, skipped) = jax.lax.scan(
+                one_step, (params, opt_state), jnp.arange(s.grad_steps)
+            )
             # exponential moving average of the parameters (the validated, kept model when ema > 0)
             avg = jax.tree.map(lambda a, p: s.ema * a + (1.0 - s.ema) * p, avg, params) if s.ema else params
             e_p = e[:, :n_p]
-            stats = {"loss": losses[0], "diverged": ~ok, "gradient_overflow": jnp.any(skipped),
-                     "rms_e": jnp.sqrt(jnp.mean(e_p**2, axis=0)), "peak_e": jnp.max(jnp.abs(e_p), axis=0)}
+            stats = {
+                "loss": losses[0],
+                "diverged": ~ok,
+                "gradient_overflow": jnp.any(skipped),
+                "rms_e": jnp.sqrt(jnp.mean(e_p**2, axis=0)),
+                "peak_e": jnp.max(jnp.abs(e_p), axis=0),
+            }
             return params, opt_state, avg, stats
 
         if self.differentiable:
@@ -303,8 +354,8 @@ class Trainer:
         z = s.peak_sharpness * jnp.abs(e_p @ C) / y_scale
         peak = (jax.scipy.special.logsumexp(z) - jnp.log(z.shape[0])) / s.peak_sharpness
         du = jnp.diff(traj["u"], axis=0) / (self.dt * jnp.asarray(self.rate_scale))
-        rate = jnp.mean(jnp.sum(du ** 2, axis=-1))
-        return track + s.tracking_peak * peak ** 2 + s.tracking_rate * rate
+        rate = jnp.mean(jnp.sum(du**2, axis=-1))
+        return track + s.tracking_peak * peak**2 + s.tracking_rate * rate
 
     def _differentiable_episode(self) -> Callable[..., Any]:
         """The jitted episode of the differentiable method: the tracking cost of the episode's closed
@@ -314,8 +365,9 @@ class Trainer:
         optimizer = self.optimizer
         n_p = self.design.plant.n_p
 
-        def loss_fn(params: RecurrentNetwork, key: Array, scale: Array, k: Array,
-                    schedule: Array) -> tuple[Array, tuple]:
+        def loss_fn(
+            params: RecurrentNetwork, key: Array, scale: Array, k: Array, schedule: Array
+        ) -> tuple[Array, tuple]:
             traj = self.episode_trajectory(params, key, scale, k, schedule)
             cost = self.tracking_cost(traj)
             # relative: the log of the cost, so that an episode at scale 0.2 counts as one at 2
@@ -323,20 +375,34 @@ class Trainer:
             e_p = traj["e"][:, :n_p]
             return loss, (traj.diverged_step < 0, jnp.sqrt(jnp.mean(e_p**2, axis=0)), jnp.max(jnp.abs(e_p), axis=0))
 
-        def episode(params: RecurrentNetwork, opt_state: Any, avg: RecurrentNetwork, key: Array, scale: Array,
-                    k: Array, schedule: Array) -> tuple:
+        def episode(
+            params: RecurrentNetwork,
+            opt_state: Any,
+            avg: RecurrentNetwork,
+            key: Array,
+            scale: Array,
+            k: Array,
+            schedule: Array,
+        ) -> tuple:
             def one_step(carry: tuple, i: Array) -> tuple:
                 p, o = carry
                 (loss, (ok, rms, peak)), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, key, scale, k, schedule)
                 p_new, o_new, good = _guarded_update(optimizer, p, o, grads, loss, ok)
-                norm = jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads)))
+                norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads)))
                 return (p_new, o_new), (loss, ok, ok & ~good, rms, peak, norm)
 
             (params, opt_state), (losses, oks, skipped, rms, peak, norms) = jax.lax.scan(
-                one_step, (params, opt_state), jnp.arange(s.grad_steps))
+                one_step, (params, opt_state), jnp.arange(s.grad_steps)
+            )
             avg = jax.tree.map(lambda a, p: s.ema * a + (1.0 - s.ema) * p, avg, params) if s.ema else params
-            stats = {"loss": losses[0], "diverged": ~oks[0], "gradient_overflow": jnp.any(skipped),
-                     "rms_e": rms[0], "peak_e": peak[0], "gradient_norm": norms[0]}
+            stats = {
+                "loss": losses[0],
+                "diverged": ~oks[0],
+                "gradient_overflow": jnp.any(skipped),
+                "rms_e": rms[0],
+                "peak_e": peak[0],
+                "gradient_norm": norms[0],
+            }
             return params, opt_state, avg, stats
 
         return episode
@@ -359,8 +425,16 @@ class Trainer:
         params = [jax.device_put(self.init_params(sd, i), self.device_for(i)) for i, sd in enumerate(self.seeds)]
         opt = [jax.device_put(self.optimizer.init(p), self.device_for(i)) for i, p in enumerate(params)]
         S = len(self.seeds)
-        return TrainState(episode=0, params=params, opt_state=opt, best_params=list(params),
-                          best_score=np.full(S, np.inf), best_episode=np.full(S, -1), log=[], average=list(params))
+        return TrainState(
+            episode=0,
+            params=params,
+            opt_state=opt,
+            best_params=list(params),
+            best_score=np.full(S, np.inf),
+            best_episode=np.full(S, -1),
+            log=[],
+            average=list(params),
+        )
 
     def episode_key(self, i: int, episode: int) -> Array:
         return jax.random.fold_in(jax.random.PRNGKey(self.seeds[i]), 1000 + episode)
@@ -373,8 +447,18 @@ class Trainer:
         schedule, scale = self.rotation[ep % len(self.rotation)]
         k = ramp(ep, s.ramp_episodes)
         fault_point("episode")
-        inputs = jax.device_put((state.params[i], state.opt_state[i], state.average[i], self.episode_key(i, ep),
-                                 jnp.asarray(scale), jnp.asarray(k), jnp.asarray(schedule)), device)
+        inputs = jax.device_put(
+            (
+                state.params[i],
+                state.opt_state[i],
+                state.average[i],
+                self.episode_key(i, ep),
+                jnp.asarray(scale),
+                jnp.asarray(k),
+                jnp.asarray(schedule),
+            ),
+            device,
+        )
         p, o, a, stats = jax.block_until_ready(self._kernels.episode(*inputs))
         return p, o, a, {**jax.tree.map(np.asarray, stats), "scale": scale, "k_lstm": k, "schedule": schedule}
 
@@ -382,8 +466,9 @@ class Trainer:
         """One episode for every seed in lock step (one thread per device; no validation);
         updates ``state`` in place and returns the seeds' stats stacked."""
         ep = state.episode
-        outs = run_concurrently([lambda i=i: self._episode(state, i, ep, self.device_for(i))
-                                 for i in range(len(self.seeds))])
+        outs = run_concurrently(
+            [lambda i=i: self._episode(state, i, ep, self.device_for(i)) for i in range(len(self.seeds))]
+        )
         fault_point("update")
         state.params, state.opt_state, state.average = ([o[j] for o in outs] for j in range(3))
         state.episode = ep + 1
@@ -409,9 +494,14 @@ class Trainer:
         """:meth:`validation_score` of each seed's parameters."""
         return np.asarray([self.validation_score(p) for p in params])
 
-    def train(self, state: TrainState | None = None, *, progress: bool = True,
-              on_checkpoint: Callable[[TrainState], None] | None = None,
-              stop_after: int | None = None) -> TrainState:
+    def train(
+        self,
+        state: TrainState | None = None,
+        *,
+        progress: bool = True,
+        on_checkpoint: Callable[[TrainState], None] | None = None,
+        stop_after: int | None = None,
+    ) -> TrainState:
         """Run (or continue) training to ``settings.episodes``.
 
         The seeds train independently between checkpoints: each worker thread (one per CPU
@@ -430,8 +520,14 @@ class Trainer:
         """
         s = self.settings
         state = state or self.init_state()
-        bar = tqdm(total=s.episodes, initial=state.episode, disable=not progress, desc="training",
-                   unit="ep", dynamic_ncols=True)
+        bar = tqdm(
+            total=s.episodes,
+            initial=state.episode,
+            disable=not progress,
+            desc="training",
+            unit="ep",
+            dynamic_ncols=True,
+        )
         first = state.episode
         while state.episode < s.episodes:
             stop = min(s.episodes, (state.episode // s.checkpoint_every + 1) * s.checkpoint_every)
@@ -465,17 +561,22 @@ class Trainer:
                 state.best_params[i], state.best_score[i], state.best_episode[i] = candidate, val, n_ep
             elif not s.keep_best:
                 state.best_params[i] = candidate
-        row = {"seed": self.seeds[i], "episode": n_ep, "scale": float(stats["scale"]),
-               "k_lstm": float(stats["k_lstm"]),
-               "loss": float(stats["loss"]), "diverged": bool(stats["diverged"]),
-               "gradient_overflow": bool(stats["gradient_overflow"]),
-               "seconds": time.perf_counter() - t0}
+        row = {
+            "seed": self.seeds[i],
+            "episode": n_ep,
+            "scale": float(stats["scale"]),
+            "k_lstm": float(stats["k_lstm"]),
+            "loss": float(stats["loss"]),
+            "diverged": bool(stats["diverged"]),
+            "gradient_overflow": bool(stats["gradient_overflow"]),
+            "seconds": time.perf_counter() - t0,
+        }
         for j, name in enumerate(self.design.plant.state_names):
             row[f"rms_e_{name}"] = float(stats["rms_e"][j])
             row[f"peak_e_{name}"] = float(stats["peak_e"][j])
-        if self.one_run:                       # which of train_uncertainties the episode ran (0: the training schedule)
+        if self.one_run:  # which of train_uncertainties the episode ran (0: the training schedule)
             row["schedule"] = int(stats["schedule"])
-        if "gradient_norm" in stats:           # the differentiable method: the gradient's global norm
+        if "gradient_norm" in stats:  # the differentiable method: the gradient's global norm
             row["gradient_norm"] = float(stats["gradient_norm"])
         row["val_score"] = val
         row["best_score"] = float(state.best_score[i])

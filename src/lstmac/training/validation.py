@@ -7,17 +7,35 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from lstmac.core.uncertainty import Segment, Uncertainty
 from lstmac.config.training import TrainHyperparams
+from lstmac.core.uncertainty import Segment, Uncertainty
 
 __all__ = ["random_schedules", "validation_set"]
 
-_TERMS = ("x1*x2", "exp(x2) - 1", "cos(x1) - 1", "x1*x2*sin(5*x1*x2)", "x2^2", "x1^2", "sin(x2)", "x2", "x1",
-          "x1*x2*(x1 + x2)")
+_TERMS = (
+    "x1*x2",
+    "exp(x2) - 1",
+    "cos(x1) - 1",
+    "x1*x2*sin(5*x1*x2)",
+    "x2^2",
+    "x1^2",
+    "sin(x2)",
+    "x2",
+    "x1",
+    "x1*x2*(x1 + x2)",
+)
 
 
-def random_schedules(count: int, *, seed: int, duration: float, state_names: Sequence[str] = ("alpha", "q"),
-                     gain: float = 2.0, min_len: float = 3.0, max_len: float = 9.0) -> list[Uncertainty]:
+def random_schedules(
+    count: int,
+    *,
+    seed: int,
+    duration: float,
+    state_names: Sequence[str] = ("alpha", "q"),
+    gain: float = 2.0,
+    min_len: float = 3.0,
+    max_len: float = 9.0,
+) -> list[Uncertainty]:
     """Random piecewise schedules of generic terms (never f_test's), for validation.
 
     Each segment lasts U[min_len, max_len] s (the first is uncertainty-free for 2 s)
@@ -41,9 +59,12 @@ def random_schedules(count: int, *, seed: int, duration: float, state_names: Seq
     return out
 
 
-def validation_set(train_unc: Uncertainty, s: TrainHyperparams, *, seed: int, state_names: Sequence[str]) -> list[Uncertainty]:
+def validation_set(
+    train_unc: Uncertainty, s: TrainHyperparams, *, seed: int, state_names: Sequence[str]
+) -> list[Uncertainty]:
     """f_train at the validation scales plus random schedules (f_test is never used)."""
     uncs = [train_unc.with_scale(k) for k in s.val_scales]
-    uncs += random_schedules(s.val_random, seed=10_000 + seed, duration=s.duration, state_names=state_names,
-                             gain=s.val_random_gain)
+    uncs += random_schedules(
+        s.val_random, seed=10_000 + seed, duration=s.duration, state_names=state_names, gain=s.val_random_gain
+    )
     return uncs

@@ -47,9 +47,11 @@ def check_sizes(name: str, input_size: Any, hidden_size: Any, output_size: Any, 
             raise ConfigError(f"{name} {what} must be a positive integer, got {value!r}")
     if hidden_size > MAX_HIDDEN:
         need = 8 * gates * hidden_size * (hidden_size + input_size) / 2**30
-        raise ConfigError(f"{name} with {hidden_size} hidden units needs "
-                          f"{need:.1f} GiB for its recurrent weights alone; lstmac allows at most {MAX_HIDDEN} "
-                          "(set train.hidden_size lower)")
+        raise ConfigError(
+            f"{name} with {hidden_size} hidden units needs "
+            f"{need:.1f} GiB for its recurrent weights alone; lstmac allows at most {MAX_HIDDEN} "
+            "(set train.hidden_size lower)"
+        )
 
 
 class RecurrentNetwork(eqx.Module):
@@ -125,12 +127,14 @@ class RecurrentNetwork(eqx.Module):
         if type(source) is not type(self):
             raise ConfigError(f"cannot warm start a {type(self).__name__} from a {type(source).__name__}")
         if (source.hidden_size, source.output_size) != (self.hidden_size, self.output_size):
-            raise ConfigError(f"cannot warm start a {self.hidden_size}-unit {self.kind.upper()} from a "
-                              f"{source.hidden_size}-unit one")
+            raise ConfigError(
+                f"cannot warm start a {self.hidden_size}-unit {self.kind.upper()} from a {source.hidden_size}-unit one"
+            )
         extra = self.input_size - source.input_size
         if extra < 0:
-            raise ConfigError(f"cannot warm start a {self.input_size}-input {self.kind.upper()} from a "
-                              f"{source.input_size}-input one")
+            raise ConfigError(
+                f"cannot warm start a {self.input_size}-input {self.kind.upper()} from a {source.input_size}-input one"
+            )
         W = source.input_weight
         return jnp.concatenate([W, jnp.zeros((W.shape[0], extra), dtype=W.dtype)], axis=1)
 

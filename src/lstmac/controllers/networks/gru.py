@@ -22,6 +22,7 @@ from lstmac.controllers.networks._base import MAX_HIDDEN, RecurrentNetwork, chec
 
 __all__ = ["GRUNet", "MAX_HIDDEN"]
 
+
 class GRUNet(RecurrentNetwork):
     """One GRU layer and a linear output layer (kind ``gru``); Glorot weights, zero biases.
 
@@ -31,12 +32,12 @@ class GRUNet(RecurrentNetwork):
     """
 
     kind: ClassVar[str] = "gru"
-    weight_ih: Array      # (3h, in), rows r, z, n
-    weight_hh: Array      # (3h, h)
-    bias_ih: Array        # (3h,)
-    bias_hh: Array        # (3h,)
-    head_w: Array         # (out, h)
-    head_b: Array         # (out,)
+    weight_ih: Array  # (3h, in), rows r, z, n
+    weight_hh: Array  # (3h, h)
+    bias_ih: Array  # (3h,)
+    bias_hh: Array  # (3h,)
+    head_w: Array  # (out, h)
+    head_b: Array  # (out,)
 
     def __init__(self, input_size: int, hidden_size: int = 128, output_size: int = 1, *, key: Array) -> None:
         check_sizes("GRU", input_size, hidden_size, output_size, gates=3)
@@ -76,8 +77,8 @@ class GRUNet(RecurrentNetwork):
         hs = self.hidden_size
         gh = self.weight_hh @ state + self.bias_hh
         r = jax.nn.sigmoid(proj[:hs] + gh[:hs])
-        z = jax.nn.sigmoid(proj[hs:2 * hs] + gh[hs:2 * hs])
-        n = jnp.tanh(proj[2 * hs:] + r * gh[2 * hs:])
+        z = jax.nn.sigmoid(proj[hs : 2 * hs] + gh[hs : 2 * hs])
+        n = jnp.tanh(proj[2 * hs :] + r * gh[2 * hs :])
         h = (1.0 - z) * n + z * state
         return self.head_w @ h + self.head_b, h, {}
 
@@ -97,8 +98,11 @@ class GRUNet(RecurrentNetwork):
 
     def warm_start(self, source: RecurrentNetwork) -> GRUNet:
         W = self._padded_input_weights(source)
-        return eqx.tree_at(lambda n: (n.weight_ih, n.weight_hh, n.bias_ih, n.bias_hh, n.head_w, n.head_b), self,
-                           (W, source.weight_hh, source.bias_ih, source.bias_hh, source.head_w, source.head_b))
+        return eqx.tree_at(
+            lambda n: (n.weight_ih, n.weight_hh, n.bias_ih, n.bias_hh, n.head_w, n.head_b),
+            self,
+            (W, source.weight_hh, source.bias_ih, source.bias_hh, source.head_w, source.head_b),
+        )
 
     def with_input_weights(self, weight: Array) -> GRUNet:
         if weight.shape != self.weight_ih.shape:

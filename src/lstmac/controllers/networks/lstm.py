@@ -37,9 +37,9 @@ def _lstm_forward(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: 
         h, c = carry
         lin = p + W_hh @ h
         i = jax.nn.sigmoid(lin[:hs])
-        f = jax.nn.sigmoid(lin[hs:2 * hs])
-        g = jnp.tanh(lin[2 * hs:3 * hs])
-        o = jax.nn.sigmoid(lin[3 * hs:])
+        f = jax.nn.sigmoid(lin[hs : 2 * hs])
+        g = jnp.tanh(lin[2 * hs : 3 * hs])
+        o = jax.nn.sigmoid(lin[3 * hs :])
         c_new = f * c + i * g
         tc = jnp.tanh(c_new)
         h_new = o * tc
@@ -74,27 +74,31 @@ def _lstm_sequence_bwd(res: tuple, dH: Array) -> tuple:
     def body(carry: tuple[Array, Array], inp: tuple) -> tuple:
         dh_next, dc_next = carry
         dh_t, gates, c_prev, tc = inp
-        i, f, g, o = gates[:hs], gates[hs:2 * hs], gates[2 * hs:3 * hs], gates[3 * hs:]
+        i, f, g, o = gates[:hs], gates[hs : 2 * hs], gates[2 * hs : 3 * hs], gates[3 * hs :]
         dh = dh_t + dh_next
         dc = dc_next + dh * o * (1.0 - tc * tc)
-        dlin = jnp.concatenate([dc * g * i * (1.0 - i), dc * c_prev * f * (1.0 - f),
-                                dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)])
+        dlin = jnp.concatenate(
+            [dc * g * i * (1.0 - i), dc * c_prev * f * (1.0 - f), dc * i * (1.0 - g * g), dh * tc * o * (1.0 - o)]
+        )
         return (dlin @ W_hh, dc * f), dlin
 
-    zeros = jnp.zeros(hs, dtype=W_hh.dtype)   # the weights' dtype (float32 networks stay float32)
+    zeros = jnp.zeros(hs, dtype=W_hh.dtype)  # the weights' dtype (float32 networks stay float32)
     (dh0, dc0), DL = jax.lax.scan(body, (zeros, zeros), (dH, G, C_prev, TC), reverse=True)
     H_prev = jnp.concatenate([h0[None], H[:-1]])
     # cotangents of the primals' dtypes (a no-op when every input has the weights' dtype)
-    return tuple(g.astype(p.dtype) for g, p in zip((DL.T @ xs, DL.T @ H_prev, DL.sum(0), DL @ W_ih, dh0, dc0),
-                                                   (W_ih, W_hh, b, xs, h0, c0)))
+    return tuple(
+        g.astype(p.dtype)
+        for g, p in zip((DL.T @ xs, DL.T @ H_prev, DL.sum(0), DL @ W_ih, dh0, dc0), (W_ih, W_hh, b, xs, h0, c0))
+    )
 
 
 lstm_sequence.defvjp(_lstm_sequence_fwd, _lstm_sequence_bwd)
 
 
 @jax.custom_vjp
-def lstm_sequence_recorded(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: Array, G: Array,
-                           C: Array) -> Array:
+def lstm_sequence_recorded(
+    W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: Array, G: Array, C: Array
+) -> Array:
     """:func:`lstm_sequence` when its forward pass is already known.
 
     ``G`` (N, 4h, the activated gates i, f, g, o) and ``C`` (N, h, the cell states)
@@ -104,13 +108,13 @@ def lstm_sequence_recorded(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Ar
     skip a second forward pass over the episode.
     """
     hs = W_hh.shape[1]
-    return G[:, 3 * hs:] * jnp.tanh(C)
+    return G[:, 3 * hs :] * jnp.tanh(C)
 
 
 def _recorded_fwd(W_ih: Array, W_hh: Array, b: Array, xs: Array, h0: Array, c0: Array, G: Array, C: Array) -> tuple:
     hs = W_hh.shape[1]
     TC = jnp.tanh(C)
-    H = G[:, 3 * hs:] * TC
+    H = G[:, 3 * hs :] * TC
     return H, (W_ih, W_hh, xs, h0, c0, H, C, G, TC, b)
 
 
@@ -144,12 +148,16 @@ class LSTMNet(RecurrentNetwork):
         k1, k2, k3, k4 = jax.random.split(key, 4)
         cell = eqx.nn.LSTMCell(input_size, hidden_size, key=k1)
         h = hidden_size
-        bias = jnp.zeros(4 * h).at[h:2 * h].set(1.0)
-        cell = eqx.tree_at(lambda c: (c.weight_ih, c.weight_hh, c.bias), cell,
-                           (glorot(k2, (4 * h, input_size)), glorot(k3, (4 * h, h)), bias))
+        bias = jnp.zeros(4 * h).at[h : 2 * h].set(1.0)
+        cell = eqx.tree_at(
+            lambda c: (c.weight_ih, c.weight_hh, c.bias),
+            cell,
+            (glorot(k2, (4 * h, input_size)), glorot(k3, (4 * h, h)), bias),
+        )
         head = eqx.nn.Linear(hidden_size, output_size, key=k4)
-        head = eqx.tree_at(lambda l: (l.weight, l.bias), head,
-                           (glorot(k4, (output_size, hidden_size)), jnp.zeros(output_size)))
+        head = eqx.tree_at(
+            lambda l: (l.weight, l.bias), head, (glorot(k4, (output_size, hidden_size)), jnp.zeros(output_size))
+        )
         self.cell = cell
         self.head = head
 
@@ -192,9 +200,9 @@ class LSTMNet(RecurrentNetwork):
         hs = self.hidden_size
         lin = self.cell.weight_hh @ h + proj
         i = jax.nn.sigmoid(lin[:hs])
-        f = jax.nn.sigmoid(lin[hs:2 * hs])
-        g = jnp.tanh(lin[2 * hs:3 * hs])
-        o = jax.nn.sigmoid(lin[3 * hs:])
+        f = jax.nn.sigmoid(lin[hs : 2 * hs])
+        g = jnp.tanh(lin[2 * hs : 3 * hs])
+        o = jax.nn.sigmoid(lin[3 * hs :])
         c = f * c + i * g
         h = o * jnp.tanh(c)
         return self.head(h), (h, c), {"lstm_gates": jnp.concatenate([i, f, g, o]), "lstm_c": c}
@@ -211,8 +219,9 @@ class LSTMNet(RecurrentNetwork):
         if record is None:
             H = lstm_sequence(cell.weight_ih, cell.weight_hh, cell.bias, xs, zeros, zeros)
         else:
-            H = lstm_sequence_recorded(cell.weight_ih, cell.weight_hh, cell.bias, xs, zeros, zeros,
-                                       record["lstm_gates"], record["lstm_c"])
+            H = lstm_sequence_recorded(
+                cell.weight_ih, cell.weight_hh, cell.bias, xs, zeros, zeros, record["lstm_gates"], record["lstm_c"]
+            )
         return H @ self.head.weight.T + self.head.bias
 
     def weight_mask(self) -> LSTMNet:
@@ -222,8 +231,11 @@ class LSTMNet(RecurrentNetwork):
 
     def warm_start(self, source: RecurrentNetwork) -> LSTMNet:
         W_ih = self._padded_input_weights(source)
-        return eqx.tree_at(lambda n: (n.cell.weight_ih, n.cell.weight_hh, n.cell.bias, n.head.weight, n.head.bias),
-                           self, (W_ih, source.cell.weight_hh, source.cell.bias, source.head.weight, source.head.bias))
+        return eqx.tree_at(
+            lambda n: (n.cell.weight_ih, n.cell.weight_hh, n.cell.bias, n.head.weight, n.head.bias),
+            self,
+            (W_ih, source.cell.weight_hh, source.cell.bias, source.head.weight, source.head.bias),
+        )
 
     def with_input_weights(self, weight: Array) -> LSTMNet:
         if weight.shape != self.cell.weight_ih.shape:
@@ -257,9 +269,9 @@ def numpy_lstm_reference(sd: dict[str, np.ndarray], xs: np.ndarray) -> np.ndarra
     W_ih, W_hh = sd["lstm.weight_ih_l0"], sd["lstm.weight_hh_l0"]
     b = sd["lstm.bias_ih_l0"] + sd["lstm.bias_hh_l0"]
     hs = W_hh.shape[1]
-    W_i, W_f, W_g, W_o = (W_ih[k * hs:(k + 1) * hs] for k in range(4))
-    R_i, R_f, R_g, R_o = (W_hh[k * hs:(k + 1) * hs] for k in range(4))
-    b_i, b_f, b_g, b_o = (b[k * hs:(k + 1) * hs] for k in range(4))
+    W_i, W_f, W_g, W_o = (W_ih[k * hs : (k + 1) * hs] for k in range(4))
+    R_i, R_f, R_g, R_o = (W_hh[k * hs : (k + 1) * hs] for k in range(4))
+    b_i, b_f, b_g, b_o = (b[k * hs : (k + 1) * hs] for k in range(4))
 
     def sig(z: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-z))
@@ -268,11 +280,11 @@ def numpy_lstm_reference(sd: dict[str, np.ndarray], xs: np.ndarray) -> np.ndarra
     c = np.zeros(hs)
     outs = []
     for x in xs:
-        out_f = sig(W_f @ x + R_f @ h + b_f)          # (22)
-        c_bar = np.tanh(W_g @ x + R_g @ h + b_g)      # (23)
-        out_i = sig(W_i @ x + R_i @ h + b_i)          # (24)
-        out_o = sig(W_o @ x + R_o @ h + b_o)          # (25)
-        c = out_f * c + out_i * c_bar                 # (26)
-        h = out_o * np.tanh(c)                        # (27)
+        out_f = sig(W_f @ x + R_f @ h + b_f)  # (22)
+        c_bar = np.tanh(W_g @ x + R_g @ h + b_g)  # (23)
+        out_i = sig(W_i @ x + R_i @ h + b_i)  # (24)
+        out_o = sig(W_o @ x + R_o @ h + b_o)  # (25)
+        c = out_f * c + out_i * c_bar  # (26)
+        h = out_o * np.tanh(c)  # (27)
         outs.append(sd["fc.weight"] @ h + sd["fc.bias"])  # (28)
     return np.array(outs)
