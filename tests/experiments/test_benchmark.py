@@ -375,9 +375,9 @@ def test_box_labels_count_the_diverged_runs(tmp_path, monkeypatch):
 def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_static_settings():
     """A trial reuses the compiled loop only when the components' tree (static fields included) and
     every leaf's shape agree: L1's predictor input is static, its omega is a leaf."""
-    from lstmac.experiments.tuning import _Objective
+    from lstmac.experiments.tuning import Objective
 
-    obj = _Objective("b747", "l1", "limits", dt=0.01, models=None, duration=3.0)
+    obj = Objective("b747", "l1", "limits", dt=0.01, models=None, duration=3.0)
     j1, _ = obj.evaluate({"l1": {"omega": 20.0}})
     j2, _ = obj.evaluate({"l1": {"omega": 40.0}})
     assert len(obj._fns) == 1 and j1 != j2

@@ -87,7 +87,7 @@ def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, ca
     pytest.importorskip("optuna")
     from lstmac.paper import tuning
 
-    real = tuning._Objective.evaluate
+    real = tuning.Objective.evaluate
     calls = []
 
     def interrupted(self, tables):
@@ -96,7 +96,7 @@ def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, ca
             raise KeyboardInterrupt
         return real(self, tables)
 
-    monkeypatch.setattr(tuning._Objective, "evaluate", interrupted)
+    monkeypatch.setattr(tuning.Objective, "evaluate", interrupted)
     out = tmp_path / "t"
     code = main([*TUNE, "--controllers", "l1", "mrac", "--out", str(out)])
     err = capsys.readouterr().err.strip()

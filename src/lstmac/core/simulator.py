@@ -41,14 +41,31 @@ import equinox as eqx
 import numpy as np
 
 from lstmac._errors import ConfigError, LstmacError, SimulationDiverged
-from lstmac._jax import Array, batch_devices, jax, jnp, replicate, shard_batch, task_device
-from lstmac._threads import run_concurrently
+from lstmac._jax import Array, jax, jnp
 from lstmac.core.actuator import Actuator, IdealActuator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.budget import check_bytes, check_seed, check_steps, gib, memory_budget
 from lstmac.core.command import Reference, Step
-from lstmac.core.component import Component, Context, LoopModel, Truth
+from lstmac.core.component import Component, LoopModel
+from lstmac.core.loop import (  # noqa: F401
+    SAMPLINGS,
+    ClosedLoop,
+    Runs,
+    active_f,
+    loop_signal_shape,
+    scan_loop,
+    signal_layout,
+    signal_roles,
+    unpack_signals,
+)
 from lstmac.core.result import BatchResult, SimulationResult
+from lstmac.core.rollout import (  # noqa: F401
+    PyTree,
+    RolloutFn,
+    Trajectory,
+    execute,
+    full_batch,
+)
 from lstmac.core.sensors import NOISE_KEY, Sensors
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.solvers import RK4, Solver
@@ -66,575 +83,8 @@ __all__ = [
     "steps_for",
 ]
 
-PyTree = Any
 
 SIGNALS = LOOP_SIGNALS
-
-#: when the controllers compute their command: at every solver stage, or once per step (sampled data)
-SAMPLINGS = ("stage", "step")
-
-
-class ClosedLoop(eqx.Module):
-    """The fixed part of a rollout: matrices, components, actuator, command, uncertainty table."""
-
-    A: Array
-    B: Array
-    B_m: Array
-    A_m: Array
-    K: Array
-    components: tuple[Component, ...]
-    actuator: Actuator
-    reference: Reference
-    sensors: Sensors | None
-    table: tuple[Any, ...] = eqx.field(static=True)
-    n_p: int = eqx.field(static=True)
-    m: int = eqx.field(static=True)
-    has_linear: bool = eqx.field(static=True, default=False)
-
-
-class Runs(NamedTuple):
-    """The per-run inputs of a rollout function (:meth:`Simulator.rollout_fn`).
-
-    In a batch, the fields that differ between runs carry a leading run axis.  Change a
-    field with ``runs._replace(scale=..., init=...)``; ``init`` holds, per component, the
-    ``(continuous, discrete)`` initial states (``component.init(key)``).
-    """
-
-    starts: Array  # (S,) segment start times (padded with +inf)
-    fn_ids: Array  # (S,) index into the function table
-    gains: Array  # (S,) per-segment gain
-    scale: Array  # () global scale
-    K_lin: Array  # (m, n_p) matched linear term (Remark 1)
-    x_p0: Array  # (n_p,) initial plant state
-    u0: Array  # (m,) actuator position before t = 0
-    init: tuple  # per component (continuous, discrete) initial states
-    sensor_key: Array | None = None  # PRNG key of the sensor noise (noisy sensors only)
-
-    def take(self, i: Any) -> Runs:
-        """Run ``i`` of a batch whose every field has a leading run axis (the runs of
-        ``rollout_fn(..., one_run=True)``); ``i`` may be traced, so one compiled loop serves them all."""
-        return Runs(*(None if f is None else jax.tree.map(lambda a: a[i], f) for f in self))
-
-
-def signal_roles(components: Sequence[Component]) -> dict[str, Role]:
-    """Every component signal with its role, in component order."""
-    out: dict[str, Role] = {}
-    for comp in components:
-        out.update(comp.signal_roles())
-    return out
-
-
-def _rollout(
-    loop: ClosedLoop,
-    run: Runs,
-    n_steps: int,
-    dt: float,
-    solver: Solver,
-    record: tuple[str, ...] | None,
-    extrema: tuple[str, ...],
-    batched: bool = False,
-    truncate: int = 0,
-    detach: tuple[int, ...] = (),
-    sampling: str = "stage",
-) -> tuple[Array, dict[str, Array], Array]:
-    n_p, m = loop.n_p, loop.m
-    s = loop.B_m.shape[1]
-    comps = tuple(comp.prepare(n_steps) for comp in loop.components)
-    roles = tuple(tuple(comp.signal_roles().items()) for comp in comps)
-    x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
-    conts0 = tuple(st[0] for st in run.init)
-    discs0 = tuple(st[1] for st in run.init)
-    # a component that streams (an open-loop input sequence) gets one row of its sequence per step
-    streamed = tuple(j for j, comp in enumerate(comps) if comp.streams)
-    streams = tuple(discs0[j] for j in streamed)
-    discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
-    zeros_m = jnp.zeros(m)
-    # the references told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
-    late = max((comp.late_truth for comp in comps), default=0)
-    sampled = sampling == "step"
-    # The "real" setting (all static: without sensors or lag the step is unchanged).
-    sens = loop.sensors
-    noisy = sens is not None and sens.noisy
-    d_meas = 0 if sens is None else sens.measurement_delay(dt)
-    d_cmd = 0 if sens is None else sens.command_delay(dt)
-    measured = noisy or d_meas > 0
-    lag = float(loop.actuator.lag)
-    # the integrator rows of A: x_I' = r - C_p^T x_p integrates the measured output
-    A_int = loop.A[:, :n_p].at[:n_p].set(0.0) if measured else None
-
-    def measure(x: Array, meas: tuple) -> Array:
-        """What the controllers see: [x_p + noise (or the delayed sample); x_I]."""
-        if not measured:
-            return x
-        noise, held = meas
-        x_p = x[:n_p] if held is None else held
-        if noise is not None:
-            x_p = x_p + noise
-        return jnp.concatenate([x_p, x[n_p:]])
-
-    def evaluate(
-        y: PyTree,
-        discs: tuple,
-        tau: Array,
-        t_mid: Array,
-        k: Array,
-        a_prev: Array,
-        flags: tuple[Array, Array],
-        fn: Any,
-        gain: Array,
-        meas: tuple,
-        late_seg: Any = None,
-    ):
-        x_true, x_m, conts = y[0], y[1], y[2]
-        x = measure(x_true, meas)
-        e = x - x_m
-        x_p = x[:n_p]
-        r = loop.reference(tau, t_mid)
-        f = true_f(fn, gain, x_true, tau)
-        # the segment active `late` steps ago, evaluated here (the references told of a switch late)
-        f_late = (
-            None
-            if late_seg is None
-            else _active_f(loop, run, late_seg[0], late_seg[1])(lambda fl, _: fl(x_true[:n_p], tau), None)
-        )
-        u_bl = -(loop.K @ x)
-        ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f, None, None, f_late)
-        sig: dict[str, Array] = {}
-        dconts = []
-        parts, estimates = [u_bl], []
-        for comp, comp_roles, cs, ds in zip(comps, roles, conts, discs):
-            out, dc = comp.evaluate(cs, ds, ctx)
-            for name, role in comp_roles:
-                if role is Role.CONTROL:
-                    parts.append(out[name])
-                elif role is Role.ESTIMATE:
-                    estimates.append(out[name])
-            sig.update(out)
-            dconts.append(dc)
-        u_cmd = sum(parts[1:], parts[0])  # eq 13: u_bl + every CONTROL
-        f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m  # the sum of the ESTIMATEs
-        return x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts)
-
-    def true_f(fn: Any, gain: Array, x_true: Array, tau: Array) -> Array:
-        """The active segment's f at the true plant state (its gain and matched linear term included)."""
-        f = gain * jnp.reshape(fn(x_true[:n_p], tau), (m,))
-        return f + run.K_lin @ x_true[:n_p] if loop.has_linear else f
-
-    # One run: one small product per derivative with [A, B, B_m] (fewer XLA:CPU kernels).
-    # A batch: three products, which vectorise better over the batch axis.
-    ABBm = jnp.concatenate([loop.A, loop.B, loop.B_m], axis=1)
-    AmBm = jnp.concatenate([loop.A_m, loop.B_m], axis=1)
-
-    def derivative(y: PyTree, x_meas: Array, x_m: Array, r: Array, a: Array, f: Array, dconts: tuple) -> PyTree:
-        """``a``: the limiter's output; the plant sees it, or the lagged surface ``y[3]``."""
-        x = y[0]
-        u = a if not lag else y[3]
-        if batched:
-            Bmr = loop.B_m @ r
-            dx, dxm = loop.A @ x + loop.B @ (u + f) + Bmr, loop.A_m @ x_m + Bmr
-        else:
-            dx = ABBm @ jnp.concatenate([x, u + f, r])  # A x + B (u + f) + B_m r
-            dxm = AmBm @ jnp.concatenate([x_m, r])  # A_m x_m + B_m r
-        if measured:
-            dx = dx + A_int @ (x_meas[:n_p] - x[:n_p])
-        if lag:
-            return dx, dxm, dconts, (a - y[3]) / lag
-        return dx, dxm, dconts
-
-    def make_branch(fn: Any):
-        def branch(ops: tuple) -> tuple:
-            y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg = ops
-            t_mid = t + 0.5 * dt
-            x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(
-                y, discs, t, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
-            )
-            # a command delay hands the actuator the command of d steps ago, held over the step
-            a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd if u_late is None else u_late, a_prev, dt)
-            k1 = derivative(y, x_meas, x_m, r, a_k, f, dconts)
-
-            def stage(yc: PyTree, c: float) -> PyTree:
-                tc = t + c * dt
-                if sampled:
-                    # a sampled-data controller: the command and the components' derivatives computed at
-                    # t_k are held over the step; the plant, f and the reference model move on
-                    xmeas_c, xmc, rc = measure(yc[0], meas), yc[1], loop.reference(tc, t_mid)
-                    uc, fc, dc = u_cmd, true_f(fn, gain, yc[0], tc), dconts
-                else:
-                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(
-                        yc, discs, tc, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
-                    )
-                ac = loop.actuator.stage(uc if u_late is None else u_late, a_k, c * dt)
-                return derivative(yc, xmeas_c, xmc, rc, ac, fc, dc)
-
-            y_new = solver.advance(stage, y, k1, dt)
-            rec = {
-                "t": t,
-                "segment": seg,
-                "x": x,
-                "x_m": x_m,
-                "e": e,
-                "r": r,
-                "u_bl": u_bl,
-                "u_cmd": u_cmd,
-                "u": a_k if not lag else y[3],
-                "f": f,
-                "f_hat": f_hat,
-                "rate_sat": rate_flag,
-                "mag_sat": mag_flag,
-            }
-            for name, val in sig.items():
-                rec.setdefault(name, val)
-            # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
-            finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
-            names = sorted(rec) if record is None else record
-            # One packed row per step: one write per step is much cheaper than one per signal.
-            row = jnp.concatenate([jnp.ravel(rec[nm]).astype(jnp.float64) for nm in names]) if names else None
-            return y_new, a_k, (rate_flag, mag_flag), finite, row, {nm: rec[nm] for nm in extrema}, u_cmd
-
-        return branch
-
-    branches = [make_branch(fn) for fn in loop.table]
-    # Even a single function goes through a conditional: XLA:CPU compiles a step
-    # isolated in a branch about 3x faster than the same step inlined in the loop.
-    if len(branches) == 1:
-        branches = branches * 2
-
-    def step(carry: tuple, inputs: Any) -> tuple[tuple, Array | None]:
-        y, discs, a_prev, flags, bad, ext, real = carry
-        if streamed:
-            k, rows_now = inputs
-            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(discs))
-        else:
-            k = inputs
-        if truncate:
-            # truncated backpropagation: every `truncate` steps the gradient stops at the loop's state
-            # (the plant, the reference model, every component, the actuator, the delay lines); the
-            # values are the same
-            cut = (k % truncate) == 0
-            y, discs, a_prev, real = jax.tree.map(
-                lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), (y, discs, a_prev, real)
-            )
-        if detach:
-            # the detached components' own states carry no gradient from one step to the next
-            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])), *y[3:])
-            discs = tuple(jax.lax.stop_gradient(d) if j in detach else d for j, d in enumerate(discs))
-        t = k * dt
-        x_true, x_m, conts = y[0], y[1], y[2]
-        # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
-        noise = held = u_late = None
-        if noisy:
-            noise = jnp.where(k == 0, real["noise"], sens.next_noise(run.sensor_key, k, real["noise"], dt))
-            real = {**real, "noise": noise}
-        if d_meas:
-            slot = k % d_meas
-            held = real["xbuf"][slot]
-            real = {**real, "xbuf": real["xbuf"].at[slot].set(x_true[:n_p])}
-        if d_cmd:
-            u_late = real["ubuf"][k % d_cmd]
-        meas = (noise, held)
-        x = measure(x_true, meas)
-        seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
-        gain = run.scale * run.gains[seg]
-        late_seg = None
-        if late:
-            # the segment active `late` steps ago (the first segment before t = 0)
-            seg_l = jnp.sum(jnp.maximum(k - late, 0) * dt + 0.5 * dt >= run.starts[1:])
-            late_seg = (seg_l, run.scale * run.gains[seg_l])
-        # f_true is not known before the segment is chosen: sample() sees zeros there
-        truth = None
-        if any(comp.reads_truth for comp in comps):
-            truth = Truth(
-                x_true,
-                x_m,
-                y[3] if lag else None,
-                None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
-                _active_f(loop, run, *(late_seg if late else (seg, gain))),
-            )
-        ctx = Context(
-            t,
-            x,
-            x_m,
-            x - x_m,
-            x[:n_p],
-            loop.reference(t, t + 0.5 * dt),
-            k,
-            -(loop.K @ x),
-            a_prev,
-            flags[0],
-            flags[1],
-            zeros_m,
-            truth,
-            y[3] if lag else a_prev,
-        )
-        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
-        ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
-        y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
-        if d_cmd:
-            real = {**real, "ubuf": real["ubuf"].at[k % d_cmd].set(u_cmd)}
-        bad = jnp.where((bad < 0) & ~finite, k, bad)
-        ext = {nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in ext.items()}
-        return (y_new, discs, a_k, new_flags, bad, ext, real), row
-
-    shapes = dict(_layout(loop, tuple(extrema)))
-    # Extremes start from the values at t = 0 so that every sample counts.
-    ext0 = {name: (jnp.full(shapes[name], jnp.inf), jnp.full(shapes[name], -jnp.inf)) for name in extrema}
-    real0: dict[str, Array] = {}
-    if noisy:
-        real0["noise"] = sens.first_noise(run.sensor_key, n_p)
-    if d_meas:
-        real0["xbuf"] = jnp.broadcast_to(run.x_p0, (d_meas, n_p))
-    if d_cmd:
-        real0["ubuf"] = jnp.broadcast_to(run.u0, (d_cmd, m))
-    y0 = (x0, x0, conts0) if not lag else (x0, x0, conts0, run.u0)
-    carry0 = (y0, discs0, run.u0, (zeros_m, zeros_m), jnp.asarray(-1), ext0, real0)
-    steps = jnp.arange(n_steps + 1)
-    carry, rows = jax.lax.scan(step, carry0, (steps, streams) if streamed else steps)
-    _, _, _, _, bad, ext, _ = carry
-    ext_out = {f"{name}_min": lo for name, (lo, _) in ext.items()}
-    ext_out.update({f"{name}_max": hi for name, (_, hi) in ext.items()})
-    return rows, ext_out, bad
-
-
-def _active_f(loop: ClosedLoop, run: Runs, seg: Array, gain: Array) -> Any:
-    """``with_f(solve, operand)`` of :class:`~lstmac.controllers.Truth`: ``solve(f, operand)`` with the
-    active segment's function (gain and matched linear term included; a conditional over the schedule's
-    functions inside ``f``)."""
-    m = loop.m
-
-    fn_id = run.fn_ids[seg]
-    fns = [lambda x_p, tau, fn=fn: jnp.reshape(fn(x_p, tau), (m,)) for fn in loop.table]
-
-    def f(x_p: Array, tau: Array) -> Array:
-        # one conditional per evaluation, so that the solver is compiled once, not once per function
-        out = gain * (fns[0](x_p, tau) if len(fns) == 1 else jax.lax.switch(fn_id, fns, x_p, tau))
-        return out + run.K_lin @ x_p if loop.has_linear else out
-
-    def with_f(solve: Any, operand: Any) -> Any:
-        return solve(f, operand)
-
-    return with_f
-
-
-def _loop_signal_shape(name: str, n: int, m: int, s: int) -> tuple[int, ...]:
-    if name in ("x", "x_m", "e"):
-        return (n,)
-    if name == "r":
-        return (s,)
-    if name in ("t", "segment"):
-        return ()
-    return (m,)
-
-
-def _layout(loop: ClosedLoop, record: tuple[str, ...] | None) -> tuple[tuple[str, tuple[int, ...]], ...]:
-    """Names and shapes of the packed columns of a rollout (same order as ``_rollout``)."""
-    n_p, m, s = loop.n_p, loop.m, loop.B_m.shape[1]
-    n = n_p + s
-    shapes = {name: _loop_signal_shape(name, n, m, s) for name in LOOP_SIGNALS}
-    for comp in loop.components:
-        for sig in comp.signals:
-            shapes.setdefault(sig, comp.signal_shape(sig, m))
-    order = sorted(shapes) if record is None else list(record)
-    return tuple((name, shapes[name]) for name in order)
-
-
-def _unpack(rows: Any, layout: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, Any]:
-    """Named views of packed steps (a JAX array inside the loop, a NumPy array on the host)."""
-    out: dict[str, Any] = {}
-    col = 0
-    for name, shape in layout:
-        width = math.prod(shape) if shape else 1
-        block = rows[..., col : col + width]
-        out[name] = block.reshape(rows.shape[:-1] + shape) if shape else block[..., 0]
-        if name == "segment":
-            out[name] = out[name].astype("int64")
-        col += width
-    return out
-
-
-class Trajectory(eqx.Module):
-    """What a rollout function returns: named signals, running extremes and the divergence step.
-
-    Every array has a leading run axis in a batch.  ``traj["e"]`` is one signal (sampled at
-    ``t_k = k dt``, ``(N + 1, ...)`` per run); ``traj.signals`` is all of them by name;
-    :meth:`to_numpy` copies them to the host at once.  (The steps are stored packed, one
-    row per step, which is what makes the scan cheap; the names are the interface.)
-
-    Attributes:
-        extrema: ``<name>_min`` and ``<name>_max`` of the signals asked for in ``extrema``.
-        diverged_step: the first step whose new state was non-finite, or -1.
-    """
-
-    rows: Array | None
-    extrema: dict[str, Array]
-    diverged_step: Array
-    layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(name for name, _ in self.layout)
-
-    def __getitem__(self, name: str) -> Array:
-        col = 0
-        for nm, shape in self.layout:
-            width = math.prod(shape) if shape else 1
-            if nm == name:
-                return _unpack(self.rows[..., col : col + width], ((nm, shape),))[nm]
-            col += width
-        raise KeyError(f"signal {name!r} was not recorded; recorded: {', '.join(self.names)}")
-
-    @property
-    def signals(self) -> dict[str, Array]:
-        return {} if self.rows is None else _unpack(self.rows, self.layout)
-
-    def to_numpy(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """``(signals, extrema)`` as NumPy arrays (one copy of the packed steps, then views)."""
-        signals = {} if self.rows is None else _unpack(np.asarray(self.rows), self.layout)
-        return signals, {k: np.asarray(v) for k, v in self.extrema.items()}
-
-
-class RolloutFn(eqx.Module):
-    """The closed loop as a pure, jittable and differentiable function (:meth:`Simulator.rollout_fn`).
-
-    ``fn(runs, components=None) -> Trajectory``.  ``components`` replaces the simulator's
-    components by others of the same kinds (for example the LSTM with new weights, inside
-    a training step); gradients flow to every array in them and in ``runs``.  A batch
-    (``fn.batched``) is vectorised with ``vmap`` when every run shares one schedule, and
-    runs one after the other (``lax.map``, so that each schedule switch stays a real
-    conditional) otherwise.  :func:`execute` spreads a batch over the devices.
-    """
-
-    loop: ClosedLoop
-    solver: Solver
-    n_steps: int = eqx.field(static=True)
-    dt: float = eqx.field(static=True)
-    record: tuple[str, ...] | None = eqx.field(static=True)
-    extrema: tuple[str, ...] = eqx.field(static=True)
-    layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
-    mode: str = eqx.field(static=True)  # "single", "vmap" or "map"
-    axes: Any = eqx.field(static=True)  # a Runs of 0 / None per field (vmap mode)
-    truncate: int = eqx.field(static=True, default=0)  # steps per window of truncated backpropagation (0: none)
-    detach: tuple[int, ...] = eqx.field(static=True, default=())  # components whose state carries no gradient
-    sampling: str = eqx.field(static=True, default="stage")  # "stage" or "step" (Simulator's sampling)
-
-    @property
-    def batched(self) -> bool:
-        return self.mode != "single"
-
-    def with_components(self, components: Sequence[Component]) -> RolloutFn:
-        """The same function with other components of the same kinds and signals."""
-        comps = tuple(components)
-        old = self.loop.components
-        if len(comps) != len(old) or any(type(a) is not type(b) or a.signals != b.signals for a, b in zip(comps, old)):
-            raise ConfigError(
-                "a rollout function's components can only be replaced by components of the same kinds, "
-                f"got {[type(c).__name__ for c in comps]} for {[type(c).__name__ for c in old]}"
-            )
-        return eqx.tree_at(lambda f: f.loop.components, self, comps)
-
-    def __call__(self, runs: Runs, components: Sequence[Component] | None = None) -> Trajectory:
-        fn = self if components is None else self.with_components(components)
-        loop = fn.loop
-
-        def one(r: Runs, batched: bool) -> tuple:
-            return _rollout(
-                loop,
-                r,
-                self.n_steps,
-                self.dt,
-                self.solver,
-                self.record,
-                self.extrema,
-                batched,
-                self.truncate,
-                self.detach,
-                self.sampling,
-            )
-
-        if self.mode == "single":
-            rows, ext, bad = one(runs, False)
-        elif self.mode == "vmap":
-            rows, ext, bad = jax.vmap(lambda r: one(r, True), in_axes=(self.axes,))(runs)
-        else:
-            rows, ext, bad = jax.lax.map(lambda r: one(r, False), runs)
-        return Trajectory(rows, ext, bad, self.layout)
-
-
-@eqx.filter_jit
-def _call(fn: RolloutFn, runs: Runs, components: tuple | None) -> Trajectory:
-    return fn(runs, components)
-
-
-def _full_batch(runs: Runs, axes: Runs, size: int) -> Runs:
-    """Broadcast the shared (axis None) fields of a batch to a leading run axis."""
-
-    def expand(ax: Any, sub: Any) -> Any:
-        if ax == 0:
-            return sub
-        return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (size,) + jnp.shape(x)), sub)
-
-    return jax.tree.map(expand, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
-
-
-def _take(runs: Runs, axes: Any, idx: np.ndarray) -> Runs:
-    """The runs ``idx`` of a batch (fields without a run axis are shared)."""
-
-    def pick(ax: Any, sub: Any) -> Any:
-        return sub if ax is None else jax.tree.map(lambda a: a[idx], sub)
-
-    return jax.tree.map(pick, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
-
-
-def execute(
-    fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *, device: Any = None
-) -> Trajectory:
-    """Run a rollout function (jitted), spreading a batch over the devices.
-
-    The one batching strategy of lstmac: a single run runs as it is; a batch with one
-    shared schedule is split along its run axis over the devices and vectorised
-    (``vmap``); a batch of different schedules is cut into one chunk per device, the
-    chunks run concurrently, one thread per device, all on the one task device
-    (:func:`lstmac._jax.task_device`: so the loop compiles once), each a ``lax.map``, and are
-    joined in order.  Training, normalisation, evaluation and ``bench`` all go through here or
-    through ``fn`` itself.  Each run's numbers do not depend on how the batch is cut.
-
-    Arguments:
-        fn: from :meth:`Simulator.rollout_fn`.
-        runs: its inputs (batched when ``fn.batched``).
-        components: replacement components (see :class:`RolloutFn`).
-        device: run the whole batch on this one device, in the calling thread (training
-            runs one seed's validation in its worker thread this way, while the other workers
-            train).
-
-    Returns:
-        The :class:`Trajectory` (not yet copied to the host).
-    """
-    comps = None if components is None else tuple(components)
-    if device is not None:
-        return _call(fn, jax.device_put(runs, device), None if comps is None else jax.device_put(comps, device))
-    if fn.mode == "single":
-        return _call(fn, runs, comps)
-    size = int(jnp.shape(runs.scale)[0])
-    devices = batch_devices()
-    if fn.mode == "vmap":
-        placed, padded = shard_batch(runs, fn.axes, size)
-        # components placed on one device (a training's network) go to every device of the batch
-        traj = _call(fn, placed, replicate(comps, size))
-        return traj if padded == size else jax.tree.map(lambda a: a[:size], traj)
-    n_chunks = max(1, min(len(devices), size))
-    per = -(-size // n_chunks)
-    # every chunk on the one task device, each from its own thread: calls made one after the other
-    # from one thread would run one after the other, and one device compiles the loop once
-    dev = task_device()
-    comps_d = None if comps is None else jax.device_put(comps, dev)
-
-    def chunk(c: int) -> Any:
-        idx = np.minimum(np.arange(c * per, (c + 1) * per), size - 1)  # pad the last chunk by repeating a run
-        runs_c = jax.device_put(_take(runs, fn.axes, idx), dev)
-        return lambda: jax.block_until_ready(_call(fn, runs_c, comps_d))
-
-    outs = run_concurrently([chunk(c) for c in range(n_chunks)])
-    joined = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    return jax.tree.map(lambda a: a[:size], joined)
 
 
 def _component_states(components: tuple, key: Array) -> tuple:
@@ -975,7 +425,7 @@ class Simulator:
         the record and the state against :func:`lstmac.core.budget.memory_budget`, the steps of every run and
         the components' inner loops against :func:`lstmac.core.budget.step_budget`."""
         loop = self._loop((), False)
-        width = sum(math.prod(shape) if shape else 1 for _, shape in _layout(loop, record))
+        width = sum(math.prod(shape) if shape else 1 for _, shape in signal_layout(loop, record))
         need = 8 * (n_steps + 1) * width * n_runs
         budget = memory_budget()
         if need > budget:
@@ -1090,13 +540,13 @@ class Simulator:
         mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
         if one_run:
             runs = (
-                _full_batch(runs, axes, len(uncs))
+                full_batch(runs, axes, len(uncs))
                 if len(uncs) > 1
                 else jax.tree.map(lambda a: jnp.asarray(a)[None], runs)
             )
             mode, axes = "single", Runs(*([None] * len(Runs._fields)))
         if mode == "map":  # lax.map takes every field per run
-            runs = _full_batch(runs, axes, len(uncs))
+            runs = full_batch(runs, axes, len(uncs))
             axes = Runs(*([0] * len(Runs._fields)))
         if not (isinstance(truncate, int) and truncate >= 0):
             raise ConfigError(f"truncate must be a whole number of steps >= 0, got {truncate!r}")
@@ -1110,7 +560,7 @@ class Simulator:
             self.dt,
             rec_names,
             tuple(extrema),
-            _layout(loop, rec_names),
+            signal_layout(loop, rec_names),
             mode,
             axes,
             truncate,

@@ -39,16 +39,27 @@ from lstmac._jax import jax
 from lstmac.config.assembly import build
 from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import check_seed
-from lstmac.core.metrics import energy_shares
-from lstmac.core.simulator import Simulator, execute
-from lstmac.core.uncertainty import get_uncertainty
-from lstmac.experiments.common import fmt, markdown_table
+from lstmac.experiments.gain_sweep import (  # noqa: F401
+    GainSweep,
+    gain_sweep,
+)
+from lstmac.experiments.objective import (  # noqa: F401
+    DIVERGED_J,
+    GENERATOR_SCHEDULES,
+    LIMITED_SCALES,
+    OBJECTIVE_SCHEDULES,
+    TRAIN_SCALES,
+    TRAIN_SCHEDULES,
+    Objective,
+    check_objective_schedules,
+    generator_schedules,
+    tuning_objective,
+    tuning_scales,
+)
 from lstmac.experiments.setup import (
-    METRIC_SIGNALS,
     check_plant,
     check_setting,
     controller_config,
-    run_metrics,
 )
 from lstmac.experiments.tuned import check_merge_target
 from lstmac.store.model import load_model
@@ -89,23 +100,6 @@ MAX_TRIALS = 10_000
 #: the files a tune folder holds (to recognise one written before manifests).
 TUNE_OUTPUTS = ("tuned.toml", "trials_*.json", "report.md", "run.json")
 
-#: the plant's training schedule (the LSTM's, and the tuning searches').
-TRAIN_SCHEDULES = {"b747": "paper-train", "wing-rock": "wing-rock-train"}
-TRAIN_SCALES = (0.2, 2.0)
-#: (plant, setting) -> training scales where they differ from TRAIN_SCALES.
-LIMITED_SCALES = {
-    ("b747", "limits"): (0.05, 0.12),
-    ("b747", "real"): (0.05, 0.12),
-    # wing-rock-train x 1 under the aileron limits defeats the perfect-knowledge canceller too
-    ("wing-rock", "limits"): (0.2, 0.5),
-    ("wing-rock", "real"): (0.2, 0.5),
-}
-
-
-def tuning_scales(plant: str, setting: str) -> tuple[float, ...]:
-    """The training scales a plant and setting are tuned on (the LSTM recipe's)."""
-    return LIMITED_SCALES.get((plant, setting), TRAIN_SCALES)
-
 
 def feature_sets(plant: Any) -> dict[str, list[str]]:
     """Candidate MRAC regressor features for a plant: none, every quadratic term, and (wing rock)
@@ -118,9 +112,6 @@ def feature_sets(plant: Any) -> dict[str, list[str]]:
         sets["wing-rock"] = [f"abs({phi})*{p}", f"abs({p})*{p}", f"{phi}^3"]
     return sets
 
-
-#: the objective of a trial that diverged, or whose values give the controller no design
-DIVERGED_J = 1000.0
 
 #: per controller kind: {component.parameter: (low, high)} searched log-uniformly, a list of choices
 #: searched as a categorical, and "features" for the MRAC family (a categorical choice of
@@ -291,170 +282,6 @@ def _short(v: Any) -> str:
     return str(v)
 
 
-#: the objective's schedules: the plant's training schedule at two scales (``paper``), or random
-#: schedules of the Monte Carlo generator's train split (``generator``), the test split's distribution
-OBJECTIVE_SCHEDULES = ("paper", "generator")
-#: schedules of the generator's train split in the ``generator`` objective
-GENERATOR_SCHEDULES = 8
-
-
-def check_objective_schedules(schedules: str) -> str:
-    if schedules not in OBJECTIVE_SCHEDULES:
-        raise ConfigError(
-            f"the objective's schedules must be one of {', '.join(OBJECTIVE_SCHEDULES)}, got {schedules!r}"
-        )
-    return schedules
-
-
-def generator_schedules(
-    base: Any, setting: str, *, duration: float, dt: float, n: int = GENERATOR_SCHEDULES
-) -> tuple[list[Any], list[int]]:
-    """The first ``n`` schedules of the generator's train split (seed 0) on which the LQR baseline and
-    the perfect-knowledge canceller both hold in ``setting`` (a schedule that defeats the canceller
-    tells the search nothing: every peer diverges there, and J would be 1000 whatever the values).
-
-    Returns:
-        The schedules and their indices in the split.
-    """
-    from lstmac.core.generator import ScheduleGenerator
-    from lstmac.references.oracle import Oracle
-
-    gen = ScheduleGenerator(base.design, base.reference, duration=duration)
-    oracle = Simulator(
-        base.design,
-        [Oracle()],
-        actuator=base.actuator,
-        reference=base.reference,
-        dt=dt,
-        sensors=base.simulator.sensors,
-        sampling=base.simulator.sampling,
-    )
-    drawn, chosen_idx = 0, []
-    for _ in range(5):  # candidates in batches of 2 n (each batch compiles once per loop)
-        cands = [gen.schedule(i, seed=0, split="train") for i in range(drawn, drawn + 2 * n)]
-        ok = np.ones(len(cands), dtype=bool)
-        for sim in (base.simulator, oracle):
-            fn, runs = sim.rollout_fn(
-                cands, duration=duration, seeds=list(range(drawn, drawn + len(cands))), record=("x",)
-            )
-            ok &= np.ravel(np.asarray(execute(fn, runs).diverged_step)) < 0
-        chosen_idx += [drawn + int(j) for j in np.flatnonzero(ok)]
-        drawn += len(cands)
-        if len(chosen_idx) >= n:
-            idx = chosen_idx[:n]
-            return [gen.schedule(i, seed=0, split="train") for i in idx], idx
-    raise ConfigError(
-        f"fewer than {n} of the generator's first {drawn} train schedules hold for the baseline and "
-        f"the canceller in the {setting} setting"
-    )
-
-
-class _Objective:
-    """Runs one kind on the training schedules; reuses the compiled loop across trials."""
-
-    def __init__(
-        self,
-        plant: str,
-        kind: str,
-        setting: str,
-        *,
-        dt: float,
-        models: Mapping[str, str] | None,
-        duration: float,
-        schedules: str = "paper",
-    ) -> None:
-        self.plant, self.kind, self.setting, self.dt, self.models = plant, kind, setting, dt, models
-        base = build(controller_config(plant, "baseline", setting, dt=dt))
-        pl = base.plant
-        if plant not in TRAIN_SCHEDULES:
-            raise ConfigError(f"no training schedule is known for plant {plant!r}; known: {', '.join(TRAIN_SCHEDULES)}")
-        check_objective_schedules(schedules)
-        if schedules == "paper":
-            self.schedule = TRAIN_SCHEDULES[plant]
-            train = get_uncertainty(self.schedule, pl.state_names, m=pl.m)
-            self.scales = tuning_scales(plant, setting)
-            self.uncs = [train.with_scale(s) for s in self.scales]
-        else:
-            self.uncs, idx = generator_schedules(base, setting, duration=duration, dt=dt)
-            self.schedule = f"the generator's train split (schedules {', '.join(map(str, idx))})"
-            self.scales = ()
-        self.duration = duration
-        self.pl = pl
-        self.design = base.design
-        self.base_metrics = self._run(base)
-        bm = self.base_metrics
-        if not (np.all(np.isfinite(bm["rms_e_y"])) and np.all(bm["rms_e_y"] > 0) and np.all(bm["peak_e_y"] > 0)):
-            raise ConfigError(
-                f"the LQR baseline diverged (or is exact) on {self.schedule}"
-                + "".join(f" x {', '.join(f'{s:g}' for s in self.scales)}" for _ in self.scales[:1])
-                + f" in the {setting} setting: the objective is relative to it, so these tuning "
-                "schedules cannot be used"
-            )
-        self._fns: dict[Any, Any] = {}
-
-    def _run(self, exp: Any, fn_runs: Any = None) -> dict[str, np.ndarray]:
-        if fn_runs is None:
-            fn_runs = exp.simulator.rollout_fn(
-                self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS
-            )
-        fn, runs = fn_runs
-        traj = execute(fn, runs, exp.components if exp.components else None)
-        sig, _ = traj.to_numpy()
-        return run_metrics(sig, traj.diverged_step, design=self.design, dt=self.dt)
-
-    def evaluate(self, tables: Mapping[str, Mapping[str, Any]]) -> tuple[float, dict[str, np.ndarray]]:
-        cfg = controller_config(
-            self.plant, self.kind, self.setting, tuned={self.kind: tables}, models=self.models, dt=self.dt
-        )
-        try:
-            exp = build(cfg)
-        except ConfigError as exc:
-            # values for which the controller has no design (kf-dob's Riccati equation unsolved, a gain
-            # that is not finite) score as a diverged run, and the trial says why: one corner of the
-            # space does not end a search
-            return DIVERGED_J, {"error": str(exc)}
-        # one compiled loop per structure (the components' tree with its static fields, and every
-        # leaf's shape: a feature set, a network size, L1's predictor input...); trials swap the values
-        struct = (
-            jax.tree_util.tree_structure(exp.components),
-            tuple((np.shape(leaf), np.asarray(leaf).dtype.str) for leaf in jax.tree_util.tree_leaves(exp.components)),
-        )
-        if struct not in self._fns:
-            self._fns[struct] = exp.simulator.rollout_fn(
-                self.uncs, duration=self.duration, seeds=list(range(len(self.uncs))), record=METRIC_SIGNALS
-            )
-        met = self._run(exp, self._fns[struct])
-        if np.any(met["diverged"] > 0):
-            return DIVERGED_J, met
-        b = self.base_metrics
-        j = 0.5 * (met["rms_e_y"] / b["rms_e_y"] + met["peak_e_y"] / b["peak_e_y"])
-        return float(np.mean(j)), met
-
-
-def tuning_objective(
-    kind: str,
-    tables: Mapping[str, Mapping[str, Any]],
-    *,
-    plant: str = "b747",
-    setting: str = "limits",
-    dt: float = 0.01,
-    duration: float = 60.0,
-    models: Mapping[str, str] | None = None,
-    schedules: str = "paper",
-) -> float:
-    """The search's objective J for one set of values (lower is better; 1000 for a diverged run): how
-    a table found elsewhere (an earlier tune) scores against a search's best.
-
-    Arguments:
-        kind: the controller kind.
-        tables: ``{component kind: values}``, as in tuned.toml.
-        plant, setting, dt, duration, models, schedules: as for :func:`tune`.
-    """
-    return _Objective(
-        plant, kind, check_setting(setting), dt=dt, models=models, duration=duration, schedules=schedules
-    ).evaluate(tables)[0]
-
-
 def _tables(kind: str, params: Mapping[str, Any], plant: Any) -> dict[str, dict[str, Any]]:
     tables: dict[str, dict[str, Any]] = {}
     for name, value in params.items():
@@ -534,7 +361,7 @@ def tune_worker(
     study = optuna.load_study(
         study_name=name, storage=_journal(storage), sampler=optuna.samplers.TPESampler(seed=seed, constant_liar=True)
     )
-    obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
+    obj = Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
     space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
     mine = 0
@@ -680,7 +507,7 @@ def tune(
     check_plant(plant)
     check_setting(setting)
     t0 = time.perf_counter()
-    obj = _Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
+    obj = Objective(plant, kind, setting, dt=dt, models=models, duration=duration, schedules=schedules)
     space = space_for(kind, dt)
     feats = feature_sets(obj.pl)
     records: list[dict[str, Any]] = []
@@ -1008,122 +835,3 @@ def tuned_from(results: Sequence[TuningResult]) -> dict[str, Any]:
     for res in results:
         tuned.setdefault(res.plant, {}).setdefault(res.setting, {})[res.kind] = res.best
     return tuned
-
-
-# ------------------------------------------------------------------ ANN high-gain sweep
-@dataclass
-class GainSweep:
-    """The ANN with F = G on a grid: errors, actuator activity and stability, per rate."""
-
-    rates: list[float]
-    rows: list[dict[str, Any]]
-    setting: str
-    schedule: str
-    oscillation_threshold: float
-    key: str = "gain_sweep"
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def oscillation_onset(self) -> float | None:
-        """The smallest rate whose high-frequency share of u_ad exceeds the threshold."""
-        for row in self.rows:
-            if not row["diverged"] and row["hf_share"] > self.oscillation_threshold:
-                return row["rate"]
-        return None
-
-    @property
-    def unstable_from(self) -> float | None:
-        """The smallest rate whose run diverged or left the error bound 10x the paper rate's."""
-        for row in self.rows:
-            if row["unstable"]:
-                return row["rate"]
-        return None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "rates": self.rates,
-            "rows": self.rows,
-            "setting": self.setting,
-            "schedule": self.schedule,
-            "oscillation_threshold": self.oscillation_threshold,
-            "oscillation_onset": self.oscillation_onset,
-            "unstable_from": self.unstable_from,
-        }
-
-    def to_markdown(self) -> str:
-        rows = [
-            [
-                f"{r['rate']:g}",
-                "diverged" if r["diverged"] else fmt(r["peak_e_y"]),
-                "" if r["diverged"] else fmt(r["rms_e_y"]),
-                "" if r["diverged"] else fmt(r["peak_dudt"], 1),
-                "" if r["diverged"] else fmt(r["tv_u"], 1),
-                "" if r["diverged"] else fmt(r["hf_share"]),
-            ]
-            for r in self.rows
-        ]
-        onset, unst = self.oscillation_onset, self.unstable_from
-        lines = [
-            f"ANN with F = G on {self.schedule}, {self.setting} setting (0-60 s):",
-            "",
-            *markdown_table(
-                ["F = G", "peak e_y", "RMS e_y", "peak abs du/dt", "total variation u", "high-frequency share of u_ad"],
-                rows,
-            ),
-            "",
-            f"Oscillation (high-frequency share of u_ad above {self.oscillation_threshold:g}) starts at F = G = "
-            + (f"{onset:g}" if onset is not None else "none of the rates")
-            + "; the loop is unstable from "
-            + (f"F = G = {unst:g}" if unst is not None else "none of the rates")
-            + ".",
-        ]
-        return "\n".join(lines)
-
-
-def gain_sweep(
-    rates: Sequence[float] = (1, 3, 10, 30, 100, 300, 1000, 3000, 10000, 30000, 100000),
-    *,
-    plant: str = "b747",
-    setting: str = "ideal",
-    schedule: str = "paper-test",
-    scale: float = 1.0,
-    duration: float = 60.0,
-    dt: float = 0.01,
-    cutoff_hz: float = 1.0,
-    threshold: float = 0.05,
-) -> GainSweep:
-    """Run the ANN with F = G = each rate (see :class:`GainSweep`).
-
-    Oscillation is measured by the share of u_ad's energy above ``cutoff_hz`` (Welch; 1 Hz
-    is five times the b747 reference model's bandwidth): it starts where that share passes
-    ``threshold`` (5 %; 0.1 % at the paper's F = G = 10).  A run is unstable when it
-    diverges or its peak error exceeds 10 times that at F = G = 10.
-    """
-    rows = []
-    for rate in rates:
-        cfg = controller_config(
-            plant, "ann", setting, tuned={"ann": {"ann": {"F": float(rate), "G": float(rate)}}}, dt=dt
-        )
-        exp = build(cfg)
-        unc = get_uncertainty(schedule, exp.plant.state_names, scale=scale, m=exp.plant.m)
-        recs, _ = exp.simulator.rollout(
-            unc, duration=duration, seeds=[0], record=("x", "x_m", "u", "u_ad", "rate_sat"), check=False
-        )
-        met = run_metrics(recs, np.array([-1]), design=exp.design, dt=dt)
-        diverged = bool(met["diverged"][0]) or not np.all(np.isfinite(recs["u_ad"]))
-        hf = math.nan if diverged else float(energy_shares(recs["u_ad"][:, 0], dt, cutoff_hz)[1])
-        rows.append(
-            {
-                "rate": float(rate),
-                "diverged": diverged,
-                "peak_e_y": float(met["peak_e_y"][0]),
-                "rms_e_y": float(met["rms_e_y"][0]),
-                "peak_dudt": float(met["peak_dudt"][0]),
-                "tv_u": float(met["tv_u"][0]),
-                "hf_share": hf,
-            }
-        )
-    ref = next((r["peak_e_y"] for r in rows if r["rate"] == 10.0 and not r["diverged"]), None)
-    for r in rows:
-        r["unstable"] = bool(r["diverged"] or (ref is not None and r["peak_e_y"] > 10 * ref))
-    return GainSweep([float(r) for r in rates], rows, setting, f"{schedule} x {scale:g}", threshold)
