@@ -548,7 +548,8 @@ def _results(folder: Path, stem: str = "benchmark") -> dict[str, BenchmarkResult
 def compact_table(results: list[BenchmarkResult]) -> list[str]:
     """One row per controller: median peak error [x mpc, or x the canceller without mpc], median peak
     |du/dt| and the diverged runs, per setting."""
-    from lstmac.experiments.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt
+    from lstmac.experiments.common import markdown_table
 
     names = list(dict.fromkeys(c.kind for r in results for c in r.controllers))
     header = ["controller"]
@@ -591,7 +592,8 @@ def headline(
     Carlo medians (and 90th percentiles) read against the canceller, and the references' subset read
     against mpc and the clairvoyant; ordered by the Monte Carlo median peak error.  ``large_case``,
     ``mc_case`` and ``large_name``: another plant's case folders (wing rock's)."""
-    from lstmac.experiments.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt
+    from lstmac.experiments.common import markdown_table
 
     large = _results(out / large_case).get(setting)
     mc = _results(out / mc_case).get(setting)
@@ -663,7 +665,8 @@ def headline(
 def gap_table(out: Path) -> list[str]:
     """Per case and setting with ``mpc-measured``: the best peer's per-run ratios to it (median / p90 of
     peak and RMS e_y; :meth:`BenchmarkResult.gap`), and the best learned row's."""
-    from lstmac.experiments.benchmark import fmt, markdown_table
+    from lstmac.experiments.benchmark import fmt
+    from lstmac.experiments.common import markdown_table
 
     rows = []
     for case in CASES:

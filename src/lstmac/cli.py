@@ -25,7 +25,7 @@ from tqdm import tqdm
 from lstmac._errors import ConfigError, LstmacError
 from lstmac._jax import configure_cpu_devices
 from lstmac.config.assembly import build
-from lstmac.config.schema import config_to_dict, load_config
+from lstmac.config.schema import TRAIN_COMMANDS, config_to_dict, load_config
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import kinds, model_kinds, parse_kind
 from lstmac.core.budget import MAX_SEED
@@ -241,7 +241,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     setting = args.setting or ("limits" if args.saturation else None)
     if args.saturation and args.setting not in (None, "limits"):
         raise ConfigError(f"--saturation is the limits setting; it contradicts --setting {args.setting}")
-    command = {None: "train", "ideal": "train", "limits": "train_saturation", "real": "train_real"}[setting]
+    command = TRAIN_COMMANDS[setting or "ideal"]
     over = _train_overrides(args)
     over.pop("setting", None)  # the setting chooses the preset, which sets the loop's actuator and sensors
     cfg = load_config(args.config, over, command=command)
@@ -353,6 +353,34 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         folder.finish(benchmark_files(results))
     if folder.replaced:
         print(f"replaced the earlier run in {args.out} ({len(folder.replaced)} file(s))")
+    print(f"wrote {report}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from lstmac.experiments.campaign import load_campaign
+    from lstmac.experiments.compare import compare
+
+    load_campaign(args.campaign)  # checked before a cluster starts or a folder is written
+
+    def log(msg: str) -> None:
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    try:
+        with _cluster(args) or nullcontext() as cluster:
+            if cluster is not None:
+                log(f"compare on {cluster.n_workers} worker(s) at {cluster.address}")
+            report = compare(
+                args.campaign, args.out, resume=args.resume, overwrite=args.overwrite, cluster=cluster, log=log
+            )
+    except KeyboardInterrupt:
+        print(
+            f"lstmac compare: interrupted; the finished units are saved in {args.out}: run the same command "
+            "with --resume to do the rest",
+            file=sys.stderr,
+        )
+        return 130
     print(f"wrote {report}")
     return 0
 
@@ -753,6 +781,25 @@ def build_parser() -> argparse.ArgumentParser:
         "src/lstmac/config/presets/tuned.toml); checked before the search",
     )
     tu.set_defaults(func=cmd_tune)
+
+    cp = add(
+        "compare",
+        help="a comparison campaign: training chains, every controller and the references, its report",
+        description="Run a campaign file (lstmac.experiments.campaign; the project's own in campaigns/): its "
+        "training chains, every controller on every case in every setting, the references on the Monte Carlo "
+        "subset, and DIR/report.md, which names the campaign file and its SHA-256. Each finished unit is saved "
+        "as it finishes: --resume continues an interrupted campaign with the same tables. With --scheduler or "
+        "--workers the independent units of each stage run on a Dask cluster.",
+    )
+    cp.add_argument("campaign", type=Path, help="the campaign file (TOML)")
+    cp.add_argument("--out", type=Path, required=True, help="output folder")
+    cp.add_argument(
+        "--resume", action="store_true", help="continue the campaign in --out (its finished units are kept)"
+    )
+    cp.add_argument("--overwrite", action="store_true", help="replace the run that --out holds")
+    _cluster_args(cp, local_default=False)
+    cp.add_argument("--quiet", action="store_true", help="no progress output")
+    cp.set_defaults(func=cmd_compare)
 
     sw = add(
         "sweep",

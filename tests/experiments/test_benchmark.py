@@ -355,7 +355,7 @@ def test_box_labels_count_the_diverged_runs(tmp_path, monkeypatch):
     import matplotlib
 
     matplotlib.use("Agg")
-    import lstmac.experiments.benchmark as bm
+    import lstmac.experiments.benchmark_result as bm
 
     seen = {}
     real_save = bm.save_figure

@@ -51,6 +51,7 @@ __all__ = [
     "deep_merge",
     "MAX_SEED",
     "PLANT_EXPERIMENTS",
+    "TRAIN_COMMANDS",
     "plant_experiment",
     "chosen_plant",
     "REGISTERED_EXPERIMENTS",
@@ -432,14 +433,21 @@ PLANT_EXPERIMENTS: dict[str, dict[str, str]] = {
         "train": "train",
         "train_saturation": "train_saturation",
         "train_real": "train_real",
+        "reproduce": "reproduce",
     },
     "wing-rock": {
         "simulate": "wing_rock",
         "train": "train_wing_rock",
         "train_saturation": "train_wing_rock_saturation",
         "train_real": "train_wing_rock_real",
+        "reproduce": "train_wing_rock",
     },
 }
+
+#: the one setting -> preset map: a setting's training command, whose preset per plant is
+#: ``PLANT_EXPERIMENTS[plant][command]`` (``lstmac train --setting``, the sweeps' cells and the training
+#: chain's limits and real stages; the chain's ideal stage is the reproduction's recipe, ``reproduce``)
+TRAIN_COMMANDS: dict[str, str] = {"ideal": "train", "limits": "train_saturation", "real": "train_real"}
 
 
 def chosen_plant(layers: list[dict[str, Any]]) -> str | None:

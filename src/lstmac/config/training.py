@@ -285,3 +285,23 @@ class TrainHyperparams:
         except ValidationError as exc:
             errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
             raise ConfigError(f"invalid [train] values: {errors}") from None
+
+
+def quick_overrides() -> dict[str, Any]:
+    """A small version for smoke tests and CI: few episodes and runs, same code paths."""
+    return {
+        "train": {
+            "episodes": 4,
+            "ramp_episodes": 2,
+            "val_every": 2,
+            "checkpoint_every": 2,
+            "normalisation_runs": 16,
+            "val_random": 1,
+            "val_scales": [0.5],
+        }
+    }
+
+
+def saturation_quick_overrides() -> dict[str, Any]:
+    """The quick budget for the saturation fine-tuning (its validation scale stays inside the elevator's authority)."""
+    return {**quick_overrides()["train"], "val_scales": [0.08]}

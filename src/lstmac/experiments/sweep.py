@@ -53,6 +53,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel, format_errors
+from lstmac.config.schema import TRAIN_COMMANDS
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.core.budget import MAX_SEED
@@ -60,8 +61,6 @@ from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsona
 
 __all__ = ["SweepSpec", "SweepCell", "SweepResult", "load_sweep", "sweep_cells", "run_cell", "run_sweep"]
 
-#: setting -> the training command whose preset a cell starts from (lstmac.config.schema.PLANT_EXPERIMENTS)
-TRAIN_COMMANDS = {"ideal": "train", "limits": "train_saturation", "real": "train_real"}
 #: plant -> its test schedule (the evaluation ``paper-test``)
 TEST_SCHEDULES = {"b747": "paper-test", "wing-rock": "wing-rock-test"}
 #: the metrics each evaluation records (display units: deg, deg/s for the b747)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from lstmac.config import Config, experiment_defaults, load_config
+from lstmac.config.training import quick_overrides, saturation_quick_overrides
 from lstmac.paper import (
     TARGETS,
     RunSetup,
@@ -65,26 +66,6 @@ class _Beside:
         if "error" in self._out:
             raise self._out["error"]
         return self._out["value"]
-
-
-def quick_overrides() -> dict[str, Any]:
-    """A small version for smoke tests and CI: few episodes and runs, same code paths."""
-    return {
-        "train": {
-            "episodes": 4,
-            "ramp_episodes": 2,
-            "val_every": 2,
-            "checkpoint_every": 2,
-            "normalisation_runs": 16,
-            "val_random": 1,
-            "val_scales": [0.5],
-        }
-    }
-
-
-def saturation_quick_overrides() -> dict[str, Any]:
-    """The quick budget for the saturation fine-tuning (its validation scale stays inside the elevator's authority)."""
-    return {**quick_overrides()["train"], "val_scales": [0.08]}
 
 
 def reproduce(

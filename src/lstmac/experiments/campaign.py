@@ -1,0 +1,220 @@
+"""Campaign files: what a comparison (``lstmac compare``) runs, validated before any work.
+
+A campaign is a TOML file (the project's own live in ``campaigns/``)::
+
+    title = "every controller on the same benchmark"
+    settings = ["ideal", "limits", "real"]
+    peers = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
+    references = ["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"]
+    mpc_horizon = 0.25          # the receding-horizon references' horizon (s)
+    tuned = "package"           # the peers' values: the package's tuned.toml, or a tuned file's path
+
+    [[chain]]                   # a training chain: its rows join every case of its plant
+    plant = "b747"
+    network = "lstm"            # base = "ann", method = "supervised" (the presets' recipe) by default
+    seeds = [0, 1, 2]
+
+    [[case]]
+    name = "b747-large"
+    plant = "b747"
+    schedule = "paper-test"     # a schedule preset at a scale, or "random" (the Monte Carlo generator)
+    scale = 1.0
+
+    [[case]]
+    name = "b747-random"
+    plant = "b747"
+    schedule = "random"
+    runs = 200
+    reference_runs = 10         # mpc, mpc-measured and the clairvoyant on the first 10 schedules
+
+    [sweep]
+    settings = ["ideal", "limits"]  # the ANN's F = G sweep on paper-test x 1
+
+Every controller of a case runs on the same schedules with the same run seeds; a learned row (a
+chain's) is the median over its seeds' models.  On a random case the cheap references (``oracle``,
+``oracle-measured``) run on every schedule and the others on the first ``reference_runs`` (the
+clairvoyant passes over a schedule where its start diverges, and says so).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from lstmac._errors import ConfigError
+from lstmac._strict import StrictModel, format_errors
+from lstmac.config.settings import SETTINGS
+from lstmac.experiments.chain import ALL_METHODS, BASES, Chain
+
+__all__ = ["Campaign", "CaseSpec", "ChainSpec", "SweepSpec", "load_campaign", "CHEAP_REFERENCES", "HORIZON_REFERENCES"]
+
+#: the references run on every schedule of a random case; the others on its first ``reference_runs``
+CHEAP_REFERENCES = ("oracle", "oracle-measured")
+#: the receding-horizon references (their horizon is the campaign's ``mpc_horizon``)
+HORIZON_REFERENCES = ("mpc", "mpc-measured")
+ALL_REFERENCES = (*CHEAP_REFERENCES, *HORIZON_REFERENCES, "clairvoyant")
+#: plant -> the length of a fixed schedule's run (s); a random case's runs last 60 s
+CASE_DURATION = {"b747": 60.0, "wing-rock": 110.0}
+#: the most schedules of one case
+MAX_RUNS = 100_000
+
+
+class ChainSpec(StrictModel):
+    """A training chain (:class:`lstmac.experiments.chain.Chain`): its rows join every case of its plant."""
+
+    plant: str = "b747"
+    base: str = Field("ann", description=f"the base law: {', '.join(BASES)}")
+    network: Literal["lstm", "gru"] = "lstm"
+    method: str = Field("supervised", description=f"the training method: {', '.join(ALL_METHODS)}")
+    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=16)
+    episodes: int | None = Field(None, ge=1, le=100_000, description="episodes per stage (None: the recipe)")
+    generator: int = Field(8, ge=0, le=1000)
+    train: dict[str, Any] = Field(default_factory=dict, description="more [train] values of every stage")
+    differentiable: dict[str, Any] = Field(default_factory=dict, description="more [train] values there")
+
+    def chain(self, settings: tuple[str, ...], quick: bool = False) -> Chain:
+        return Chain(
+            plant=self.plant,
+            base=self.base,
+            network=self.network,
+            method=self.method,
+            seeds=tuple(self.seeds),
+            settings=settings,
+            episodes=self.episodes,
+            generator=self.generator,
+            train=self.train or None,
+            differentiable=self.differentiable or None,
+            quick=quick,
+        )
+
+
+class CaseSpec(StrictModel):
+    """One case: a plant and its schedules, run in each of the campaign's settings."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    plant: str = "b747"
+    schedule: str = Field(description="a schedule preset (run at `scale`) or 'random' (the generator)")
+    scale: float = Field(1.0, gt=0.0, le=1e6)
+    runs: int = Field(200, ge=1, le=MAX_RUNS, description="random schedules (schedule = 'random')")
+    reference_runs: int = Field(0, ge=0, le=MAX_RUNS, description="schedules mpc and the clairvoyant run on")
+
+    @property
+    def random(self) -> bool:
+        return self.schedule == "random"
+
+    @property
+    def duration(self) -> float:
+        return 60.0 if self.random else CASE_DURATION.get(self.plant, 60.0)
+
+    @property
+    def label(self) -> str:
+        return "random" if self.random else f"{self.schedule} x {self.scale:g}"
+
+
+class SweepSpec(StrictModel):
+    """The ANN's high-gain sweep (F = G over a grid on paper-test x 1)."""
+
+    settings: list[Literal["ideal", "limits", "real"]] = Field(default_factory=lambda: ["ideal", "limits"])
+
+
+class Campaign(StrictModel):
+    """A comparison campaign (see the module docstring)."""
+
+    title: str = "lstmac: every controller on the same benchmark"
+    settings: list[Literal["ideal", "limits", "real"]] = Field(default_factory=lambda: list(SETTINGS), min_length=1)
+    peers: list[str] = Field(default_factory=list)
+    references: list[str] = Field(default_factory=list)
+    mpc_horizon: float = Field(0.25, gt=0.0, le=10.0)
+    tuned: str = Field("package", description="'package' (the package's tuned.toml) or a tuned file's path")
+    chain: list[ChainSpec] = Field(default_factory=list)
+    case: list[CaseSpec] = Field(min_length=1)
+    sweep: SweepSpec | None = None
+    quick: bool = Field(False, description="a smoke test: the chains train with a tiny budget")
+
+    @model_validator(mode="after")
+    def _check(self) -> Campaign:
+        from lstmac.controllers.registry import kinds
+        from lstmac.core.plant import PLANT_PRESETS
+
+        known = set(kinds()) | {"baseline"}
+        bad = [k for k in self.peers if k not in known or k in ALL_REFERENCES]
+        if bad:
+            raise ValueError(f"unknown peers {bad}; known: {', '.join(sorted(known - set(ALL_REFERENCES)))}")
+        bad = [k for k in self.references if k not in ALL_REFERENCES]
+        if bad:
+            raise ValueError(f"unknown references {bad}; known: {', '.join(ALL_REFERENCES)}")
+        for group, names in (("peers", self.peers), ("references", self.references), ("settings", self.settings)):
+            if len(set(names)) != len(names):
+                raise ValueError(f"{group} repeat a name: {names}")
+        names = [c.name for c in self.case]
+        if len(set(names)) != len(names):
+            raise ValueError(f"two cases share a name: {names}")
+        for c in self.case:
+            if c.plant not in PLANT_PRESETS:
+                raise ValueError(f"case {c.name}: unknown plant {c.plant!r}; known: {', '.join(PLANT_PRESETS)}")
+            if c.reference_runs > c.runs:
+                raise ValueError(f"case {c.name}: reference_runs {c.reference_runs} exceeds its {c.runs} runs")
+        labels = [(s.plant, s.chain(tuple(self.settings)).label) for s in self.chain]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"two chains give the same rows: {labels}")
+        for s in self.chain:
+            s.chain(tuple(self.settings))  # its own checks (base, method, episodes)
+        return self
+
+    def learned_labels(self, plant: str) -> list[str]:
+        """The rows of a plant's chains."""
+        return [s.chain(tuple(self.settings)).label for s in self.chain if s.plant == plant]
+
+    def rows(self, plant: str) -> list[str]:
+        """The rows of a plant's cases: the peers, the learned rows, the references."""
+        learned = [s.chain(tuple(self.settings)).label for s in self.chain if s.plant == plant]
+        return [*self.peers[:2], *learned, *self.peers[2:]]
+
+    def references_for(self, plant: str, setting: str) -> list[str]:
+        """The clairvoyant over stage-evaluated laws refuses a command delay (wing rock, real)."""
+        return [r for r in self.references if not (plant == "wing-rock" and setting == "real" and r == "clairvoyant")]
+
+    def reference_values(self, plant: str) -> dict[str, dict[str, Any]]:
+        """The references' values: mpc at its horizon; the clairvoyant over held inputs and over the
+        canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without it)."""
+        laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
+        return {
+            "mpc": {"mpc": {"horizon": self.mpc_horizon}},
+            "mpc-measured": {"mpc-measured": {"horizon": self.mpc_horizon}},
+            "clairvoyant": {"clairvoyant": {"laws": laws}},
+        }
+
+    def tuned_path(self) -> str | None:
+        return None if self.tuned == "package" else self.tuned
+
+
+def load_campaign(path: str | Path) -> tuple[Campaign, str]:
+    """Read and check a campaign file: the campaign and the SHA-256 of its bytes."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"cannot read campaign file {path}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(raw.decode())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"malformed campaign file {path}: {exc}") from None
+    try:
+        campaign = Campaign.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"campaign file {path}: {format_errors(exc)}") from None
+    except ValueError as exc:
+        raise ConfigError(f"campaign file {path}: {exc}") from None
+    if campaign.tuned != "package" and not Path(campaign.tuned).is_file():
+        raise ConfigError(f"campaign file {path}: the tuned file {campaign.tuned} does not exist")
+    return campaign, hashlib.sha256(raw).hexdigest()
+
+
+def identity(campaign: Campaign) -> dict[str, Any]:
+    """What decides a campaign's numbers (its run folder's identity)."""
+    return json.loads(campaign.model_dump_json())

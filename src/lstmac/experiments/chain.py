@@ -1,0 +1,288 @@
+"""The staged training chain: ideal, then limits, then real, each stage warm-started from the last.
+
+Every learned row of every comparison is trained by :func:`train_chain`, one model per training seed:
+
+1. **ideal**: the reproduction's recipe (``config/presets/reproduce.toml``; wing rock's
+   ``train_wing_rock.toml``) over the base law, without limits: the common start of every method;
+2. **limits**, then **real**: a stage per setting, warm-started from the previous stage's model of the
+   same method and seed, on the setting's training preset (:data:`lstmac.config.schema.TRAIN_COMMANDS`:
+   ``train_saturation.toml``, ``train_real.toml``), rate-informed.  With ``ideal`` among the settings,
+   an ideal stage from the pretraining too (constant learning rate 1e-3, a 15-episode ramp).
+
+The methods of a stage:
+
+* ``supervised``: the paper's target (-f_tilde).  With ``episodes=None`` the presets' recipe exactly
+  (the benchmark's learned rows, ``ann+lstm`` and ``ann+gru``); with ``episodes`` that many episodes
+  with a ramp of at most 15;
+* ``differentiable``: the closed loop's tracking cost, its gradient through the whole loop, on
+  f_train's scales and ``generator`` schedules of the Monte Carlo generator's train split;
+* ``warm``: half the episodes supervised, then half differentiable;
+* ``fine``: the supervised model of the setting, then ``episodes`` differentiable episodes from it,
+  without the k_lstm ramp (twice the budget);
+* ``differentiable-ftrain``: as differentiable, on f_train alone.
+
+The base law runs with its tuned values of the setting (``tuned.toml``; the ideal stage with the
+limits' values); the ANN with the preset's gains.  Each stage's folder resumes its own training from its
+checkpoint (:func:`lstmac.training.runs.run_training`), so an interrupted chain repeats no episode.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lstmac._errors import ConfigError
+from lstmac.config.schema import PLANT_EXPERIMENTS, TRAIN_COMMANDS, experiment_defaults, load_config
+from lstmac.config.settings import SETTINGS
+from lstmac.config.training import quick_overrides, saturation_quick_overrides
+from lstmac.experiments.tuned import tuned_tables
+
+__all__ = ["METHODS", "ALL_METHODS", "BASES", "Chain", "chain_presets", "train_chain", "training_seconds"]
+
+#: the training methods compared by default
+METHODS = ("supervised", "differentiable", "warm")
+#: every method the chain knows
+ALL_METHODS = (*METHODS, "differentiable-ftrain", "fine")
+#: the base laws a compensator can train over
+BASES = ("ann", "cl-mrac", "l1", "mrac")
+
+
+def chain_presets(plant: str) -> dict[str, str]:
+    """The training preset of each stage of a plant's chain: the reproduction's recipe (ideal), then
+    the setting's training preset (limits, real)."""
+    if plant not in PLANT_EXPERIMENTS:
+        raise ConfigError(f"no training presets for plant {plant!r}; known: {', '.join(PLANT_EXPERIMENTS)}")
+    per = PLANT_EXPERIMENTS[plant]
+    return {"ideal": per["reproduce"], **{s: per[TRAIN_COMMANDS[s]] for s in ("limits", "real")}}
+
+
+@dataclass(frozen=True)
+class Chain:
+    """One training chain: a base law, a network and a method, over the seeds.
+
+    Arguments:
+        plant: plant preset.
+        base: the base law the compensator trains over (``ann``, ``cl-mrac``, ``l1``, ``mrac``).
+        network: ``lstm`` or ``gru``.
+        method: one of :data:`ALL_METHODS`.
+        seeds: training seeds (one model each).
+        settings: the settings whose models are wanted (their stages, and the stages before them).
+        episodes: episodes per setting stage (None: the presets' recipe; ``supervised`` only).
+        generator: generator train-split schedules in rotation (differentiable stages).
+        train: more ``[train]`` values of every stage (``scales``, ...).
+        differentiable: more ``[train]`` values of the differentiable stages (``lr``, ``surrogate``,
+            ``val_generator``, ...).
+        quick: a smoke test's budget.
+    """
+
+    plant: str = "b747"
+    base: str = "ann"
+    network: str = "lstm"
+    method: str = "supervised"
+    seeds: tuple[int, ...] = (0, 1, 2)
+    settings: tuple[str, ...] = SETTINGS
+    episodes: int | None = None
+    generator: int = 8
+    train: Mapping[str, Any] | None = None
+    differentiable: Mapping[str, Any] | None = None
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        if self.base not in BASES:
+            raise ConfigError(f"unknown base law {self.base!r}; known: {', '.join(BASES)}")
+        if self.method not in ALL_METHODS:
+            raise ConfigError(f"unknown training method {self.method!r}; known: {', '.join(ALL_METHODS)}")
+        if self.episodes is None and self.method != "supervised":
+            raise ConfigError(f"the {self.method} method needs its episodes per stage (episodes = N)")
+        if self.episodes is not None and (isinstance(self.episodes, bool) or int(self.episodes) < 1):
+            raise ConfigError(f"episodes must be a positive integer, got {self.episodes!r}")
+        unknown = [s for s in self.settings if s not in SETTINGS]
+        if unknown or not self.settings:
+            raise ConfigError(f"unknown settings {unknown}; known: {', '.join(SETTINGS)}")
+        chain_presets(self.plant)
+
+    @property
+    def kind(self) -> str:
+        """The controller kind of its rows (``ann+lstm``)."""
+        return f"{self.base}+{self.network}"
+
+    @property
+    def label(self) -> str:
+        """Its rows' name: the kind, and the method where it is not the presets' recipe."""
+        recipe = self.method == "supervised" and self.episodes is None
+        return self.kind if recipe else f"{self.kind} ({self.method})"
+
+
+def _base_values(base: str, setting: str, plant: str) -> dict[str, Any]:
+    """The config layers that put the compensator over ``base`` with its tuned values of ``setting``."""
+    if base == "ann":
+        return {}
+    values = tuned_tables(plant, setting).get(base, {}).get(base)
+    if not values:
+        raise ConfigError(f"tuned.toml has no {plant} {setting} values for {base}")
+    return {"controller": {base: dict(values)}}
+
+
+def training_seconds(folder: str | Path) -> float:
+    """A training folder's own time (its run.json: the first run's, whichever process takes it back)."""
+    try:
+        return float(json.loads((Path(folder) / "run.json").read_text())["seconds"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return float("nan")
+
+
+def _train(cfg: Any, folder: Path, seeds: Sequence[int], *, normalisation: Any, init_from: Any, progress: bool):
+    from lstmac.store.model import load_model
+    from lstmac.training.runs import experiment_for_training, run_training
+
+    run = run_training(
+        cfg,
+        folder,
+        seeds=list(seeds),
+        resume=True,
+        progress=progress,
+        seed_folders=True,
+        normalisation=normalisation,
+        init_from=init_from,
+    )
+    exp = experiment_for_training(cfg)
+    nets = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
+    return run, nets
+
+
+def train_chain(
+    chain: Chain, root: str | Path, *, progress: bool = False, log: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Train one chain (or take its finished stages back) under ``root``.
+
+    Arguments:
+        chain: what to train.
+        root: the folder of the chain's stages (``root/<stage>/`` per setting, ``stage-<j>`` for a method
+            of two stages).
+        progress: show each training's progress bar.
+        log: called with a line as each stage finishes.
+
+    Returns:
+        ``{"models": {setting: [model folder per seed]}, "seconds": {stage: seconds}}``.
+    """
+    root = Path(root)
+    presets = chain_presets(chain.plant)
+    small = {**quick_overrides()["train"], "duration": 10.0} if chain.quick else {}
+    seconds: dict[str, float] = {}
+    extra_train = dict(chain.train or {})
+    if chain.method == "supervised" and chain.episodes is None:
+        return _recipe_chain(chain, root, presets, progress=progress, log=log)
+    ideal_over = {
+        "train": {**small, "network": chain.network, "base": chain.base},
+        **_base_values(chain.base, "limits", chain.plant),
+    }
+    cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
+    ideal, ideal_nets = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
+    seconds["ideal"] = training_seconds(ideal.out)
+    out: dict[str, list[str]] = {}
+    methods = ["supervised", "fine"] if chain.method == "fine" else [chain.method]
+    supervised_nets: dict[str, list] = {}
+    episodes = int(chain.episodes or 0)
+    for method in methods:
+        prev = ideal_nets
+        for setting in SETTINGS:
+            if setting not in chain.settings and not (setting == "limits" and "real" in chain.settings):
+                continue
+            before = prev  # the ideal stage starts from the pretraining and leaves the chain as it is
+            train = {
+                **small,
+                "hidden_size": cfg.train.hidden_size,
+                "precision": cfg.train.precision,
+                "network": chain.network,
+                "rate_info": setting != "ideal",
+                "base": chain.base,
+                **extra_train,
+            }
+            if setting == "ideal":  # the other stages' optimiser: constant 1e-3, a 15-episode ramp
+                train.update(lr=1e-3, lr_schedule="constant", ramp_episodes=15)
+            if chain.quick:
+                train["episodes"] = max(2, episodes)
+            over = {"train": train, **_base_values(chain.base, setting, chain.plant)}
+            keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
+            if chain.base == "ann" and setting in ("ideal", "limits"):  # the ideal training's ANN
+                keep["controller"] = cfg.controller
+            stages = {
+                "supervised": [("recipe", episodes, 0)],
+                "differentiable": [("differentiable", episodes, chain.generator)],
+                "differentiable-ftrain": [("differentiable", episodes, 0)],
+                "warm": [("recipe", episodes // 2, 0), ("differentiable", episodes - episodes // 2, chain.generator)],
+                "fine": [("differentiable", episodes, chain.generator)],
+            }[method]
+            seconds[f"{method}_{setting}"] = 0.0
+            if method == "fine":  # from the supervised model of this setting, without a ramp
+                prev = supervised_nets[setting]
+            for j, (how, n_ep, gen) in enumerate(stages):
+                extra: dict[str, Any] = {"ramp_episodes": min(15, n_ep)} if how == "recipe" else {}
+                if how == "differentiable":
+                    extra.update(chain.differentiable or {})
+                if method == "fine":
+                    extra["ramp_episodes"] = 0
+                layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}
+                scfg = load_config(None, {**over, **layer}, base=experiment_defaults(presets[setting]))
+                scfg = scfg.model_copy(update=keep)
+                where = root / method / setting / (f"stage-{j}" if len(stages) > 1 else "")
+                run, prev = _train(
+                    scfg, where, chain.seeds, normalisation=ideal.normalisation, init_from=prev, progress=progress
+                )
+                seconds[f"{method}_{setting}"] += training_seconds(run.out)
+            if method == "supervised":
+                supervised_nets[setting] = prev
+            if setting == "ideal":
+                prev = before
+            if setting in chain.settings and method == chain.method:
+                out[setting] = [str(d) for d in run.model_dirs]
+            if log is not None:
+                log(f"{chain.plant} {chain.label}: {method} {setting} trained or found")
+    return {"models": out, "seconds": seconds}
+
+
+def _recipe_chain(
+    chain: Chain, root: Path, presets: Mapping[str, str], *, progress: bool, log: Callable[[str], None] | None
+) -> dict[str, Any]:
+    """The presets' recipe: the reproduction's training (ideal), then each setting's training preset
+    rate-informed, warm-started from the previous stage (limits keeps the ideal training's ANN; real its
+    preset's ANN gains, those its rows run with)."""
+    small = quick_overrides()["train"] if chain.quick else {}
+    over: dict[str, Any] = {"train": {**small, "network": chain.network, **dict(chain.train or {})}}
+    if chain.base != "ann":
+        over["train"]["base"] = chain.base
+        over.update(_base_values(chain.base, "limits", chain.plant))
+    cfg = load_config(None, over, base=experiment_defaults(presets["ideal"]))
+    ideal, prev = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
+    out = {"ideal": [str(d) for d in ideal.model_dirs]}
+    seconds = {"ideal": training_seconds(ideal.out)}
+    train = {
+        **(saturation_quick_overrides() if chain.quick else {}),
+        "hidden_size": cfg.train.hidden_size,
+        "precision": cfg.train.precision,
+        "network": chain.network,
+        "rate_info": True,
+        **dict(chain.train or {}),
+    }
+    if chain.base != "ann":
+        train["base"] = chain.base
+    for setting in ("limits", "real"):
+        if setting not in chain.settings and not (setting == "limits" and "real" in chain.settings):
+            continue
+        layer: dict[str, Any] = {"train": train, **_base_values(chain.base, setting, chain.plant)}
+        scfg = load_config(None, layer, base=experiment_defaults(presets[setting]))
+        keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
+        if setting == "limits":  # the ANN of the ideal training; real keeps its preset's ANN gains
+            keep["controller"] = cfg.controller
+        scfg = scfg.model_copy(update=keep)
+        run, prev = _train(
+            scfg, root / setting, chain.seeds, normalisation=ideal.normalisation, init_from=prev, progress=progress
+        )
+        out[setting] = [str(d) for d in run.model_dirs]
+        seconds[setting] = training_seconds(run.out)
+        if log is not None:
+            log(f"{chain.plant} {chain.label}: {setting} trained or found")
+    return {"models": {s: v for s, v in out.items() if s in chain.settings}, "seconds": seconds}

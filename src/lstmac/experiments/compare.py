@@ -1,0 +1,399 @@
+"""``lstmac compare CAMPAIGN.toml --out DIR``: a whole comparison campaign, resumable, on one machine or a cluster.
+
+A campaign (:mod:`lstmac.experiments.campaign`) is split into independent **units**, each saved in the
+run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes:
+
+1. ``train/<plant>/<label>``: a training chain (:func:`lstmac.experiments.chain.train_chain`), its model
+   folders under ``DIR/models/<plant>/<label>/`` (a chain stopped mid-training resumes its episodes from
+   its checkpoint);
+2. ``row/<case>/<setting>/<kind>``: one controller on every schedule of a case in a setting (a learned
+   row over each of its seeds' models); ``pick/<case>/<setting>``: on a random case, the clairvoyant's
+   schedules (the first ``reference_runs`` on which its start holds); ``sweep/<setting>``: the ANN's
+   high-gain sweep;
+3. ``ref/<case>/<setting>/<kind>``: ``mpc`` and ``mpc-measured`` on the clairvoyant's schedules.
+
+The units of a stage are independent; with a cluster (``--scheduler`` / ``--workers``) they run on
+its workers at once, else one after the other here.  A resumed run (``--resume``) takes every finished
+unit back and runs only the others, so its tables are those of an uninterrupted run.  Then the
+tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the references' subset in
+``refs_<plant>_<setting>.json``) and rendered (:mod:`lstmac.experiments.compare_report`) into
+``DIR/report.md``, which names the campaign file and its SHA-256.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lstmac._errors import ConfigError
+from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
+from lstmac.experiments.campaign import (
+    CHEAP_REFERENCES,
+    HORIZON_REFERENCES,
+    Campaign,
+    CaseSpec,
+    identity,
+    load_campaign,
+)
+from lstmac.experiments.chain import train_chain
+from lstmac.experiments.tuned import tuned_tables
+from lstmac.store.io import run_metadata, write_json
+from lstmac.store.runfolder import RunFolder
+
+__all__ = ["compare", "CampaignRun", "COMPARE_OUTPUTS"]
+
+#: the files a compare folder holds besides its units
+COMPARE_OUTPUTS = ("report.md", "run.json")
+
+Log = Callable[[str], None]
+
+
+# ------------------------------------------------------------------ the units (module-level: they go to workers)
+def unit_train(campaign: dict[str, Any], index: int, root: str) -> dict[str, Any]:
+    """Train the campaign's ``index``-th chain under ``root`` (``DIR/models/<plant>/<label>``)."""
+    c = Campaign.model_validate(campaign)
+    spec = c.chain[index]
+    return train_chain(spec.chain(tuple(c.settings), quick=_quick(c)), root)
+
+
+def _quick(c: Campaign) -> bool:
+    return c.quick
+
+
+def _key(unit: str) -> str:
+    """A unit's name as a task key."""
+    return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in unit)
+
+
+def _case(c: Campaign, name: str) -> CaseSpec:
+    return next(k for k in c.case if k.name == name)
+
+
+def _tuned(c: Campaign, plant: str, setting: str) -> dict[str, Any]:
+    return {**tuned_tables(plant, setting, c.tuned_path()), **c.reference_values(plant)}
+
+
+def _schedules(case: CaseSpec) -> list[Any] | None:
+    if case.random:
+        return None
+    from lstmac.core.plant import get_plant
+    from lstmac.core.uncertainty import get_uncertainty
+
+    pl = get_plant(case.plant)
+    return [get_uncertainty(case.schedule, pl.state_names, scale=case.scale, m=pl.m)]
+
+
+def _benchmark(c: Campaign, case: CaseSpec, setting: str, kinds: Sequence[str], **kw: Any) -> BenchmarkResult:
+    """``run_benchmark`` on a case's schedules (all of them, or those ``kw`` names)."""
+    base = dict(plant=case.plant, controllers=list(kinds), setting=setting, tuned=_tuned(c, case.plant, setting))
+    if "schedules" in kw:
+        return run_benchmark(**base, duration=case.duration, **kw)
+    if case.random:
+        return run_benchmark(**base, n=case.runs, seed=0, **kw)
+    return run_benchmark(**base, schedules=_schedules(case), schedule_name=case.label, duration=case.duration, **kw)
+
+
+def unit_row(campaign: dict[str, Any], case: str, setting: str, row: str, models: dict[str, list[str]]) -> dict:
+    """One controller (or learned row) on a case's schedules in a setting: its :class:`ControllerRuns`."""
+    c = Campaign.model_validate(campaign)
+    spec = _case(c, case)
+    kind = row.split(" (")[0]
+    res = _benchmark(c, spec, setting, [kind], models=models or None)
+    runs = res.controllers[0]
+    runs.kind = row
+    return runs.to_dict()
+
+
+def _subset_schedules(c: Campaign, spec: CaseSpec, setting: str) -> tuple[list[Any], list[int]]:
+    from lstmac.config.assembly import build
+    from lstmac.core.generator import ScheduleGenerator
+    from lstmac.experiments.benchmark_result import RANDOM_RUN_SEED_BASE
+    from lstmac.experiments.setup import controller_config
+
+    base = build(controller_config(spec.plant, "baseline", setting))
+    schedules = ScheduleGenerator(base.design, base.reference, duration=spec.duration).schedules(
+        spec.runs, seed=0, split="test"
+    )
+    return schedules, [RANDOM_RUN_SEED_BASE + i for i in range(spec.runs)]
+
+
+def unit_pick(campaign: dict[str, Any], case: str, setting: str) -> dict[str, Any]:
+    """The clairvoyant schedule by schedule from the first until ``reference_runs`` of them hold (the
+    generator draws every schedule independently, so the first ones are a random sample): its start can
+    diverge where f is stiff, and such a schedule is passed over, and named."""
+    c = Campaign.model_validate(campaign)
+    spec = _case(c, case)
+    refs = c.references_for(spec.plant, setting)
+    if "clairvoyant" not in refs:
+        return {"idx": list(range(spec.reference_runs)), "skipped": [], "rows": []}
+    schedules, seeds = _subset_schedules(c, spec, setting)
+    idx, skipped, rows = [], [], []
+    for i in range(spec.runs):
+        if len(idx) == spec.reference_runs:
+            break
+        try:
+            one = _benchmark(
+                c,
+                spec,
+                setting,
+                ["clairvoyant"],
+                schedules=[schedules[i]],
+                run_seeds=[seeds[i]],
+                schedule_name="subset",
+            )
+        except ConfigError as exc:
+            skipped.append([i, str(exc).split(":")[0]])
+            continue
+        idx.append(i)
+        rows.append(one.controllers[0].to_dict())
+    return {"idx": idx, "skipped": skipped, "rows": rows}
+
+
+def unit_ref(campaign: dict[str, Any], case: str, setting: str, kind: str, idx: list[int]) -> dict:
+    """A receding-horizon reference on the clairvoyant's schedules of a random case."""
+    c = Campaign.model_validate(campaign)
+    spec = _case(c, case)
+    schedules, seeds = _subset_schedules(c, spec, setting)
+    order = sorted(idx)
+    res = _benchmark(
+        c,
+        spec,
+        setting,
+        [kind],
+        schedules=[schedules[i] for i in order],
+        run_seeds=[seeds[i] for i in order],
+        schedule_name="subset",
+    )
+    return res.controllers[0].to_dict()
+
+
+def unit_sweep(setting: str) -> dict[str, Any]:
+    """The ANN's F = G sweep on paper-test x 1 in a setting."""
+    from lstmac.experiments.gain_sweep import gain_sweep
+
+    return gain_sweep(setting=setting).to_dict()
+
+
+# ------------------------------------------------------------------ the run
+class CampaignRun:
+    """A campaign's units in a run folder, run stage by stage (here, or on a cluster)."""
+
+    def __init__(
+        self, campaign: Campaign, folder: RunFolder, out: Path, *, cluster: Any = None, log: Log | None = None
+    ):
+        self.campaign = campaign
+        self.data = identity(campaign)
+        self.folder = folder
+        self.out = out
+        self.cluster = cluster
+        self.log = log or (lambda _msg: None)
+        self.seconds: dict[str, float] = {}
+
+    def _stage(self, name: str, units: list[tuple[str, Callable[..., Any], tuple[Any, ...]]]) -> dict[str, Any]:
+        """Run the units the folder does not hold yet; every unit's data, by name."""
+        found = {u: self.folder.unit(u) for u, _, _ in units}
+        todo = [(u, fn, args) for u, fn, args in units if found[u] is None]
+        if len(todo) < len(units):
+            self.log(f"{name}: {len(units) - len(todo)} of {len(units)} unit(s) taken back")
+        t0 = time.perf_counter()
+
+        def saved(u: str, data: Any, i: int) -> None:
+            self.folder.save_unit(u, data)
+            found[u] = data
+            self.log(f"{name}: {u} done ({i}/{len(todo)})")
+
+        if self.cluster is not None and len(todo) > 1:
+            count = [0]
+
+            def finished(_n: int, _total: int, key: str, res: Any) -> None:
+                count[0] += 1
+                saved(by_key[key], res, count[0])
+
+            by_key = {_key(u): u for u, _, _ in todo}
+            for fn in dict.fromkeys(fn for _, fn, _ in todo):
+                mine = [(u, a) for u, f, a in todo if f is fn]
+                self.cluster.map(fn, [a for _, a in mine], keys=[_key(u) for u, _ in mine], progress=finished)
+        else:
+            for i, (u, fn, args) in enumerate(todo, 1):
+                saved(u, fn(*args), i)
+        if todo:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        return found
+
+    def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:
+        """Stage 1: every chain; ``{plant: {setting: {label: [model folders]}}}``."""
+        c = self.campaign
+        units = []
+        for i, spec in enumerate(c.chain):
+            label = spec.chain(tuple(c.settings)).label
+            root = self.out / "models" / spec.plant / label.replace(" ", "_").replace("(", "").replace(")", "")
+            units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root))))
+        done = self._stage("train", units)
+        models: dict[str, dict[str, dict[str, list[str]]]] = {}
+        for (u, _, _), spec in zip(units, c.chain):
+            label = u.split("/", 2)[2]
+            for setting, dirs in done[u]["models"].items():
+                models.setdefault(spec.plant, {}).setdefault(setting, {})[label] = dirs
+        return models
+
+    def tables(self, models: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+        """Stages 2 and 3: every row, the clairvoyant's schedules, the sweeps, then mpc on them."""
+        c = self.campaign
+        units: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        for case in c.case:
+            for setting in c.settings:
+                learned = models.get(case.plant, {}).get(setting, {})
+                refs = c.references_for(case.plant, setting)
+                every = [
+                    *c.rows(case.plant),
+                    *(refs if not case.random else [r for r in refs if r in CHEAP_REFERENCES]),
+                ]
+                chains = c.learned_labels(case.plant)
+                for row in every:
+                    unit_models: dict[str, list[str]] = {}
+                    if row in chains:
+                        if row not in learned:
+                            continue  # its chain trains no model of this setting
+                        unit_models = {row.split(" (")[0].split("+")[-1]: learned[row]}
+                    args = (self.data, case.name, setting, row, unit_models)
+                    units.append((f"row/{case.name}/{setting}/{row}", unit_row, args))
+                if case.random and case.reference_runs and any(r not in CHEAP_REFERENCES for r in refs):
+                    units.append((f"pick/{case.name}/{setting}", unit_pick, (self.data, case.name, setting)))
+        if c.sweep is not None:
+            units += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
+        done = self._stage("rows", units)
+        ref_units = []
+        for case in c.case:
+            for setting in c.settings:
+                pick = done.get(f"pick/{case.name}/{setting}")
+                if pick is None:
+                    continue
+                for kind in c.references_for(case.plant, setting):
+                    if kind in HORIZON_REFERENCES:
+                        ref_units.append(
+                            (
+                                f"ref/{case.name}/{setting}/{kind}",
+                                unit_ref,
+                                (self.data, case.name, setting, kind, pick["idx"]),
+                            )
+                        )
+        done.update(self._stage("references", ref_units))
+        return done
+
+    def assemble(self, done: Mapping[str, Any]) -> dict[str, list[Path]]:
+        """Each case's tables from its units (no computation but the table's own bookkeeping), saved."""
+        c = self.campaign
+        written: dict[str, list[Path]] = {}
+        for case in c.case:
+            for setting in c.settings:
+                rows = {
+                    u.rsplit("/", 1)[1]: ControllerRuns.from_dict(d)
+                    for u, d in done.items()
+                    if u.startswith(f"row/{case.name}/{setting}/")
+                }
+                if not rows:
+                    continue
+                order = [k for k in (*c.rows(case.plant), *c.references_for(case.plant, setting)) if k in rows]
+                kinds = [k.split(" (")[0] for k in order]
+                res = _benchmark(c, case, setting, kinds, done={k.split(" (")[0]: rows[k] for k in order})
+                for runs, name in zip(res.controllers, order):
+                    runs.kind = name
+                folder = self.out / case.name
+                folder.mkdir(parents=True, exist_ok=True)
+                path = folder / f"benchmark_{case.plant}_{setting}.json"
+                write_json(path, res.to_dict())
+                written.setdefault(case.name, []).append(path)
+                pick = done.get(f"pick/{case.name}/{setting}")
+                if pick is not None:
+                    sub = self._subset(case, setting, res, pick, done)
+                    (folder / "refs").mkdir(parents=True, exist_ok=True)
+                    path = folder / f"refs_{case.plant}_{setting}.json"
+                    write_json(path, sub.to_dict())
+                    written[case.name].append(path)
+        return written
+
+    def _subset(
+        self, case: CaseSpec, setting: str, res: BenchmarkResult, pick: Mapping[str, Any], done: Mapping[str, Any]
+    ) -> BenchmarkResult:
+        from lstmac.experiments.compare_report import subset_label
+
+        idx = list(pick["idx"])
+        order = list(np.argsort(idx))
+        idx_sorted = [idx[j] for j in order]
+        note = (
+            ""
+            if not pick["skipped"]
+            else (
+                "; passed over, where the clairvoyant's start diverges: "
+                + ", ".join(str(i) for i, _ in pick["skipped"])
+            )
+        )
+        sub = res.subset(idx_sorted, schedule=subset_label(idx_sorted, case.runs, note))
+        for kind in self.campaign.references_for(case.plant, setting):
+            data = done.get(f"ref/{case.name}/{setting}/{kind}")
+            if data is not None:
+                sub.controllers.append(ControllerRuns.from_dict(data))
+        rows = [ControllerRuns.from_dict(r) for r in pick["rows"]]
+        if rows:
+            met = {k: np.concatenate([np.asarray(rows[j].metrics[k]) for j in order]) for k in rows[0].metrics}
+            sub.controllers.append(ControllerRuns("clairvoyant", met, sum(r.seconds for r in rows), rows[0].config))
+        return sub
+
+
+def compare(
+    campaign_path: str | Path,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    cluster: Any = None,
+    log: Log | None = None,
+) -> Path:
+    """Run a campaign file into ``out`` and write ``out/report.md`` (see the module docstring).
+
+    Arguments:
+        campaign_path: the campaign's TOML file.
+        out: its run folder.
+        resume: take back the units a previous (interrupted) run of the same campaign finished.
+        overwrite: replace a folder that holds another run.
+        cluster: an open :class:`lstmac.experiments.cluster.Cluster` for the units, or None (here).
+        log: called with a line per finished unit.
+
+    Returns:
+        The report's path.
+    """
+    from lstmac.experiments.compare_report import render
+
+    campaign, digest = load_campaign(campaign_path)
+    out = Path(out)
+    t0 = time.perf_counter()
+    with RunFolder(
+        out, command="compare", identity=identity(campaign), resume=resume, overwrite=overwrite, outputs=COMPARE_OUTPUTS
+    ) as folder:
+        run = CampaignRun(campaign, folder, out, cluster=cluster, log=log)
+        models = run.train()
+        done = run.tables(models)
+        written = run.assemble(done)
+        sweeps = {u.split("/", 1)[1]: d for u, d in done.items() if u.startswith("sweep/")}
+        timings = dict(folder.unit("timings") or {})
+        for k, v in run.seconds.items():
+            timings[k] = timings.get(k, 0.0) + v
+        folder.save_unit("timings", timings)
+        report = render(campaign, out, campaign_file=str(campaign_path), digest=digest, sweeps=sweeps, timings=timings)
+        meta = out / "run.json"
+        write_json(
+            meta,
+            run_metadata(
+                seed=0, campaign=str(campaign_path), sha256=digest, models=models, seconds=time.perf_counter() - t0
+            ),
+        )
+        files = [report, meta, *(p for paths in written.values() for p in paths)]
+        files += [
+            p for p in out.rglob("*") if p.is_file() and p.suffix in (".png", ".csv", ".md") and "models" not in p.parts
+        ]
+        folder.finish(files)
+    return report

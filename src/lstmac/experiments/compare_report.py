@@ -1,0 +1,289 @@
+"""A campaign's report (``DIR/report.md``), rendered from its saved tables: no computation here.
+
+The sections: the gap each setting leaves (the best peer and the best learned row against
+``mpc-measured``, per run), per plant and setting every controller on its largest fixed schedule and
+on its Monte Carlo schedules (read against the references), the ANN's high-gain sweep, each case's
+compact table, and the wall time per stage.  The page names the campaign file and its SHA-256.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from lstmac.config.settings import SETTINGS
+from lstmac.experiments.benchmark import BenchmarkResult, fmt, save_benchmark
+from lstmac.experiments.campaign import Campaign
+from lstmac.experiments.common import markdown_table
+from lstmac.store.io import atomic_write_text
+
+__all__ = ["render", "results", "compact_table", "headline", "gap_table", "subset_label"]
+
+
+def subset_label(idx: list[int], runs: int, note: str = "") -> str:
+    """The references' subset of the Monte Carlo schedules, described."""
+    return (
+        f"the first {len(idx)} of the {runs} random schedules (each drawn independently by the generator: a "
+        f"random sample; indices {', '.join(map(str, idx))}{note})"
+    )
+
+
+def results(folder: Path, stem: str = "benchmark") -> dict[str, BenchmarkResult]:
+    """A case folder's saved tables, by setting (``stem``: ``benchmark`` or ``refs``)."""
+    per = {}
+    for f in sorted(folder.glob(f"{stem}_*.json")):
+        res = BenchmarkResult.from_dict(json.loads(f.read_text()))
+        per[res.setting] = res
+    return {s: per[s] for s in SETTINGS if s in per}
+
+
+def _learned(name: str) -> bool:
+    return "+" in name
+
+
+def compact_table(tables: list[BenchmarkResult]) -> list[str]:
+    """One row per controller: median peak error [x mpc-measured, x mpc, or x the canceller], median
+    peak |du/dt| and the diverged runs, per setting."""
+    names = list(dict.fromkeys(c.kind for r in tables for c in r.controllers))
+    header = ["controller"]
+    for r in tables:
+        ref = next(
+            label
+            for name, label in (("mpc-measured", "measured"), ("mpc", "mpc"), ("oracle", "oracle"))
+            if r.get(name) is not None or name == "oracle"
+        )
+        header.append(
+            f"{r.setting}: peak e_{r.output} ({r.units['y']}) [x {ref}] @ peak du/dt ({r.units['u']}/s), diverged"
+        )
+    rows = []
+    for name in names:
+        row = [f"`{name}`"]
+        for r in tables:
+            srow = next((x for x in r.summary() if x["controller"] == name), None)
+            if srow is None:
+                row.append("")
+                continue
+            ratio = srow.get("peak_e_y_x_measured", srow.get("peak_e_y_x_mpc", srow.get("peak_e_y_x_oracle")))
+            row.append(
+                f"{fmt(srow['peak_e_y_median'])}"
+                + (f" [{fmt(ratio, 2)}]" if ratio is not None else "")
+                + f" @ {fmt(srow['peak_dudt_median'], 1)}, {srow['diverged']}/{srow['runs']}"
+            )
+        rows.append(row)
+    return markdown_table(header, rows)
+
+
+def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_name: str) -> list[str]:
+    """One plant in one setting, one row per controller: its largest fixed schedule read against mpc, the
+    Monte Carlo medians (and 90th percentiles) read against the canceller, and the references' subset
+    read against mpc and the clairvoyant; ordered by the Monte Carlo median peak error."""
+    large = results(out / large_case).get(setting)
+    mc = results(out / mc_case).get(setting)
+    sub = results(out / mc_case, "refs").get(setting)
+    if large is None or mc is None:
+        return []
+
+    def rows_of(res: BenchmarkResult | None) -> dict[str, dict]:
+        return {} if res is None else {r["controller"]: r for r in res.summary()}
+
+    L, M, S = rows_of(large), rows_of(mc), rows_of(sub)
+    names = list(dict.fromkeys(list(L) + list(S)))
+    names.sort(key=lambda k: (M[k]["peak_e_y_median"] if k in M else math.inf, k))
+
+    def ratio(r: dict, key: str, *refs: str) -> str:
+        xs = [r.get(f"{key}_x_{ref}") for ref in refs]
+        return "" if all(x is None for x in xs) else " [" + ", ".join(fmt(x, 2) for x in xs) + "]"
+
+    def spread(r: dict, key: str) -> str:
+        return "" if f"{key}_seed_min" not in r else f" ({fmt(r[key + '_seed_min'])}-{fmt(r[key + '_seed_max'])})"
+
+    header = [
+        "controller",
+        f"{large_name}: peak [x measured, x mpc] (seeds)",
+        "RMS [x measured, x mpc]",
+        "TV u",
+        f"Monte Carlo ({mc.n}): peak median / p90 [x oracle]",
+        "RMS median / p90 [x oracle]",
+        "TV u",
+        "diverged",
+        f"subset ({sub.n if sub else 0}): peak [x measured, x mpc, x clairvoyant]",
+        "RMS [x measured, x mpc, x clairvoyant]",
+    ]
+    rows = []
+    for k in names:
+        a, b, c = L.get(k), M.get(k), S.get(k)
+        row = [f"`{k}`"]
+        row += (
+            ["", "", ""]
+            if a is None
+            else [
+                fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
+                fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "measured", "mpc"),
+                fmt(a["tv_u_median"], 0),
+            ]
+        )
+        row += (
+            ["", "", "", ""]
+            if b is None
+            else [
+                f"{fmt(b['peak_e_y_median'])} / {fmt(b['peak_e_y_p90'])}" + ratio(b, "peak_e_y", "oracle"),
+                f"{fmt(b['rms_e_y_median'])} / {fmt(b['rms_e_y_p90'])}" + ratio(b, "rms_e_y", "oracle"),
+                fmt(b["tv_u_median"], 0),
+                f"{b['diverged']}/{b['runs']}",
+            ]
+        )
+        row += (
+            ["", ""]
+            if c is None
+            else [
+                fmt(c["peak_e_y_median"]) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
+                fmt(c["rms_e_y_median"]) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant"),
+            ]
+        )
+        rows.append(row)
+    return markdown_table(header, rows)
+
+
+def gap_table(out: Path, cases: list[str]) -> list[str]:
+    """Per case and setting with ``mpc-measured``: the best peer's per-run ratios to it (median / p90 of
+    peak and RMS e_y; :meth:`BenchmarkResult.gap`), and the best learned row's."""
+    rows = []
+    for case in cases:
+        for setting in SETTINGS:
+            res = results(out / case, "refs").get(setting) or results(out / case).get(setting)
+            gap = [] if res is None else res.gap("mpc-measured")
+            if not gap:
+                continue
+            peers = [g for g in gap if not _learned(g["controller"])]
+            learned = [g for g in gap if _learned(g["controller"])]
+
+            def cell(g: dict | None) -> list[str]:
+                if g is None:
+                    return ["", "", ""]
+                return [
+                    f"`{g['controller']}`",
+                    f"{fmt(g['peak_ratio_median'], 3)} / {fmt(g['peak_ratio_p90'], 3)}",
+                    f"{fmt(g['rms_ratio_median'], 3)} / {fmt(g['rms_ratio_p90'], 3)}",
+                ]
+
+            rows.append(
+                [case, setting, str(res.n), *cell(peers[0] if peers else None), *cell(learned[0] if learned else None)]
+            )
+    if not rows:
+        return []
+    return markdown_table(
+        [
+            "case",
+            "setting",
+            "runs",
+            "best peer",
+            "peak x measured: median / p90",
+            "RMS x measured: median / p90",
+            "best learned row",
+            "peak x measured: median / p90",
+            "RMS x measured: median / p90",
+        ],
+        rows,
+    )
+
+
+def render(
+    campaign: Campaign,
+    out: Path,
+    *,
+    campaign_file: str,
+    digest: str,
+    sweeps: Mapping[str, Any] | None = None,
+    timings: Mapping[str, float] | None = None,
+) -> Path:
+    """``out/report.md`` (and each case's files and figures) from the saved tables."""
+    from lstmac.experiments.gain_sweep import GainSweep
+
+    lines = [
+        f"# {campaign.title}",
+        "",
+        f"Campaign `{campaign_file}` (SHA-256 `{digest}`); `lstmac compare {campaign_file} --out DIR` makes this page.",
+        "",
+    ]
+    if campaign.chain:
+        seeds = sorted({s for c in campaign.chain for s in c.seeds})
+        lines += [
+            "Learned rows: the median over the models of the training seeds "
+            f"{', '.join(map(str, seeds))}, each trained in the setting it runs in (the training chain: ideal, "
+            "then limits warm-started from the ideal model of its seed, then real warm-started from the limits "
+            "model; `lstmac.experiments.chain`).",
+            "",
+        ]
+    else:
+        lines += ["No learned rows: this campaign trains no compensator.", ""]
+    if campaign.references:
+        lines += [
+            "References: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
+            "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
+            f"(receding horizon {campaign.mpc_horizon:g} s with a perfect model told at once: the bound on the "
+            "information), `mpc-measured` (the same told one sample late: the measured limit, the limit a "
+            "controller can reach; `x measured`) and `clairvoyant` (the best input sequence knowing f and r over "
+            'the whole run; RMS objective). The real setting samples every controller once per step (`sampling = "step"`), '
+            "the ideal and limits settings at every solver stage.",
+            "",
+        ]
+    names = [c.name for c in campaign.case]
+    gaps = gap_table(out, names)
+    if gaps:
+        lines += [
+            "## The gap each setting leaves: the best peer against the measured limit",
+            "",
+            "Per run, the ratio of a controller's peak (and RMS) e_y to `mpc-measured`'s on the same schedule "
+            "and run seed; its median and 90th percentile over the runs (the Monte Carlo cases: the "
+            "references' subset). The best peer is the one of the lowest median peak ratio; the best learned "
+            "row beside it where there is one.",
+            "",
+            *gaps,
+            "",
+        ]
+    for plant in dict.fromkeys(c.plant for c in campaign.case):
+        fixed = [c for c in campaign.case if c.plant == plant and not c.random]
+        mc = [c for c in campaign.case if c.plant == plant and c.random]
+        if not fixed or not mc:
+            continue
+        large = max(fixed, key=lambda c: c.scale)
+        for setting in ("limits", "real"):
+            table = headline(out, setting, large_case=large.name, mc_case=mc[0].name, large_name=large.label)
+            if table:
+                lines += [
+                    f"## {plant} in the {setting} setting, every controller (peak and RMS e_y, total variation of u; "
+                    f"0-{large.duration:g} s on {large.label})",
+                    "",
+                    *table,
+                    "",
+                ]
+    for setting, sw in (sweeps or {}).items():
+        gs = GainSweep(sw["rates"], sw["rows"], sw["setting"], sw["schedule"], sw["oscillation_threshold"])
+        lines += [f"## ANN high-gain sweep ({setting})", "", gs.to_markdown(), ""]
+    for case in campaign.case:
+        for stem, what in (("benchmark", ""), ("refs", " with the references")):
+            per = results(out / case.name, stem)
+            if not per:
+                continue
+            ordered = list(per.values())
+            sub = out / case.name / ("refs" if stem == "refs" else "")
+            save_benchmark(ordered, sub, run_json=False)
+            lines += [f"## {case.name}{what}: {ordered[0].plant}, {ordered[0].schedule}", ""]
+            lines += compact_table(ordered) + [""]
+            for res in ordered:
+                secs = sum(c.seconds for c in res.controllers)
+                lines += [
+                    f"### {res.setting} ({res.n} run(s) per controller, {secs:.0f} s)",
+                    "",
+                    res.table_markdown(),
+                    "",
+                ]
+    if timings:
+        lines += ["## Wall time", "", "| stage | seconds |", "| --- | --- |"]
+        lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()] + [""]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path

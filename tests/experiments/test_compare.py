@@ -1,0 +1,106 @@
+"""``lstmac compare``: campaign files checked before any work, and a campaign killed mid-run and resumed
+gives the tables of an uninterrupted run."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lstmac import ConfigError
+from lstmac.experiments.campaign import load_campaign
+
+ROOT = Path(__file__).resolve().parents[2]
+
+TINY = """
+title = "tiny"
+settings = ["limits"]
+peers = ["baseline", "ann"]
+references = ["oracle", "mpc-measured"]
+[[case]]
+name = "rand"
+plant = "b747"
+schedule = "random"
+runs = 2
+reference_runs = 1
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "campaign.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (('peers = ["baseline", "ann"]', 'peers = ["baseline", "bogus"]'), "unknown peers ['bogus']"),
+        (('peers = ["baseline", "ann"]', 'peers = ["baseline", "mpc"]'), "unknown peers ['mpc']"),
+        (('references = ["oracle", "mpc-measured"]', 'references = ["ann"]'), "unknown references ['ann']"),
+        (("reference_runs = 1", "reference_runs = 3"), "reference_runs 3 exceeds its 2 runs"),
+        (('plant = "b747"', 'plant = "b777"'), "unknown plant 'b777'"),
+        (('settings = ["limits"]', 'settings = ["limits", "limits"]'), "settings repeat a name"),
+        (("runs = 2", "runs = 0"), "runs"),
+        (('title = "tiny"', 'title = "tiny"\nbogus = 1'), "bogus"),
+        (("reference_runs = 1", 'reference_runs = 1\n[[chain]]\nmethod = "differentiable"'), "needs its episodes"),
+        (("reference_runs = 1", 'reference_runs = 1\n[[chain]]\nbase = "pid"'), "unknown base law 'pid'"),
+        (('title = "tiny"', 'title = "tiny"\ntuned = "nowhere.toml"'), "the tuned file nowhere.toml does not exist"),
+    ],
+)
+def test_a_bad_campaign_is_refused_naming_the_problem(tmp_path: Path, change: tuple[str, str], words: str) -> None:
+    path = _write(tmp_path, TINY.replace(*change))
+    with pytest.raises(ConfigError, match="campaign file") as err:
+        load_campaign(path)
+    assert words in str(err.value)
+
+
+def test_a_malformed_campaign_file_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="malformed campaign file"):
+        load_campaign(_write(tmp_path, "title = ["))
+    with pytest.raises(ConfigError, match="cannot read campaign file"):
+        load_campaign(tmp_path / "none.toml")
+
+
+def test_the_projects_campaigns_are_valid_and_name_their_rows() -> None:
+    for path in sorted((ROOT / "campaigns").glob("*.toml")):
+        campaign, digest = load_campaign(path)
+        assert len(digest) == 64
+        for case in campaign.case:
+            rows = campaign.rows(case.plant)
+            assert rows[: len(campaign.peers[:2])] == campaign.peers[:2]
+            assert set(campaign.learned_labels(case.plant)) <= set(rows)
+
+
+def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "LSTMAC_FAULT"}
+    if fault:
+        env["LSTMAC_FAULT"] = fault
+    cmd = [sys.executable, "-c", "from lstmac.cli import main; raise SystemExit(main())", "compare",
+           str(tmp_path / "campaign.toml"), "--out", str(out), "--quiet", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+
+
+def _tables(out: Path) -> dict[str, str]:
+    return {p.relative_to(out).as_posix(): p.read_text() for p in sorted(out.rglob("*_b747_limits.*"))
+            if p.suffix in (".csv", ".md")}
+
+
+@pytest.mark.slow
+def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrupted_run(tmp_path: Path) -> None:
+    _write(tmp_path, TINY)
+    whole = _compare(tmp_path, tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr
+    killed = _compare(tmp_path, tmp_path / "cut", fault="unit-saved:2")  # SIGKILL after the second unit
+    assert killed.returncode == -9, killed.stderr
+    refused = _compare(tmp_path, tmp_path / "cut")
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    resumed = _compare(tmp_path, tmp_path / "cut", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    a, b = _tables(tmp_path / "whole"), _tables(tmp_path / "cut")
+    assert a and a == b
+    report = (tmp_path / "cut" / "report.md").read_text()
+    assert "SHA-256" in report and "mpc-measured" in report
