@@ -79,14 +79,26 @@ def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) ->
     env = {k: v for k, v in os.environ.items() if k != "LSTMAC_FAULT"}
     if fault:
         env["LSTMAC_FAULT"] = fault
-    cmd = [sys.executable, "-c", "from lstmac.cli import main; raise SystemExit(main())", "compare",
-           str(tmp_path / "campaign.toml"), "--out", str(out), "--quiet", *args]
+    cmd = [
+        sys.executable,
+        "-c",
+        "from lstmac.cli import main; raise SystemExit(main())",
+        "compare",
+        str(tmp_path / "campaign.toml"),
+        "--out",
+        str(out),
+        "--quiet",
+        *args,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
 
 
 def _tables(out: Path) -> dict[str, str]:
-    return {p.relative_to(out).as_posix(): p.read_text() for p in sorted(out.rglob("*_b747_limits.*"))
-            if p.suffix in (".csv", ".md")}
+    return {
+        p.relative_to(out).as_posix(): p.read_text()
+        for p in sorted(out.rglob("*_b747_limits.*"))
+        if p.suffix in (".csv", ".md")
+    }
 
 
 @pytest.mark.slow

@@ -77,11 +77,12 @@ def test_model_folder_of_format_1_still_loads(tmp_path, b747_design):
         "hidden_size": 8,
         "output_size": 1,
     }
-    old = {k: v for k, v in meta.items() if k != "network"} | {"format": 1, "kind": "lstm"}  # what lstmac 0.1 wrote
-    (folder / "model.json").write_text(json.dumps(old))
     loaded = L.load_model(folder, design=b747_design, dt=0.01)
     assert isinstance(loaded.component.net, L.LSTMNet)
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(loaded.component.net), jax.tree.leaves(net)))
+    (folder / "model.json").write_text(json.dumps(meta | {"format": 1}))
+    with pytest.raises(L.CheckpointError, match="format"):
+        L.load_model(folder)
     (folder / "model.json").write_text(json.dumps(meta | {"network": {"kind": "transformer"}}))
     with pytest.raises(L.CheckpointError, match="unknown network"):
         L.load_model(folder)

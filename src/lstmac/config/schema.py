@@ -4,7 +4,7 @@ A config file can set everything the command-line flags set, and more; flags
 override the file.  Unknown keys are errors (so typos do not pass silently), and no value
 is coerced into a type it does not have (:class:`lstmac._strict.StrictModel`).
 All values are SI (radians).  Defaults are the paper's values where the paper gives them
-(as fixed by SPEC.md), and lstmac's documented choices elsewhere; each field's description
+(as docs/method.md fixes them), and lstmac's documented choices elsewhere; each field's description
 says which.  The defaults live only in the pydantic models (here, beside each controller
 in lstmac.controllers, and lstmac.config.training.TrainConfig); the preset TOML files hold only
 what differs from them.
@@ -74,7 +74,7 @@ class LimitsConfig(_Model):
 class PlantConfig(_Model):
     preset: str | None = Field(
         "b747",
-        description="plant preset: b747 (default, SPEC section 2) or wing-rock "
+        description="plant preset: b747 (default, docs/method.md section 2) or wing-rock "
         "(docs/wing_rock.md); set to null to give matrices",
     )
     A_p: Matrix | None = Field(None, description="state matrix (n_p x n_p)")

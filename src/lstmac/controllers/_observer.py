@@ -2,7 +2,7 @@
 step, the actuator position over the last step, and the one-step residual.
 
 **The nominal plant over a step.**  With the input ``a`` and the command ``r`` held over
-``[t_(k-1), t_k]`` the augmented plant of SPEC section 1, ``x' = A x + B (a + f) + B_m r``, gives
+``[t_(k-1), t_k]`` the augmented plant of docs/method.md section 1, ``x' = A x + B (a + f) + B_m r``, gives
 exactly (a zero-order hold; :func:`zoh`, the exponential of the block matrix ``[[A, B], [0, 0]] dt``)
 
     x_k = Phi x_(k-1) + Gamma (a_(k-1) + f) + Gamma_m r_(k-1),

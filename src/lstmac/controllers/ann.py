@@ -1,4 +1,4 @@
-"""Adaptive two-layer neural network (paper eqs 14-17, SPEC section 1).
+"""Adaptive two-layer neural network (paper eqs 14-17, docs/method.md section 1).
 
 With the bias terms kept explicit:
 
@@ -40,7 +40,7 @@ MAX_BOUND = 1e100
 
 
 class ANNConfig(StrictModel):
-    """Settings of the adaptive NN (``[controller.ann]``); every default is the paper's (SPEC section 2)."""
+    """Settings of the adaptive NN (``[controller.ann]``); every default is the paper's (docs/method.md section 2)."""
 
     n_hidden: int = Field(
         4, ge=1, le=MAX_HIDDEN, description=f"hidden neurons n_h (default 4, paper; at most {MAX_HIDDEN})"

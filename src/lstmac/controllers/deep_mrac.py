@@ -4,7 +4,7 @@ time scale.
 
 Joshi and Chowdhary, "Deep Model Reference Adaptive Control", IEEE CDC 2019 (arXiv 1909.08602);
 Joshi, Virdi and Chowdhary, "Asynchronous deep model reference adaptive control", CoRL 2020.
-The baseline LQR and the reference model are those of SPEC section 1.  The uncertainty model is
+The baseline LQR and the reference model are those of docs/method.md section 1.  The uncertainty model is
 a network whose last layer is the MRAC weight matrix W:
 
     h_0 = s x_p,   h_l = tanh(A_l h_(l-1) + b_l)  (l = 1..L),   phi(x_p; theta) = [h_L; 1]   (n_phi)

@@ -1,7 +1,7 @@
 """L1 adaptive control with the piecewise-constant adaptation law (kind ``l1``).
 
 Hovakimyan and Cao, *L1 Adaptive Control Theory*, SIAM 2010, sec. 3.3 (the
-piecewise-constant law), on top of the baseline LQR and the reference model of SPEC
+piecewise-constant law), on top of the baseline LQR and the reference model of docs/method.md
 section 1.  With ``u = u_bl + u_l1`` the plant is ``x' = A_m x + B (u_l1 + f) + B_m r``, and
 
     state predictor   x_hat' = A_m x_hat + B u_l1 + sigma_hat + B_m r

@@ -25,7 +25,7 @@ the update that cancels the cross term ``-2 e^T P B Phi' theta_tilde`` is
 
     theta' = Proj(theta, Gamma Phi'^T B^T P e),     Phi' = d f_hat / d theta    (m x p)
 
-the same sign as the ANN's ``W' = F sb e^T P B`` and MRAC's ``Gamma Phi e^T P B`` (SPEC
+the same sign as the ANN's ``W' = F sb e^T P B`` and MRAC's ``Gamma Phi e^T P B`` (docs/method.md
 section 1).  ``Phi'^T (B^T P e)`` is one reverse-mode product (``jax.vjp``) of the
 network output, never the full Jacobian.  ``Proj`` is the smooth projection of
 :func:`lstmac.controllers.mrac.projection` applied to theta as one column: it keeps

@@ -2,7 +2,7 @@
 
 For the matched uncertainty ``f(x_p) ~ Theta^T Phi(x_p)`` (Lavretsky and Wise, *Robust and
 Adaptive Control*, Springer 2013, ch. 9 and 11; the direct MRAC law with the baseline LQR
-and the reference model of SPEC section 1):
+and the reference model of docs/method.md section 1):
 
     Phi      = [x_p; 1; chosen nonlinear features of x_p]          (n_phi)
     u_mrac   = -Theta_hat^T Phi,     f_hat_mrac = Theta_hat^T Phi   (m)

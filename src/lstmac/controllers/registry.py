@@ -68,14 +68,14 @@ def register(cls: type[Component]) -> type[Component]:
     """Register a component class under ``cls.kind`` (usable as a class decorator).
 
     The class needs ``kind``, ``Config`` (a pydantic model: its ``[controller.<kind>]`` table)
-    and ``from_config``.  A class of lstmac 0.1 that names its model ``Settings`` is accepted.
+    and ``from_config``.
     """
     if not isinstance(cls, type) or not issubclass(cls, Component):
         raise ConfigError(f"register() takes a Component subclass, got {cls!r}")
     kind = getattr(cls, "kind", "")
     if not isinstance(kind, str) or not kind or "+" in kind or kind == BASELINE or kind != kind.strip():
         raise ConfigError(f"{cls.__name__} needs a kind name without '+' (and not {BASELINE!r}), got {kind!r}")
-    model = getattr(cls, "Config", None) or getattr(cls, "Settings", None)
+    model = getattr(cls, "Config", None)
     if not (isinstance(model, type) and issubclass(model, BaseModel)):
         raise ConfigError(f"{cls.__name__}.Config must be a pydantic model")
     cls.Config = model

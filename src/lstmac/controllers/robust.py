@@ -1,4 +1,4 @@
-"""Robustifying term v (paper eq 20, SPEC section 1).
+"""Robustifying term v (paper eq 20, docs/method.md section 1).
 
     v = -(B^T P e / |B^T P e|) k_z |e| (|Z_hat|_F + Z_M),    v = 0 where B^T P e = 0,
     Z_hat = blockdiag(W_hat, V_hat),  Z_M = sqrt(W_M^2 + V_M^2).

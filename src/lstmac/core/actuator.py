@@ -20,7 +20,7 @@ moves faster than R, and with infinite limits the model is exactly the ideal
 actuator.  The sign of rate saturation (+1, -1, 0) and of magnitude saturation
 are recorded at every step; the rate-informed LSTM reads the former.
 
-The rate flag means that the rate clip binds (SPEC section 3): the applied input moved
+The rate flag means that the rate clip binds (docs/method.md section 3): the applied input moved
 by the full ``R dt``, inside the magnitude limits.  An input held at a magnitude limit
 while the command lies beyond it is magnitude-saturated, not rate-saturated.
 

@@ -1,6 +1,6 @@
 """Integral augmentation, LQR baseline, reference model and Lyapunov matrix.
 
-SPEC section 1 (paper eqs 3-7, 16), with the sign convention fixed by SPEC:
+docs/method.md section 1 (paper eqs 3-7, 16), with the sign convention of docs/method.md:
 
     x = [x_p; x_e],  x_e' = r - y
     A = [[A_p, 0], [-C_p^T, 0]],  B = [B_p; 0],  B_m = [0; +I],  C = [C_p; 0]
@@ -30,7 +30,7 @@ _RESIDUAL_TOL = 1e-6
 
 
 def augment(plant: LinearPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Integral augmentation of SPEC section 1.
+    """Integral augmentation of docs/method.md section 1.
 
     Returns:
         ``(A, B, B_m, C)`` with shapes (n, n), (n, m), (n, s), (n, s), n = n_p + s.
@@ -160,7 +160,7 @@ class ClosedLoopDesign:
 
     Attributes:
         plant: the plant.
-        A, B, B_m, C: augmented matrices (SPEC section 1).
+        A, B, B_m, C: augmented matrices (docs/method.md section 1).
         K: baseline gain (m, n).
         A_m: reference-model matrix ``A - B K``.
         P: Lyapunov matrix, ``A_m^T P + P A_m = -Q``.

@@ -1,7 +1,7 @@
 """Reference commands r(t) for the outputs y = C_p^T x_p.
 
 The paper does not state r(t); its Figs 4, 7 and 11 show a 0.1 rad/s step on
-the pitch rate at t = 1 s, which is the default (SPEC section 2).
+the pitch rate at t = 1 s, which is the default (docs/method.md section 2).
 
 Every command is an equinox module with ``__call__(t, t_mid=None) -> (s,)`` and
 an ``amplitude`` (s,), the size used for the 2 % settling band of the metrics.

@@ -3,7 +3,7 @@
 A component declares the *role* of each signal it emits (:class:`Role`):
 
 * ``CONTROL``: a contribution to the commanded input; the loop computes
-  ``u_cmd = u_bl + (sum of every CONTROL signal)`` (SPEC eq 13), whatever its name;
+  ``u_cmd = u_bl + (sum of every CONTROL signal)`` (paper eq 13), whatever its name;
 * ``ESTIMATE``: an estimate of the matched uncertainty f; the loop records their sum as
   ``f_hat`` (so ``f_tilde = f - f_hat`` is defined for every controller);
 * ``INTERNAL``: recorded only (weights, gates, ...).

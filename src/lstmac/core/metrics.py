@@ -1,4 +1,4 @@
-"""Metrics of SPEC section 4, computed from recorded signals (NumPy / SciPy, host side).
+"""Metrics of docs/method.md section 4, computed from recorded signals (NumPy / SciPy, host side).
 
 Per run and per time window:
 

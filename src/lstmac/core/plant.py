@@ -1,4 +1,4 @@
-"""Linear MIMO plants with a matched uncertainty (SPEC section 1, paper eq 1).
+"""Linear MIMO plants with a matched uncertainty (docs/method.md section 1, paper eq 1).
 
     x_p' = A_p x_p + B_p (u + f(x_p, t)),    y = C_p^T x_p
 
@@ -393,7 +393,7 @@ def as_plant(plant: Any) -> LinearPlant:
 
 
 def b747() -> LinearPlant:
-    """B-747 short-period pitch dynamics at 274 m/s, 6000 m (paper eq 43, SPEC section 2).
+    """B-747 short-period pitch dynamics at 274 m/s, 6000 m (paper eq 43, docs/method.md section 2).
 
     States: angle of attack ``alpha`` (rad) and pitch rate ``q`` (rad/s); input:
     elevator deflection (rad); output: pitch rate.  Elevator limits +17/-23 deg

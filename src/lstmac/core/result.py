@@ -24,16 +24,6 @@ __all__ = ["SimulationResult", "BatchResult", "OUTPUTS_MANIFEST"]
 
 #: The list of files a save wrote into its folder.
 OUTPUTS_MANIFEST = "outputs.json"
-#: What a save of lstmac 0.1 wrote (folders without a manifest).
-_LEGACY_OUTPUTS = {
-    "metrics.json",
-    "trajectory.csv",
-    "config.toml",
-    "run.json",
-    "tracking.png",
-    "errors.png",
-    "controls.png",
-}
 
 
 def _previous_outputs(out: Path) -> set[str]:
@@ -45,8 +35,6 @@ def _previous_outputs(out: Path) -> set[str]:
         except (OSError, ValueError, AttributeError):
             files = []
         return {f for f in files if isinstance(f, str) and f == Path(f).name and not f.startswith(".")}
-    if (out / "run.json").exists() and (out / "metrics.json").exists():
-        return {f for f in _LEGACY_OUTPUTS if (out / f).exists()}
     return set()
 
 
@@ -116,7 +104,7 @@ class SimulationResult:
         band: float = 0.02,
         cutoff_hz: float | None = None,
     ) -> dict[str, Any]:
-        """Metrics of SPEC section 4 (see :mod:`lstmac.core.metrics`).
+        """Metrics of docs/method.md section 4 (see :mod:`lstmac.core.metrics`).
 
         The top level holds the whole-run values (``rms_e_alpha``, ``peak_e_q``...,
         SI units); ``windows`` maps ``"t0-t1"`` to the same metrics over each window.

@@ -1,6 +1,6 @@
 """The closed-loop simulator: one jitted ``lax.scan`` over fixed steps, batched with ``vmap``.
 
-Closed loop (SPEC section 1):
+Closed loop (docs/method.md section 1):
 
     x' = A x + B_m r + B (u + f),    x_m' = A_m x_m + B_m r,    e = x - x_m
     u_cmd = u_bl + (sum of every CONTROL signal of the components),   u_bl = -K x   (eq 13)

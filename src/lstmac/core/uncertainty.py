@@ -5,10 +5,10 @@ active on ``[start, end)``, times a global ``scale``.  The last segment stays
 active after its end.  Segment functions take ``(x_p, t)`` and return ``(m,)``;
 they must be jnp-traceable.
 
-Presets (SPEC section 2): ``paper-train`` (eq 38, 60 s), ``paper-test`` (eq 40,
+Presets (docs/method.md section 2): ``paper-train`` (eq 38, 60 s), ``paper-test`` (eq 40,
 110 s) and ``none``; for the ``wing-rock`` plant, ``wing-rock-train`` (60 s) and
 ``wing-rock-test`` (110 s), sudden changes of the wing-rock coefficients W
-(docs/wing_rock.md).  The paper's defective pieces are read as SPEC fixes them:
+(docs/wing_rock.md).  The paper's defective pieces are read as docs/method.md fixes them:
 
 * f_train on [45, 55) is ``-x1 x2 (2 tan(2 x1 x2) + x2^2)`` (balanced brackets);
 * f_test on [60, 67) is ``0.1 |x2|^x1`` as written (the simulator stops with a
@@ -331,7 +331,7 @@ class Uncertainty:
 
 
 # --------------------------------------------------------------------- presets
-# Paper eq 38 (f_train, 60 s), with SPEC's reading of the [45, 55) piece.
+# Paper eq 38 (f_train, 60 s), with docs/method.md's reading of the [45, 55) piece.
 PAPER_TRAIN: tuple[tuple[float, float, str], ...] = (
     (0, 5, "0.1*x1*x2"),
     (5, 10, "exp(x2)"),

@@ -77,7 +77,7 @@ class ControllerRuns:
             str(data["kind"]),
             {k: floats(v) for k, v in data["metrics"].items()},
             float(data["seconds"]),
-            dict(data.get("config") or data.get("settings") or {}),
+            dict(data.get("config") or {}),
             list(mem.get("labels", [])),
             None if not mem else np.asarray(mem["index"], dtype=int),
         )
@@ -281,7 +281,7 @@ class BenchmarkResult:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BenchmarkResult:
         """A result back from its :meth:`to_dict` (benchmark_*.json), to render it again."""
-        configs = data.get("config") or data.get("settings") or {}  # "settings" before lstmac 0.1's issue 17
+        configs = data.get("config") or {}
         members = data.get("members") or {}
         runs = [
             ControllerRuns(

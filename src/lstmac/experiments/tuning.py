@@ -84,7 +84,7 @@ __all__ = [
     "TUNE_OUTPUTS",
 ]
 
-#: trials per searched dimension when no trial count is given (issue 18: at least 30 per dimension).
+#: trials per searched dimension when no trial count is given (at least 30 per dimension).
 TRIALS_PER_DIMENSION = 30
 
 

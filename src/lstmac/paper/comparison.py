@@ -2,7 +2,7 @@
 
 :func:`paper_comparison` turns an :class:`~lstmac.paper.evaluation.Evaluation` and the training
 run into a :class:`PaperComparison`: the median / worst / per-seed tables with the
-improvement ratios, the targets of issue 3, the per-segment check over 0-110 s, the
+improvement ratios, the reproduction's targets, the per-segment check over 0-110 s, the
 oscillation counts and the training summary.  Its ``to_markdown`` writes the report
 sections, ``plot`` Figs 4-9 and the learning curves, ``to_dict`` comparison.json.
 """
@@ -38,7 +38,7 @@ __all__ = [
     "METRIC_NAMES",
 ]
 
-# What issue 3 asks of the large test over 0-60 s (median over seeds / worst seed).
+# The reproduction's targets on the large test over 0-60 s (median over seeds / worst seed).
 TARGETS = {
     "peak_e_q_deg": {"improvement": 0.65, "worst_max": 0.55},
     "rms_e_q_deg": {"improvement": 0.85},
@@ -101,7 +101,7 @@ class RunSetup:
 
 
 def check_targets(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The issue-3 targets on the large test over 0-60 s, with pass/fail."""
+    """The reproduction's targets on the large test over 0-60 s, with pass/fail."""
     rows = summary["large"]["0-60"]
     out = []
     for key, tgt in TARGETS.items():

@@ -1,10 +1,10 @@
-"""Evaluation of trained LSTMs on f_test (paper Section IV, SPEC section 3).
+"""Evaluation of trained LSTMs on f_test (paper Section IV, docs/method.md section 3).
 
 For each scale (small 0.1, large 1.0) the closed loop runs 110 s with the ANN only
 and with the ANN + each trained LSTM, from the same ANN initial weights; on request
 also with the perfect-knowledge canceller (:class:`~lstmac.controllers.Oracle`, the
-reference that SPEC section 3 reads every controller against) through the same
-actuator.  The metrics of SPEC section 4 are taken over 0-60 s (the paper's figures)
+reference that docs/method.md section 3 reads every controller against) through the same
+actuator.  The metrics of docs/method.md section 4 are taken over 0-60 s (the paper's figures)
 and 0-110 s, plus per-segment comparisons, an oscillation count after each switch and
 the applied control's peak rate.
 """

@@ -29,7 +29,7 @@ def header_markdown(comparison: PaperComparison, *, quick: bool, total_seconds: 
     if quick:
         L.append(QUICK_NOTE)
     L.append(
-        f"Plant {s.plant} (SPEC section 2), ANN n_h = {s.n_hidden}, F = {s.F}, G = {s.G}, LSTM {s.hidden_size} "
+        f"Plant {s.plant} (docs/method.md section 2), ANN n_h = {s.n_hidden}, F = {s.F}, G = {s.G}, LSTM {s.hidden_size} "
         f"hidden units, T = dt = {s.dt} s.  Training: method **{s.method}**, {s.episodes} episodes, k_lstm ramp "
         f"over {s.ramp_episodes}, scales {s.scales}, seeds {s.seeds}; {s.train_seconds:.0f} s for normalisation "
         f"and training of all seeds (total run {total_seconds:.0f} s).\n"

@@ -5,7 +5,7 @@ elevator limits (warm start from the LSTM trained without limits) and runs f_tes
 with those limits for: the ANN only, the LSTMs trained without saturation information,
 the rate-informed LSTMs, the same networks with their u_r input weights zeroed (an
 ablation), and the oracle ``u = -K x - f(x, t)`` with the true f, through the same
-actuator and with the same seed (SPEC section 3: read every controller against it).
+actuator and with the same seed (docs/method.md section 3: read every controller against it).
 
 The oracle is a reference, not a proven bound: it cancels f as fast as the rate limit
 allows, it does not minimise the peak, so a ratio a little below 1 is possible.
@@ -63,7 +63,7 @@ METRICS = {
     "frac_mag_sat": "time in magnitude saturation",
     "peak_rate_u_deg": "peak abs(du/dt) [deg/s]",
 }
-#: the paper's Fig. 12 level (SPEC section 3)
+#: the paper's Fig. 12 level (docs/method.md section 3)
 TARGET = {"peak_e_q_deg": 0.5, "peak_e_alpha_deg": 0.2}
 
 

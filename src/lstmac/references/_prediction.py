@@ -1,6 +1,6 @@
 """The perfect model of the loop's step that the ``mpc`` reference predicts with.
 
-It is the simulator's step (SPEC section 1) for a command held over the step: the actuator's
+It is the simulator's step (docs/method.md section 1) for a command held over the step: the actuator's
 limiter at the step start and inside the step (:meth:`~lstmac.Actuator.sample` and
 :meth:`~lstmac.Actuator.stage`), its lag, the plant with the uncertainty function ``f`` of the
 active segment, the reference model, integrated by the loop's own solver.  Its input is

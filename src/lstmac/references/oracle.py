@@ -7,7 +7,7 @@ references, and it is not a floor: under the elevator limits it cancels f rather
 minimising the error, and the causal limit ``mpc`` and the clairvoyant optimum lie below it
 (docs/benchmark.md, "References").  Under the b747 elevator limits on f_test x 1 (0-60 s)
 it peaks at 0.501 deg/s after the 34 s switch, with RMS e_q 0.074 deg/s and peak e_alpha
-0.171 deg (``lstmac simulate --controller oracle --saturation --duration 60``).  SPEC
+0.171 deg (``lstmac simulate --controller oracle --saturation --duration 60``).  docs/method.md
 section 3 quotes about 0.54, 0.081 and 0.19: that reading corresponds to a canceller whose
 command is held over each step (measured here: 0.532, 0.079 and 0.182 deg/s with the
 applied input held over the step).  Without actuator limits it cancels f exactly and the

@@ -279,7 +279,7 @@ def bench_train_seeds(episodes: int = 20, seeds: int = 3) -> list[Record]:
     """3 seeds trained together as ``lstmac train`` does (validation every 5 episodes), after the
     k_lstm ramp: wall-clock seconds per episode of all seeds.
 
-    ``numpy_ratio`` here is the time of the same work in lock step, the schedule before issue 11
+    ``numpy_ratio`` here is the time of the same work in lock step, the earlier schedule
     (every seed's episode, one thread per device, then each seed's validation, one after the
     other on one device), divided by lstmac's.
     """

@@ -11,8 +11,7 @@ A model folder holds
 * ``config.toml``: the resolved training configuration.
 
 Loading checks all of it and raises :class:`~lstmac.CheckpointError` on a missing,
-corrupt, truncated or mismatched file.  Folders of format 1 (lstmac 0.1, before the
-network kind was recorded) hold an LSTM and load as such.  Files are written atomically and
+corrupt, truncated or mismatched file.  Files are written atomically and
 ``model.json`` last, so a crash never leaves a folder that loads.
 """
 
@@ -49,7 +48,7 @@ __all__ = [
 ]
 
 MODEL_FORMAT = 2
-READABLE_FORMATS = (1, 2)  # 1: lstmac 0.1 (always an LSTM; no "network" entry)
+READABLE_FORMATS = (2,)
 CHECKPOINT_FORMAT = 1
 
 
@@ -203,14 +202,14 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
         meta = json.loads(meta_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{meta_path} is corrupt: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("kind") not in ("compensator", "lstm"):  # "lstm": lstmac 0.1
+    if not isinstance(meta, dict) or meta.get("kind") != "compensator":
         raise CheckpointError(f"{meta_path} does not describe an lstmac compensator model")
     if meta.get("format") not in READABLE_FORMATS:
         raise CheckpointError(
             f"{meta_path} has format {meta.get('format')!r}; this lstmac reads formats "
-            f"{list(READABLE_FORMATS)} (a newer lstmac wrote it: upgrade lstmac)"
+            f"{list(READABLE_FORMATS)} (another lstmac wrote it: save it again with this one)"
         )
-    network = meta.get("network") if meta.get("format") != 1 else {"kind": "lstm"}
+    network = meta.get("network")
     if not isinstance(network, dict) or network.get("kind") not in NETWORKS:
         raise CheckpointError(f"{meta_path} names an unknown network {network!r}; known: {sorted(NETWORKS)}")
     required = (
@@ -255,7 +254,7 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
     if not all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves(net)):
         raise CheckpointError(f"{weights} contains non-finite weights")
     try:
-        precision = check_precision(meta.get("precision", "float64"))  # absent before issue 11: float64
+        precision = check_precision(meta.get("precision", "float64"))
         comp = Compensator(
             net,
             meta["e_min"],

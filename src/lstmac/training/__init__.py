@@ -1,4 +1,4 @@
-"""Closed-loop training of the compensator (paper Section III-A, SPEC section 2).
+"""Closed-loop training of the compensator (paper Section III-A, docs/method.md section 2).
 
 The package, one module per part:
 

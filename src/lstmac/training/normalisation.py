@@ -1,4 +1,4 @@
-"""LSTM input normalisation constants (paper Section III-B, eq 33; SPEC section 2).
+"""LSTM input normalisation constants (paper Section III-B, eq 33; docs/method.md section 2).
 
 The closed loop (baseline + ANN, LSTM not injected) is run ``z`` times (default
 1000) on f_train scaled by ``k_f ~ U[0, 1]``; the per-component minimum and maximum
@@ -88,7 +88,9 @@ def normalisation_constants(
     if runs < 1:
         raise ConfigError(f"normalisation needs at least one run, got {runs}")
     if any(isinstance(comp, Compensator) for comp in sim.components):
-        raise ConfigError("normalisation runs must not include the compensator (it is not injected, SPEC section 2)")
+        raise ConfigError(
+            "normalisation runs must not include the compensator (it is not injected, docs/method.md section 2)"
+        )
     rng = np.random.default_rng(seed)
     k_f = rng.uniform(scale_range[0], scale_range[1], runs)
     run_seeds = rng.integers(0, 2**31 - 1, runs)

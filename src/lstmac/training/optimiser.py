@@ -1,4 +1,4 @@
-"""The training optimiser (paper Section III-A, MATLAB's trainingOptions as SPEC section 2 reads
+"""The training optimiser (paper Section III-A, MATLAB's trainingOptions as docs/method.md section 2 reads
 them): coupled L2, per-parameter (or global) gradient clipping, Adam, a constant or cosine rate."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Closed-loop training of the compensator (paper Section III-A, SPEC section 2).
+"""Closed-loop training of the compensator (paper Section III-A, docs/method.md section 2).
 
 Each episode runs the closed loop on f_train with the current network in the loop
 (scales alternating 0.2 / 2, the gain k_lstm ramping from 0 to 1), records the

@@ -1,4 +1,4 @@
-"""The LSTM network of the compensator (paper eqs 22-28, SPEC section 1).
+"""The LSTM network of the compensator (paper eqs 22-28, docs/method.md section 1).
 
 A single-layer LSTM (gates i, f, g, o as in ``torch.nn.LSTM``; equinox's
 ``LSTMCell``) followed by a linear layer to the m inputs:
