@@ -56,7 +56,7 @@ nav:
   - Performance: performance.md
   - Results:
       - Benchmark tables: benchmark_results.md
-      - References: references_results.md
+      - Bounds: references_results.md
       - "The measured limit: certificates": references_measured_results.md
       - "Both samplings: b747": sampling_b747_limits_results.md
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md

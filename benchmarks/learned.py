@@ -497,7 +497,7 @@ def main() -> int:
                     "",
                 ]
     if "b747-large" in args.cases:
-        from peers import references_for
+        from peers import bounds_for
 
         for setting in args.settings:
             peer = _results(args.peers / "b747-large").get(setting)
@@ -518,7 +518,7 @@ def main() -> int:
             old = json.loads(saved.read_text()) if args.resume and saved.exists() else {}
             if old.get("rows") != key:
                 log(f"per-switch peaks, {setting}")
-                starts, peaks = switch_peaks(setting, chosen, seed=peer.run_seeds[0], refs=references_for("b747"))
+                starts, peaks = switch_peaks(setting, chosen, seed=peer.run_seeds[0], refs=bounds_for("b747"))
                 old = {"rows": key, "starts": starts, "peaks": peaks}
                 write_json(saved, old)
             starts = old["starts"]  # a segment the run never reaches: NaN (null in the JSON file)

@@ -303,7 +303,7 @@ def run_fine(out: Path, case: str, setting: str, tuned_path: str, *, n: int, log
 
 
 # ------------------------------------------------------------------ 4. tables
-def references_for(plant: str) -> dict[str, dict]:
+def bounds_for(plant: str) -> dict[str, dict]:
     """The references' settings: mpc at its horizon; the clairvoyant over held inputs and over the
     canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without
     its baseline)."""
@@ -352,7 +352,7 @@ def run_case(
 
     plant, sched, scale = CASES[case]
     pl = get_plant(plant)
-    tuned = {**tuned_tables(plant, setting, tuned_path), **references_for(plant)}
+    tuned = {**tuned_tables(plant, setting, tuned_path), **bounds_for(plant)}
     learned = [f"ann+{k}" for k in NETWORKS if k in models]
     refs = ref_kinds(plant, setting)
 

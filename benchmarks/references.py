@@ -32,6 +32,10 @@ import jax
 import numpy as np
 
 from lstmac import ConfigError, Simulator, get_uncertainty
+from lstmac.bounds.certificates import authority_bound, peak_certificates
+from lstmac.bounds.clairvoyant import Clairvoyant
+from lstmac.bounds.mpc import MPC, MeasuredMPC
+from lstmac.bounds.oracle import MeasuredOracle
 from lstmac.config.assembly import build
 from lstmac.controllers import Oracle
 from lstmac.controllers.registry import build_component
@@ -40,10 +44,6 @@ from lstmac.experiments.benchmark import run_benchmark
 from lstmac.experiments.cluster import Cluster
 from lstmac.experiments.common import markdown_table
 from lstmac.experiments.setup import controller_config, run_metrics
-from lstmac.references.certificates import authority_bound, peak_certificates
-from lstmac.references.clairvoyant import Clairvoyant
-from lstmac.references.mpc import MPC, MeasuredMPC
-from lstmac.references.oracle import MeasuredOracle
 from lstmac.store.io import atomic_write_text, run_metadata, write_json
 
 

@@ -32,7 +32,7 @@ from lstmac.experiments.setup import controller_config
 from lstmac.store.io import atomic_write_text
 
 sys.path.insert(0, str(Path(__file__).parent))
-from peers import CASE_DURATION, PEERS, references_for  # noqa: E402
+from peers import CASE_DURATION, PEERS, bounds_for  # noqa: E402
 
 REFS = ["oracle", "oracle-measured", "mpc", "mpc-measured"]
 TEST = {"b747": ("paper-test", 1.0), "wing-rock": ("wing-rock-test", 0.5)}
@@ -61,7 +61,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/sampling"))
     ap.add_argument("--controllers", nargs="+", default=PEERS + REFS)
     args = ap.parse_args()
-    tuned = {**tuned_tables(args.plant, args.setting, None), **references_for(args.plant)}
+    tuned = {**tuned_tables(args.plant, args.setting, None), **bounds_for(args.plant)}
     rows: dict[str, dict[str, dict[str, float]]] = {}
     t0 = time.perf_counter()
     for kind in args.controllers:

@@ -1,7 +1,7 @@
 """The layers of the package and the one rule that holds them: a module imports only its own
 layer and the layers below it (every import statement counts, those inside functions too).
 
-    core < controllers < references < store < config < training < experiments < paper < speed < cli
+    core < controllers < bounds < store < config < training < experiments < paper < speed < cli
 
 ``lstmac._errors``, ``_jax``, ``_strict``, ``_threads``, ``_faults``, ``_version`` and
 ``lstmac.store.io`` are utilities every layer may use.  The package's ``__init__``, ``cli`` and
@@ -27,7 +27,7 @@ UTILITIES = {
     "lstmac._version",
     "lstmac.store.io",
 }
-ORDER = ["core", "controllers", "references", "store", "config", "training", "experiments", "paper", "speed", "top"]
+ORDER = ["core", "controllers", "bounds", "store", "config", "training", "experiments", "paper", "speed", "top"]
 
 
 def layer_of(module: str) -> str:
@@ -91,16 +91,16 @@ def test_a_module_imports_only_its_layer_and_those_below(path: Path) -> None:
 
 
 def test_the_truth_reaches_the_references_alone() -> None:
-    """``Context.truth`` (the true uncertainty) is read in the loop and in ``references/`` only."""
+    """``Context.truth`` (the true uncertainty) is read in the loop and in ``bounds/`` only."""
     readers = sorted(
         module_name(p)
         for p in SOURCES
         if ".truth" in p.read_text()
-        and layer_of(module_name(p)) not in ("references",)
+        and layer_of(module_name(p)) not in ("bounds",)
         and module_name(p) != "lstmac.core.simulator"
         and module_name(p) != "lstmac.core.component"
     )
-    assert not readers, f"modules outside references/ read the truth: {readers}"
+    assert not readers, f"modules outside bounds/ read the truth: {readers}"
 
 
 def test_the_benchmark_scripts_use_public_names_only() -> None:

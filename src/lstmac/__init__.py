@@ -35,6 +35,7 @@ from lstmac._errors import (
 )
 from lstmac._jax import configure_cpu_devices  # (enables float64 first)
 from lstmac._version import __version__  # noqa: F401  (lstmac.__version__)
+from lstmac.bounds.oracle import Oracle
 from lstmac.config import Config, build, load_config
 from lstmac.config.assembly import register_plant
 from lstmac.controllers import (
@@ -50,8 +51,8 @@ from lstmac.controllers import (
 from lstmac.controllers import kinds as controller_kinds
 from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
 from lstmac.core.plant import ActuatorLimits, LinearPlant, b747, get_plant, matching_gain
+from lstmac.core.reference import CustomReference, Doublet, Reference, SquareWave, Step
 from lstmac.core.result import BatchResult, SimulationResult
 from lstmac.core.sensors import Sensors
 from lstmac.core.signals import Role
@@ -59,7 +60,6 @@ from lstmac.core.simulator import SIGNALS, RolloutFn, Runs, Simulator, Trajector
 from lstmac.core.solvers import RK4, Euler, Solver
 from lstmac.core.uncertainty import Segment, Uncertainty, get_uncertainty
 from lstmac.paper.evaluation import Evaluation, evaluate_models
-from lstmac.references.oracle import Oracle
 from lstmac.store.model import LoadedModel, load_model, save_model
 from lstmac.training import TrainConfig, TrainHyperparams
 from lstmac.training.normalisation import Normalisation, normalisation_constants

@@ -784,9 +784,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     cp = add(
         "compare",
-        help="a comparison campaign: training chains, every controller and the references, its report",
+        help="a comparison campaign: training chains, every controller and the bounds, its report",
         description="Run a campaign file (lstmac.experiments.campaign; the project's own in campaigns/): its "
-        "training chains, every controller on every case in every setting, the references on the Monte Carlo "
+        "training chains, every controller on every case in every setting, the bounds on the Monte Carlo "
         "subset, and DIR/report.md, which names the campaign file and its SHA-256. Each finished unit is saved "
         "as it finishes: --resume continues an interrupted campaign with the same tables. With --scheduler or "
         "--workers the independent units of each stage run on a Dask cluster.",

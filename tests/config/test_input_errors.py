@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import lstmac as L
-from lstmac.core.command import CustomReference, Doublet, SquareWave, Step
 from lstmac.core.expressions import MAX_DEPTH, MAX_LENGTH, compile_expression
+from lstmac.core.reference import CustomReference, Doublet, SquareWave, Step
 
 NAMES = ("alpha", "q", "x1", "x2", "t")
 ENV = {"alpha": 0.3, "q": -0.2, "x1": 0.3, "x2": -0.2, "t": 1.5}
@@ -327,7 +327,7 @@ def test_matching_gain_with_bad_matrix():
         L.matching_gain(L.b747(), "A")
 
 
-# -------------------------------------------------------------------- references
+# -------------------------------------------------------------------- bounds
 @pytest.mark.parametrize(
     "build, fragment",
     [

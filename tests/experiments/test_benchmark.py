@@ -169,7 +169,7 @@ def test_the_gap_is_per_run_ratios_to_the_measured_limit_on_the_same_runs():
         None,
     )
     gap = res.gap()
-    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]  # the references left out
+    assert [g["controller"] for g in gap] == ["ann+lstm", "l1", "cl-mrac"]  # the bounds left out
     l1 = gap[1]
     assert l1["runs"] == 3 and l1["peak_ratio_median"] == pytest.approx(1.2) and l1["peak_ratio_p90"] == 1.5
     assert gap[2]["peak_ratio_p90"] == np.inf and gap[2]["rms_ratio_median"] == pytest.approx(2.0)

@@ -19,13 +19,13 @@ TINY = """
 title = "tiny"
 settings = ["limits"]
 peers = ["baseline", "ann"]
-references = ["oracle", "mpc-measured"]
+bounds = ["oracle", "mpc-measured"]
 [[case]]
 name = "rand"
 plant = "b747"
 schedule = "random"
 runs = 2
-reference_runs = 1
+bound_runs = 1
 """
 
 
@@ -40,14 +40,14 @@ def _write(tmp_path: Path, text: str) -> Path:
     [
         (('peers = ["baseline", "ann"]', 'peers = ["baseline", "bogus"]'), "unknown peers ['bogus']"),
         (('peers = ["baseline", "ann"]', 'peers = ["baseline", "mpc"]'), "unknown peers ['mpc']"),
-        (('references = ["oracle", "mpc-measured"]', 'references = ["ann"]'), "unknown references ['ann']"),
-        (("reference_runs = 1", "reference_runs = 3"), "reference_runs 3 exceeds its 2 runs"),
+        (('bounds = ["oracle", "mpc-measured"]', 'bounds = ["ann"]'), "unknown bounds ['ann']"),
+        (("bound_runs = 1", "bound_runs = 3"), "bound_runs 3 exceeds its 2 runs"),
         (('plant = "b747"', 'plant = "b777"'), "unknown plant 'b777'"),
         (('settings = ["limits"]', 'settings = ["limits", "limits"]'), "settings repeat a name"),
         (("runs = 2", "runs = 0"), "runs"),
         (('title = "tiny"', 'title = "tiny"\nbogus = 1'), "bogus"),
-        (("reference_runs = 1", 'reference_runs = 1\n[[chain]]\nmethod = "differentiable"'), "needs its episodes"),
-        (("reference_runs = 1", 'reference_runs = 1\n[[chain]]\nbase = "pid"'), "unknown base law 'pid'"),
+        (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\nmethod = "differentiable"'), "needs its episodes"),
+        (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\nbase = "pid"'), "unknown base law 'pid'"),
         (('title = "tiny"', 'title = "tiny"\ntuned = "nowhere.toml"'), "the tuned file nowhere.toml does not exist"),
     ],
 )

@@ -34,8 +34,8 @@ from lstmac.controllers import AdaptiveNN, ANNConfig, BuildContext, Component
 from lstmac.controllers.registry import build_component
 from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.core.command import CustomReference, Doublet, Reference, SquareWave, Step
 from lstmac.core.plant import PLANT_PRESETS, ActuatorLimits, LinearPlant, get_plant, matching_gain
+from lstmac.core.reference import CustomReference, Doublet, Reference, SquareWave, Step
 from lstmac.core.sensors import Sensors
 from lstmac.core.simulator import Simulator
 from lstmac.core.solvers import SOLVERS

@@ -2,8 +2,8 @@
 
 Built in: the adaptive NN (``ann``) with its robustifying term, the recurrent compensator
 (``lstm``) around a network strategy, and the
-peers (MRAC, CL-MRAC, L1, deep MRAC, Lb-LSTM, INDI, ESO, Kalman DOB); the references
-(``oracle``, ``mpc``, ``clairvoyant``) live in :mod:`lstmac.references`.
+peers (MRAC, CL-MRAC, L1, deep MRAC, Lb-LSTM, INDI, ESO, Kalman DOB); the bounds
+(``oracle``, ``mpc``, ``clairvoyant``) live in :mod:`lstmac.bounds`.
 """
 
 from lstmac.controllers.ann import AdaptiveNN, ANNConfig

@@ -100,13 +100,13 @@ class Context(NamedTuple):
         f_true: the true uncertainty f(x_p, t) at this stage.  Only the perfect-knowledge
             canceller (``oracle``) may read it: a realisable controller must not.
         truth: in :meth:`Component.sample` only, the :class:`Truth` of the step (the true
-            state and the active uncertainty function), for the perfect-knowledge references;
+            state and the active uncertainty function), for the perfect-knowledge bounds;
             None at the solver stages.
         surface: in :meth:`Component.sample` only, the actuator position the plant sees at the step
             start (m,): the lagged surface under an actuator lag, else ``u_prev`` (what a position
             sensor on the actuator measures); None at the solver stages.
         f_late: the true uncertainty of the segment that was active ``late`` steps ago, evaluated at
-            this stage's true state (the references told of a switch late, ``oracle-measured``); zeros
+            this stage's true state (the bounds told of a switch late, ``oracle-measured``); zeros
             unless a component asks for it (:attr:`Component.late_truth`).
     """
 
@@ -155,7 +155,7 @@ class Component(eqx.Module):
 
     kind: ClassVar[str] = ""
     Config: ClassVar[type[BaseModel] | None] = None
-    #: whether :meth:`sample` reads ``ctx.truth`` (the perfect-knowledge references only)
+    #: whether :meth:`sample` reads ``ctx.truth`` (the perfect-knowledge bounds only)
     reads_truth: ClassVar[bool] = False
     #: whether the discrete state is a sequence with one row per step (N + 1 rows), of which the
     #: loop hands the component row k at step k (an open-loop input such as ``clairvoyant``'s)
@@ -164,7 +164,7 @@ class Component(eqx.Module):
     @property
     def late_truth(self) -> int:
         """Steps by which the true uncertainty this component reads lags the switches (``Context.f_late``
-        and ``Truth.with_f``): 0 for the references told at once and for every realisable controller."""
+        and ``Truth.with_f``): 0 for the bounds told at once and for every realisable controller."""
         return 0
 
     # ---------------------------------------------------------- signals

@@ -51,7 +51,7 @@ import scipy.linalg as sla
 from lstmac._errors import ConfigError
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.budget import check_steps
-from lstmac.core.command import Reference
+from lstmac.core.reference import Reference
 from lstmac.core.uncertainty import ExpressionFunction, Segment, Uncertainty
 
 __all__ = ["ScheduleGenerator", "FAMILIES", "typical_sizes"]

@@ -20,8 +20,8 @@ import equinox as eqx
 
 from lstmac._jax import Array, jax, jnp
 from lstmac.core.actuator import Actuator
-from lstmac.core.command import Reference
 from lstmac.core.component import Component, Context, Truth
+from lstmac.core.reference import Reference
 from lstmac.core.sensors import Sensors
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.solvers import Solver
@@ -107,7 +107,7 @@ def scan_loop(
     streams = tuple(discs0[j] for j in streamed)
     discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
     zeros_m = jnp.zeros(m)
-    # the references told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
+    # the bounds told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
     late = max((comp.late_truth for comp in comps), default=0)
     sampled = sampling == "step"
     # The "real" setting (all static: without sensors or lag the step is unchanged).
@@ -149,7 +149,7 @@ def scan_loop(
         x_p = x[:n_p]
         r = loop.reference(tau, t_mid)
         f = true_f(fn, gain, x_true, tau)
-        # the segment active `late` steps ago, evaluated here (the references told of a switch late)
+        # the segment active `late` steps ago, evaluated here (the bounds told of a switch late)
         f_late = (
             None
             if late_seg is None

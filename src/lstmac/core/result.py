@@ -13,9 +13,9 @@ import numpy as np
 from lstmac._errors import ConfigError
 from lstmac.core import plots
 from lstmac.core.baseline import ClosedLoopDesign
-from lstmac.core.command import Reference
 from lstmac.core.metrics import compute_metrics, tracking_error, window_label
 from lstmac.core.plots import save_figure
+from lstmac.core.reference import Reference
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.uncertainty import Uncertainty
 from lstmac.store.io import atomic_write, run_metadata, write_json, write_toml

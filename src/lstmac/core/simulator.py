@@ -45,7 +45,6 @@ from lstmac._jax import Array, jax, jnp
 from lstmac.core.actuator import Actuator, IdealActuator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.budget import check_bytes, check_seed, check_steps, gib, memory_budget
-from lstmac.core.command import Reference, Step
 from lstmac.core.component import Component, LoopModel
 from lstmac.core.loop import (  # noqa: F401
     SAMPLINGS,
@@ -58,6 +57,7 @@ from lstmac.core.loop import (  # noqa: F401
     signal_roles,
     unpack_signals,
 )
+from lstmac.core.reference import Reference, Step
 from lstmac.core.result import BatchResult, SimulationResult
 from lstmac.core.rollout import (  # noqa: F401
     PyTree,

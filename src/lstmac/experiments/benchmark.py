@@ -48,11 +48,11 @@ from lstmac.core.simulator import execute, steps_for
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.core.units import RAD2DEG
 from lstmac.experiments.benchmark_result import (  # noqa: F401
+    BOUNDS,
     METRICS,
     ORACLE_FLOOR,
     RANDOM_RUN_SEED_BASE,
-    RATIO_REFERENCES,
-    REFERENCES,
+    RATIO_BOUNDS,
     BenchmarkResult,
     ControllerRuns,
     display_unit,
@@ -95,8 +95,8 @@ __all__ = [
     "unchanged_runs",
     "DEFAULT_PEERS",
     "BENCHMARK_OUTPUTS",
-    "REFERENCES",
-    "RATIO_REFERENCES",
+    "BOUNDS",
+    "RATIO_BOUNDS",
 ]
 
 #: the controllers of ``lstmac benchmark`` by default.

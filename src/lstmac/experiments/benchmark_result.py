@@ -29,13 +29,13 @@ def fmt(x: Any, d: int = 3) -> str:
 #: below this (display units) the canceller's error is round-off, and no ratio to it is given.
 ORACLE_FLOOR = 1e-9
 
-#: the references, when they run: the perfect-knowledge canceller, the canceller told of each switch one sample
+#: the bounds, when they run: the perfect-knowledge canceller, the canceller told of each switch one sample
 #: late, the bound on the information (receding horizon with a perfect model told of each switch at once), the
 #: limit a measuring controller can reach (the same told one sample late) and the best input sequence with full
 #: knowledge
-REFERENCES = ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
-#: the references the tables give ratios to, with the label of their column (``x measured``: to ``mpc-measured``)
-RATIO_REFERENCES = {"oracle": "oracle", "mpc": "mpc", "mpc-measured": "measured", "clairvoyant": "clairvoyant"}
+BOUNDS = ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
+#: the bounds the tables give ratios to, with the label of their column (``x measured``: to ``mpc-measured``)
+RATIO_BOUNDS = {"oracle": "oracle", "mpc": "mpc", "mpc-measured": "measured", "clairvoyant": "clairvoyant"}
 
 #: run i of the random (generator's) schedules uses seed RANDOM_RUN_SEED_BASE + i (initial weights, sensor
 #: noise); a preset schedule's run i uses ``seed + i``, as ``lstmac simulate --seed`` and the studies do
@@ -173,9 +173,9 @@ class BenchmarkResult:
 
     def summary(self) -> list[dict[str, Any]]:
         """Per controller: median and 90th percentile of each metric, ratios of medians to each reference
-        present (:data:`RATIO_REFERENCES`: the canceller ``oracle``, the bound on the information ``mpc``, the
+        present (:data:`RATIO_BOUNDS`: the canceller ``oracle``, the bound on the information ``mpc``, the
         measured limit ``mpc-measured`` as ``x_measured``, ``clairvoyant``)."""
-        refs = [(RATIO_REFERENCES[name], self.get(name)) for name in RATIO_REFERENCES if self.get(name) is not None]
+        refs = [(RATIO_BOUNDS[name], self.get(name)) for name in RATIO_BOUNDS if self.get(name) is not None]
         rows = []
         for c in self.controllers:
             row: dict[str, Any] = {
@@ -212,8 +212,8 @@ class BenchmarkResult:
     def gap(self, reference: str = "mpc-measured") -> list[dict[str, Any]]:
         """What each controller leaves to a reference on the same runs: per run the ratio of its peak and
         RMS e_y to the reference's, their median and 90th percentile (a learned row: over every model's
-        runs), the best first (the lowest median peak ratio).  The references themselves
-        (:data:`REFERENCES`) are left out.  Empty when the result has no ``reference`` row.
+        runs), the best first (the lowest median peak ratio).  The bounds themselves
+        (:data:`BOUNDS`) are left out.  Empty when the result has no ``reference`` row.
 
         Arguments:
             reference: the kind the ratios are to (default ``mpc-measured``, the measured limit).
@@ -227,7 +227,7 @@ class BenchmarkResult:
             return []
         rows = []
         for c in self.controllers:
-            if c.kind in REFERENCES:
+            if c.kind in BOUNDS:
                 continue
             row: dict[str, Any] = {"controller": c.kind}
             for key, name in (("peak_e_y", "peak"), ("rms_e_y", "rms")):
@@ -339,7 +339,7 @@ class BenchmarkResult:
     # ------------------------------------------------------------ render
     def table_markdown(self) -> str:
         uy, uu = self.units["y"], self.units["u"]
-        refs = [RATIO_REFERENCES[name] for name in RATIO_REFERENCES if self.get(name) is not None]
+        refs = [RATIO_BOUNDS[name] for name in RATIO_BOUNDS if self.get(name) is not None]
         header = [
             "controller",
             f"peak e_{self.output} ({uy}) median / p90",

@@ -5,8 +5,8 @@ A campaign is a TOML file (the project's own live in ``campaigns/``)::
     title = "every controller on the same benchmark"
     settings = ["ideal", "limits", "real"]
     peers = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
-    references = ["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"]
-    mpc_horizon = 0.25          # the receding-horizon references' horizon (s)
+    bounds = ["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"]
+    mpc_horizon = 0.25          # the receding-horizon bounds' horizon (s)
     tuned = "package"           # the peers' values: the package's tuned.toml, or a tuned file's path
 
     [[chain]]                   # a training chain: its rows join every case of its plant
@@ -25,14 +25,14 @@ A campaign is a TOML file (the project's own live in ``campaigns/``)::
     plant = "b747"
     schedule = "random"
     runs = 200
-    reference_runs = 10         # mpc, mpc-measured and the clairvoyant on the first 10 schedules
+    bound_runs = 10         # mpc, mpc-measured and the clairvoyant on the first 10 schedules
 
     [sweep]
     settings = ["ideal", "limits"]  # the ANN's F = G sweep on paper-test x 1
 
 Every controller of a case runs on the same schedules with the same run seeds; a learned row (a
-chain's) is the median over its seeds' models.  On a random case the cheap references (``oracle``,
-``oracle-measured``) run on every schedule and the others on the first ``reference_runs`` (the
+chain's) is the median over its seeds' models.  On a random case the cheap bounds (``oracle``,
+``oracle-measured``) run on every schedule and the others on the first ``bound_runs`` (the
 clairvoyant passes over a schedule where its start diverges, and says so).
 """
 
@@ -51,13 +51,13 @@ from lstmac._strict import StrictModel, format_errors
 from lstmac.config.settings import SETTINGS
 from lstmac.experiments.chain import ALL_METHODS, BASES, Chain
 
-__all__ = ["Campaign", "CaseSpec", "ChainSpec", "SweepSpec", "load_campaign", "CHEAP_REFERENCES", "HORIZON_REFERENCES"]
+__all__ = ["Campaign", "CaseSpec", "ChainSpec", "SweepSpec", "load_campaign", "CHEAP_BOUNDS", "HORIZON_BOUNDS"]
 
-#: the references run on every schedule of a random case; the others on its first ``reference_runs``
-CHEAP_REFERENCES = ("oracle", "oracle-measured")
-#: the receding-horizon references (their horizon is the campaign's ``mpc_horizon``)
-HORIZON_REFERENCES = ("mpc", "mpc-measured")
-ALL_REFERENCES = (*CHEAP_REFERENCES, *HORIZON_REFERENCES, "clairvoyant")
+#: the bounds run on every schedule of a random case; the others on its first ``bound_runs``
+CHEAP_BOUNDS = ("oracle", "oracle-measured")
+#: the receding-horizon bounds (their horizon is the campaign's ``mpc_horizon``)
+HORIZON_BOUNDS = ("mpc", "mpc-measured")
+ALL_BOUNDS = (*CHEAP_BOUNDS, *HORIZON_BOUNDS, "clairvoyant")
 #: plant -> the length of a fixed schedule's run (s); a random case's runs last 60 s
 CASE_DURATION = {"b747": 60.0, "wing-rock": 110.0}
 #: the most schedules of one case
@@ -101,7 +101,7 @@ class CaseSpec(StrictModel):
     schedule: str = Field(description="a schedule preset (run at `scale`) or 'random' (the generator)")
     scale: float = Field(1.0, gt=0.0, le=1e6)
     runs: int = Field(200, ge=1, le=MAX_RUNS, description="random schedules (schedule = 'random')")
-    reference_runs: int = Field(0, ge=0, le=MAX_RUNS, description="schedules mpc and the clairvoyant run on")
+    bound_runs: int = Field(0, ge=0, le=MAX_RUNS, description="schedules mpc and the clairvoyant run on")
 
     @property
     def random(self) -> bool:
@@ -128,7 +128,7 @@ class Campaign(StrictModel):
     title: str = "lstmac: every controller on the same benchmark"
     settings: list[Literal["ideal", "limits", "real"]] = Field(default_factory=lambda: list(SETTINGS), min_length=1)
     peers: list[str] = Field(default_factory=list)
-    references: list[str] = Field(default_factory=list)
+    bounds: list[str] = Field(default_factory=list)
     mpc_horizon: float = Field(0.25, gt=0.0, le=10.0)
     tuned: str = Field("package", description="'package' (the package's tuned.toml) or a tuned file's path")
     chain: list[ChainSpec] = Field(default_factory=list)
@@ -142,13 +142,13 @@ class Campaign(StrictModel):
         from lstmac.core.plant import PLANT_PRESETS
 
         known = set(kinds()) | {"baseline"}
-        bad = [k for k in self.peers if k not in known or k in ALL_REFERENCES]
+        bad = [k for k in self.peers if k not in known or k in ALL_BOUNDS]
         if bad:
-            raise ValueError(f"unknown peers {bad}; known: {', '.join(sorted(known - set(ALL_REFERENCES)))}")
-        bad = [k for k in self.references if k not in ALL_REFERENCES]
+            raise ValueError(f"unknown peers {bad}; known: {', '.join(sorted(known - set(ALL_BOUNDS)))}")
+        bad = [k for k in self.bounds if k not in ALL_BOUNDS]
         if bad:
-            raise ValueError(f"unknown references {bad}; known: {', '.join(ALL_REFERENCES)}")
-        for group, names in (("peers", self.peers), ("references", self.references), ("settings", self.settings)):
+            raise ValueError(f"unknown bounds {bad}; known: {', '.join(ALL_BOUNDS)}")
+        for group, names in (("peers", self.peers), ("bounds", self.bounds), ("settings", self.settings)):
             if len(set(names)) != len(names):
                 raise ValueError(f"{group} repeat a name: {names}")
         names = [c.name for c in self.case]
@@ -157,8 +157,8 @@ class Campaign(StrictModel):
         for c in self.case:
             if c.plant not in PLANT_PRESETS:
                 raise ValueError(f"case {c.name}: unknown plant {c.plant!r}; known: {', '.join(PLANT_PRESETS)}")
-            if c.reference_runs > c.runs:
-                raise ValueError(f"case {c.name}: reference_runs {c.reference_runs} exceeds its {c.runs} runs")
+            if c.bound_runs > c.runs:
+                raise ValueError(f"case {c.name}: bound_runs {c.bound_runs} exceeds its {c.runs} runs")
         labels = [(s.plant, s.chain(tuple(self.settings)).label) for s in self.chain]
         if len(set(labels)) != len(labels):
             raise ValueError(f"two chains give the same rows: {labels}")
@@ -175,12 +175,12 @@ class Campaign(StrictModel):
         learned = [s.chain(tuple(self.settings)).label for s in self.chain if s.plant == plant]
         return [*self.peers[:2], *learned, *self.peers[2:]]
 
-    def references_for(self, plant: str, setting: str) -> list[str]:
+    def bounds_for(self, plant: str, setting: str) -> list[str]:
         """The clairvoyant over stage-evaluated laws refuses a command delay (wing rock, real)."""
-        return [r for r in self.references if not (plant == "wing-rock" and setting == "real" and r == "clairvoyant")]
+        return [r for r in self.bounds if not (plant == "wing-rock" and setting == "real" and r == "clairvoyant")]
 
-    def reference_values(self, plant: str) -> dict[str, dict[str, Any]]:
-        """The references' values: mpc at its horizon; the clairvoyant over held inputs and over the
+    def bound_values(self, plant: str) -> dict[str, dict[str, Any]]:
+        """The bounds' values: mpc at its horizon; the clairvoyant over held inputs and over the
         canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without it)."""
         laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
         return {

@@ -8,14 +8,14 @@ run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes:
    its checkpoint);
 2. ``row/<case>/<setting>/<kind>``: one controller on every schedule of a case in a setting (a learned
    row over each of its seeds' models); ``pick/<case>/<setting>``: on a random case, the clairvoyant's
-   schedules (the first ``reference_runs`` on which its start holds); ``sweep/<setting>``: the ANN's
+   schedules (the first ``bound_runs`` on which its start holds); ``sweep/<setting>``: the ANN's
    high-gain sweep;
 3. ``ref/<case>/<setting>/<kind>``: ``mpc`` and ``mpc-measured`` on the clairvoyant's schedules.
 
 The units of a stage are independent; with a cluster (``--scheduler`` / ``--workers``) they run on
 its workers at once, else one after the other here.  A resumed run (``--resume``) takes every finished
 unit back and runs only the others, so its tables are those of an uninterrupted run.  Then the
-tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the references' subset in
+tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bounds' subset in
 ``refs_<plant>_<setting>.json``) and rendered (:mod:`lstmac.experiments.compare_report`) into
 ``DIR/report.md``, which names the campaign file and its SHA-256.
 """
@@ -32,8 +32,8 @@ import numpy as np
 from lstmac._errors import ConfigError
 from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
 from lstmac.experiments.campaign import (
-    CHEAP_REFERENCES,
-    HORIZON_REFERENCES,
+    CHEAP_BOUNDS,
+    HORIZON_BOUNDS,
     Campaign,
     CaseSpec,
     identity,
@@ -74,7 +74,7 @@ def _case(c: Campaign, name: str) -> CaseSpec:
 
 
 def _tuned(c: Campaign, plant: str, setting: str) -> dict[str, Any]:
-    return {**tuned_tables(plant, setting, c.tuned_path()), **c.reference_values(plant)}
+    return {**tuned_tables(plant, setting, c.tuned_path()), **c.bound_values(plant)}
 
 
 def _schedules(case: CaseSpec) -> list[Any] | None:
@@ -122,18 +122,18 @@ def _subset_schedules(c: Campaign, spec: CaseSpec, setting: str) -> tuple[list[A
 
 
 def unit_pick(campaign: dict[str, Any], case: str, setting: str) -> dict[str, Any]:
-    """The clairvoyant schedule by schedule from the first until ``reference_runs`` of them hold (the
+    """The clairvoyant schedule by schedule from the first until ``bound_runs`` of them hold (the
     generator draws every schedule independently, so the first ones are a random sample): its start can
     diverge where f is stiff, and such a schedule is passed over, and named."""
     c = Campaign.model_validate(campaign)
     spec = _case(c, case)
-    refs = c.references_for(spec.plant, setting)
+    refs = c.bounds_for(spec.plant, setting)
     if "clairvoyant" not in refs:
-        return {"idx": list(range(spec.reference_runs)), "skipped": [], "rows": []}
+        return {"idx": list(range(spec.bound_runs)), "skipped": [], "rows": []}
     schedules, seeds = _subset_schedules(c, spec, setting)
     idx, skipped, rows = [], [], []
     for i in range(spec.runs):
-        if len(idx) == spec.reference_runs:
+        if len(idx) == spec.bound_runs:
             break
         try:
             one = _benchmark(
@@ -247,10 +247,10 @@ class CampaignRun:
         for case in c.case:
             for setting in c.settings:
                 learned = models.get(case.plant, {}).get(setting, {})
-                refs = c.references_for(case.plant, setting)
+                refs = c.bounds_for(case.plant, setting)
                 every = [
                     *c.rows(case.plant),
-                    *(refs if not case.random else [r for r in refs if r in CHEAP_REFERENCES]),
+                    *(refs if not case.random else [r for r in refs if r in CHEAP_BOUNDS]),
                 ]
                 chains = c.learned_labels(case.plant)
                 for row in every:
@@ -261,7 +261,7 @@ class CampaignRun:
                         unit_models = {row.split(" (")[0].split("+")[-1]: learned[row]}
                     args = (self.data, case.name, setting, row, unit_models)
                     units.append((f"row/{case.name}/{setting}/{row}", unit_row, args))
-                if case.random and case.reference_runs and any(r not in CHEAP_REFERENCES for r in refs):
+                if case.random and case.bound_runs and any(r not in CHEAP_BOUNDS for r in refs):
                     units.append((f"pick/{case.name}/{setting}", unit_pick, (self.data, case.name, setting)))
         if c.sweep is not None:
             units += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
@@ -272,16 +272,16 @@ class CampaignRun:
                 pick = done.get(f"pick/{case.name}/{setting}")
                 if pick is None:
                     continue
-                for kind in c.references_for(case.plant, setting):
-                    if kind in HORIZON_REFERENCES:
+                for kind in c.bounds_for(case.plant, setting):
+                    if kind in HORIZON_BOUNDS:
                         ref_units.append(
                             (
-                                f"ref/{case.name}/{setting}/{kind}",
+                                f"bound/{case.name}/{setting}/{kind}",
                                 unit_ref,
                                 (self.data, case.name, setting, kind, pick["idx"]),
                             )
                         )
-        done.update(self._stage("references", ref_units))
+        done.update(self._stage("bounds", ref_units))
         return done
 
     def assemble(self, done: Mapping[str, Any]) -> dict[str, list[Path]]:
@@ -297,7 +297,7 @@ class CampaignRun:
                 }
                 if not rows:
                     continue
-                order = [k for k in (*c.rows(case.plant), *c.references_for(case.plant, setting)) if k in rows]
+                order = [k for k in (*c.rows(case.plant), *c.bounds_for(case.plant, setting)) if k in rows]
                 kinds = [k.split(" (")[0] for k in order]
                 res = _benchmark(c, case, setting, kinds, done={k.split(" (")[0]: rows[k] for k in order})
                 for runs, name in zip(res.controllers, order):
@@ -333,8 +333,8 @@ class CampaignRun:
             )
         )
         sub = res.subset(idx_sorted, schedule=subset_label(idx_sorted, case.runs, note))
-        for kind in self.campaign.references_for(case.plant, setting):
-            data = done.get(f"ref/{case.name}/{setting}/{kind}")
+        for kind in self.campaign.bounds_for(case.plant, setting):
+            data = done.get(f"bound/{case.name}/{setting}/{kind}")
             if data is not None:
                 sub.controllers.append(ControllerRuns.from_dict(data))
         rows = [ControllerRuns.from_dict(r) for r in pick["rows"]]

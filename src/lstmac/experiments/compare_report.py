@@ -2,7 +2,7 @@
 
 The sections: the gap each setting leaves (the best peer and the best learned row against
 ``mpc-measured``, per run), per plant and setting every controller on its largest fixed schedule and
-on its Monte Carlo schedules (read against the references), the ANN's high-gain sweep, each case's
+on its Monte Carlo schedules (read against the bounds), the ANN's high-gain sweep, each case's
 compact table, and the wall time per stage.  The page names the campaign file and its SHA-256.
 """
 
@@ -24,7 +24,7 @@ __all__ = ["render", "results", "compact_table", "headline", "gap_table", "subse
 
 
 def subset_label(idx: list[int], runs: int, note: str = "") -> str:
-    """The references' subset of the Monte Carlo schedules, described."""
+    """The bounds' subset of the Monte Carlo schedules, described."""
     return (
         f"the first {len(idx)} of the {runs} random schedules (each drawn independently by the generator: a "
         f"random sample; indices {', '.join(map(str, idx))}{note})"
@@ -78,7 +78,7 @@ def compact_table(tables: list[BenchmarkResult]) -> list[str]:
 
 def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_name: str) -> list[str]:
     """One plant in one setting, one row per controller: its largest fixed schedule read against mpc, the
-    Monte Carlo medians (and 90th percentiles) read against the canceller, and the references' subset
+    Monte Carlo medians (and 90th percentiles) read against the canceller, and the bounds' subset
     read against mpc and the clairvoyant; ordered by the Monte Carlo median peak error."""
     large = results(out / large_case).get(setting)
     mc = results(out / mc_case).get(setting)
@@ -219,9 +219,9 @@ def render(
         ]
     else:
         lines += ["No learned rows: this campaign trains no compensator.", ""]
-    if campaign.references:
+    if campaign.bounds:
         lines += [
-            "References: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
+            "Bounds: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
             "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
             f"(receding horizon {campaign.mpc_horizon:g} s with a perfect model told at once: the bound on the "
             "information), `mpc-measured` (the same told one sample late: the measured limit, the limit a "
@@ -238,7 +238,7 @@ def render(
             "",
             "Per run, the ratio of a controller's peak (and RMS) e_y to `mpc-measured`'s on the same schedule "
             "and run seed; its median and 90th percentile over the runs (the Monte Carlo cases: the "
-            "references' subset). The best peer is the one of the lowest median peak ratio; the best learned "
+            "bounds' subset). The best peer is the one of the lowest median peak ratio; the best learned "
             "row beside it where there is one.",
             "",
             *gaps,
@@ -264,7 +264,7 @@ def render(
         gs = GainSweep(sw["rates"], sw["rows"], sw["setting"], sw["schedule"], sw["oscillation_threshold"])
         lines += [f"## ANN high-gain sweep ({setting})", "", gs.to_markdown(), ""]
     for case in campaign.case:
-        for stem, what in (("benchmark", ""), ("refs", " with the references")):
+        for stem, what in (("benchmark", ""), ("refs", " with the bounds")):
             per = results(out / case.name, stem)
             if not per:
                 continue

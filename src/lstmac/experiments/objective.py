@@ -71,8 +71,8 @@ def generator_schedules(
     Returns:
         The schedules and their indices in the split.
     """
+    from lstmac.bounds.oracle import Oracle
     from lstmac.core.generator import ScheduleGenerator
-    from lstmac.references.oracle import Oracle
 
     gen = ScheduleGenerator(base.design, base.reference, duration=duration)
     oracle = Simulator(

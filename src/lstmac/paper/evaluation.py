@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from lstmac.bounds.oracle import Oracle
 from lstmac.controllers import AdaptiveNN, Compensator
 from lstmac.core.actuator import Actuator
 from lstmac.core.baseline import ClosedLoopDesign
@@ -24,7 +25,6 @@ from lstmac.core.metrics import tracking_error, window_label
 from lstmac.core.result import SimulationResult
 from lstmac.core.simulator import Simulator
 from lstmac.core.uncertainty import Uncertainty, get_uncertainty
-from lstmac.references.oracle import Oracle
 
 __all__ = [
     "evaluate_models",

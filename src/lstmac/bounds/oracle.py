@@ -3,9 +3,9 @@
 Nobody can build it: it reads the true uncertainty from the loop (``Context.f_true``) at
 every solver stage, so its command is as good as a continuous-time canceller can be.  Sent
 through the same actuator as every other controller, it is one of the benchmark's three
-references, and it is not a floor: under the elevator limits it cancels f rather than
+bounds, and it is not a floor: under the elevator limits it cancels f rather than
 minimising the error, and the causal limit ``mpc`` and the clairvoyant optimum lie below it
-(docs/benchmark.md, "References").  Under the b747 elevator limits on f_test x 1 (0-60 s)
+(docs/benchmark.md, "Bounds").  Under the b747 elevator limits on f_test x 1 (0-60 s)
 it peaks at 0.501 deg/s after the 34 s switch, with RMS e_q 0.074 deg/s and peak e_alpha
 0.171 deg (``lstmac simulate --controller oracle --saturation --duration 60``).  docs/method.md
 section 3 quotes about 0.54, 0.081 and 0.19: that reading corresponds to a canceller whose
@@ -19,7 +19,7 @@ that was active at ``t_(k-late)``, evaluated at the true state, so the first ``l
 segment run on the previous segment's function.  A controller that measures sees a switch at
 ``t_k`` only in the sample at ``t_(k+1)``: this is the limit such a controller can reach with the
 canceller's law, where ``oracle`` is a bound on information nobody has (docs/benchmark.md,
-"References").  It reads the noise-free state and the true f, so in the real setting it stays a
+"Bounds").  It reads the noise-free state and the true f, so in the real setting it stays a
 lower reference.
 """
 

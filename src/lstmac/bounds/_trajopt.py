@@ -2,7 +2,7 @@
 
 The problem (``clairvoyant``, and the peak certificate of ``mpc``): from a known state, with the
 whole uncertainty schedule and command known, choose the input ``a_k`` applied over each step
-(held; :func:`~lstmac.references._prediction.advance` is the loop's step) to minimise
+(held; :func:`~lstmac.bounds._prediction.advance` is the loop's step) to minimise
 
 * ``rms``: the mean of ``e_y,k^2`` over the samples ``k = 0..N``, or
 * ``peak``: ``max_k |e_y,k|``, in its exact epigraph form (``min t`` subject to
@@ -30,7 +30,7 @@ import scipy.sparse as sp
 
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
-from lstmac.references._prediction import PerfectModel, advance, move_step
+from lstmac.bounds._prediction import PerfectModel, advance, move_step
 
 __all__ = ["Schedule", "schedule_of", "optimal_inputs"]
 
@@ -58,7 +58,7 @@ def schedule_of(uncertainty: Any, n_steps: int, dt: float, k0: int = 0) -> Sched
 
 def _cvxpy() -> Any:
     try:
-        import cvxpy  # optional: the references' extra
+        import cvxpy  # optional: the bounds' extra
     except ImportError:  # pragma: no cover - depends on the environment
         raise ConfigError(
             "the clairvoyant reference and the mpc peak certificate need cvxpy: pip install 'lstmac[refs]'"
@@ -89,7 +89,7 @@ def optimal_inputs(
 
     The variables are the moves ``d_k = a_k - a_(k-1)``, ``|d_k| <= R dt``, of the applied input; a
     move on its bound is sent as a command past it, so that the actuator also ramps inside the step
-    (:func:`~lstmac.references._prediction.move_step`, the loop's own step).
+    (:func:`~lstmac.bounds._prediction.move_step`, the loop's own step).
 
     Arguments:
         model: the loop (matrices, actuator with its limits and lag, solver, command, dt).

@@ -1,4 +1,4 @@
-"""The benchmark's references with perfect knowledge: the causal limit ``mpc`` and the best input
+"""The benchmark's bounds with perfect knowledge: the causal limit ``mpc`` and the best input
 sequence ``clairvoyant``, each a controller kind like any other, and the peak certificates (short
 runs: the real numbers are in benchmarks/references.py and docs/benchmark.md)."""
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import lstmac as L
+from lstmac.bounds.clairvoyant import Clairvoyant
+from lstmac.bounds.mpc import MPC
 from lstmac.cli import main
 from lstmac.config.settings import setting_models
 from lstmac.experiments.benchmark import run_benchmark
 from lstmac.experiments.setup import run_metrics
-from lstmac.references.clairvoyant import Clairvoyant
-from lstmac.references.mpc import MPC
 
 DT = 0.01
 DURATION = 2.6  # the command step at 1 s and the switch to -0.1 exp(alpha q) at 2 s
@@ -21,7 +21,7 @@ SMALL_MPC = {"horizon": 0.15, "moves": 4, "iterations": 2, "sweeps": 10}
 
 
 def _switch(design):
-    """paper-test's first switch alone (one function after 2 s: the references compile one branch)."""
+    """paper-test's first switch alone (one function after 2 s: the bounds compile one branch)."""
     return L.Uncertainty.from_expressions(
         [(0.0, 2.0, "0"), (2.0, 8.0, "-0.1*exp(x1*x2)")], design.plant.state_names, name="first-switch"
     )
@@ -46,7 +46,7 @@ def limits_runs(b747_design):
 
 def test_mpc_beats_the_canceller_on_rms_and_its_peak_is_certified_least(limits_runs, b747_design):
     pytest.importorskip("cvxpy")
-    from lstmac.references.certificates import peak_certificates
+    from lstmac.bounds.certificates import peak_certificates
 
     mpc, rec, sim, unc = limits_runs["mpc"]
     assert mpc["rms_e_y"] < limits_runs["oracle"][0]["rms_e_y"] < limits_runs["baseline"][0]["rms_e_y"]
@@ -92,7 +92,7 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
         met = {k: float(v[0]) for k, v in run_metrics(rec, np.array([-1]), design=b747_design, dt=DT).items()}
         return met, sim, rec
 
-    from lstmac.references.certificates import peak_certificates
+    from lstmac.bounds.certificates import peak_certificates
 
     oracle, osim, orec = run([L.Oracle()])
     # the certificate searches the canceller's family too: never above the canceller's own peak

@@ -1,4 +1,4 @@
-"""The limit a measuring controller can reach: the references told of each switch late
+"""The limit a measuring controller can reach: the bounds told of each switch late
 (``oracle-measured``, ``mpc-measured``), their certificates, the switches where the canceller runs into
 the limits, and the sampling of the controllers (``[simulation] sampling``).  Short runs: the real
 numbers are in benchmarks/references.py and docs/benchmark.md."""
@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 import lstmac as L
+from lstmac.bounds.certificates import authority_bound, peak_certificates
+from lstmac.bounds.mpc import MPC, MeasuredMPC
+from lstmac.bounds.oracle import MeasuredOracle
 from lstmac.config.assembly import build
 from lstmac.config.settings import setting_models
 from lstmac.experiments.benchmark import run_benchmark
 from lstmac.experiments.setup import controller_config, run_metrics
-from lstmac.references.certificates import authority_bound, peak_certificates
-from lstmac.references.mpc import MPC, MeasuredMPC
-from lstmac.references.oracle import MeasuredOracle
 
 DT = 0.01
 SMALL_MPC = {"horizon": 0.15, "moves": 4, "iterations": 2, "sweeps": 10}
@@ -63,7 +63,7 @@ def test_told_late_costs_peak_error_and_each_sample_costs_more(b747_design):
     assert peaks[0] < peaks[1] < peaks[2]
 
 
-@pytest.mark.slow  # two receding-horizon references compiled: 14-20 s on 2 cores
+@pytest.mark.slow  # two receding-horizon bounds compiled: 14-20 s on 2 cores
 def test_measured_mpc_predicts_with_the_late_function_and_is_the_ratio_of_x_measured(b747_design):
     unc = _switches(b747_design)
     tuned = {"mpc": {"mpc": SMALL_MPC}, "mpc-measured": {"mpc-measured": SMALL_MPC}}

@@ -1,13 +1,13 @@
-"""The references' certificates: how far any causal controller could lower each peak.
+"""The bounds' certificates: how far any causal controller could lower each peak.
 
 :func:`peak_certificates` takes a run (the ``mpc`` reference's, or any controller's) and, from
 its state at each switch of the uncertainty, computes the exact minimum of the following peak of
 ``|e_y|`` over the segment, knowing that f persists until the next switch (it does): the peak
-form of :func:`lstmac.references._trajopt.optimal_inputs` (an epigraph linear program per
+form of :func:`lstmac.bounds._trajopt.optimal_inputs` (an epigraph linear program per
 iteration, through the loop's own step, with the actuator's limits and the commands already
 sent).  No controller that reaches the switch in that state can do better on that segment; a
 controller whose peak equals its certificate is optimal there.  ``benchmarks/references.py``
-runs the references and their certificates on the benchmark's schedules.
+runs the bounds and their certificates on the benchmark's schedules.
 
 With ``late = L`` the certificate is that of a controller told of the switch ``L`` samples late (the
 limit a measuring controller can reach, ``mpc-measured``): its first ``L`` commands after the switch
@@ -29,11 +29,11 @@ import numpy as np
 
 from lstmac._errors import ConfigError
 from lstmac._jax import jnp
+from lstmac.bounds._prediction import PerfectModel
+from lstmac.bounds._trajopt import optimal_inputs, schedule_of
 from lstmac.core.component import LoopModel
 from lstmac.core.simulator import Simulator
 from lstmac.core.units import RAD2DEG
-from lstmac.references._prediction import PerfectModel
-from lstmac.references._trajopt import optimal_inputs, schedule_of
 
 __all__ = ["PeakCertificate", "peak_certificates", "authority_bound", "segment_steps"]
 

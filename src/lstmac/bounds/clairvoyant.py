@@ -21,7 +21,7 @@ stage-evaluated canceller, and the canceller's family wins, so the reference is 
 canceller.  The stage-evaluated families cannot model a command delay: under one only ``held`` runs
 (the plan report's ``laws_skipped`` says so).
 
-The solver is sequential convex programming (:mod:`lstmac.references._trajopt`: the loop's
+The solver is sequential convex programming (:mod:`lstmac.bounds._trajopt`: the loop's
 step linearised along the trajectory, a sparse QP or LP per iteration solved by Clarabel through
 cvxpy inside a trust region, each step kept only if the nonlinear loop confirms it), started
 from the perfect-knowledge canceller (``oracle``) in the same loop.  The
@@ -34,7 +34,7 @@ error is unchanged by it: the noise only reaches the integrator state, and the c
 command does not read the measurement.
 
 It is a benchmark device: one optimisation per run, outside the jitted loop, with a progress
-bar; ``docs/benchmark.md`` says how the references are read.  It needs the ``refs`` extra
+bar; ``docs/benchmark.md`` says how the bounds are read.  It needs the ``refs`` extra
 (cvxpy with Clarabel).
 """
 
@@ -52,12 +52,12 @@ from tqdm.auto import tqdm
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
+from lstmac.bounds._prediction import PerfectModel
+from lstmac.bounds._trajopt import optimal_inputs, schedule_of
+from lstmac.bounds.oracle import Oracle
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
 from lstmac.core.signals import Role
 from lstmac.core.simulator import Simulator, execute, steps_for
-from lstmac.references._prediction import PerfectModel
-from lstmac.references._trajopt import optimal_inputs, schedule_of
-from lstmac.references.oracle import Oracle
 
 __all__ = ["Clairvoyant", "ClairvoyantConfig"]
 

@@ -3,7 +3,7 @@
 At every step start ``t_k`` it solves, from the true state (no noise, no delay),
 
     min over the moves d_0..d_(H-1)   sum_(j=1..H) |C_p^T e_p,j|^2 + w |e_p,j|^2 + rho |d|^2
-    subject to                        the loop's step (:mod:`lstmac.references._prediction`),
+    subject to                        the loop's step (:mod:`lstmac.bounds._prediction`),
                                       |d_j| <= R dt (a move on its bound also ramps inside the step)
 
 with ``e_p = x_p - x_m,p`` predicted by the loop's own step: its actuator (the limiter at
@@ -19,17 +19,17 @@ The problem is solved by Gauss-Newton: the predicted errors are linearised in th
 least-squares problem is solved exactly by coordinate descent (a fixed number of sweeps); a
 step that does not lower the true cost is not taken.  Move blocking keeps the problem small:
 ``moves`` free moves over the ``horizon``, the first steps one move each
-(:func:`~lstmac.references._prediction.blocks`).  Everything runs inside the jitted loop.
+(:func:`~lstmac.bounds._prediction.blocks`).  Everything runs inside the jitted loop.
 
 At every step it also predicts the perfect-knowledge canceller's law ``u = -K x - f`` over the
-same horizon (:func:`~lstmac.references._prediction.predict_policy`, the law evaluated at every
+same horizon (:func:`~lstmac.bounds._prediction.predict_policy`, the law evaluated at every
 solver stage as the loop evaluates ``oracle``) and applies whichever of the two predicts the lower
 tracking cost over the horizon and a tail as long after it under the canceller's law (the cost
 to go): where the limits do not bind (the ideal setting, small uncertainties) no sampled command
 matches a law evaluated at every stage, and there ``mpc`` is the canceller.
 
 The reference is a benchmark device, not a controller to fly: it reads the loop's truth,
-which no realisable controller may (``docs/benchmark.md``, "references").
+which no realisable controller may (``docs/benchmark.md``, "bounds").
 
 ``mpc-measured`` (:class:`MeasuredMPC`) is the same problem, horizon and solver told of each change of
 the uncertainty ``late`` samples late (default 1): at step k it predicts with the function of the
@@ -50,9 +50,9 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
+from lstmac.bounds._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
 from lstmac.core.signals import Role
-from lstmac.references._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
 
 __all__ = ["MPC", "MPCConfig", "MeasuredMPC", "MeasuredMPCConfig"]
 

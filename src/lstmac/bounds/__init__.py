@@ -1,0 +1,1 @@
+"""lstmac.bounds."""

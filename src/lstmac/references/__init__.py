@@ -1,1 +1,0 @@
-"""lstmac.references."""
