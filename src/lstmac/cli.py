@@ -102,9 +102,9 @@ def _controller_help() -> str:
 
 
 # ------------------------------------------------------------------ config layers
-def _overrides_from_args(args: argparse.Namespace, *, solver_method: bool = True) -> dict[str, Any]:
-    """Turn the simulate/train flags that were given into a config layer (``--method`` is the solver's
-    for ``simulate``, the training method's for ``train``: ``solver_method=False``)."""
+def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Turn the simulate/train flags that were given into a config layer (``simulate --solver`` is the
+    integrator; ``train --method`` the training method, which ``_train_overrides`` reads)."""
     over: dict[str, Any] = {}
 
     def put(path: str, value: Any) -> None:
@@ -123,7 +123,7 @@ def _overrides_from_args(args: argparse.Namespace, *, solver_method: bool = True
         ("dt", "simulation.dt"),
         ("seed", "seed"),
         ("setting", "setting"),
-        *((("method", "simulation.method"),) if solver_method else ()),
+        ("solver", "simulation.solver"),
     ):
         if getattr(args, flag, None) is not None:
             put(path, getattr(args, flag))
@@ -135,7 +135,7 @@ def _overrides_from_args(args: argparse.Namespace, *, solver_method: bool = True
 
 
 def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    over = _overrides_from_args(args, solver_method=False)  # train --method is the training method
+    over = _overrides_from_args(args)
     train: dict[str, Any] = {}
     for flag, key in (
         ("episodes", "episodes"),
@@ -610,7 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds (default: the end of the schedule, 110 s for paper-test)",
     )
     sim.add_argument("--dt", type=_float_type(positive=True), help="step size (default 0.01 s)")
-    sim.add_argument("--method", choices=["rk4", "euler"], help="solver (default rk4)")
+    sim.add_argument("--solver", choices=["rk4", "euler"], help="the integrator (default rk4)")
     sim.add_argument("--seed", type=_seed, help="seed of the ANN's initial weights (default 0)")
     sim.add_argument("--saturation", action="store_true", help="turn on the plant preset's actuator limits")
     sim.add_argument(

@@ -54,9 +54,9 @@ def test_the_validation_reference_is_the_ann_alone_bit_for_bit(b747_design, tiny
     """The ANN-only reference of the validation score comes from the validation loop with
     k_lstm = 0; it equals the runs of a loop without the compensator exactly."""
     tr = tiny_trainer
-    ann_only = L.Simulator(b747_design, [tr.ann], dt=tr.sim.dt)
+    ann_only = L.Simulator(b747_design, [tr.base], dt=tr.sim.dt)
     recs, _ = ann_only.rollout(
-        tr.val_uncs, duration=tr.settings.duration, seeds=tr.val_seeds, record=("e",), check=False
+        tr.val_uncs, duration=tr.hyperparams.duration, seeds=tr.val_seeds, record=("e",), check=False
     )
     assert np.array_equal(tr.val_reference, tr._score_parts(recs["e"]))
     assert np.all(tr.val_reference > 0)
@@ -80,7 +80,7 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
     settings = TrainHyperparams.defaults(**{**TINY, "val_every": 1})
     trainer = Trainer(
         b747_design,
-        tiny_trainer.ann,
+        tiny_trainer.base,
         (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range),
         tiny_trainer.train_uncertainty,
         settings,
@@ -95,7 +95,7 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
         assert state.best_score[i] == min(eligible)
     anywhere = Trainer(
         b747_design,
-        trainer.ann,
+        trainer.base,
         (trainer.template.e_min, trainer.template.e_min + trainer.template.e_range),
         trainer.train_uncertainty,
         TrainHyperparams.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0}),
@@ -117,8 +117,8 @@ def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer
     device); seed 1 trained alone (its validations spread over the devices) gives the same numbers."""
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
     settings = TrainHyperparams.defaults(**{**TINY, "episodes": 5, "val_every": 1, "checkpoint_every": 3})
-    three = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [0, 1, 2])
-    alone = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, [1])
+    three = Trainer(b747_design, tiny_trainer.base, nrm, tiny_trainer.train_uncertainty, settings, [0, 1, 2])
+    alone = Trainer(b747_design, tiny_trainer.base, nrm, tiny_trainer.train_uncertainty, settings, [1])
     seen = []
     a = three.train(progress=False, on_checkpoint=lambda st: seen.append((st.episode, len(st.log))))
     b = alone.train(progress=False)
@@ -372,7 +372,7 @@ def test_an_update_with_a_non_finite_gradient_is_skipped_and_logged(b747_design,
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
     trainer = Trainer(
         b747_design,
-        tiny_trainer.ann,
+        tiny_trainer.base,
         nrm,
         tiny_trainer.train_uncertainty,
         TrainHyperparams.defaults(**{**TINY, "network": "nan-grad"}),
@@ -393,7 +393,7 @@ def test_an_error_mid_block_leaves_the_state_of_the_block_start(b747_design, tin
     puts every seed back to the block's start; training then goes on to the uninterrupted result."""
     nrm = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
     settings = TrainHyperparams.defaults(**{**TINY, "checkpoint_every": 4})
-    trainer = Trainer(b747_design, tiny_trainer.ann, nrm, tiny_trainer.train_uncertainty, settings, seeds)
+    trainer = Trainer(b747_design, tiny_trainer.base, nrm, tiny_trainer.train_uncertainty, settings, seeds)
     full = trainer.train(progress=False)
     state = trainer.init_state()
     before = _leaves([state.params, state.opt_state, state.best_params])

@@ -212,7 +212,7 @@ def build(config: Config) -> Experiment:
             actuator=actuator,
             reference=reference,
             dt=config.simulation.dt,
-            solver=SOLVERS[config.simulation.method](),
+            solver=SOLVERS[config.simulation.solver](),
             sensors=sensors,
             sampling=config.simulation.sampling or default_sampling(config.setting),
         )

@@ -250,7 +250,7 @@ class SimulationConfig(_Model):
     duration: float | None = Field(
         None, gt=0, description="seconds (default: the end of the uncertainty schedule, 60 s for none)"
     )
-    method: Literal["rk4", "euler"] = Field("rk4", description="rk4 (default) or euler")
+    solver: Literal["rk4", "euler"] = Field("rk4", description="the integrator: rk4 (default) or euler")
     sampling: Literal["stage", "step"] | None = Field(
         None,
         description="when the controllers compute their command: stage (at every solver stage, a continuous-time "

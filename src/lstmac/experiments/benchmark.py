@@ -91,7 +91,7 @@ __all__ = [
     "parse_model_specs",
     "expand_model_dirs",
     "models_for",
-    "controller_settings",
+    "controller_values",
     "unchanged_runs",
     "DEFAULT_PEERS",
     "BENCHMARK_OUTPUTS",
@@ -222,7 +222,7 @@ def run_benchmark(
                 )
                 continue
             per_member.append(benchmark_chunk(plant, kind, setting, tuned, member, schedules, run_seeds, duration, dt))
-        config = _settings_of(cfg)
+        config = _values_of(cfg)
         if len(members) == 1:
             runs.append(ControllerRuns(kind, per_member[0], time.perf_counter() - t0, config))
         else:
@@ -448,12 +448,12 @@ def models_for(models: Mapping[str, Any], setting: str) -> dict[str, list[str]]:
     return out
 
 
-def _settings_of(cfg: Any) -> dict[str, Any]:
+def _values_of(cfg: Any) -> dict[str, Any]:
     """A built controller's resolved component settings, as a row of a benchmark records them."""
     return {k: cfg.controller.component_config(k).model_dump(mode="json") for k in cfg.controller.components()}
 
 
-def controller_settings(
+def controller_values(
     plant: str,
     kind: str,
     setting: str,
@@ -465,7 +465,7 @@ def controller_settings(
     """What :func:`run_benchmark` would run ``kind`` with: its row's ``config`` and its models' labels
     (``ControllerRuns.config`` and ``.members``; no labels for one model or none)."""
     members = _model_members(kind, models or {})
-    config = _settings_of(controller_config(plant, kind, setting, tuned=tuned, models=members[-1], dt=dt))
+    config = _values_of(controller_config(plant, kind, setting, tuned=tuned, models=members[-1], dt=dt))
     return config, (_member_labels(members) if len(members) > 1 else [])
 
 
@@ -482,7 +482,7 @@ def unchanged_runs(
     run_seeds: Sequence[int] | None = None,
 ) -> dict[str, ControllerRuns]:
     """The rows of a saved benchmark that would be the same if run again: those whose controller
-    runs with the same settings and models (:func:`controller_settings`), on the same runs.  Pass
+    runs with the same settings and models (:func:`controller_values`), on the same runs.  Pass
     them as ``done`` to :func:`run_benchmark` to run only what changed (a new tuned table).
 
     Arguments:
@@ -494,7 +494,7 @@ def unchanged_runs(
         return {}
     keep = {}
     for runs in saved.controllers:
-        config, labels = controller_settings(
+        config, labels = controller_values(
             saved.plant, runs.kind, saved.setting, tuned=tuned, models=models, dt=saved.dt
         )
         if to_jsonable(config) == to_jsonable(runs.config) and labels == list(runs.members):

@@ -40,10 +40,10 @@ from lstmac._faults import fault_point
 from lstmac._jax import Array, batch_devices, jax, jnp, task_device
 from lstmac._threads import run_concurrently
 from lstmac.config.training import TrainHyperparams
-from lstmac.controllers.ann import AdaptiveNN
 from lstmac.controllers.compensator import Compensator
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
 from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.component import Component
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
 from lstmac.training.optimiser import make_optimizer
@@ -86,10 +86,10 @@ class Trainer:
 
     Arguments:
         design: the closed-loop design.
-        ann: the ANN component.
+        base: the base law the compensator trains over (the ANN, or any component; ``[train] base``).
         normalisation: ``(e_min, e_max)`` per error component.
         train_uncertainty: the training schedule (f_train: ``get_uncertainty("paper-train")``).
-        settings: the resolved hyper-parameters (:class:`~lstmac.config.training.TrainHyperparams`).
+        hyperparams: the resolved hyper-parameters (:class:`~lstmac.config.training.TrainHyperparams`).
         seeds: training seeds (one model each).
         actuator: actuator model in the training loop (saturation study; its lag too).
         sensors: sensor noise and transport delay in the training loop (the real setting;
@@ -97,17 +97,17 @@ class Trainer:
         dt: step size.
         init_from: warm-start networks, one per seed.
 
-    The network kind is ``settings.network`` (:data:`lstmac.controllers.networks.NETWORKS`);
+    The network kind is ``hyperparams.network`` (:data:`lstmac.controllers.networks.NETWORKS`);
     nothing here depends on which network it is.
     """
 
     def __init__(
         self,
         design: ClosedLoopDesign,
-        ann: AdaptiveNN,
+        base: Component,
         normalisation: tuple[np.ndarray, np.ndarray],
         train_uncertainty: Uncertainty,
-        settings: TrainHyperparams,
+        hyperparams: TrainHyperparams,
         seeds: Sequence[int],
         *,
         actuator: Any = None,
@@ -117,7 +117,7 @@ class Trainer:
         sampling: str = "stage",
     ) -> None:
         self.design = design
-        self.settings = s = settings
+        self.hyperparams = s = hyperparams
         self.seeds = [int(x) for x in seeds]
         if not self.seeds:
             raise ConfigError("give at least one seed")
@@ -144,19 +144,21 @@ class Trainer:
         self.train_template = Compensator(
             net0, normalisation[0], normalisation[1], k_lstm=0.0, record_internal=True, **opts
         )
-        self.sim = Simulator(design, [ann, self.template], actuator=actuator, dt=dt, sensors=sensors, sampling=sampling)
+        self.sim = Simulator(
+            design, [base, self.template], actuator=actuator, dt=dt, sensors=sensors, sampling=sampling
+        )
         self.differentiable = s.method == "differentiable"
         # the differentiable method's loop differentiates the actuator's clips with a surrogate
         # (backward pass only: its forward values, and every evaluation, stay exact)
         train_act = actuator.with_surrogate(s.surrogate) if self.differentiable and actuator is not None else actuator
         self.train_sim = Simulator(
-            design, [ann, self.train_template], actuator=train_act, dt=dt, sensors=sensors, sampling=sampling
+            design, [base, self.train_template], actuator=train_act, dt=dt, sensors=sensors, sampling=sampling
         )
         self.dt = dt
         self.normalisation = (np.asarray(normalisation[0], dtype=float), np.asarray(normalisation[1], dtype=float))
         rate = np.asarray(getattr(actuator, "rate_max", np.full(design.plant.m, np.inf)), dtype=float)
         self.rate_scale = np.where(np.isfinite(rate), rate, 1.0)
-        self.ann = ann
+        self.base = base
         self.val_uncs = validation_set(train_uncertainty, s, seed=0, state_names=design.plant.state_names)
         # the generator's train-split schedules, selected once: the first `generator` for the episodes,
         # the next `val_generator` (at their own scale) for the validation
@@ -194,7 +196,7 @@ class Trainer:
         """Glorot-initialised network for a seed, or the warm start ``init_from[i]``."""
         fresh = self.network.create(
             self.template.net.input_size,
-            self.settings.hidden_size,
+            self.hyperparams.hidden_size,
             self.design.plant.m,
             key=jax.random.fold_in(jax.random.PRNGKey(seed), 1),
         )
@@ -214,8 +216,8 @@ class Trainer:
         k_ann, k_lstm = jax.random.split(key)
         comp = self.train_template.with_network(params, k)
         runs = self.train_runs.take(schedule) if self.one_run else self.train_runs
-        runs = runs._replace(scale=scale, init=(self.ann.init(k_ann), comp.init(k_lstm)))
-        return self.train_fn(runs, (self.ann, comp))
+        runs = runs._replace(scale=scale, init=(self.base.init(k_ann), comp.init(k_lstm)))
+        return self.train_fn(runs, (self.base, comp))
 
     def _generator_schedules(self, n: int) -> list[Uncertainty]:
         """The first ``n`` schedules of the generator's train split (seed 0) on which the base law
@@ -224,11 +226,11 @@ class Trainer:
             return []
         from lstmac.core.generator import ScheduleGenerator
 
-        s = self.settings
+        s = self.hyperparams
         gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
         base = Simulator(
             self.design,
-            [self.ann],
+            [self.base],
             actuator=self.sim.actuator,
             dt=self.sim.dt,
             sensors=self.sim.sensors,
@@ -256,7 +258,7 @@ class Trainer:
         k_lstm = 0, whose u_lstm adds exactly 0, so the numbers are those of a loop without the
         compensator, and there is no second loop to compile."""
         off = self.template.with_network(self.template.net, 0.0)
-        traj = execute(self.val_fn, self.val_runs, (self.ann, off))
+        traj = execute(self.val_fn, self.val_runs, (self.base, off))
         return self._score_parts(np.asarray(traj["e"]))
 
     def _score_parts(self, e: np.ndarray) -> np.ndarray:
@@ -268,7 +270,7 @@ class Trainer:
 
     # -------------------------------------------------------------- kernels
     def _build(self) -> _Kernels:
-        s = self.settings
+        s = self.hyperparams
         period = s.period
         # the loss and its BPTT run in float64 whatever the loop's precision: a float32 BPTT overflows
         # (inf gradients) where float64 only grows large and is clipped (docs/performance.md)
@@ -343,7 +345,7 @@ class Trainer:
         s_y)) / beta`` the smooth peak of the output error (at most its exact peak, in the same unit),
         ``du_k`` the applied input's move over a step and ``R`` the rate limit (1 per second without
         one).  The weights are ``tracking_peak``, ``tracking_rate`` and ``peak_sharpness``."""
-        s = self.settings
+        s = self.hyperparams
         n_p = self.design.plant.n_p
         lo, hi = self.normalisation
         scale = jnp.maximum(jnp.asarray((hi - lo)[:n_p]) / 2.0, 1e-12)
@@ -361,7 +363,7 @@ class Trainer:
         """The jitted episode of the differentiable method: the tracking cost of the episode's closed
         loop, its gradient through the loop (the network, the ANN, the plant, the actuator with its
         surrogate, the lag, the delay), and the optimiser step."""
-        s = self.settings
+        s = self.hyperparams
         optimizer = self.optimizer
         n_p = self.design.plant.n_p
 
@@ -443,7 +445,7 @@ class Trainer:
         """Seed i's episode ``ep`` on ``device``: ``(params, opt_state, average, stats)`` (stats as
         NumPy); ``state`` is not changed.  A seed's arrays are moved to ``device`` (train() leaves
         them on the device that ran the seed's last episode)."""
-        s = self.settings
+        s = self.hyperparams
         schedule, scale = self.rotation[ep % len(self.rotation)]
         k = ramp(ep, s.ramp_episodes)
         fault_point("episode")
@@ -483,7 +485,7 @@ class Trainer:
         They are spread over the devices by :func:`lstmac.core.simulator.execute`, or all run on
         ``device`` (in the calling thread).
         """
-        traj = execute(self.val_fn, self.val_runs, (self.ann, self.template.with_network(params, 1.0)), device=device)
+        traj = execute(self.val_fn, self.val_runs, (self.base, self.template.with_network(params, 1.0)), device=device)
         parts = self._score_parts(np.asarray(traj["e"]))  # (V, 2 n_p)
         ratio = parts / np.maximum(self.val_reference, 1e-300)
         score = float(ratio.mean())
@@ -502,7 +504,7 @@ class Trainer:
         on_checkpoint: Callable[[TrainState], None] | None = None,
         stop_after: int | None = None,
     ) -> TrainState:
-        """Run (or continue) training to ``settings.episodes``.
+        """Run (or continue) training to ``hyperparams.episodes``.
 
         The seeds train independently between checkpoints: each worker thread (one per CPU
         device) runs one seed's next episode (and its validation when due) at a time, always taking the seed that is
@@ -518,7 +520,7 @@ class Trainer:
             on_checkpoint: called every ``checkpoint_every`` episodes (and at the end).
             stop_after: stop after this many episodes of this call (tests of resume).
         """
-        s = self.settings
+        s = self.hyperparams
         state = state or self.init_state()
         bar = tqdm(
             total=s.episodes,
@@ -546,7 +548,7 @@ class Trainer:
         """Episode ``ep`` of seed i (and its validation when due) on ``device`` (None: seed i's own
         device, the validation spread over all); updates seed i's entries of ``state`` and
         returns its log row."""
-        s = self.settings
+        s = self.hyperparams
         t0 = time.perf_counter()
         *new, stats = self._episode(state, i, ep, self.device_for(i) if device is None else device)
         fault_point("update")
@@ -587,16 +589,16 @@ class Trainer:
         """First episode whose weights may be kept as the best: by default the end of the
         k_lstm ramp (a model validated at k_lstm = 1 must also have been trained at full
         gain), never after the last episode."""
-        s = self.settings
+        s = self.hyperparams
         start = s.ramp_episodes if s.keep_best_from is None else s.keep_best_from
         return min(start, s.episodes)
 
     def final_params(self, state: TrainState) -> list[RecurrentNetwork]:
         """The kept parameters per seed: the best-validation ones with ``keep_best``, else the last
         (their moving average when ``ema > 0``)."""
-        if self.settings.keep_best:
+        if self.hyperparams.keep_best:
             return list(state.best_params)
-        return list(state.average if self.settings.ema else state.params)
+        return list(state.average if self.hyperparams.ema else state.params)
 
 
 @dataclass
