@@ -61,31 +61,11 @@ nav:
       - "Both samplings: b747": sampling_b747_limits_results.md
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
       - Every learned row: learned_summary_results.md
-      - Learned controllers: learned_results.md
-      - Learned, f_train alone: learned_ftrain_results.md
-      - Learned over CL-MRAC, f_train alone: learned_ftrain_cl_results.md
-      - Learned over L1, f_train alone: learned_ftrain_l1_results.md
-      - Learned over CL-MRAC, fine-tuned at scale 1: learned_fine_results.md
-      - Learned over CL-MRAC, fine-tuned at scale 1, real: learned_fine_real_results.md
-      - Learned, the real setting: learned_real_results.md
-      - Learned, the real setting, f_train alone: learned_ftrain_real_results.md
-      - Learned, the ideal setting: learned_ideal_results.md
-      - Learned, the GRU: learned_gru_results.md
-      - Learned, the GRU over L1: learned_gru_l1_results.md
-      - Learned, the GRU over CL-MRAC: learned_gru_cl_results.md
-      - Learned over MRAC: learned_mrac_results.md
-      - Learned over MRAC, the real setting: learned_mrac_real_results.md
-      - Learned, validated at scale, rate-penalised 0.03: learned_rate_mid_results.md
-      - Learned, validated at scale, rate-penalised 0.03, real: learned_rate_mid_real_results.md
-      - Learned, wing rock: learned_wing_rock_results.md
-      - Learned, wing rock, validated at scale: learned_wing_rock_val_results.md
-      - Learned, wing rock, rate-penalised: learned_wing_rock_rate_results.md
-      - Learned, wing rock, rate-penalised 0.03: learned_wing_rock_rate_mid_results.md
-      - Learned, wing rock, real: learned_wing_rock_real_results.md
-      - Learned, wing rock, real, rate-penalised: learned_wing_rock_real_rate_results.md
-      - Learned, wing rock, ideal: learned_wing_rock_ideal_results.md
       - The cluster: cluster_results.md
   - Reference:
       - Python API: api.md
       - Config reference: reference/config.md
       - Command line: reference/cli.md
+# the per-run pages of the learned comparisons: build artefacts under learned_summary_results.md
+not_in_nav: |
+  /learned_*_results.md

@@ -1,4 +1,5 @@
-"""Copy the tables that docs/benchmark.md quotes from docs/benchmark_results.md (peers.py's output), so
+"""Copy the tables that docs/benchmark.md quotes from docs/benchmark_results.md (the report of
+`lstmac compare campaigns/benchmark.toml`), so
 that every number on that page is the last run's:
 
     python benchmarks/inject_tables.py            # rewrite docs/benchmark.md in place
@@ -21,7 +22,7 @@ QUOTES = [
     ("### The real setting (limits,", "## b747 in the real setting"),
     ("On wing-rock-test x 0.5 (0-110 s;", "## wing-rock: wing-rock, wing-rock-test x 0.5"),
     ("On the 100 random wing-rock schedules", "## wing-rock-random: wing-rock, random"),
-    ("On the first 10 of the 100 random wing-rock schedules", "## wing-rock-random with the references"),
+    ("On the first 10 of the 100 random wing-rock schedules", "## wing-rock-random with the "),
     ("The ideal setting at dt = 0.0025 s, paper-test x 1", "## b747-large-fine"),
     ("The ideal setting at dt = 0.0025 s, 50 random schedules", "## b747-random-fine"),
 ]

@@ -20,7 +20,7 @@ from lstmac.experiments.tuned import check_merge_target, merge_tuned, read_tuned
 from lstmac.store.io import atomic_write_text
 
 sys.path.insert(0, str(Path(__file__).parent))
-from peers import keep_better  # noqa: E402  (the same choice peers.py --tune makes)
+from lstmac.experiments.tuned import keep_better
 
 
 def main() -> int:

@@ -1,4 +1,4 @@
-"""Every peer at its tuned values, and the references, in both samplings (issue 30, item 3):
+"""Every peer at its tuned values, and the references, in both samplings :
 
     python benchmarks/sampling.py [--plant b747] [--setting limits] [--out runs/sampling]
 
@@ -27,14 +27,13 @@ from lstmac.core.metrics import RAD2DEG
 from lstmac.core.plant import get_plant
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.benchmark import tuned_tables
+from lstmac.experiments.campaign import CASE_DURATION, bound_values
 from lstmac.experiments.common import fmt, markdown_table
 from lstmac.experiments.setup import controller_config
 from lstmac.store.io import atomic_write_text
 
-sys.path.insert(0, str(Path(__file__).parent))
-from peers import CASE_DURATION, PEERS, bounds_for  # noqa: E402
-
-REFS = ["oracle", "oracle-measured", "mpc", "mpc-measured"]
+PEERS = ["baseline", "ann", "mrac", "cl-mrac", "l1", "deep-mrac", "lb-lstm", "indi", "eso", "kf-dob"]
+BOUNDS = ["oracle", "oracle-measured", "mpc", "mpc-measured"]
 TEST = {"b747": ("paper-test", 1.0), "wing-rock": ("wing-rock-test", 0.5)}
 
 
@@ -59,9 +58,9 @@ def main() -> int:
     ap.add_argument("--plant", default="b747", choices=sorted(TEST))
     ap.add_argument("--setting", default="limits", choices=["ideal", "limits", "real"])
     ap.add_argument("--out", type=Path, default=Path("runs/sampling"))
-    ap.add_argument("--controllers", nargs="+", default=PEERS + REFS)
+    ap.add_argument("--controllers", nargs="+", default=PEERS + BOUNDS)
     args = ap.parse_args()
-    tuned = {**tuned_tables(args.plant, args.setting, None), **bounds_for(args.plant)}
+    tuned = {**tuned_tables(args.plant, args.setting, None), **bound_values(args.plant)}
     rows: dict[str, dict[str, dict[str, float]]] = {}
     t0 = time.perf_counter()
     for kind in args.controllers:

@@ -10,6 +10,7 @@ import pytest
 import lstmac as L
 from lstmac._errors import ConfigError
 from lstmac.core.actuator import SURROGATES, SaturatingActuator, clip
+from lstmac.core.gradients import Detach, Truncate
 from lstmac.training import TrainHyperparams
 from lstmac.training.trainer import Trainer
 
@@ -55,7 +56,7 @@ def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
 
 
 def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_the_values(b747_design):
-    """rollout_fn(truncate=N): the same trajectory, and a sample after step N has no gradient with
+    """rollout_fn(gradients=(Truncate(N),)): the same trajectory, and a sample after step N has no gradient with
     respect to the initial state (it has one without truncation); [train] truncate is in seconds."""
     sim = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)], dt=0.01)
     unc = L.Uncertainty.from_expressions([(0, 1, "0.5*x1*x2")], ("alpha", "q"))
@@ -65,19 +66,21 @@ def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_
         return lambda x: jnp.sum(fn(runs._replace(x_p0=x))["x"][60:, :2])
 
     fn, runs = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",))
-    cut, runs_c = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), truncate=50)
+    cut, runs_c = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), gradients=(Truncate(50),))
     assert np.array_equal(np.asarray(fn(runs._replace(x_p0=x0))["x"]), np.asarray(cut(runs_c._replace(x_p0=x0))["x"]))
     assert float(jnp.max(jnp.abs(jax.grad(late(fn, runs))(x0)))) > 0
     assert float(jnp.max(jnp.abs(jax.grad(late(cut, runs_c))(x0)))) == 0.0
-    with pytest.raises(ConfigError, match="truncate"):
-        sim.rollout_fn(unc, duration=1.0, seeds=[0], truncate=-1)
+    with pytest.raises(ConfigError, match="Truncate"):
+        Truncate(-1)
+    with pytest.raises(ConfigError, match="GradientPolicy"):
+        sim.rollout_fn(unc, duration=1.0, seeds=[0], gradients=(50,))
     # detach: the ANN's own state (its weights' adaptation) carries no gradient; the values are the same
-    det, runs_d = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), detach=[0])
+    det, runs_d = sim.rollout_fn(unc, duration=1.0, seeds=[0], record=("x",), gradients=(Detach([0]),))
     assert np.array_equal(np.asarray(fn(runs._replace(x_p0=x0))["x"]), np.asarray(det(runs_d._replace(x_p0=x0))["x"]))
     g_full, g_det = jax.grad(late(fn, runs))(x0), jax.grad(late(det, runs_d))(x0)
     assert float(jnp.max(jnp.abs(g_det))) > 0 and not np.allclose(np.asarray(g_full), np.asarray(g_det), rtol=1e-9)
-    with pytest.raises(ConfigError, match="detach"):
-        sim.rollout_fn(unc, duration=1.0, seeds=[0], detach=[3])
+    with pytest.raises(ConfigError, match="Detach names components"):
+        sim.rollout_fn(unc, duration=1.0, seeds=[0], gradients=(Detach([3]),))
     assert TrainHyperparams.defaults(truncate=1.5).truncate == 150
     with pytest.raises(ConfigError, match="truncate"):
         TrainHyperparams.defaults(truncate=0.015)

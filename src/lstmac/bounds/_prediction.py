@@ -1,6 +1,7 @@
 """The perfect model of the loop's step that the ``mpc`` reference predicts with.
 
-It is the simulator's step (docs/method.md section 1) for a command held over the step: the actuator's
+It is the loop's step (docs/method.md section 1; its dynamics are :func:`lstmac.core.loop.dynamics`,
+the one statement of them) for a command held over the step: the actuator's
 limiter at the step start and inside the step (:meth:`~lstmac.Actuator.sample` and
 :meth:`~lstmac.Actuator.stage`), its lag, the plant with the uncertainty function ``f`` of the
 active segment, the reference model, integrated by the loop's own solver.  Its input is
@@ -21,6 +22,7 @@ import numpy as np
 
 from lstmac._jax import Array, jax, jnp
 from lstmac.core.component import LoopModel
+from lstmac.core.loop import Matrices, dynamics
 
 __all__ = [
     "PerfectModel",
@@ -84,17 +86,17 @@ def advance(
     step (or ``u(y_stage, tau)``, a law evaluated at every solver stage, as the loop evaluates a
     controller), ``a`` the limiter's output at the step start; inside the step the plant sees
     ``actuator.stage(u, a, h)`` (through the lag, if any), and the command is ``r_of(tau, t_mid)``."""
-    A, B, B_m, A_m = model.A, model.B, model.B_m, model.A_m
+    mats = Matrices(model.A, model.B, model.B_m, model.A_m, None, None)
     n_p, dt, act = model.n_p, model.dt, model.actuator
     lag = float(act.lag)
     t_mid = t + 0.5 * dt
 
     def derivative(y: tuple, a_c: Array, tau: Array) -> tuple:
         x, xm, surf = y
-        Bmr = B_m @ r_of(tau, t_mid)
-        dx = A @ x + B @ ((a_c if not lag else surf) + f(x[:n_p], tau)) + Bmr
+        # the loop's own dynamics (lstmac.core.loop.dynamics), with the truth swapped for the assumed f
+        dx, dxm = dynamics(mats, x, xm, a_c if not lag else surf, f(x[:n_p], tau), r_of(tau, t_mid), fused=False)
         dsurf = (a_c - surf) / lag if lag else jnp.zeros_like(surf)
-        return dx, A_m @ xm + Bmr, dsurf
+        return dx, dxm, dsurf
 
     k1 = derivative(y, a, t)
 

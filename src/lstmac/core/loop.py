@@ -12,6 +12,7 @@ fixed steps as one ``lax.scan``; :mod:`lstmac.core.simulator` builds it, batches
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
@@ -82,6 +83,82 @@ def signal_roles(components: Sequence[Component]) -> dict[str, Role]:
     return out
 
 
+class OdeState(eqx.Module):
+    """What the solver integrates over a step."""
+
+    x: Array  # the augmented state [x_p; x_I] (the true plant)
+    x_m: Array  # the reference model
+    conts: tuple  # the components' continuous states
+    surface: Array | None = None  # the lagged actuator position (with a first-order lag)
+
+
+class DelayLines(eqx.Module):
+    """The real setting's memory: the sensor noise and the transport delays' ring buffers."""
+
+    noise: Array | None = None  # the band-limited sensor noise of this step
+    xbuf: Array | None = None  # (d, n_p) the plant states of the last d steps (measurement delay)
+    ubuf: Array | None = None  # (d, m) the commands of the last d steps (command delay)
+
+
+class LoopState(eqx.Module):
+    """The loop's state at a step start (the carry of the scan)."""
+
+    ode: OdeState
+    discs: tuple  # the components' discrete states
+    a_prev: Array  # the limiter's output at the previous step start
+    rate_flag: Array  # the rate-saturation sign of the previous step
+    mag_flag: Array  # the magnitude-saturation sign of the previous step
+    diverged_at: Array  # the first step whose state is not finite (-1: none)
+    extrema: dict  # name -> (running min, running max)
+    delays: DelayLines
+
+
+class Evaluation(NamedTuple):
+    """The loop's signals at one instant (stage 1 of a step, or a solver stage)."""
+
+    x_true: Array
+    x: Array  # what the controllers measure
+    x_m: Array
+    e: Array
+    r: Array
+    u_bl: Array
+    u_cmd: Array
+    f: Array
+    f_hat: Array
+    signals: dict
+    dconts: tuple  # the components' continuous derivatives
+
+
+class Matrices(NamedTuple):
+    """The plant's and the reference model's matrices, as the dynamics read them (:func:`matrices`)."""
+
+    A: Array
+    B: Array
+    B_m: Array
+    A_m: Array
+    ABBm: Array  # [A, B, B_m]
+    AmBm: Array  # [A_m, B_m]
+
+
+def matrices(A: Array, B: Array, B_m: Array, A_m: Array) -> Matrices:
+    """The matrices of :func:`dynamics`, with the fused blocks computed once."""
+    return Matrices(A, B, B_m, A_m, jnp.concatenate([A, B, B_m], axis=1), jnp.concatenate([A_m, B_m], axis=1))
+
+
+def dynamics(mats: Matrices, x: Array, x_m: Array, u: Array, f: Array, r: Array, *, fused: bool) -> tuple[Array, Array]:
+    """The loop's dynamics: ``x' = A x + B (u + f) + B_m r`` and ``x_m' = A_m x_m + B_m r`` (docs/method.md
+    section 1), ``u`` the input the plant sees.  The closed loop and the bounds' prediction both call it.
+
+    Arguments:
+        fused: one product with ``[A, B, B_m]`` (fewer XLA:CPU kernels; one run) instead of three
+            (they vectorise better over a batch axis); the same numbers up to rounding.
+    """
+    if fused:
+        return mats.ABBm @ jnp.concatenate([x, u + f, r]), mats.AmBm @ jnp.concatenate([x_m, r])
+    Bmr = mats.B_m @ r
+    return mats.A @ x + mats.B @ (u + f) + Bmr, mats.A_m @ x_m + Bmr
+
+
 def scan_loop(
     loop: ClosedLoop,
     run: Runs,
@@ -91,10 +168,11 @@ def scan_loop(
     record: tuple[str, ...] | None,
     extrema: tuple[str, ...],
     batched: bool = False,
-    truncate: int = 0,
-    detach: tuple[int, ...] = (),
+    gradients: tuple = (),
     sampling: str = "stage",
 ) -> tuple[Array, dict[str, Array], Array]:
+    """The closed loop over ``n_steps`` steps as one ``lax.scan``: the packed rows of the recorded
+    signals, the extrema, and the first step whose state is not finite (-1: none)."""
     n_p, m = loop.n_p, loop.m
     s = loop.B_m.shape[1]
     comps = tuple(comp.prepare(n_steps) for comp in loop.components)
@@ -119,6 +197,7 @@ def scan_loop(
     lag = float(loop.actuator.lag)
     # the integrator rows of A: x_I' = r - C_p^T x_p integrates the measured output
     A_int = loop.A[:, :n_p].at[:n_p].set(0.0) if measured else None
+    mats = matrices(loop.A, loop.B, loop.B_m, loop.A_m)
 
     def measure(x: Array, meas: tuple) -> Array:
         """What the controllers see: [x_p + noise (or the delayed sample); x_I]."""
@@ -131,7 +210,7 @@ def scan_loop(
         return jnp.concatenate([x_p, x[n_p:]])
 
     def evaluate(
-        y: PyTree,
+        y: OdeState,
         discs: tuple,
         tau: Array,
         t_mid: Array,
@@ -142,8 +221,8 @@ def scan_loop(
         gain: Array,
         meas: tuple,
         late_seg: Any = None,
-    ):
-        x_true, x_m, conts = y[0], y[1], y[2]
+    ) -> Evaluation:
+        x_true, x_m, conts = y.x, y.x_m, y.conts
         x = measure(x_true, meas)
         e = x - x_m
         x_p = x[:n_p]
@@ -171,56 +250,42 @@ def scan_loop(
             dconts.append(dc)
         u_cmd = sum(parts[1:], parts[0])  # eq 13: u_bl + every CONTROL
         f_hat = sum(estimates[1:], estimates[0]) if estimates else zeros_m  # the sum of the ESTIMATEs
-        return x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts)
+        return Evaluation(x_true, x, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, tuple(dconts))
 
     def true_f(fn: Any, gain: Array, x_true: Array, tau: Array) -> Array:
         """The active segment's f at the true plant state (its gain and matched linear term included)."""
         f = gain * jnp.reshape(fn(x_true[:n_p], tau), (m,))
         return f + run.K_lin @ x_true[:n_p] if loop.has_linear else f
 
-    # One run: one small product per derivative with [A, B, B_m] (fewer XLA:CPU kernels).
-    # A batch: three products, which vectorise better over the batch axis.
-    ABBm = jnp.concatenate([loop.A, loop.B, loop.B_m], axis=1)
-    AmBm = jnp.concatenate([loop.A_m, loop.B_m], axis=1)
-
-    def derivative(y: PyTree, x_meas: Array, x_m: Array, r: Array, a: Array, f: Array, dconts: tuple) -> PyTree:
-        """``a``: the limiter's output; the plant sees it, or the lagged surface ``y[3]``."""
-        x = y[0]
-        u = a if not lag else y[3]
-        if batched:
-            Bmr = loop.B_m @ r
-            dx, dxm = loop.A @ x + loop.B @ (u + f) + Bmr, loop.A_m @ x_m + Bmr
-        else:
-            dx = ABBm @ jnp.concatenate([x, u + f, r])  # A x + B (u + f) + B_m r
-            dxm = AmBm @ jnp.concatenate([x_m, r])  # A_m x_m + B_m r
+    def derivative(y: OdeState, x_meas: Array, x_m: Array, r: Array, a: Array, f: Array, dconts: tuple) -> OdeState:
+        """``a``: the limiter's output; the plant sees it, or the lagged surface."""
+        x = y.x
+        u = a if not lag else y.surface
+        # one run: one small product with [A, B, B_m]; a batch: three, which vectorise better
+        dx, dxm = dynamics(mats, x, x_m, u, f, r, fused=not batched)
         if measured:
             dx = dx + A_int @ (x_meas[:n_p] - x[:n_p])
-        if lag:
-            return dx, dxm, dconts, (a - y[3]) / lag
-        return dx, dxm, dconts
+        return OdeState(dx, dxm, dconts, (a - y.surface) / lag if lag else None)
 
     def make_branch(fn: Any):
         def branch(ops: tuple) -> tuple:
             y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg = ops
             t_mid = t + 0.5 * dt
-            x, x_meas, x_m, e, r, u_bl, u_cmd, f, f_hat, sig, dconts = evaluate(
-                y, discs, t, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
-            )
+            now = evaluate(y, discs, t, t_mid, k, a_prev, flags, fn, gain, meas, late_seg)
             # a command delay hands the actuator the command of d steps ago, held over the step
-            a_k, rate_flag, mag_flag = loop.actuator.sample(u_cmd if u_late is None else u_late, a_prev, dt)
-            k1 = derivative(y, x_meas, x_m, r, a_k, f, dconts)
+            a_k, rate_flag, mag_flag = loop.actuator.sample(now.u_cmd if u_late is None else u_late, a_prev, dt)
+            k1 = derivative(y, now.x, now.x_m, now.r, a_k, now.f, now.dconts)
 
-            def stage(yc: PyTree, c: float) -> PyTree:
+            def stage(yc: OdeState, c: float) -> OdeState:
                 tc = t + c * dt
                 if sampled:
                     # a sampled-data controller: the command and the components' derivatives computed at
                     # t_k are held over the step; the plant, f and the reference model move on
-                    xmeas_c, xmc, rc = measure(yc[0], meas), yc[1], loop.reference(tc, t_mid)
-                    uc, fc, dc = u_cmd, true_f(fn, gain, yc[0], tc), dconts
+                    xmeas_c, xmc, rc = measure(yc.x, meas), yc.x_m, loop.reference(tc, t_mid)
+                    uc, fc, dc = now.u_cmd, true_f(fn, gain, yc.x, tc), now.dconts
                 else:
-                    _, xmeas_c, xmc, _, rc, _, uc, fc, _, _, dc = evaluate(
-                        yc, discs, tc, t_mid, k, a_prev, flags, fn, gain, meas, late_seg
-                    )
+                    ev = evaluate(yc, discs, tc, t_mid, k, a_prev, flags, fn, gain, meas, late_seg)
+                    xmeas_c, xmc, rc, uc, fc, dc = ev.x, ev.x_m, ev.r, ev.u_cmd, ev.f, ev.dconts
                 ac = loop.actuator.stage(uc if u_late is None else u_late, a_k, c * dt)
                 return derivative(yc, xmeas_c, xmc, rc, ac, fc, dc)
 
@@ -228,26 +293,26 @@ def scan_loop(
             rec = {
                 "t": t,
                 "segment": seg,
-                "x": x,
-                "x_m": x_m,
-                "e": e,
-                "r": r,
-                "u_bl": u_bl,
-                "u_cmd": u_cmd,
-                "u": a_k if not lag else y[3],
-                "f": f,
-                "f_hat": f_hat,
+                "x": now.x_true,
+                "x_m": now.x_m,
+                "e": now.e,
+                "r": now.r,
+                "u_bl": now.u_bl,
+                "u_cmd": now.u_cmd,
+                "u": a_k if not lag else y.surface,
+                "f": now.f,
+                "f_hat": now.f_hat,
                 "rate_sat": rate_flag,
                 "mag_sat": mag_flag,
             }
-            for name, val in sig.items():
+            for name, val in now.signals.items():
                 rec.setdefault(name, val)
             # inf or NaN anywhere makes the sum non-finite (one reduction instead of one per leaf)
             finite = jnp.isfinite(sum(jnp.sum(leaf) for leaf in jax.tree.leaves(y_new)))
             names = sorted(rec) if record is None else record
             # One packed row per step: one write per step is much cheaper than one per signal.
             row = jnp.concatenate([jnp.ravel(rec[nm]).astype(jnp.float64) for nm in names]) if names else None
-            return y_new, a_k, (rate_flag, mag_flag), finite, row, {nm: rec[nm] for nm in extrema}, u_cmd
+            return y_new, a_k, (rate_flag, mag_flag), finite, row, {nm: rec[nm] for nm in extrema}, now.u_cmd
 
         return branch
 
@@ -257,38 +322,35 @@ def scan_loop(
     if len(branches) == 1:
         branches = branches * 2
 
-    def step(carry: tuple, inputs: Any) -> tuple[tuple, Array | None]:
-        y, discs, a_prev, flags, bad, ext, real = carry
+    def step(state: LoopState, inputs: Any) -> tuple[LoopState, Array | None]:
         if streamed:
             k, rows_now = inputs
-            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(discs))
+            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(state.discs))
+            state = dataclasses.replace(state, discs=discs)
         else:
             k = inputs
-        if truncate:
-            # truncated backpropagation: every `truncate` steps the gradient stops at the loop's state
-            # (the plant, the reference model, every component, the actuator, the delay lines); the
-            # values are the same
-            cut = (k % truncate) == 0
-            y, discs, a_prev, real = jax.tree.map(
-                lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), (y, discs, a_prev, real)
-            )
-        if detach:
-            # the detached components' own states carry no gradient from one step to the next
-            y = (y[0], y[1], tuple(jax.lax.stop_gradient(c) if j in detach else c for j, c in enumerate(y[2])), *y[3:])
-            discs = tuple(jax.lax.stop_gradient(d) if j in detach else d for j, d in enumerate(discs))
+        for policy in gradients:  # what jax.grad sees (core.gradients); the values are the same
+            state = policy.apply(state, k)
+        y, discs, a_prev, flags, delays = (
+            state.ode,
+            state.discs,
+            state.a_prev,
+            (state.rate_flag, state.mag_flag),
+            state.delays,
+        )
         t = k * dt
-        x_true, x_m, conts = y[0], y[1], y[2]
+        x_true, x_m, conts = y.x, y.x_m, y.conts
         # the sensors and transport delays: noise n_k, the delayed samples (ring buffers)
         noise = held = u_late = None
         if noisy:
-            noise = jnp.where(k == 0, real["noise"], sens.next_noise(run.sensor_key, k, real["noise"], dt))
-            real = {**real, "noise": noise}
+            noise = jnp.where(k == 0, delays.noise, sens.next_noise(run.sensor_key, k, delays.noise, dt))
+            delays = dataclasses.replace(delays, noise=noise)
         if d_meas:
             slot = k % d_meas
-            held = real["xbuf"][slot]
-            real = {**real, "xbuf": real["xbuf"].at[slot].set(x_true[:n_p])}
+            held = delays.xbuf[slot]
+            delays = dataclasses.replace(delays, xbuf=delays.xbuf.at[slot].set(x_true[:n_p]))
         if d_cmd:
-            u_late = real["ubuf"][k % d_cmd]
+            u_late = delays.ubuf[k % d_cmd]
         meas = (noise, held)
         x = measure(x_true, meas)
         seg = jnp.sum(t + 0.5 * dt >= run.starts[1:])
@@ -304,8 +366,8 @@ def scan_loop(
             truth = Truth(
                 x_true,
                 x_m,
-                y[3] if lag else None,
-                None if not d_cmd else jnp.stack([real["ubuf"][(k + i) % d_cmd] for i in range(d_cmd)]),
+                y.surface,
+                None if not d_cmd else jnp.stack([delays.ubuf[(k + i) % d_cmd] for i in range(d_cmd)]),
                 active_f(loop, run, *(late_seg if late else (seg, gain))),
             )
         ctx = Context(
@@ -322,35 +384,34 @@ def scan_loop(
             flags[1],
             zeros_m,
             truth,
-            y[3] if lag else a_prev,
+            y.surface if lag else a_prev,
         )
         discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
         ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
         if d_cmd:
-            real = {**real, "ubuf": real["ubuf"].at[k % d_cmd].set(u_cmd)}
-        bad = jnp.where((bad < 0) & ~finite, k, bad)
-        ext = {nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in ext.items()}
-        return (y_new, discs, a_k, new_flags, bad, ext, real), row
+            delays = dataclasses.replace(delays, ubuf=delays.ubuf.at[k % d_cmd].set(u_cmd))
+        bad = jnp.where((state.diverged_at < 0) & ~finite, k, state.diverged_at)
+        ext = {
+            nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in state.extrema.items()
+        }
+        return LoopState(y_new, discs, a_k, new_flags[0], new_flags[1], bad, ext, delays), row
 
     shapes = dict(signal_layout(loop, tuple(extrema)))
     # Extremes start from the values at t = 0 so that every sample counts.
     ext0 = {name: (jnp.full(shapes[name], jnp.inf), jnp.full(shapes[name], -jnp.inf)) for name in extrema}
-    real0: dict[str, Array] = {}
-    if noisy:
-        real0["noise"] = sens.first_noise(run.sensor_key, n_p)
-    if d_meas:
-        real0["xbuf"] = jnp.broadcast_to(run.x_p0, (d_meas, n_p))
-    if d_cmd:
-        real0["ubuf"] = jnp.broadcast_to(run.u0, (d_cmd, m))
-    y0 = (x0, x0, conts0) if not lag else (x0, x0, conts0, run.u0)
-    carry0 = (y0, discs0, run.u0, (zeros_m, zeros_m), jnp.asarray(-1), ext0, real0)
+    delays0 = DelayLines(
+        sens.first_noise(run.sensor_key, n_p) if noisy else None,
+        jnp.broadcast_to(run.x_p0, (d_meas, n_p)) if d_meas else None,
+        jnp.broadcast_to(run.u0, (d_cmd, m)) if d_cmd else None,
+    )
+    ode0 = OdeState(x0, x0, conts0, run.u0 if lag else None)
+    state0 = LoopState(ode0, discs0, run.u0, zeros_m, zeros_m, jnp.asarray(-1), ext0, delays0)
     steps = jnp.arange(n_steps + 1)
-    carry, rows = jax.lax.scan(step, carry0, (steps, streams) if streamed else steps)
-    _, _, _, _, bad, ext, _ = carry
-    ext_out = {f"{name}_min": lo for name, (lo, _) in ext.items()}
-    ext_out.update({f"{name}_max": hi for name, (_, hi) in ext.items()})
-    return rows, ext_out, bad
+    state, rows = jax.lax.scan(step, state0, (steps, streams) if streamed else steps)
+    ext_out = {f"{name}_min": lo for name, (lo, _) in state.extrema.items()}
+    ext_out.update({f"{name}_max": hi for name, (_, hi) in state.extrema.items()})
+    return rows, ext_out, state.diverged_at
 
 
 def active_f(loop: ClosedLoop, run: Runs, seg: Array, gain: Array) -> Any:

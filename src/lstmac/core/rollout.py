@@ -92,8 +92,7 @@ class RolloutFn(eqx.Module):
     layout: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True)
     mode: str = eqx.field(static=True)  # "single", "vmap" or "map"
     axes: Any = eqx.field(static=True)  # a Runs of 0 / None per field (vmap mode)
-    truncate: int = eqx.field(static=True, default=0)  # steps per window of truncated backpropagation (0: none)
-    detach: tuple[int, ...] = eqx.field(static=True, default=())  # components whose state carries no gradient
+    gradients: tuple = eqx.field(static=True, default=())  # gradient policies (lstmac.core.gradients)
     sampling: str = eqx.field(static=True, default="stage")  # "stage" or "step" (Simulator's sampling)
 
     @property
@@ -125,8 +124,7 @@ class RolloutFn(eqx.Module):
                 self.record,
                 self.extrema,
                 batched,
-                self.truncate,
-                self.detach,
+                self.gradients,
                 self.sampling,
             )
 

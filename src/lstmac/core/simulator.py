@@ -46,6 +46,7 @@ from lstmac.core.actuator import Actuator, IdealActuator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.budget import check_bytes, check_seed, check_steps, gib, memory_budget
 from lstmac.core.component import Component, LoopModel
+from lstmac.core.gradients import GradientPolicy, check_policies
 from lstmac.core.loop import (  # noqa: F401
     SAMPLINGS,
     ClosedLoop,
@@ -493,8 +494,7 @@ class Simulator:
         x_p0: np.ndarray | None = None,
         u0: np.ndarray | None = None,
         one_run: bool = False,
-        truncate: int = 0,
-        detach: Sequence[int] = (),
+        gradients: Sequence[GradientPolicy] = (),
     ) -> tuple[RolloutFn, Runs]:
         """The closed loop as a pure function, and its inputs.
 
@@ -509,11 +509,10 @@ class Simulator:
             one_run: ``fn`` runs one run of the batch: ``fn(runs.take(i))`` (the runs share the
                 batch's function table, so one compiled loop serves every schedule of it: a
                 training episode per schedule without a compilation per schedule).
-            truncate: truncated backpropagation: every ``truncate`` steps the gradient stops at
-                the loop's state, so ``jax.grad`` of ``fn`` sees windows of that many steps (the
-                values are the same; default 0, the whole run).
-            detach: indices of components whose own state carries no gradient from one step to
-                the next (``jax.grad`` treats it as given at each step; the values are the same).
+            gradients: what ``jax.grad`` of ``fn`` sees (:mod:`lstmac.core.gradients`):
+                ``Truncate(n)``, truncated backpropagation in windows of ``n`` steps;
+                ``Detach(indices)``, components whose own state carries no gradient from one step to
+                the next.  The values are the same (default: the gradient of the whole run).
 
         Returns:
             ``(fn, runs)``: ``fn(runs, components=None)`` is a :class:`RolloutFn` returning a
@@ -548,11 +547,7 @@ class Simulator:
         if mode == "map":  # lax.map takes every field per run
             runs = full_batch(runs, axes, len(uncs))
             axes = Runs(*([0] * len(Runs._fields)))
-        if not (isinstance(truncate, int) and truncate >= 0):
-            raise ConfigError(f"truncate must be a whole number of steps >= 0, got {truncate!r}")
-        detach = tuple(sorted({int(j) for j in detach}))
-        if any(not 0 <= j < len(self.components) for j in detach):
-            raise ConfigError(f"detach names components {list(detach)}, the loop has {len(self.components)}")
+        policies = check_policies(gradients, len(self.components))
         fn = RolloutFn(
             loop,
             self.solver,
@@ -563,8 +558,7 @@ class Simulator:
             signal_layout(loop, rec_names),
             mode,
             axes,
-            truncate,
-            detach,
+            policies,
             self.sampling,
         )
         return fn, runs

@@ -180,17 +180,22 @@ class Campaign(StrictModel):
         return [r for r in self.bounds if not (plant == "wing-rock" and setting == "real" and r == "clairvoyant")]
 
     def bound_values(self, plant: str) -> dict[str, dict[str, Any]]:
-        """The bounds' values: mpc at its horizon; the clairvoyant over held inputs and over the
-        canceller's law (b747), over the baseline's and the canceller's (wing rock, unstable without it)."""
-        laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
-        return {
-            "mpc": {"mpc": {"horizon": self.mpc_horizon}},
-            "mpc-measured": {"mpc-measured": {"horizon": self.mpc_horizon}},
-            "clairvoyant": {"clairvoyant": {"laws": laws}},
-        }
+        """The bounds' values (:func:`bound_values` at the campaign's horizon)."""
+        return bound_values(plant, self.mpc_horizon)
 
     def tuned_path(self) -> str | None:
         return None if self.tuned == "package" else self.tuned
+
+
+def bound_values(plant: str, horizon: float = 0.25) -> dict[str, dict[str, Any]]:
+    """The bounds' values: mpc at its horizon; the clairvoyant over held inputs and over the canceller's
+    law (b747), over the baseline's and the canceller's (wing rock, unstable without its baseline)."""
+    laws = ["baseline", "canceller"] if plant == "wing-rock" else ["held", "canceller"]
+    return {
+        "mpc": {"mpc": {"horizon": horizon}},
+        "mpc-measured": {"mpc-measured": {"horizon": horizon}},
+        "clairvoyant": {"clairvoyant": {"laws": laws}},
+    }
 
 
 def load_campaign(path: str | Path) -> tuple[Campaign, str]:

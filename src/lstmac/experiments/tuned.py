@@ -10,6 +10,7 @@ error that names the table, never silently ignored.
 
 from __future__ import annotations
 
+import json
 import os
 import tomllib
 from collections.abc import Mapping
@@ -144,3 +145,18 @@ def merge_tuned(target: str | Path, tuned: Mapping[str, Any]) -> Path:
     check_tuned(old, str(p))
     atomic_write_text(p, head + toml_text(old))
     return p
+
+
+def keep_better(
+    plant: str, setting: str, kind: str, earlier: dict | None, found: dict, folder: Path, dt: float = 0.01
+) -> dict:
+    """The search's best against the values the package had (tuned.toml): the lower objective J on the
+    training schedules wins (as if the earlier values had been one more trial), so a new search never
+    makes a peer weaker by its own measure.  Returns both J and which was kept."""
+    from lstmac.experiments.objective import tuning_objective
+
+    j_found = json.loads((folder / f"trials_{plant}_{setting}_{kind}.json").read_text())["best_value"]
+    if not earlier or earlier == found:
+        return {"search": j_found, "earlier": None, "kept": "search"}
+    j_earlier = tuning_objective(kind, earlier, plant=plant, setting=setting, dt=dt)
+    return {"search": j_found, "earlier": j_earlier, "kept": "earlier" if j_earlier < j_found else "search"}

@@ -44,6 +44,7 @@ from lstmac.controllers.compensator import Compensator
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import Component
+from lstmac.core.gradients import Detach, Truncate
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
 from lstmac.training.optimiser import make_optimizer
@@ -180,8 +181,10 @@ class Trainer:
             keys=[jax.random.PRNGKey(0)] * len(self.train_uncertainties),
             record=record,
             one_run=self.one_run,
-            truncate=s.truncate if self.differentiable else 0,
-            detach=(0,) if self.differentiable and not s.base_gradient else (),
+            gradients=(
+                *((Truncate(s.truncate),) if self.differentiable and s.truncate else ()),
+                *((Detach((0,)),) if self.differentiable and not s.base_gradient else ()),
+            ),
         )  # component 0: the base law
         self.val_fn, self.val_runs = self.sim.rollout_fn(
             self.val_uncs, duration=s.duration, keys=[jax.random.PRNGKey(k) for k in self.val_seeds], record=("e",)
