@@ -4,6 +4,8 @@ differentiable."""
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -91,3 +93,29 @@ def test_rollout_fn_is_jittable_batched_and_differentiable(b747_design, short_sc
     assert np.allclose(np.asarray(bt["e"][1]), recs["e"], rtol=0, atol=1e-13)
     with pytest.raises(L.ConfigError, match="same kinds"):
         fn(runs, (ann,))
+
+
+class _Peeker(L.Component):
+    """Records whether the loop handed it the truth (``ctx.f_true``)."""
+
+    kind: ClassVar[str] = "test-peeker"
+
+    def signal_roles(self):
+        return {"saw_truth": L.Role.INTERNAL}
+
+    def evaluate(self, cont, disc, ctx):
+        return {"saw_truth": jnp.ones(1) * (ctx.f_true is not None)}, None
+
+
+class _SeeingPeeker(_Peeker):
+    kind: ClassVar[str] = "test-seeing-peeker"
+    sees_truth: ClassVar[bool] = True
+
+
+def test_the_truth_reaches_the_bounds_alone(b747_design):
+    """``ctx.f_true`` is None for a controller; a component that declares ``sees_truth`` (the bounds) gets it."""
+    unc = L.Uncertainty.from_expressions([(0, 1, "0.5*x1*x2")], ("alpha", "q"))
+    for comp, seen in ((_Peeker(), 0.0), (_SeeingPeeker(), 1.0)):
+        res = L.Simulator(b747_design, [comp], dt=0.01).run(unc, duration=0.05)
+        assert np.all(np.asarray(res["saw_truth"]) == seen)
+    assert L.Oracle.sees_truth and not L.AdaptiveNN.sees_truth

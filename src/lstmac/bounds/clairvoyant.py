@@ -120,6 +120,7 @@ class Clairvoyant(Component):
     """
 
     kind: ClassVar[str] = "clairvoyant"
+    sees_truth: ClassVar[bool] = True
     Config: ClassVar[type[BaseModel]] = ClairvoyantConfig
     streams: ClassVar[bool] = True
 

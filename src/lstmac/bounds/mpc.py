@@ -84,6 +84,7 @@ class MPC(Component):
     """
 
     kind: ClassVar[str] = "mpc"
+    sees_truth: ClassVar[bool] = True
     Config: ClassVar[type[BaseModel]] = MPCConfig
     reads_truth: ClassVar[bool] = True
 

@@ -49,6 +49,7 @@ class Oracle(Component):
     """Cancels the true matched uncertainty: ``u_oracle = -f(x_p, t)`` (CONTROL), ``f_hat_oracle = f`` (ESTIMATE)."""
 
     kind: ClassVar[str] = "oracle"
+    sees_truth: ClassVar[bool] = True
     Config: ClassVar[type[BaseModel]] = OracleConfig
 
     @classmethod

@@ -97,8 +97,8 @@ class Context(NamedTuple):
         u_prev: the input the actuator applied at the previous step (m,).
         rate_flag: rate-saturation sign of the previous step (m,), -1/0/+1 (the rate clip bound).
         mag_flag: magnitude-saturation sign of the previous step (m,).
-        f_true: the true uncertainty f(x_p, t) at this stage.  Only the perfect-knowledge
-            canceller (``oracle``) may read it: a realisable controller must not.
+        f_true: the true uncertainty f(x_p, t) at this stage: handed to the bounds alone
+            (:attr:`Component.sees_truth`); None for every other component.
         truth: in :meth:`Component.sample` only, the :class:`Truth` of the step (the true
             state and the active uncertainty function), for the perfect-knowledge bounds;
             None at the solver stages.
@@ -155,7 +155,10 @@ class Component(eqx.Module):
 
     kind: ClassVar[str] = ""
     Config: ClassVar[type[BaseModel] | None] = None
-    #: whether :meth:`sample` reads ``ctx.truth`` (the perfect-knowledge bounds only)
+    #: whether the loop hands this component the truth (``ctx.f_true``, ``ctx.f_late``, ``ctx.truth``):
+    #: the bounds only (``lstmac.bounds``); every other component sees None there
+    sees_truth: ClassVar[bool] = False
+    #: whether :meth:`sample` reads ``ctx.truth`` (a bound that predicts with it: ``mpc``)
     reads_truth: ClassVar[bool] = False
     #: whether the discrete state is a sequence with one row per step (N + 1 rows), of which the
     #: loop hands the component row k at step k (an open-loop input such as ``clairvoyant``'s)

@@ -236,11 +236,12 @@ def scan_loop(
         )
         u_bl = -(loop.K @ x)
         ctx = Context(tau, x, x_m, e, x_p, r, k, u_bl, a_prev, flags[0], flags[1], f, None, None, f_late)
+        blind = ctx._replace(f_true=None, f_late=None)  # what a realisable controller sees
         sig: dict[str, Array] = {}
         dconts = []
         parts, estimates = [u_bl], []
         for comp, comp_roles, cs, ds in zip(comps, roles, conts, discs):
-            out, dc = comp.evaluate(cs, ds, ctx)
+            out, dc = comp.evaluate(cs, ds, ctx if comp.sees_truth else blind)
             for name, role in comp_roles:
                 if role is Role.CONTROL:
                     parts.append(out[name])
@@ -362,7 +363,7 @@ def scan_loop(
             late_seg = (seg_l, run.scale * run.gains[seg_l])
         # f_true is not known before the segment is chosen: sample() sees zeros there
         truth = None
-        if any(comp.reads_truth for comp in comps):
+        if any(comp.reads_truth and comp.sees_truth for comp in comps):
             truth = Truth(
                 x_true,
                 x_m,
@@ -386,7 +387,10 @@ def scan_loop(
             truth,
             y.surface if lag else a_prev,
         )
-        discs = tuple(comp.sample(cs, ds, ctx) for comp, cs, ds in zip(comps, conts, discs))
+        blind = ctx._replace(f_true=None, truth=None)
+        discs = tuple(
+            comp.sample(cs, ds, ctx if comp.sees_truth else blind) for comp, cs, ds in zip(comps, conts, discs)
+        )
         ops = (y, discs, t, k, seg, a_prev, flags, gain, meas, u_late, late_seg)
         y_new, a_k, new_flags, finite, row, ext_now, u_cmd = jax.lax.switch(run.fn_ids[seg], branches, ops)
         if d_cmd:
