@@ -17,6 +17,9 @@ Per run and per time window:
   what the adaptive parts leave uncancelled (for the ANN + LSTM: f + u_ad + v + u_lstm);
 * the share of each control part's energy below and above a cut-off frequency
   (Welch periodogram without detrending, so the mean counts as low frequency).
+
+and, for a batch of runs at once (the benchmark's and the tuning's tables), :func:`batch_metrics`: the
+same definitions vectorised over the runs, in display units, under the tables' short names.
 """
 
 from __future__ import annotations
@@ -26,10 +29,20 @@ from typing import Any
 
 import numpy as np
 
+from lstmac._errors import ConfigError
 from lstmac.core.signals import Role, control_parts
 from lstmac.core.units import RAD2DEG, is_angle
 
-__all__ = ["compute_metrics", "energy_shares", "tracking_error", "welch", "window_label"]
+__all__ = [
+    "compute_metrics",
+    "batch_metrics",
+    "run_metrics",
+    "METRIC_SIGNALS",
+    "energy_shares",
+    "tracking_error",
+    "welch",
+    "window_label",
+]
 
 
 def tracking_error(sig: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -209,3 +222,77 @@ def compute_metrics(
         shares[part] = {"low": low, "high": high}
     out["energy_share"] = shares
     return out
+
+
+#: the signals :func:`batch_metrics` reads.
+METRIC_SIGNALS = ("x", "x_m", "u", "rate_sat")
+
+
+def batch_metrics(
+    sig: Mapping[str, np.ndarray],
+    diverged: np.ndarray,
+    *,
+    dt: float,
+    C_out: np.ndarray,
+    state_names: Sequence[str],
+    state_units: Sequence[str],
+    input_unit: str,
+) -> dict[str, np.ndarray]:
+    """Per-run metrics of a batch of records (arrays with a leading run axis).
+
+    The definitions are :func:`compute_metrics`', vectorised over the runs, under the benchmark's
+    short names: ``peak_e_y`` / ``rms_e_y`` (the tracked output's error), ``peak_e_<state>`` /
+    ``rms_e_<state>``, ``peak_dudt`` (``peak_rate_u``), ``tv_u`` (``total_variation_u``), ``rate_sat``
+    (``frac_rate_sat``), in display units.
+    """
+    missing = [name for name in METRIC_SIGNALS if name not in sig]
+    if "e" in sig and "x" in missing and "x_m" in missing:  # the error itself stands in for x - x_m
+        missing = [name for name in missing if name not in ("x", "x_m")]
+    if missing:
+        raise ConfigError(
+            f"the run metrics need the recorded signals {', '.join(METRIC_SIGNALS)}; missing: "
+            f"{', '.join(missing)} (record them: record=({', '.join(repr(n) for n in METRIC_SIGNALS)}))"
+        )
+    e = tracking_error(sig)  # x - x_m: with sensors, e is the measured error
+    u = np.asarray(sig["u"])[..., 0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        y = e @ C_out[:, 0]
+    bad = np.asarray(diverged) >= 0
+    bad = bad | ~np.all(np.isfinite(e), axis=(1, 2)) | ~np.all(np.isfinite(u), axis=1)
+    out_unit = state_units[int(np.argmax(np.abs(C_out[: len(state_units), 0])))]
+    conv = lambda unit: RAD2DEG if unit.startswith("rad") else 1.0  # noqa: E731
+    with np.errstate(invalid="ignore", over="ignore"):
+        res: dict[str, np.ndarray] = {
+            "peak_e_y": np.max(np.abs(y), axis=1) * conv(out_unit),
+            "rms_e_y": np.sqrt(np.mean(y * y, axis=1)) * conv(out_unit),
+        }
+        for i, (name, unit) in enumerate(zip(state_names, state_units)):
+            res[f"peak_e_{name}"] = np.max(np.abs(e[..., i]), axis=1) * conv(unit)
+            res[f"rms_e_{name}"] = np.sqrt(np.mean(e[..., i] ** 2, axis=1)) * conv(unit)
+        du = np.diff(u, axis=1)
+        res["peak_dudt"] = np.max(np.abs(du), axis=1) / dt * conv(input_unit)
+        res["tv_u"] = np.sum(np.abs(du), axis=1) * conv(input_unit)
+        res["rate_sat"] = np.mean(np.asarray(sig["rate_sat"])[..., 0] != 0, axis=1)
+    for key in res:
+        res[key] = np.where(bad | ~np.isfinite(res[key]), np.inf, res[key])
+    res["diverged"] = bad.astype(float)
+    return res
+
+
+def run_metrics(sig: Mapping[str, np.ndarray], diverged: Any, *, design: Any, dt: float) -> dict[str, np.ndarray]:
+    """:func:`batch_metrics` of a design's plant (its output map, names and units); a single run's
+    records (no run axis) are given one."""
+    pl = design.plant
+    if "u" in sig and np.ndim(sig["u"]) == 2:
+        sig = {k: np.asarray(v)[None] for k, v in sig.items()}
+    C_out = np.zeros((design.A.shape[0], pl.s))
+    C_out[: pl.n_p] = pl.C_p
+    return batch_metrics(
+        sig,
+        np.asarray(diverged).reshape(-1),
+        dt=dt,
+        C_out=C_out,
+        state_names=pl.state_names,
+        state_units=pl.state_units,
+        input_unit=pl.input_units[0],
+    )

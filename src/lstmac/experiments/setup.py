@@ -9,18 +9,15 @@ in a setting (:mod:`lstmac.config.settings`), with tuned values and trained mode
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
-
-import numpy as np
 
 from lstmac._errors import ConfigError
 from lstmac.config.schema import Config, load_config, plant_experiment
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
-from lstmac.core.metrics import tracking_error
+from lstmac.core.metrics import METRIC_SIGNALS, batch_metrics, run_metrics, tracking_error  # noqa: F401
 from lstmac.core.plant import PLANT_PRESETS
-from lstmac.core.units import RAD2DEG
 from lstmac.store.model import trained_base
 
 __all__ = [
@@ -32,9 +29,6 @@ __all__ = [
     "check_plant",
     "check_setting",
 ]
-
-#: the signals :func:`batch_metrics` reads.
-METRIC_SIGNALS = ("x", "x_m", "u", "rate_sat")
 
 
 def check_plant(plant: Any) -> str:
@@ -128,71 +122,3 @@ def controller_config(
     data["seed"] = seed
     data.setdefault("simulation", {})["dt"] = dt
     return load_config(None, data, base={})
-
-
-def batch_metrics(
-    sig: Mapping[str, np.ndarray],
-    diverged: np.ndarray,
-    *,
-    dt: float,
-    C_out: np.ndarray,
-    state_names: Sequence[str],
-    state_units: Sequence[str],
-    input_unit: str,
-) -> dict[str, np.ndarray]:
-    """Per-run metrics of a batch of records (arrays with a leading run axis).
-
-    The definitions are :func:`lstmac.core.metrics.compute_metrics`' (``peak_rate_u``,
-    ``total_variation_u``, ``frac_rate_sat``), vectorised over the runs.
-    """
-    missing = [name for name in METRIC_SIGNALS if name not in sig]
-    if "e" in sig and "x" in missing and "x_m" in missing:  # the error itself stands in for x - x_m
-        missing = [name for name in missing if name not in ("x", "x_m")]
-    if missing:
-        raise ConfigError(
-            f"the run metrics need the recorded signals {', '.join(METRIC_SIGNALS)}; missing: "
-            f"{', '.join(missing)} (record them: record=({', '.join(repr(n) for n in METRIC_SIGNALS)}))"
-        )
-    e = tracking_error(sig)  # x - x_m: with sensors, e is the measured error
-    u = np.asarray(sig["u"])[..., 0]
-    with np.errstate(invalid="ignore", over="ignore"):
-        y = e @ C_out[:, 0]
-    bad = np.asarray(diverged) >= 0
-    bad = bad | ~np.all(np.isfinite(e), axis=(1, 2)) | ~np.all(np.isfinite(u), axis=1)
-    out_unit = state_units[int(np.argmax(np.abs(C_out[: len(state_units), 0])))]
-    conv = lambda unit: RAD2DEG if unit.startswith("rad") else 1.0  # noqa: E731
-    with np.errstate(invalid="ignore", over="ignore"):
-        res: dict[str, np.ndarray] = {
-            "peak_e_y": np.max(np.abs(y), axis=1) * conv(out_unit),
-            "rms_e_y": np.sqrt(np.mean(y * y, axis=1)) * conv(out_unit),
-        }
-        for i, (name, unit) in enumerate(zip(state_names, state_units)):
-            res[f"peak_e_{name}"] = np.max(np.abs(e[..., i]), axis=1) * conv(unit)
-            res[f"rms_e_{name}"] = np.sqrt(np.mean(e[..., i] ** 2, axis=1)) * conv(unit)
-        du = np.diff(u, axis=1)
-        res["peak_dudt"] = np.max(np.abs(du), axis=1) / dt * conv(input_unit)
-        res["tv_u"] = np.sum(np.abs(du), axis=1) * conv(input_unit)
-        res["rate_sat"] = np.mean(np.asarray(sig["rate_sat"])[..., 0] != 0, axis=1)
-    for key in res:
-        res[key] = np.where(bad | ~np.isfinite(res[key]), np.inf, res[key])
-    res["diverged"] = bad.astype(float)
-    return res
-
-
-def run_metrics(sig: Mapping[str, np.ndarray], diverged: Any, *, design: Any, dt: float) -> dict[str, np.ndarray]:
-    """:func:`batch_metrics` of a design's plant (its output map, names and units); a single run's
-    records (no run axis) are given one."""
-    pl = design.plant
-    if "u" in sig and np.ndim(sig["u"]) == 2:
-        sig = {k: np.asarray(v)[None] for k, v in sig.items()}
-    C_out = np.zeros((design.A.shape[0], pl.s))
-    C_out[: pl.n_p] = pl.C_p
-    return batch_metrics(
-        sig,
-        np.asarray(diverged).reshape(-1),
-        dt=dt,
-        C_out=C_out,
-        state_names=pl.state_names,
-        state_units=pl.state_units,
-        input_unit=pl.input_units[0],
-    )
