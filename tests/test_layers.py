@@ -90,7 +90,7 @@ def test_a_module_imports_only_its_layer_and_those_below(path: Path) -> None:
     assert not bad, f"{mod} ({layer_of(mod)}) imports from a layer above it: {bad}"
 
 
-def test_the_truth_reaches_the_references_alone() -> None:
+def test_only_the_bounds_and_the_loop_name_the_truth() -> None:
     """``Context.truth`` (the true uncertainty) is read in the loop and in ``bounds/`` only."""
     readers = sorted(
         module_name(p)

@@ -59,7 +59,8 @@ def test_mpc_beats_the_canceller_on_rms_and_its_peak_is_certified_least(limits_r
         assert cert.ratio < 1.01  # the rate-limited catch-up: nobody can do better from there
 
 
-def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_references(limits_runs, b747_design):
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
+def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_bounds(limits_runs, b747_design):
     pytest.importorskip("cvxpy")
     best, _, sim, _ = _run(b747_design, [Clairvoyant(b747_design, laws=["held"])])
     (report,) = sim.plan_reports
@@ -77,6 +78,7 @@ def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_referenc
     assert fsim.plan_reports[0]["law"] == "baseline"
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family_and_is_below_it(b747_design):
     """No held command matches the stage-evaluated canceller where the limits barely bind: the
     clairvoyant searches both families and keeps the better, so it is never above the canceller."""
@@ -111,7 +113,8 @@ def test_where_the_limits_barely_bind_the_clairvoyant_keeps_the_canceller_family
         Clairvoyant(b747_design, feedback=True)
 
 
-def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(tmp_path, b747_design):
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
+def test_the_bounds_run_in_the_benchmark_and_the_tables_give_ratios_to_them(tmp_path, b747_design):
     pytest.importorskip("cvxpy")
     unc = _switch(b747_design)
     res = run_benchmark(
@@ -134,7 +137,7 @@ def test_the_references_run_in_the_benchmark_and_the_tables_give_ratios_to_them(
     assert main(["benchmark", "--controllers", "mpc", "mpc", "--out", str(tmp_path / "b")]) == 2  # a kind like any
 
 
-def test_the_references_refuse_bad_settings_naming_them(b747_design):
+def test_the_bounds_refuse_bad_settings_naming_them(b747_design):
     with pytest.raises(L.ConfigError, match="horizon"):
         MPC(b747_design, horizon=-1.0)
     with pytest.raises(L.ConfigError, match="objective"):

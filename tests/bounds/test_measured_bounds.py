@@ -86,7 +86,7 @@ def test_measured_mpc_predicts_with_the_late_function_and_is_the_ratio_of_x_meas
     }
 
 
-def test_measured_references_refuse_a_bad_late(b747_design):
+def test_measured_bounds_refuse_a_bad_late(b747_design):
     with pytest.raises(L.ConfigError, match="1 and 2 samples late"):
         L.Simulator(b747_design, [MeasuredOracle(1), MeasuredMPC(b747_design, late=2)])
     with pytest.raises(L.ConfigError, match="late"):

@@ -351,7 +351,7 @@ def test_matching_gain_with_bad_matrix():
         (lambda: CustomReference(lambda t: float(t)), "custom reference fn cannot be evaluated"),
     ],
 )
-def test_bad_references(build, fragment):
+def test_bad_bounds(build, fragment):
     with pytest.raises(L.ConfigError) as info:
         build()
     assert fragment in str(info.value)

@@ -151,6 +151,7 @@ def test_builds_from_settings_and_a_toml_config(tmp_path, b747_design):
         LyapunovLSTM(b747_design, theta_max=1.0)
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_reduces_the_tracking_error_of_the_baseline_on_paper_test(b747_design):
     unc = L.get_uncertainty("paper-test")
     base = L.Simulator(b747_design, []).run(unc, duration=20.0)

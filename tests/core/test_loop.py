@@ -65,6 +65,7 @@ def test_oracle_cancels_f_exactly_without_limits_and_is_finite_with_them(b747_de
     assert np.isfinite(limited["e"]).all() and np.max(np.abs(limited["e"])) > 1e-4
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_rollout_fn_is_jittable_batched_and_differentiable(b747_design, short_schedule):
     net = L.LSTMNet(3, 8, 1, key=jax.random.PRNGKey(0))
     comp = L.Compensator(net, [-0.05, -0.2, -0.08], [0.07, 0.19, 0.08], offset_samples=20)

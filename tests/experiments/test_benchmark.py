@@ -383,24 +383,3 @@ def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_st
     assert len(obj._fns) == 1 and j1 != j2
     j3, _ = obj.evaluate({"l1": {"omega": 20.0, "predictor_input": "applied"}})
     assert len(obj._fns) == 2 and j3 != j1  # a reused loop would have run the commanded variant: j1
-
-
-def test_a_resumed_benchmark_runs_again_only_the_rows_whose_settings_changed():
-    """After a retune, `unchanged_runs` keeps the rows that would repeat exactly (peers.py --resume):
-    the new table equals one run from scratch with the new values, and only the retuned row ran."""
-    from lstmac.experiments.benchmark import BenchmarkResult, unchanged_runs
-
-    kw = dict(controllers=["baseline", "l1"], setting="limits", n=2, seed=0, duration=8.0)
-    old = BenchmarkResult.from_dict(json.loads(json.dumps(run_benchmark(**kw).to_dict())))  # as saved on disk
-    assert set(unchanged_runs(old)) == {"baseline", "l1"}
-    retuned = {"l1": {"l1": {"omega": 7.0}}}
-    kept = unchanged_runs(old, tuned=retuned)
-    assert set(kept) == {"baseline"}
-    assert unchanged_runs(old, run_seeds=[5, 6]) == {}  # other runs: nothing is kept
-    again = run_benchmark(**kw, tuned=retuned, done=kept)
-    fresh = run_benchmark(**kw, tuned=retuned)
-    assert again.get("baseline") is kept["baseline"]
-    for kind in ("baseline", "l1"):
-        for key, vals in fresh.get(kind).metrics.items():
-            assert np.array_equal(np.asarray(again.get(kind).metrics[key]), np.asarray(vals)), (kind, key)
-    assert not np.array_equal(again.get("l1").metrics["peak_e_y"], old.get("l1").metrics["peak_e_y"])

@@ -116,3 +116,35 @@ def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrup
     assert a and a == b
     report = (tmp_path / "cut" / "report.md").read_text()
     assert "SHA-256" in report and "mpc-measured" in report
+
+
+@pytest.mark.slow
+def test_a_resumed_campaign_runs_again_only_the_rows_whose_values_changed(tmp_path: Path) -> None:
+    """The one resume mechanism: a saved row is taken back only where it would run with the same values."""
+    tuned = tmp_path / "tuned.toml"
+    tuned.write_text("[b747.limits.l1.l1]\nomega = 20.0\n")
+    _write(
+        tmp_path,
+        f'settings = ["limits"]\npeers = ["baseline", "l1"]\ntuned = "{tuned}"\n'
+        '[[case]]\nname = "rand"\nschedule = "random"\nruns = 1\n',
+    )
+    first = _compare(tmp_path, tmp_path / "out")
+    assert first.returncode == 0, first.stderr
+    tuned.write_text("[b747.limits.l1.l1]\nomega = 7.0\n")
+    again = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from lstmac.cli import main; raise SystemExit(main())",
+            "compare",
+            str(tmp_path / "campaign.toml"),
+            "--out",
+            str(tmp_path / "out"),
+            "--resume",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert again.returncode == 0, again.stderr
+    assert "run again: row/rand/limits/l1" in again.stderr and "row/rand/limits/baseline done" not in again.stderr

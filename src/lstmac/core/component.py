@@ -30,8 +30,12 @@ from pydantic import BaseModel, ValidationError
 from lstmac._errors import ConfigError
 from lstmac._jax import Array
 from lstmac._strict import format_errors
+from lstmac.core.actuator import Actuator
 from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.reference import Reference
+from lstmac.core.sensors import Sensors
 from lstmac.core.signals import Role
+from lstmac.core.solvers import Solver
 
 __all__ = [
     "Component",
@@ -74,10 +78,10 @@ class LoopModel(NamedTuple):
     """The loop a component runs in (:meth:`Component.attach`): what a perfect model knows."""
 
     design: ClosedLoopDesign
-    actuator: Any
-    reference: Any
-    solver: Any
-    sensors: Any
+    actuator: Actuator
+    reference: Reference
+    solver: Solver
+    sensors: Sensors | None
     dt: float
     sampling: str = "stage"  # "stage" or "step": when the loop evaluates the controllers
 

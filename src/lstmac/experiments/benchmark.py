@@ -70,7 +70,7 @@ from lstmac.experiments.setup import (
     run_metrics,
 )
 from lstmac.experiments.tuned import read_tuned, tuned_tables
-from lstmac.store.io import atomic_write_text, run_metadata, to_jsonable, write_json
+from lstmac.store.io import atomic_write_text, run_metadata, write_json
 from lstmac.store.model import load_model
 from lstmac.store.runfolder import RunFolder
 
@@ -92,7 +92,6 @@ __all__ = [
     "expand_model_dirs",
     "models_for",
     "controller_values",
-    "unchanged_runs",
     "DEFAULT_PEERS",
     "BENCHMARK_OUTPUTS",
     "BOUNDS",
@@ -472,34 +471,6 @@ def controller_values(
 def _member_labels(members: Sequence[Mapping[str, str]]) -> list[str]:
     """Each trained model's label (its folder), as ``ControllerRuns.members`` records them."""
     return [next(iter(m.values())) for m in members]
-
-
-def unchanged_runs(
-    saved: BenchmarkResult,
-    *,
-    tuned: Mapping[str, Any] | None = None,
-    models: Mapping[str, Any] | None = None,
-    run_seeds: Sequence[int] | None = None,
-) -> dict[str, ControllerRuns]:
-    """The rows of a saved benchmark that would be the same if run again: those whose controller
-    runs with the same settings and models (:func:`controller_values`), on the same runs.  Pass
-    them as ``done`` to :func:`run_benchmark` to run only what changed (a new tuned table).
-
-    Arguments:
-        saved: the earlier result.
-        tuned, models: what the new run would use (as for :func:`run_benchmark`).
-        run_seeds: the new run's seeds; they must equal the saved ones, or nothing is kept.
-    """
-    if run_seeds is not None and [int(s) for s in run_seeds] != [int(s) for s in saved.run_seeds]:
-        return {}
-    keep = {}
-    for runs in saved.controllers:
-        config, labels = controller_values(
-            saved.plant, runs.kind, saved.setting, tuned=tuned, models=models, dt=saved.dt
-        )
-        if to_jsonable(config) == to_jsonable(runs.config) and labels == list(runs.members):
-            keep[runs.kind] = runs
-    return keep
 
 
 def _model_members(kind: str, models: Mapping[str, Any]) -> list[dict[str, str]]:

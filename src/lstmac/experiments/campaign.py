@@ -48,7 +48,6 @@ from pydantic import Field, ValidationError, model_validator
 
 from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel, format_errors
-from lstmac.config.settings import SETTINGS
 from lstmac.experiments.chain import ALL_METHODS, BASES, Chain
 
 __all__ = ["Campaign", "CaseSpec", "ChainSpec", "SweepSpec", "load_campaign", "CHEAP_BOUNDS", "HORIZON_BOUNDS"]
@@ -62,6 +61,17 @@ ALL_BOUNDS = (*CHEAP_BOUNDS, *HORIZON_BOUNDS, "clairvoyant")
 CASE_DURATION = {"b747": 60.0, "wing-rock": 110.0}
 #: the most schedules of one case
 MAX_RUNS = 100_000
+
+
+SettingName = Literal["ideal", "limits", "real"]
+
+
+def _all_settings() -> list[SettingName]:
+    return ["ideal", "limits", "real"]
+
+
+def _ideal_and_limits() -> list[SettingName]:
+    return ["ideal", "limits"]
 
 
 class ChainSpec(StrictModel):
@@ -119,14 +129,14 @@ class CaseSpec(StrictModel):
 class SweepSpec(StrictModel):
     """The ANN's high-gain sweep (F = G over a grid on paper-test x 1)."""
 
-    settings: list[Literal["ideal", "limits", "real"]] = Field(default_factory=lambda: ["ideal", "limits"])
+    settings: list[SettingName] = Field(default_factory=_ideal_and_limits)
 
 
 class Campaign(StrictModel):
     """A comparison campaign (see the module docstring)."""
 
     title: str = "lstmac: every controller on the same benchmark"
-    settings: list[Literal["ideal", "limits", "real"]] = Field(default_factory=lambda: list(SETTINGS), min_length=1)
+    settings: list[SettingName] = Field(default_factory=_all_settings, min_length=1)
     peers: list[str] = Field(default_factory=list)
     bounds: list[str] = Field(default_factory=list)
     mpc_horizon: float = Field(0.25, gt=0.0, le=10.0)

@@ -89,7 +89,9 @@ def _schedules(case: CaseSpec) -> list[Any] | None:
 
 def _benchmark(c: Campaign, case: CaseSpec, setting: str, kinds: Sequence[str], **kw: Any) -> BenchmarkResult:
     """``run_benchmark`` on a case's schedules (all of them, or those ``kw`` names)."""
-    base = dict(plant=case.plant, controllers=list(kinds), setting=setting, tuned=_tuned(c, case.plant, setting))
+    base: dict[str, Any] = dict(
+        plant=case.plant, controllers=list(kinds), setting=setting, tuned=_tuned(c, case.plant, setting)
+    )
     if "schedules" in kw:
         return run_benchmark(**base, duration=case.duration, **kw)
     if case.random:
@@ -131,7 +133,9 @@ def unit_pick(campaign: dict[str, Any], case: str, setting: str) -> dict[str, An
     if "clairvoyant" not in refs:
         return {"idx": list(range(spec.bound_runs)), "skipped": [], "rows": []}
     schedules, seeds = _subset_schedules(c, spec, setting)
-    idx, skipped, rows = [], [], []
+    idx: list[int] = []
+    skipped: list[list[Any]] = []
+    rows: list[dict[str, Any]] = []
     for i in range(spec.runs):
         if len(idx) == spec.bound_runs:
             break
@@ -193,9 +197,21 @@ class CampaignRun:
         self.log = log or (lambda _msg: None)
         self.seconds: dict[str, float] = {}
 
-    def _stage(self, name: str, units: list[tuple[str, Callable[..., Any], tuple[Any, ...]]]) -> dict[str, Any]:
-        """Run the units the folder does not hold yet; every unit's data, by name."""
+    def _stage(
+        self,
+        name: str,
+        units: list[tuple[str, Callable[..., Any], tuple[Any, ...]]],
+        current: Callable[[str, Any], bool] | None = None,
+    ) -> dict[str, Any]:
+        """Run the units the folder does not hold yet (or holds from other values: ``current(unit, data)``
+        false); every unit's data, by name."""
         found = {u: self.folder.unit(u) for u, _, _ in units}
+        if current is not None:
+            stale = [u for u, d in found.items() if d is not None and not current(u, d)]
+            for u in stale:
+                found[u] = None
+            if stale:
+                self.log(f"{name}: {len(stale)} unit(s) ran with other values and run again: {', '.join(stale)}")
         todo = [(u, fn, args) for u, fn, args in units if found[u] is None]
         if len(todo) < len(units):
             self.log(f"{name}: {len(units) - len(todo)} of {len(units)} unit(s) taken back")
@@ -265,7 +281,8 @@ class CampaignRun:
                     units.append((f"pick/{case.name}/{setting}", unit_pick, (self.data, case.name, setting)))
         if c.sweep is not None:
             units += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
-        done = self._stage("rows", units)
+        unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in units}
+        done = self._stage("rows", units, current=lambda u, d: self._current(u, d, unit_args[u]))
         ref_units = []
         for case in c.case:
             for setting in c.settings:
@@ -281,8 +298,27 @@ class CampaignRun:
                                 (self.data, case.name, setting, kind, pick["idx"]),
                             )
                         )
-        done.update(self._stage("bounds", ref_units))
+        unit_args.update({u: a for u, _, a in ref_units})
+        done.update(self._stage("bounds", ref_units, current=lambda u, d: self._current(u, d, unit_args[u])))
         return done
+
+    def _current(self, unit: str, data: Any, args: tuple[Any, ...]) -> bool:
+        """Whether a saved row would run with the same values and models now (a retuned peer's, or a
+        retrained chain's, runs again; every other row is taken back)."""
+        if not unit.startswith(("row/", "bound/")):
+            return True
+        from lstmac.experiments.benchmark import controller_values
+        from lstmac.store.io import to_jsonable
+
+        _, case, setting, row = unit.split("/", 3)
+        spec = _case(self.campaign, case)
+        models = args[4] if unit.startswith("row/") else {}
+        config, labels = controller_values(
+            spec.plant, row.split(" (")[0], setting, tuned=_tuned(self.campaign, spec.plant, setting), models=models
+        )
+        return to_jsonable(config) == to_jsonable(data.get("config")) and labels == list(
+            (data.get("members") or {}).get("labels", [])
+        )
 
     def assemble(self, done: Mapping[str, Any]) -> dict[str, list[Path]]:
         """Each case's tables from its units (no computation but the table's own bookkeeping), saved."""

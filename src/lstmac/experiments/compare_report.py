@@ -155,7 +155,7 @@ def gap_table(out: Path, cases: list[str]) -> list[str]:
         for setting in SETTINGS:
             res = results(out / case, "refs").get(setting) or results(out / case).get(setting)
             gap = [] if res is None else res.gap("mpc-measured")
-            if not gap:
+            if res is None or not gap:
                 continue
             peers = [g for g in gap if not _learned(g["controller"])]
             learned = [g for g in gap if _learned(g["controller"])]
