@@ -271,12 +271,15 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
     if design is not None:
         fp = _design_fingerprint(design)
         mine = meta["design"]
+        if not isinstance(mine, dict):
+            raise CheckpointError(f"{meta_path}: its design entry is not a table")
         for key in ("A_p", "B_p", "C_p", "K"):
-            if (
-                key not in mine
-                or np.shape(mine[key]) != np.shape(fp[key])
-                or not np.allclose(mine[key], fp[key], rtol=1e-9, atol=1e-12)
-            ):
+            try:  # a hand-edited matrix may be ragged or hold text: it differs, and is named
+                same = key in mine and np.shape(fp[key]) == np.shape(np.asarray(mine[key], dtype=float))
+                same = same and np.allclose(np.asarray(mine[key], dtype=float), fp[key], rtol=1e-9, atol=1e-12)
+            except (TypeError, ValueError):
+                same = False
+            if not same:
                 raise CheckpointError(
                     f"the model in {folder} was trained for another plant or baseline ({key} differs: "
                     f"model plant {mine.get('plant')!r}, this plant {fp['plant']!r})"
