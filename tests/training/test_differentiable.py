@@ -95,6 +95,7 @@ def diff_trainer(b747_design):
     )
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_the_tracking_cost_is_differentiated_through_the_loop_and_lowers_it(diff_trainer):
     tr = diff_trainer
     assert tr.train_sim.actuator.surrogate == "straight-through" and tr.sim.actuator.surrogate == "exact"
@@ -310,6 +311,7 @@ def test_the_benchmark_runs_a_compensator_over_the_base_values_it_was_trained_wi
     assert plain.controller.component_config("ann").F != 77.0
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_episodes_rotate_over_generator_train_schedules_with_one_compiled_loop(b747_design):
     """[train] generator: episodes also run on the generator's train split (never its test split),
     each schedule through the one loop compiled for all of them; the default keeps f_train only."""
