@@ -50,7 +50,16 @@ from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel, format_errors
 from lstmac.experiments.chain import ALL_METHODS, BASES, Chain
 
-__all__ = ["Campaign", "CaseSpec", "ChainSpec", "SweepSpec", "load_campaign", "CHEAP_BOUNDS", "HORIZON_BOUNDS"]
+__all__ = [
+    "Campaign",
+    "CaseSpec",
+    "ChainSpec",
+    "EffortSpec",
+    "SweepSpec",
+    "load_campaign",
+    "CHEAP_BOUNDS",
+    "HORIZON_BOUNDS",
+]
 
 #: the bounds run on every schedule of a random case; the others on its first ``bound_runs``
 CHEAP_BOUNDS = ("oracle", "oracle-measured")
@@ -132,6 +141,18 @@ class SweepSpec(StrictModel):
     settings: list[SettingName] = Field(default_factory=_ideal_and_limits)
 
 
+class EffortSpec(StrictModel):
+    """L1 at equal effort: L1 swept over its filter bandwidth on one fixed case (its other values the tuned
+    ones), read against each learned row at the same peak |du/dt|."""
+
+    case: str = Field(description="a fixed case of the campaign (its schedule and plant)")
+    omegas: list[float] = Field(
+        default_factory=lambda: [1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0, 70.0, 100.0],
+        min_length=1,
+        max_length=100,
+    )
+
+
 class Campaign(StrictModel):
     """A comparison campaign (see the module docstring)."""
 
@@ -144,6 +165,7 @@ class Campaign(StrictModel):
     chain: list[ChainSpec] = Field(default_factory=list)
     case: list[CaseSpec] = Field(min_length=1)
     sweep: SweepSpec | None = None
+    effort: EffortSpec | None = None
     quick: bool = Field(False, description="a smoke test: the chains train with a tiny budget")
 
     @model_validator(mode="after")
@@ -169,6 +191,12 @@ class Campaign(StrictModel):
                 raise ValueError(f"case {c.name}: unknown plant {c.plant!r}; known: {', '.join(PLANT_PRESETS)}")
             if c.bound_runs > c.runs:
                 raise ValueError(f"case {c.name}: bound_runs {c.bound_runs} exceeds its {c.runs} runs")
+        if self.effort is not None:
+            fixed = {c.name: c for c in self.case if not c.random}
+            if self.effort.case not in fixed:
+                raise ValueError(f"effort.case {self.effort.case!r} is not a fixed case; known: {', '.join(fixed)}")
+            if any(not (0 < w < 1e6) for w in self.effort.omegas):
+                raise ValueError("effort.omegas must lie in (0, 1e6)")
         labels = [(s.plant, s.chain(tuple(self.settings)).label) for s in self.chain]
         if len(set(labels)) != len(labels):
             raise ValueError(f"two chains give the same rows: {labels}")

@@ -175,6 +175,32 @@ def unit_ref(campaign: dict[str, Any], case: str, setting: str, kind: str, idx: 
     return res.controllers[0].to_dict()
 
 
+def unit_effort(campaign: dict[str, Any], setting: str, omega: float) -> dict[str, Any]:
+    """L1 at one filter bandwidth on the effort case (its other values the tuned ones): its summary row."""
+    c = Campaign.model_validate(campaign)
+    assert c.effort is not None
+    spec = _case(c, c.effort.case)
+    found = tuned_tables(spec.plant, setting, c.tuned_path()).get("l1", {}).get("l1", {})
+    values = {**{k: v for k, v in found.items() if k != "omega"}, "omega": float(omega)}
+    res = run_benchmark(
+        plant=spec.plant,
+        controllers=["l1"],
+        setting=setting,
+        schedules=_schedules(spec),
+        schedule_name=spec.label,
+        duration=spec.duration,
+        tuned={"l1": {"l1": values}},
+    )
+    row = res.summary()[0]
+    return {
+        "omega": float(omega),
+        "peak_dudt": row["peak_dudt_median"],
+        "peak_e_y": row["peak_e_y_median"],
+        "rms_e_y": row["rms_e_y_median"],
+        "l1_settings": values,
+    }
+
+
 def unit_sweep(setting: str) -> dict[str, Any]:
     """The ANN's F = G sweep on paper-test x 1 in a setting."""
     from lstmac.experiments.gain_sweep import gain_sweep
@@ -281,6 +307,10 @@ class CampaignRun:
                     units.append((f"pick/{case.name}/{setting}", unit_pick, (self.data, case.name, setting)))
         if c.sweep is not None:
             units += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
+        if c.effort is not None:
+            units += [
+                (f"effort/{s}/{w:g}", unit_effort, (self.data, s, w)) for s in c.settings for w in c.effort.omegas
+            ]
         unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in units}
         done = self._stage("rows", units, current=lambda u, d: self._current(u, d, unit_args[u]))
         ref_units = []
@@ -305,6 +335,13 @@ class CampaignRun:
     def _current(self, unit: str, data: Any, args: tuple[Any, ...]) -> bool:
         """Whether a saved row would run with the same values and models now (a retuned peer's, or a
         retrained chain's, runs again; every other row is taken back)."""
+        if unit.startswith("effort/"):
+            _, setting, _ = unit.split("/")
+            spec = _case(self.campaign, self.campaign.effort.case)  # type: ignore[union-attr]
+            found = tuned_tables(spec.plant, setting, self.campaign.tuned_path()).get("l1", {}).get("l1", {})
+            return {k: v for k, v in found.items() if k != "omega"} == {
+                k: v for k, v in data.get("l1_settings", {}).items() if k != "omega"
+            }
         if not unit.startswith(("row/", "bound/")):
             return True
         from lstmac.experiments.benchmark import controller_values
@@ -415,11 +452,23 @@ def compare(
         done = run.tables(models)
         written = run.assemble(done)
         sweeps = {u.split("/", 1)[1]: d for u, d in done.items() if u.startswith("sweep/")}
+        effort: dict[str, list[dict[str, Any]]] = {}
+        for u, d in done.items():
+            if u.startswith("effort/"):
+                effort.setdefault(u.split("/")[1], []).append(d)
         timings = dict(folder.unit("timings") or {})
         for k, v in run.seconds.items():
             timings[k] = timings.get(k, 0.0) + v
         folder.save_unit("timings", timings)
-        report = render(campaign, out, campaign_file=str(campaign_path), digest=digest, sweeps=sweeps, timings=timings)
+        report = render(
+            campaign,
+            out,
+            campaign_file=str(campaign_path),
+            digest=digest,
+            sweeps=sweeps,
+            effort=effort,
+            timings=timings,
+        )
         meta = out / "run.json"
         write_json(
             meta,

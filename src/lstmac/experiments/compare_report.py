@@ -190,6 +190,55 @@ def gap_table(out: Path, cases: list[str]) -> list[str]:
     )
 
 
+def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
+    """The lowest L1 peak error among the bandwidths whose peak |du/dt| is within the target's (+1 %)."""
+    ok = [
+        p["peak_e_y"]
+        for p in points
+        if p["peak_e_y"] is not None
+        and p["peak_dudt"] is not None
+        and math.isfinite(p["peak_e_y"])
+        and p["peak_dudt"] <= target_dudt * 1.01
+    ]
+    return min(ok) if ok else None
+
+
+def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
+    """The sentence on the best LSTM-based controller against L1 at the same peak |du/dt|."""
+    l1p = l1_best_within(eff["points"], eff["target_dudt"])
+    o = oracle["peak_e_y_median"]
+    text = (
+        f"- {setting}: `{best['controller']}` peak e_y {best['peak_e_y_median']:.3f} at peak |du/dt| "
+        f"{best['peak_dudt_median']:.1f}"
+        + (
+            f" ({best['peak_e_y_median'] / o:.2f}x the canceller's {o:.3f}); "
+            if o > 1e-9
+            else " (the canceller is exact here); "
+        )
+    )
+    if l1p is None:
+        text += "no L1 bandwidth stays within that peak |du/dt|"
+    else:
+        verdict = "the LSTM-based controller is lower" if best["peak_e_y_median"] < l1p else "L1 is lower"
+        ratio = f" ({l1p / o:.2f}x the canceller)" if o > 1e-9 else ""
+        text += (
+            f"the best L1 within the same peak |du/dt| (over its bandwidths): {l1p:.3f}{ratio}; {verdict} by "
+            f"{abs(best['peak_e_y_median'] - l1p) / max(l1p, best['peak_e_y_median']) * 100:.0f} %."
+        )
+
+    def show(x: float | None, d: int) -> str:
+        return "diverged" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
+
+    return (
+        text
+        + "\n  L1 sweep: "
+        + "; ".join(
+            f"omega {p['omega']:g}: peak |du/dt| {show(p['peak_dudt'], 1)}, peak e_y {show(p['peak_e_y'], 3)}"
+            for p in eff["points"]
+        )
+    )
+
+
 def render(
     campaign: Campaign,
     out: Path,
@@ -197,6 +246,7 @@ def render(
     campaign_file: str,
     digest: str,
     sweeps: Mapping[str, Any] | None = None,
+    effort: Mapping[str, list[dict[str, Any]]] | None = None,
     timings: Mapping[str, float] | None = None,
 ) -> Path:
     """``out/report.md`` (and each case's files and figures) from the saved tables."""
@@ -281,6 +331,22 @@ def render(
                     res.table_markdown(),
                     "",
                 ]
+    if effort and campaign.effort is not None:
+        ecase = next(c for c in campaign.case if c.name == campaign.effort.case)
+        lines += [f"## The best learned row against L1 at the same peak |du/dt| ({ecase.plant} {ecase.label})", ""]
+        by_setting = {s: r.summary() for s, r in results(out / ecase.name).items()}
+        for setting, points in effort.items():
+            points = sorted(points, key=lambda p: p["omega"])
+            rows = by_setting.get(setting, [])
+            learned = [r for r in rows if _learned(r["controller"])]
+            oracle = next((r for r in rows if r["controller"] == "oracle"), None)
+            if oracle is None:
+                continue
+            for row in sorted(learned, key=lambda r: r["peak_e_y_median"]):
+                lines.append(
+                    effort_text(setting, row, oracle, {"points": points, "target_dudt": row["peak_dudt_median"]})
+                )
+        lines.append("")
     if timings:
         lines += ["## Wall time", "", "| stage | seconds |", "| --- | --- |"]
         lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()] + [""]
