@@ -84,7 +84,7 @@ def test_stale_figures_of_an_earlier_run_are_removed(tmp_path, capsys):
 
 
 def test_internal_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, capsys, monkeypatch):
-    import lstmac.cli as cli_mod
+    import lstmac.commands as cli_mod
 
     def broken(*a, **k):
         raise RuntimeError("boom")

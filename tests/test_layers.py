@@ -75,7 +75,9 @@ SOURCES = sorted(SRC.rglob("*.py"))
 
 def test_every_module_sits_in_a_layer() -> None:
     top = {module_name(p) for p in SOURCES if layer_of(module_name(p)) == "top"}
-    assert top <= {"lstmac", "lstmac.cli", "lstmac._docs"} | UTILITIES, f"modules outside every layer: {sorted(top)}"
+    assert top <= {"lstmac", "lstmac.cli", "lstmac.commands", "lstmac._docs"} | UTILITIES, (
+        f"modules outside every layer: {sorted(top)}"
+    )
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=lambda p: module_name(p))

@@ -1,10 +1,10 @@
-"""Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``sweep``, ``stability`` and ``speed``.
+"""Command line: ``lstmac simulate``, ``train``, ``reproduce``, ``tune``, ``benchmark``, ``compare``, ``sweep``,
+``stability`` and ``speed``: the parser.
 
-Each command parses its flags, hands them to the library (the config layer, the studies, the
-training runs) and prints what came back; the work and its checks live in the library.  Every
-user error (bad config, bad expression, diverged simulation, a locked or foreign output
-folder...) is reported in one line and exits with status 2; every input is checked before any
-work.
+This module parses the flags (their types and ranges checked here) and calls the subcommand's
+handler in :mod:`lstmac.commands`, which hands them to the library and prints what came back.  Every
+user error (bad config, bad expression, diverged simulation, a locked or foreign output folder...)
+is reported in one line and exits with status 2; every input is checked before any work.
 """
 
 from __future__ import annotations
@@ -12,42 +12,33 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 import traceback
 from collections.abc import Sequence
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
 import matplotlib
-from tqdm import tqdm
 
 from lstmac._errors import ConfigError, LstmacError
 from lstmac._jax import configure_cpu_devices
-from lstmac.config.assembly import build
-from lstmac.config.schema import TRAIN_COMMANDS, config_to_dict, load_config
+from lstmac.commands import (  # noqa: F401
+    cmd_benchmark,
+    cmd_compare,
+    cmd_reproduce,
+    cmd_simulate,
+    cmd_speed,
+    cmd_stability,
+    cmd_sweep,
+    cmd_train,
+    cmd_tune,
+)
 from lstmac.config.settings import SETTINGS
-from lstmac.controllers.registry import kinds, model_kinds, parse_kind
+from lstmac.controllers.registry import kinds, parse_kind
 from lstmac.core.budget import MAX_SEED
 from lstmac.experiments.benchmark import (
-    BENCHMARK_OUTPUTS,
     DEFAULT_PEERS,
-    benchmark_files,
-    parse_model_specs,
-    plan_benchmark,
-    run_benchmarks,
-    save_benchmark,
 )
-from lstmac.experiments.tuned import DEFAULT_TUNED, merge_tuned, tuned_tables
-from lstmac.experiments.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
-from lstmac.paper import lyapunov_figure
-from lstmac.paper.reproduce import reproduce
-from lstmac.paper.stability import StabilityConstants, analyse
-from lstmac.speed import run_speed_benchmarks
-from lstmac.store.io import atomic_write_text, run_metadata, write_json, write_toml
-from lstmac.store.model import load_model, resolve_model_dir, trained_base
-from lstmac.store.runfolder import RunFolder, lock_folder
-from lstmac.training.runs import experiment_for_training, run_training
+from lstmac.experiments.tuned import DEFAULT_TUNED
 
 __all__ = ["main", "build_parser"]
 
@@ -99,427 +90,6 @@ def _controller_help() -> str:
         + ", ".join(kinds())
         + "); default ann; e.g. ann+lstm with --model"
     )
-
-
-# ------------------------------------------------------------------ config layers
-def _overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """Turn the simulate/train flags that were given into a config layer (``simulate --solver`` is the
-    integrator; ``train --method`` the training method, which ``_train_overrides`` reads)."""
-    over: dict[str, Any] = {}
-
-    def put(path: str, value: Any) -> None:
-        node = over
-        keys = path.split(".")
-        for key in keys[:-1]:
-            node = node.setdefault(key, {})
-        node[keys[-1]] = value
-
-    for flag, path in (
-        ("plant", "plant.preset"),
-        ("controller", "controller.kind"),
-        ("uncertainty", "uncertainty.preset"),
-        ("scale", "uncertainty.scale"),
-        ("duration", "simulation.duration"),
-        ("dt", "simulation.dt"),
-        ("seed", "seed"),
-        ("setting", "setting"),
-        ("solver", "simulation.solver"),
-    ):
-        if getattr(args, flag, None) is not None:
-            put(path, getattr(args, flag))
-    if getattr(args, "saturation", False):
-        put("actuator.saturation", True)
-    if getattr(args, "model", None) is not None:
-        put("controller.model", str(args.model))
-    return over
-
-
-def _train_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    over = _overrides_from_args(args)
-    train: dict[str, Any] = {}
-    for flag, key in (
-        ("episodes", "episodes"),
-        ("method", "method"),
-        ("network", "network"),
-        ("generator", "generator"),
-    ):
-        if getattr(args, flag, None) is not None:
-            train[key] = getattr(args, flag)
-    if getattr(args, "rate_info", False):
-        train["rate_info"] = True
-    if getattr(args, "init_model", None) is not None:
-        train["init_model"] = str(args.init_model)
-    if getattr(args, "controller", None) is not None:  # train --controller BASE+NETWORK
-        parts = parse_kind(args.controller)
-        nets = [p for p in parts if p in model_kinds()]
-        if len(parts) != 2 or len(nets) != 1 or parts[1] != nets[0]:
-            raise ConfigError(
-                f"train --controller takes a base law and a compensator, e.g. cl-mrac+lstm; got {args.controller!r}"
-            )
-        if getattr(args, "network", None) not in (None, nets[0]):
-            raise ConfigError(f"--network {args.network} contradicts --controller {args.controller}")
-        train["base"], train["network"] = parts[0], nets[0]
-    if train:
-        over["train"] = train
-    return over
-
-
-def _fmt(x: Any, digits: int = 4) -> str:
-    return "n/a" if x is None else f"{x:.{digits}g}"
-
-
-def _label(kind: str) -> str:
-    names = {"baseline": "baseline", "ann": "ANN only", "ann+lstm": "ANN + LSTM"}
-    return names.get(kind, kind)
-
-
-# ------------------------------------------------------------------ commands
-def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace) -> Any:
-    """A compensator trained over another law than the ANN runs over that law with the values it
-    was trained with (the model folder's config.toml), unless the config gives [controller.<base>]."""
-    parts = parse_kind(cfg.controller.kind)
-    model = cfg.controller.model or next(
-        (cfg.controller.component_config(p).model for p in parts if p in model_kinds()), None
-    )
-    if len(parts) != 2 or parts[0] == "ann" or model is None or parts[0] in (cfg.controller.model_extra or {}):
-        return cfg
-    found = trained_base(model)
-    if found is None or found[0] != parts[0]:
-        return cfg
-    over.setdefault("controller", {})[parts[0]] = found[1]
-    print(f"running {parts[0]} with the values {resolve_model_dir(model)} was trained over")
-    return load_config(args.config, over, command="simulate")
-
-
-def cmd_simulate(args: argparse.Namespace) -> int:
-    over = _overrides_from_args(args)
-    cfg = _base_of_model(load_config(args.config, over, command="simulate"), over, args)
-    exp = build(cfg)
-    with lock_folder(args.out):
-        t0 = time.perf_counter()
-        res = exp.simulator.run(exp.uncertainty, duration=exp.duration, seed=cfg.seed, config=config_to_dict(cfg))
-        elapsed = time.perf_counter() - t0
-        res.label = _label(cfg.controller.kind)
-        met = res.metrics(cfg.metrics.windows, band=cfg.metrics.band, cutoff_hz=cfg.metrics.cutoff_hz)
-        out = res.save(args.out, figures=not args.no_figures, metrics=met)
-    plant = exp.plant
-    print(
-        f"simulated {exp.duration:g} s of {plant.name} / {cfg.controller.kind} / {exp.uncertainty.name} "
-        f"x{exp.uncertainty.scale:g} in {elapsed:.2f} s (including compilation)"
-    )
-    for label, win in met["windows"].items():
-        parts = []
-        for name, unit in zip(plant.error_names[: plant.n_p], plant.error_units):
-            key = f"peak_e_{name}_deg" if unit.startswith("rad") else f"peak_e_{name}"
-            rkey = key.replace("peak", "rms")
-            u = "deg" + unit[3:] if unit.startswith("rad") else unit
-            parts.append(f"e_{name}: peak {_fmt(win[key])} rms {_fmt(win[rkey])} {u}")
-        print(f"  {label} s: " + "; ".join(parts))
-    print(f"wrote {out}/metrics.json, trajectory.csv" + ("" if args.no_figures else ", figures"))
-    return 0
-
-
-def cmd_speed(args: argparse.Namespace) -> int:
-    records = run_speed_benchmarks(
-        args.only or None,
-        full=args.full,
-        progress=lambda name: print(f"running {name} ...", file=sys.stderr, flush=True),
-    )
-    for rec in records:
-        ratio = "" if rec["numpy_ratio"] is None else f"   ({rec['numpy_ratio']:.1f}x the naive reference)"
-        for key, what in (("compiled_ratio", "the compiled loop's time"), ("stream_ratio", "the weight stream")):
-            if rec.get(key) is not None and "numba" not in rec["name"]:
-                ratio += f" [{rec[key]:.2f}x {what}]"
-        print(f"{rec['name']:40s} {rec['value']:12.4g} {rec['unit']}{ratio}")
-    if args.out:
-        write_json(args.out, records)
-        print(f"wrote {args.out}")
-    return 0
-
-
-def cmd_train(args: argparse.Namespace) -> int:
-    setting = args.setting or ("limits" if args.saturation else None)
-    if args.saturation and args.setting not in (None, "limits"):
-        raise ConfigError(f"--saturation is the limits setting; it contradicts --setting {args.setting}")
-    command = TRAIN_COMMANDS[setting or "ideal"]
-    over = _train_overrides(args)
-    over.pop("setting", None)  # the setting chooses the preset, which sets the loop's actuator and sensors
-    cfg = load_config(args.config, over, command=command)
-    base = cfg.train.base
-    if base != "ann" and base not in (cfg.controller.model_extra or {}) and cfg.plant.preset is not None:
-        # over another law, the compensator trains over that peer at its strongest: its tuned values
-        # in this setting (tuned.toml), unless the config gives [controller.<base>]
-        values = tuned_tables(cfg.plant.preset, setting or "ideal").get(base, {}).get(base)
-        if values:
-            over.setdefault("controller", {})[base] = dict(values)
-            cfg = load_config(args.config, over, command=command)
-            print(
-                f"training over {base} with its tuned values for {cfg.plant.preset}, {setting or 'ideal'}: "
-                + ", ".join(f"{k} = {v}" for k, v in values.items())
-            )
-    run = run_training(cfg, args.out, resume=args.resume, progress=not args.quiet)
-    sd = run.seeds[0]
-    print(
-        f"trained seed {sd}: {run.episodes_run} episode(s) in {run.seconds:.1f} s; "
-        f"best validation score {run.best_score[0]:.4g} at episode {run.best_episode[0]} "
-        "(1 = ANN only; lower is better)"
-    )
-    if run.model_dirs:
-        print(f"model: {run.model_dirs[0]}   log: {Path(args.out) / 'training_log.csv'}")
-    return 0
-
-
-def cmd_reproduce(args: argparse.Namespace) -> int:
-    report = reproduce(
-        args.out,
-        quick=args.quick,
-        seeds=args.seeds,
-        resume=args.resume,
-        progress=not args.quiet,
-        config=args.config,
-        saturation=not args.no_saturation,
-    )
-    print(f"wrote {report}")
-    return 0
-
-
-def _interrupted(command: str, folder: RunFolder, total: int, what: str) -> int:
-    done = len(folder.units)
-    print(
-        f"lstmac {command}: interrupted; {done} of {total} {what} finished and saved in {folder.path}: run the "
-        "same command with --resume to do the rest",
-        file=sys.stderr,
-    )
-    return 130
-
-
-def cmd_benchmark(args: argparse.Namespace) -> int:
-    plan = plan_benchmark(
-        plant=args.plant,
-        settings=list(SETTINGS) if args.setting == "all" else [args.setting],
-        controllers=args.controllers,
-        schedule=args.schedule,
-        scale=args.scale,
-        n=args.n,
-        seed=args.seed,
-        duration=args.duration,
-        tuned=args.tuned,
-        dt=args.dt,
-        models=parse_model_specs(args.model),
-    )
-    bars: dict[str, Any] = {}
-
-    def progress(setting: str, kind: str, i: int, total: int) -> None:
-        if args.quiet:
-            return
-        bar = bars.get(setting)
-        if bar is None:
-            for other in bars.values():
-                other.close()
-            bar = bars[setting] = tqdm(total=total, desc=f"benchmark {plan.plant} {setting}", unit="controller")
-        bar.set_postfix_str(kind)
-        bar.n = i
-        bar.refresh()
-
-    with RunFolder(
-        args.out,
-        command="benchmark",
-        identity=plan.identity(),
-        resume=args.resume,
-        overwrite=args.overwrite,
-        outputs=BENCHMARK_OUTPUTS,
-    ) as folder:
-
-        def chunk(setting: str, kind: str, i: int, n: int) -> None:
-            if not args.quiet and setting in bars:
-                bars[setting].set_postfix_str(f"{kind}: {i}/{n} chunks")
-                bars[setting].refresh()
-
-        try:
-            with _cluster(args) or nullcontext() as cluster:
-                results = run_benchmarks(plan, folder=folder, progress=progress, cluster=cluster, on_chunk=chunk)
-        except KeyboardInterrupt:
-            return _interrupted("benchmark", folder, len(plan.units()), "controller runs (a controller in a setting)")
-        finally:
-            for bar in bars.values():
-                bar.n = bar.total
-                bar.close()
-        for res in results:
-            print(f"{res.plant} / {res.setting} / {plan.label}: {res.n} runs per controller")
-            print(res.table_markdown())
-        report = save_benchmark(
-            results, args.out, meta={"controllers": plan.controllers, "models": plan.models, "tuned": plan.tuned_source}
-        )
-        folder.finish(benchmark_files(results))
-    if folder.replaced:
-        print(f"replaced the earlier run in {args.out} ({len(folder.replaced)} file(s))")
-    print(f"wrote {report}")
-    return 0
-
-
-def cmd_compare(args: argparse.Namespace) -> int:
-    from lstmac.experiments.campaign import load_campaign
-    from lstmac.experiments.compare import compare
-
-    load_campaign(args.campaign)  # checked before a cluster starts or a folder is written
-
-    def log(msg: str) -> None:
-        if not args.quiet:
-            print(msg, file=sys.stderr, flush=True)
-
-    try:
-        with _cluster(args) or nullcontext() as cluster:
-            if cluster is not None:
-                log(f"compare on {cluster.n_workers} worker(s) at {cluster.address}")
-            report = compare(
-                args.campaign, args.out, resume=args.resume, overwrite=args.overwrite, cluster=cluster, log=log
-            )
-    except KeyboardInterrupt:
-        print(
-            f"lstmac compare: interrupted; the finished units are saved in {args.out}: run the same command "
-            "with --resume to do the rest",
-            file=sys.stderr,
-        )
-        return 130
-    print(f"wrote {report}")
-    return 0
-
-
-def cmd_tune(args: argparse.Namespace) -> int:
-    plan = plan_tuning(
-        kinds=args.controllers,
-        plant=args.plant,
-        settings=list(SETTINGS) if args.setting == "all" else [args.setting],
-        trials=args.trials,
-        seed=args.seed,
-        models=parse_model_specs(args.model, several=False),
-        merge_into=None if args.merge_into is None else str(args.merge_into),
-        dt=args.dt,
-        schedules=args.schedules,
-    )
-
-    def progress(setting: str, kind: str, i: int, n: int, best: float) -> None:
-        if not args.quiet:
-            end = "\n" if i == n else ""
-            print(
-                f"\r{plan.plant} {setting} {kind}: trial {i}/{n}, best J {best:.4f}",
-                end=end,
-                file=sys.stderr,
-                flush=True,
-            )
-
-    t0 = time.perf_counter()
-    with RunFolder(
-        args.out,
-        command="tune",
-        identity=plan.identity(),
-        resume=args.resume,
-        overwrite=args.overwrite,
-        outputs=TUNE_OUTPUTS,
-    ) as folder:
-        try:
-            with _cluster(args) or nullcontext() as cluster:
-                results = tune_all(plan, folder=folder, progress=progress, cluster=cluster)
-        except KeyboardInterrupt:
-            if not args.quiet:
-                print(file=sys.stderr)
-            return _interrupted("tune", folder, len(plan.units()), "searches (a kind in a setting)")
-        out = Path(args.out)
-        tuned = tuned_from(results)
-        files = ["tuned.toml", "report.md", "run.json"]
-        lines = [f"# lstmac tune: {plan.plant}", ""]
-        for res in results:
-            name = f"trials_{res.plant}_{res.setting}_{res.kind}.json"
-            write_json(out / name, res.to_dict())
-            files.append(name)
-            lines.append(res.to_markdown())
-            print(res.to_markdown())
-        write_toml(out / "tuned.toml", tuned)
-        atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
-        write_json(
-            out / "run.json",
-            run_metadata(
-                seed=plan.seed,
-                total_s=time.perf_counter() - t0,
-                trials={k: trials_for(k, plan.trials) for k in plan.kinds},
-                identity=plan.identity(),
-            ),
-        )
-        folder.finish(files)
-    if args.merge_into is not None:
-        print(f"merged into {merge_tuned(args.merge_into, tuned)}")
-    print(f"wrote {args.out}/tuned.toml, trials_*.json, report.md")
-    return 0
-
-
-def _cluster(args: argparse.Namespace) -> Any:
-    """The cluster that --scheduler and --workers name (a context manager), or None for this process."""
-    if getattr(args, "scheduler", None) is None and getattr(args, "workers", None) is None:
-        return None
-    from lstmac.experiments.cluster import Cluster
-
-    return Cluster(args.scheduler, workers=args.workers)
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from lstmac.experiments.cluster import Cluster
-    from lstmac.experiments.sweep import load_sweep, run_sweep, sweep_cells
-
-    spec = load_sweep(args.sweep)
-    n = len(sweep_cells(spec))
-    where = nullcontext(None) if args.no_cluster else Cluster(args.scheduler, workers=args.workers)
-    bar = None if args.quiet else tqdm(total=n, desc="sweep", unit="cell")
-
-    def progress(done: int, total: int, name: str) -> None:
-        if bar is not None:
-            bar.set_postfix_str(name)
-            bar.n = done
-            bar.refresh()
-
-    try:
-        with where as cluster:
-            if cluster is not None and not args.quiet:
-                print(f"sweep of {n} cells on {cluster.n_workers} worker(s) at {cluster.address}", file=sys.stderr)
-            res = run_sweep(spec, args.out, cluster=cluster, progress=progress, source=Path(args.sweep).read_text())
-    finally:
-        if bar is not None:
-            bar.close()
-    print(res.to_markdown())
-    print(
-        f"wrote {args.out}/results.csv, results.parquet, summary.csv, report.md and figures/ "
-        f"({len(res.cells)} cells in {res.seconds:.0f} s)"
-    )
-    return 0
-
-
-def cmd_stability(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config, _overrides_from_args(args), command="simulate")
-    exp = experiment_for_training(cfg)
-    u_bar = None
-    if args.model is not None:
-        comp = load_model(args.model, design=exp.design, dt=cfg.simulation.dt).component
-        u_bar = comp.output_bound()
-    ann = cfg.controller.ann
-    report = analyse(
-        exp.design,
-        kappa=ann.kappa,
-        k_z=ann.k_z,
-        activation=ann.activation,
-        n_hidden=ann.n_hidden,
-        constants=StabilityConstants.from_config(cfg),
-        amplitude=exp.reference.band_amplitude(),
-        u_lstm_bound=u_bar,
-    )
-    print(report.text())
-    out = Path(args.out)
-    data = report.to_dict()
-    with lock_folder(out):
-        if args.lyapunov:
-            data["lyapunov"] = lyapunov_figure(cfg, out / "lyapunov.png")
-            print(f"wrote {out / 'lyapunov.png'}")
-        write_json(out / "stability.json", data)
-    print(f"wrote {out / 'stability.json'}")
-    return 0
 
 
 # ------------------------------------------------------------------ the parser

@@ -159,12 +159,13 @@ def test_cli_reports_divergence(tmp_path, capsys):
 
 def test_train_method_flag_is_the_training_method_not_the_solver():
     """`lstmac train --method` is the training method; the solver is `lstmac simulate --solver`."""
-    from lstmac.cli import _overrides_from_args, _train_overrides, build_parser
+    from lstmac.cli import build_parser
+    from lstmac.commands import overrides_from_args, train_overrides
     from lstmac.config import load_config
 
     args = build_parser().parse_args(["train", "--method", "paper", "--plant", "wing-rock", "--out", "x"])
-    cfg = load_config(None, _train_overrides(args), command="train")
+    cfg = load_config(None, train_overrides(args), command="train")
     assert cfg.train.method == "paper" and cfg.simulation.solver == "rk4"
     assert cfg.plant.preset == "wing-rock" and cfg.train.uncertainty == "wing-rock-train"
     sim = build_parser().parse_args(["simulate", "--solver", "euler", "--out", "x"])
-    assert _overrides_from_args(sim) == {"simulation": {"solver": "euler"}}
+    assert overrides_from_args(sim) == {"simulation": {"solver": "euler"}}
