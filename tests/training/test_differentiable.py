@@ -232,6 +232,7 @@ def test_a_compensator_trains_over_another_base_law_and_runs_on_it(tmp_path, met
 
 def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_them(tmp_path, monkeypatch, capsys):
     import lstmac.cli as cli
+    import lstmac.commands as commands
     from lstmac.experiments.tuned import tuned_tables
 
     seen = {}
@@ -243,7 +244,7 @@ def test_train_over_another_law_takes_its_tuned_values_unless_the_config_gives_t
         seen["cfg"] = cfg
         raise Stop
 
-    monkeypatch.setattr(cli, "run_training", fake)
+    monkeypatch.setattr(commands, "run_training", fake)
     with pytest.raises(Stop):
         cli.main(
             [
