@@ -148,3 +148,14 @@ def test_a_resumed_campaign_runs_again_only_the_rows_whose_values_changed(tmp_pa
     )
     assert again.returncode == 0, again.stderr
     assert "run again: row/rand/limits/l1" in again.stderr and "row/rand/limits/baseline done" not in again.stderr
+
+
+@pytest.mark.slow
+def test_a_campaign_on_a_local_cluster_gives_the_tables_of_a_run_here(tmp_path: Path) -> None:
+    _write(tmp_path, TINY)
+    here = _compare(tmp_path, tmp_path / "here")
+    assert here.returncode == 0, here.stderr
+    spread = _compare(tmp_path, tmp_path / "cluster", "--workers", "2")
+    assert spread.returncode == 0, spread.stderr
+    a, b = _tables(tmp_path / "here"), _tables(tmp_path / "cluster")
+    assert a and a == b
