@@ -94,10 +94,12 @@ def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) ->
 
 
 def _tables(out: Path) -> dict[str, str]:
+    """Every table of a campaign folder (the per-run CSVs and the markdown tables; the table CSVs also
+    hold each row's wall time, which differs between runs)."""
     return {
         p.relative_to(out).as_posix(): p.read_text()
         for p in sorted(out.rglob("*_b747_limits.*"))
-        if p.suffix in (".csv", ".md")
+        if p.suffix == ".md" or p.name.startswith("runs_")
     }
 
 
