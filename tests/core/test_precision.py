@@ -246,6 +246,7 @@ def test_bad_precision_is_a_config_error():
         resolve_config({"controller": {"kind": "ann+lstm", "lstm": {"precision": "float16"}}})
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_float32_training_result_within_one_percent_of_float64(b747_design):
     """A short training in float32 (network forward, loss and BPTT) ends within 1 % of float64: the
     losses of every episode, the validation scores and the kept model's score; the weights stay float64."""

@@ -192,6 +192,7 @@ def test_tuned_tables_reach_the_controllers(tmp_path):
         tuned_tables("b747", "limits", p)
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_tuning_search_improves_on_the_defaults_on_training_schedules():
     pytest.importorskip("optuna")
     from lstmac.experiments.tuning import tune, tuning_objective
@@ -236,6 +237,7 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
         tuning.tune("l1", setting="ideal", trials=2, duration=2.0)
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_the_objective_on_the_generators_train_split_draws_schedules_the_canceller_holds_never_the_test_split():
     pytest.importorskip("optuna")
     from lstmac._errors import ConfigError
@@ -372,6 +374,7 @@ def test_box_labels_count_the_diverged_runs(tmp_path, monkeypatch):
     assert "1 diverged runs left out of the boxes, counted under the labels" in labels[-1]
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_static_settings():
     """A trial reuses the compiled loop only when the components' tree (static fields included) and
     every leaf's shape agree: L1's predictor input is static, its omega is a leaf."""

@@ -55,6 +55,7 @@ def test_a_surrogate_changes_the_backward_pass_of_a_clip_never_its_value():
         act.with_surrogate("soft")
 
 
+@pytest.mark.slow  # the default tier's slowest; the end-to-end tier runs it
 def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_the_values(b747_design):
     """rollout_fn(gradients=(Truncate(N),)): the same trajectory, and a sample after step N has no gradient with
     respect to the initial state (it has one without truncation); [train] truncate is in seconds."""
