@@ -212,16 +212,16 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
     scores DIVERGED_J with its reason and the search goes on; a search where no trial builds fails."""
     pytest.importorskip("optuna")
     from lstmac import ConfigError
-    from lstmac.paper import tuning
+    from lstmac.experiments import objective, tuning
 
-    real_build = tuning.build
+    real_build = objective.build
 
     def build(cfg):
         if cfg.controller.kind == "l1" and cfg.controller.component_config("l1").omega != 20.0:
             raise ConfigError("no design for this omega")  # all but the defaults
         return real_build(cfg)
 
-    monkeypatch.setattr(tuning, "build", build)
+    monkeypatch.setattr(objective, "build", build)  # where a trial builds its controller
     res = tuning.tune("l1", setting="ideal", trials=5, duration=2.0)
     failed = [t for t in res.trials if "error" in t]
     assert failed and all(t["J"] == tuning.DIVERGED_J and "omega" in t["error"] for t in failed)
@@ -232,7 +232,7 @@ def test_values_without_a_design_score_as_diverged_and_a_search_of_none_is_an_er
             raise ConfigError("never")
         return real_build(cfg)
 
-    monkeypatch.setattr(tuning, "build", never)
+    monkeypatch.setattr(objective, "build", never)
     with pytest.raises(ConfigError, match="no trial of the l1 search built a controller; the first: never"):
         tuning.tune("l1", setting="ideal", trials=2, duration=2.0)
 

@@ -85,7 +85,7 @@ def test_tune_killed_after_a_search_resumes_bit_identical(tmp_path, capsys):
 @pytest.mark.slow  # whole commands, interrupts and resumes: the end-to-end tier
 def test_tune_interrupted_stops_in_one_line_and_keeps_what_finished(tmp_path, capsys, monkeypatch):
     pytest.importorskip("optuna")
-    from lstmac.paper import tuning
+    from lstmac.experiments import tuning
 
     real = tuning.Objective.evaluate
     calls = []

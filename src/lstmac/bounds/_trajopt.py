@@ -31,6 +31,7 @@ import scipy.sparse as sp
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac.bounds._prediction import PerfectModel, advance, move_step
+from lstmac.core.uncertainty import Uncertainty
 
 __all__ = ["Schedule", "schedule_of", "optimal_inputs"]
 
@@ -45,7 +46,7 @@ class Schedule:
         self.K_lin = K_lin
 
 
-def schedule_of(uncertainty: Any, n_steps: int, dt: float, k0: int = 0) -> Schedule:
+def schedule_of(uncertainty: Uncertainty, n_steps: int, dt: float, k0: int = 0) -> Schedule:
     """The segments active over steps ``k0 .. k0 + n_steps - 1`` (chosen at each step's midpoint, as
     the loop chooses them)."""
     table: dict[Any, int] = {}

@@ -23,7 +23,6 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -33,6 +32,7 @@ from lstmac.bounds._prediction import PerfectModel
 from lstmac.bounds._trajopt import optimal_inputs, schedule_of
 from lstmac.core.component import LoopModel
 from lstmac.core.simulator import Simulator
+from lstmac.core.uncertainty import Uncertainty
 from lstmac.core.units import RAD2DEG
 
 __all__ = ["PeakCertificate", "peak_certificates", "authority_bound", "segment_steps"]
@@ -60,7 +60,7 @@ class PeakCertificate:
 
 def peak_certificates(
     simulator: Simulator,
-    uncertainty: Any,
+    uncertainty: Uncertainty,
     records: Mapping[str, np.ndarray],
     *,
     duration: float,
@@ -176,7 +176,7 @@ def peak_certificates(
     return out
 
 
-def segment_steps(uncertainty: Any, duration: float, dt: float) -> list[tuple[int, int, int]]:
+def segment_steps(uncertainty: Uncertainty, duration: float, dt: float) -> list[tuple[int, int, int]]:
     """``(segment, first step, last step)`` of every segment that starts inside a run of ``duration``."""
     n_total = int(round(duration / dt))
     starts = [float(s.start) for s in uncertainty.segments]
@@ -191,7 +191,7 @@ def segment_steps(uncertainty: Any, duration: float, dt: float) -> list[tuple[in
 
 
 def authority_bound(
-    records: Mapping[str, np.ndarray], uncertainty: Any, *, duration: float, dt: float
+    records: Mapping[str, np.ndarray], uncertainty: Uncertainty, *, duration: float, dt: float
 ) -> dict[int, bool]:
     """Per segment of a run of the canceller (``oracle``): whether the rate or the position limit binds in
     it (``rate_sat`` or ``mag_sat`` nonzero at some step).  There the actuator's authority decides the peak

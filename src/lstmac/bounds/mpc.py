@@ -51,6 +51,7 @@ from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
 from lstmac.bounds._prediction import PerfectModel, PredictionState, blocks, move_bounds, predict, predict_policy
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
 from lstmac.core.signals import Role
 
@@ -104,7 +105,7 @@ class MPC(Component):
     def from_config(cls, config: MPCConfig, build: BuildContext) -> MPC:
         return cls(build.design, **config.model_dump())
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if self.K.shape != design.K.shape or not np.allclose(np.asarray(self.K), design.K, rtol=1e-12):
             raise ConfigError("this MPC was built for another design: build it with MPC(design)")
 

@@ -58,6 +58,7 @@ import scipy.linalg as sla
 
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import Component, Context, LoopModel
 from lstmac.core.signals import Role
 
@@ -97,7 +98,7 @@ class Nominal(NamedTuple):
     Gamma_pinv: np.ndarray  # pinv(Gamma) (m, n)
 
     @classmethod
-    def of(cls, design: Any, dt: float) -> Nominal:
+    def of(cls, design: ClosedLoopDesign, dt: float) -> Nominal:
         A, B, B_m = np.asarray(design.A), np.asarray(design.B), np.asarray(design.B_m)
         m = B.shape[1]
         with np.errstate(all="ignore"):
@@ -279,7 +280,7 @@ class CurrentEstimator(Component):
     def attach(self, model: LoopModel) -> CurrentEstimator:
         return eqx.tree_at(lambda c: c.act, self, ActuatorModel.of(model, self.Gamma.shape[1]))
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if self.A.shape != design.A.shape or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12):
             raise ConfigError(
                 f"this {self.kind} controller was built for another design: build it with {type(self).__name__}(design)"

@@ -35,6 +35,7 @@ from lstmac._errors import ConfigError
 from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
 from lstmac.controllers.networks import RecurrentNetwork
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import BuildContext, Component, Context
 from lstmac.core.signals import Role
 
@@ -171,7 +172,7 @@ class Compensator(Component):
         comp = eqx.tree_at(lambda c: c.k_lstm, comp, jnp.asarray(float(config.k_lstm)))
         return comp if config.precision is None else comp.with_precision(config.precision)
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if self.e_min.shape[0] != design.n or self.net.output_size != design.plant.m:
             raise ConfigError(
                 f"this compensator normalises {self.e_min.shape[0]} error components and has "

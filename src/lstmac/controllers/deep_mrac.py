@@ -62,6 +62,7 @@ from lstmac._strict import StrictModel
 from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
 from lstmac.controllers.mrac import MAX_EVERY, projection
 from lstmac.controllers.networks._base import glorot
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import (
     BuildContext,
     Component,
@@ -199,7 +200,7 @@ class DeepMRAC(Component):
     def from_config(cls, config: DeepMRACConfig, build: BuildContext) -> DeepMRAC:
         return cls(build.design, dt=build.dt, **config.model_dump())
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
             np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
         ):

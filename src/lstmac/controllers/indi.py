@@ -77,6 +77,7 @@ from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
 from lstmac.controllers._observer import ActuatorModel, Nominal, PositionState, init_position, last_position, residual
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, check_step, require_design, validated
 from lstmac.core.signals import Role
 
@@ -206,7 +207,7 @@ class INDI(Component):
     def attach(self, model: LoopModel) -> INDI:
         return eqx.tree_at(lambda c: c.act, self, ActuatorModel.of(model, self.K.shape[0]))
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if (
             self.A.shape != design.A.shape
             or not np.allclose(np.asarray(self.A), design.A, rtol=1e-12)

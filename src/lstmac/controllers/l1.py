@@ -35,6 +35,7 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import (
     BuildContext,
     Component,
@@ -108,7 +109,7 @@ class L1Adaptive(Component):
     def from_config(cls, config: L1Config, build: BuildContext) -> L1Adaptive:
         return cls(build.design, dt=build.dt, omega=config.omega, predictor_input=config.predictor_input)
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if self.A_m.shape != design.A_m.shape or not np.allclose(np.asarray(self.A_m), design.A_m, rtol=1e-12):
             raise ConfigError("this L1 controller was built for another design: build it with L1Adaptive(design)")
 

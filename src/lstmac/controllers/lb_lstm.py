@@ -74,6 +74,7 @@ from lstmac._jax import Array, jax, jnp
 from lstmac._strict import StrictModel
 from lstmac.controllers.mrac import projection
 from lstmac.controllers.networks.lstm import LSTMNet
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 from lstmac.core.signals import Role
 
@@ -223,7 +224,7 @@ class LyapunovLSTM(Component):
             input_scale=config.input_scale,
         )
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
             np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
         ):

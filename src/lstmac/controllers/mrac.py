@@ -29,6 +29,7 @@ from pydantic import BaseModel, Field
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import BuildContext, Component, Context, require_design, validated
 from lstmac.core.signals import Role
 from lstmac.core.uncertainty import ExpressionFunction
@@ -124,7 +125,7 @@ class MRAC(Component):
             epsilon=config.epsilon,
         )
 
-    def check(self, design: Any) -> None:
+    def check(self, design: ClosedLoopDesign) -> None:
         if (self.n_p, self.m) != (design.plant.n_p, design.plant.m) or not np.allclose(
             np.asarray(self.PB), design.P @ design.B, rtol=1e-12, atol=1e-15
         ):
