@@ -45,6 +45,7 @@ from lstmac.controllers import (
     Context,
     LSTMCompensator,
     LSTMNet,
+    Planner,
     RobustifyingTerm,
     register,
 )
@@ -75,6 +76,7 @@ __all__ = [
     "ClosedLoopDesign",
     "Compensator",
     "Component",
+    "Planner",
     "Config",
     "ConfigError",
     "Context",

@@ -40,7 +40,6 @@ bar; ``docs/benchmark.md`` says how the bounds are read.  It needs the ``refs`` 
 
 from __future__ import annotations
 
-import copy
 import time
 from typing import Any, ClassVar, Literal
 
@@ -56,10 +55,11 @@ from lstmac.bounds._prediction import PerfectModel
 from lstmac.bounds._trajopt import optimal_inputs, schedule_of
 from lstmac.bounds.oracle import Oracle
 from lstmac.core.component import BuildContext, Component, Context, LoopModel, require_design, validated
+from lstmac.core.planner import Planner
 from lstmac.core.signals import Role
 from lstmac.core.simulator import Simulator, execute, steps_for
 
-__all__ = ["Clairvoyant", "ClairvoyantConfig"]
+__all__ = ["Clairvoyant", "ClairvoyantConfig", "ClairvoyantInputs"]
 
 
 Law = Literal["held", "baseline", "canceller"]
@@ -106,39 +106,38 @@ class ClairvoyantConfig(StrictModel):
         return laws
 
 
-class Clairvoyant(Component):
-    """The best input sequence with full knowledge of the run (see the module docstring).
+class ClairvoyantInputs(Component):
+    """The player of a clairvoyant plan: it sends one command per step through the loop.
 
     Arguments:
         design: the closed-loop design.
-        commands: a fixed command sequence, one per step (N + 1, m), sent as planned; None (the
-            default) computes it for each run.
+        config: the planner's settings (:class:`ClairvoyantConfig`: its summary and its cost).
+        commands: a fixed command sequence, one per step (N + 1, m); None (what the planner's player
+            holds) takes the plan of each run as its discrete state.
         law: the family ``commands`` belong to (one of :class:`ClairvoyantConfig`'s ``laws``):
             ``held`` sends them as they are, ``baseline`` adds them to ``-K x``, ``canceller`` to
             ``-K x - f(x, t)``.
-        objective, iterations, tolerance, trust, laws: see :class:`ClairvoyantConfig`.
     """
 
     kind: ClassVar[str] = "clairvoyant"
     sees_truth: ClassVar[bool] = True
-    Config: ClassVar[type[BaseModel]] = ClairvoyantConfig
-    streams: ClassVar[bool] = True
 
     config: ClairvoyantConfig = eqx.field(static=True)
-    C_p: Array
     m: int = eqx.field(static=True)
-    n_p: int = eqx.field(static=True)
     commands: Array | None = None
-    loop: Any = eqx.field(static=True, default=None)
     law: str = eqx.field(static=True, default="held")
 
     def __init__(
-        self, design: Any, *, commands: Array | None = None, loop: Any = None, law: str = "held", **values: Any
+        self,
+        design: Any,
+        *,
+        config: ClairvoyantConfig | None = None,
+        commands: Array | None = None,
+        law: str = "held",
     ) -> None:
-        design = require_design(design, "Clairvoyant")
-        self.config = validated(ClairvoyantConfig, "Clairvoyant (clairvoyant)", values)
-        self.C_p = jnp.asarray(design.plant.C_p)
-        self.m, self.n_p = design.plant.m, design.plant.n_p
+        design = require_design(design, "ClairvoyantInputs")
+        self.config = config if config is not None else ClairvoyantConfig()
+        self.m = design.plant.m
         if commands is not None:
             commands = jnp.asarray(commands, dtype=float)
             if commands.ndim != 2 or commands.shape[1] != self.m:
@@ -146,17 +145,7 @@ class Clairvoyant(Component):
         if law not in LAWS:
             raise ConfigError(f"Clairvoyant law must be 'held', 'baseline' or 'canceller', got {law!r}")
         self.commands = commands
-        self.loop = loop
         self.law = law
-
-    @classmethod
-    def from_config(cls, config: ClairvoyantConfig, build: BuildContext) -> Clairvoyant:
-        return cls(build.design, **config.model_dump())
-
-    def attach(self, model: LoopModel) -> Clairvoyant:
-        attached = copy.copy(self)
-        object.__setattr__(attached, "loop", _Loop(model))  # a static field: not a tree leaf
-        return attached
 
     def signal_roles(self) -> dict[str, Role]:
         return {"u_clairvoyant": Role.CONTROL}
@@ -164,22 +153,21 @@ class Clairvoyant(Component):
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, **self.config.model_dump()}
 
-    def needs_plan(self) -> bool:
-        return self.commands is None
-
     def footprint(self, n_steps: int) -> tuple[int, int]:
+        # the plan in the discrete state, and the planner's iterations (a few rollouts' worth per iteration)
         its = 0 if self.commands is not None else 3 * self.config.iterations * n_steps
         return 8 * (n_steps + 1) * self.m, its
 
     def init(self, key: Array) -> tuple[None, tuple[Array, Array] | None]:
         if self.commands is None:
             return None, None
-        return None, (self.commands, jnp.full(self.commands.shape[0], LAWS.index(self.law)))
+        return None, (self.commands, jnp.asarray(LAWS.index(self.law)))
 
     def evaluate(self, cont: None, disc: tuple[Array, Array] | None, ctx: Context) -> tuple[dict[str, Array], None]:
         if disc is None:
-            raise ConfigError("Clairvoyant has no commands: it plans them in Simulator.rollout_fn")
-        cmd, law = disc  # this step's command and its family (each run plans its own; streamed per step)
+            raise ConfigError("ClairvoyantInputs has no commands: give them, or run the Clairvoyant planner")
+        commands, law = disc  # the whole plan, and its family (each run plans its own)
+        cmd = commands[ctx.step]  # this step's command
         u = jnp.select(
             [law == LAWS.index("baseline"), law == LAWS.index("canceller")],
             [
@@ -190,14 +178,40 @@ class Clairvoyant(Component):
         )  # held: the loop hands it this step's command
         return {"u_clairvoyant": u}, None
 
+
+class Clairvoyant(Planner):
+    """The best input sequence with full knowledge of the run (see the module docstring): a planner
+    around rollouts of the loop, whose player (:class:`ClairvoyantInputs`) sends the plan.
+
+    Arguments:
+        design: the closed-loop design.
+        objective, iterations, tolerance, trust, laws: see :class:`ClairvoyantConfig`.
+    """
+
+    kind: ClassVar[str] = "clairvoyant"
+    Config: ClassVar[type[BaseModel]] = ClairvoyantConfig
+
+    def __init__(self, design: Any, **values: Any) -> None:
+        self.design = require_design(design, "Clairvoyant")
+        self.config: ClairvoyantConfig = validated(ClairvoyantConfig, "Clairvoyant (clairvoyant)", values)
+        self.C_p = np.asarray(self.design.plant.C_p)
+        self.m, self.n_p = self.design.plant.m, self.design.plant.n_p
+
+    @classmethod
+    def from_config(cls, config: ClairvoyantConfig, build: BuildContext) -> Clairvoyant:
+        return cls(build.design, **config.model_dump())
+
+    def player(self) -> ClairvoyantInputs:
+        return ClairvoyantInputs(self.design, config=self.config)
+
+    def summary(self) -> dict[str, Any]:
+        return {"kind": self.kind, **self.config.model_dump()}
+
     # ------------------------------------------------------------------ the plan
     def plan(
-        self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
+        self, model: LoopModel, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
     ) -> tuple[tuple[Array, Array], dict[str, Any]]:
-        if self.loop is None:
-            raise ConfigError("Clairvoyant plans inside a Simulator, which gives it the loop")
         t_start = time.perf_counter()
-        model: LoopModel = self.loop.model
         cfg = self.config
         dt, m = model.dt, self.m
         n = steps_for(duration, dt)
@@ -295,7 +309,7 @@ class Clairvoyant(Component):
             commands = jnp.asarray(np.concatenate([arrivals[delay:], np.broadcast_to(arrivals[-1], (delay, m))]))
         else:
             commands = jnp.asarray(np.concatenate([cmds, cmds[-1:]]))
-        player = Clairvoyant(model.design, commands=commands, law=law, **cfg.model_dump())
+        player = ClairvoyantInputs(model.design, config=cfg, commands=commands, law=law)
         fn, runs = Simulator(model.design, [player], **kw).rollout_fn(
             uncertainty, duration=duration, keys=[key], record=("x", "x_m", "u"), x_p0=x_p0, u0=u0
         )
@@ -317,11 +331,11 @@ class Clairvoyant(Component):
                 "canceller_peak_e_y": float(np.max(np.abs(e_c))),
             }
         )
-        return (commands, jnp.full(commands.shape[0], LAWS.index(law))), report
+        return (commands, jnp.asarray(LAWS.index(law))), report
 
     def _output_error(self, traj: Any) -> np.ndarray:
         """``e_y = C_p^T (x_p - x_m,p)`` of a trajectory's samples."""
-        return (np.asarray(traj["x"]) - np.asarray(traj["x_m"]))[:, : self.n_p] @ np.asarray(self.C_p)[:, 0]
+        return (np.asarray(traj["x"]) - np.asarray(traj["x_m"]))[:, : self.n_p] @ self.C_p[:, 0]
 
     def _verify(self, fn: Any, runs: Any, model: LoopModel, e_opt: Array) -> dict[str, Any]:
         """Run the commands through the plain loop: the limits must hold on the applied input and the
@@ -352,19 +366,6 @@ class Clairvoyant(Component):
             "error_mismatch": mismatch,
             "error_mismatch_relative": mismatch / scale,
         }
-
-
-class _Loop:
-    """The loop a clairvoyant plans in, held by identity (a static field needs a hashable value)."""
-
-    def __init__(self, model: LoopModel) -> None:
-        self.model = model
-
-    def __hash__(self) -> int:
-        return id(self)
-
-    def __eq__(self, other: object) -> bool:
-        return other is self
 
 
 def _applied(act: Any, commands: np.ndarray, a0: Array, dt: float) -> np.ndarray:

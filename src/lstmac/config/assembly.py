@@ -30,7 +30,7 @@ from lstmac.config.schema import (
     resolve_config,
 )
 from lstmac.config.settings import default_sampling, setting_models
-from lstmac.controllers import AdaptiveNN, ANNConfig, BuildContext, Component
+from lstmac.controllers import AdaptiveNN, ANNConfig, BuildContext, Component, Planner
 from lstmac.controllers.registry import build_component
 from lstmac.core.actuator import Actuator, IdealActuator, SaturatingActuator
 from lstmac.core.baseline import ClosedLoopDesign
@@ -63,7 +63,7 @@ class Experiment:
     config: Config
     plant: LinearPlant
     design: ClosedLoopDesign
-    components: tuple[Component, ...]
+    components: tuple[Component | Planner, ...]
     actuator: Actuator
     reference: Reference
     uncertainty: Uncertainty
@@ -171,7 +171,7 @@ def build(config: Config) -> Experiment:
         ctx = BuildContext(
             design, dt, plant.limits, load_model=lambda path: load_model(path, design=design, dt=dt).component
         )
-        comps: tuple[Component, ...] = tuple(
+        comps: tuple[Component | Planner, ...] = tuple(
             build_component(kind, config.controller.component_config(kind), ctx)
             for kind in config.controller.components()
         )

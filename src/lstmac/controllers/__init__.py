@@ -12,6 +12,7 @@ from lstmac.controllers.networks import NETWORKS, LSTMNet, RecurrentNetwork
 from lstmac.controllers.registry import build_component, config_for, kinds, parse_kind, register
 from lstmac.controllers.robust import RobustifyingTerm
 from lstmac.core.component import BuildContext, Component, Context
+from lstmac.core.planner import Planner
 
 __all__ = [
     "ANNConfig",
@@ -24,6 +25,7 @@ __all__ = [
     "LSTMCompensator",
     "LSTMNet",
     "NETWORKS",
+    "Planner",
     "RecurrentNetwork",
     "RobustifyingTerm",
     "build_component",

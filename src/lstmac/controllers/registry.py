@@ -25,6 +25,7 @@ from pydantic import BaseModel, ValidationError
 from lstmac._errors import ConfigError
 from lstmac._strict import format_errors
 from lstmac.core.component import BuildContext, Component
+from lstmac.core.planner import Planner
 
 __all__ = [
     "BUILTIN",
@@ -58,20 +59,24 @@ BUILTIN: dict[str, str] = {
     "kf-dob": "lstmac.controllers.kf_dob:KalmanDisturbanceObserver",
 }
 
-_REGISTERED: dict[str, type[Component]] = {}
+#: a registered kind: a component the loop runs, or a planner (``clairvoyant``) whose player it runs
+Kind = type[Component] | type[Planner]
+
+_REGISTERED: dict[str, Kind] = {}
 
 #: The LQR baseline alone: a loop with no component.
 BASELINE = "baseline"
 
 
-def register(cls: type[Component]) -> type[Component]:
-    """Register a component class under ``cls.kind`` (usable as a class decorator).
+def register(cls: Kind) -> Kind:
+    """Register a component class (or a :class:`~lstmac.core.planner.Planner`) under ``cls.kind``
+    (usable as a class decorator).
 
     The class needs ``kind``, ``Config`` (a pydantic model: its ``[controller.<kind>]`` table)
     and ``from_config``.
     """
-    if not isinstance(cls, type) or not issubclass(cls, Component):
-        raise ConfigError(f"register() takes a Component subclass, got {cls!r}")
+    if not isinstance(cls, type) or not issubclass(cls, (Component, Planner)):
+        raise ConfigError(f"register() takes a Component (or Planner) subclass, got {cls!r}")
     kind = getattr(cls, "kind", "")
     if not isinstance(kind, str) or not kind or "+" in kind or kind == BASELINE or kind != kind.strip():
         raise ConfigError(f"{cls.__name__} needs a kind name without '+' (and not {BASELINE!r}), got {kind!r}")
@@ -88,8 +93,8 @@ def kinds() -> list[str]:
     return sorted({*BUILTIN, *_REGISTERED})
 
 
-def get(kind: str) -> type[Component]:
-    """The component class of a kind."""
+def get(kind: str) -> Kind:
+    """The component (or planner) class of a kind."""
     if kind in _REGISTERED:
         return _REGISTERED[kind]
     if kind not in BUILTIN:
@@ -164,6 +169,8 @@ def config_for(kind: str, values: Mapping[str, Any] | BaseModel | None = None) -
         raise ConfigError(f"invalid [controller.{kind}]: {format_errors(exc)}") from None
 
 
-def build_component(kind: str, values: Mapping[str, Any] | BaseModel | None, build: BuildContext) -> Component:
-    """Build one component of a kind from its config values."""
+def build_component(
+    kind: str, values: Mapping[str, Any] | BaseModel | None, build: BuildContext
+) -> Component | Planner:
+    """Build one component (or planner) of a kind from its config values."""
     return get(kind).from_config(config_for(kind, values), build)

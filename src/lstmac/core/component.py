@@ -162,11 +162,6 @@ class Component(eqx.Module):
     #: whether the loop hands this component the truth (``ctx.f_true``, ``ctx.f_late``, ``ctx.truth``):
     #: the bounds only (``lstmac.bounds``); every other component sees None there
     sees_truth: ClassVar[bool] = False
-    #: whether :meth:`sample` reads ``ctx.truth`` (a bound that predicts with it: ``mpc``)
-    reads_truth: ClassVar[bool] = False
-    #: whether the discrete state is a sequence with one row per step (N + 1 rows), of which the
-    #: loop hands the component row k at step k (an open-loop input such as ``clairvoyant``'s)
-    streams: ClassVar[bool] = False
 
     @property
     def late_truth(self) -> int:
@@ -207,21 +202,10 @@ class Component(eqx.Module):
 
     def attach(self, model: LoopModel) -> Component:
         """The component that runs in this loop (the simulator calls it once, at construction).
-        A reference with a perfect model (``mpc``, ``clairvoyant``) keeps the loop's actuator,
-        command, solver and sensors here; the default is the component itself."""
+        A law that models the loop's actuator and delays (``indi``, ``kf-dob``, the observers) or
+        predicts with a perfect model (``mpc``) keeps what it needs of ``model`` here; the default is
+        the component itself."""
         return self
-
-    def needs_plan(self) -> bool:
-        """Whether :meth:`plan` must compute this component's discrete state for each run."""
-        return False
-
-    def plan(
-        self, simulator: Any, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
-    ) -> tuple[PyTree, dict[str, Any]]:
-        """``(discrete state, report)`` of one run, computed before it with full knowledge of the run
-        (the ``clairvoyant`` reference's optimal input sequence); only called when
-        :meth:`needs_plan` is true.  The simulator keeps the reports in ``plan_reports``."""
-        raise NotImplementedError(f"{type(self).__name__} has no plan")
 
     # ------------------------------------------------------------- loop
     def init(self, key: Array) -> tuple[PyTree, PyTree]:

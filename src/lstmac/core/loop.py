@@ -180,10 +180,6 @@ def scan_loop(
     x0 = jnp.concatenate([run.x_p0, jnp.zeros(s)])
     conts0 = tuple(st[0] for st in run.init)
     discs0 = tuple(st[1] for st in run.init)
-    # a component that streams (an open-loop input sequence) gets one row of its sequence per step
-    streamed = tuple(j for j, comp in enumerate(comps) if comp.streams)
-    streams = tuple(discs0[j] for j in streamed)
-    discs0 = tuple(jax.tree.map(lambda a: a[0], d) if j in streamed else d for j, d in enumerate(discs0))
     zeros_m = jnp.zeros(m)
     # the bounds told of each switch late (oracle-measured, mpc-measured): one delay (Simulator checks it)
     late = max((comp.late_truth for comp in comps), default=0)
@@ -323,13 +319,7 @@ def scan_loop(
     if len(branches) == 1:
         branches = branches * 2
 
-    def step(state: LoopState, inputs: Any) -> tuple[LoopState, Array | None]:
-        if streamed:
-            k, rows_now = inputs
-            discs = tuple(rows_now[streamed.index(j)] if j in streamed else d for j, d in enumerate(state.discs))
-            state = dataclasses.replace(state, discs=discs)
-        else:
-            k = inputs
+    def step(state: LoopState, k: Array) -> tuple[LoopState, Array | None]:
         for policy in gradients:  # what jax.grad sees (core.gradients); the values are the same
             state = policy.apply(state, k)
         y, discs, a_prev, flags, delays = (
@@ -363,7 +353,7 @@ def scan_loop(
             late_seg = (seg_l, run.scale * run.gains[seg_l])
         # f_true is not known before the segment is chosen: sample() sees zeros there
         truth = None
-        if any(comp.reads_truth and comp.sees_truth for comp in comps):
+        if any(comp.sees_truth for comp in comps):
             truth = Truth(
                 x_true,
                 x_m,
@@ -412,7 +402,7 @@ def scan_loop(
     ode0 = OdeState(x0, x0, conts0, run.u0 if lag else None)
     state0 = LoopState(ode0, discs0, run.u0, zeros_m, zeros_m, jnp.asarray(-1), ext0, delays0)
     steps = jnp.arange(n_steps + 1)
-    state, rows = jax.lax.scan(step, state0, (steps, streams) if streamed else steps)
+    state, rows = jax.lax.scan(step, state0, steps)
     ext_out = {f"{name}_min": lo for name, (lo, _) in state.extrema.items()}
     ext_out.update({f"{name}_max": hi for name, (_, hi) in state.extrema.items()})
     return rows, ext_out, state.diverged_at

@@ -58,6 +58,7 @@ from lstmac.core.loop import (  # noqa: F401
     signal_roles,
     unpack_signals,
 )
+from lstmac.core.planner import Planner
 from lstmac.core.reference import Reference, Step
 from lstmac.core.result import BatchResult, SimulationResult
 from lstmac.core.rollout import (  # noqa: F401
@@ -172,7 +173,7 @@ class Simulator:
     def __init__(
         self,
         design: ClosedLoopDesign,
-        components: Sequence[Component] = (),
+        components: Sequence[Component | Planner] = (),
         *,
         actuator: Actuator | None = None,
         reference: Reference | None = None,
@@ -199,7 +200,7 @@ class Simulator:
             raise ConfigError(f"dt must be a number of seconds, got {dt!r}")
         if (
             components is None
-            or isinstance(components, (Component, str, bytes))
+            or isinstance(components, (Component, Planner, str, bytes))
             or not isinstance(components, Iterable)
         ):
             raise ConfigError(
@@ -224,8 +225,13 @@ class Simulator:
             sensors.check(design.plant.n_p)
             sensors.delay_steps(self.dt)
         model = LoopModel(design, self.actuator, self.reference, self.solver, sensors, self.dt, self.sampling)
+        #: the loop the components run in (what a planner plans in)
+        self.model = model
+        #: the planners (``clairvoyant``) by the place of their player in :attr:`components`
+        self.planners: dict[int, Planner] = {j: p for j, p in enumerate(self.components) if isinstance(p, Planner)}
+        self.components = tuple(p.player() if isinstance(p, Planner) else p for p in self.components)
         self.components = tuple(comp.attach(model) if isinstance(comp, Component) else comp for comp in self.components)
-        #: what the components that plan their runs (``clairvoyant``) reported in the last rollout_fn
+        #: what the planners reported in the last rollout_fn, one entry per planner and run
         self.plan_reports: list[Any] = []
         self._loops: dict[tuple, ClosedLoop] = {}
         self._probed: set[Any] = set()
@@ -534,7 +540,7 @@ class Simulator:
         self._check_names((*(rec_names or ()), *extrema))
         self._check_size(n_steps, len(uncs), rec_names)
         loop, runs, axes = self._inputs(uncs, keys, x_p0, u0)
-        if any(comp.needs_plan() for comp in self.components):
+        if self.planners:
             runs = self._planned(runs, uncs, keys, duration, x_p0, u0)
         mode = "single" if len(uncs) == 1 else ("vmap" if axes.starts is None else "map")
         if one_run:
@@ -566,18 +572,16 @@ class Simulator:
     def _planned(
         self, runs: Runs, uncs: Sequence[Uncertainty], keys: Sequence[Array], duration: float, x_p0: Any, u0: Any
     ) -> Runs:
-        """``runs`` with the discrete state of every planning component computed for each run
-        (:meth:`~lstmac.controllers.Component.plan`, with its reports in :attr:`plan_reports`)."""
+        """``runs`` with the discrete state of every planner's player computed for each run
+        (:meth:`~lstmac.core.planner.Planner.plan`, with its reports in :attr:`plan_reports`)."""
         self.plan_reports = []
         init = list(runs.init)
-        for j, comp in enumerate(self.components):
-            if not comp.needs_plan():
-                continue
+        for j, planner in self.planners.items():
             plans = []
             for i, unc in enumerate(uncs):
-                disc, report = comp.plan(self, unc, duration=duration, key=keys[i], x_p0=x_p0, u0=u0)
+                disc, report = planner.plan(self.model, unc, duration=duration, key=keys[i], x_p0=x_p0, u0=u0)
                 plans.append(disc)
-                self.plan_reports.append({"component": comp.kind, "run": i, **report})
+                self.plan_reports.append({"component": planner.kind, "run": i, **report})
             disc = plans[0] if len(uncs) == 1 else jax.tree.map(lambda *leaves: jnp.stack(leaves), *plans)
             init[j] = (init[j][0], disc)
         return runs._replace(init=tuple(init))
