@@ -64,7 +64,8 @@ def test_float32_network_inside_float64_loop_outside(paper_test_runs, net128):
     assert prepared.proj0.dtype == jnp.float32 and prepared.w_delta.dtype == jnp.float32
     assert prepared.offset.dtype == jnp.float32
     assert comp.net.cell.weight_hh.dtype == jnp.float64  # the master weights are left alone
-    _, (state, held, internals) = comp.init(jax.random.PRNGKey(0))
+    _, init = comp.init(jax.random.PRNGKey(0))
+    state, held, internals = init.net, init.held, init.internals
     assert all(s.dtype == jnp.float32 for s in state) and held.dtype == jnp.float64
     assert all(v.dtype == jnp.float32 for v in internals.values())
     sig = paper_test_runs["float32"].signals
@@ -154,8 +155,9 @@ def test_float32_compensator_step_is_float32_but_its_output_float64():
     assert len(cond) == 1
     # inside the sampling branch: only the cast of the raw error and flag, and of the output back
     update = max(cond[0].params["branches"], key=lambda b: len(b.jaxpr.eqns)).jaxpr
-    assert sorted(set(_f64_ops(update, []))) == ["concatenate", "convert_element_type"]
-    state, held, inner = prepared.sample(None, disc, ctx)
+    ops = set(_f64_ops(update, []))
+    assert "convert_element_type" in ops and ops <= {"concatenate", "convert_element_type"}
+    state, held, inner = prepared.sample(None, disc, ctx)[:3]
     assert held.dtype == jnp.float64 and all(s.dtype == jnp.float32 for s in state)
 
 

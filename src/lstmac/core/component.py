@@ -112,6 +112,9 @@ class Context(NamedTuple):
         f_late: the true uncertainty of the segment that was active ``late`` steps ago, evaluated at
             this stage's true state (the bounds told of a switch late, ``oracle-measured``); zeros
             unless a component asks for it (:attr:`Component.late_truth`).
+        u_cmd_prev: in :meth:`Component.sample` only, the command the loop computed at the previous
+            step start, ``u_bl + every CONTROL`` (m,) (the initial actuator position at step 0); None
+            at the solver stages.
     """
 
     t: Array
@@ -129,6 +132,7 @@ class Context(NamedTuple):
     truth: Truth | None = None
     surface: Array | None = None
     f_late: Array | None = None
+    u_cmd_prev: Array | None = None
 
 
 class BuildContext(NamedTuple):

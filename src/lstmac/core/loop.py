@@ -111,6 +111,7 @@ class LoopState(eqx.Module):
     diverged_at: Array  # the first step whose state is not finite (-1: none)
     extrema: dict  # name -> (running min, running max)
     delays: DelayLines
+    u_cmd_prev: Array  # the command computed at the previous step start
 
 
 class Evaluation(NamedTuple):
@@ -376,6 +377,8 @@ def scan_loop(
             zeros_m,
             truth,
             y.surface if lag else a_prev,
+            None,
+            state.u_cmd_prev,
         )
         blind = ctx._replace(f_true=None, truth=None)
         discs = tuple(
@@ -389,7 +392,7 @@ def scan_loop(
         ext = {
             nm: (jnp.minimum(lo, ext_now[nm]), jnp.maximum(hi, ext_now[nm])) for nm, (lo, hi) in state.extrema.items()
         }
-        return LoopState(y_new, discs, a_k, new_flags[0], new_flags[1], bad, ext, delays), row
+        return LoopState(y_new, discs, a_k, new_flags[0], new_flags[1], bad, ext, delays, u_cmd), row
 
     shapes = dict(signal_layout(loop, tuple(extrema)))
     # Extremes start from the values at t = 0 so that every sample counts.
@@ -400,7 +403,7 @@ def scan_loop(
         jnp.broadcast_to(run.u0, (d_cmd, m)) if d_cmd else None,
     )
     ode0 = OdeState(x0, x0, conts0, run.u0 if lag else None)
-    state0 = LoopState(ode0, discs0, run.u0, zeros_m, zeros_m, jnp.asarray(-1), ext0, delays0)
+    state0 = LoopState(ode0, discs0, run.u0, zeros_m, zeros_m, jnp.asarray(-1), ext0, delays0, run.u0)
     steps = jnp.arange(n_steps + 1)
     state, rows = jax.lax.scan(step, state0, steps)
     ext_out = {f"{name}_min": lo for name, (lo, _) in state.extrema.items()}
