@@ -409,3 +409,44 @@ def test_training_over_the_svd_stack_on_several_cpu_devices_warns_of_the_known_h
         warnings.simplefilter("error", RuntimeWarning)
         with pytest.raises(Stop):
             runs.run_training(fifo, tmp_path / "fifo", progress=False)
+
+
+@pytest.mark.slow  # two short trainings (about 40 s on 2 cores)
+@pytest.mark.parametrize("method", ["recipe", "differentiable"])
+def test_a_compensator_of_the_residual_trains_alone_over_the_baseline_and_runs(tmp_path, method):
+    """``[controller.lstm] inputs`` with the residual and ``[train] base = "baseline"``: the normalisation
+    covers every input, the model folder keeps them, and the compensator runs as the loop's only
+    adaptive element, its recorded input the one it was trained on."""
+    import lstmac as L
+    from lstmac.config import experiment_defaults, load_config
+    from lstmac.paper.reproduce import quick_overrides
+    from lstmac.store.model import load_model
+    from lstmac.training.runs import run_training
+
+    over = {
+        "train": {
+            **quick_overrides()["train"],
+            "episodes": 2,
+            "ramp_episodes": 1,
+            "duration": 4.0,
+            "hidden_size": 4,
+            "base": "baseline",
+            "method": method,
+            "val_scales": [0.2],
+            "scales": [0.2],
+        },
+        "controller": {"lstm": {"inputs": ["residual", "error"], "position": "modelled"}},
+    }
+    cfg = load_config(base=experiment_defaults("train"), overrides=over)
+    run = run_training(cfg, tmp_path / "m", progress=False)
+    nrm = run.normalisation
+    assert nrm.inputs == ("residual", "error") and len(nrm.x_min) == 1 + 3
+    assert np.array_equal(nrm.x_min[1:], nrm.e_min) and nrm.x_max[0] > nrm.x_min[0]
+    assert np.all(np.isfinite([r["loss"] for r in run.logs[0]]))
+    design = L.ClosedLoopDesign.from_plant("b747")
+    model = load_model(run.model_dirs[0], design=design, dt=0.01)
+    comp = model.component
+    assert comp.input_names == ("residual", "error") and comp.position == "modelled"
+    assert model.meta["training"]["base"] == "baseline"
+    recs, _ = L.Simulator(design, [comp]).rollout(L.get_uncertainty("paper-test"), duration=3.0, record=("u_lstm",))
+    assert np.all(np.isfinite(recs["u_lstm"])) and np.max(np.abs(recs["u_lstm"])) > 0

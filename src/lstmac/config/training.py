@@ -142,8 +142,9 @@ class TrainConfig(StrictModel):
         "ann",
         description="the adaptive law the compensator is trained over and runs on, any "
         "registered kind (ann, the paper's and the default; cl-mrac, l1, mrac, deep-mrac, lb-lstm), "
-        "with its values from [controller.<base>]; the supervised target is -f_tilde of its "
-        "estimate f_hat",
+        "with its values from [controller.<base>], or 'baseline' (the LQR alone: the compensator is the "
+        "only adaptive element); the supervised target is -f_tilde of its estimate f_hat (-f over the "
+        "baseline)",
     )
     precision: Literal["float64", "float32"] = Field(
         "float64",
@@ -168,7 +169,7 @@ class TrainConfig(StrictModel):
             k
             for k in kinds()
             if k not in model_kinds() and k not in ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
-        ]
+        ] + ["baseline"]
         if v not in bases:
             raise ValueError(f"unknown base law {v!r}; a compensator runs over one of: {', '.join(sorted(bases))}")
         return v
@@ -223,6 +224,20 @@ class TrainHyperparams:
     base_gradient: bool = True
     generator: int = 0
     val_generator: int = 0
+    #: the compensator's inputs as given (``[controller.<network>] inputs``); () for the paper's
+    inputs: tuple[str, ...] = ()
+    position: str = "measured"  # the actuator position the residual subtracts
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        """The network's inputs: as given (default the error), with the rate flag after them under ``rate_info``."""
+        names = self.inputs or ("error",)
+        return (*names, "flag") if self.rate_info and "flag" not in names else tuple(names)
+
+    @property
+    def plain_inputs(self) -> bool:
+        """Whether the inputs are the paper's (the error, and the rate flag after it)."""
+        return self.input_names in (("error",), ("error", "flag"))
 
     @classmethod
     def from_config(cls, train: TrainConfig, dt: float) -> TrainHyperparams:

@@ -122,6 +122,8 @@ def save_model(
             "period_steps": comp.period,
             "dt": dt,
             "rate_input": comp.rate_input,
+            "inputs": list(comp.input_names),
+            **({"position": comp.position} if "residual" in comp.input_names else {}),
             "zero_offset": comp.zero_offset,
             "offset_samples": comp.offset_samples,
             "precision": comp.precision,
@@ -253,6 +255,13 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
     net = _deserialise(weights, template, "weights")
     if not all(np.all(np.isfinite(np.asarray(leaf))) for leaf in jax.tree.leaves(net)):
         raise CheckpointError(f"{weights} contains non-finite weights")
+    inputs = meta.get("inputs")
+    plain = inputs is None or tuple(inputs) in (("error",), ("error", "flag"))
+    if not plain and (design is None or dt is None):
+        raise CheckpointError(
+            f"the model in {folder} reads the inputs {inputs}: load it with its design and step "
+            "(load_model(path, design=..., dt=...))"
+        )
     try:
         precision = check_precision(meta.get("precision", "float64"))
         comp = Compensator(
@@ -262,6 +271,10 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
             k_lstm=1.0,
             period=int(meta["period_steps"]),
             rate_input=bool(meta["rate_input"]),
+            inputs=None if inputs is None else tuple(inputs),
+            design=None if plain else design,
+            dt=None if plain else float(meta["dt"]),
+            position=str(meta.get("position", "measured")),
             zero_offset=bool(meta["zero_offset"]),
             offset_samples=int(meta["offset_samples"]),
             precision=precision,
@@ -284,10 +297,10 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
                     f"the model in {folder} was trained for another plant or baseline ({key} differs: "
                     f"model plant {mine.get('plant')!r}, this plant {fp['plant']!r})"
                 )
-        if len(meta["e_min"]) != design.n:
-            raise CheckpointError(
-                f"the model normalises {len(meta['e_min'])} error components, the plant has {design.n}"
-            )
+        try:
+            comp.check(design)
+        except ConfigError as exc:
+            raise CheckpointError(f"the model in {folder} does not fit this plant: {exc}") from None
     if dt is not None and abs(float(meta["dt"]) - float(dt)) > 1e-12:
         raise CheckpointError(f"the model was trained with dt = {meta['dt']} s, the simulation uses dt = {dt} s")
     return LoadedModel(comp, meta, folder)

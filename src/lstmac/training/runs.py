@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import math
@@ -30,6 +31,8 @@ from lstmac.config.assembly import Experiment, build
 from lstmac.config.schema import Config, config_to_dict, dump_config
 from lstmac.config.settings import default_sampling
 from lstmac.config.training import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
+from lstmac.controllers.compensator import Compensator, input_widths
+from lstmac.controllers.networks import NETWORKS
 from lstmac.core.budget import check_seed
 from lstmac.core.plots import plot_learning_curves, save_figure
 from lstmac.core.simulator import Simulator
@@ -49,9 +52,15 @@ from lstmac.training.trainer import Trainer
 __all__ = ["run_training", "TrainingRun", "hyperparams_from_config", "experiment_for_training"]
 
 
-def hyperparams_from_config(train: TrainConfig, dt: float) -> TrainHyperparams:
-    """Resolve the pydantic training config (:meth:`TrainHyperparams.from_config`)."""
-    return TrainHyperparams.from_config(train, dt)
+def hyperparams_from_config(train: TrainConfig, dt: float, compensator: Any = None) -> TrainHyperparams:
+    """Resolve the pydantic training config (:meth:`TrainHyperparams.from_config`), with the inputs and the
+    residual's position of the trained compensator's table (``compensator``: its validated config)."""
+    hp = TrainHyperparams.from_config(train, dt)
+    inputs = getattr(compensator, "inputs", None)
+    position = getattr(compensator, "position", None)
+    if inputs is None and position is None:
+        return hp
+    return dataclasses.replace(hp, inputs=tuple(inputs or ()), position=position or "measured")
 
 
 @dataclass
@@ -142,6 +151,7 @@ def _normalisation_settings(cfg: Config, exp: Experiment, hp: TrainHyperparams) 
         "dt": cfg.simulation.dt,
         "ann": cfg.controller.ann.model_dump(mode="json"),
         **({} if cfg.train.base == "ann" else {"base": {cfg.train.base: _base_values(cfg)}}),
+        **({} if hp.plain_inputs else {"inputs": list(hp.input_names), "position": hp.position}),
         "plant": {"A_p": d.plant.A_p.tolist(), "B_p": d.plant.B_p.tolist(), "C_p": d.plant.C_p.tolist()},
         "K": d.K.tolist(),
         "reference": cfg.reference.model_dump(mode="json"),
@@ -206,8 +216,30 @@ def experiment_for_training(cfg: Config) -> Experiment:
 
 
 def _base_values(cfg: Config) -> Any:
-    """The base law's resolved values (what its training depends on)."""
+    """The base law's resolved values (what its training depends on); none for the baseline alone."""
+    if cfg.train.base == "baseline":
+        return {}
     return cfg.controller.component_config(cfg.train.base).model_dump(mode="json")
+
+
+def input_probe(design: Any, hp: TrainHyperparams, dt: float) -> Compensator:
+    """A compensator of the training's inputs that records its raw input (the normalisation runs carry it
+    at k_lstm = 0); its network and constants are placeholders."""
+    inputs = hp.input_names
+    widths = input_widths(inputs, design.n, design.plant.m)
+    n_norm = sum(w for name, w in widths.items() if name != "flag")
+    net = NETWORKS[hp.network].create(sum(widths.values()), 2, design.plant.m, key=jax.random.PRNGKey(0))
+    return Compensator(
+        net,
+        -np.ones(n_norm),
+        np.ones(n_norm),
+        k_lstm=0.0,
+        inputs=inputs,
+        design=design,
+        dt=dt,
+        position=hp.position,
+        record_input=True,
+    )
 
 
 def run_training(
@@ -277,9 +309,9 @@ def _run_training(
     resume = resume and (ckpt / "state.json").exists()  # --resume with nothing to resume starts fresh
     exp = experiment_for_training(cfg)
     dt = cfg.simulation.dt
-    hp = hyperparams_from_config(cfg.train, dt)
+    hp = hyperparams_from_config(cfg.train, dt, cfg.controller.component_config(cfg.train.network))
     train_unc = get_uncertainty(cfg.train.uncertainty, exp.plant.state_names, m=exp.plant.m)
-    ann = exp.components[0]
+    ann = exp.components[0] if exp.components else None  # None: the compensator over the baseline alone
     # everything that can be refused is checked before any work or any file is written
     if init_from is None and cfg.train.init_model is not None:
         inits = [load_model(path, design=exp.design, dt=dt) for path in init_model_dirs(cfg.train.init_model, seeds)]
@@ -317,9 +349,14 @@ def _run_training(
                 stacklevel=2,
             )
         # without actuator limits in every variant: the error ranges of the ANN loop on f_train
-        ann_sim = Simulator(exp.design, [ann], dt=dt)
+        ann_sim = Simulator(exp.design, [] if ann is None else [ann], dt=dt)
         normalisation = normalisation_constants(
-            ann_sim, train_unc, runs=cfg.train.normalisation_runs, duration=hp.duration, seed=cfg.seed
+            ann_sim,
+            train_unc,
+            runs=cfg.train.normalisation_runs,
+            duration=hp.duration,
+            seed=cfg.seed,
+            probe=None if hp.plain_inputs else input_probe(exp.design, hp, dt),
         )
     fingerprint = {**_fingerprint(cfg, seeds, normalisation), "init_from": _net_digest(init_from)}
     if resume:  # a finished run is not redone: its model folders are checked and returned
@@ -329,7 +366,7 @@ def _run_training(
     trainer = Trainer(
         exp.design,
         ann,
-        (normalisation.e_min, normalisation.e_max),
+        normalisation if not hp.plain_inputs else (normalisation.e_min, normalisation.e_max),
         train_unc,
         hp,
         seeds,

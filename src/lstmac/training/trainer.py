@@ -40,13 +40,14 @@ from lstmac._faults import fault_point
 from lstmac._jax import Array, batch_devices, jax, jnp, task_device
 from lstmac._threads import run_concurrently
 from lstmac.config.training import TrainHyperparams
-from lstmac.controllers.compensator import Compensator
+from lstmac.controllers.compensator import Compensator, input_widths
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import Component
 from lstmac.core.gradients import Detach, Truncate
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
+from lstmac.training.normalisation import Normalisation
 from lstmac.training.optimiser import make_optimizer
 from lstmac.training.seeds import SeedPool
 from lstmac.training.validation import validation_set
@@ -87,8 +88,11 @@ class Trainer:
 
     Arguments:
         design: the closed-loop design.
-        base: the base law the compensator trains over (the ANN, or any component; ``[train] base``).
-        normalisation: ``(e_min, e_max)`` per error component.
+        base: the base law the compensator trains over (the ANN, or any component; ``[train] base``),
+            or None: the compensator over the baseline alone (its target then the whole f).
+        normalisation: ``(e_min, e_max)`` per error component, or a
+            :class:`~lstmac.training.normalisation.Normalisation` (needed for other inputs than the
+            paper's, ``hyperparams.inputs``: it holds their constants).
         train_uncertainty: the training schedule (f_train: ``get_uncertainty("paper-train")``).
         hyperparams: the resolved hyper-parameters (:class:`~lstmac.config.training.TrainHyperparams`).
         seeds: training seeds (one model each).
@@ -105,8 +109,8 @@ class Trainer:
     def __init__(
         self,
         design: ClosedLoopDesign,
-        base: Component,
-        normalisation: tuple[np.ndarray, np.ndarray],
+        base: Component | None,
+        normalisation: tuple[np.ndarray, np.ndarray] | Normalisation,
         train_uncertainty: Uncertainty,
         hyperparams: TrainHyperparams,
         seeds: Sequence[int],
@@ -130,33 +134,61 @@ class Trainer:
         if self.n_steps % s.period:
             raise ConfigError(f"the duration must be a whole number of compensator periods ({s.period} steps)")
         self.network = NETWORKS[s.network]
-        net0 = self.network.create(
-            design.n + (1 if s.rate_info else 0), s.hidden_size, design.plant.m, key=jax.random.PRNGKey(0)
-        )
+        inputs = s.input_names
+        if isinstance(normalisation, Normalisation):
+            error_constants = (normalisation.e_min, normalisation.e_max)
+            constants = normalisation.input_constants
+            if not s.plain_inputs and tuple(normalisation.inputs) != inputs:
+                raise ConfigError(
+                    f"the normalisation holds the constants of the inputs {list(normalisation.inputs) or ['error']}, "
+                    f"the compensator's are {list(inputs)}"
+                )
+        else:
+            if not s.plain_inputs:
+                raise ConfigError(
+                    f"the compensator's inputs {list(inputs)} need a Normalisation with their constants "
+                    "(normalisation_constants(..., probe=...)), not the error's (e_min, e_max)"
+                )
+            error_constants = constants = (np.asarray(normalisation[0]), np.asarray(normalisation[1]))
+        n_raw = sum(w for w in input_widths(inputs, design.n, design.plant.m).values())
+        net0 = self.network.create(n_raw, s.hidden_size, design.plant.m, key=jax.random.PRNGKey(0))
         opts = dict(
             period=s.period,
-            rate_input=s.rate_info,
+            inputs=inputs,
+            design=design if not s.plain_inputs else None,
+            dt=dt if not s.plain_inputs else None,
+            position=s.position,
             zero_offset=s.zero_offset,
             offset_samples=s.offset_samples,
             precision=s.precision,
         )
-        self.template = Compensator(net0, normalisation[0], normalisation[1], k_lstm=0.0, **opts)
-        # the training loop also records the network's internals, so the loss skips a forward pass
+        self.template = Compensator(net0, constants[0], constants[1], k_lstm=0.0, **opts)
+        # the training loop also records the network's internals, so the loss skips a forward pass, and
+        # (other inputs than the paper's) the raw input the network saw
         self.train_template = Compensator(
-            net0, normalisation[0], normalisation[1], k_lstm=0.0, record_internal=True, **opts
+            net0,
+            constants[0],
+            constants[1],
+            k_lstm=0.0,
+            record_internal=True,
+            record_input=not s.plain_inputs,
+            **opts,
         )
+        self.bases: tuple[Component, ...] = () if base is None else (base,)
         self.sim = Simulator(
-            design, [base, self.template], actuator=actuator, dt=dt, sensors=sensors, sampling=sampling
+            design, [*self.bases, self.template], actuator=actuator, dt=dt, sensors=sensors, sampling=sampling
         )
         self.differentiable = s.method == "differentiable"
         # the differentiable method's loop differentiates the actuator's clips with a surrogate
         # (backward pass only: its forward values, and every evaluation, stay exact)
         train_act = actuator.with_surrogate(s.surrogate) if self.differentiable and actuator is not None else actuator
         self.train_sim = Simulator(
-            design, [base, self.train_template], actuator=train_act, dt=dt, sensors=sensors, sampling=sampling
+            design, [*self.bases, self.train_template], actuator=train_act, dt=dt, sensors=sensors, sampling=sampling
         )
         self.dt = dt
-        self.normalisation = (np.asarray(normalisation[0], dtype=float), np.asarray(normalisation[1], dtype=float))
+        #: the error's constants (the differentiable cost's scales) and the network inputs'
+        self.normalisation = (np.asarray(error_constants[0], dtype=float), np.asarray(error_constants[1], dtype=float))
+        self.input_normalisation = (np.asarray(constants[0], dtype=float), np.asarray(constants[1], dtype=float))
         rate = np.asarray(getattr(actuator, "rate_max", np.full(design.plant.m, np.inf)), dtype=float)
         self.rate_scale = np.where(np.isfinite(rate), rate, 1.0)
         self.base = base
@@ -168,6 +200,8 @@ class Trainer:
         self.val_seeds = list(range(len(self.val_uncs)))
         self.internals = tuple(net0.internal_signals())
         record = ("e", "u", "rate_sat") if self.differentiable else ("e", "f", "f_hat", "rate_sat", *self.internals)
+        if not self.differentiable and not s.plain_inputs:
+            record = (*record, self.train_template.input_name)
         # the episodes' schedules: the training schedule at each of its scales, then (generator > 0)
         # schedules of the generator's train split, in rotation; one compiled loop serves them all
         self.train_uncertainties = [train_uncertainty] + picked[: s.generator]
@@ -183,7 +217,7 @@ class Trainer:
             one_run=self.one_run,
             gradients=(
                 *((Truncate(s.truncate),) if self.differentiable and s.truncate else ()),
-                *((Detach((0,)),) if self.differentiable and not s.base_gradient else ()),
+                *((Detach((0,)),) if self.differentiable and not s.base_gradient and self.bases else ()),
             ),
         )  # component 0: the base law
         self.val_fn, self.val_runs = self.sim.rollout_fn(
@@ -219,8 +253,8 @@ class Trainer:
         k_ann, k_lstm = jax.random.split(key)
         comp = self.train_template.with_network(params, k)
         runs = self.train_runs.take(schedule) if self.one_run else self.train_runs
-        runs = runs._replace(scale=scale, init=(self.base.init(k_ann), comp.init(k_lstm)))
-        return self.train_fn(runs, (self.base, comp))
+        runs = runs._replace(scale=scale, init=(*(b.init(k_ann) for b in self.bases), comp.init(k_lstm)))
+        return self.train_fn(runs, (*self.bases, comp))
 
     def _generator_schedules(self, n: int) -> list[Uncertainty]:
         """The first ``n`` schedules of the generator's train split (seed 0) on which the base law
@@ -233,7 +267,7 @@ class Trainer:
         gen = ScheduleGenerator(self.design, self.sim.reference, duration=s.duration)
         base = Simulator(
             self.design,
-            [self.base],
+            list(self.bases),
             actuator=self.sim.actuator,
             dt=self.sim.dt,
             sensors=self.sim.sensors,
@@ -261,7 +295,7 @@ class Trainer:
         k_lstm = 0, whose u_lstm adds exactly 0, so the numbers are those of a loop without the
         compensator, and there is no second loop to compile."""
         off = self.template.with_network(self.template.net, 0.0)
-        traj = execute(self.val_fn, self.val_runs, (self.base, off))
+        traj = execute(self.val_fn, self.val_runs, (*self.bases, off))
         return self._score_parts(np.asarray(traj["e"]))
 
     def _score_parts(self, e: np.ndarray) -> np.ndarray:
@@ -281,8 +315,12 @@ class Trainer:
         optimizer = self.optimizer
         internals = self.internals
         n_p = self.design.plant.n_p
+        plain = s.plain_inputs
+        input_name = self.train_template.input_name
 
-        def loss_fn(params: RecurrentNetwork, e_s: Array, flags: Array, target: Array, rec: dict | None) -> Array:
+        def loss_fn(
+            params: RecurrentNetwork, e_s: Array, flags: Array | None, target: Array, rec: dict | None
+        ) -> Array:
             out = template.offline_outputs(params, e_s, flags, rec)
             mse = jnp.mean((out - target) ** 2)
             if s.output_penalty:
@@ -303,9 +341,12 @@ class Trainer:
             traj = self.episode_trajectory(params, key, scale, k, schedule)
             e = traj["e"]
             target = traj["f_hat"] - traj["f"]  # -f_tilde (eq 31)
-            rate = traj["rate_sat"]
-            prev_rate = jnp.concatenate([jnp.zeros_like(rate[:1]), rate[:-1]])  # the flag the network saw
-            e_s, flags, target = e[::period], prev_rate[::period], target[::period]
+            if plain:
+                rate = traj["rate_sat"]
+                prev_rate = jnp.concatenate([jnp.zeros_like(rate[:1]), rate[:-1]])  # the flag the network saw
+                e_s, flags, target = e[::period], prev_rate[::period], target[::period]
+            else:  # the raw input the network saw, as the loop recorded it
+                e_s, flags, target = traj[input_name][::period], None, target[::period]
             rec = {name: traj[name][::period] for name in internals}
             ok = traj.diverged_step < 0
 
@@ -488,7 +529,9 @@ class Trainer:
         They are spread over the devices by :func:`lstmac.core.simulator.execute`, or all run on
         ``device`` (in the calling thread).
         """
-        traj = execute(self.val_fn, self.val_runs, (self.base, self.template.with_network(params, 1.0)), device=device)
+        traj = execute(
+            self.val_fn, self.val_runs, (*self.bases, self.template.with_network(params, 1.0)), device=device
+        )
         parts = self._score_parts(np.asarray(traj["e"]))  # (V, 2 n_p)
         ratio = parts / np.maximum(self.val_reference, 1e-300)
         score = float(ratio.mean())
