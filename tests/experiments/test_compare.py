@@ -48,6 +48,8 @@ def _write(tmp_path: Path, text: str) -> Path:
         (('title = "tiny"', 'title = "tiny"\nbogus = 1'), "bogus"),
         (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\nmethod = "differentiable"'), "needs its episodes"),
         (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\nbase = "pid"'), "unknown base law 'pid'"),
+        (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\ninputs = ["jump"]'), "unknown compensator input"),
+        (("bound_runs = 1", 'bound_runs = 1\n[[chain]]\ninputs = ["error", "flag"]'), "adds the rate flag itself"),
         (('title = "tiny"', 'title = "tiny"\ntuned = "nowhere.toml"'), "the tuned file nowhere.toml does not exist"),
     ],
 )
@@ -73,6 +75,30 @@ def test_the_projects_campaigns_are_valid_and_name_their_rows() -> None:
             rows = campaign.rows(case.plant)
             assert rows[: len(campaign.peers[:2])] == campaign.peers[:2]
             assert set(campaign.learned_labels(case.plant)) <= set(rows)
+
+
+def test_a_chain_names_its_rows_after_its_base_method_and_inputs(tmp_path: Path) -> None:
+    chains = """
+[[chain]]
+base = "baseline"
+method = "warm"
+episodes = 4
+inputs = ["residual", "error"]
+[[chain]]
+base = "cl-mrac"
+inputs = ["residual"]
+position = "modelled"
+[[chain]]
+network = "gru"
+"""
+    campaign, _ = load_campaign(_write(tmp_path, TINY + chains))
+    assert campaign.learned_labels("b747") == [
+        "lstm (warm, residual+error)",
+        "cl-mrac+lstm (residual, modelled)",
+        "ann+gru",
+    ]
+    layer = campaign.chain[1].chain(("limits",)).input_layer()
+    assert layer == {"controller": {"lstm": {"inputs": ["residual"], "position": "modelled"}}}
 
 
 def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:

@@ -95,6 +95,12 @@ class ChainSpec(StrictModel):
     generator: int = Field(8, ge=0, le=1000)
     train: dict[str, Any] = Field(default_factory=dict, description="more [train] values of every stage")
     differentiable: dict[str, Any] = Field(default_factory=dict, description="more [train] values there")
+    inputs: list[str] = Field(
+        default_factory=list,
+        description="the compensator's inputs (error, residual, state, input; default the paper's error; "
+        "the chain adds the rate flag in the limits and real stages)",
+    )
+    position: Literal["measured", "modelled"] = Field("measured", description="the residual's actuator position")
 
     def chain(self, settings: tuple[str, ...], quick: bool = False) -> Chain:
         return Chain(
@@ -108,6 +114,8 @@ class ChainSpec(StrictModel):
             generator=self.generator,
             train=self.train or None,
             differentiable=self.differentiable or None,
+            inputs=tuple(self.inputs),
+            position=self.position,
             quick=quick,
         )
 

@@ -46,8 +46,8 @@ __all__ = ["METHODS", "ALL_METHODS", "BASES", "Chain", "chain_presets", "train_c
 METHODS = ("supervised", "differentiable", "warm")
 #: every method the chain knows
 ALL_METHODS = (*METHODS, "differentiable-ftrain", "fine")
-#: the base laws a compensator can train over
-BASES = ("ann", "cl-mrac", "l1", "mrac")
+#: the base laws a compensator can train over ("baseline": the compensator alone over the LQR)
+BASES = ("ann", "cl-mrac", "l1", "mrac", "baseline")
 
 
 def chain_presets(plant: str) -> dict[str, str]:
@@ -65,7 +65,8 @@ class Chain:
 
     Arguments:
         plant: plant preset.
-        base: the base law the compensator trains over (``ann``, ``cl-mrac``, ``l1``, ``mrac``).
+        base: the base law the compensator trains over (``ann``, ``cl-mrac``, ``l1``, ``mrac``), or
+            ``baseline``: the compensator alone, its target the whole f.
         network: ``lstm`` or ``gru``.
         method: one of :data:`ALL_METHODS`.
         seeds: training seeds (one model each).
@@ -75,6 +76,9 @@ class Chain:
         train: more ``[train]`` values of every stage (``scales``, ...).
         differentiable: more ``[train]`` values of the differentiable stages (``lr``, ``surrogate``,
             ``val_generator``, ...).
+        inputs: the compensator's inputs (``[controller.<network>] inputs``; () for the paper's error,
+            the rate flag added after them in the limits and real stages).
+        position: the actuator position the residual subtracts (``measured`` or ``modelled``).
         quick: a smoke test's budget.
     """
 
@@ -88,6 +92,8 @@ class Chain:
     generator: int = 8
     train: Mapping[str, Any] | None = None
     differentiable: Mapping[str, Any] | None = None
+    inputs: tuple[str, ...] = ()
+    position: str = "measured"
     quick: bool = False
 
     def __post_init__(self) -> None:
@@ -103,27 +109,54 @@ class Chain:
         if unknown or not self.settings:
             raise ConfigError(f"unknown settings {unknown}; known: {', '.join(SETTINGS)}")
         chain_presets(self.plant)
+        if self.inputs:
+            from lstmac.controllers.compensator import check_inputs
+
+            check_inputs(list(self.inputs))
+            if "flag" in self.inputs:
+                raise ConfigError("the chain adds the rate flag itself (in the limits and real stages): drop 'flag'")
+        if self.position not in ("measured", "modelled"):
+            raise ConfigError(f"the residual's position must be 'measured' or 'modelled', got {self.position!r}")
 
     @property
     def kind(self) -> str:
-        """The controller kind of its rows (``ann+lstm``)."""
-        return f"{self.base}+{self.network}"
+        """The controller kind of its rows (``ann+lstm``; ``lstm`` over the baseline alone)."""
+        return self.network if self.base == "baseline" else f"{self.base}+{self.network}"
 
     @property
     def label(self) -> str:
-        """Its rows' name: the kind, and the method where it is not the presets' recipe."""
+        """Its rows' name: the kind, then the method where it is not the presets' recipe, the inputs where
+        they are not the paper's and a modelled actuator position."""
         recipe = self.method == "supervised" and self.episodes is None
-        return self.kind if recipe else f"{self.kind} ({self.method})"
+        parts = [] if recipe else [self.method]
+        if self.inputs and tuple(self.inputs) != ("error",):
+            parts.append("+".join(self.inputs))
+            if "residual" in self.inputs and self.position != "measured":
+                parts.append(self.position)
+        return self.kind if not parts else f"{self.kind} ({', '.join(parts)})"
+
+    def input_layer(self) -> dict[str, Any]:
+        """The config layer of the compensator's inputs (none for the paper's)."""
+        if not self.inputs:
+            return {}
+        return {"controller": {self.network: {"inputs": list(self.inputs), "position": self.position}}}
 
 
 def _base_values(base: str, setting: str, plant: str) -> dict[str, Any]:
     """The config layers that put the compensator over ``base`` with its tuned values of ``setting``."""
-    if base == "ann":
+    if base in ("ann", "baseline"):
         return {}
     values = tuned_tables(plant, setting).get(base, {}).get(base)
     if not values:
         raise ConfigError(f"tuned.toml has no {plant} {setting} values for {base}")
     return {"controller": {base: dict(values)}}
+
+
+def _controller_layer(chain: Chain, setting: str) -> dict[str, Any]:
+    """The ``[controller]`` tables of a stage: the base law's tuned values and the compensator's inputs."""
+    tables = {**_base_values(chain.base, setting, chain.plant).get("controller", {})}
+    tables.update(chain.input_layer().get("controller", {}))
+    return {"controller": tables} if tables else {}
 
 
 def training_seconds(folder: str | Path) -> float:
@@ -177,7 +210,7 @@ def train_chain(
         return _recipe_chain(chain, root, presets, progress=progress, log=log)
     ideal_over = {
         "train": {**small, "network": chain.network, "base": chain.base},
-        **_base_values(chain.base, "limits", chain.plant),
+        **_controller_layer(chain, "limits"),
     }
     cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
     ideal, ideal_nets = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
@@ -205,7 +238,7 @@ def train_chain(
                 train.update(lr=1e-3, lr_schedule="constant", ramp_episodes=15)
             if chain.quick:
                 train["episodes"] = max(2, episodes)
-            over = {"train": train, **_base_values(chain.base, setting, chain.plant)}
+            over = {"train": train, **_controller_layer(chain, setting)}
             keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
             if chain.base == "ann" and setting in ("ideal", "limits"):  # the ideal training's ANN
                 keep["controller"] = cfg.controller
@@ -254,7 +287,7 @@ def _recipe_chain(
     over: dict[str, Any] = {"train": {**small, "network": chain.network, **dict(chain.train or {})}}
     if chain.base != "ann":
         over["train"]["base"] = chain.base
-        over.update(_base_values(chain.base, "limits", chain.plant))
+    over.update(_controller_layer(chain, "limits"))
     cfg = load_config(None, over, base=experiment_defaults(presets["ideal"]))
     ideal, prev = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
     out = {"ideal": [str(d) for d in ideal.model_dirs]}
@@ -272,7 +305,7 @@ def _recipe_chain(
     for setting in ("limits", "real"):
         if setting not in chain.settings and not (setting == "limits" and "real" in chain.settings):
             continue
-        layer: dict[str, Any] = {"train": train, **_base_values(chain.base, setting, chain.plant)}
+        layer: dict[str, Any] = {"train": train, **_controller_layer(chain, setting)}
         scfg = load_config(None, layer, base=experiment_defaults(presets[setting]))
         keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
         if setting == "limits":  # the ANN of the ideal training; real keeps its preset's ANN gains

@@ -22,6 +22,7 @@ tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bound
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -272,7 +273,8 @@ class CampaignRun:
         units = []
         for i, spec in enumerate(c.chain):
             label = spec.chain(tuple(c.settings)).label
-            root = self.out / "models" / spec.plant / label.replace(" ", "_").replace("(", "").replace(")", "")
+            slug = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9+._-]", "_", label.replace("(", "").replace(")", "")))
+            root = self.out / "models" / spec.plant / slug.strip("_")
             units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root))))
         done = self._stage("train", units)
         models: dict[str, dict[str, dict[str, list[str]]]] = {}

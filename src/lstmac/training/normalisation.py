@@ -175,7 +175,7 @@ def normalisation_constants(
         runs,
         seed,
         uncertainty.name,
-        tuple(probe.input_names),
+        tuple(name for name in probe.input_names if name != "flag"),
         np.asarray(x_lo)[keep],
         np.asarray(x_hi)[keep],
     )

@@ -138,7 +138,8 @@ class Trainer:
         if isinstance(normalisation, Normalisation):
             error_constants = (normalisation.e_min, normalisation.e_max)
             constants = normalisation.input_constants
-            if not s.plain_inputs and tuple(normalisation.inputs) != inputs:
+            normalised = tuple(i for i in inputs if i != "flag")  # the flag is not normalised
+            if not s.plain_inputs and tuple(i for i in normalisation.inputs if i != "flag") != normalised:
                 raise ConfigError(
                     f"the normalisation holds the constants of the inputs {list(normalisation.inputs) or ['error']}, "
                     f"the compensator's are {list(inputs)}"
