@@ -24,6 +24,7 @@ from lstmac._jax import configure_cpu_devices
 from lstmac.commands import (  # noqa: F401
     cmd_benchmark,
     cmd_compare,
+    cmd_models,
     cmd_reproduce,
     cmd_simulate,
     cmd_speed,
@@ -400,6 +401,17 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--lyapunov", action="store_true", help="also plot V(t) along the ANN-only large test")
     st.add_argument("--out", type=Path, required=True, help="output folder")
     st.set_defaults(func=cmd_stability)
+
+    md = add(
+        "models",
+        help="list the learned controllers that ship with lstmac (run them with --model NAME)",
+        description="The learned controllers that ship with lstmac: each name with its controller kind, "
+        "plant, setting, the campaign row it is the best of, the command that trained it and its "
+        "fingerprint (SHA-256 over its models' weights). lstmac simulate --model NAME runs its first "
+        "seed's model; lstmac benchmark --model NAME --setting SETTING runs its row once per seed's model.",
+    )
+    md.add_argument("--json", action="store_true", help="a JSON list of objects (name, kind, plant, setting, ...)")
+    md.set_defaults(func=cmd_models)
 
     return parser
 

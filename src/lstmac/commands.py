@@ -6,6 +6,7 @@ training runs, the campaigns) and prints what came back; the work and its checks
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from contextlib import nullcontext
@@ -21,11 +22,13 @@ from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.experiments.benchmark import (
     BENCHMARK_OUTPUTS,
+    DEFAULT_PEERS,
     benchmark_files,
     parse_model_specs,
     plan_benchmark,
     run_benchmarks,
     save_benchmark,
+    shipped_rows,
 )
 from lstmac.experiments.tuned import merge_tuned, tuned_tables
 from lstmac.experiments.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
@@ -36,6 +39,7 @@ from lstmac.speed import run_speed_benchmarks
 from lstmac.store.io import atomic_write_text, run_metadata, write_json, write_toml
 from lstmac.store.model import load_model, resolve_model_dir, trained_base
 from lstmac.store.runfolder import RunFolder, lock_folder
+from lstmac.store.shipped import shipped_model, shipped_models
 from lstmac.training.runs import experiment_for_training, run_training
 
 
@@ -69,6 +73,21 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
         put("actuator.saturation", True)
     if getattr(args, "model", None) is not None:
         put("controller.model", str(args.model))
+        shipped = None if Path(args.model).exists() else shipped_model(str(args.model))
+        if shipped is not None:  # a shipped model: its first seed, as the kind, plant and setting it ships for
+            put("controller.model", str(shipped.folders[0]))
+            for flag, path, value in (
+                ("controller", "controller.kind", shipped.kind),
+                ("plant", "plant.preset", shipped.plant),
+                ("setting", "setting", shipped.setting),
+            ):
+                given = getattr(args, flag, None)
+                if given is not None and given != value:
+                    raise ConfigError(
+                        f"--model {args.model} is the shipped {shipped.kind} of {shipped.plant} in the "
+                        f"{shipped.setting} setting: --{flag} {given} does not fit it (drop --{flag})"
+                    )
+                put(path, value)
     return over
 
 
@@ -232,10 +251,14 @@ def _interrupted(command: str, folder: RunFolder, total: int, what: str) -> int:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
+    controllers = args.controllers
+    rows = shipped_rows(args.model)
+    if controllers is None and rows:  # the peers and the shipped rows
+        controllers = [*DEFAULT_PEERS[:2], *rows, *DEFAULT_PEERS[2:]]
     plan = plan_benchmark(
         plant=args.plant,
         settings=list(SETTINGS) if args.setting == "all" else [args.setting],
-        controllers=args.controllers,
+        controllers=controllers,
         schedule=args.schedule,
         scale=args.scale,
         n=args.n,
@@ -457,4 +480,20 @@ def cmd_stability(args: argparse.Namespace) -> int:
             print(f"wrote {out / 'lyapunov.png'}")
         write_json(out / "stability.json", data)
     print(f"wrote {out / 'stability.json'}")
+    return 0
+
+
+def cmd_models(args: argparse.Namespace) -> int:
+    models = [m.to_dict() for m in shipped_models()]
+    if args.json:
+        print(json.dumps(models, indent=2))
+        return 0
+    if not models:
+        print("no learned controllers ship with this lstmac yet (train them: docs/training.md)")
+        return 0
+    for m in models:
+        print(
+            f"{m['name']}: {m['kind']} on {m['plant']}, {m['setting']} setting, {m['seeds']} seed(s); "
+            f"the best row {m['row']!r} of `{m['command']}`; fingerprint {m['fingerprint'][:16]}"
+        )
     return 0

@@ -388,6 +388,13 @@ def parse_model_specs(specs: Sequence[str] | None, *, several: bool = True) -> d
     out: dict[str, Any] = {}
     known = model_kinds()
     for spec in specs or ():
+        if "=" not in str(spec):  # a shipped model's name (lstmac models)
+            shipped = _shipped(str(spec))
+            key = f"{shipped.setting}:{shipped.kind.rpartition('+')[2]}" if several else shipped.kind.rpartition("+")[2]
+            if key in out:
+                raise ConfigError(f"--model names {key} twice")
+            out[key] = [str(f) for f in shipped.folders]
+            continue
         key, sep, paths = str(spec).partition("=")
         setting, colon, kind = key.rpartition(":")
         if not sep or not kind or not paths or (colon and not setting):
@@ -414,6 +421,25 @@ def parse_model_specs(specs: Sequence[str] | None, *, several: bool = True) -> d
             raise ConfigError(f"--model {spec}: this command takes one model per kind, got {len(dirs)}")
         out[key] = dirs
     return out if several else {k: v[0] for k, v in out.items()}
+
+
+def _shipped(name: str) -> Any:
+    """The shipped model of that name, or a ConfigError naming the shipped ones."""
+    from lstmac.store.shipped import shipped_model, shipped_models
+
+    found = shipped_model(name)
+    if found is None:
+        names = [m.name for m in shipped_models()]
+        raise ConfigError(
+            f"--model {name}: neither [SETTING:]KIND=DIR nor the name of a shipped model "
+            f"({', '.join(names) if names else 'none ship with this lstmac'}; lstmac models lists them)"
+        )
+    return found
+
+
+def shipped_rows(specs: Sequence[str] | None) -> list[str]:
+    """The controller kinds of the shipped models that ``--model`` values name (their rows)."""
+    return [_shipped(str(s)).kind for s in specs or () if "=" not in str(s)]
 
 
 def expand_model_dirs(path: str | Path) -> list[str]:
