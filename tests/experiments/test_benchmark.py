@@ -386,3 +386,19 @@ def test_the_tuner_compiles_once_per_structure_and_never_reuses_a_loop_across_st
     assert len(obj._fns) == 1 and j1 != j2
     j3, _ = obj.evaluate({"l1": {"omega": 20.0, "predictor_input": "applied"}})
     assert len(obj._fns) == 2 and j3 != j1  # a reused loop would have run the commanded variant: j1
+
+
+@pytest.mark.slow  # two 110-s runs
+def test_the_estimate_picture_ranks_the_switches_and_times_each_estimate(tmp_path):
+    from lstmac.experiments.estimates import estimates_after_switches
+
+    res = estimates_after_switches(["indi", "l1"], setting="limits", switches=3)
+    dt = float(res.t[1] - res.t[0])
+    jumps = [abs(res.f[int(round(ts / dt)) + 1] - res.f[int(round(ts / dt)) - 1]) for ts in res.switches]
+    assert len(res.switches) == 3 and jumps == sorted(jumps, reverse=True) and jumps[-1] > 0
+    lags = res.lags()
+    # indi reacts to the residual within a few samples of each switch
+    assert all(v is not None and v < 0.2 for v in lags["indi"])
+    assert "| `indi` |" in res.to_markdown()
+    res.plot(tmp_path / "e.png")
+    assert (tmp_path / "e.png").stat().st_size > 10_000
