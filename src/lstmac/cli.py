@@ -193,6 +193,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--model", type=Path, help="trained compensator model folder (for --controller ann+lstm or ann+gru)"
     )
+    tuned = sim.add_mutually_exclusive_group()
+    tuned.add_argument(
+        "--tuned",
+        type=Path,
+        help=f"with --setting: the tuned values TOML the controller runs at (default {DEFAULT_TUNED}, "
+        "as benchmark and train use it)",
+    )
+    tuned.add_argument(
+        "--untuned",
+        action="store_true",
+        help="with --setting: run the controller at its defaults, not its tuned values",
+    )
     sim.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     sim.add_argument("--out", type=Path, required=True, help="output folder")
     sim.set_defaults(func=cmd_simulate)

@@ -17,7 +17,14 @@ from tqdm import tqdm
 
 from lstmac._errors import ConfigError
 from lstmac.config.assembly import build
-from lstmac.config.schema import TRAIN_COMMANDS, config_to_dict, load_config
+from lstmac.config.schema import (
+    TRAIN_COMMANDS,
+    chosen_plant,
+    config_to_dict,
+    load_config,
+    plant_experiment,
+    read_config_file,
+)
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.experiments.benchmark import (
@@ -30,7 +37,7 @@ from lstmac.experiments.benchmark import (
     save_benchmark,
     shipped_rows,
 )
-from lstmac.experiments.tuned import merge_tuned, tuned_tables
+from lstmac.experiments.tuned import DEFAULT_TUNED, merge_tuned, tuned_tables
 from lstmac.experiments.tuning import TUNE_OUTPUTS, plan_tuning, trials_for, tune_all, tuned_from
 from lstmac.paper import lyapunov_figure
 from lstmac.paper.reproduce import reproduce
@@ -131,7 +138,51 @@ def _label(kind: str) -> str:
 
 
 # ------------------------------------------------------------------ commands
-def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace) -> Any:
+def _simulate_config(args: argparse.Namespace, over: dict[str, Any]) -> tuple[Any, dict[str, Any] | None, str]:
+    """The config of ``lstmac simulate``: in a comparison setting the controller runs at its tuned values for
+    the plant and setting (as in ``benchmark`` and ``train``; ``--tuned FILE``, ``--untuned``), under
+    what the config file and the flags give.  Returns the config, its base layer and a line that says
+    which values the controller runs with."""
+    cfg = load_config(args.config, over, command="simulate")
+    kind = cfg.controller.kind
+    untuned, tuned_file = getattr(args, "untuned", False), getattr(args, "tuned", None)
+    if untuned and tuned_file is not None:
+        raise ConfigError("--tuned and --untuned contradict each other: give one")
+    if cfg.setting is None:
+        if tuned_file is not None or untuned:
+            raise ConfigError(
+                f"{'--tuned' if tuned_file is not None else '--untuned'} needs --setting: the tuned values are "
+                "per comparison setting"
+            )
+        peers = [c for c in parse_kind(kind) if c not in ("ann", *model_kinds())]
+        if not peers:  # the paper's ANN (and compensator) at the experiment's values
+            return cfg, None, ""
+        return cfg, None, f"{kind} at its defaults (no --setting: the tuned values are per comparison setting)"
+    if not parse_kind(kind):
+        return cfg, None, ""
+    if untuned:
+        return cfg, None, f"{kind} at its defaults (--untuned)"
+    plant = cfg.plant.preset
+    tables = (tuned_tables(plant, cfg.setting, tuned_file).get(kind) or {}) if plant else {}
+    where = tuned_file or DEFAULT_TUNED
+    if not tables:
+        return cfg, None, f"{kind} at its defaults ({where} has no {plant} {cfg.setting} values for it)"
+    base = plant_experiment(chosen_plant([read_config_file(args.config) if args.config else {}, over]), "simulate")
+    ctrl = dict(base.get("controller", {}))
+    for comp, values in tables.items():
+        ctrl[comp] = {**dict(ctrl.get(comp, {})), **dict(values)}
+    base = {**base, "controller": ctrl}
+    cfg = load_config(args.config, over, base=base)
+    shown = "; ".join(
+        f"{comp} " + ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
+        for comp, values in tables.items()
+    )
+    given = [c for c in tables if c in (read_config_file(args.config) if args.config else {}).get("controller", {})]
+    note = f" (the config file's [controller.{'], ['.join(given)}] on top)" if given else ""
+    return cfg, base, f"{kind} at its tuned values of {plant} {cfg.setting} from {where}: {shown}{note}"
+
+
+def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
     """A compensator trained over another law than the ANN runs over that law with the values it
     was trained with (the model folder's config.toml), unless the config gives [controller.<base>]."""
     parts = parse_kind(cfg.controller.kind)
@@ -145,12 +196,19 @@ def _base_of_model(cfg: Any, over: dict[str, Any], args: argparse.Namespace) -> 
         return cfg
     over.setdefault("controller", {})[parts[0]] = found[1]
     print(f"running {parts[0]} with the values {resolve_model_dir(model)} was trained over")
-    return load_config(args.config, over, command="simulate")
+    return (
+        load_config(args.config, over, command="simulate")
+        if base is None
+        else load_config(args.config, over, base=base)
+    )
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     over = overrides_from_args(args)
-    cfg = _base_of_model(load_config(args.config, over, command="simulate"), over, args)
+    cfg, base, values = _simulate_config(args, over)
+    cfg = _base_of_model(cfg, over, args, base)
+    if values:
+        print(values)
     exp = build(cfg)
     with lock_folder(args.out):
         t0 = time.perf_counter()

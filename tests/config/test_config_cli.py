@@ -169,3 +169,36 @@ def test_train_method_flag_is_the_training_method_not_the_solver():
     assert cfg.plant.preset == "wing-rock" and cfg.train.uncertainty == "wing-rock-train"
     sim = build_parser().parse_args(["simulate", "--solver", "euler", "--out", "x"])
     assert overrides_from_args(sim) == {"simulation": {"solver": "euler"}}
+
+
+def _sim_config(tmp_path, name, *args):
+    import tomllib
+
+    out = tmp_path / name
+    assert main(["simulate", "--duration", "0.5", "--no-figures", "--out", str(out), *args]) == 0
+    return tomllib.loads((out / "config.toml").read_text())
+
+
+def test_simulate_runs_a_peer_at_its_tuned_values_and_says_so(tmp_path, capsys):
+    from lstmac.experiments.tuned import tuned_tables
+
+    tuned = tuned_tables("b747", "limits")["cl-mrac"]["cl-mrac"]
+    cfg = _sim_config(tmp_path, "tuned", "--setting", "limits", "--controller", "cl-mrac")
+    assert cfg["controller"]["cl-mrac"]["gamma"] == tuned["gamma"]
+    assert "cl-mrac at its tuned values of b747 limits" in capsys.readouterr().out
+    default = L.config.load_config(None, {"controller": {"kind": "cl-mrac"}}).controller.component_config("cl-mrac")
+    cfg = _sim_config(tmp_path, "untuned", "--setting", "limits", "--controller", "cl-mrac", "--untuned")
+    assert cfg["controller"].get("cl-mrac", {}).get("gamma", default.gamma) == default.gamma != tuned["gamma"]
+    assert "at its defaults (--untuned)" in capsys.readouterr().out
+    # the config file's table wins over the tuned values; another tuned file is read when given
+    mine = tmp_path / "mine.toml"
+    mine.write_text("[controller.cl-mrac]\ngamma = 77.0\n")
+    cfg = _sim_config(tmp_path, "file", "--setting", "limits", "--controller", "cl-mrac", "--config", str(mine))
+    assert cfg["controller"]["cl-mrac"]["gamma"] == 77.0
+    other = tmp_path / "tuned.toml"
+    other.write_text("[b747.limits.cl-mrac.cl-mrac]\ngamma = 12.5\n")
+    cfg = _sim_config(tmp_path, "other", "--setting", "limits", "--controller", "cl-mrac", "--tuned", str(other))
+    assert cfg["controller"]["cl-mrac"]["gamma"] == 12.5
+    capsys.readouterr()
+    assert main(["simulate", "--controller", "cl-mrac", "--tuned", str(other), "--out", str(tmp_path / "x")]) == 2
+    assert "--tuned needs --setting" in capsys.readouterr().err
