@@ -10,6 +10,7 @@ import json
 from typing import ClassVar
 
 import numpy as np
+import pytest
 from pydantic import BaseModel, ConfigDict, Field
 
 import lstmac as L
@@ -75,3 +76,13 @@ def test_unknown_kind_is_refused_with_the_registered_ones(capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1
     assert "nope" in err and "oracle" in err
+
+
+@pytest.mark.parametrize("spec", ["ann+mpc", "mpc+lstm", "ann+clairvoyant", "oracle+l1", "cl-mrac+oracle-measured"])
+def test_a_bound_composed_with_a_controller_is_refused_with_the_reason(spec, capsys):
+    with pytest.raises(L.ConfigError, match="runs alone"):
+        L.controllers.parse_kind(spec)
+    assert main(["simulate", "--controller", spec, "--out", "/tmp/never"]) == 2
+    err = capsys.readouterr().err
+    assert "knows the true f" in err and len(err.strip().splitlines()) == 1
+    assert L.controllers.parse_kind(spec.split("+")[-1])  # alone it runs

@@ -122,8 +122,13 @@ def parse_kind(spec: str) -> tuple[str, ...]:
         raise ConfigError(f"malformed controller {spec!r}: kinds joined by '+', e.g. ann+lstm")
     if len(set(parts)) != len(parts):
         raise ConfigError(f"controller {spec!r} names a kind twice")
-    for p in parts:
-        get(p)
+    bounds = [p for p in parts if getattr(get(p), "sees_truth", False)]
+    if bounds and len(parts) > 1:
+        raise ConfigError(
+            f"controller {spec!r} composes the bound {bounds[0]!r} with other kinds: a bound (oracle, "
+            "oracle-measured, mpc, mpc-measured, clairvoyant) knows the true f and is the whole input on "
+            "its own, so it runs alone (e.g. --controller " + bounds[0] + ")"
+        )
     return parts
 
 
