@@ -504,10 +504,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     print(res.to_markdown())
-    print(
-        f"wrote {args.out}/results.csv, results.parquet, summary.csv, report.md and figures/ "
-        f"({len(res.cells)} cells in {res.seconds:.0f} s)"
-    )
+    tables = [f for f in res.written if not f.startswith("figures/")]
+    figures = "" if len(tables) == len(res.written) else " and figures/"
+    print(f"wrote {args.out}/{', '.join(tables)}{figures} ({len(res.cells)} cells in {res.seconds:.0f} s)")
+    for name, why in res.not_written.items():
+        print(f"did not write {name}: {why}", file=sys.stderr)
     return 0
 
 

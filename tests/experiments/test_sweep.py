@@ -127,7 +127,7 @@ def test_peer_cells_evaluate_the_cell_values_without_training(tmp_path):
     assert [p.tuned["cl-mrac"]["cl-mrac"]["gamma"] for p in plans] == [10.0, 100.0]
 
 
-def test_result_tables_and_figures(tmp_path):
+def test_result_tables_and_figures(tmp_path, monkeypatch):
     spec = SweepSpec.model_validate(
         {"seeds": [0, 1], "axes": {"train.lr": [0.001, 0.01], "train.method": ["recipe", "paper"]}}
     )
@@ -165,6 +165,15 @@ def test_result_tables_and_figures(tmp_path):
         assert len(pd.read_parquet(tmp_path / "results.parquet")) == 8
     md = (tmp_path / "report.md").read_text()
     assert "| 0.001 | recipe | 0.6 [0.1, 1.1] |" in md  # the median of the seeds' 0.1 and 1.1
+
+    # without pyarrow: no parquet file is claimed, none is left, and the reason is given
+    def no_pyarrow(*args, **kwargs):
+        raise ImportError("Missing optional dependency 'pyarrow'")
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", no_pyarrow)
+    files = res.save(tmp_path)
+    assert "results.parquet" not in files and not (tmp_path / "results.parquet").exists()
+    assert "pyarrow is not installed" in res.not_written["results.parquet"]
 
 
 # ------------------------------------------------------------------ end to end (slow tier)

@@ -144,3 +144,27 @@ def test_two_benchmark_processes_on_one_folder_lose_nothing(tmp_path):
     assert len(second.stderr.strip().splitlines()) == 1
     report = (out / "report.md").read_text()
     assert "ideal" in report and not list(out.glob("*limits*"))
+
+
+def test_a_start_that_fails_before_any_unit_leaves_the_folder_as_it_found_it(tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="no scheduler"):
+        with RunFolder(out, command="tune", identity={"a": 1}):
+            raise RuntimeError("no scheduler at tcp://nowhere:8786")
+    assert not out.exists()  # it made the folder, and took it away again
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    with pytest.raises(RuntimeError):
+        with RunFolder(kept, command="tune", identity={"a": 1}):
+            raise RuntimeError("cvxpy is missing")
+    assert sorted(p.name for p in kept.iterdir()) == ["notes.txt"]
+    # the same command without the fault then starts, without --resume
+    with RunFolder(out, command="tune", identity={"a": 1}) as rf:
+        rf.save_unit("u1", {"x": 1})
+        with pytest.raises(RuntimeError):
+            with RunFolder(tmp_path / "other", command="tune", identity={"a": 1}) as inner:
+                inner.save_unit("v", 1)
+                raise RuntimeError("after a unit")
+    assert (tmp_path / "other" / "manifest.json").exists()  # a unit was done: resume it
+    assert rf.units == ["u1"]

@@ -399,6 +399,9 @@ class SweepResult:
     seconds: float = float("nan")
     workers: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the files :meth:`save` wrote, and what it could not write with the reason
+    written: list[str] = field(default_factory=list)
+    not_written: dict[str, str] = field(default_factory=dict)
 
     @property
     def axes(self) -> list[str]:
@@ -533,17 +536,21 @@ class SweepResult:
         df = self.to_dataframe()
         atomic_write_text(out / "results.csv", df.to_csv(index=False))
         files = ["results.csv", "summary.csv", "report.md"]
+        self.not_written = {}
+        tmp = out / ".results.parquet.tmp"
         try:
-            tmp = out / ".results.parquet.tmp"
             df.to_parquet(tmp, index=False)
             tmp.replace(out / "results.parquet")
-            files.append("results.parquet")
+            files.insert(1, "results.parquet")
         except ImportError:
-            pass
+            tmp.unlink(missing_ok=True)
+            (out / "results.parquet").unlink(missing_ok=True)  # never a stale one beside new tables
+            self.not_written["results.parquet"] = "pyarrow is not installed (pip install pyarrow)"
         atomic_write_text(out / "summary.csv", self.summary().to_csv(index=False))
         figs = self.plot(out / "figures")
         atomic_write_text(out / "report.md", self.to_markdown(figs))
-        return files + [f"figures/{n}" for n in figs.values()]
+        self.written = files + [f"figures/{n}" for n in figs.values()]
+        return list(self.written)
 
 
 def run_sweep(

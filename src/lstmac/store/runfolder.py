@@ -161,9 +161,12 @@ class RunFolder:
         self.replaced: list[str] = []
         self._manifest: dict[str, Any] = {}
         self._entered = False
+        self._created = False
+        self._started = False  # this run wrote a fresh manifest (it did not continue one)
 
     # ------------------------------------------------------------ opening
     def __enter__(self) -> RunFolder:
+        self._created = not self.path.exists()
         _make(self.path)
         _acquire(self.path)
         try:
@@ -174,9 +177,22 @@ class RunFolder:
         self._entered = True
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self._entered = False
-        _release(self.path)
+        try:
+            if (
+                exc_type is not None
+                and self._started
+                and not self._manifest.get("units")
+                and not self._manifest.get("files")
+            ):
+                # a start that failed before any unit: the folder is left as this run found it, so that the
+                # same command, once the fault is fixed, is not refused as "an unfinished run"
+                (self.path / MANIFEST).unlink(missing_ok=True)
+                if self._created and self.path.is_dir() and not any(self.path.iterdir()):
+                    self.path.rmdir()
+        finally:
+            _release(self.path)
 
     def _fresh(self) -> dict[str, Any]:
         return {
@@ -231,6 +247,7 @@ class RunFolder:
             self._clear({"files": stale, "units": []})
             self._manifest = self._fresh()
             self._write()
+            self._started = True
             return
         same = old.get("command") == self.command and to_jsonable(old.get("identity")) == self.identity
         what = f"`lstmac {old.get('command')}`"
@@ -238,6 +255,7 @@ class RunFolder:
             self._clear(old)
             self._manifest = self._fresh()
             self._write()
+            self._started = True
             return
         if not same:
             if old.get("command") != self.command:
