@@ -309,6 +309,7 @@ def _interrupted(command: str, folder: RunFolder, total: int, what: str) -> int:
 
 
 def cmd_benchmark(args: argparse.Namespace) -> int:
+    where = _cluster(args)  # its address and workers checked before any work
     controllers = args.controllers
     rows = shipped_rows(args.model)
     if controllers is None and rows:  # the peers and the shipped rows
@@ -355,7 +356,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
                 bars[setting].refresh()
 
         try:
-            with _cluster(args) or nullcontext() as cluster:
+            with where or nullcontext() as cluster:
                 results = run_benchmarks(plan, folder=folder, progress=progress, cluster=cluster, on_chunk=chunk)
         except KeyboardInterrupt:
             return _interrupted("benchmark", folder, len(plan.units()), "controller runs (a controller in a setting)")
@@ -377,6 +378,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    where = _cluster(args)  # its address and workers checked before any work
     from lstmac.experiments.campaign import load_campaign
     from lstmac.experiments.compare import compare
 
@@ -387,7 +389,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             print(msg, file=sys.stderr, flush=True)
 
     try:
-        with _cluster(args) or nullcontext() as cluster:
+        with where or nullcontext() as cluster:
             if cluster is not None:
                 log(f"compare on {cluster.n_workers} worker(s) at {cluster.address}")
             report = compare(
@@ -405,6 +407,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    where = _cluster(args)  # its address and workers checked before any work
     plan = plan_tuning(
         kinds=args.controllers,
         plant=args.plant,
@@ -437,7 +440,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         outputs=TUNE_OUTPUTS,
     ) as folder:
         try:
-            with _cluster(args) or nullcontext() as cluster:
+            with where or nullcontext() as cluster:
                 results = tune_all(plan, folder=folder, progress=progress, cluster=cluster)
         except KeyboardInterrupt:
             if not args.quiet:

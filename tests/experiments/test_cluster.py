@@ -22,7 +22,18 @@ def test_benchmark_chunks_cover_every_run_once(n, workers):
     assert all(b - a >= min(8, n) for a, b in chunks[:-1])
 
 
-@pytest.mark.parametrize("kw, words", [({"workers": 0}, "positive"), ({"scheduler": " "}, "empty")])
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        ({"workers": 0}, "positive"),
+        ({"scheduler": " "}, "empty"),
+        ({"scheduler": "http://127.0.0.1:8786"}, "http:// is not one of tcp://"),
+        ({"scheduler": "127.0.0.1:8786"}, "has no scheme: give tcp://HOST:PORT"),
+        ({"scheduler": "tcp://127.0.0.1"}, "needs a host and a port"),
+        ({"scheduler": "tcp://h:70000"}, "needs a host and a port"),
+        ({"workers": 1000}, "a local cluster runs one worker process per core at most"),
+    ],
+)
 def test_bad_cluster_arguments(kw, words):
     with pytest.raises(ConfigError, match=words):
         Cluster(**kw)
@@ -31,6 +42,17 @@ def test_bad_cluster_arguments(kw, words):
 def test_map_outside_the_with_block_is_refused():
     with pytest.raises(RuntimeError, match="outside"):
         Cluster(workers=1).map(abs, [(1,)])
+
+
+def test_a_scheduler_without_workers_is_a_bounded_wait_that_says_so():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as empty:
+        with pytest.raises(ConfigError, match=r"0 of the 2 worker\(s\) wanted arrived .* in 1 s"):
+            with Cluster(empty.scheduler_address, workers=2, timeout=1):
+                pass
+        with pytest.raises(ConfigError, match=r"0 of the 1 worker\(s\) wanted"):
+            with Cluster(empty.scheduler_address, timeout=1):
+                pass
 
 
 def test_an_unreachable_scheduler_is_named():

@@ -25,16 +25,42 @@ times, default 3), and a task that resumes from its own checkpoints ends as an u
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from lstmac._errors import ConfigError
 
-__all__ = ["Cluster", "worker_setup", "cluster_available"]
+__all__ = ["Cluster", "worker_setup", "cluster_available", "check_address"]
 
 #: the environment of a local cluster's worker processes: one CPU device and one BLAS thread each
 WORKER_ENV = {"LSTMAC_CPU_DEVICES": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+#: the address schemes Dask's schedulers listen on
+SCHEMES = ("tcp", "tls", "ucx", "inproc")
+
+
+def check_address(address: Any) -> str:
+    """A scheduler address ``tcp://HOST:PORT`` (or tls, ucx, inproc), or a ConfigError that says what is wrong."""
+    text = str(address).strip() if isinstance(address, str) else ""
+    if not text:
+        raise ConfigError("the scheduler address is empty (give tcp://HOST:PORT, or leave it out for a local cluster)")
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        raise ConfigError(f"the scheduler address {text!r} has no scheme: give tcp://HOST:PORT (e.g. tcp://{text})")
+    if scheme not in SCHEMES:
+        raise ConfigError(
+            f"the scheduler address {text!r} is not a Dask scheduler's ({scheme}:// is not one of "
+            f"{', '.join(s + '://' for s in SCHEMES)}): give tcp://HOST:PORT, the address `dask scheduler` prints"
+        )
+    host, colon, port = rest.rpartition(":") if scheme != "inproc" else (rest, "", "")
+    if scheme != "inproc" and (not colon or not host or not port.isdigit() or not 0 < int(port) < 65536):
+        raise ConfigError(
+            f"the scheduler address {text!r} needs a host and a port: tcp://HOST:PORT (e.g. tcp://10.0.0.1:8786)"
+        )
+    return text
 
 
 def cluster_available() -> bool:
@@ -87,13 +113,19 @@ class Cluster:
     def __init__(self, scheduler: str | None = None, *, workers: int | None = None, timeout: float = 120.0) -> None:
         if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
             raise ConfigError(f"workers must be a positive integer, got {workers!r}")
-        if scheduler is not None and not str(scheduler).strip():
+        if scheduler is not None:
+            scheduler = check_address(scheduler)
+        if scheduler is None and workers is not None and int(workers) > (os.cpu_count() or 1):
             raise ConfigError(
-                "the scheduler address is empty (give tcp://HOST:PORT, or leave it out for a local cluster)"
+                f"--workers {workers}: this machine has {os.cpu_count() or 1} core(s), and a local cluster runs "
+                "one worker process per core at most; for more, start a Dask cluster over several machines "
+                "and give --scheduler tcp://HOST:PORT (docs/cluster.md)"
             )
         self.scheduler = scheduler
         self.workers = None if workers is None else int(workers)
         self.timeout = float(timeout)
+        #: seconds without a finished task after which :meth:`map` reports the tasks it waits on
+        self.stall = float(os.environ.get("LSTMAC_STALL_SECONDS") or 1800.0)
         self.client: Any = None
         self._local: Any = None
 
@@ -108,12 +140,20 @@ class Cluster:
         else:
             try:
                 self.client = distributed.Client(self.scheduler, timeout=self.timeout)
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:
                 raise ConfigError(f"cannot reach the Dask scheduler at {self.scheduler}: {exc}") from None
-        if self.workers is not None:
-            self.client.wait_for_workers(
-                self.workers if self.scheduler is not None else self.workers, timeout=self.timeout
-            )
+        # a bounded wait: a scheduler without workers would hold every task for ever
+        want = self.workers if self.workers is not None else 1
+        try:
+            self.client.wait_for_workers(want, timeout=self.timeout)
+        except (TimeoutError, OSError) as exc:
+            have = self.n_workers
+            self.__exit__(None, None, None)
+            where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else "the local cluster"
+            hint = f" (start them: dask worker {self.scheduler} --nworkers N --nthreads 1)" if self.scheduler else ""
+            raise ConfigError(
+                f"{have} of the {want} worker(s) wanted arrived at {where} in {self.timeout:g} s{hint}"
+            ) from exc
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -172,15 +212,35 @@ class Cluster:
         out: list[Any] = [None] * len(futures)
         pending = set(futures)
         n = 0
+        last = time.monotonic()
         try:
             while pending:
                 try:
                     done, pending = distributed.wait(
-                        list(pending), timeout=poll_every if poll else None, return_when="FIRST_COMPLETED"
+                        list(pending),
+                        timeout=min(poll_every, self.stall) if poll else self.stall,
+                        return_when="FIRST_COMPLETED",
                     )
-                except TimeoutError:  # nothing finished in poll_every seconds
+                except TimeoutError:  # nothing finished in that time
                     done = set()
                 pending = set(pending)
+                if done:
+                    last = time.monotonic()
+                elif time.monotonic() - last >= self.stall:
+                    stalled = sorted(keys[where[f.key]] for f in pending)
+                    shown = ", ".join(stalled[:5]) + (f" and {len(stalled) - 5} more" if len(stalled) > 5 else "")
+                    print(
+                        f"lstmac: no task has finished for {self.stall:.0f} s on {self.n_workers} worker(s); "
+                        f"waiting on {shown}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    if self.n_workers == 0:
+                        raise ConfigError(
+                            f"every worker has left the cluster at {self.address}; {len(stalled)} task(s) wait: "
+                            "start workers, then run the same command with --resume"
+                        )
+                    last = time.monotonic()
                 for fut in sorted(done, key=lambda f: where[f.key]):
                     i = where[fut.key]
                     out[i] = fut.result()
