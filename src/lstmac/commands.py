@@ -485,10 +485,13 @@ def _cluster(args: argparse.Namespace) -> Any:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from lstmac.experiments.cluster import Cluster
-    from lstmac.experiments.sweep import load_sweep, run_sweep, sweep_cells
+    from lstmac.experiments.sweep import load_sweep, plan_cell, run_sweep, sweep_cells
 
     spec = load_sweep(args.sweep)
-    n = len(sweep_cells(spec))
+    cells = sweep_cells(spec)
+    for cell in cells:  # every cell checked (its axes reach it, its values valid) before the cluster starts
+        plan_cell(spec, cell)
+    n = len(cells)
     where = nullcontext(None) if args.no_cluster else Cluster(args.scheduler, workers=args.workers)
     bar = None if args.quiet else tqdm(total=n, desc="sweep", unit="cell")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -127,6 +128,60 @@ def test_peer_cells_evaluate_the_cell_values_without_training(tmp_path):
     assert [p.tuned["cl-mrac"]["cl-mrac"]["gamma"] for p in plans] == [10.0, 100.0]
 
 
+PEER = 'controller = "cl-mrac"\nsetting = "limits"\n'
+
+
+@pytest.mark.parametrize(
+    "head, axis, words",
+    [
+        (PEER, '"train.lr" = [0.001, 0.01]', "cl-mrac is not trained: no cell reads [train]"),
+        (PEER, '"controller.l1.omega" = [10.0, 20.0]', "which has no 'l1'"),
+        (PEER, '"simulation.dt" = [0.01, 0.02]', "the benchmark's simulation"),
+        (PEER, '"seed" = [1, 2]', "the sweep's seeds"),
+        (PEER, '"plant" = ["wing-rock"]', "one per sweep"),
+        (PEER, '"uncertainty.scale" = [0.5, 1.0]', "their own schedules"),
+        ("", '"train.network" = ["gru"]', "sweep controller instead"),
+        ("", '"train.base" = ["cl-mrac"]', "sweep controller instead"),
+        ("", '"actuator.lag" = [0.05]', "the setting gives the actuator"),
+        (PEER + "seeds = [0, 1]\n", '"controller.cl-mrac.gamma" = [10.0, 20.0]', "every seed gives the same row"),
+        (PEER, '"controller.cl-mrac.gamma" = [10.0, -1.0]', "gamma"),
+    ],
+)
+def test_an_axis_that_reaches_no_cell_is_refused_before_any_cell_runs(tmp_path, head, axis, words):
+    from lstmac.experiments.sweep import run_sweep
+
+    text = head + "[axes]\n" + axis + "\n"
+    spec = load_sweep(_write(tmp_path, text))
+    with pytest.raises(ConfigError, match=re.escape(words)) as err:
+        run_sweep(spec, tmp_path / "out")
+    assert len(str(err.value).splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_grid_too_large_is_refused_by_its_size_before_it_is_built(tmp_path):
+    axes = "".join(f'"controller.cl-mrac.x{i}" = [{", ".join(str(v) for v in range(10))}]\n' for i in range(5))
+    spec = load_sweep(_write(tmp_path, PEER + "[axes]\n" + axes))
+    with pytest.raises(ConfigError, match="100000 cells .* more than the 10000"):
+        sweep_cells(spec)
+
+
+@pytest.mark.parametrize(
+    "head, axis",
+    [
+        (PEER, '"controller.cl-mrac.gamma" = [10.0, 3000.0]'),
+        ('controller = "cl-mrac"\n', '"setting" = ["ideal", "limits"]'),
+        ('setting = "limits"\n', '"controller" = ["mrac", "cl-mrac"]'),
+    ],
+)
+def test_the_cells_of_each_axis_kind_differ(tmp_path, head, axis):
+    from lstmac.experiments.sweep import run_sweep
+
+    text = head + "[axes]\n" + axis + '\n[[evaluate]]\nkind = "paper-test"\nduration = 10.0\n'
+    res = run_sweep(load_sweep(_write(tmp_path, text)), tmp_path / "out")
+    a, b = (c["metrics"]["paper-test-x1"]["peak_e_y"] for c in res.cells)
+    assert a != b
+
+
 def test_result_tables_and_figures(tmp_path, monkeypatch):
     spec = SweepSpec.model_validate(
         {"seeds": [0, 1], "axes": {"train.lr": [0.001, 0.01], "train.method": ["recipe", "paper"]}}
@@ -217,7 +272,11 @@ def undisturbed(tmp_path_factory):
     spec.write_text(TINY)
     res = _sweep(spec, root / "straight", "--no-cluster")
     assert res.returncode == 0, res.stderr
-    return spec, root, _numbers(root / "straight")
+    numbers = _numbers(root / "straight")
+    # the train.lr axis reaches its cells: the two learning rates train two different models
+    metrics = numbers[[c for c in numbers.columns if c.startswith("paper-test")]]
+    assert len(metrics) == 2 and len(metrics.drop_duplicates()) == 2
+    return spec, root, numbers
 
 
 @pytest.mark.slow

@@ -55,11 +55,21 @@ from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel, format_errors
 from lstmac.config.schema import TRAIN_COMMANDS
 from lstmac.config.settings import SETTINGS
-from lstmac.controllers.registry import model_kinds, parse_kind
+from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import MAX_SEED
 from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 
-__all__ = ["SweepSpec", "SweepCell", "SweepResult", "load_sweep", "sweep_cells", "run_cell", "run_sweep"]
+__all__ = [
+    "SweepSpec",
+    "SweepCell",
+    "SweepResult",
+    "MAX_CELLS",
+    "cell_count",
+    "load_sweep",
+    "sweep_cells",
+    "run_cell",
+    "run_sweep",
+]
 
 #: plant -> its test schedule (the evaluation ``paper-test``)
 TEST_SCHEDULES = {"b747": "paper-test", "wing-rock": "wing-rock-test"}
@@ -212,9 +222,75 @@ def _points(spec: SweepSpec) -> list[dict[str, Any]]:
     return points
 
 
+#: the most cells a sweep may have (refused by its size before a cell is built)
+MAX_CELLS = 10_000
+
+
+def cell_count(spec: SweepSpec) -> int:
+    """How many cells the sweep has, computed from the axes' sizes (no cell built)."""
+    points = (
+        math.prod(len(v) for v in spec.axes.values() if isinstance(v, list)) if spec.mode == "grid" else spec.samples
+    )
+    return int(points) * len(spec.seeds)
+
+
 def sweep_cells(spec: SweepSpec) -> list[SweepCell]:
-    """The cells of a sweep: each point of the axes (the grid, or the random draw) with each seed."""
+    """The cells of a sweep: each point of the axes (the grid, or the random draw) with each seed.
+
+    Raises:
+        ConfigError: more than :data:`MAX_CELLS` cells (counted before any is built).
+    """
+    n = cell_count(spec)
+    if n > MAX_CELLS:
+        sizes = " x ".join(f"{len(v)} ({k})" for k, v in spec.axes.items() if isinstance(v, list))
+        raise ConfigError(
+            f"the sweep has {n} cells ({sizes if spec.mode == 'grid' else f'{spec.samples} samples'} x "
+            f"{len(spec.seeds)} seed(s)), more than the {MAX_CELLS} a sweep may have: fewer values, or mode = "
+            '"random" with fewer samples'
+        )
     return [SweepCell(i, pt, s) for i, pt in enumerate(_points(spec)) for s in spec.seeds]
+
+
+#: the config tables the evaluations build from the plant preset and the setting: a key there reaches no cell
+_NOT_READ = {
+    "simulation": "the evaluations run the benchmark's simulation (its step dt = 0.01 s, solver and duration); "
+    "sweep train.duration for the training episodes' length",
+    "uncertainty": "the evaluations run their own schedules ([[evaluate]]) and the training its train.uncertainty",
+    "reference": "the evaluations run the plant preset's command",
+    "actuator": "the setting gives the actuator (sweep setting instead)",
+    "sensors": "the setting gives the sensors (sweep setting instead)",
+    "plant": "the sweep's plant is its top-level plant = ..., one per sweep",
+    "baseline": "the evaluations run the plant preset's LQR design (a model trained for another design is refused)",
+    "metrics": "the cells' metrics are the sweep's (peak, RMS e_y, total variation of u)",
+    "stability": "no cell reads [stability]",
+}
+
+
+def _check_reach(spec: SweepSpec, cell: SweepCell, parts: tuple[str, ...], kind: str, trained: bool) -> None:
+    """Refuse an axis or ``[set]`` key that the cell's training and evaluations do not read."""
+    for key in cell.values(spec):
+        if key in ("setting", "controller"):
+            continue
+        where = f"axis {key!r}" if key in cell.point else f"[set] {key!r}"
+        head, _, rest = key.partition(".")
+        why = None
+        if key == "seed":
+            why = "the cells' seeds are the sweep's seeds = [...] list (the cell's seed replaces it)"
+        elif head == "controller":
+            comp = rest.partition(".")[0]
+            if comp not in parts:
+                why = f"the cells run {kind}, which has no {comp!r} (its components: {', '.join(parts) or 'none'})"
+        elif head == "train":
+            if not trained:
+                why = f"the cells' controller {kind} is not trained: no cell reads [train]"
+            elif rest in ("network", "base"):
+                why = f"the cells' {rest} comes from controller = {kind!r}: sweep controller instead (e.g. ann+gru)"
+        elif head in _NOT_READ:
+            why = _NOT_READ[head]
+        else:
+            why = "it is not a table a cell reads (controller.<kind>.<key>, train.<key>, setting, controller)"
+        if why is not None:
+            raise ConfigError(f"{where} reaches no cell: {why}")
 
 
 def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
@@ -259,6 +335,12 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
         raise ConfigError(f"{cell.name}: unknown setting {setting!r}; known: {', '.join(SETTINGS)}")
     parts = parse_kind(str(kind))
     nets = [p for p in parts if p in model_kinds()]
+    _check_reach(spec, cell, parts, str(kind), bool(nets))
+    if not nets and len(spec.seeds) > 1:
+        raise ConfigError(
+            f"seeds = {spec.seeds}: the cells' controller {kind} is not trained and the evaluations do not read "
+            "the cell's seed (their run seeds are the benchmark's), so every seed gives the same row: give one seed"
+        )
     layer = _nested(values)
     tables = {c: dict(v) for c, v in (layer.get("controller") or {}).items() if isinstance(v, dict)}
     tuned = (
@@ -270,6 +352,13 @@ def plan_cell(spec: SweepSpec, cell: SweepCell) -> CellPlan:
     if own:
         tuned[kind] = {**tuned.get(kind, {}), **own}
     if not nets:
+        for comp in parts:  # the values the evaluation runs with, checked now
+            try:
+                config_for(comp, (tuned.get(kind) or {}).get(comp) or {})
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"{cell.name} ({', '.join(f'{k} = {v!r}' for k, v in cell.point.items())}): {exc}"
+                ) from None
         return CellPlan(setting, kind, None, None, tuned)
     if len(parts) != 2 or parts[1] != nets[0]:
         raise ConfigError(
@@ -588,11 +677,15 @@ def run_sweep(
     t0 = time.perf_counter()
     with lock_folder(out):
         known = out / "sweep.json"
-        if known.exists():
-            old = read_json(known).get("spec")
-            if old != spec_data:
-                raise ConfigError(f"{out} holds another sweep (its sweep.json differs); choose another --out")
-        else:
+        if known.exists() and read_json(known).get("spec") != spec_data:
+            done_before = sorted(p.parent.name for p in (out / "cells").glob("*/result.json"))
+            if done_before:
+                raise ConfigError(
+                    f"{out} holds another sweep with {len(done_before)} finished cell(s) (its sweep.json differs); "
+                    "choose another --out"
+                )
+            known.unlink()  # another sweep that finished no cell (it failed at its start): this one replaces it
+        if not known.exists():
             write_json(known, {"spec": spec_data, "cells": len(cells)})
             if source:
                 atomic_write_text(out / "sweep.toml", source)
