@@ -45,7 +45,7 @@ from lstmac.paper.stability import StabilityConstants, analyse
 from lstmac.speed import run_speed_benchmarks
 from lstmac.store.io import atomic_write_text, run_metadata, write_json, write_toml
 from lstmac.store.model import load_model, resolve_model_dir, trained_base
-from lstmac.store.runfolder import RunFolder, lock_folder
+from lstmac.store.runfolder import RunFolder, lock_folder, refuse_foreign
 from lstmac.store.shipped import shipped_model, shipped_models
 from lstmac.training.runs import experiment_for_training, run_training
 
@@ -210,6 +210,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if values:
         print(values)
     exp = build(cfg)
+    refuse_foreign(args.out, "simulate")
     with lock_folder(args.out):
         t0 = time.perf_counter()
         res = exp.simulator.run(exp.uncertainty, duration=exp.duration, seed=cfg.seed, config=config_to_dict(cfg))

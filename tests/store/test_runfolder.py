@@ -12,7 +12,7 @@ import time
 import pytest
 
 import lstmac as L
-from lstmac.store.runfolder import MANIFEST, RunFolder, lock_folder
+from lstmac.store.runfolder import MANIFEST, RunFolder, RunFolderError, lock_folder
 
 IDENT = {"plant": "b747", "settings": ["ideal"], "n": 3}
 
@@ -168,3 +168,35 @@ def test_a_start_that_fails_before_any_unit_leaves_the_folder_as_it_found_it(tmp
                 raise RuntimeError("after a unit")
     assert (tmp_path / "other" / "manifest.json").exists()  # a unit was done: resume it
     assert rf.units == ["u1"]
+
+
+def _folder(tmp_path, name, *files):
+    path = tmp_path / name
+    for f in files:
+        (path / f).parent.mkdir(parents=True, exist_ok=True)
+        (path / f).write_text("{}")
+    return path
+
+
+def test_no_command_writes_into_the_folder_of_another(tmp_path, capsys):
+    from lstmac.cli import main
+    from lstmac.config import experiment_defaults, load_config
+    from lstmac.store.runfolder import owner_of
+    from lstmac.training.runs import run_training
+
+    sim = _folder(tmp_path, "sim", "trajectory.csv", "metrics.json", "config.toml")
+    sweep = _folder(tmp_path, "sweep", "sweep.json", "cells/cell-0000-seed0/cell.json")
+    train = _folder(tmp_path, "train", "training_log.csv", "model/model.json")
+    assert [owner_of(p) for p in (sim, sweep, train, tmp_path / "none")] == ["simulate", "sweep", "train", None]
+    cfg = load_config(base=experiment_defaults("train"))
+    for folder, owner in ((sim, "simulate"), (sweep, "sweep")):
+        before = {p: p.read_text() for p in folder.rglob("*") if p.is_file()}
+        with pytest.raises(RunFolderError, match=f"holds the output of `lstmac {owner}`, not of `lstmac train`"):
+            run_training(cfg, folder, resume=True, progress=False)
+        assert {p: p.read_text() for p in folder.rglob("*") if p.is_file()} == before  # nothing overwritten
+    assert main(["simulate", "--duration", "0.1", "--out", str(train)]) != 0
+    assert "holds the output of `lstmac train`, not of `lstmac simulate`" in capsys.readouterr().err
+    with pytest.raises(RunFolderError, match="`lstmac train`, not of `lstmac tune`"):
+        with RunFolder(train, command="tune", identity={}):
+            pass
+    assert not (train / MANIFEST).exists()

@@ -675,6 +675,9 @@ def run_sweep(
         plan_cell(spec, c)
     spec_data = spec.model_dump(mode="json")
     t0 = time.perf_counter()
+    from lstmac.store.runfolder import refuse_foreign
+
+    refuse_foreign(out, "sweep")
     with lock_folder(out):
         known = out / "sweep.json"
         if known.exists() and read_json(known).get("spec") != spec_data:

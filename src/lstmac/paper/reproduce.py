@@ -39,7 +39,7 @@ from lstmac.paper.evaluation import evaluate_models
 from lstmac.paper.report import assemble_report
 from lstmac.store.io import atomic_write_text, run_metadata, write_json
 from lstmac.store.model import load_model
-from lstmac.store.runfolder import lock_folder
+from lstmac.store.runfolder import lock_folder, refuse_foreign
 from lstmac.training.runs import experiment_for_training, run_training
 
 __all__ = ["reproduce", "quick_overrides", "saturation_quick_overrides", "TARGETS"]
@@ -79,6 +79,7 @@ def reproduce(
     saturation: bool = True,
 ) -> Path:
     """Run the paper's experiments and write ``out/report.md`` (see the module docstring)."""
+    refuse_foreign(out, "reproduce")
     with lock_folder(out):  # one writer at a time (a second process is refused at once)
         return _reproduce(
             Path(out), quick=quick, seeds=seeds, resume=resume, progress=progress, config=config, saturation=saturation

@@ -48,7 +48,7 @@ try:  # POSIX; elsewhere the folder is not locked (the manifest checks still hol
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["RunFolder", "RunFolderError", "MANIFEST", "lock_folder"]
+__all__ = ["RunFolder", "RunFolderError", "MANIFEST", "MARKERS", "lock_folder", "owner_of", "refuse_foreign"]
 
 MANIFEST = "manifest.json"
 UNITS = "units"
@@ -88,6 +88,44 @@ def _release(folder: Path) -> None:
         if held[1] == 0:
             os.close(held[0])  # closing the descriptor releases the flock
             del _HELD[key]
+
+
+#: the files and folders that mark each command's output folder (what another command must not write into)
+MARKERS: dict[str, tuple[str, ...]] = {
+    "train": ("checkpoint", "training_log.csv", "normalisation.json", "model/model.json", "seed-*/model"),
+    "simulate": ("trajectory.csv", "metrics.json"),
+    "sweep": ("sweep.json", "cells"),
+    "reproduce": ("comparison.json", "studies.json"),
+}
+
+
+def owner_of(folder: str | os.PathLike) -> str | None:
+    """The command whose output ``folder`` holds (by its marker files), or None for an empty or foreign folder."""
+    path = Path(folder)
+    if not path.is_dir():
+        return None
+    manifest = path / MANIFEST
+    if manifest.is_file():
+        try:
+            cmd = read_json(manifest).get("command")
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            cmd = None
+        return str(cmd) if cmd else "an lstmac command"
+    for command, marks in MARKERS.items():
+        if any(next(iter(path.glob(mark)), None) is not None for mark in marks):
+            return command
+    return None
+
+
+def refuse_foreign(folder: str | os.PathLike, command: str, *, also: Sequence[str] = ()) -> None:
+    """Raise :class:`RunFolderError` if ``folder`` holds the output of another command than ``command``
+    (or ``also``): nothing a command wrote is overwritten by another."""
+    owner = owner_of(folder)
+    if owner is not None and owner != command and owner not in also:
+        raise RunFolderError(
+            f"{folder} holds the output of `lstmac {owner}`, not of `lstmac {command}`: choose another --out "
+            "(nothing there is overwritten)"
+        )
 
 
 class lock_folder:  # noqa: N801 - a context manager used like a function
@@ -236,6 +274,8 @@ class RunFolder:
 
     def _open(self) -> None:
         old = self._read_manifest()
+        if old is None and not self.overwrite:
+            refuse_foreign(self.path, self.command)
         if old is None:
             stale = self._old_outputs()
             if stale and not self.overwrite:

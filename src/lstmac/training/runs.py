@@ -45,7 +45,7 @@ from lstmac.store.model import (
     save_checkpoint,
     save_model,
 )
-from lstmac.store.runfolder import lock_folder
+from lstmac.store.runfolder import lock_folder, refuse_foreign
 from lstmac.training.normalisation import Normalisation, normalisation_constants
 from lstmac.training.trainer import Trainer
 
@@ -301,6 +301,7 @@ def _run_training(
     out = Path(out)
     seeds = [cfg.seed] if seeds is None else [check_seed(s, "a training seed") for s in seeds]
     seed_folders = len(seeds) > 1 if seed_folders is None else seed_folders
+    refuse_foreign(out, "train")  # a folder of another command is never written into
     ckpt = out / "checkpoint"
     if (ckpt / "state.json").exists() and not resume:
         raise CheckpointError(
