@@ -379,38 +379,6 @@ def test_validation_also_runs_generator_train_schedules_after_the_training_ones(
     assert np.isfinite(tr.validation_score(tr.init_params(0)))
 
 
-def test_training_over_the_svd_stack_on_several_cpu_devices_warns_of_the_known_hang(tmp_path, monkeypatch):
-    """The normalisation rollouts over CL-MRAC's SVD stack split over CPU devices have hung (docs/training.md):
-    the run says so, with the workaround, before it starts them."""
-    import jax
-
-    import lstmac.training.runs as runs
-    from lstmac.config import experiment_defaults, load_config
-
-    class Stop(BaseException):
-        pass
-
-    def fake(*a, **kw):
-        raise Stop
-
-    monkeypatch.setattr(runs, "normalisation_constants", fake)
-    over = {
-        "train": {"episodes": 1, "hidden_size": 4, "base": "cl-mrac"},
-        "controller": {"cl-mrac": {"selection": "svd"}},
-    }
-    cfg = load_config(base=experiment_defaults("train"), overrides=over)
-    if len(jax.devices("cpu")) > 1:
-        with pytest.warns(RuntimeWarning, match="LSTMAC_CPU_DEVICES=1"), pytest.raises(Stop):
-            runs.run_training(cfg, tmp_path / "svd", progress=False)
-    fifo = load_config(base=experiment_defaults("train"), overrides={**over, "controller": {"cl-mrac": {}}})
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        with pytest.raises(Stop):
-            runs.run_training(fifo, tmp_path / "fifo", progress=False)
-
-
 @pytest.mark.slow  # two short trainings (about 40 s on 2 cores)
 @pytest.mark.parametrize("method", ["recipe", "differentiable"])
 def test_a_compensator_of_the_residual_trains_alone_over_the_baseline_and_runs(tmp_path, method):

@@ -162,6 +162,66 @@ def _take(runs: Runs, axes: Any, idx: np.ndarray) -> Runs:
     return jax.tree.map(pick, axes, runs, is_leaf=lambda a: a is None or isinstance(a, int))
 
 
+#: the linear-algebra primitives that XLA:CPU runs as LAPACK kernels, whose batched form splits its batch
+#: over the intra-op thread pool and waits for it (jaxlib's ``ParallelBatchMap``)
+LINALG_PRIMITIVES = frozenset(
+    {
+        "eigh",
+        "svd",
+        "qr",
+        "geqrf",
+        "geqp3",
+        "householder_product",
+        "lu",
+        "cholesky",
+        "triangular_solve",
+        "eig",
+        "schur",
+        "hessenberg",
+        "tridiagonal",
+        "tridiagonal_solve",
+    }
+)
+_LINALG: dict[Any, bool] = {}
+
+
+def _subjaxprs(value: Any) -> list[Any]:
+    if hasattr(value, "eqns"):
+        return [value]
+    if hasattr(value, "jaxpr") and hasattr(value.jaxpr, "eqns"):
+        return [value.jaxpr]
+    if isinstance(value, (list, tuple)):
+        return [j for v in value for j in _subjaxprs(v)]
+    return []
+
+
+def _uses_linalg(jaxpr: Any) -> bool:
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name in LINALG_PRIMITIVES:
+            return True
+        if any(_uses_linalg(sub) for v in eqn.params.values() for sub in _subjaxprs(v)):
+            return True
+    return False
+
+
+def batched_linalg(fn: RolloutFn, runs: Runs, components: tuple | None) -> bool:
+    """Whether the loop calls a LAPACK kernel (``eigh``, ``svd``, ...; CL-MRAC's SVD stack selection):
+    traced once per loop structure.
+
+    A batch of such a loop must not be split over several CPU devices.  jaxlib's batched LAPACK kernels
+    split their batch over XLA:CPU's intra-op thread pool and block their own worker thread until the
+    parts are done (``jax::ParallelBatchMap``, a ``BlockingCounter``); with the batch split over two devices
+    on two cores, both pool threads block in such a wait at once and the parts they scheduled never get a
+    thread: a deadlock with every thread idle (measured: 200 runs of CL-MRAC's SVD stack never return;
+    the native stacks show both ``tf_XLAEigen`` threads in ``ParallelBatchMap``).  On one device one
+    thread waits and the others do the work."""
+    key = (jax.tree_util.tree_structure(fn), jax.tree_util.tree_structure(components))
+    if key not in _LINALG:
+        closed = eqx.filter_make_jaxpr(lambda r, c: fn(r, c))(runs, components)[0]
+        _LINALG[key] = _uses_linalg(closed.jaxpr)
+    return _LINALG[key]
+
+
 def execute(
     fn: RolloutFn, runs: Runs, components: Sequence[Component] | None = None, *, device: Any = None
 ) -> Trajectory:
@@ -194,6 +254,8 @@ def execute(
     size = int(jnp.shape(runs.scale)[0])
     devices = batch_devices()
     if fn.mode == "vmap":
+        if len(devices) > 1 and batched_linalg(fn, runs, comps):  # one device: see batched_linalg
+            return _call(fn, runs, comps)
         placed, padded = shard_batch(runs, fn.axes, size)
         # components placed on one device (a training's network) go to every device of the batch
         traj = _call(fn, placed, replicate(comps, size))

@@ -17,7 +17,6 @@ import hashlib
 import io
 import math
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -336,19 +335,6 @@ def _run_training(
             )
     out.mkdir(parents=True, exist_ok=True)
     if normalisation is None:
-        if (
-            getattr(ann, "selection", None) == "svd"
-            and len(jax.devices("cpu")) > 1
-            and jax.devices()[0].platform == "cpu"
-        ):
-            # measured on a 2-core machine (docs/training.md): never returned, every thread idle
-            warnings.warn(
-                "the normalisation rollouts over CL-MRAC with the SVD stack selection, batched over "
-                f"{len(jax.devices('cpu'))} CPU devices, have hung (XLA waiting with every thread idle); "
-                "if this run makes no progress, run it again with LSTMAC_CPU_DEVICES=1",
-                RuntimeWarning,
-                stacklevel=2,
-            )
         # without actuator limits in every variant: the error ranges of the ANN loop on f_train
         ann_sim = Simulator(exp.design, [] if ann is None else [ann], dt=dt)
         normalisation = normalisation_constants(
