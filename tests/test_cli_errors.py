@@ -166,3 +166,37 @@ def test_training_folders_refuse_clearly_and_write_nothing(tmp_path, b747_design
     (model / "config.toml").unlink()
     with pytest.raises(L.CheckpointError, match="config.toml is missing"):
         L.load_model(model)
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[train]\nbase_gradient = 0\n", "train.base_gradient: Value error, must be true or false, not a number (0)"),
+        (
+            "[train]\nnormalisation_runs = 1000000000\n",
+            "train.normalisation_runs: Input should be less than or equal to 100000",
+        ),
+    ],
+)
+def test_a_switch_given_a_number_and_a_huge_workload_are_refused_naming_the_key(tmp_path, capsys, text, words):
+    from lstmac.cli import main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_bare_dotted_sweep_key_and_an_empty_evaluation_list_are_named(tmp_path):
+    from lstmac._errors import ConfigError
+    from lstmac.experiments.sweep import load_sweep
+
+    bare = tmp_path / "bare.toml"
+    bare.write_text('controller = "ann+lstm"\n[axes]\ntrain.lr = [0.001]\n')
+    with pytest.raises(ConfigError, match=r'quote a dotted key, "train.lr" = \.\.\.'):
+        load_sweep(bare)
+    empty = tmp_path / "empty.toml"
+    empty.write_text('controller = "cl-mrac"\nevaluate = []\n[axes]\n"controller.cl-mrac.gamma" = [1.0]\n')
+    with pytest.raises(ConfigError, match="evaluate: List should have at least 1 item"):
+        load_sweep(empty)

@@ -3,9 +3,10 @@ into a type it does not have.
 
 pydantic's lax mode turns ``true`` into ``1.0`` and ``"10"`` into ``10.0``: a config line
 ``[sensors] delay = true`` would silently become a delay of 1 s.  :class:`StrictModel`
-refuses a boolean wherever the field's type has no ``bool`` in it, and a string wherever it
-has no ``str`` (or string ``Literal``) in it, at any depth of a list; integers stay valid
-for float fields.  The Python constructors of the components validate their arguments
+refuses a boolean wherever the field's type has no ``bool`` in it, a string wherever it
+has no ``str`` (or string ``Literal``) in it, and a number where it admits only ``bool``
+(``base_gradient = 0`` is not false), at any depth of a list; integers stay valid for float
+fields.  The Python constructors of the components validate their arguments
 through these models too, so the config file and the API refuse the same inputs.
 """
 
@@ -71,6 +72,8 @@ def _offending(value: Any, kinds: frozenset[type]) -> str | None:
         return None if bool in kinds else "a boolean"
     if isinstance(value, str):
         return None if str in kinds else "a string"
+    if isinstance(value, (int, float)) and bool in kinds and not kinds & {int, float}:
+        return "a number"  # a switch is true or false: 0 and 1 are not coerced
     return None
 
 

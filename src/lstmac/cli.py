@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -445,17 +446,40 @@ def _check_out(args: argparse.Namespace) -> None:
         if out.is_dir():
             raise ConfigError(f"--out {out} is a folder; speed writes one JSON file")
         folder = out.parent if str(out.parent) else Path(".")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)  # a file's folder
+        except OSError as exc:
+            raise ConfigError(f"cannot write to {folder}: {exc.strerror or exc}") from None
     else:
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a folder")
         folder = out
+    # the folder is made by the command when it writes: here only the nearest folder that exists is probed,
+    # so that a command refused before any work leaves no folder behind
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ConfigError(f"cannot write to {folder}: {existing} is a file")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".lstmac-write-test-{id(args)}"
+        probe = existing / f".lstmac-write-test-{os.getpid()}-{id(args)}"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
         raise ConfigError(f"cannot write to {folder}: {exc.strerror or exc}") from None
+
+
+def _leave_as_found(args: argparse.Namespace, existed: bool) -> None:
+    """After a failed command: an output folder it made and left empty is taken away again."""
+    out = getattr(args, "out", None)
+    if out is None or existed or args.command in ("speed", "bench"):
+        return
+    path = Path(out)
+    try:
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+    except OSError:
+        pass
 
 
 def _one_line(text: str) -> str:
@@ -475,18 +499,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # a bad flag (one line, status 2) or --help (status 0)
         return int(exc.code or 0) if isinstance(exc.code, int) or exc.code is None else 2
     debug = bool(getattr(args, "debug", False))
+    existed = getattr(args, "out", None) is not None and Path(args.out).exists()
     try:
         _check_out(args)
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if code:
+            _leave_as_found(args, existed)
+        return code
     except LstmacError as exc:
+        _leave_as_found(args, existed)
         if debug:
             traceback.print_exc()
         print(f"lstmac {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        _leave_as_found(args, existed)
         print(f"lstmac {args.command}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug: still one line, the traceback with --debug
+        _leave_as_found(args, existed)
         if debug:
             traceback.print_exc()
         print(

@@ -125,7 +125,9 @@ class TrainConfig(StrictModel):
         "scale (default 0)",
     )
     checkpoint_every: int = Field(20, ge=1, description="checkpoint every N episodes")
-    normalisation_runs: int = Field(1000, ge=1, description="z: normalisation runs (default 1000, paper)")
+    normalisation_runs: int = Field(
+        1000, ge=1, le=100_000, description="z: normalisation runs (default 1000, paper; at most 100 000)"
+    )
     rate_info: bool = Field(False, description="feed the rate-saturation flag u_r as a 4th input (Section IV-C)")
     init_model: str | None = Field(None, description="warm start from a trained model folder (extra inputs start at 0)")
     network: str = Field("lstm", description="the compensator's network (default lstm, paper)")

@@ -133,7 +133,26 @@ class SweepSpec(StrictModel):
     sample_seed: int = Field(0, ge=0, le=MAX_SEED)
     set: dict[str, Any] = Field(default_factory=dict)
     axes: dict[str, list[Any] | AxisRange] = Field(default_factory=dict)
-    evaluate: list[Evaluation] = Field(default_factory=lambda: [Evaluation(kind="paper-test")])
+    evaluate: list[Evaluation] = Field(
+        default_factory=lambda: [Evaluation(kind="paper-test")],
+        min_length=1,
+        description="what each cell is evaluated on (at least one; default the plant's test schedule)",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _quoted(cls, data: Any) -> Any:
+        """A dotted key written bare (``train.lr = [...]``) is a nested table in TOML: say to quote it."""
+        if isinstance(data, dict):
+            for table in ("axes", "set"):
+                for key, value in (data.get(table) or {}).items():
+                    if isinstance(value, dict) and not set(value) <= set(AxisRange.model_fields):
+                        inner = next(iter(value))
+                        raise ValueError(
+                            f'[{table}] {key}.{inner}: quote a dotted key, "{key}.{inner}" = ... (written bare, '
+                            f"TOML reads {key} as a table)"
+                        )
+        return data
 
     @field_validator("seeds")
     @classmethod
