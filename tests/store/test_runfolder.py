@@ -200,3 +200,19 @@ def test_no_command_writes_into_the_folder_of_another(tmp_path, capsys):
         with RunFolder(train, command="tune", identity={}):
             pass
     assert not (train / MANIFEST).exists()
+
+
+def test_a_job_without_progress_says_where_it_stands_and_one_that_progresses_is_quiet(capsys):
+    from lstmac._threads import Watchdog
+
+    with Watchdog("training runs/x", seconds=0.05) as dog:
+        dog.beat("seed 0, episode 3")
+        time.sleep(0.3)
+    err = capsys.readouterr().err
+    assert "lstmac: training runs/x has made no progress for" in err and "it was last at seed 0, episode 3" in err
+    assert dog.reports >= 1
+    with Watchdog("busy", seconds=0.5) as busy:
+        for i in range(10):
+            busy.beat(f"step {i}")
+            time.sleep(0.02)
+    assert busy.reports == 0 and "busy" not in capsys.readouterr().err

@@ -41,6 +41,7 @@ from typing import Any
 
 from lstmac._errors import LstmacError, RunFolderError
 from lstmac._faults import fault_point
+from lstmac._threads import Watchdog
 from lstmac.store.io import read_json, to_jsonable, write_json
 
 try:  # POSIX; elsewhere the folder is not locked (the manifest checks still hold)
@@ -201,6 +202,7 @@ class RunFolder:
         self._entered = False
         self._created = False
         self._started = False  # this run wrote a fresh manifest (it did not continue one)
+        self._watchdog: Watchdog | None = None  # reports a run whose units stop finishing
 
     # ------------------------------------------------------------ opening
     def __enter__(self) -> RunFolder:
@@ -213,10 +215,14 @@ class RunFolder:
             _release(self.path)
             raise
         self._entered = True
+        self._watchdog = Watchdog(f"lstmac {self.command} in {self.path}").__enter__()
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self._entered = False
+        if self._watchdog is not None:
+            self._watchdog.__exit__(None, None, None)
+            self._watchdog = None
         try:
             if (
                 exc_type is not None
@@ -374,6 +380,8 @@ class RunFolder:
         units = [u for u in self._manifest.get("units", []) if u != name]
         self._manifest["units"] = [*units, name]
         self._write()
+        if self._watchdog is not None:
+            self._watchdog.beat(f"unit {name} done ({len(self._manifest['units'])} in all)")
         fault_point("unit-saved")
 
     # ------------------------------------------------------------- files

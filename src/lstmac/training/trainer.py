@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 from lstmac._errors import ConfigError
 from lstmac._faults import fault_point
 from lstmac._jax import Array, batch_devices, jax, jnp, task_device
-from lstmac._threads import run_concurrently
+from lstmac._threads import Watchdog, run_concurrently
 from lstmac.config.training import TrainHyperparams
 from lstmac.controllers.compensator import Compensator, input_widths
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
@@ -578,6 +578,21 @@ class Trainer:
             dynamic_ncols=True,
         )
         first = state.episode
+        self._watchdog = Watchdog("training")
+        with self._watchdog:
+            self._train_blocks(state, s, first, bar, on_checkpoint, stop_after)
+        bar.close()
+        return state
+
+    def _train_blocks(
+        self,
+        state: TrainState,
+        s: TrainHyperparams,
+        first: int,
+        bar: Any,
+        on_checkpoint: Callable[[TrainState], None] | None,
+        stop_after: int | None,
+    ) -> None:
         while state.episode < s.episodes:
             stop = min(s.episodes, (state.episode // s.checkpoint_every + 1) * s.checkpoint_every)
             if stop_after is not None:
@@ -588,8 +603,6 @@ class Trainer:
                 on_checkpoint(state)
             if stop_after is not None and state.episode - first >= stop_after:
                 break
-        bar.close()
-        return state
 
     def seed_episode(self, state: TrainState, i: int, ep: int, device: Any) -> dict:
         """Episode ``ep`` of seed i (and its validation when due) on ``device`` (None: seed i's own
@@ -597,6 +610,9 @@ class Trainer:
         returns its log row."""
         s = self.hyperparams
         t0 = time.perf_counter()
+        dog = getattr(self, "_watchdog", None)
+        if dog is not None:
+            dog.beat(f"seed {self.seeds[i]}, episode {ep + 1}")
         *new, stats = self._episode(state, i, ep, self.device_for(i) if device is None else device)
         fault_point("update")
         state.params[i], state.opt_state[i], state.average[i] = new
