@@ -112,6 +112,32 @@ def test_best_checkpoint_is_chosen_after_the_ramp(b747_design, tiny_trainer):
         TrainHyperparams.defaults(keep_best_from=-1)
 
 
+def test_with_keep_start_a_warm_started_training_never_keeps_worse_weights_than_its_start(b747_design, tiny_trainer):
+    first = tiny_trainer.train(progress=False)
+    bounds = (tiny_trainer.template.e_min, tiny_trainer.template.e_min + tiny_trainer.template.e_range)
+    args = (b747_design, tiny_trainer.base, bounds, tiny_trainer.train_uncertainty)
+    # a rate this large spoils the weights: the start usually stays the best
+    hyper = TrainHyperparams.defaults(**{**TINY, "val_every": 1, "keep_best_from": 0, "lr": 1.0, "keep_start": True})
+    warm = Trainer(*args, hyper, [0, 1], init_from=first.best_params)
+    state = warm.train(progress=False)
+    for i, sd in enumerate(warm.seeds):
+        start = warm.validation_score(first.best_params[i])
+        episodes = [r["val_score"] for r in state.log if r["seed"] == sd]
+        assert np.isfinite(start) and state.best_score[i] == min([start, *episodes])
+        if state.best_episode[i] == 0:
+            assert all(
+                np.array_equal(a, b) for a, b in zip(_leaves(state.best_params[i]), _leaves(first.best_params[i]))
+            )
+        else:
+            assert state.best_score[i] < start
+    assert 0 in state.best_episode  # at lr = 1 the start is kept for at least one seed
+    with pytest.raises(L.ConfigError, match="keep_start"):
+        Trainer(*args, hyper, [0, 1])  # nothing to start from
+    with pytest.raises(L.ConfigError, match="keep_start"):
+        no_best = TrainHyperparams.defaults(**{**TINY, "keep_best": False, "keep_start": True})
+        Trainer(*args, no_best, [0, 1], init_from=first.best_params)
+
+
 def test_a_seed_trains_the_same_alone_or_beside_others(b747_design, tiny_trainer):
     """3 seeds share the devices (each device takes the seed furthest behind, validations on one
     device); seed 1 trained alone (its validations spread over the devices) gives the same numbers."""

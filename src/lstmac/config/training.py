@@ -99,6 +99,12 @@ class TrainConfig(StrictModel):
         ge=0,
         description="first episode that may be kept as the best (default: ramp_episodes, the end of the ramp)",
     )
+    keep_start: bool = Field(
+        False,
+        description="with keep_best and a warm start: the start's own weights are a candidate too, scored on "
+        "this training's validation before the first episode (the training never keeps worse weights than "
+        "it started from; default off)",
+    )
     output_penalty: float = Field(0.0, ge=0, description="weight of mean(u_lstm^2) in the loss (default 0)")
     relative_loss: bool | None = Field(
         None, description="divide each episode's MSE by its target power (default: on for recipe)"
@@ -205,6 +211,7 @@ class TrainHyperparams:
     zero_offset: bool
     keep_best: bool
     keep_best_from: int | None
+    keep_start: bool
     output_penalty: float
     relative_loss: bool
     ema: float
@@ -271,6 +278,7 @@ class TrainHyperparams:
             zero_offset=recipe if train.zero_offset is None else train.zero_offset,
             keep_best=recipe if train.keep_best is None else train.keep_best,
             keep_best_from=train.keep_best_from,
+            keep_start=train.keep_start,
             output_penalty=train.output_penalty,
             relative_loss=recipe if train.relative_loss is None else train.relative_loss,
             ema=(0.9 if recipe else 0.0) if train.ema is None else train.ema,

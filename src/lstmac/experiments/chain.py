@@ -21,6 +21,11 @@ The methods of a stage:
   without the k_lstm ramp (twice the budget);
 * ``differentiable-ftrain``: as differentiable, on f_train alone.
 
+A differentiable stage keeps its best-validation weights from its first check on, and the weights it
+starts from are a candidate too (``keep_start``): a stage never hands on a model worse, on its own
+validation, than the one it was given (measured before this rule: a warm chain's differentiable stage kept
+a model of median peak e_q 0.046 deg/s where its supervised stage had 0.022, ideal, paper-test x 0.1).
+
 The base law runs with its tuned values of the setting (``tuned.toml``; the ideal stage with the
 limits' values); the ANN with the preset's gains.  Each stage's folder resumes its own training from its
 checkpoint (:func:`lstmac.training.runs.run_training`), so an interrupted chain repeats no episode.
@@ -254,7 +259,8 @@ def train_chain(
                 prev = supervised_nets[setting]
             for j, (how, n_ep, gen) in enumerate(stages):
                 extra: dict[str, Any] = {"ramp_episodes": min(15, n_ep)} if how == "recipe" else {}
-                if how == "differentiable":
+                if how == "differentiable":  # keeps the model it starts from unless it validates better
+                    extra.update(keep_best=True, keep_best_from=0, keep_start=True)
                     extra.update(chain.differentiable or {})
                 if method == "fine":
                     extra["ramp_episodes"] = 0

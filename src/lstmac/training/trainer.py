@@ -129,6 +129,11 @@ class Trainer:
         if init_from is not None and len(init_from) != len(self.seeds):
             raise ConfigError(f"init_from has {len(init_from)} networks for {len(self.seeds)} seeds")
         self.init_from = None if init_from is None else list(init_from)
+        if s.keep_start and (init_from is None or not s.keep_best):
+            raise ConfigError(
+                "[train] keep_start scores the warm start's weights: it needs keep_best = true and a warm "
+                "start (an init model)"
+            )
         self.train_uncertainty = train_uncertainty
         self.n_steps = steps_for(s.duration, dt)
         if self.n_steps % s.period:
@@ -472,13 +477,16 @@ class Trainer:
         params = [jax.device_put(self.init_params(sd, i), self.device_for(i)) for i, sd in enumerate(self.seeds)]
         opt = [jax.device_put(self.optimizer.init(p), self.device_for(i)) for i, p in enumerate(params)]
         S = len(self.seeds)
+        best_score = np.full(S, np.inf)
+        if self.hyperparams.keep_start:  # the start is the first candidate (episode 0)
+            best_score = np.asarray([self.validation_score(p, device=self.device_for(i)) for i, p in enumerate(params)])
         return TrainState(
             episode=0,
             params=params,
             opt_state=opt,
             best_params=list(params),
-            best_score=np.full(S, np.inf),
-            best_episode=np.full(S, -1),
+            best_score=best_score,
+            best_episode=np.where(np.isfinite(best_score), 0, -1),
             log=[],
             average=list(params),
         )
