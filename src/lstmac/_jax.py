@@ -57,6 +57,41 @@ def enable_compilation_cache(path: str | os.PathLike) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
+#: JAX's compile events and the name :func:`compile_clock` gives each
+_CLOCK_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+    "/jax/core/compile/backend_compile_duration": "compile",
+    "/jax/compilation_cache/compile_time_saved_sec": "saved",
+}
+_clock: dict[str, float] = {}
+
+
+def _on_duration(event: str, duration: float, **_kw: Any) -> None:
+    name = _CLOCK_EVENTS.get(event)
+    if name is not None:
+        _clock[name] = _clock.get(name, 0.0) + duration
+
+
+def _on_event(event: str, **_kw: Any) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _clock["cache_hits"] = _clock.get("cache_hits", 0.0) + 1
+
+
+def compile_clock() -> dict[str, float]:
+    """This process's compile time so far, in seconds: ``trace`` (Python to jaxpr; a trace nested in
+    another is counted in both), ``lower`` (jaxpr to MLIR), ``compile`` (XLA, or reading the persistent
+    cache), ``saved`` (the compile time that the persistent cache's hits saved) and ``cache_hits``.
+    The first call starts the clock; take the difference of two calls to time a piece of work."""
+    if not _clock:
+        from jax import monitoring
+
+        _clock.update({name: 0.0 for name in (*_CLOCK_EVENTS.values(), "cache_hits")})
+        monitoring.register_event_duration_secs_listener(_on_duration)
+        monitoring.register_event_listener(_on_event)
+    return dict(_clock)
+
+
 def batch_devices() -> list:
     """The devices a batch is split across: all CPU devices when computing on the CPU, else one.
     Their number is also the number of threads that run tasks concurrently (:func:`lstmac._threads.run_concurrently`)."""

@@ -101,6 +101,31 @@ network = "gru"
     assert layer == {"controller": {"lstm": {"inputs": ["residual"], "position": "modelled"}}}
 
 
+def test_a_unit_reports_its_wall_and_compile_seconds_and_the_report_shows_them() -> None:
+    import jax
+    import jax.numpy as jnp
+
+    from lstmac.experiments.compare import add_clock, run_unit, stage_timings
+    from lstmac.experiments.compare_report import timing_lines
+
+    def unit(n: int) -> float:
+        return float(jax.jit(lambda x: jnp.sin(x) * n)(jnp.arange(3.0)).sum())
+
+    ran = run_unit(unit, None, (7,))
+    assert ran["data"] == pytest.approx(7 * float(jnp.sin(jnp.arange(3.0)).sum()))
+    clock = ran["clock"]
+    assert clock["seconds"] > 0 and clock["compile"] > 0 and clock["trace"] > 0
+    assert clock["seconds"] >= clock["compile"]
+    stage: dict[str, float] = {}
+    add_clock(stage, clock)
+    add_clock(stage, clock)
+    assert stage["units"] == 2 and stage["compile"] == pytest.approx(2 * clock["compile"])
+    timings = stage_timings({"train": 12.0, "rows": {**stage, "wall": 30.0}})  # a folder of an earlier version
+    assert timings["train"] == {"wall": 12.0}
+    lines = "\n".join(timing_lines(timings))
+    assert "| train | | 12 |" in lines and "| rows | 2 | 30 |" in lines and "| total | 2 | 42 |" in lines
+
+
 def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "LSTMAC_FAULT"}
     if fault:
@@ -144,6 +169,7 @@ def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrup
     assert a and a == b
     report = (tmp_path / "cut" / "report.md").read_text()
     assert "SHA-256" in report and "mpc-measured" in report
+    assert "| rows |" in report and (tmp_path / "cut" / "jax-cache").is_dir()  # the resumed run read the cache
 
 
 @pytest.mark.slow

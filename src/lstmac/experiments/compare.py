@@ -22,6 +22,7 @@ tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bound
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -209,6 +210,28 @@ def unit_sweep(setting: str) -> dict[str, Any]:
     return gain_sweep(setting=setting).to_dict()
 
 
+def run_unit(fn: Callable[..., Any], cache: str | None, args: tuple[Any, ...]) -> dict[str, Any]:
+    """Run one unit (here or on a worker) with the campaign's compilation cache; ``{"data": the unit's
+    data, "clock": its wall and compile seconds}`` (:func:`lstmac._jax.compile_clock`)."""
+    from lstmac._jax import compile_clock, enable_compilation_cache
+
+    if cache:
+        enable_compilation_cache(cache)
+    before, t0 = compile_clock(), time.perf_counter()
+    data = fn(*args)
+    after = compile_clock()
+    clock = {k: after[k] - before.get(k, 0.0) for k in after}
+    clock["seconds"] = time.perf_counter() - t0
+    return {"data": data, "clock": clock}
+
+
+def add_clock(total: dict[str, float], clock: Mapping[str, float]) -> None:
+    """Add a unit's clock (:func:`run_unit`) to a stage's, counting the unit."""
+    for k, v in clock.items():
+        total[k] = total.get(k, 0.0) + float(v)
+    total["units"] = total.get("units", 0.0) + 1
+
+
 # ------------------------------------------------------------------ the run
 class CampaignRun:
     """A campaign's units in a run folder, run stage by stage (here, or on a cluster)."""
@@ -222,7 +245,9 @@ class CampaignRun:
         self.out = out
         self.cluster = cluster
         self.log = log or (lambda _msg: None)
-        self.seconds: dict[str, float] = {}
+        #: per stage, the units run now: their count, wall seconds and compile seconds (:func:`run_unit`)
+        self.clocks: dict[str, dict[str, float]] = {}
+        self.cache = None if os.environ.get("LSTMAC_NO_COMPILATION_CACHE") else str(out / "jax-cache")
 
     def _stage(
         self,
@@ -243,11 +268,13 @@ class CampaignRun:
         if len(todo) < len(units):
             self.log(f"{name}: {len(units) - len(todo)} of {len(units)} unit(s) taken back")
         t0 = time.perf_counter()
+        clock = self.clocks.setdefault(name, {})
 
-        def saved(u: str, data: Any, i: int) -> None:
-            self.folder.save_unit(u, data)
-            found[u] = data
-            self.log(f"{name}: {u} done ({i}/{len(todo)})")
+        def saved(u: str, ran: dict[str, Any], i: int) -> None:
+            self.folder.save_unit(u, ran["data"])
+            found[u] = ran["data"]
+            add_clock(clock, ran["clock"])
+            self.log(f"{name}: {u} done ({i}/{len(todo)}, {ran['clock']['seconds']:.0f} s)")
 
         if self.cluster is not None and len(todo) > 1:
             count = [0]
@@ -259,12 +286,17 @@ class CampaignRun:
             by_key = {_key(u): u for u, _, _ in todo}
             for fn in dict.fromkeys(fn for _, fn, _ in todo):
                 mine = [(u, a) for u, f, a in todo if f is fn]
-                self.cluster.map(fn, [a for _, a in mine], keys=[_key(u) for u, _ in mine], progress=finished)
+                self.cluster.map(
+                    run_unit,
+                    [(fn, self.cache, a) for _, a in mine],
+                    keys=[_key(u) for u, _ in mine],
+                    progress=finished,
+                )
         else:
             for i, (u, fn, args) in enumerate(todo, 1):
-                saved(u, fn(*args), i)
+                saved(u, run_unit(fn, self.cache, args), i)
         if todo:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+            clock["wall"] = clock.get("wall", 0.0) + time.perf_counter() - t0
         return found
 
     def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:
@@ -419,6 +451,12 @@ class CampaignRun:
         return sub
 
 
+def stage_timings(saved: Any) -> dict[str, dict[str, float]]:
+    """A folder's ``timings`` unit, ``{stage: {"wall", "units", "seconds", "trace", "lower", "compile",
+    "saved", "cache_hits"}}`` (a folder of an earlier version kept only each stage's wall seconds)."""
+    return {k: (dict(v) if isinstance(v, Mapping) else {"wall": float(v)}) for k, v in (saved or {}).items()}
+
+
 def compare(
     campaign_path: str | Path,
     out: str | Path,
@@ -445,6 +483,10 @@ def compare(
 
     campaign, digest = load_campaign(campaign_path)
     out = Path(out)
+    if not os.environ.get("LSTMAC_NO_COMPILATION_CACHE"):
+        from lstmac._jax import enable_compilation_cache
+
+        enable_compilation_cache(out / "jax-cache")  # before this process's first compilation
     t0 = time.perf_counter()
     with RunFolder(
         out, command="compare", identity=identity(campaign), resume=resume, overwrite=overwrite, outputs=COMPARE_OUTPUTS
@@ -458,9 +500,10 @@ def compare(
         for u, d in done.items():
             if u.startswith("effort/"):
                 effort.setdefault(u.split("/")[1], []).append(d)
-        timings = dict(folder.unit("timings") or {})
-        for k, v in run.seconds.items():
-            timings[k] = timings.get(k, 0.0) + v
+        timings = stage_timings(folder.unit("timings"))
+        for k, clock in run.clocks.items():
+            for field, v in clock.items():
+                timings.setdefault(k, {})[field] = timings.get(k, {}).get(field, 0.0) + v
         folder.save_unit("timings", timings)
         report = render(
             campaign,

@@ -247,7 +247,7 @@ def render(
     digest: str,
     sweeps: Mapping[str, Any] | None = None,
     effort: Mapping[str, list[dict[str, Any]]] | None = None,
-    timings: Mapping[str, float] | None = None,
+    timings: Mapping[str, Mapping[str, float]] | None = None,
 ) -> Path:
     """``out/report.md`` (and each case's files and figures) from the saved tables."""
     from lstmac.experiments.gain_sweep import GainSweep
@@ -348,8 +348,37 @@ def render(
                 )
         lines.append("")
     if timings:
-        lines += ["## Wall time", "", "| stage | seconds |", "| --- | --- |"]
-        lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()] + [""]
+        lines += timing_lines(timings)
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def timing_lines(timings: Mapping[str, Mapping[str, float]]) -> list[str]:
+    """The report's "Wall time" section: per stage, the units run, the stage's wall seconds, the units'
+    own seconds and how much of them went to compiling (``compare``'s ``timings``, summed over the runs
+    that made the folder)."""
+    lines = [
+        "## Wall time",
+        "",
+        "Summed over the invocations that made this folder (a resumed run adds its own); compile seconds are "
+        "those of the units run in this process (JAX's compile events: tracing, lowering to MLIR, XLA's "
+        "compilation or the read from the compilation cache `DIR/jax-cache/`).",
+        "",
+        "| stage | units | wall s | tracing s | lowering s | XLA compile s | cache hits | compile s saved by the cache |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    total: dict[str, float] = {}
+    for stage, t in timings.items():
+        for k, v in t.items():
+            total[k] = total.get(k, 0.0) + v
+    for stage, t in [*timings.items(), ("total", total)]:
+        if "units" not in t:
+            lines.append(f"| {stage} | | {t.get('wall', 0.0):.0f} | | | | | |")
+            continue
+        lines.append(
+            f"| {stage} | {t['units']:.0f} | {t.get('wall', 0.0):.0f} | {t.get('trace', 0.0):.0f} | "
+            f"{t.get('lower', 0.0):.0f} | {t.get('compile', 0.0):.0f} | {t.get('cache_hits', 0.0):.0f} | "
+            f"{t.get('saved', 0.0):.0f} |"
+        )
+    return [*lines, ""]
