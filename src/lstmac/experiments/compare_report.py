@@ -369,7 +369,7 @@ def timing_lines(timings: Mapping[str, Mapping[str, float]]) -> list[str]:
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     total: dict[str, float] = {}
-    for stage, t in timings.items():
+    for t in timings.values():
         for k, v in t.items():
             total[k] = total.get(k, 0.0) + v
     for stage, t in [*timings.items(), ("total", total)]:
