@@ -171,7 +171,7 @@ def test_training_folders_refuse_clearly_and_write_nothing(tmp_path, b747_design
 @pytest.mark.parametrize(
     "text, words",
     [
-        ("[train]\nbase_gradient = 0\n", "train.base_gradient: Value error, must be true or false, not a number (0)"),
+        ("[train]\nbase_gradient = 0\n", "train.base_gradient: must be true or false, not a number (0)"),
         (
             "[train]\nnormalisation_runs = 1000000000\n",
             "train.normalisation_runs: Input should be less than or equal to 100000",

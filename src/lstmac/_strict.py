@@ -24,15 +24,30 @@ from pydantic import (
     field_validator,
 )
 
-__all__ = ["StrictModel", "scalar_kinds", "format_errors"]
+__all__ = ["StrictModel", "scalar_kinds", "format_errors", "error_message"]
+
+
+def _given(e: Any) -> str:
+    """``, got VALUE`` for an error about a scalar value (the value the message is about)."""
+    value = e.get("input")
+    if e["type"] in ("extra_forbidden", "missing") or not isinstance(value, (str, int, float, bool)):
+        return ""
+    if repr(value) in e["msg"]:  # the message names it already
+        return ""
+    return f", got {value!r}"
+
+
+def error_message(e: Any) -> str:
+    """One pydantic error's message, without its place: pydantic's words (less its "Value error, ")
+    and the value given."""
+    if e["type"] == "extra_forbidden":
+        return "unknown key"
+    return str(e["msg"]).removeprefix("Value error, ") + _given(e)
 
 
 def format_errors(exc: ValidationError) -> str:
-    """A pydantic error as one line: ``field: message; other.field: message``."""
-    return "; ".join(
-        f"{'.'.join(map(str, e['loc'])) or '(table)'}: {'unknown key' if e['type'] == 'extra_forbidden' else e['msg']}"
-        for e in exc.errors()
-    )
+    """A pydantic error as one line: ``field: message, got VALUE; other.field: message``."""
+    return "; ".join(f"{'.'.join(map(str, e['loc'])) or '(table)'}: {error_message(e)}" for e in exc.errors())
 
 
 def scalar_kinds(annotation: Any) -> frozenset[type]:

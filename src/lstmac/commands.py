@@ -488,6 +488,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from lstmac.experiments.cluster import Cluster
     from lstmac.experiments.sweep import load_sweep, plan_cell, run_sweep, sweep_cells
 
+    if args.no_cluster and (args.workers is not None or args.scheduler is not None):
+        flag = "--workers" if args.workers is not None else "--scheduler"
+        raise ConfigError(f"{flag} names a cluster, and --no-cluster runs the cells here: give one of them")
     spec = load_sweep(args.sweep)
     cells = sweep_cells(spec)
     for cell in cells:  # every cell checked (its axes reach it, its values valid) before the cluster starts

@@ -148,12 +148,12 @@ def test_simulate_with_the_wing_rock_plant_runs_the_wing_rock_experiment(tmp_pat
 @pytest.mark.parametrize(
     "data, fragment",
     [
-        ({"sensors": {"delay": True}}, "sensors.delay: Value error, must be a number, not a boolean"),
-        ({"actuator": {"lag": True}}, "actuator.lag: Value error, must be a number, not a boolean"),
+        ({"sensors": {"delay": True}}, "sensors.delay: must be a number, not a boolean"),
+        ({"actuator": {"lag": True}}, "actuator.lag: must be a number, not a boolean"),
         ({"sensors": {"noise_std": [True, 0.1]}}, "must be a number, not a boolean"),
-        ({"controller": {"kind": "l1", "l1": {"omega": "20"}}}, "omega: Value error, must be a number, not a string"),
-        ({"controller": {"ann": {"n_hidden": True}}}, "n_hidden: Value error, must be an integer, not a boolean"),
-        ({"train": {"episodes": "10"}}, "train.episodes: Value error, must be an integer, not a string"),
+        ({"controller": {"kind": "l1", "l1": {"omega": "20"}}}, "omega: must be a number, not a string"),
+        ({"controller": {"ann": {"n_hidden": True}}}, "n_hidden: must be an integer, not a boolean"),
+        ({"train": {"episodes": "10"}}, "train.episodes: must be an integer, not a string"),
         ({"simulation": {"dt": "0.01"}}, "simulation.dt"),
     ],
 )
@@ -225,7 +225,7 @@ def test_sizes_and_loop_counts_are_estimated_and_refused(b747_design, monkeypatc
     ):
         with pytest.raises(L.ConfigError, match=fragment):
             ConcurrentLearningMRAC(b747_design, **values)
-    with pytest.raises(L.ConfigError, match="V_M: Value error, must be at most 1e\\+100"):
+    with pytest.raises(L.ConfigError, match="V_M: must be at most 1e\\+100"):
         L.load_config(None, {"controller": {"ann": {"V_M": 1e200}}})
     with pytest.raises(L.ConfigError, match="number of schedules"):
         ScheduleGenerator(b747_design, L.Step(0.1, 1.0)).schedules(10**12)
@@ -250,7 +250,7 @@ def test_the_python_api_raises_named_lstmac_errors(b747_design):
         (lambda: run_benchmark(controllers=["baseline"], seed=-1, n=1, duration=1.0), "seed must be between"),
         (lambda: run_metrics({"u": np.zeros((1, 3, 1))}, np.array([-1]), design=d, dt=0.01), "missing: x, x_m"),
         (lambda: L.Simulator(d, None), "components must be a list"),
-        (lambda: L.AdaptiveNN(d, kappa="1"), "kappa: Value error, must be a number"),
+        (lambda: L.AdaptiveNN(d, kappa="1"), "kappa: must be a number"),
         (lambda: L.load_config(None, {"controller": {"ann": {"W_M": 1e200}}}), "W_M"),
     ]
     for fn, fragment in cases:

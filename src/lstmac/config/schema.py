@@ -32,7 +32,7 @@ from pydantic import (
 )
 
 from lstmac._errors import ConfigError
-from lstmac._strict import StrictModel
+from lstmac._strict import StrictModel, error_message
 from lstmac.config.training import TrainConfig
 from lstmac.controllers import ANNConfig
 from lstmac.controllers.registry import config_for, parse_kind
@@ -326,10 +326,7 @@ def _format_validation(exc: ValidationError, source: str) -> str:
     lines = [f"invalid configuration in {source}:"]
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        msg = err["msg"]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(f"  {loc}: {msg}")
+        lines.append(f"  {loc}: {error_message(err)}")
     return "\n".join(lines)
 
 

@@ -8,9 +8,9 @@ the optimiser or the worker threads.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from lstmac._errors import ConfigError
 from lstmac._strict import StrictModel
@@ -73,7 +73,9 @@ class TrainConfig(StrictModel):
         30, ge=0, description="k_lstm ramps linearly from 0 to 1 over these episodes (default 30)"
     )
     grad_steps: int = Field(1, ge=1, description="gradient steps per episode on its sequence (default 1)")
-    scales: list[float] = Field([0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)")
+    scales: list[Annotated[float, Field(gt=0)]] = Field(
+        [0.2, 2.0], min_length=1, description="alternating f_train scales (paper: 0.2, 2)"
+    )
     uncertainty: str = Field("paper-train", description="training schedule preset (default paper-train)")
     duration: float = Field(60.0, gt=0, description="seconds per episode (default 60, the length of f_train)")
     hidden_size: int = Field(128, ge=1, le=4096, description="LSTM hidden units (default 128, paper; at most 4096)")
@@ -117,7 +119,9 @@ class TrainConfig(StrictModel):
     )
     offset_samples: int = Field(1000, ge=2, description="samples of the zero-error response, then held")
     val_every: int = Field(5, ge=1, description="validate every N episodes (default 5)")
-    val_scales: list[float] = Field([0.5, 1.0], description="f_train scales in the validation set (never f_test)")
+    val_scales: list[Annotated[float, Field(gt=0)]] = Field(
+        [0.5, 1.0], description="f_train scales in the validation set (never f_test)"
+    )
     val_random: int = Field(4, ge=0, description="random schedules in the validation set")
     val_random_gain: float = Field(2.0, gt=0, description="random schedules use gains in [-g, g] (default 2)")
     val_generator: int = Field(
@@ -181,6 +185,20 @@ class TrainConfig(StrictModel):
         if v not in bases:
             raise ValueError(f"unknown base law {v!r}; a compensator runs over one of: {', '.join(sorted(bases))}")
         return v
+
+    @model_validator(mode="after")
+    def _differentiable_fields_need_the_method(self) -> TrainConfig:
+        """A field that only the differentiable method reads, set away from its default for another
+        method, would change nothing: refused (a resolved config, with every default written out, passes)."""
+        if self.method != "differentiable":
+            fields = type(self).model_fields
+            moved = [n for n in DIFFERENTIABLE_FIELDS if getattr(self, n) != fields[n].default]
+            if moved:
+                raise ValueError(
+                    f"{', '.join(moved)}: read by method = 'differentiable' alone (this training's method is "
+                    f"{self.method!r}): drop it or set method = 'differentiable'"
+                )
+        return self
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ import hashlib
 import json
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
@@ -90,11 +90,34 @@ class ChainSpec(StrictModel):
     base: str = Field("ann", description=f"the base law: {', '.join(BASES)}")
     network: Literal["lstm", "gru"] = "lstm"
     method: str = Field("supervised", description=f"the training method: {', '.join(ALL_METHODS)}")
-    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=16)
+    seeds: list[Annotated[int, Field(ge=0, le=2**63 - 1)]] = Field(
+        default_factory=lambda: [0, 1, 2], min_length=1, max_length=16
+    )
     episodes: int | None = Field(None, ge=1, le=100_000, description="episodes per stage (None: the recipe)")
     generator: int = Field(8, ge=0, le=1000)
     train: dict[str, Any] = Field(default_factory=dict, description="more [train] values of every stage")
     differentiable: dict[str, Any] = Field(default_factory=dict, description="more [train] values there")
+
+    @model_validator(mode="after")
+    def _train_values(self) -> ChainSpec:
+        """``train`` and ``differentiable`` hold [train] keys and values, checked here (before any
+        stage trains) as a stage reads them: ``train`` in every stage, both in a differentiable one."""
+        from lstmac.config.training import TrainConfig
+
+        checks = []
+        if self.method in ("supervised", "warm", "fine"):  # the methods with a supervised stage
+            checks.append(("train", dict(self.train)))
+        if self.method != "supervised":
+            checks.append(("differentiable", {**self.train, **self.differentiable, "method": "differentiable"}))
+        elif self.differentiable:
+            raise ValueError("[chain.differentiable] values for a supervised chain, which has no differentiable stage")
+        for where, values in checks:
+            try:
+                TrainConfig.model_validate(values)
+            except ValidationError as exc:
+                raise ValueError(f"[chain.{where}]: {format_errors(exc)}") from None
+        return self
+
     inputs: list[str] = Field(
         default_factory=list,
         description="the compensator's inputs (error, residual, state, input; default the paper's error; "

@@ -159,6 +159,11 @@ class SweepSpec(StrictModel):
     def _seeds(cls, v: list[int]) -> list[int]:
         if not v or len(set(v)) != len(v) or any(s < 0 or s > MAX_SEED for s in v):
             raise ValueError(f"seeds must be distinct integers from 0 to {MAX_SEED}, at least one; got {v}")
+        if len(v) > MAX_SWEEP_SEEDS:
+            raise ValueError(
+                f"{len(v)} seeds, more than the {MAX_SWEEP_SEEDS} a sweep may train each cell over "
+                "(a learned row's spread needs a few: 3 is the comparisons' budget)"
+            )
         return v
 
     @model_validator(mode="after")
@@ -243,6 +248,8 @@ def _points(spec: SweepSpec) -> list[dict[str, Any]]:
 
 #: the most cells a sweep may have (refused by its size before a cell is built)
 MAX_CELLS = 10_000
+#: the most seeds a sweep trains each cell over
+MAX_SWEEP_SEEDS = 64
 
 
 def cell_count(spec: SweepSpec) -> int:
