@@ -474,12 +474,9 @@ def _leave_as_found(args: argparse.Namespace, existed: bool) -> None:
     out = getattr(args, "out", None)
     if out is None or existed or args.command in ("speed", "bench"):
         return
-    path = Path(out)
-    try:
-        if path.is_dir() and not any(path.iterdir()):
-            path.rmdir()
-    except OSError:
-        pass
+    from lstmac.store.io import remove_if_empty
+
+    remove_if_empty(out)
 
 
 def _one_line(text: str) -> str:

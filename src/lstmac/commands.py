@@ -167,7 +167,8 @@ def _simulate_config(args: argparse.Namespace, over: dict[str, Any]) -> tuple[An
     where = tuned_file or DEFAULT_TUNED
     if not tables:
         return cfg, None, f"{kind} at its defaults ({where} has no {plant} {cfg.setting} values for it)"
-    base = plant_experiment(chosen_plant([read_config_file(args.config) if args.config else {}, over]), "simulate")
+    given_file = read_config_file(args.config) if args.config else {}
+    base = plant_experiment(chosen_plant([given_file, over]), "simulate")
     ctrl = dict(base.get("controller", {}))
     for comp, values in tables.items():
         ctrl[comp] = {**dict(ctrl.get(comp, {})), **dict(values)}
@@ -177,7 +178,7 @@ def _simulate_config(args: argparse.Namespace, over: dict[str, Any]) -> tuple[An
         f"{comp} " + ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
         for comp, values in tables.items()
     )
-    given = [c for c in tables if c in (read_config_file(args.config) if args.config else {}).get("controller", {})]
+    given = [c for c in tables if c in given_file.get("controller", {})]
     note = f" (the config file's [controller.{'], ['.join(given)}] on top)" if given else ""
     return cfg, base, f"{kind} at its tuned values of {plant} {cfg.setting} from {where}: {shown}{note}"
 

@@ -31,6 +31,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from lstmac._errors import ConfigError
+from lstmac._threads import stall_seconds
 
 __all__ = ["Cluster", "worker_setup", "cluster_available", "check_address"]
 
@@ -125,7 +126,7 @@ class Cluster:
         self.workers = None if workers is None else int(workers)
         self.timeout = float(timeout)
         #: seconds without a finished task after which :meth:`map` reports the tasks it waits on
-        self.stall = float(os.environ.get("LSTMAC_STALL_SECONDS") or 1800.0)
+        self.stall = stall_seconds()
         self.client: Any = None
         self._local: Any = None
 

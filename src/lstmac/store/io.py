@@ -20,6 +20,7 @@ import tomli_w
 from lstmac._version import __version__
 
 __all__ = [
+    "remove_if_empty",
     "atomic_write",
     "atomic_write_text",
     "write_json",
@@ -56,6 +57,18 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[Any], None], mode: s
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda fh: fh.write(text))
+
+
+def remove_if_empty(path: str | os.PathLike) -> bool:
+    """Take away a folder that holds nothing (one a failed start made); whether it did."""
+    p = Path(path)
+    try:
+        if p.is_dir() and not any(p.iterdir()):
+            p.rmdir()
+            return True
+    except OSError:
+        pass
+    return False
 
 
 def to_jsonable(obj: Any) -> Any:

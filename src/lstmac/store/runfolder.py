@@ -42,7 +42,7 @@ from typing import Any
 from lstmac._errors import LstmacError, RunFolderError
 from lstmac._faults import fault_point
 from lstmac._threads import Watchdog
-from lstmac.store.io import read_json, to_jsonable, write_json
+from lstmac.store.io import read_json, remove_if_empty, to_jsonable, write_json
 
 try:  # POSIX; elsewhere the folder is not locked (the manifest checks still hold)
     import fcntl
@@ -233,8 +233,8 @@ class RunFolder:
                 # a start that failed before any unit: the folder is left as this run found it, so that the
                 # same command, once the fault is fixed, is not refused as "an unfinished run"
                 (self.path / MANIFEST).unlink(missing_ok=True)
-                if self._created and self.path.is_dir() and not any(self.path.iterdir()):
-                    self.path.rmdir()
+                if self._created:
+                    remove_if_empty(self.path)
         finally:
             _release(self.path)
 
