@@ -120,10 +120,17 @@ def test_a_unit_reports_its_wall_and_compile_seconds_and_the_report_shows_them()
     add_clock(stage, clock)
     add_clock(stage, clock)
     assert stage["units"] == 2 and stage["compile"] == pytest.approx(2 * clock["compile"])
-    timings = stage_timings({"train": 12.0, "rows": {**stage, "wall": 30.0}})  # a folder of an earlier version
+    timings = stage_timings(
+        {"train": 12.0, "row": stage, "stage rows": {"wall": 30.0}}
+    )  # "train": an earlier version's
     assert timings["train"] == {"wall": 12.0}
     lines = "\n".join(timing_lines(timings))
-    assert "| train | | 12 |" in lines and "| rows | 2 | 30 |" in lines and "| total | 2 | 42 |" in lines
+    assert f"| row | 2 | {2 * clock['seconds']:.0f} |" in lines and "| all units | 2 |" in lines
+    assert (
+        "| train (wall) | | 12 |" in lines
+        and "| stage rows (wall) | | 30 |" in lines
+        and "| total wall | | 42 |" in lines
+    )
 
 
 def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:
@@ -169,7 +176,7 @@ def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrup
     assert a and a == b
     report = (tmp_path / "cut" / "report.md").read_text()
     assert "SHA-256" in report and "mpc-measured" in report
-    assert "| rows |" in report and (tmp_path / "cut" / "jax-cache").is_dir()  # the resumed run read the cache
+    assert "| row |" in report and (tmp_path / "cut" / "jax-cache").is_dir()  # the resumed run read the cache
 
 
 @pytest.mark.slow

@@ -245,7 +245,8 @@ class CampaignRun:
         self.out = out
         self.cluster = cluster
         self.log = log or (lambda _msg: None)
-        #: per stage, the units run now: their count, wall seconds and compile seconds (:func:`run_unit`)
+        #: per unit type (row, pick, bound, sweep, effort, train), the units run now: their count, seconds and
+        #: compile seconds (:func:`run_unit`); per stage (``stage rows``, ...) its wall seconds
         self.clocks: dict[str, dict[str, float]] = {}
         self.cache = None if os.environ.get("LSTMAC_NO_COMPILATION_CACHE") else str(out / "jax-cache")
 
@@ -268,13 +269,16 @@ class CampaignRun:
         if len(todo) < len(units):
             self.log(f"{name}: {len(units) - len(todo)} of {len(units)} unit(s) taken back")
         t0 = time.perf_counter()
-        clock = self.clocks.setdefault(name, {})
 
         def saved(u: str, ran: dict[str, Any], i: int) -> None:
             self.folder.save_unit(u, ran["data"])
             found[u] = ran["data"]
-            add_clock(clock, ran["clock"])
-            self.log(f"{name}: {u} done ({i}/{len(todo)}, {ran['clock']['seconds']:.0f} s)")
+            clock = ran["clock"]
+            add_clock(self.clocks.setdefault(u.split("/")[0], {}), clock)  # per unit type: row, pick, bound, ...
+            self.log(
+                f"{name}: {u} done ({i}/{len(todo)}, {clock['seconds']:.0f} s, "
+                f"{clock.get('trace', 0.0) + clock.get('lower', 0.0) + clock.get('compile', 0.0):.0f} s compiling)"
+            )
 
         if self.cluster is not None and len(todo) > 1:
             count = [0]
@@ -296,7 +300,8 @@ class CampaignRun:
             for i, (u, fn, args) in enumerate(todo, 1):
                 saved(u, run_unit(fn, self.cache, args), i)
         if todo:
-            clock["wall"] = clock.get("wall", 0.0) + time.perf_counter() - t0
+            stage = self.clocks.setdefault(f"stage {name}", {})
+            stage["wall"] = stage.get("wall", 0.0) + time.perf_counter() - t0
         return found
 
     def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:

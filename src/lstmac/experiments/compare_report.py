@@ -355,30 +355,39 @@ def render(
 
 
 def timing_lines(timings: Mapping[str, Mapping[str, float]]) -> list[str]:
-    """The report's "Wall time" section: per stage, the units run, the stage's wall seconds, the units'
-    own seconds and how much of them went to compiling (``compare``'s ``timings``, summed over the runs
-    that made the folder)."""
+    """The report's "Wall time" section (``compare``'s ``timings``, summed over the runs that made the
+    folder): per unit type (row, pick, bound, ...) the units run, their seconds and how much of them went
+    to compiling; then each stage's wall seconds and their sum."""
     lines = [
         "## Wall time",
         "",
-        "Summed over the invocations that made this folder (a resumed run adds its own); compile seconds are "
-        "those of the units run in this process (JAX's compile events: tracing, lowering to MLIR, XLA's "
-        "compilation or the read from the compilation cache `DIR/jax-cache/`).",
+        "Summed over the invocations that made this folder (a resumed run adds the units it ran).  Per unit "
+        "type: the units' own seconds, and of them the compile time (JAX's compile events: tracing, lowering "
+        "to MLIR, XLA's compilation or the read from the compilation cache `DIR/jax-cache/`).  Per stage: "
+        "its wall time.",
         "",
-        "| stage | units | wall s | tracing s | lowering s | XLA compile s | cache hits | compile s saved by the cache |",
+        "| part | units | seconds | tracing s | lowering s | XLA compile s | cache hits | compile s saved by the cache |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    kinds = {k: t for k, t in timings.items() if "units" in t}
+    stages = {k: t for k, t in timings.items() if "units" not in t}
     total: dict[str, float] = {}
-    for t in timings.values():
+    for name, t in kinds.items():
         for k, v in t.items():
             total[k] = total.get(k, 0.0) + v
-    for stage, t in [*timings.items(), ("total", total)]:
-        if "units" not in t:
-            lines.append(f"| {stage} | | {t.get('wall', 0.0):.0f} | | | | | |")
-            continue
         lines.append(
-            f"| {stage} | {t['units']:.0f} | {t.get('wall', 0.0):.0f} | {t.get('trace', 0.0):.0f} | "
+            f"| {name} | {t['units']:.0f} | {t.get('seconds', 0.0):.0f} | {t.get('trace', 0.0):.0f} | "
             f"{t.get('lower', 0.0):.0f} | {t.get('compile', 0.0):.0f} | {t.get('cache_hits', 0.0):.0f} | "
             f"{t.get('saved', 0.0):.0f} |"
         )
+    if kinds:
+        lines.append(
+            f"| all units | {total['units']:.0f} | {total.get('seconds', 0.0):.0f} | {total.get('trace', 0.0):.0f} | "
+            f"{total.get('lower', 0.0):.0f} | {total.get('compile', 0.0):.0f} | {total.get('cache_hits', 0.0):.0f} | "
+            f"{total.get('saved', 0.0):.0f} |"
+        )
+    for name, t in stages.items():
+        lines.append(f"| {name} (wall) | | {t.get('wall', 0.0):.0f} | | | | | |")
+    if stages:
+        lines.append(f"| total wall | | {sum(t.get('wall', 0.0) for t in stages.values()):.0f} | | | | | |")
     return [*lines, ""]
