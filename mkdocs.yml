@@ -62,6 +62,7 @@ nav:
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
       - Every learned row: learned_summary_results.md
       - The cluster: cluster_results.md
+      - Hostile-user cases: hostile_cases.md
   - Reference:
       - Python API: api.md
       - Config reference: reference/config.md

@@ -81,6 +81,12 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     if getattr(args, "model", None) is not None:
         put("controller.model", str(args.model))
         shipped = None if Path(args.model).exists() else shipped_model(str(args.model))
+        if shipped is None and not Path(args.model).exists():
+            known = ", ".join(m.name for m in shipped_models()) or "none yet"
+            raise ConfigError(
+                f"--model {args.model}: no such model folder, and no shipped model of that name "
+                f"(shipped: {known}; lstmac models lists them)"
+            )
         if shipped is not None:  # a shipped model: its first seed, as the kind, plant and setting it ships for
             put("controller.model", str(shipped.folders[0]))
             for flag, path, value in (
@@ -208,6 +214,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     over = overrides_from_args(args)
     cfg, base, values = _simulate_config(args, over)
     cfg = _base_of_model(cfg, over, args, base)
+    if args.model is not None and not any(p in model_kinds() for p in parse_kind(cfg.controller.kind)):
+        raise ConfigError(
+            f"--model {args.model} is a learned compensator, and controller {cfg.controller.kind!r} has none: "
+            f"give --controller with one of {', '.join(sorted(model_kinds()))} (e.g. ann+lstm, or lstm alone)"
+        )
     if values:
         print(values)
     exp = build(cfg)
