@@ -25,6 +25,7 @@ from __future__ import annotations
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 from importlib import resources
 from typing import Any
 
@@ -208,6 +209,40 @@ def bench_rollout_lstm(repeats: int = 5, numpy_steps: int = 600) -> list[Record]
     ]
 
 
+def bench_compensator_inputs(repeats: int = 5) -> list[Record]:
+    """The compensator's cost per loop step by its inputs (``--only compensator_inputs``): b747, the ANN and
+    a 128-unit LSTM, paper-test, 60 s, with the paper's input (the error) and with the nominal model's
+    residual before it (``inputs = ["residual", "error"]``, measured and modelled position); the reference
+    (``ratio``) is the paper's input, timed in the same run."""
+    design = ClosedLoopDesign.from_plant("b747")
+    unc = get_uncertainty("paper-test")
+    n_steps = round(60.0 / 0.01) + 1
+    e_min, e_max = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])
+    variants = {
+        "error": (("error",), "measured", e_min, e_max),
+        "residual_measured": (("residual", "error"), "measured", np.r_[-0.2, e_min], np.r_[0.2, e_max]),
+        "residual_modelled": (("residual", "error"), "modelled", np.r_[-0.2, e_min], np.r_[0.2, e_max]),
+    }
+    us: dict[str, float] = {}
+    for name, (inputs, position, lo, hi) in variants.items():
+        net = LSTMNet(lo.size, 128, 1, key=jax.random.PRNGKey(0))
+        comp = LSTMCompensator(net, lo, hi, inputs=inputs, position=position, design=design, dt=0.01)
+        sim = Simulator(design, [AdaptiveNN(design), comp])
+        sim.rollout(unc, duration=60.0, seeds=[0])  # compile
+        us[name] = _best(partial(sim.rollout, unc, duration=60.0, seeds=[0]), repeats) / n_steps * 1e6
+    return [
+        {
+            "name": f"rollout_lstm_{name}_us_per_step",
+            "value": value,
+            "unit": "us/step",
+            "numpy_ratio": None,
+            "ratio": us["error"] / value,
+            "reference": "rollout_lstm_error_us_per_step (the paper's input, this run)",
+        }
+        for name, value in us.items()
+    ]
+
+
 def _weight_stream_record(W_hh: np.ndarray) -> Record:
     """``lstm_weight_stream_us``: one product W_hh h with W_hh in cache, the best of the compiled loop's own
     product (`_numba_reference._matvec_acc`, when numba is there) and NumPy's (BLAS)."""
@@ -377,6 +412,7 @@ BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
     "rollout_ann": bench_rollout_ann,
     "batch_normalisation": bench_batch_normalisation,
     "rollout_lstm": bench_rollout_lstm,
+    "compensator_inputs": bench_compensator_inputs,
     "train_episode": bench_train_episode,
     "train_seeds": bench_train_seeds,
     "reproduce": bench_reproduce,
@@ -386,7 +422,7 @@ BENCHMARKS: dict[str, Callable[..., list[Record]]] = {
 #: run with ``--full`` only
 FULL_ONLY: set[str] = {"reproduce", "reproduce_fast"}
 #: run only when named (``--only``)
-ON_REQUEST: set[str] = {"reproduce_reference"}
+ON_REQUEST: set[str] = {"reproduce_reference", "compensator_inputs"}
 
 
 def run_speed_benchmarks(
