@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from lstmac._jax import compile_clock, configure_cpu_devices, enable_compilation_cache
+from lstmac import compile_clock, configure_cpu_devices, enable_compilation_cache
 
 
 def main() -> int:

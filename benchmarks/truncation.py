@@ -88,7 +88,7 @@ def main() -> int:
         f"{'median dJ/J':>11} | {'s per grad':>10}"
     )
     for name, over in rows:
-        over = {"base_gradient": not args.no_base_gradient, **over}
+        over = {"method": "differentiable", "base_gradient": not args.no_base_gradient, **over}
         cfg = load_config(args.config, {"train": over})
         exp = experiment_for_training(cfg)
         dt = cfg.simulation.dt

@@ -33,7 +33,7 @@ from lstmac._errors import (
     PlantError,
     SimulationDiverged,
 )
-from lstmac._jax import configure_cpu_devices  # (enables float64 first)
+from lstmac._jax import compile_clock, configure_cpu_devices, enable_compilation_cache  # (enables float64 first)
 from lstmac._version import __version__  # noqa: F401  (lstmac.__version__)
 from lstmac.bounds.oracle import Oracle
 from lstmac.config import Config, build, load_config
@@ -119,7 +119,9 @@ __all__ = [
     "Uncertainty",
     "b747",
     "build",
+    "compile_clock",
     "configure_cpu_devices",
+    "enable_compilation_cache",
     "register_plant",
     "controller_kinds",
     "evaluate_models",

@@ -82,9 +82,9 @@ def test_truncated_backpropagation_stops_the_gradient_between_windows_and_keeps_
     assert float(jnp.max(jnp.abs(g_det))) > 0 and not np.allclose(np.asarray(g_full), np.asarray(g_det), rtol=1e-9)
     with pytest.raises(ConfigError, match="Detach names components"):
         sim.rollout_fn(unc, duration=1.0, seeds=[0], gradients=(Detach([3]),))
-    assert TrainHyperparams.defaults(truncate=1.5).truncate == 150
+    assert TrainHyperparams.defaults(method="differentiable", truncate=1.5).truncate == 150
     with pytest.raises(ConfigError, match="truncate"):
-        TrainHyperparams.defaults(truncate=0.015)
+        TrainHyperparams.defaults(method="differentiable", truncate=0.015)
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,10 @@ def test_a_run_of_another_method_does_not_depend_on_the_differentiable_settings(
     from lstmac.training.runs import _fingerprint
 
     nrm = Normalisation(np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0]), 1, 0, "paper-train")
-    sup = load_config(base=experiment_defaults("train"), overrides={"train": {"tracking_peak": 3.0}})
+    sup = load_config(base=experiment_defaults("train"))  # every differentiable field at its default
+    # a differentiable field set for another method would change nothing: refused
+    with pytest.raises(ConfigError, match="tracking_peak: read by method = 'differentiable' alone"):
+        load_config(base=experiment_defaults("train"), overrides={"train": {"tracking_peak": 3.0}})
     diff = load_config(base=experiment_defaults("train"), overrides={"train": {"method": "differentiable"}})
     assert not set(DIFFERENTIABLE_FIELDS) & set(_fingerprint(sup, [0], nrm)["config"]["train"])
     # the fields added later are left out at their default, so the differentiable runs written before them resume

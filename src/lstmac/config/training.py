@@ -13,7 +13,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from lstmac._errors import ConfigError
-from lstmac._strict import StrictModel
+from lstmac._strict import StrictModel, format_errors
 from lstmac.controllers.networks import NETWORKS
 
 __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DEFAULTS"]
@@ -326,8 +326,7 @@ class TrainHyperparams:
         try:
             return cls.from_config(TrainConfig(**overrides), dt)
         except ValidationError as exc:
-            errors = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-            raise ConfigError(f"invalid [train] values: {errors}") from None
+            raise ConfigError(f"invalid [train] values: {format_errors(exc)}") from None
 
 
 def quick_overrides() -> dict[str, Any]:
