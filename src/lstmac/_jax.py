@@ -42,6 +42,15 @@ def configure_cpu_devices(count: int | None = None) -> int:
     return len(jax.devices("cpu"))
 
 
+def compilation_cache_dir(out: str | os.PathLike) -> str | None:
+    """Where a run folder's work keeps its compiled loops: ``LSTMAC_COMPILATION_CACHE`` (one cache shared
+    by every run and campaign that names it), else ``out/jax-cache``; None with
+    ``LSTMAC_NO_COMPILATION_CACHE`` set."""
+    if os.environ.get("LSTMAC_NO_COMPILATION_CACHE"):
+        return None
+    return os.environ.get("LSTMAC_COMPILATION_CACHE") or os.path.join(os.fspath(out), "jax-cache")
+
+
 def enable_compilation_cache(path: str | os.PathLike) -> None:
     """Keep XLA's compiled loops in ``path`` (JAX's persistent compilation cache), so that another
     process compiling the same loop reads it instead (a sweep's cells, on every worker of a shared

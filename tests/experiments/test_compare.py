@@ -220,3 +220,15 @@ def test_a_campaign_on_a_local_cluster_gives_the_tables_of_a_run_here(tmp_path: 
     assert spread.returncode == 0, spread.stderr
     a, b = _tables(tmp_path / "here"), _tables(tmp_path / "cluster")
     assert a and a == b
+
+
+def test_the_compilation_cache_is_the_folder_s_unless_the_environment_names_one(tmp_path: Path, monkeypatch) -> None:
+    from lstmac._jax import compilation_cache_dir
+
+    monkeypatch.delenv("LSTMAC_COMPILATION_CACHE", raising=False)
+    monkeypatch.delenv("LSTMAC_NO_COMPILATION_CACHE", raising=False)
+    assert compilation_cache_dir(tmp_path) == str(tmp_path / "jax-cache")
+    monkeypatch.setenv("LSTMAC_COMPILATION_CACHE", str(tmp_path / "shared"))
+    assert compilation_cache_dir(tmp_path / "a") == compilation_cache_dir(tmp_path / "b") == str(tmp_path / "shared")
+    monkeypatch.setenv("LSTMAC_NO_COMPILATION_CACHE", "1")
+    assert compilation_cache_dir(tmp_path) is None

@@ -22,7 +22,6 @@ tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bound
 
 from __future__ import annotations
 
-import os
 import re
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from lstmac._errors import ConfigError
+from lstmac._jax import compilation_cache_dir
 from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns, run_benchmark
 from lstmac.experiments.campaign import (
     CHEAP_BOUNDS,
@@ -248,7 +248,7 @@ class CampaignRun:
         #: per unit type (row, pick, bound, sweep, effort, train), the units run now: their count, seconds and
         #: compile seconds (:func:`run_unit`); per stage (``stage rows``, ...) its wall seconds
         self.clocks: dict[str, dict[str, float]] = {}
-        self.cache = None if os.environ.get("LSTMAC_NO_COMPILATION_CACHE") else str(out / "jax-cache")
+        self.cache = compilation_cache_dir(out)
 
     def _stage(
         self,
@@ -488,10 +488,11 @@ def compare(
 
     campaign, digest = load_campaign(campaign_path)
     out = Path(out)
-    if not os.environ.get("LSTMAC_NO_COMPILATION_CACHE"):
+    cache = compilation_cache_dir(out)
+    if cache is not None:
         from lstmac._jax import enable_compilation_cache
 
-        enable_compilation_cache(out / "jax-cache")  # before this process's first compilation
+        enable_compilation_cache(cache)  # before this process's first compilation
     t0 = time.perf_counter()
     with RunFolder(
         out, command="compare", identity=identity(campaign), resume=resume, overwrite=overwrite, outputs=COMPARE_OUTPUTS

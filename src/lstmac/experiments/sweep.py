@@ -690,7 +690,6 @@ def run_sweep(
     Raises:
         ConfigError: a cell whose config is invalid (before any work), or OUT holding another sweep.
     """
-    import os
     import time
 
     from lstmac.store.runfolder import lock_folder
@@ -723,7 +722,9 @@ def run_sweep(
         finished = len(results)
         if progress is not None and finished:
             progress(finished, len(cells), "(finished before)")
-        cache = None if os.environ.get("LSTMAC_NO_COMPILATION_CACHE") else str(out / "jax-cache")
+        from lstmac._jax import compilation_cache_dir
+
+        cache = compilation_cache_dir(out)
         args = [(spec_data, c.to_dict(), str(out / "cells" / c.name), cache) for c in todo]
 
         def step(n: int, total: int, key: str, res: Any) -> None:
