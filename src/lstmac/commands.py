@@ -538,8 +538,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, overrides_from_args(args), command="simulate")
     exp = experiment_for_training(cfg)
     u_bar = None
-    if args.model is not None:
-        comp = load_model(args.model, design=exp.design, dt=cfg.simulation.dt).component
+    if args.model is not None:  # a folder, or a shipped model's first seed (overrides_from_args)
+        comp = load_model(cfg.controller.model or args.model, design=exp.design, dt=cfg.simulation.dt).component
         u_bar = comp.output_bound()
     ann = cfg.controller.ann
     report = analyse(

@@ -4,6 +4,7 @@ gives the tables of an uninterrupted run."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -120,17 +121,13 @@ def test_a_unit_reports_its_wall_and_compile_seconds_and_the_report_shows_them()
     add_clock(stage, clock)
     add_clock(stage, clock)
     assert stage["units"] == 2 and stage["compile"] == pytest.approx(2 * clock["compile"])
-    timings = stage_timings(
-        {"train": 12.0, "row": stage, "stage rows": {"wall": 30.0}}
-    )  # "train": an earlier version's
-    assert timings["train"] == {"wall": 12.0}
+    # "train": 12.0, an earlier version's stage wall time, kept apart from the unit type "train"
+    timings = stage_timings({"train": 12.0, "row": stage, "stage rows": {"wall": 30.0}})
+    assert timings["stage train"] == {"wall": 12.0} and "train" not in timings
     lines = "\n".join(timing_lines(timings))
     assert f"| row | 2 | {2 * clock['seconds']:.0f} |" in lines and "| all units | 2 |" in lines
-    assert (
-        "| train (wall) | | 12 |" in lines
-        and "| stage rows (wall) | | 30 |" in lines
-        and "| total wall | | 42 |" in lines
-    )
+    assert "| stage train (wall) | | 12 |" in lines and "| stage rows (wall) | | 30 |" in lines
+    assert "| total wall | | 42 |" in lines
 
 
 def _compare(tmp_path: Path, out: Path, *args: str, fault: str | None = None) -> subprocess.CompletedProcess:
@@ -232,3 +229,20 @@ def test_the_compilation_cache_is_the_folder_s_unless_the_environment_names_one(
     assert compilation_cache_dir(tmp_path / "a") == compilation_cache_dir(tmp_path / "b") == str(tmp_path / "shared")
     monkeypatch.setenv("LSTMAC_NO_COMPILATION_CACHE", "1")
     assert compilation_cache_dir(tmp_path) is None
+
+
+@pytest.mark.parametrize(
+    "chain, words",
+    [
+        ('method = "warm"\nepisodes = 4\n[chain.train]\nmethod = "paper"\n', "the chain sets these for each stage"),
+        ('method = "warm"\nepisodes = 4\n[chain.differentiable]\nepisodes = 9\n', "the chain sets these"),
+        ('method = "warm"\nepisodes = 4\n[chain.train]\nscales = [-1.0]\n', "[chain.train]: scales.0"),
+        ('method = "warm"\nepisodes = 4\n[chain.differentiable]\nkeep_start = true\nkeep_best = false\n', "keep_start"),
+        ('method = "supervised"\n[chain.differentiable]\nlr = 0.001\n', "no differentiable stage"),
+        ('method = "supervised"\nepisodes = 4\n[chain.train]\ntracking_peak = 2.0\n', "tracking_peak"),
+    ],
+)
+def test_a_chain_s_train_values_are_checked_as_its_stages_read_them(tmp_path: Path, chain: str, words: str) -> None:
+    path = _write(tmp_path, TINY + "[[chain]]\n" + chain)
+    with pytest.raises(ConfigError, match=re.escape(words)):
+        load_campaign(path)

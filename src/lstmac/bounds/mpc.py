@@ -127,11 +127,6 @@ class MPC(Component):
     def _check_horizon(self, n_pending: int) -> int:
         H = self.steps()
         cfg, dt = self.config, self.model.dt  # type: ignore[union-attr]  (steps() checked the model)
-        if cfg.horizon < dt:
-            raise ConfigError(
-                f"[controller.mpc] horizon = {cfg.horizon:g} s is shorter than the loop's step dt = {dt:g} s: "
-                f"give at least moves x dt = {cfg.moves * dt:g} s"
-            )
         if H <= n_pending:
             raise ConfigError(
                 f"the MPC horizon of {H} step(s) does not reach past the command delay of {n_pending} "
@@ -139,9 +134,9 @@ class MPC(Component):
             )
         if H - n_pending < cfg.moves:
             raise ConfigError(
-                f"[controller.mpc] horizon = {cfg.horizon:g} s leaves {H - n_pending} step(s) after the command "
-                f"delay, fewer than its moves = {cfg.moves} (one step per move at least): lengthen the horizon "
-                "or lower moves"
+                f"[controller.{self.kind}] horizon = {cfg.horizon:g} s is {H} step(s) of dt = {dt:g} s and leaves "
+                f"{H - n_pending} after the command delay, fewer than its moves = {cfg.moves} (one step per move at "
+                f"least): give a horizon of at least {(cfg.moves + n_pending) * dt:g} s or lower moves"
             )
         return H
 

@@ -21,7 +21,14 @@ __all__ = ["TrainConfig", "TrainHyperparams", "DIFFERENTIABLE_FIELDS", "LATER_DE
 #: the settings only the differentiable method reads (a run of another method does not depend on them)
 DIFFERENTIABLE_FIELDS = ("tracking_peak", "tracking_rate", "peak_sharpness", "surrogate", "truncate", "base_gradient")
 #: settings added after runs were written, at the value those runs had (left out of a fingerprint there)
-LATER_DEFAULTS = {"base": "ann", "generator": 0, "val_generator": 0, "truncate": 0.0, "base_gradient": True}
+LATER_DEFAULTS = {
+    "base": "ann",
+    "generator": 0,
+    "val_generator": 0,
+    "truncate": 0.0,
+    "base_gradient": True,
+    "keep_start": False,
+}
 
 
 class TrainConfig(StrictModel):

@@ -104,11 +104,23 @@ class ChainSpec(StrictModel):
         stage trains) as a stage reads them: ``train`` in every stage, both in a differentiable one."""
         from lstmac.config.training import TrainConfig
 
+        own = {"method", "episodes", "generator"}  # the chain sets them per stage
+        for where, values in (("train", self.train), ("differentiable", self.differentiable)):
+            bad = sorted(own & set(values))
+            if bad:
+                raise ValueError(
+                    f"[chain.{where}] {', '.join(bad)}: the chain sets these for each stage: give the chain's own "
+                    "method, episodes and generator"
+                )
         checks = []
-        if self.method in ("supervised", "warm", "fine"):  # the methods with a supervised stage
-            checks.append(("train", dict(self.train)))
+        if self.method in ("supervised", "warm", "fine"):  # the methods with a supervised (recipe) stage
+            checks.append(("train", {**self.train, "method": "recipe"}))
         if self.method != "supervised":
-            checks.append(("differentiable", {**self.train, **self.differentiable, "method": "differentiable"}))
+            checks.append(("train", {**self.train, "method": "differentiable"}))
+            merged = {**self.train, "keep_best": True, **self.differentiable, "method": "differentiable"}  # as a stage
+            if merged.get("keep_start", merged["keep_best"]) and not merged["keep_best"]:
+                raise ValueError("[chain.differentiable] keep_start = true needs keep_best = true")
+            checks.append(("differentiable", merged))
         elif self.differentiable:
             raise ValueError("[chain.differentiable] values for a supervised chain, which has no differentiable stage")
         for where, values in checks:

@@ -260,8 +260,9 @@ def train_chain(
             for j, (how, n_ep, gen) in enumerate(stages):
                 extra: dict[str, Any] = {"ramp_episodes": min(15, n_ep)} if how == "recipe" else {}
                 if how == "differentiable":  # keeps the model it starts from unless it validates better
-                    extra.update(keep_best=True, keep_best_from=0, keep_start=True)
-                    extra.update(chain.differentiable or {})
+                    given = dict(chain.differentiable or {})
+                    extra.update(keep_best=True, keep_best_from=0, **given)
+                    extra.setdefault("keep_start", bool(extra["keep_best"]))
                 if method == "fine":
                     extra["ramp_episodes"] = 0
                 layer = {"train": {**train, "method": how, "episodes": n_ep, "generator": gen, **extra}}

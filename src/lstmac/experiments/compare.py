@@ -459,7 +459,13 @@ class CampaignRun:
 def stage_timings(saved: Any) -> dict[str, dict[str, float]]:
     """A folder's ``timings`` unit, ``{stage: {"wall", "units", "seconds", "trace", "lower", "compile",
     "saved", "cache_hits"}}`` (a folder of an earlier version kept only each stage's wall seconds)."""
-    return {k: (dict(v) if isinstance(v, Mapping) else {"wall": float(v)}) for k, v in (saved or {}).items()}
+    out: dict[str, dict[str, float]] = {}
+    for k, v in (saved or {}).items():
+        if isinstance(v, Mapping):
+            out[k] = dict(v)
+        else:  # an earlier version's stage wall time, under the stage's own name
+            out[f"stage {k}"] = {"wall": out.get(f"stage {k}", {}).get("wall", 0.0) + float(v)}
+    return out
 
 
 def compare(
@@ -488,15 +494,15 @@ def compare(
 
     campaign, digest = load_campaign(campaign_path)
     out = Path(out)
-    cache = compilation_cache_dir(out)
-    if cache is not None:
-        from lstmac._jax import enable_compilation_cache
-
-        enable_compilation_cache(cache)  # before this process's first compilation
     t0 = time.perf_counter()
     with RunFolder(
         out, command="compare", identity=identity(campaign), resume=resume, overwrite=overwrite, outputs=COMPARE_OUTPUTS
     ) as folder:
+        cache = compilation_cache_dir(out)
+        if cache is not None:  # once the folder is ours; before this process's first compilation
+            from lstmac._jax import enable_compilation_cache
+
+            enable_compilation_cache(cache)
         run = CampaignRun(campaign, folder, out, cluster=cluster, log=log)
         models = run.train()
         done = run.tables(models)

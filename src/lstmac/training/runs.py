@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from lstmac._errors import CheckpointError
+from lstmac._errors import CheckpointError, ConfigError
 from lstmac._jax import jax
 from lstmac.config.assembly import Experiment, build
 from lstmac.config.schema import Config, config_to_dict, dump_config
@@ -315,6 +315,11 @@ def _run_training(
     train_unc = get_uncertainty(cfg.train.uncertainty, exp.plant.state_names, m=exp.plant.m)
     ann = exp.components[0] if exp.components else None  # None: the compensator over the baseline alone
     # everything that can be refused is checked before any work or any file is written
+    if hp.keep_start and (not hp.keep_best or (init_from is None and cfg.train.init_model is None)):
+        raise ConfigError(
+            "[train] keep_start scores the warm start's weights: it needs keep_best = true and a warm "
+            "start (an init model)"
+        )
     if init_from is None and cfg.train.init_model is not None:
         inits = [load_model(path, design=exp.design, dt=dt) for path in init_model_dirs(cfg.train.init_model, seeds)]
         init_from = [m.component.net for m in inits]

@@ -477,16 +477,13 @@ class Trainer:
         params = [jax.device_put(self.init_params(sd, i), self.device_for(i)) for i, sd in enumerate(self.seeds)]
         opt = [jax.device_put(self.optimizer.init(p), self.device_for(i)) for i, p in enumerate(params)]
         S = len(self.seeds)
-        best_score = np.full(S, np.inf)
-        if self.hyperparams.keep_start:  # the start is the first candidate (episode 0)
-            best_score = np.asarray([self.validation_score(p, device=self.device_for(i)) for i, p in enumerate(params)])
         return TrainState(
             episode=0,
             params=params,
             opt_state=opt,
             best_params=list(params),
-            best_score=best_score,
-            best_episode=np.where(np.isfinite(best_score), 0, -1),
+            best_score=np.full(S, np.inf),
+            best_episode=np.full(S, -1),
             log=[],
             average=list(params),
         )
@@ -577,6 +574,13 @@ class Trainer:
         """
         s = self.hyperparams
         state = state or self.init_state()
+        if s.keep_start and state.episode == 0 and np.all(state.best_episode < 0):
+            # the start is the first candidate (episode 0), scored once before the first episode (a resumed
+            # run's checkpoint holds the score)
+            for i, p in enumerate(state.params):
+                score = self.validation_score(p, device=self.device_for(i))
+                if np.isfinite(score):
+                    state.best_params[i], state.best_score[i], state.best_episode[i] = p, score, 0
         bar = tqdm(
             total=s.episodes,
             initial=state.episode,
