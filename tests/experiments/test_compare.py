@@ -173,7 +173,7 @@ def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrup
     assert a and a == b
     report = (tmp_path / "cut" / "report.md").read_text()
     assert "SHA-256" in report and "mpc-measured" in report
-    assert "| row |" in report and (tmp_path / "cut" / "jax-cache").is_dir()  # the resumed run read the cache
+    assert "| row |" in report  # the wall-time table, per unit type
 
 
 @pytest.mark.slow

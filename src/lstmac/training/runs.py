@@ -198,7 +198,8 @@ def init_model_dirs(path: str | Path, seeds: Sequence[int]) -> list[Path]:
     """
     p = Path(path)
     if not p.is_dir():
-        raise CheckpointError(f"the init model (--init-model, [train] init_model) {p} is not a folder")
+        what = "is not a folder" if p.exists() else "does not exist"
+        raise CheckpointError(f"the init model (--init-model, [train] init_model) {p} {what}")
     if (p / "model.json").exists() or (p / "model" / "model.json").exists() or not any(p.glob("seed-*/model")):
         return [p] * len(seeds)
     missing = [s for s in seeds if not (p / f"seed-{s}" / "model").is_dir()]
