@@ -146,3 +146,20 @@ def test_the_bounds_refuse_bad_settings_naming_them(b747_design):
     sim = L.Simulator(b747_design, [MPC(b747_design, horizon=0.01)], actuator=act, sensors=sens)
     with pytest.raises(L.ConfigError, match="does not reach past the command delay"):
         sim.rollout(L.get_uncertainty("paper-test"), duration=1.0)
+
+
+def test_the_block_diagonal_of_the_linearised_steps_is_scipy_s_entry_for_entry():
+    """The clairvoyant's QP reads the same matrix as with ``scipy.sparse.block_diag`` (so the same
+    solution to the bit): the same index arrays and values, its explicit zeros kept."""
+    import scipy.sparse as sp
+
+    from lstmac.bounds._trajopt import _block_diag
+
+    rng = np.random.default_rng(3)
+    for k, r, c in ((1, 8, 8), (50, 8, 1), (40, 6, 2)):
+        blocks = rng.normal(size=(k, r, c))
+        blocks[:, 1, :] = 0.0  # rows of zeros, as the integrator's have
+        ours, theirs = _block_diag(blocks), sp.block_diag(list(blocks), format="csr")
+        assert ours.shape == theirs.shape and ours.nnz == theirs.nnz == k * r * c
+        for a in ("indptr", "indices", "data"):
+            assert np.array_equal(getattr(ours, a), getattr(theirs, a)), a

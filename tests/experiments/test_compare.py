@@ -246,3 +246,55 @@ def test_a_chain_s_train_values_are_checked_as_its_stages_read_them(tmp_path: Pa
     path = _write(tmp_path, TINY + "[[chain]]\n" + chain)
     with pytest.raises(ConfigError, match=re.escape(words)):
         load_campaign(path)
+
+
+def test_the_clairvoyant_s_schedules_are_the_first_whose_start_holds() -> None:
+    from lstmac.experiments.compare import pick_of
+
+    row = {"kind": "clairvoyant"}
+    held = {i: {"i": i, "row": row} for i in range(3)}
+    assert pick_of(held, runs=5, bound_runs=3) == ({"idx": [0, 1, 2], "skipped": [], "rows": [row] * 3}, [])
+    one_off = {**held, 1: {"i": 1, "skipped": "the start diverges"}}
+    assert pick_of(one_off, runs=5, bound_runs=3) == (None, [3])  # one more in the place of schedule 1
+    pick, todo = pick_of({**one_off, 3: {"i": 3, "row": row}}, runs=5, bound_runs=3)
+    assert todo == [] and pick == {"idx": [0, 2, 3], "skipped": [[1, "the start diverges"]], "rows": [row] * 3}
+    short, todo = pick_of(one_off, runs=3, bound_runs=3)  # no schedule left to replace it
+    assert todo == [] and short is not None and short["idx"] == [0, 2]
+
+
+def test_a_schedule_passed_over_is_replaced_and_the_bounds_run_again_on_the_chosen_ones(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The campaign's stages, with its units replaced by stand-ins that record their calls: the bounds run
+    at first on the first schedules, and again on the clairvoyant's once its start diverged on one."""
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    calls: list[tuple[str, ...]] = []
+
+    def row(_c, case, setting, kind, _models):
+        calls.append(("row", kind))
+        return {"kind": kind, "metrics": {"peak_e_y": [0.0]}, "seconds": 0.0, "config": {}}
+
+    def pick(_c, case, setting, i):
+        calls.append(("pick", str(i)))
+        return {"i": i, "skipped": "the start diverges"} if i == 0 else {"i": i, "row": {"kind": "clairvoyant"}}
+
+    def ref(_c, case, setting, kind, idx):
+        calls.append(("bound", kind, str(idx)))
+        return {"kind": kind, "metrics": {}, "seconds": 0.0, "config": {}, "idx": sorted(idx)}
+
+    monkeypatch.setattr(C, "unit_row", row)
+    monkeypatch.setattr(C, "unit_pick", pick)
+    monkeypatch.setattr(C, "unit_ref", ref)
+    monkeypatch.setattr(C.CampaignRun, "_current", lambda self, u, d, a: ("idx" not in d) or d["idx"] == a[4])
+    path = _write(
+        tmp_path, TINY.replace('"mpc-measured"', '"mpc-measured", "clairvoyant"').replace("runs = 2", "runs = 3")
+    )
+    campaign, _ = load_campaign(path)
+    with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign)) as folder:
+        done = C.CampaignRun(campaign, folder, tmp_path / "out").tables({})
+    assert done["pick/rand/limits"]["idx"] == [1] and done["pick/rand/limits"]["skipped"][0][0] == 0
+    assert [c for c in calls if c[0] == "pick"] == [("pick", "0"), ("pick", "1")]
+    assert [c for c in calls if c[0] == "bound"] == [("bound", "mpc-measured", "[0]"), ("bound", "mpc-measured", "[1]")]
+    assert done["bound/rand/limits/mpc-measured"]["idx"] == [1]

@@ -7,10 +7,12 @@ run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes:
    folders under ``DIR/models/<plant>/<label>/`` (a chain stopped mid-training resumes its episodes from
    its checkpoint);
 2. ``row/<case>/<setting>/<kind>``: one controller on every schedule of a case in a setting (a learned
-   row over each of its seeds' models); ``pick/<case>/<setting>``: on a random case, the clairvoyant's
-   schedules (the first ``bound_runs`` on which its start holds); ``sweep/<setting>``: the ANN's
-   high-gain sweep;
-3. ``ref/<case>/<setting>/<kind>``: ``mpc`` and ``mpc-measured`` on the clairvoyant's schedules.
+   row over each of its seeds' models); ``pick/<case>/<setting>/<i>``: on a random case, the clairvoyant
+   on schedule ``i`` (the bounds' schedules are the first ``bound_runs`` on which its start holds);
+   ``bound/<case>/<setting>/<kind>``: ``mpc`` and ``mpc-measured`` on the first ``bound_runs`` schedules;
+   ``sweep/<setting>``: the ANN's high-gain sweep;
+3. where the clairvoyant's start diverges on a schedule: the next schedules in its place, and the bounds
+   run again on the schedules chosen (nothing runs here where none is passed over).
 
 The units of a stage are independent; with a cluster (``--scheduler`` / ``--workers``) they run on
 its workers at once, else one after the other here.  A resumed run (``--resume``) takes every finished
@@ -125,38 +127,50 @@ def _subset_schedules(c: Campaign, spec: CaseSpec, setting: str) -> tuple[list[A
     return schedules, [RANDOM_RUN_SEED_BASE + i for i in range(spec.runs)]
 
 
-def unit_pick(campaign: dict[str, Any], case: str, setting: str) -> dict[str, Any]:
-    """The clairvoyant schedule by schedule from the first until ``bound_runs`` of them hold (the
-    generator draws every schedule independently, so the first ones are a random sample): its start can
-    diverge where f is stiff, and such a schedule is passed over, and named."""
+def unit_pick(campaign: dict[str, Any], case: str, setting: str, i: int) -> dict[str, Any]:
+    """The clairvoyant on schedule ``i`` of a random case: ``{"i": i, "row": its runs}``, or ``{"i": i,
+    "skipped": why}`` where its start diverges (f stiff there): such a schedule is passed over, and named
+    (:func:`pick_of` takes the first ``bound_runs`` that hold)."""
     c = Campaign.model_validate(campaign)
     spec = _case(c, case)
-    refs = c.bounds_for(spec.plant, setting)
-    if "clairvoyant" not in refs:
-        return {"idx": list(range(spec.bound_runs)), "skipped": [], "rows": []}
     schedules, seeds = _subset_schedules(c, spec, setting)
+    try:
+        one = _benchmark(
+            c, spec, setting, ["clairvoyant"], schedules=[schedules[i]], run_seeds=[seeds[i]], schedule_name="subset"
+        )
+    except ConfigError as exc:
+        return {"i": i, "skipped": str(exc).split(":")[0]}
+    return {"i": i, "row": one.controllers[0].to_dict()}
+
+
+def pick_of(found: Mapping[int, Any], runs: int, bound_runs: int) -> tuple[dict[str, Any] | None, list[int]]:
+    """The clairvoyant's schedules of a random case from its per-schedule units (:func:`unit_pick`):
+    the first ``bound_runs`` whose start holds, the generator drawing every schedule independently so that
+    the first ones are a random sample.
+
+    Arguments:
+        found: the units finished so far, by schedule index.
+        runs, bound_runs: the case's schedules and how many the bounds run on.
+
+    Returns:
+        ``(pick, [])`` with ``pick = {"idx", "skipped", "rows"}`` once it is decided (fewer than
+        ``bound_runs`` where the case has no more schedules), else ``(None, the schedules to run next)``.
+    """
     idx: list[int] = []
     skipped: list[list[Any]] = []
     rows: list[dict[str, Any]] = []
-    for i in range(spec.runs):
-        if len(idx) == spec.bound_runs:
+    for i in range(runs):
+        if len(idx) == bound_runs:
             break
-        try:
-            one = _benchmark(
-                c,
-                spec,
-                setting,
-                ["clairvoyant"],
-                schedules=[schedules[i]],
-                run_seeds=[seeds[i]],
-                schedule_name="subset",
-            )
-        except ConfigError as exc:
-            skipped.append([i, str(exc).split(":")[0]])
-            continue
-        idx.append(i)
-        rows.append(one.controllers[0].to_dict())
-    return {"idx": idx, "skipped": skipped, "rows": rows}
+        data = found.get(i)
+        if data is None:  # undecided: as many more as still wanted, from this one on
+            return None, list(range(i, min(runs, i + bound_runs - len(idx))))
+        if "skipped" in data:
+            skipped.append([i, data["skipped"]])
+        else:
+            idx.append(i)
+            rows.append(data["row"])
+    return {"idx": idx, "skipped": skipped, "rows": rows}, []
 
 
 def unit_ref(campaign: dict[str, Any], case: str, setting: str, kind: str, idx: list[int]) -> dict:
@@ -174,7 +188,7 @@ def unit_ref(campaign: dict[str, Any], case: str, setting: str, kind: str, idx: 
         run_seeds=[seeds[i] for i in order],
         schedule_name="subset",
     )
-    return res.controllers[0].to_dict()
+    return {**res.controllers[0].to_dict(), "idx": order}
 
 
 def unit_effort(campaign: dict[str, Any], setting: str, omega: float) -> dict[str, Any]:
@@ -288,14 +302,12 @@ class CampaignRun:
                 saved(by_key[key], res, count[0])
 
             by_key = {_key(u): u for u, _, _ in todo}
-            for fn in dict.fromkeys(fn for _, fn, _ in todo):
-                mine = [(u, a) for u, f, a in todo if f is fn]
-                self.cluster.map(
-                    run_unit,
-                    [(fn, self.cache, a) for _, a in mine],
-                    keys=[_key(u) for u, _ in mine],
-                    progress=finished,
-                )
+            self.cluster.map(  # one map: a worker free takes the next unit, whatever its kind
+                run_unit,
+                [(fn, self.cache, a) for _, fn, a in todo],
+                keys=[_key(u) for u, _, _ in todo],
+                progress=finished,
+            )
         else:
             for i, (u, fn, args) in enumerate(todo, 1):
                 saved(u, run_unit(fn, self.cache, args), i)
@@ -322,9 +334,16 @@ class CampaignRun:
         return models
 
     def tables(self, models: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-        """Stages 2 and 3: every row, the clairvoyant's schedules, the sweeps, then mpc on them."""
+        """Stage 2: every row, the clairvoyant's schedules, the sweeps and the horizon bounds (``mpc`` on the
+        first ``bound_runs`` schedules, which are the clairvoyant's unless its start diverges on one), in one
+        stage, the longest units first; then the schedules that replace those passed over, and the bounds on
+        them (stage 3, which runs nothing where no schedule is passed over)."""
         c = self.campaign
-        units: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        rows: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        picks: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        bounds: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        chosen: dict[str, dict[str, Any]] = {}  # pick/<case>/<setting>: its schedules, once decided
+        open_picks: list[tuple[CaseSpec, str]] = []
         for case in c.case:
             for setting in c.settings:
                 learned = models.get(case.plant, {}).get(setting, {})
@@ -341,34 +360,63 @@ class CampaignRun:
                             continue  # its chain trains no model of this setting
                         unit_models = {row.split(" (")[0].split("+")[-1]: learned[row]}
                     args = (self.data, case.name, setting, row, unit_models)
-                    units.append((f"row/{case.name}/{setting}/{row}", unit_row, args))
-                if case.random and case.bound_runs and any(r not in CHEAP_BOUNDS for r in refs):
-                    units.append((f"pick/{case.name}/{setting}", unit_pick, (self.data, case.name, setting)))
+                    rows.append((f"row/{case.name}/{setting}/{row}", unit_row, args))
+                if not (case.random and case.bound_runs and any(r not in CHEAP_BOUNDS for r in refs)):
+                    continue
+                name = f"pick/{case.name}/{setting}"
+                whole = self.folder.unit(name)  # an earlier version's pick, all its schedules in one unit
+                if whole is not None:
+                    chosen[name] = whole
+                elif "clairvoyant" not in refs:
+                    chosen[name] = {"idx": list(range(min(case.bound_runs, case.runs))), "skipped": [], "rows": []}
+                else:
+                    open_picks.append((case, setting))
+                    first = range(min(case.bound_runs, case.runs))
+                    picks += [(f"{name}/{i}", unit_pick, (self.data, case.name, setting, i)) for i in first]
+                idx = chosen[name]["idx"] if name in chosen else list(range(min(case.bound_runs, case.runs)))
+                bounds += [
+                    (f"bound/{case.name}/{setting}/{kind}", unit_ref, (self.data, case.name, setting, kind, idx))
+                    for kind in refs
+                    if kind in HORIZON_BOUNDS
+                ]
+        other: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
         if c.sweep is not None:
-            units += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
+            other += [(f"sweep/{s}", unit_sweep, (s,)) for s in c.sweep.settings]
         if c.effort is not None:
-            units += [
+            other += [
                 (f"effort/{s}/{w:g}", unit_effort, (self.data, s, w)) for s in c.settings for w in c.effort.omegas
             ]
+        units = [*bounds, *picks, *other, *rows]  # the longest first, so that no worker idles at the end
         unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in units}
-        done = self._stage("rows", units, current=lambda u, d: self._current(u, d, unit_args[u]))
-        ref_units = []
-        for case in c.case:
-            for setting in c.settings:
-                pick = done.get(f"pick/{case.name}/{setting}")
+
+        def current(u: str, d: Any) -> bool:
+            return self._current(u, d, unit_args[u])
+
+        done = self._stage("tables", units, current=current)
+        while open_picks:  # a schedule passed over: the next ones in its place
+            more = []
+            for case, where in list(open_picks):
+                name = f"pick/{case.name}/{where}"
+                found = {int(u.rsplit("/", 1)[1]): d for u, d in done.items() if u.startswith(f"{name}/")}
+                pick, todo = pick_of(found, case.runs, case.bound_runs)
                 if pick is None:
-                    continue
-                for kind in c.bounds_for(case.plant, setting):
-                    if kind in HORIZON_BOUNDS:
-                        ref_units.append(
-                            (
-                                f"bound/{case.name}/{setting}/{kind}",
-                                unit_ref,
-                                (self.data, case.name, setting, kind, pick["idx"]),
-                            )
-                        )
-        unit_args.update({u: a for u, _, a in ref_units})
-        done.update(self._stage("bounds", ref_units, current=lambda u, d: self._current(u, d, unit_args[u])))
+                    more += [(f"{name}/{i}", unit_pick, (self.data, case.name, where, i)) for i in todo]
+                else:
+                    chosen[name] = pick
+                    open_picks.remove((case, where))
+            if more:
+                done.update(self._stage("picks", more))
+        again = []
+        for u, fn, args in bounds:
+            name = "pick/" + u.split("/", 1)[1].rsplit("/", 1)[0]
+            args = (*args[:4], chosen[name]["idx"])
+            unit_args[u] = args
+            if not current(u, done[u]):
+                again.append((u, fn, args))
+        if again:  # the bounds on the schedules that replaced those passed over
+            self.log(f"bounds: {len(again)} unit(s) run again on the clairvoyant's schedules")
+            done.update(self._stage("bounds", again, current=current))
+        done.update(chosen)
         return done
 
     def _current(self, unit: str, data: Any, args: tuple[Any, ...]) -> bool:
@@ -383,6 +431,8 @@ class CampaignRun:
             }
         if not unit.startswith(("row/", "bound/")):
             return True
+        if unit.startswith("bound/") and "idx" in data and sorted(data["idx"]) != sorted(args[4]):
+            return False  # other schedules (an earlier version's bound, without them, ran on its folder's pick)
         from lstmac.experiments.benchmark import controller_values
         from lstmac.store.io import to_jsonable
 
