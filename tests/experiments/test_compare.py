@@ -262,11 +262,24 @@ def test_the_clairvoyant_s_schedules_are_the_first_whose_start_holds() -> None:
     assert todo == [] and short is not None and short["idx"] == [0, 2]
 
 
-def test_a_schedule_passed_over_is_replaced_and_the_bounds_run_again_on_the_chosen_ones(
-    tmp_path: Path, monkeypatch
+class _HereCluster:
+    """A cluster stand-in: its map runs the tasks here, in order."""
+
+    def map(self, fn, args, *, keys, progress):
+        out = []
+        for i, (a, key) in enumerate(zip(args, keys), 1):
+            out.append(fn(*a))
+            progress(i, len(args), key, out[-1])
+        return out
+
+
+@pytest.mark.parametrize("cluster", [False, True])
+def test_a_schedule_passed_over_is_replaced_and_the_bounds_run_on_the_chosen_ones(
+    tmp_path: Path, monkeypatch, cluster: bool
 ) -> None:
-    """The campaign's stages, with its units replaced by stand-ins that record their calls: the bounds run
-    at first on the first schedules, and again on the clairvoyant's once its start diverged on one."""
+    """The campaign's stages, with its units replaced by stand-ins that record their calls.  Here the bounds
+    run once, after the pick; on a cluster at once on the first schedules, and again on the clairvoyant's
+    once its start diverged on one.  A resumed run takes every unit back and runs none."""
     from lstmac.experiments import compare as C
     from lstmac.store.runfolder import RunFolder
 
@@ -288,13 +301,43 @@ def test_a_schedule_passed_over_is_replaced_and_the_bounds_run_again_on_the_chos
     monkeypatch.setattr(C, "unit_pick", pick)
     monkeypatch.setattr(C, "unit_ref", ref)
     monkeypatch.setattr(C.CampaignRun, "_current", lambda self, u, d, a: ("idx" not in d) or d["idx"] == a[4])
-    path = _write(
-        tmp_path, TINY.replace('"mpc-measured"', '"mpc-measured", "clairvoyant"').replace("runs = 2", "runs = 3")
-    )
-    campaign, _ = load_campaign(path)
-    with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign)) as folder:
-        done = C.CampaignRun(campaign, folder, tmp_path / "out").tables({})
-    assert done["pick/rand/limits"]["idx"] == [1] and done["pick/rand/limits"]["skipped"][0][0] == 0
-    assert [c for c in calls if c[0] == "pick"] == [("pick", "0"), ("pick", "1")]
-    assert [c for c in calls if c[0] == "bound"] == [("bound", "mpc-measured", "[0]"), ("bound", "mpc-measured", "[1]")]
-    assert done["bound/rand/limits/mpc-measured"]["idx"] == [1]
+    text = TINY.replace('"mpc-measured"', '"mpc-measured", "clairvoyant"').replace("runs = 2", "runs = 3")
+    campaign, _ = load_campaign(_write(tmp_path, text))
+    for resume in (False, True):
+        calls.clear()
+        with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign), resume=resume) as folder:
+            run = C.CampaignRun(campaign, folder, tmp_path / "out", cluster=_HereCluster() if cluster else None)
+            done = run.tables({})
+        assert done["pick/rand/limits"]["idx"] == [1] and done["pick/rand/limits"]["skipped"][0][0] == 0
+        assert done["bound/rand/limits/mpc-measured"]["idx"] == [1]
+        if resume:
+            assert calls == []
+        else:
+            assert [c for c in calls if c[0] == "pick"] == [("pick", "0"), ("pick", "1")]
+            bounds = [("bound", "mpc-measured", "[0]")] if cluster else []
+            assert [c for c in calls if c[0] == "bound"] == [*bounds, ("bound", "mpc-measured", "[1]")]
+
+
+def test_a_folder_of_the_earlier_version_keeps_its_whole_pick_and_its_bounds(tmp_path: Path, monkeypatch) -> None:
+    """An earlier version saved the clairvoyant's pick as one unit and its bounds without their schedules:
+    a resumed run takes both back and runs neither."""
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    calls: list[str] = []
+    monkeypatch.setattr(C, "unit_pick", lambda *a: calls.append("pick"))
+    monkeypatch.setattr(C, "unit_ref", lambda *a: calls.append("bound"))
+    monkeypatch.setattr(C.CampaignRun, "_current", lambda self, u, d, a: ("idx" not in d) or d["idx"] == a[4])
+    text = TINY.replace('"mpc-measured"', '"mpc-measured", "clairvoyant"').replace('"baseline", "ann"', '"baseline"')
+    campaign, _ = load_campaign(_write(tmp_path, text))
+    out = tmp_path / "out"
+    runs = {"metrics": {"peak_e_y": [0.0]}, "seconds": 0.0, "config": {}}
+    with RunFolder(out, command="compare", identity=C.identity(campaign)) as folder:
+        folder.save_unit("pick/rand/limits", {"idx": [1], "skipped": [[0, "diverges"]], "rows": []})
+        folder.save_unit("bound/rand/limits/mpc-measured", {"kind": "mpc-measured", **runs})
+        for kind in ("baseline", "oracle"):
+            folder.save_unit(f"row/rand/limits/{kind}", {"kind": kind, **runs})
+    with RunFolder(out, command="compare", identity=C.identity(campaign), resume=True) as folder:
+        done = C.CampaignRun(campaign, folder, out).tables({})
+    assert calls == [] and done["pick/rand/limits"]["idx"] == [1]
+    assert done["bound/rand/limits/mpc-measured"]["kind"] == "mpc-measured"

@@ -9,10 +9,11 @@ run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes:
 2. ``row/<case>/<setting>/<kind>``: one controller on every schedule of a case in a setting (a learned
    row over each of its seeds' models); ``pick/<case>/<setting>/<i>``: on a random case, the clairvoyant
    on schedule ``i`` (the bounds' schedules are the first ``bound_runs`` on which its start holds);
-   ``bound/<case>/<setting>/<kind>``: ``mpc`` and ``mpc-measured`` on the first ``bound_runs`` schedules;
-   ``sweep/<setting>``: the ANN's high-gain sweep;
-3. where the clairvoyant's start diverges on a schedule: the next schedules in its place, and the bounds
-   run again on the schedules chosen (nothing runs here where none is passed over).
+   ``bound/<case>/<setting>/<kind>``: with a cluster, ``mpc`` and ``mpc-measured`` at once on the first
+   ``bound_runs`` schedules; ``sweep/<setting>``: the ANN's high-gain sweep;
+3. where the clairvoyant's start diverges on a schedule: the next schedules in its place; then the bounds
+   on the schedules chosen (with a cluster, only those that ran on other schedules: none where no schedule
+   is passed over).
 
 The units of a stage are independent; with a cluster (``--scheduler`` / ``--workers``) they run on
 its workers at once, else one after the other here.  A resumed run (``--resume``) takes every finished
@@ -334,10 +335,10 @@ class CampaignRun:
         return models
 
     def tables(self, models: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-        """Stage 2: every row, the clairvoyant's schedules, the sweeps and the horizon bounds (``mpc`` on the
-        first ``bound_runs`` schedules, which are the clairvoyant's unless its start diverges on one), in one
-        stage, the longest units first; then the schedules that replace those passed over, and the bounds on
-        them (stage 3, which runs nothing where no schedule is passed over)."""
+        """Stage 2: every row, the clairvoyant's schedules, the sweeps and, with a cluster, the horizon bounds
+        (``mpc`` on the first ``bound_runs`` schedules, which are the clairvoyant's unless its start diverges on
+        one), in one stage, the longest units first; then the schedules that replace those passed over, and
+        the bounds on the schedules chosen (with a cluster only those that ran on others)."""
         c = self.campaign
         rows: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
         picks: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
@@ -369,11 +370,23 @@ class CampaignRun:
                     chosen[name] = whole
                 elif "clairvoyant" not in refs:
                     chosen[name] = {"idx": list(range(min(case.bound_runs, case.runs))), "skipped": [], "rows": []}
-                else:
-                    open_picks.append((case, setting))
-                    first = range(min(case.bound_runs, case.runs))
-                    picks += [(f"{name}/{i}", unit_pick, (self.data, case.name, setting, i)) for i in first]
-                idx = chosen[name]["idx"] if name in chosen else list(range(min(case.bound_runs, case.runs)))
+                else:  # what the folder already holds decides the pick, or the schedules still to run
+                    held: dict[int, Any] = {}
+                    for i in range(case.runs):
+                        unit = self.folder.unit(f"{name}/{i}")
+                        if unit is None:
+                            break
+                        held[i] = unit
+                    pick, todo = pick_of(held, case.runs, case.bound_runs)
+                    if pick is not None:
+                        chosen[name] = pick
+                    else:
+                        open_picks.append((case, setting))
+                    picks += [(f"{name}/{i}", unit_pick, (self.data, case.name, setting, i)) for i in (*held, *todo)]
+                # the bounds' schedules: the pick's, or those held so far and those to run (guessed to hold)
+                idx = (
+                    chosen[name]["idx"] if name in chosen else [i for i, d in held.items() if "skipped" not in d] + todo
+                )
                 bounds += [
                     (f"bound/{case.name}/{setting}/{kind}", unit_ref, (self.data, case.name, setting, kind, idx))
                     for kind in refs
@@ -386,8 +399,10 @@ class CampaignRun:
             other += [
                 (f"effort/{s}/{w:g}", unit_effort, (self.data, s, w)) for s in c.settings for w in c.effort.omegas
             ]
-        units = [*bounds, *picks, *other, *rows]  # the longest first, so that no worker idles at the end
-        unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in units}
+        # the longest first, so that no worker idles at the end; with a cluster the bounds run at once on their
+        # first schedules (again only where the clairvoyant passes one over), here after the pick, once
+        units = [*(bounds if self.cluster is not None else []), *picks, *other, *rows]
+        unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in [*units, *bounds]}
 
         def current(u: str, d: Any) -> bool:
             return self._current(u, d, unit_args[u])
@@ -411,10 +426,9 @@ class CampaignRun:
             name = "pick/" + u.split("/", 1)[1].rsplit("/", 1)[0]
             args = (*args[:4], chosen[name]["idx"])
             unit_args[u] = args
-            if not current(u, done[u]):
+            if u not in done or not current(u, done[u]):
                 again.append((u, fn, args))
-        if again:  # the bounds on the schedules that replaced those passed over
-            self.log(f"bounds: {len(again)} unit(s) run again on the clairvoyant's schedules")
+        if again:  # here: every bound; with a cluster: those on schedules that replaced one passed over
             done.update(self._stage("bounds", again, current=current))
         done.update(chosen)
         return done
