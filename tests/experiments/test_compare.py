@@ -91,12 +91,19 @@ inputs = ["residual"]
 position = "modelled"
 [[chain]]
 network = "gru"
+[[chain]]
+base = "baseline"
+method = "warm"
+episodes = 4
+inputs = ["residual", "error"]
+train = { hidden_size = 32 }
 """
     campaign, _ = load_campaign(_write(tmp_path, TINY + chains))
     assert campaign.learned_labels("b747") == [
         "lstm (warm, residual+error)",
         "cl-mrac+lstm (residual, modelled)",
         "ann+gru",
+        "lstm (warm, residual+error, 32 hidden)",  # the same chain but for its size: its own row
     ]
     layer = campaign.chain[1].chain(("limits",)).input_layer()
     assert layer == {"controller": {"lstm": {"inputs": ["residual"], "position": "modelled"}}}

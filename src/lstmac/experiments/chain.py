@@ -131,13 +131,16 @@ class Chain:
     @property
     def label(self) -> str:
         """Its rows' name: the kind, then the method where it is not the presets' recipe, the inputs where
-        they are not the paper's and a modelled actuator position."""
+        they are not the paper's, a modelled actuator position, and the hidden units where ``train`` gives
+        them (``lstm (warm, residual+error, 32 hidden)``)."""
         recipe = self.method == "supervised" and self.episodes is None
         parts = [] if recipe else [self.method]
         if self.inputs and tuple(self.inputs) != ("error",):
             parts.append("+".join(self.inputs))
             if "residual" in self.inputs and self.position != "measured":
                 parts.append(self.position)
+        if self.train and "hidden_size" in self.train:
+            parts.append(f"{self.train['hidden_size']} hidden")
         return self.kind if not parts else f"{self.kind} ({', '.join(parts)})"
 
     def input_layer(self) -> dict[str, Any]:
