@@ -381,6 +381,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the campaign in --out (its finished units are kept)"
     )
     cp.add_argument("--overwrite", action="store_true", help="replace the run that --out holds")
+    cp.add_argument(
+        "--reuse",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="another campaign's run folder: its peers' and bounds' units on a case of the same name and spec, "
+        "in a setting of this campaign and with the values this campaign gives them, are taken instead of "
+        "run (the report names the folder and its git revision); may be given more than once",
+    )
     _cluster_args(cp, local_default=False)
     cp.add_argument("--quiet", action="store_true", help="no progress output")
     cp.set_defaults(func=cmd_compare)

@@ -45,7 +45,7 @@ from lstmac.paper.stability import StabilityConstants, analyse
 from lstmac.speed import run_speed_benchmarks
 from lstmac.store.io import atomic_write_text, run_metadata, write_json, write_toml
 from lstmac.store.model import load_model, resolve_model_dir, trained_base
-from lstmac.store.runfolder import RunFolder, lock_folder, refuse_foreign
+from lstmac.store.runfolder import RunFolder, lock_folder, read_units, refuse_foreign
 from lstmac.store.shipped import shipped_model, shipped_models
 from lstmac.training.runs import experiment_for_training, run_training
 
@@ -396,6 +396,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from lstmac.experiments.compare import compare
 
     load_campaign(args.campaign)  # checked before a cluster starts or a folder is written
+    for src in args.reuse:  # read before any work: a folder that cannot give units is named at once
+        read_units(src, "compare")
 
     def log(msg: str) -> None:
         if not args.quiet:
@@ -406,7 +408,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
             if cluster is not None:
                 log(f"compare on {cluster.n_workers} worker(s) at {cluster.address}")
             report = compare(
-                args.campaign, args.out, resume=args.resume, overwrite=args.overwrite, cluster=cluster, log=log
+                args.campaign,
+                args.out,
+                resume=args.resume,
+                overwrite=args.overwrite,
+                cluster=cluster,
+                log=log,
+                reuse=args.reuse,
             )
     except KeyboardInterrupt:
         print(

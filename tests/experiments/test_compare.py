@@ -348,3 +348,68 @@ def test_a_folder_of_the_earlier_version_keeps_its_whole_pick_and_its_bounds(tmp
         done = C.CampaignRun(campaign, folder, out).tables({})
     assert calls == [] and done["pick/rand/limits"]["idx"] == [1]
     assert done["bound/rand/limits/mpc-measured"]["kind"] == "mpc-measured"
+
+
+def test_reuse_takes_the_matching_peers_and_bounds_of_another_folder_and_runs_only_the_rest(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """``--reuse``: the peers' rows, the clairvoyant's schedules and the bounds that another campaign's folder
+    finished on a case of the same name and spec are copied, and run nowhere again; a row saved with other
+    values than now runs again; a case of another spec gives nothing; a learned row is never taken."""
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder, RunFolderError, read_units
+
+    calls: list[tuple[str, ...]] = []
+    stale = {"ann"}
+
+    def row(_c, case, setting, kind, _models):
+        calls.append(("row", kind))
+        return {"kind": kind, "metrics": {"peak_e_y": [0.0]}, "seconds": 0.0, "config": {"stale": kind in stale}}
+
+    def pick(_c, case, setting, i):
+        calls.append(("pick", str(i)))
+        return {"i": i, "row": {"kind": "clairvoyant", "config": {}}}
+
+    def ref(_c, case, setting, kind, idx):
+        calls.append(("bound", kind))
+        return {"kind": kind, "metrics": {}, "seconds": 0.0, "config": {}, "idx": sorted(idx)}
+
+    def current(self, u, d, a):
+        return not d.get("config", {}).get("stale") and (("idx" not in d) or d["idx"] == a[4])
+
+    monkeypatch.setattr(C, "unit_row", row)
+    monkeypatch.setattr(C, "unit_pick", pick)
+    monkeypatch.setattr(C, "unit_ref", ref)
+    monkeypatch.setattr(C.CampaignRun, "_current", current)
+    text = TINY.replace('"mpc-measured"', '"mpc-measured", "clairvoyant"')
+    first, _ = load_campaign(_write(tmp_path, text))
+    with RunFolder(tmp_path / "a", command="compare", identity=C.identity(first)) as folder:
+        C.CampaignRun(first, folder, tmp_path / "a").tables({})
+    ran_first = list(calls)
+    assert ("row", "baseline") in ran_first and ("bound", "mpc-measured") in ran_first
+
+    stale.clear()  # the second campaign's ann runs with values the first's did not have
+    chain = '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "warm"\nepisodes = 2\n'
+    second, _ = load_campaign(_write(tmp_path, text.replace('title = "tiny"', 'title = "second"') + chain))
+    with RunFolder(tmp_path / "b", command="compare", identity=C.identity(second)) as folder:
+        run = C.CampaignRun(second, folder, tmp_path / "b")
+        taken = run.adopt([tmp_path / "a"])
+        learned = second.learned_labels("b747")[0]
+        assert not run._adoptable(first, f"row/rand/limits/{learned}", {"kind": learned, "config": {}})
+        calls.clear()
+        done = run.tables({})
+    assert taken[0]["units"] == len(ran_first) - 1 and taken[0]["folder"] == str(tmp_path / "a")
+    assert calls == [("row", "ann")]
+    assert done["pick/rand/limits"]["idx"] == [0]
+
+    other, _ = load_campaign(_write(tmp_path, text.replace("runs = 2", "runs = 3")))
+    with RunFolder(tmp_path / "c", command="compare", identity=C.identity(other)) as folder:
+        assert C.CampaignRun(other, folder, tmp_path / "c").adopt([tmp_path / "a"]) == []
+        with pytest.raises(RunFolderError, match="own --out"):
+            C.CampaignRun(other, folder, tmp_path / "c").adopt([tmp_path / "c"])
+    with RunFolder(tmp_path / "t", command="tune", identity={}) as folder:
+        pass
+    with pytest.raises(RunFolderError, match="lstmac tune"):
+        read_units(tmp_path / "t", "compare")
+    with pytest.raises(RunFolderError, match="does not exist"):
+        read_units(tmp_path / "missing", "compare")

@@ -47,7 +47,7 @@ from lstmac.experiments.campaign import (
 from lstmac.experiments.chain import train_chain
 from lstmac.experiments.tuned import tuned_tables
 from lstmac.store.io import run_metadata, write_json
-from lstmac.store.runfolder import RunFolder
+from lstmac.store.runfolder import RunFolder, RunFolderError, read_units
 
 __all__ = ["compare", "CampaignRun", "COMPARE_OUTPUTS"]
 
@@ -317,6 +317,83 @@ class CampaignRun:
             stage["wall"] = stage.get("wall", 0.0) + time.perf_counter() - t0
         return found
 
+    def adopt(self, sources: Sequence[str | Path]) -> list[dict[str, Any]]:
+        """Copy into this folder the units another campaign's run folder finished that this campaign would
+        compute the same: the peers' and the bounds' rows, the clairvoyant's schedules and the horizon bounds
+        of a case of the same name and spec (plant, schedule, scale, runs, bound runs), in a setting of this
+        campaign, run with the values this campaign gives them (a peer's tuned values, the bounds' horizon and
+        laws).  Learned rows, trainings, sweeps and efforts are never taken.  A unit the folder holds already
+        is kept; a taken row or bound is checked again as a resumed one is, so one run with other values than
+        now runs again.
+
+        Arguments:
+            sources: the other run folders (of ``lstmac compare``), read without being locked or changed.
+
+        Returns:
+            Per source folder that gave units: ``{"folder", "units", "git_revision", "campaign", "sha256"}``.
+        """
+        from pydantic import ValidationError
+
+        from lstmac.store.io import read_json
+
+        taken: list[dict[str, Any]] = []
+        for src in sources:
+            if Path(src).resolve() == self.out.resolve():
+                raise RunFolderError(f"--reuse {src} is the campaign's own --out (give --resume to continue it)")
+            manifest, units = read_units(src, "compare")
+            try:
+                other = Campaign.model_validate(manifest.get("identity"))
+            except ValidationError as exc:
+                raise RunFolderError(
+                    f"--reuse {src}: its campaign is not one this lstmac reads ({exc.error_count()} error(s))"
+                ) from None
+            names = [u for u, d in units.items() if self.folder.unit(u) is None and self._adoptable(other, u, d)]
+            for u in names:
+                self.folder.save_unit(u, units[u])
+            if not names:
+                continue
+            meta = Path(src) / "run.json"
+            info = read_json(meta) if meta.is_file() else {}
+            taken.append(
+                {
+                    "folder": str(src),
+                    "units": len(names),
+                    "git_revision": info.get("git_revision"),
+                    "campaign": info.get("campaign"),
+                    "sha256": info.get("sha256"),
+                }
+            )
+            self.log(f"reuse: {len(names)} unit(s) taken from {src}")
+        return taken
+
+    def _adoptable(self, other: Campaign, unit: str, data: Any) -> bool:
+        """Whether ``other``'s unit is one this campaign computes the same (:meth:`adopt`)."""
+        c = self.campaign
+        kind, _, rest = unit.partition("/")
+        parts = rest.split("/")
+        if kind not in ("row", "pick", "bound") or len(parts) < 2 or not isinstance(data, dict):
+            return False
+        case, setting, tail = parts[0], parts[1], "/".join(parts[2:])
+        mine = next((k for k in c.case if k.name == case), None)
+        theirs = next((k for k in other.case if k.name == case), None)
+        if mine is None or mine != theirs or setting not in c.settings:
+            return False
+        refs = c.bounds_for(mine.plant, setting)
+        if kind == "row":
+            if tail in c.learned_labels(mine.plant) or tail not in [*c.peers, *refs]:
+                return False
+            return self._current(unit, data, (None, case, setting, tail, {}))
+        if kind == "bound":
+            return tail in refs and self._current(unit, data, (None, case, setting, tail, data.get("idx", [])))
+        # a clairvoyant schedule (pick/<case>/<setting>/<i>), or an earlier version's whole pick
+        if "clairvoyant" not in refs or other.bound_values(mine.plant) != c.bound_values(mine.plant):
+            return False
+        rows = [data["row"]] if "row" in data else list(data.get("rows", []))
+        probe = f"row/{case}/{setting}/clairvoyant"
+        return all(self._current(probe, r, (None, case, setting, "clairvoyant", {})) for r in rows) and (
+            bool(rows) or "skipped" in data
+        )
+
     def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:
         """Stage 1: every chain; ``{plant: {setting: {label: [model folders]}}}``."""
         c = self.campaign
@@ -540,6 +617,7 @@ def compare(
     overwrite: bool = False,
     cluster: Any = None,
     log: Log | None = None,
+    reuse: Sequence[str | Path] = (),
 ) -> Path:
     """Run a campaign file into ``out`` and write ``out/report.md`` (see the module docstring).
 
@@ -550,6 +628,7 @@ def compare(
         overwrite: replace a folder that holds another run.
         cluster: an open :class:`lstmac.experiments.cluster.Cluster` for the units, or None (here).
         log: called with a line per finished unit.
+        reuse: other campaigns' run folders whose matching units are taken (:meth:`CampaignRun.adopt`).
 
     Returns:
         The report's path.
@@ -568,6 +647,11 @@ def compare(
 
             enable_compilation_cache(cache)
         run = CampaignRun(campaign, folder, out, cluster=cluster, log=log)
+        reused = list(folder.unit("reused") or [])
+        taken = run.adopt(reuse)
+        if taken:
+            folder.save_unit("reused", [*reused, *taken])
+            reused += taken
         models = run.train()
         done = run.tables(models)
         written = run.assemble(done)
@@ -589,6 +673,7 @@ def compare(
             sweeps=sweeps,
             effort=effort,
             timings=timings,
+            reused=reused,
         )
         meta = out / "run.json"
         write_json(

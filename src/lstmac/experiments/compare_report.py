@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -248,8 +248,10 @@ def render(
     sweeps: Mapping[str, Any] | None = None,
     effort: Mapping[str, list[dict[str, Any]]] | None = None,
     timings: Mapping[str, Mapping[str, float]] | None = None,
+    reused: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
-    """``out/report.md`` (and each case's files and figures) from the saved tables."""
+    """``out/report.md`` (and each case's files and figures) from the saved tables; ``reused``: the units
+    taken from other campaigns' run folders (:meth:`lstmac.experiments.compare.CampaignRun.adopt`)."""
     from lstmac.experiments.gain_sweep import GainSweep
 
     lines = [
@@ -278,6 +280,15 @@ def render(
             "controller can reach; `x measured`) and `clairvoyant` (the best input sequence knowing f and r over "
             'the whole run; RMS objective). The real setting samples every controller once per step (`sampling = "step"`), '
             "the ideal and limits settings at every solver stage.",
+            "",
+        ]
+    for r in reused:
+        rev = str(r.get("git_revision") or "unknown")[:7]
+        made = f", made by `{r['campaign']}` (SHA-256 `{str(r.get('sha256'))[:8]}…`)" if r.get("campaign") else ""
+        lines += [
+            f"Taken from `{r['folder']}` (`--reuse`): {r['units']} unit(s) of the peers' and the bounds' rows, "
+            f"computed there at git revision `{rev}`{made}, each on the same case and setting with the values "
+            "this campaign gives it.",
             "",
         ]
     names = [c.name for c in campaign.case]

@@ -49,7 +49,16 @@ try:  # POSIX; elsewhere the folder is not locked (the manifest checks still hol
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["RunFolder", "RunFolderError", "MANIFEST", "MARKERS", "lock_folder", "owner_of", "refuse_foreign"]
+__all__ = [
+    "RunFolder",
+    "RunFolderError",
+    "MANIFEST",
+    "MARKERS",
+    "lock_folder",
+    "owner_of",
+    "read_units",
+    "refuse_foreign",
+]
 
 MANIFEST = "manifest.json"
 UNITS = "units"
@@ -162,6 +171,44 @@ def _differences(old: Any, new: Any, prefix: str = "", depth: int = 2) -> list[s
             out += _differences(old.get(key), new.get(key), f"{prefix}{key}.", depth - 1)
         return out
     return [] if old == new else [prefix.rstrip(".") or "(all)"]
+
+
+def read_units(folder: str | os.PathLike, command: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Another run folder's identity and finished units, read without taking the folder (no lock, nothing
+    written), for a run that reuses what it computed.
+
+    Arguments:
+        folder: the run folder to read.
+        command: the command whose output it must hold.
+
+    Returns:
+        ``(manifest, {unit name: its saved data})``; a unit whose file is unreadable is left out.
+    """
+    path = Path(folder)
+    manifest_path = path / MANIFEST
+    if not path.exists():
+        raise RunFolderError(f"{folder} does not exist")
+    if not path.is_dir():
+        raise RunFolderError(f"{folder} is not a folder")
+    if not manifest_path.is_file():
+        raise RunFolderError(f"{folder} is not an lstmac run folder (it has no {MANIFEST})")
+    try:
+        manifest = read_json(manifest_path)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{manifest_path} is corrupt ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        raise RunFolderError(f"{manifest_path} is not a manifest this lstmac reads")
+    if manifest.get("command") != command:
+        raise RunFolderError(
+            f"{folder} holds the output of `lstmac {manifest.get('command')}`, not of `lstmac {command}`"
+        )
+    units: dict[str, Any] = {}
+    for name in manifest.get("units", []):
+        try:
+            units[name] = read_json(path / RunFolder._unit_file(name))["data"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return manifest, units
 
 
 class RunFolder:
