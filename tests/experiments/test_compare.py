@@ -413,3 +413,59 @@ def test_reuse_takes_the_matching_peers_and_bounds_of_another_folder_and_runs_on
         read_units(tmp_path / "t", "compare")
     with pytest.raises(RunFolderError, match="does not exist"):
         read_units(tmp_path / "missing", "compare")
+
+
+def test_the_report_reads_each_learned_row_against_the_lowest_peer_and_the_measured_limit(tmp_path: Path) -> None:
+    """The report's "against the peers" table: the ratios to the lowest peer's figures, the best peer's total
+    variation and divergences, the share of the gap to mpc-measured closed on the subset, and the fixed case
+    over mpc-measured, each computed here from the same runs."""
+    import json
+
+    import numpy as np
+
+    from lstmac.experiments.benchmark_result import BenchmarkResult, ControllerRuns
+    from lstmac.experiments.compare_report import against_peers
+
+    keys = (
+        "peak_e_y",
+        "rms_e_y",
+        "peak_e_alpha",
+        "rms_e_alpha",
+        "peak_e_q",
+        "rms_e_q",
+        "peak_dudt",
+        "tv_u",
+        "rate_sat",
+    )
+    rng = np.random.default_rng(0)
+    scale = {"l1": 1.0, "indi": 1.2, "mpc-measured": 0.5, "lstm (warm, residual+error)": 0.8}
+    base = rng.uniform(1.0, 2.0, size=(len(keys), 6))
+
+    def result(n: int, kinds: list[str]) -> BenchmarkResult:
+        runs = []
+        for k in kinds:
+            m = {key: base[i, :n] * scale[k] * (1.0 + 0.1 * i) for i, key in enumerate(keys)}
+            m["diverged"] = np.zeros(n)
+            runs.append(ControllerRuns(k, m, 1.0))
+        return BenchmarkResult(
+            "b747", "real", "random", n, 0, list(range(n)), 60.0, 0.01, "q", {"y": "deg/s", "u": "deg"}, runs, None
+        )
+
+    learned = "lstm (warm, residual+error)"
+    for folder, stem, n, kinds in (
+        ("mc", "benchmark", 6, ["l1", "indi", learned]),
+        ("mc", "refs", 3, ["l1", "indi", "mpc-measured", learned]),
+        ("large", "benchmark", 1, ["l1", "mpc-measured", learned]),
+    ):
+        (tmp_path / folder).mkdir(exist_ok=True)
+        (tmp_path / folder / f"{stem}_b747_real.json").write_text(json.dumps(result(n, kinds).to_dict()))
+    text = TINY.replace('name = "rand"', 'name = "mc"').replace('["limits"]', '["real"]')
+    text += '[[case]]\nname = "large"\nplant = "b747"\nschedule = "paper-test"\n'
+    campaign, _ = load_campaign(_write(tmp_path, text))
+    lines = "\n".join(against_peers(tmp_path, campaign))
+    row = next(line for line in lines.splitlines() if line.startswith(f"| `{learned}`"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1].endswith("[0.80, 0.80]") and cells[2].endswith("[0.80, 0.80]")  # 0.8 x l1's, the lowest
+    assert "`l1`" in lines and cells[4] == "0/6"
+    assert cells[5] == "0.40 / 0.40"  # (1 - 0.8) / (1 - 0.5) of the gap between l1 and the limit
+    assert cells[6] == "1.600 / 1.600"  # 0.8 / 0.5 of mpc-measured's on the fixed case

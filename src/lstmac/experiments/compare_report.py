@@ -41,7 +41,10 @@ def results(folder: Path, stem: str = "benchmark") -> dict[str, BenchmarkResult]
 
 
 def _learned(name: str) -> bool:
-    return "+" in name
+    """A learned row: its kind ends in a compensator (``ann+lstm (warm)``, ``lstm (warm, residual+error)``)."""
+    from lstmac.controllers.registry import model_kinds
+
+    return name.split(" (")[0].split("+")[-1] in model_kinds()
 
 
 def compact_table(tables: list[BenchmarkResult]) -> list[str]:
@@ -190,6 +193,106 @@ def gap_table(out: Path, cases: list[str]) -> list[str]:
     )
 
 
+def _gap_closed(row: dict | None, key: str, limit: dict | None, peers: list[dict]) -> str:
+    """The share of the gap between the lowest peer's ``key`` and the limit's that ``row`` closes."""
+    if row is None or limit is None or not peers:
+        return ""
+    top = min(r[key] for r in peers)
+    return "" if top == limit[key] else fmt((top - row[key]) / (top - limit[key]), 2)
+
+
+def against_peers(out: Path, campaign: Campaign) -> list[str]:
+    """Per plant and setting, each learned row against the peers (every row that is neither learned nor a
+    bound) on the plant's Monte Carlo case: its median and 90th percentile of peak and RMS e_y over the
+    lowest peer's of each (the best peer per figure), its total variation of u and its diverged runs beside
+    those of the best peer (the peer of the lowest median peak), the share of the gap between the best
+    peer and ``mpc-measured`` it closes on the bounds' subset (median peak, median RMS; the best peer per
+    figure; 1 = at the measured limit), and on each fixed case its median peak and RMS over
+    ``mpc-measured``'s."""
+    from lstmac.experiments.benchmark_result import BOUNDS
+
+    lines: list[str] = []
+    for plant in dict.fromkeys(c.plant for c in campaign.case):
+        mc = next((c for c in campaign.case if c.plant == plant and c.random), None)
+        fixed = [c for c in campaign.case if c.plant == plant and not c.random]
+        if mc is None:
+            continue
+        for setting in campaign.settings:
+            res = results(out / mc.name).get(setting)
+            if res is None:
+                continue
+            rows = res.summary()
+            learned = sorted((r for r in rows if _learned(r["controller"])), key=lambda r: r["peak_e_y_median"])
+            peers = [r for r in rows if not _learned(r["controller"]) and r["controller"] not in BOUNDS]
+            if not learned or not peers:
+                continue
+            best = min(peers, key=lambda r: r["peak_e_y_median"])
+            low = {
+                k: min(r[k] for r in peers)
+                for k in ("peak_e_y_median", "peak_e_y_p90", "rms_e_y_median", "rms_e_y_p90")
+            }
+            sub = results(out / mc.name, "refs").get(setting)
+            srows = {} if sub is None else {r["controller"]: r for r in sub.summary()}
+            limit = srows.get("mpc-measured")
+            speers = [r for k, r in srows.items() if not _learned(k) and k not in BOUNDS]
+            fixed_res = {c.name: results(out / c.name).get(setting) for c in fixed}
+
+            header = [
+                "learned row",
+                "peak median / p90 [x lowest peer's]",
+                "RMS median / p90 [x lowest peer's]",
+                f"TV u (best peer `{best['controller']}`: {fmt(best['tv_u_median'], 0)})",
+                f"diverged (best peer: {best['diverged']}/{best['runs']})",
+                "gap to mpc-measured closed: peak / RMS (subset)",
+                *[f"{c.name}: peak / RMS x measured" for c in fixed],
+            ]
+            table = []
+            for r in learned:
+                cells = [
+                    f"`{r['controller']}`",
+                    f"{fmt(r['peak_e_y_median'])} / {fmt(r['peak_e_y_p90'])} "
+                    f"[{fmt(r['peak_e_y_median'] / low['peak_e_y_median'], 2)}, {fmt(r['peak_e_y_p90'] / low['peak_e_y_p90'], 2)}]",
+                    f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])} "
+                    f"[{fmt(r['rms_e_y_median'] / low['rms_e_y_median'], 2)}, {fmt(r['rms_e_y_p90'] / low['rms_e_y_p90'], 2)}]",
+                    fmt(r["tv_u_median"], 0),
+                    f"{r['diverged']}/{r['runs']}",
+                    f"{_gap_closed(srows.get(r['controller']), 'peak_e_y_median', limit, speers)} / "
+                    f"{_gap_closed(srows.get(r['controller']), 'rms_e_y_median', limit, speers)}",
+                ]
+                for c in fixed:
+                    fr = fixed_res.get(c.name)
+                    frow = (
+                        None
+                        if fr is None
+                        else next((x for x in fr.summary() if x["controller"] == r["controller"]), None)
+                    )
+                    cells.append(
+                        ""
+                        if frow is None or frow.get("peak_e_y_x_measured") is None
+                        else f"{fmt(frow['peak_e_y_x_measured'], 3)} / {fmt(frow['rms_e_y_x_measured'], 3)}"
+                    )
+                table.append(cells)
+            lines += [
+                f"### {plant}, {setting}: Monte Carlo ({res.n} schedules)",
+                "",
+                *markdown_table(header, table),
+                "",
+            ]
+    if not lines:
+        return []
+    return [
+        "## The learned rows against the peers",
+        "",
+        "Per learned row on the Monte Carlo case: its median and 90th percentile over the lowest peer's of "
+        "each figure (every peer at its tuned values; the bounds are not peers); its total variation of u and "
+        "diverged runs beside the best peer's (the lowest median peak); the share of the gap between the "
+        "lowest peer and `mpc-measured` it closes on the bounds' subset (1: at the measured limit; negative: "
+        "above the lowest peer); on each fixed case its median peak and RMS over `mpc-measured`'s.",
+        "",
+        *lines,
+    ]
+
+
 def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
     """The lowest L1 peak error among the bandwidths whose peak |du/dt| is within the target's (+1 %)."""
     ok = [
@@ -305,6 +408,7 @@ def render(
             *gaps,
             "",
         ]
+    lines += against_peers(out, campaign)
     for plant in dict.fromkeys(c.plant for c in campaign.case):
         fixed = [c for c in campaign.case if c.plant == plant and not c.random]
         mc = [c for c in campaign.case if c.plant == plant and c.random]
