@@ -469,3 +469,27 @@ def test_the_report_reads_each_learned_row_against_the_lowest_peer_and_the_measu
     assert "`l1`" in lines and cells[4] == "0/6"
     assert cells[5] == "0.40 / 0.40"  # (1 - 0.8) / (1 - 0.5) of the gap between l1 and the limit
     assert cells[6] == "1.600 / 1.600"  # 0.8 / 0.5 of mpc-measured's on the fixed case
+
+
+def test_every_stage_of_a_chain_and_its_pretraining_train_at_the_chain_s_network_size(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """``[chain.train] hidden_size`` shapes the pretraining too: a stage warm-starts from it (a 32-unit chain
+    had pretrained at 128 units, and its first stage could not start from that model)."""
+    from types import SimpleNamespace
+
+    from lstmac.experiments import chain as CH
+
+    sizes: list[tuple[str, int]] = []
+
+    def stand_in(cfg, folder, seeds, **_kw):
+        sizes.append((folder.relative_to(tmp_path).as_posix(), cfg.train.hidden_size))
+        return SimpleNamespace(out=folder, normalisation=None, model_dirs=[folder]), [None]
+
+    monkeypatch.setattr(CH, "_train", stand_in)
+    spec = CH.Chain(
+        plant="b747", base="baseline", method="warm", episodes=4, inputs=("residual", "error"), train={"hidden_size": 8}
+    )
+    CH.train_chain(spec, tmp_path)
+    assert sizes[0][0] == "ideal" and len(sizes) == 1 + 2 * 3
+    assert {n for _, n in sizes} == {8}

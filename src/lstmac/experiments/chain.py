@@ -3,7 +3,8 @@
 Every learned row of every comparison is trained by :func:`train_chain`, one model per training seed:
 
 1. **ideal**: the reproduction's recipe (``config/presets/reproduce.toml``; wing rock's
-   ``train_wing_rock.toml``) over the base law, without limits: the common start of every method;
+   ``train_wing_rock.toml``) over the base law, without limits, at the chain's network size
+   (``[chain.train] hidden_size``): the common start of every method;
 2. **limits**, then **real**: a stage per setting, warm-started from the previous stage's model of the
    same method and seed, on the setting's training preset (:data:`lstmac.config.schema.TRAIN_COMMANDS`:
    ``train_saturation.toml``, ``train_real.toml``), rate-informed.  With ``ideal`` among the settings,
@@ -51,6 +52,8 @@ __all__ = ["METHODS", "ALL_METHODS", "BASES", "Chain", "chain_presets", "train_c
 METHODS = ("supervised", "differentiable", "warm")
 #: every method the chain knows
 ALL_METHODS = (*METHODS, "differentiable-ftrain", "fine")
+#: the ``[chain.train]`` values that shape the network: the pretraining takes them too
+NETWORK_SHAPE = ("hidden_size", "precision")
 #: the base laws a compensator can train over ("baseline": the compensator alone over the LQR)
 BASES = ("ann", "cl-mrac", "l1", "mrac", "baseline")
 
@@ -216,8 +219,10 @@ def train_chain(
     extra_train = dict(chain.train or {})
     if chain.method == "supervised" and chain.episodes is None:
         return _recipe_chain(chain, root, presets, progress=progress, log=log)
+    # the network's shape is the chain's in every stage, the pretraining's too (a stage warm-starts from it)
+    shape = {k: extra_train[k] for k in NETWORK_SHAPE if k in extra_train}
     ideal_over = {
-        "train": {**small, "network": chain.network, "base": chain.base},
+        "train": {**small, "network": chain.network, "base": chain.base, **shape},
         **_controller_layer(chain, "limits"),
     }
     cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
