@@ -85,3 +85,28 @@ def test_the_package_index_is_valid(monkeypatch: pytest.MonkeyPatch) -> None:
     for model in shipped_models():
         assert model.kind and model.plant and model.setting and model.folders
         assert len(model.fingerprint) == 64
+
+
+def test_ship_copies_the_model_folders_and_writes_the_index(shipped: Path, tmp_path: Path) -> None:
+    """``ship``: each seed's model files under NAME/seed-i, the name's table in the index (a name shipped
+    again is replaced, the others kept, the header comment kept); a bad name or folder is refused."""
+    from lstmac.store.shipped import ship, shipped_models_in
+
+    root = tmp_path / "ship"
+    sources = [shipped / "b747-limits" / f"seed-{s}" for s in (0, 1)]
+    (sources[0] / "training_log.csv").write_text("not shipped")
+    meta = {"kind": "lstm", "plant": "b747", "row": "lstm (warm)", "command": "lstmac compare c.toml --out r"}
+    first = ship("b747-real", setting="real", folders=sources, root=root, **meta)
+    assert first.folders == (root / "b747-real" / "seed-0", root / "b747-real" / "seed-1")
+    assert sorted(p.name for p in first.folders[0].iterdir()) == ["model.json", "weights.eqx"]
+    assert first.fingerprint == shipped_models()[0].fingerprint  # the same weights as the sources
+    ship("b747-limits", setting="limits", folders=sources[:1], root=root, **meta)
+    again = ship("b747-real", setting="real", folders=sources[1:], root=root, **meta)
+    assert [m.name for m in shipped_models_in(root)] == ["b747-real", "b747-limits"]
+    assert len(again.folders) == 1 and not (root / "b747-real" / "seed-1").exists()
+    assert (root / "index.toml").read_text().startswith("# The learned controllers that ship with lstmac")
+    with pytest.raises(L.ConfigError, match="name takes letters"):
+        ship("b747 real", setting="real", folders=sources, root=root, **meta)
+    with pytest.raises(L.CheckpointError, match="is not a model folder"):
+        ship("x", setting="real", folders=[tmp_path], root=root, **meta)
+    assert [m.name for m in shipped_models_in(root)] == ["b747-real", "b747-limits"]

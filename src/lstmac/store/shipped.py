@@ -13,19 +13,38 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
+import tempfile
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from lstmac._errors import CheckpointError, ConfigError
 
-__all__ = ["ShippedModel", "shipped_models", "shipped_model", "shipped_root"]
+__all__ = ["ShippedModel", "ship", "shipped_models", "shipped_models_in", "shipped_model", "shipped_root"]
 
 #: an environment variable that points at another folder of shipped models (its index.toml)
 ROOT_VARIABLE = "LSTMAC_SHIPPED_MODELS"
 
 _KEYS = ("kind", "plant", "setting", "row", "command", "models")
+#: what a shipped model folder holds (a training's logs and curves stay in its run folder); config.toml
+#: (the training's resolved config) where the model folder has one
+MODEL_FILES = ("model.json", "weights.eqx")
+OPTIONAL_FILES = ("config.toml",)
+#: the index's opening comment, kept when :func:`ship` rewrites it
+INDEX_HEADER = """# The learned controllers that ship with lstmac: `lstmac models` lists them, `--model NAME` runs them.
+# One table per name (written by lstmac.store.shipped.ship; python benchmarks/ship_models.py):
+#
+#   [b747-real]
+#   kind = "lstm"                 # the controller kind it runs as
+#   plant = "b747"
+#   setting = "real"
+#   row = "lstm (warm, residual+error)"     # the campaign row it is the best of
+#   command = "lstmac compare campaigns/residual.toml --out runs/residual"
+#   models = ["b747-real/seed-0", "b747-real/seed-1", "b747-real/seed-2"]   # folders beside this file
+"""
 
 
 def shipped_root() -> Path:
@@ -75,7 +94,11 @@ class ShippedModel:
 
 def shipped_models() -> list[ShippedModel]:
     """Every shipped controller, in the order of the index."""
-    root = shipped_root()
+    return shipped_models_in(shipped_root())
+
+
+def shipped_models_in(root: Path) -> list[ShippedModel]:
+    """Every controller of the index in ``root``, in its order."""
     index = root / "index.toml"
     try:
         data = tomllib.loads(index.read_text())
@@ -110,3 +133,71 @@ def shipped_models() -> list[ShippedModel]:
 def shipped_model(name: str) -> ShippedModel | None:
     """The shipped controller of that name, or None."""
     return next((m for m in shipped_models() if m.name == name), None)
+
+
+def ship(
+    name: str,
+    *,
+    kind: str,
+    plant: str,
+    setting: str,
+    row: str,
+    command: str,
+    folders: Sequence[str | os.PathLike],
+    root: str | os.PathLike | None = None,
+) -> ShippedModel:
+    """Ship trained model folders under a name: copy each (its :data:`MODEL_FILES`, and config.toml) into ``root/name/seed-<i>``
+    and write the name's table into ``root/index.toml`` (a name shipped before is replaced, the others kept).
+
+    Arguments:
+        name: the name ``--model`` takes (letters, digits, ``-``, ``_``, ``.``).
+        kind, plant, setting: the controller kind it runs as, and where it runs.
+        row: the campaign row it is the best of; command: the command that trained it.
+        folders: the model folders, one per training seed, in order.
+        root: the shipped models' folder (default :func:`shipped_root`).
+
+    Returns:
+        The shipped model, read back from the index.
+    """
+    if not name or not all(ch.isalnum() or ch in "-_." for ch in name) or name.startswith("."):
+        raise ConfigError(f"a shipped model's name takes letters, digits, '-', '_' and '.': got {name!r}")
+    if not folders:
+        raise ConfigError(f"shipping {name}: no model folders given")
+    base = Path(root) if root is not None else shipped_root()
+    for folder in map(Path, folders):
+        missing = [f for f in MODEL_FILES if not (folder / f).is_file()]
+        if missing:
+            raise CheckpointError(f"shipping {name}: {folder} is not a model folder (it lacks {', '.join(missing)})")
+    base.mkdir(parents=True, exist_ok=True)
+    staged = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=base))
+    staged.chmod(0o755)
+    try:
+        for i, folder in enumerate(map(Path, folders)):
+            (staged / f"seed-{i}").mkdir()
+            for f in (*MODEL_FILES, *(g for g in OPTIONAL_FILES if (folder / g).is_file())):  # readable by all
+                shutil.copyfile(folder / f, staged / f"seed-{i}" / f)
+                (staged / f"seed-{i}" / f).chmod(0o644)
+        index = base / "index.toml"
+        entries = tomllib.loads(index.read_text()) if index.is_file() else {}
+        entries[name] = {
+            "kind": kind,
+            "plant": plant,
+            "setting": setting,
+            "row": row,
+            "command": command,
+            "models": [f"{name}/seed-{i}" for i in range(len(folders))],
+        }
+        target = base / name
+        old = base / f".{name}.old"
+        if target.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            target.rename(old)
+        staged.rename(target)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staged, ignore_errors=True)
+        raise
+    from lstmac.store.io import atomic_write_text, toml_text
+
+    atomic_write_text(index, INDEX_HEADER + "".join(f"\n{toml_text({k: v})}" for k, v in entries.items()))
+    return next(m for m in shipped_models_in(base) if m.name == name)
