@@ -493,3 +493,30 @@ def test_every_stage_of_a_chain_and_its_pretraining_train_at_the_chain_s_network
     CH.train_chain(spec, tmp_path)
     assert sizes[0][0] == "ideal" and len(sizes) == 1 + 2 * 3
     assert {n for _, n in sizes} == {8}
+
+
+def test_reuse_copies_the_trained_stages_of_the_same_chain_only(tmp_path: Path) -> None:
+    """``--reuse``: a chain that is the other campaign's too (same spec) gets that folder's stage folders
+    (its unit then takes back each stage whose fingerprint matches); another chain gets nothing."""
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    chains = (
+        '\n[[chain]]\nplant = "b747"\nbase = "baseline"\nmethod = "warm"\nepisodes = 4\ninputs = ["residual", "error"]\n'
+        '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "warm"\nepisodes = 4\n'
+    )
+    first, _ = load_campaign(_write(tmp_path, TINY + chains))
+    with RunFolder(tmp_path / "a", command="compare", identity=C.identity(first)) as folder:
+        run = C.CampaignRun(first, folder, tmp_path / "a")
+        for i in range(2):
+            stage = run._chain_root(first, i, tmp_path / "a") / "warm" / "limits"
+            stage.mkdir(parents=True)
+            (stage / "run.json").write_text(str(i))
+    second, _ = load_campaign(_write(tmp_path, TINY + chains.replace("episodes = 4\ninputs", "episodes = 6\ninputs")))
+    with RunFolder(tmp_path / "b", command="compare", identity=C.identity(second)) as folder:
+        run = C.CampaignRun(second, folder, tmp_path / "b")
+        (taken,) = run.adopt([tmp_path / "a"])
+        assert taken["trainings"] == ["ann+lstm (warm)"] and taken["units"] == 0
+        assert (run._chain_root(second, 1, tmp_path / "b") / "warm" / "limits" / "run.json").read_text() == "1"
+        assert not run._chain_root(second, 0, tmp_path / "b").exists()
+        assert run.adopt([tmp_path / "a"]) == []  # copied once: the folder's own stages are never replaced

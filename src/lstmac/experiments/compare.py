@@ -26,6 +26,7 @@ tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bound
 from __future__ import annotations
 
 import re
+import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -350,7 +351,8 @@ class CampaignRun:
             names = [u for u, d in units.items() if self.folder.unit(u) is None and self._adoptable(other, u, d)]
             for u in names:
                 self.folder.save_unit(u, units[u])
-            if not names:
+            chains = self._adopt_trainings(other, Path(src))
+            if not names and not chains:
                 continue
             meta = Path(src) / "run.json"
             info = read_json(meta) if meta.is_file() else {}
@@ -358,13 +360,47 @@ class CampaignRun:
                 {
                     "folder": str(src),
                     "units": len(names),
+                    "trainings": chains,
                     "git_revision": info.get("git_revision"),
                     "campaign": info.get("campaign"),
                     "sha256": info.get("sha256"),
                 }
             )
-            self.log(f"reuse: {len(names)} unit(s) taken from {src}")
+            self.log(f"reuse: {len(names)} unit(s) and {len(chains)} chain(s)' trainings taken from {src}")
         return taken
+
+    def _chain_root(self, campaign: Campaign, index: int, out: Path) -> Path:
+        """The folder of a campaign's ``index``-th chain under the run folder ``out``."""
+        label = campaign.chain[index].chain(tuple(campaign.settings)).label
+        slug = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9+._-]", "_", label.replace("(", "").replace(")", "")))
+        return out / "models" / campaign.chain[index].plant / slug.strip("_")
+
+    def _adopt_trainings(self, other: Campaign, src: Path) -> list[str]:
+        """Copy the stage folders of ``other``'s chains that are this campaign's too (the same plant, base law,
+        network, method, seeds, episodes and values) where this folder has not trained the chain yet; the
+        chain's unit then takes back each stage whose fingerprint matches (and trains the others): the labels
+        of the chains copied."""
+        c = self.campaign
+        copied = []
+        for i, spec in enumerate(c.chain):
+            if self.folder.unit(f"train/{spec.plant}/{spec.chain(tuple(c.settings)).label}") is not None:
+                continue
+            mine = self._chain_root(c, i, self.out)
+            if mine.exists():
+                continue
+            same = [j for j, o in enumerate(other.chain) if o.model_dump() == spec.model_dump()]
+            if not same or other.quick != c.quick:
+                continue
+            theirs = self._chain_root(other, same[0], src)
+            if not theirs.is_dir():
+                continue
+            mine.parent.mkdir(parents=True, exist_ok=True)
+            staged = mine.with_name(f".{mine.name}.copying")
+            shutil.rmtree(staged, ignore_errors=True)
+            shutil.copytree(theirs, staged, ignore=shutil.ignore_patterns("*.lock"))
+            staged.rename(mine)
+            copied.append(spec.chain(tuple(c.settings)).label)
+        return copied
 
     def _adoptable(self, other: Campaign, unit: str, data: Any) -> bool:
         """Whether ``other``'s unit is one this campaign computes the same (:meth:`adopt`)."""
@@ -400,8 +436,7 @@ class CampaignRun:
         units = []
         for i, spec in enumerate(c.chain):
             label = spec.chain(tuple(c.settings)).label
-            slug = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9+._-]", "_", label.replace("(", "").replace(")", "")))
-            root = self.out / "models" / spec.plant / slug.strip("_")
+            root = self._chain_root(c, i, self.out)
             units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root))))
         done = self._stage("train", units)
         models: dict[str, dict[str, dict[str, list[str]]]] = {}

@@ -198,7 +198,9 @@ def _gap_closed(row: dict | None, key: str, limit: dict | None, peers: list[dict
     if row is None or limit is None or not peers:
         return ""
     top = min(r[key] for r in peers)
-    return "" if top == limit[key] else fmt((top - row[key]) / (top - limit[key]), 2)
+    if top - limit[key] <= 0.01 * abs(limit[key]):  # the lowest peer is at the limit: no gap to close
+        return "no gap"
+    return fmt((top - row[key]) / (top - limit[key]), 2)
 
 
 def against_peers(out: Path, campaign: Campaign) -> list[str]:
@@ -207,7 +209,7 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
     lowest peer's of each (the best peer per figure), its total variation of u and its diverged runs beside
     those of the best peer (the peer of the lowest median peak), the share of the gap between the best
     peer and ``mpc-measured`` it closes on the bounds' subset (median peak, median RMS; the best peer per
-    figure; 1 = at the measured limit), and on each fixed case its median peak and RMS over
+    figure; 1 = at the measured limit; "no gap" where that peer is within 1 % of it), and on each fixed case its median peak and RMS over
     ``mpc-measured``'s."""
     from lstmac.experiments.benchmark_result import BOUNDS
 
@@ -287,7 +289,7 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
         "each figure (every peer at its tuned values; the bounds are not peers); its total variation of u and "
         "diverged runs beside the best peer's (the lowest median peak); the share of the gap between the "
         "lowest peer and `mpc-measured` it closes on the bounds' subset (1: at the measured limit; negative: "
-        "above the lowest peer); on each fixed case its median peak and RMS over `mpc-measured`'s.",
+        "above the lowest peer; no gap: that peer is within 1 % of the limit); on each fixed case its median peak and RMS over `mpc-measured`'s.",
         "",
         *lines,
     ]
@@ -388,10 +390,17 @@ def render(
     for r in reused:
         rev = str(r.get("git_revision") or "unknown")[:7]
         made = f", made by `{r['campaign']}` (SHA-256 `{str(r.get('sha256'))[:8]}…`)" if r.get("campaign") else ""
+        chains = list(r.get("trainings") or [])
+        trained = (
+            f"; the trained stages of {len(chains)} chain(s) ({', '.join(f'`{x}`' for x in chains)}), each taken "
+            "back where its fingerprint is this campaign's"
+            if chains
+            else ""
+        )
         lines += [
             f"Taken from `{r['folder']}` (`--reuse`): {r['units']} unit(s) of the peers' and the bounds' rows, "
-            f"computed there at git revision `{rev}`{made}, each on the same case and setting with the values "
-            "this campaign gives it.",
+            f"each on the same case and setting with the values this campaign gives it{trained}; computed there "
+            f"at git revision `{rev}`{made}.",
             "",
         ]
     names = [c.name for c in campaign.case]
