@@ -191,6 +191,9 @@ def read_units(folder: str | os.PathLike, command: str) -> tuple[dict[str, Any],
     if not path.is_dir():
         raise RunFolderError(f"{folder} is not a folder")
     if not manifest_path.is_file():
+        owner = owner_of(path)
+        if owner is not None and owner != command:
+            raise RunFolderError(f"{folder} holds the output of `lstmac {owner}`, not of `lstmac {command}`")
         raise RunFolderError(f"{folder} is not an lstmac run folder (it has no {MANIFEST})")
     try:
         manifest = read_json(manifest_path)
