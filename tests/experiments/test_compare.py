@@ -509,7 +509,7 @@ def test_reuse_copies_the_trained_stages_of_the_same_chain_only(tmp_path: Path) 
     with RunFolder(tmp_path / "a", command="compare", identity=C.identity(first)) as folder:
         run = C.CampaignRun(first, folder, tmp_path / "a")
         for i in range(2):
-            stage = run._chain_root(first, i, tmp_path / "a") / "warm" / "limits"
+            stage = first.chain_folder(i, tmp_path / "a") / "warm" / "limits"
             stage.mkdir(parents=True)
             (stage / "run.json").write_text(str(i))
     second, _ = load_campaign(_write(tmp_path, TINY + chains.replace("episodes = 4\ninputs", "episodes = 6\ninputs")))
@@ -517,6 +517,6 @@ def test_reuse_copies_the_trained_stages_of_the_same_chain_only(tmp_path: Path) 
         run = C.CampaignRun(second, folder, tmp_path / "b")
         (taken,) = run.adopt([tmp_path / "a"])
         assert taken["trainings"] == ["ann+lstm (warm)"] and taken["units"] == 0
-        assert (run._chain_root(second, 1, tmp_path / "b") / "warm" / "limits" / "run.json").read_text() == "1"
-        assert not run._chain_root(second, 0, tmp_path / "b").exists()
+        assert (second.chain_folder(1, tmp_path / "b") / "warm" / "limits" / "run.json").read_text() == "1"
+        assert not second.chain_folder(0, tmp_path / "b").exists()
         assert run.adopt([tmp_path / "a"]) == []  # copied once: the folder's own stages are never replaced

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -263,6 +264,13 @@ class Campaign(StrictModel):
     def bound_values(self, plant: str) -> dict[str, dict[str, Any]]:
         """The bounds' values (:func:`bound_values` at the campaign's horizon)."""
         return bound_values(plant, self.mpc_horizon)
+
+    def chain_folder(self, index: int, out: str | Path) -> Path:
+        """The folder of the ``index``-th chain under the campaign's run folder ``out``
+        (``models/<plant>/<row>``, the row's name made a file name)."""
+        label = self.chain[index].chain(tuple(self.settings)).label
+        slug = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9+._-]", "_", label.replace("(", "").replace(")", "")))
+        return Path(out) / "models" / self.chain[index].plant / slug.strip("_")
 
     def tuned_path(self) -> str | None:
         return None if self.tuned == "package" else self.tuned

@@ -25,7 +25,6 @@ tables are assembled (``DIR/<case>/benchmark_<plant>_<setting>.json``, the bound
 
 from __future__ import annotations
 
-import re
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -369,12 +368,6 @@ class CampaignRun:
             self.log(f"reuse: {len(names)} unit(s) and {len(chains)} chain(s)' trainings taken from {src}")
         return taken
 
-    def _chain_root(self, campaign: Campaign, index: int, out: Path) -> Path:
-        """The folder of a campaign's ``index``-th chain under the run folder ``out``."""
-        label = campaign.chain[index].chain(tuple(campaign.settings)).label
-        slug = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9+._-]", "_", label.replace("(", "").replace(")", "")))
-        return out / "models" / campaign.chain[index].plant / slug.strip("_")
-
     def _adopt_trainings(self, other: Campaign, src: Path) -> list[str]:
         """Copy the stage folders of ``other``'s chains that are this campaign's too (the same plant, base law,
         network, method, seeds, episodes and values) where this folder has not trained the chain yet; the
@@ -385,13 +378,13 @@ class CampaignRun:
         for i, spec in enumerate(c.chain):
             if self.folder.unit(f"train/{spec.plant}/{spec.chain(tuple(c.settings)).label}") is not None:
                 continue
-            mine = self._chain_root(c, i, self.out)
+            mine = c.chain_folder(i, self.out)
             if mine.exists():
                 continue
             same = [j for j, o in enumerate(other.chain) if o.model_dump() == spec.model_dump()]
             if not same or other.quick != c.quick:
                 continue
-            theirs = self._chain_root(other, same[0], src)
+            theirs = other.chain_folder(same[0], src)
             if not theirs.is_dir():
                 continue
             mine.parent.mkdir(parents=True, exist_ok=True)
@@ -436,7 +429,7 @@ class CampaignRun:
         units = []
         for i, spec in enumerate(c.chain):
             label = spec.chain(tuple(c.settings)).label
-            root = self._chain_root(c, i, self.out)
+            root = c.chain_folder(i, self.out)
             units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root))))
         done = self._stage("train", units)
         models: dict[str, dict[str, dict[str, list[str]]]] = {}

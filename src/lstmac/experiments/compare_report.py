@@ -295,6 +295,46 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
     ]
 
 
+def training_cost(out: Path, campaign: Campaign) -> list[str]:
+    """The report's "Training cost" section: per chain and stage folder (``DIR/models/<plant>/<row>/``), its
+    method, episodes, seconds (its run.json: the first run's, the seeds batched together) and seconds per
+    episode; each chain's total."""
+    import tomllib
+
+    rows = []
+    for i, spec in enumerate(campaign.chain):
+        label = spec.chain(tuple(campaign.settings)).label
+        root = campaign.chain_folder(i, out)
+        total = 0.0
+        for meta in sorted(root.rglob("run.json"), key=lambda p: (len(p.relative_to(root).parts) > 1, str(p))):
+            try:
+                run = json.loads(meta.read_text())
+                cfg = tomllib.loads((meta.parent / "config.toml").read_text())
+                episodes, seconds = int(run["episodes"]), float(run["seconds"])
+            except (OSError, ValueError, KeyError, TypeError, tomllib.TOMLDecodeError):
+                continue
+            stage = meta.parent.relative_to(root).as_posix()
+            method = str(cfg.get("train", {}).get("method", ""))
+            method = "supervised" if method == "recipe" else method  # the paper's target, -f_tilde
+            total += seconds
+            rows.append(
+                [f"`{label}`", stage, method, str(episodes), f"{seconds:.0f}", fmt(seconds / max(episodes, 1), 2)]
+            )
+        if total:
+            rows.append([f"`{label}`", "**all**", "", "", f"**{total:.0f}**", ""])
+    if not rows:
+        return []
+    return [
+        "## Training cost",
+        "",
+        "Per chain and stage folder: the training method, its episodes, its seconds (the seeds batched in one "
+        "run; the first run's, whichever process took it back) and the seconds per episode.",
+        "",
+        *markdown_table(["chain", "stage", "method", "episodes", "seconds", "s / episode"], rows),
+        "",
+    ]
+
+
 def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
     """The lowest L1 peak error among the bandwidths whose peak |du/dt| is within the target's (+1 %)."""
     ok = [
@@ -471,6 +511,7 @@ def render(
                     effort_text(setting, row, oracle, {"points": points, "target_dudt": row["peak_dudt_median"]})
                 )
         lines.append("")
+    lines += training_cost(out, campaign)
     if timings:
         lines += timing_lines(timings)
     path = out / "report.md"
