@@ -1,7 +1,7 @@
 """Ship the best learned row of a campaign's run folder as a named model, per setting (``lstmac models``):
 
     python benchmarks/ship_models.py runs/residual-b747 --plant b747 [--settings limits real]
-        [--max-kb 300] [--root src/lstmac/store/shipped]
+        [--max-kb 300] [--root src/lstmac/store/shipped] [--command "lstmac compare ..."]
 
 For each setting, the learned row of the lowest median peak e_y on the plant's Monte Carlo case (ties: the
 lower median RMS) among those whose models fit ``--max-kb`` (the weights of all its seeds' models together)
@@ -30,6 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--settings", nargs="+", default=None, help="default: the campaign's limits and real")
     p.add_argument("--max-kb", type=float, default=300.0, help="the most kB of weights a shipped row's models take")
     p.add_argument("--root", type=Path, default=None, help="the shipped models' folder (default the package's)")
+    p.add_argument(
+        "--command",
+        default=None,
+        help="the training command the index records (default: lstmac compare CAMPAIGN --out FOLDER as run)",
+    )
     args = p.parse_args(argv)
     manifest, _ = read_units(args.folder, "compare")
     if not manifest.get("complete"):
@@ -40,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     mc = next((c for c in campaign.case if c.plant == args.plant and c.random), None)
     if mc is None:
         raise SystemExit(f"the campaign has no Monte Carlo case of {args.plant}: nothing to choose the best row by")
-    command = f"lstmac compare {meta['campaign']} --out {args.folder}"
+    command = args.command or f"lstmac compare {meta['campaign']} --out {args.folder}"
     settings = args.settings or [s for s in campaign.settings if s != "ideal"]
     for setting in settings:
         res = results(args.folder / mc.name).get(setting)

@@ -520,3 +520,50 @@ def test_reuse_copies_the_trained_stages_of_the_same_chain_only(tmp_path: Path) 
         assert (second.chain_folder(1, tmp_path / "b") / "warm" / "limits" / "run.json").read_text() == "1"
         assert not second.chain_folder(0, tmp_path / "b").exists()
         assert run.adopt([tmp_path / "a"]) == []  # copied once: the folder's own stages are never replaced
+
+
+def test_two_learned_rows_of_one_kind_are_two_rows_of_the_table(tmp_path: Path, monkeypatch) -> None:
+    """Two chains of one controller kind (``ann+lstm (warm)`` and ``ann+lstm (warm, residual+error)``) are two
+    rows of the assembled table, each with its own runs (they had been keyed by kind, and one row's runs
+    stood under both names)."""
+    import json
+
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    keys = (
+        "peak_e_y",
+        "rms_e_y",
+        "peak_e_alpha",
+        "rms_e_alpha",
+        "peak_e_q",
+        "rms_e_q",
+        "peak_dudt",
+        "tv_u",
+        "rate_sat",
+    )
+
+    def row(_c, case, setting, kind, _models):
+        value = {"baseline": 3.0, "ann+lstm (warm)": 2.0}.get(kind, 1.0)
+        metrics = {k: [value, value] for k in keys} | {"diverged": [0.0, 0.0]}
+        return {"kind": kind, "metrics": metrics, "seconds": 0.0, "config": {}}
+
+    monkeypatch.setattr(C, "unit_row", row)
+    monkeypatch.setattr(C.CampaignRun, "_current", lambda self, u, d, a: True)
+    chains = (
+        '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "warm"\nepisodes = 4\n'
+        '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "warm"\nepisodes = 4\ninputs = ["residual", "error"]\n'
+    )
+    text = TINY.replace('peers = ["baseline", "ann"]', 'peers = ["baseline"]').replace(
+        'bounds = ["oracle", "mpc-measured"]', "bounds = []"
+    )
+    campaign, _ = load_campaign(_write(tmp_path, text + chains))
+    labels = campaign.learned_labels("b747")
+    assert labels == ["ann+lstm (warm)", "ann+lstm (warm, residual+error)"]
+    with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign)) as folder:
+        run = C.CampaignRun(campaign, folder, tmp_path / "out")
+        done = run.tables({"b747": {"limits": {label: ["somewhere"] for label in labels}}})
+        (path,) = run.assemble(done)["rand"]
+    saved = json.loads(path.read_text())
+    assert list(saved["runs"]) == ["baseline", *labels]
+    assert [saved["runs"][k]["peak_e_y"][0] for k in saved["runs"]] == [3.0, 2.0, 1.0]

@@ -579,10 +579,8 @@ class CampaignRun:
                 if not rows:
                     continue
                 order = [k for k in (*c.rows(case.plant), *c.bounds_for(case.plant, setting)) if k in rows]
-                kinds = [k.split(" (")[0] for k in order]
-                res = _benchmark(c, case, setting, kinds, done={k.split(" (")[0]: rows[k] for k in order})
-                for runs, name in zip(res.controllers, order):
-                    runs.kind = name
+                # by row name: two rows of one kind (two chains of ann+lstm) are two rows
+                res = _benchmark(c, case, setting, order, done={k: rows[k] for k in order})
                 folder = self.out / case.name
                 folder.mkdir(parents=True, exist_ok=True)
                 path = folder / f"benchmark_{case.plant}_{setting}.json"
