@@ -45,6 +45,7 @@ nav:
   - The method and the paper's errata: method.md
   - Configuration files: configuration.md
   - Training: training.md
+  - "The residual input: a compensator that sees the switch": residual.md
   - Controllers: controllers.md
   - The peers and their tuning: peers.md
   - The benchmark: benchmark.md
@@ -61,6 +62,8 @@ nav:
       - "Both samplings: b747": sampling_b747_limits_results.md
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
       - Every learned row: learned_summary_results.md
+      - "The residual input: b747": residual_b747_results.md
+      - "The residual input: wing rock": residual_wing_rock_results.md
       - The cluster: cluster_results.md
       - Hostile-user cases: hostile_cases.md
   - Reference:

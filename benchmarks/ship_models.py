@@ -4,7 +4,8 @@
         [--max-kb 300] [--root src/lstmac/store/shipped] [--command "lstmac compare ..."]
 
 For each setting, the learned row of the lowest median peak e_y on the plant's Monte Carlo case (ties: the
-lower median RMS) among those whose models fit ``--max-kb`` (the weights of all its seeds' models together)
+lower median RMS) among those that diverge on no larger share of the runs than the best peer (the peer of
+the lowest median peak) and whose models fit ``--max-kb`` (the weights of all its seeds' models together)
 is shipped as ``<plant>-<setting>``: its seeds' model folders copied beside the index
 (:func:`lstmac.store.shipped.ship`), with the row, the campaign's command and each model's size.  It prints
 what it shipped and why.
@@ -17,8 +18,9 @@ import json
 import sys
 from pathlib import Path
 
+from lstmac.experiments.benchmark_result import BOUNDS
 from lstmac.experiments.campaign import Campaign
-from lstmac.experiments.compare_report import results
+from lstmac.experiments.compare_report import is_learned_row, results
 from lstmac.store.runfolder import read_units
 from lstmac.store.shipped import ship
 
@@ -50,6 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     for setting in settings:
         res = results(args.folder / mc.name).get(setting)
         rows = {r["controller"]: r for r in (res.summary() if res is not None else [])}
+        peers = [r for k, r in rows.items() if not is_learned_row(k) and k not in BOUNDS]
+        best = min(peers, key=lambda r: r["peak_e_y_median"]) if peers else None
+        worst_share = best["diverged"] / best["runs"] if best else 1.0
+        if best is not None:
+            print(f"{setting}: the best peer {best['controller']} diverged on {best['diverged']}/{best['runs']}")
         fits = []
         for label, dirs in models.get(setting, {}).items():
             kb = sum((Path(d) / "weights.eqx").stat().st_size for d in dirs) / 1000.0
@@ -58,11 +65,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(", not in the Monte Carlo table")
                 continue
             r = rows[label]
-            print(f", median peak {r['peak_e_y_median']:.4g}, RMS {r['rms_e_y_median']:.4g}")
-            if kb <= args.max_kb:
+            share = r["diverged"] / r["runs"]
+            print(f", median peak {r['peak_e_y_median']:.4g}, RMS {r['rms_e_y_median']:.4g}, diverged {share:.1%}")
+            if kb <= args.max_kb and share <= worst_share:
                 fits.append((r["peak_e_y_median"], r["rms_e_y_median"], label, dirs))
         if not fits:
-            print(f"{setting}: no learned row fits {args.max_kb:g} kB: nothing shipped")
+            print(f"{setting}: no learned row fits {args.max_kb:g} kB and the best peer's divergences: nothing shipped")
             continue
         _, _, label, dirs = min(fits)
         name = f"{args.plant}-{setting}"

@@ -20,7 +20,7 @@ from lstmac.experiments.campaign import Campaign
 from lstmac.experiments.common import markdown_table
 from lstmac.store.io import atomic_write_text
 
-__all__ = ["render", "results", "compact_table", "headline", "gap_table", "subset_label"]
+__all__ = ["render", "results", "compact_table", "headline", "gap_table", "subset_label", "is_learned_row"]
 
 
 def subset_label(idx: list[int], runs: int, note: str = "") -> str:
@@ -40,7 +40,7 @@ def results(folder: Path, stem: str = "benchmark") -> dict[str, BenchmarkResult]
     return {s: per[s] for s in SETTINGS if s in per}
 
 
-def _learned(name: str) -> bool:
+def is_learned_row(name: str) -> bool:
     """A learned row: its kind ends in a compensator (``ann+lstm (warm)``, ``lstm (warm, residual+error)``)."""
     from lstmac.controllers.registry import model_kinds
 
@@ -160,8 +160,8 @@ def gap_table(out: Path, cases: list[str]) -> list[str]:
             gap = [] if res is None else res.gap("mpc-measured")
             if res is None or not gap:
                 continue
-            peers = [g for g in gap if not _learned(g["controller"])]
-            learned = [g for g in gap if _learned(g["controller"])]
+            peers = [g for g in gap if not is_learned_row(g["controller"])]
+            learned = [g for g in gap if is_learned_row(g["controller"])]
 
             def cell(g: dict | None) -> list[str]:
                 if g is None:
@@ -224,8 +224,8 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
             if res is None:
                 continue
             rows = res.summary()
-            learned = sorted((r for r in rows if _learned(r["controller"])), key=lambda r: r["peak_e_y_median"])
-            peers = [r for r in rows if not _learned(r["controller"]) and r["controller"] not in BOUNDS]
+            learned = sorted((r for r in rows if is_learned_row(r["controller"])), key=lambda r: r["peak_e_y_median"])
+            peers = [r for r in rows if not is_learned_row(r["controller"]) and r["controller"] not in BOUNDS]
             if not learned or not peers:
                 continue
             best = min(peers, key=lambda r: r["peak_e_y_median"])
@@ -236,7 +236,7 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
             sub = results(out / mc.name, "refs").get(setting)
             srows = {} if sub is None else {r["controller"]: r for r in sub.summary()}
             limit = srows.get("mpc-measured")
-            speers = [r for k, r in srows.items() if not _learned(k) and k not in BOUNDS]
+            speers = [r for k, r in srows.items() if not is_learned_row(k) and k not in BOUNDS]
             fixed_res = {c.name: results(out / c.name).get(setting) for c in fixed}
 
             header = [
@@ -502,7 +502,7 @@ def render(
         for setting, points in effort.items():
             points = sorted(points, key=lambda p: p["omega"])
             rows = by_setting.get(setting, [])
-            learned = [r for r in rows if _learned(r["controller"])]
+            learned = [r for r in rows if is_learned_row(r["controller"])]
             oracle = next((r for r in rows if r["controller"] == "oracle"), None)
             if oracle is None:
                 continue
