@@ -75,6 +75,18 @@ def test_a_shipped_name_runs_in_simulate_and_benchmark(shipped: Path, tmp_path: 
     assert "does not fit it" in capsys.readouterr().err
 
 
+def test_a_benchmark_plans_a_shipped_model_that_reads_the_residual(shipped: Path) -> None:
+    """The benchmark's plan loads each model of a shipped row with the plant's design and step (a model that
+    reads the residual was refused there as 'load it with its design and step')."""
+    from lstmac.experiments.benchmark import plan_benchmark
+
+    models = parse_model_specs(["b747-limits"])
+    plan = plan_benchmark(plant="b747", settings=["limits"], controllers=["lstm"], models=models, n=1)
+    assert [len(d) for d in plan.model_digests.values()] == [2] and all(
+        len(x) == 64 for x in plan.model_digests["limits:lstm"]
+    )
+
+
 def test_an_unknown_name_is_refused_naming_the_shipped_ones(shipped: Path) -> None:
     with pytest.raises(L.ConfigError, match="b747-limits; lstmac models lists them"):
         parse_model_specs(["b747-real"])

@@ -675,11 +675,12 @@ def plan_benchmark(
                     del exp
             except LstmacError as exc:
                 raise type(exc)(f"{c} in the {s} setting: {exc}") from None
+    design = build(controller_config(plant, "baseline", settings[0], dt=dt)).design if models else None
     for k, paths in models.items():
         digests[k] = []
         for path in paths:
-            try:
-                digests[k].append(str(load_model(path).meta.get("weights_sha256")))
+            try:  # with the plant's design and step: a model that reads the residual needs them
+                digests[k].append(str(load_model(path, design=design, dt=dt).meta.get("weights_sha256")))
             except LstmacError as exc:
                 raise ConfigError(f"--model {k}={path}: {exc}") from None
     return BenchmarkPlan(
