@@ -40,6 +40,7 @@ QUOTES: dict[str, list[tuple[str, str, str]]] = {
         ("The b747 in the real setting, against the peers", "docs/residual_b747_results.md", "### b747, real: Monte"),
         ("The b747's gap to the measured limit", "docs/residual_b747_results.md", "## The gap each setting"),
         ("The b747's training cost", "docs/residual_b747_results.md", "## Training cost"),
+        ("The peak after each switch of paper-test x 1", "docs/figures/estimates/switch_peaks_real.md", "Peak e_q"),
         (
             "Wing rock in the limits setting, against the peers",
             "docs/residual_wing_rock_results.md",

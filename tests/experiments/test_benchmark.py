@@ -402,3 +402,20 @@ def test_the_estimate_picture_ranks_the_switches_and_times_each_estimate(tmp_pat
     assert "| `indi` |" in res.to_markdown()
     res.plot(tmp_path / "e.png")
     assert (tmp_path / "e.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow  # two 110-s runs
+def test_the_peaks_after_each_switch_are_the_run_s_own_and_read_against_the_reference():
+    """Each controller's peak after each switch is its run's per-switch metric, the table's ratio the peak
+    over the reference's after the same switch; a reference that is not among the controllers is refused."""
+    from lstmac import ConfigError
+    from lstmac.experiments.estimates import peaks_after_switches
+
+    res = peaks_after_switches(["baseline", "oracle"], setting="ideal", reference="oracle")
+    base, ref = res.peaks["baseline"], res.peaks["oracle"]
+    assert len(base) == len(ref) == len(res.switches) > 3 and res.output == "e_q (deg/s)"
+    assert max(base) > max(ref) > 0  # the canceller leaves less after a switch than the LQR alone
+    row = next(line for line in res.to_markdown().splitlines() if line.startswith("| `baseline`"))
+    assert f"{base[0]:.3f} [{base[0] / ref[0]:.2f}]" in row
+    with pytest.raises(ConfigError, match="not among the controllers"):
+        peaks_after_switches(["baseline"], reference="mpc-measured")

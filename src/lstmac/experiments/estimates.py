@@ -21,10 +21,11 @@ from lstmac._errors import ConfigError
 from lstmac.config.assembly import build, default_duration
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.core.uncertainty import get_uncertainty
+from lstmac.experiments.benchmark_result import display_unit
 from lstmac.experiments.setup import controller_config
 from lstmac.experiments.tuned import tuned_tables
 
-__all__ = ["EstimateResult", "estimates_after_switches"]
+__all__ = ["EstimateResult", "SwitchPeaks", "estimates_after_switches", "peaks_after_switches"]
 
 
 @dataclass
@@ -157,3 +158,100 @@ def estimates_after_switches(
         jumps.append((abs(f[min(k + 1, len(f) - 1)] - f[max(k - 1, 0)]), ts))
     chosen = [ts for _, ts in sorted(jumps, reverse=True)[: int(switches)]]
     return EstimateResult(plant, setting, unc.name, t, f, estimates, chosen, (float(window[0]), float(window[1])))
+
+
+@dataclass
+class SwitchPeaks:
+    """The peak output error after each switch of one schedule, per controller (a learned row: the median
+    over its models), read against a reference row (``mpc-measured``, the measured limit)."""
+
+    plant: str
+    setting: str
+    schedule: str
+    output: str  # the output's name and unit, e.g. "e_q (deg/s)"
+    switches: list[float]  # the switch times, in order
+    peaks: dict[str, list[float]]  # label -> peak |e_y| after each switch, in the output's display unit
+    reference: str | None
+
+    def to_markdown(self) -> str:
+        """One row per controller: each switch's peak [x the reference's], and the largest."""
+        ref = self.peaks.get(self.reference) if self.reference else None
+        head = "| controller | " + " | ".join(f"{ts:g} s" for ts in self.switches) + " | largest |"
+        lines = [
+            f"Peak {self.output} after each switch ({self.plant}, {self.schedule}, {self.setting} setting"
+            + (f"; [x `{self.reference}`'s after the same switch]" if ref else "")
+            + "):",
+            "",
+            head,
+            "| --- |" + " --- |" * (len(self.switches) + 1),
+        ]
+        for label, row in self.peaks.items():
+            cells = []
+            for i, v in enumerate(row):
+                cells.append(
+                    f"{v:.3f}" + (f" [{v / ref[i]:.2f}]" if ref and label != self.reference and ref[i] > 0 else "")
+                )
+            top = max(row) if row else float("nan")
+            big = f"{top:.3f}" + (f" [{top / max(ref):.2f}]" if ref and label != self.reference else "")
+            lines.append(f"| `{label}` | " + " | ".join(cells) + f" | {big} |")
+        return "\n".join(lines) + "\n"
+
+
+def peaks_after_switches(
+    controllers: Sequence[str],
+    *,
+    plant: str = "b747",
+    setting: str = "real",
+    schedule: str = "paper-test",
+    scale: float = 1.0,
+    models: Mapping[str, Sequence[str]] | None = None,
+    reference: str | None = "mpc-measured",
+    horizon: float = 0.25,
+    seed: int = 0,
+) -> SwitchPeaks:
+    """Run each controller once on a schedule (a learned one once per model) and keep its peak output error
+    after each switch (:func:`lstmac.core.metrics`' per-switch peaks).
+
+    Arguments:
+        controllers: the controller kinds; the peers at the package's tuned values of the plant and setting,
+            the receding-horizon bounds at ``horizon``.
+        plant, setting, schedule, scale: the run.
+        models: ``{compensator kind: [model folders]}`` for the learned kinds (the row: the median over them).
+        reference: the row the others are read against (one of ``controllers``), or None.
+        horizon: the ``mpc`` bounds' horizon (s), as a campaign's ``mpc_horizon``.
+        seed: the run's seed (the sensor noise, the ANN's start).
+
+    Returns:
+        A :class:`SwitchPeaks` (``.to_markdown()``).
+    """
+    from lstmac.experiments.campaign import bound_values
+
+    if not controllers:
+        raise ConfigError("give at least one controller")
+    if reference is not None and reference not in controllers:
+        raise ConfigError(f"the reference {reference!r} is not among the controllers {list(controllers)}")
+    tuned = {**tuned_tables(plant, setting), **bound_values(plant, horizon)}
+    peaks: dict[str, list[float]] = {}
+    times: list[float] = []
+    output = ""
+    for kind in controllers:
+        learned = [c for c in parse_kind(kind) if c in model_kinds()]
+        folders = list((models or {}).get(learned[0], [])) if learned else [None]
+        if learned and not folders:
+            raise ConfigError(f"{kind} needs a model: give models={{'{learned[0]}': [folders]}}")
+        rows = []
+        for folder in folders:
+            member = None if folder is None else {learned[0]: str(folder)}
+            exp = build(controller_config(plant, kind, setting, tuned=tuned, models=member, seed=seed))
+            unc = get_uncertainty(schedule, exp.plant.state_names, scale=scale, m=exp.plant.m)
+            res = exp.simulator.run(unc, duration=default_duration(unc), seed=seed)
+            switches = res.metrics()["switches"]
+            key = next(k for k in switches[0] if k.startswith("peak_e_") and k.endswith("_deg")) if switches else ""
+            key = key or next(k for k in switches[0] if k.startswith("peak_e_"))
+            pl = exp.plant
+            unit = display_unit(pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))])
+            output = f"{key[len('peak_') :].removesuffix('_deg')} ({unit})"
+            times = [float(sw["t"]) for sw in switches]
+            rows.append([float(sw[key]) for sw in switches])
+        peaks[kind] = [float(v) for v in np.median(np.asarray(rows), axis=0)]
+    return SwitchPeaks(plant, setting, f"{schedule} x {scale:g}", output, times, peaks, reference)
