@@ -322,15 +322,16 @@ class CampaignRun:
         compute the same: the peers' and the bounds' rows, the clairvoyant's schedules and the horizon bounds
         of a case of the same name and spec (plant, schedule, scale, runs, bound runs), in a setting of this
         campaign, run with the values this campaign gives them (a peer's tuned values, the bounds' horizon and
-        laws).  Learned rows, trainings, sweeps and efforts are never taken.  A unit the folder holds already
-        is kept; a taken row or bound is checked again as a resumed one is, so one run with other values than
-        now runs again.
+        laws).  A chain that is the other campaign's too gets its trained stages (:meth:`_adopt_trainings`);
+        learned rows, sweeps and efforts are never taken.  A unit the folder holds already is kept; a taken
+        row or bound is checked again as a resumed one is, so one run with other values than now runs again.
 
         Arguments:
             sources: the other run folders (of ``lstmac compare``), read without being locked or changed.
 
         Returns:
-            Per source folder that gave units: ``{"folder", "units", "git_revision", "campaign", "sha256"}``.
+            Per source folder that gave units: ``{"folder", "units", "trainings", "git_revision", "campaign",
+            "sha256"}``.
         """
         from pydantic import ValidationError
 
