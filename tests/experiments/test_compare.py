@@ -16,6 +16,19 @@ from lstmac.experiments.campaign import load_campaign
 
 ROOT = Path(__file__).resolve().parents[2]
 
+#: a b747 run's metrics, as a stand-in row's runs carry them (the table's, and each state's error)
+RUN_METRICS = (
+    "peak_e_y",
+    "rms_e_y",
+    "peak_e_alpha",
+    "rms_e_alpha",
+    "peak_e_q",
+    "rms_e_q",
+    "peak_dudt",
+    "tv_u",
+    "rate_sat",
+)
+
 TINY = """
 title = "tiny"
 settings = ["limits"]
@@ -426,25 +439,14 @@ def test_the_report_reads_each_learned_row_against_the_lowest_peer_and_the_measu
     from lstmac.experiments.benchmark_result import BenchmarkResult, ControllerRuns
     from lstmac.experiments.compare_report import against_peers
 
-    keys = (
-        "peak_e_y",
-        "rms_e_y",
-        "peak_e_alpha",
-        "rms_e_alpha",
-        "peak_e_q",
-        "rms_e_q",
-        "peak_dudt",
-        "tv_u",
-        "rate_sat",
-    )
     rng = np.random.default_rng(0)
     scale = {"l1": 1.0, "indi": 1.2, "mpc-measured": 0.5, "lstm (warm, residual+error)": 0.8}
-    base = rng.uniform(1.0, 2.0, size=(len(keys), 6))
+    base = rng.uniform(1.0, 2.0, size=(len(RUN_METRICS), 6))
 
     def result(n: int, kinds: list[str]) -> BenchmarkResult:
         runs = []
         for k in kinds:
-            m = {key: base[i, :n] * scale[k] * (1.0 + 0.1 * i) for i, key in enumerate(keys)}
+            m = {key: base[i, :n] * scale[k] * (1.0 + 0.1 * i) for i, key in enumerate(RUN_METRICS)}
             m["diverged"] = np.zeros(n)
             runs.append(ControllerRuns(k, m, 1.0))
         return BenchmarkResult(
@@ -531,21 +533,9 @@ def test_two_learned_rows_of_one_kind_are_two_rows_of_the_table(tmp_path: Path, 
     from lstmac.experiments import compare as C
     from lstmac.store.runfolder import RunFolder
 
-    keys = (
-        "peak_e_y",
-        "rms_e_y",
-        "peak_e_alpha",
-        "rms_e_alpha",
-        "peak_e_q",
-        "rms_e_q",
-        "peak_dudt",
-        "tv_u",
-        "rate_sat",
-    )
-
     def row(_c, case, setting, kind, _models):
         value = {"baseline": 3.0, "ann+lstm (warm)": 2.0}.get(kind, 1.0)
-        metrics = {k: [value, value] for k in keys} | {"diverged": [0.0, 0.0]}
+        metrics = {k: [value, value] for k in RUN_METRICS} | {"diverged": [0.0, 0.0]}
         return {"kind": kind, "metrics": metrics, "seconds": 0.0, "config": {}}
 
     monkeypatch.setattr(C, "unit_row", row)
