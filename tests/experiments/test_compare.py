@@ -497,6 +497,55 @@ def test_every_stage_of_a_chain_and_its_pretraining_train_at_the_chain_s_network
     assert {n for _, n in sizes} == {8}
 
 
+@pytest.mark.parametrize("quick", [False, True])
+def test_the_saturation_study_trains_the_recipe_chain_s_limits_stage(tmp_path: Path, monkeypatch, quick) -> None:
+    """One training chain: the reproduction's saturation study fine-tunes through the chain's limits stage
+    (:func:`lstmac.experiments.chain.recipe_stage`), so it hands training the config, seeds, start and
+    normalisation that the presets' recipe chain gives its limits stage after the same ideal training."""
+    from types import SimpleNamespace
+
+    from lstmac.config import experiment_defaults, load_config
+    from lstmac.config.training import quick_overrides, saturation_quick_overrides
+    from lstmac.experiments import chain as CH
+    from lstmac.paper.saturation import saturation_study
+
+    seen: dict[str, dict] = {}
+
+    class Stop(Exception):
+        pass
+
+    def stand_in(cfg, folder, seeds, *, normalisation, init_from, **_kw):
+        seen[folder.name] = {"cfg": cfg, "seeds": list(seeds), "norm": normalisation, "start": list(init_from or [])}
+        if folder.name == "train_rate_info":
+            raise Stop  # the study's training is all this test reads
+        run = SimpleNamespace(out=folder, normalisation="the ideal training's", model_dirs=[folder] * len(seeds))
+        return run, [f"{folder.name} net {s}" for s in seeds]
+
+    monkeypatch.setattr(CH, "_train", stand_in)
+    CH.train_chain(CH.Chain(plant="b747", seeds=(0, 1), settings=("limits",), quick=quick), tmp_path / "chain")
+    ideal = load_config(None, quick_overrides() if quick else {}, base=experiment_defaults("reproduce"))
+    assert seen["ideal"]["cfg"] == ideal  # the chain's pretraining is the reproduction's training
+    models = {f"seed {s}": SimpleNamespace(net=f"ideal net {s}") for s in (0, 1)}
+    with pytest.raises(Stop):
+        saturation_study(
+            ideal,
+            tmp_path / "study",
+            models=models,
+            labels=list(models),
+            seed_list=[0, 1],
+            normalisation="the ideal training's",
+            progress=False,
+            train_overrides=saturation_quick_overrides() if quick else None,
+        )
+    study, stage = seen["train_rate_info"], seen["limits"]
+    assert study["cfg"] == stage["cfg"] and study["cfg"].train.rate_info
+    assert study["seeds"] == stage["seeds"] == [0, 1] and study["start"] == stage["start"] == [
+        "ideal net 0",
+        "ideal net 1",
+    ]
+    assert study["norm"] == stage["norm"] == "the ideal training's"
+
+
 def test_reuse_copies_the_trained_stages_of_the_same_chain_only(tmp_path: Path) -> None:
     """``--reuse``: a chain that is the other campaign's too (same spec) gets that folder's stage folders
     (its unit then takes back each stage whose fingerprint matches); another chain gets nothing."""

@@ -27,6 +27,9 @@ starts from are a candidate too (``keep_start``): a stage never hands on a model
 validation, than the one it was given (measured before this rule: a warm chain's differentiable stage kept
 a model of median peak e_q 0.046 deg/s where its supervised stage had 0.022, ideal, paper-test x 0.1).
 
+The reproduction's saturation study (:mod:`lstmac.paper.saturation`) is the limits stage of the
+presets' recipe over the reproduction's models: it trains through :func:`recipe_stage`, as this chain does.
+
 The base law runs with its tuned values of the setting (``tuned.toml``; the ideal stage with the
 limits' values); the ANN with the preset's gains.  Each stage's folder resumes its own training from its
 checkpoint (:func:`lstmac.training.runs.run_training`), so an interrupted chain repeats no episode.
@@ -38,7 +41,7 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lstmac._errors import ConfigError
 from lstmac.config.schema import PLANT_EXPERIMENTS, TRAIN_COMMANDS, experiment_defaults, load_config
@@ -46,7 +49,21 @@ from lstmac.config.settings import SETTINGS
 from lstmac.config.training import quick_overrides, saturation_quick_overrides
 from lstmac.experiments.tuned import tuned_tables
 
-__all__ = ["METHODS", "ALL_METHODS", "BASES", "Chain", "chain_presets", "train_chain", "training_seconds"]
+if TYPE_CHECKING:
+    from lstmac.config.schema import Config
+    from lstmac.training.normalisation import Normalisation
+    from lstmac.training.runs import TrainingRun
+
+__all__ = [
+    "METHODS",
+    "ALL_METHODS",
+    "BASES",
+    "Chain",
+    "chain_presets",
+    "recipe_stage",
+    "train_chain",
+    "training_seconds",
+]
 
 #: the training methods compared by default
 METHODS = ("supervised", "differentiable", "warm")
@@ -178,7 +195,16 @@ def training_seconds(folder: str | Path) -> float:
         return float("nan")
 
 
-def _train(cfg: Any, folder: Path, seeds: Sequence[int], *, normalisation: Any, init_from: Any, progress: bool):
+def _train(
+    cfg: Any,
+    folder: Path,
+    seeds: Sequence[int],
+    *,
+    normalisation: Any,
+    init_from: Any,
+    progress: bool,
+    resume: bool = True,
+):
     from lstmac.store.model import load_model
     from lstmac.training.runs import experiment_for_training, run_training
 
@@ -186,7 +212,7 @@ def _train(cfg: Any, folder: Path, seeds: Sequence[int], *, normalisation: Any, 
         cfg,
         folder,
         seeds=list(seeds),
-        resume=True,
+        resume=resume,
         progress=progress,
         seed_folders=True,
         normalisation=normalisation,
@@ -195,6 +221,62 @@ def _train(cfg: Any, folder: Path, seeds: Sequence[int], *, normalisation: Any, 
     exp = experiment_for_training(cfg)
     nets = [load_model(d, design=exp.design, dt=cfg.simulation.dt).component.net for d in run.model_dirs]
     return run, nets
+
+
+def recipe_stage(
+    ideal_cfg: Config,
+    preset: str,
+    folder: str | Path,
+    *,
+    seeds: Sequence[int],
+    normalisation: Normalisation | None,
+    init_from: Sequence[Any],
+    train: Mapping[str, Any] | None = None,
+    controller: Mapping[str, Any] | None = None,
+    keep_controller: bool = True,
+    resume: bool = True,
+    progress: bool = False,
+) -> tuple[Config, TrainingRun, list[Any]]:
+    """A stage of the presets' recipe after the ideal training: the training preset ``preset``
+    rate-informed, at the ideal training's network size and precision, warm-started from its networks.
+
+    The chain's limits and real stages (:func:`train_chain`), and the reproduction's saturation study
+    (:func:`lstmac.paper.saturation.saturation_study`), train through it.
+
+    Arguments:
+        ideal_cfg: the ideal training's resolved config (its seed, plant and baseline are kept).
+        preset: the stage's training preset (``train_saturation``, ``train_real``, ...).
+        folder: the stage's training folder (one ``seed-<s>/model`` per seed).
+        seeds: the training seeds, one model each.
+        normalisation: the ideal training's normalisation constants (shared by every stage).
+        init_from: the networks the stage starts from, one per seed.
+        train: more ``[train]`` values (a smoke test's budget, the network, ...).
+        controller: the ``[controller]`` layer (the base law's tuned values, the compensator's inputs).
+        keep_controller: run the ideal training's controller tables (its ANN); otherwise the preset's.
+        resume: continue the stage's training from its checkpoint (else a folder that holds a run is refused).
+        progress: show the training's progress bar.
+
+    Returns:
+        ``(the stage's resolved config, its training run, the trained networks, one per seed)``.
+    """
+    layer: dict[str, Any] = {
+        "train": {
+            "hidden_size": ideal_cfg.train.hidden_size,
+            "precision": ideal_cfg.train.precision,
+            **dict(train or {}),
+            "rate_info": True,
+        },
+        **dict(controller or {}),
+    }
+    scfg = load_config(None, layer, base=experiment_defaults(preset))
+    keep: dict[str, Any] = {"seed": ideal_cfg.seed, "plant": ideal_cfg.plant, "baseline": ideal_cfg.baseline}
+    if keep_controller:
+        keep["controller"] = ideal_cfg.controller
+    scfg = scfg.model_copy(update=keep)
+    run, nets = _train(
+        scfg, Path(folder), seeds, normalisation=normalisation, init_from=init_from, progress=progress, resume=resume
+    )
+    return scfg, run, nets
 
 
 def train_chain(
@@ -309,10 +391,7 @@ def _recipe_chain(
     seconds = {"ideal": training_seconds(ideal.out)}
     train = {
         **(saturation_quick_overrides() if chain.quick else {}),
-        "hidden_size": cfg.train.hidden_size,
-        "precision": cfg.train.precision,
         "network": chain.network,
-        "rate_info": True,
         **dict(chain.train or {}),
     }
     if chain.base != "ann":
@@ -320,14 +399,17 @@ def _recipe_chain(
     for setting in ("limits", "real"):
         if setting not in chain.settings and not (setting == "limits" and "real" in chain.settings):
             continue
-        layer: dict[str, Any] = {"train": train, **_controller_layer(chain, setting)}
-        scfg = load_config(None, layer, base=experiment_defaults(presets[setting]))
-        keep = {"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline}
-        if setting == "limits":  # the ANN of the ideal training; real keeps its preset's ANN gains
-            keep["controller"] = cfg.controller
-        scfg = scfg.model_copy(update=keep)
-        run, prev = _train(
-            scfg, root / setting, chain.seeds, normalisation=ideal.normalisation, init_from=prev, progress=progress
+        _, run, prev = recipe_stage(
+            cfg,
+            presets[setting],
+            root / setting,
+            seeds=chain.seeds,
+            normalisation=ideal.normalisation,
+            init_from=prev,
+            train=train,
+            controller=_controller_layer(chain, setting),
+            keep_controller=setting == "limits",  # the ANN of the ideal training; real keeps its preset's gains
+            progress=progress,
         )
         out[setting] = [str(d) for d in run.model_dirs]
         seconds[setting] = training_seconds(run.out)

@@ -1,7 +1,8 @@
 """The saturation study (paper Section IV-C, Figs 10-12), read against the perfect-knowledge canceller.
 
 :func:`saturation_study` fine-tunes the rate-informed LSTM of each seed under the
-elevator limits (warm start from the LSTM trained without limits) and runs f_test x 1
+elevator limits (warm start from the LSTM trained without limits: the training chain's limits
+stage, :func:`lstmac.experiments.chain.recipe_stage`) and runs f_test x 1
 with those limits for: the ANN only, the LSTMs trained without saturation information,
 the rate-informed LSTMs, the same networks with their u_r input weights zeroed (an
 ablation), and the oracle ``u = -K x - f(x, t)`` with the true f, through the same
@@ -20,11 +21,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from lstmac.config import Config, experiment_defaults, load_config
+from lstmac.config import Config
 from lstmac.controllers import Compensator
 from lstmac.core.actuator import SaturatingActuator
 from lstmac.core.plots import plot_errors, plot_lstm_contribution, plot_tracking, save_figure
 from lstmac.core.units import RAD2DEG
+from lstmac.experiments.chain import recipe_stage
 from lstmac.experiments.common import (
     attribution_sentence,
     change_phrase,
@@ -39,7 +41,7 @@ from lstmac.experiments.common import (
 from lstmac.paper.evaluation import evaluate_models, oscillation_count
 from lstmac.store.model import load_model
 from lstmac.training.normalisation import Normalisation
-from lstmac.training.runs import experiment_for_training, run_training
+from lstmac.training.runs import experiment_for_training
 
 __all__ = ["SaturationStudy", "saturation_study", "GROUPS", "ORACLE", "METRICS"]
 
@@ -342,29 +344,20 @@ def saturation_study(
         train_overrides: ``[train]`` settings over ``experiments/train_saturation.toml``
             (``lstmac reproduce --quick`` passes its small budget).
     """
-    base = experiment_defaults("train_saturation")
-    # the warm start needs the main study's network size (and computes in its precision)
-    train = {
-        "hidden_size": cfg.train.hidden_size,
-        "precision": cfg.train.precision,
-        **dict(train_overrides or {}),
-        "rate_info": True,
-    }
-    scfg = load_config(None, {"train": train}, base=base)
-    # the main study's loop (plant, baseline, ANN) and seed, with the limits of the saturation config
-    scfg = scfg.model_copy(
-        update={"seed": cfg.seed, "plant": cfg.plant, "baseline": cfg.baseline, "controller": cfg.controller}
-    )
+    # the training chain's limits stage over the main study's models: the main study's loop (plant,
+    # baseline, ANN), seed, network size and precision, with the limits of the saturation preset
     out = Path(out)
-    run = run_training(
-        scfg,
+    scfg, run, _ = recipe_stage(
+        cfg,
+        "train_saturation",
         out / "train_rate_info",
         seeds=seed_list,
-        resume=resume,
-        progress=progress,
-        seed_folders=True,
         normalisation=normalisation,
         init_from=[models[lb].net for lb in labels],
+        train=train_overrides,
+        keep_controller=True,
+        resume=resume,
+        progress=progress,
     )
     exp = experiment_for_training(scfg)
     actuator = exp.actuator
