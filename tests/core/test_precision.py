@@ -18,25 +18,27 @@ from lstmac.store.model import load_model, save_model
 
 E_MIN, E_MAX = np.array([-0.065, -0.186, -0.082]), np.array([0.071, 0.194, 0.083])  # as lstmac speed
 METRICS = ("peak_e_q", "rms_e_q", "peak_e_alpha", "rms_e_alpha")
+DURATION = 30.0
 
 
 @pytest.fixture(scope="module")
 def net128() -> LSTMNet:
     """The benchmark's 128-unit Glorot LSTM with its output layer doubled, so that it matters: in the
     loop its u_lstm is about 10 % of the ANN's u_ad (RMS) and it changes the ANN's peak e_q by 40 %
-    and its RMS e_q by 95 % (the plain Glorot network: 8 % and 22 %, u_lstm 4 % of u_ad)."""
+    and its RMS e_q by 95 % on paper-test 0-60 s (the plain Glorot network: 8 % and 22 %, u_lstm 4 % of u_ad)."""
     net = LSTMNet(3, 128, 1, key=jax.random.PRNGKey(0))
     return eqx.tree_at(lambda n: n.head.weight, net, 2.0 * net.head.weight)
 
 
 @pytest.fixture(scope="module")
 def paper_test_runs(b747_design, net128):
-    """ANN only, ANN + LSTM in float64 and in float32 (internals recorded) on paper-test, 0-60 s."""
+    """ANN only, ANN + LSTM in float64 and in float32 (internals recorded) on paper-test, 0-30 s (five
+    switches of f; the horizon that the float32 network's rounding has to accumulate over)."""
     unc = L.get_uncertainty("paper-test")
-    out = {"ann": L.Simulator(b747_design, [L.AdaptiveNN(b747_design)]).run(unc, duration=60.0)}
+    out = {"ann": L.Simulator(b747_design, [L.AdaptiveNN(b747_design)]).run(unc, duration=DURATION)}
     for precision in ("float64", "float32"):
         comp = LSTMCompensator(net128, E_MIN, E_MAX, record_internal=True, precision=precision)
-        out[precision] = L.Simulator(b747_design, [L.AdaptiveNN(b747_design), comp]).run(unc, duration=60.0)
+        out[precision] = L.Simulator(b747_design, [L.AdaptiveNN(b747_design), comp]).run(unc, duration=DURATION)
     return out
 
 
@@ -48,7 +50,7 @@ def test_float32_loop_metrics_within_one_percent_of_float64(paper_test_runs):
     assert m64["rms_u_lstm"] > 0.05 * ann["rms_u_ad"]
     for key in (*METRICS, "rms_u_lstm", "rms_u"):
         assert m32[key] == pytest.approx(m64[key], rel=0.01), key
-    # and so in every metrics window (0-60 s and the per-switch peaks)
+    # and so in every metrics window (the whole run and the per-switch peaks)
     for sw32, sw64 in zip(m32["switches"], m64["switches"]):
         assert sw32["peak_e_q"] == pytest.approx(sw64["peak_e_q"], rel=0.01)
     # not the float64 run again: the float32 network rounds differently

@@ -138,7 +138,7 @@ def test_the_three_settings_from_a_config(tmp_path):
     assert exp.actuator.lag == 0.03 and exp.simulator.sensors.delay == 0.02
 
 
-def test_training_runs_its_loops_with_the_configs_sensors(tmp_path):
+def test_training_runs_its_loops_with_the_configs_sensors(tmp_path, monkeypatch):
     from lstmac.config import Config
     from lstmac.training.runs import experiment_for_training
 
@@ -147,6 +147,9 @@ def test_training_runs_its_loops_with_the_configs_sensors(tmp_path):
     from lstmac.training import TrainHyperparams
     from lstmac.training.trainer import Trainer
 
+    # the loops are what this reads: not their compiled kernels, nor the validation reference they would run
+    monkeypatch.setattr(Trainer, "_build", lambda self: None)
+    monkeypatch.setattr(Trainer, "_ann_only_reference", lambda self: None)
     tr = Trainer(
         exp.design,
         exp.components[0],

@@ -322,8 +322,10 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert done.episodes_run == 2 and done.model_dirs == [out / "model"]
     loaded = load_model(out, design=b747_design, dt=0.01)
     assert loaded.meta["training"]["episodes"] == 4 and loaded.component.net.hidden_size == 8
-    full = run_training(tiny_cfg, tmp_path / "straight", progress=False)
-    a = load_model(full.model_dirs[0]).component.net
+    # --resume with nothing to resume starts fresh: the uninterrupted run, which the resumed one equals
+    fresh = run_training(tiny_cfg, tmp_path / "empty", resume=True, progress=False)
+    assert fresh.episodes_run == 4
+    a = load_model(fresh.model_dirs[0]).component.net
     b = loaded.component.net
     for x, y in zip(_leaves(a), _leaves(b)):
         assert np.array_equal(x, y)
@@ -342,10 +344,6 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert again.best_score == done.best_score and again.best_episode == done.best_episode
     rows = again.logs[tiny_cfg.seed]
     assert len(rows) == 4 and all(isinstance(r["val_score"], float) for r in rows)  # NaN, not JSON's null
-    # --resume with nothing to resume starts fresh (and gives the uninterrupted run)
-    fresh = run_training(tiny_cfg, tmp_path / "empty", resume=True, progress=False)
-    for x, y in zip(_leaves(a), _leaves(load_model(fresh.model_dirs[0]).component.net)):
-        assert np.array_equal(x, y)
 
 
 @pytest.mark.slow  # whole commands, interrupts and resumes: the end-to-end tier

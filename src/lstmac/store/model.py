@@ -246,9 +246,12 @@ def load_model(path: str | Path, *, design: ClosedLoopDesign | None = None, dt: 
             raise CheckpointError(
                 f"{cfg_path} was edited after training (its SHA-256 does not match model.json); restore it, or retrain"
             )
-    try:
-        template = NETWORKS[network["kind"]].create(
-            int(meta["input_size"]), int(meta["hidden_size"]), int(meta["output_size"]), key=jax.random.PRNGKey(0)
+    cls = NETWORKS[network["kind"]]
+    try:  # the network's shapes only (jax.ShapeDtypeStruct leaves): nothing is initialised, or compiled
+        template = eqx.filter_eval_shape(
+            lambda: cls.create(
+                int(meta["input_size"]), int(meta["hidden_size"]), int(meta["output_size"]), key=jax.random.PRNGKey(0)
+            )
         )
     except (ConfigError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{meta_path} has invalid sizes: {exc}") from None
