@@ -41,7 +41,7 @@ bar; ``docs/benchmark.md`` says how the bounds are read.  It needs the ``refs`` 
 from __future__ import annotations
 
 import time
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
@@ -58,6 +58,9 @@ from lstmac.core.component import BuildContext, Component, Context, LoopModel, r
 from lstmac.core.planner import Planner
 from lstmac.core.signals import Role
 from lstmac.core.simulator import Simulator, execute, steps_for
+
+if TYPE_CHECKING:
+    from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = ["Clairvoyant", "ClairvoyantConfig", "ClairvoyantInputs"]
 
@@ -129,7 +132,7 @@ class ClairvoyantInputs(Component):
 
     def __init__(
         self,
-        design: Any,
+        design: ClosedLoopDesign,
         *,
         config: ClairvoyantConfig | None = None,
         commands: Array | None = None,
@@ -191,7 +194,7 @@ class Clairvoyant(Planner):
     kind: ClassVar[str] = "clairvoyant"
     Config: ClassVar[type[BaseModel]] = ClairvoyantConfig
 
-    def __init__(self, design: Any, **values: Any) -> None:
+    def __init__(self, design: ClosedLoopDesign, **values: Any) -> None:
         self.design = require_design(design, "Clairvoyant")
         self.config: ClairvoyantConfig = validated(ClairvoyantConfig, "Clairvoyant (clairvoyant)", values)
         self.C_p = np.asarray(self.design.plant.C_p)

@@ -94,7 +94,7 @@ class MPC(Component):
     m: int = eqx.field(static=True)
     model: PerfectModel | None = None
 
-    def __init__(self, design: Any, *, model: PerfectModel | None = None, **values: Any) -> None:
+    def __init__(self, design: ClosedLoopDesign, *, model: PerfectModel | None = None, **values: Any) -> None:
         design = require_design(design, "MPC")
         self.config = validated(type(self).Config, f"{type(self).__name__} ({self.kind})", values)
         self.K = jnp.asarray(design.K)

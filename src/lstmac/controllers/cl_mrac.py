@@ -31,7 +31,7 @@ MRAC's).  The least singular value is recorded as ``sigma_min_clmrac``.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
@@ -41,6 +41,9 @@ from lstmac._jax import Array, jax, jnp
 from lstmac.controllers.mrac import MAX_EVERY, MRAC, MRACConfig, projection
 from lstmac.core.component import BuildContext, Context, check_step, require_design, validated
 from lstmac.core.signals import Role
+
+if TYPE_CHECKING:
+    from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = ["ConcurrentLearningMRAC", "CLMRACConfig"]
 
@@ -87,7 +90,7 @@ class ConcurrentLearningMRAC(MRAC):
 
     def __init__(
         self,
-        design: Any = None,
+        design: ClosedLoopDesign | None = None,
         *,
         dt: float = 0.01,
         gamma_c: float = 1.0,
@@ -100,7 +103,7 @@ class ConcurrentLearningMRAC(MRAC):
         **mrac: Any,
     ) -> None:
         owner = type(self).__name__
-        require_design(design, owner)
+        design = require_design(design, owner)
         c = validated(
             CLMRACConfig,
             f"{owner} ({self.kind})",

@@ -173,8 +173,8 @@ class DeepMRAC(Component):
     #: the model error over the last step, from two measured states (the cl-mrac helper)
     model_error = ConcurrentLearningMRAC.model_error
 
-    def __init__(self, design: Any = None, *, dt: float = 0.01, **values: Any) -> None:
-        require_design(design, "DeepMRAC")
+    def __init__(self, design: ClosedLoopDesign | None = None, *, dt: float = 0.01, **values: Any) -> None:
+        design = require_design(design, "DeepMRAC")
         s = validated(DeepMRACConfig, "DeepMRAC (deep-mrac)", values)
         dt = check_step(dt, "DeepMRAC")
         self.PB = jnp.asarray(design.P @ design.B)

@@ -43,7 +43,7 @@ same held-input caveat as ``indi``'s applies (:mod:`lstmac.controllers._observer
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -53,6 +53,9 @@ from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
 from lstmac.controllers._observer import CurrentEstimator, Nominal
 from lstmac.core.component import BuildContext, check_step, require_design, validated
+
+if TYPE_CHECKING:
+    from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = ["ExtendedStateObserver", "ESOConfig", "eso_gains", "error_matrix"]
 
@@ -118,9 +121,14 @@ class ExtendedStateObserver(CurrentEstimator):
     bandwidth: Array  # an array, not static: a tuning search compiles the loop once
 
     def __init__(
-        self, design: Any = None, *, dt: float = 0.01, bandwidth: float = 30.0, position: str = "measured"
+        self,
+        design: ClosedLoopDesign | None = None,
+        *,
+        dt: float = 0.01,
+        bandwidth: float = 30.0,
+        position: str = "measured",
     ) -> None:
-        require_design(design, "ExtendedStateObserver")
+        design = require_design(design, "ExtendedStateObserver")
         cfg = validated(ESOConfig, "ExtendedStateObserver (eso)", {"bandwidth": bandwidth, "position": position})
         dt = check_step(dt, "ExtendedStateObserver")
         nom = self._set_nominal(design, dt, cfg.position)

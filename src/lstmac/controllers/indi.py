@@ -157,7 +157,7 @@ class INDI(Component):
 
     def __init__(
         self,
-        design: Any = None,
+        design: ClosedLoopDesign | None = None,
         *,
         dt: float = 0.01,
         cutoff: float = 60.0,
@@ -165,7 +165,7 @@ class INDI(Component):
         position: str = "measured",
         hedging: bool = False,
     ) -> None:
-        require_design(design, "INDI")
+        design = require_design(design, "INDI")
         cfg = validated(
             INDIConfig, "INDI (indi)", {"cutoff": cutoff, "filter": filter, "position": position, "hedging": hedging}
         )

@@ -38,7 +38,7 @@ the measured state and ``f_hat = 0``.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
@@ -50,6 +50,9 @@ from lstmac._jax import Array, jnp
 from lstmac._strict import StrictModel
 from lstmac.controllers._observer import CurrentEstimator, Nominal
 from lstmac.core.component import BuildContext, LoopModel, check_step, require_design, validated
+
+if TYPE_CHECKING:
+    from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = [
     "KalmanDisturbanceObserver",
@@ -185,7 +188,7 @@ class KalmanDisturbanceObserver(CurrentEstimator):
 
     def __init__(
         self,
-        design: Any = None,
+        design: ClosedLoopDesign | None = None,
         *,
         dt: float = 0.01,
         process_noise: float = 1.0,
@@ -193,7 +196,7 @@ class KalmanDisturbanceObserver(CurrentEstimator):
         measurement_noise: Any = None,
         position: str = "measured",
     ) -> None:
-        require_design(design, "KalmanDisturbanceObserver")
+        design = require_design(design, "KalmanDisturbanceObserver")
         cfg = validated(
             KFDOBConfig,
             "KalmanDisturbanceObserver (kf-dob)",

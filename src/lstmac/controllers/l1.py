@@ -25,7 +25,7 @@ is its estimate of f.  The predictor starts at the plant's initial state assumed
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
@@ -90,9 +90,14 @@ class L1Adaptive(Component):
     predictor_input: str = eqx.field(static=True)
 
     def __init__(
-        self, design: Any = None, *, dt: float = 0.01, omega: float = 20.0, predictor_input: str = "commanded"
+        self,
+        design: ClosedLoopDesign | None = None,
+        *,
+        dt: float = 0.01,
+        omega: float = 20.0,
+        predictor_input: str = "commanded",
     ) -> None:
-        require_design(design, "L1Adaptive")
+        design = require_design(design, "L1Adaptive")
         cfg = validated(L1Config, "L1Adaptive (l1)", {"omega": omega, "predictor_input": predictor_input})
         omega = cfg.omega
         self.predictor_input = cfg.predictor_input

@@ -154,7 +154,7 @@ class LyapunovLSTM(Component):
 
     def __init__(
         self,
-        design: Any = None,
+        design: ClosedLoopDesign | None = None,
         *,
         hidden_size: int = 8,
         gamma: float = 50.0,
@@ -164,7 +164,7 @@ class LyapunovLSTM(Component):
         init_scale: float = 1.0,
         input_scale: float | list[float] | tuple[float, ...] = 20.0,
     ) -> None:
-        require_design(design, "LyapunovLSTM")
+        design = require_design(design, "LyapunovLSTM")
         c = validated(
             LbLSTMConfig,
             "LyapunovLSTM (lb-lstm)",

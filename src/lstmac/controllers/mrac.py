@@ -20,7 +20,7 @@ uncertainty schedules), e.g. ``["alpha*q", "abs(alpha)*q"]``.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import equinox as eqx
 import numpy as np
@@ -88,7 +88,7 @@ class MRAC(Component):
 
     def __init__(
         self,
-        design: Any = None,
+        design: ClosedLoopDesign | None = None,
         *,
         gamma: float = 10.0,
         features: tuple[str, ...] | list[str] = (),
@@ -96,7 +96,7 @@ class MRAC(Component):
         epsilon: float = 0.1,
     ) -> None:
         owner = type(self).__name__
-        require_design(design, owner)
+        design = require_design(design, owner)
         if isinstance(features, str):
             raise ConfigError(f"{owner} features must be a list of expressions, got the string {features!r}")
         c = validated(

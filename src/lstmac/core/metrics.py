@@ -25,13 +25,16 @@ same definitions vectorised over the runs, in display units, under the tables' s
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lstmac._errors import ConfigError
 from lstmac.core.signals import Role, control_parts
 from lstmac.core.units import RAD2DEG, is_angle
+
+if TYPE_CHECKING:
+    from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = [
     "compute_metrics",
@@ -279,7 +282,9 @@ def batch_metrics(
     return res
 
 
-def run_metrics(sig: Mapping[str, np.ndarray], diverged: Any, *, design: Any, dt: float) -> dict[str, np.ndarray]:
+def run_metrics(
+    sig: Mapping[str, np.ndarray], diverged: np.ndarray | float, *, design: ClosedLoopDesign, dt: float
+) -> dict[str, np.ndarray]:
     """:func:`batch_metrics` of a design's plant (its output map, names and units); a single run's
     records (no run axis) are given one."""
     pl = design.plant

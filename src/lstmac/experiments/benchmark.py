@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -73,6 +73,9 @@ from lstmac.experiments.tuned import read_tuned, tuned_tables
 from lstmac.store.io import atomic_write_text, run_metadata, write_json
 from lstmac.store.model import load_model
 from lstmac.store.runfolder import RunFolder
+
+if TYPE_CHECKING:
+    from lstmac.experiments.cluster import Cluster
 
 __all__ = [
     "BenchmarkResult",
@@ -145,7 +148,7 @@ def run_benchmark(
     progress: Callable[[str, int, int], None] | None = None,
     done: Mapping[str, ControllerRuns] | None = None,
     on_controller: Callable[[ControllerRuns], None] | None = None,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
     on_chunk: Callable[[str, int, int], None] | None = None,
 ) -> BenchmarkResult:
     """Run every controller on the same schedules in one setting.
@@ -287,7 +290,7 @@ def benchmark_chunks(n_runs: int, workers: int) -> list[tuple[int, int]]:
 
 
 def _on_cluster(
-    cluster: Any,
+    cluster: Cluster,
     plant: str,
     kind: str,
     setting: str,
@@ -707,7 +710,7 @@ def run_benchmarks(
     *,
     folder: RunFolder | None = None,
     progress: Callable[[str, str, int, int], None] | None = None,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
     on_chunk: Callable[[str, str, int, int], None] | None = None,
 ) -> list[BenchmarkResult]:
     """Run a plan, one setting after the other (see :func:`run_benchmark`).

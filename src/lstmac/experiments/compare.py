@@ -29,7 +29,7 @@ import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +48,9 @@ from lstmac.experiments.chain import train_chain
 from lstmac.experiments.tuned import tuned_tables
 from lstmac.store.io import run_metadata, write_json
 from lstmac.store.runfolder import RunFolder, RunFolderError, read_units
+
+if TYPE_CHECKING:
+    from lstmac.experiments.cluster import Cluster
 
 __all__ = ["compare", "CampaignRun", "COMPARE_OUTPUTS"]
 
@@ -252,7 +255,13 @@ class CampaignRun:
     """A campaign's units in a run folder, run stage by stage (here, or on a cluster)."""
 
     def __init__(
-        self, campaign: Campaign, folder: RunFolder, out: Path, *, cluster: Any = None, log: Log | None = None
+        self,
+        campaign: Campaign,
+        folder: RunFolder,
+        out: Path,
+        *,
+        cluster: Cluster | None = None,
+        log: Log | None = None,
     ):
         self.campaign = campaign
         self.data = identity(campaign)
@@ -642,7 +651,7 @@ def compare(
     *,
     resume: bool = False,
     overwrite: bool = False,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
     log: Log | None = None,
     reuse: Sequence[str | Path] = (),
 ) -> Path:

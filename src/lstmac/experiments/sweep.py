@@ -46,7 +46,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
@@ -58,6 +58,9 @@ from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import MAX_SEED
 from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
+
+if TYPE_CHECKING:
+    from lstmac.experiments.cluster import Cluster
 
 __all__ = [
     "SweepSpec",
@@ -672,7 +675,7 @@ def run_sweep(
     spec: SweepSpec,
     out: str | Path,
     *,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
     progress: Callable[[int, int, str], None] | None = None,
     source: str = "",
 ) -> SweepResult:

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -64,6 +64,9 @@ from lstmac.experiments.setup import (
 from lstmac.experiments.tuned import check_merge_target
 from lstmac.store.model import load_model
 from lstmac.store.runfolder import RunFolder
+
+if TYPE_CHECKING:
+    from lstmac.experiments.cluster import Cluster
 
 __all__ = [
     "SPACES",
@@ -380,7 +383,7 @@ def tune_worker(
 
 
 def _tune_on(
-    cluster: Any,
+    cluster: Cluster,
     storage: str | Path | None,
     *,
     kind: str,
@@ -469,7 +472,7 @@ def tune(
     schedules: str = "paper",
     starts: Sequence[Mapping[str, Any]] = (),
     progress: Callable[[int, int, float], None] | None = None,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
     storage: str | Path | None = None,
 ) -> TuningResult:
     """Search one kind's config values on the training schedules (see the module docstring).
@@ -734,7 +737,7 @@ def tune_all(
     *,
     folder: RunFolder | None = None,
     progress: Callable[[str, str, int, int, float], None] | None = None,
-    cluster: Any = None,
+    cluster: Cluster | None = None,
 ) -> list[TuningResult]:
     """Run every search of a plan, setting by setting and kind by kind.
 

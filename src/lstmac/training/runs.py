@@ -32,6 +32,7 @@ from lstmac.config.settings import default_sampling
 from lstmac.config.training import DIFFERENTIABLE_FIELDS, LATER_DEFAULTS, TrainConfig, TrainHyperparams
 from lstmac.controllers.compensator import Compensator, input_widths
 from lstmac.controllers.networks import NETWORKS
+from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.budget import check_seed
 from lstmac.core.plots import plot_learning_curves, save_figure
 from lstmac.core.simulator import Simulator
@@ -104,7 +105,7 @@ def _finished(
     seeds: Sequence[int],
     seed_folders: bool,
     normalisation: Normalisation,
-    design: Any,
+    design: ClosedLoopDesign,
     dt: float,
     t_start: float,
 ) -> TrainingRun | None:
@@ -224,7 +225,7 @@ def _base_values(cfg: Config) -> Any:
     return cfg.controller.component_config(cfg.train.base).model_dump(mode="json")
 
 
-def input_probe(design: Any, hp: TrainHyperparams, dt: float) -> Compensator:
+def input_probe(design: ClosedLoopDesign, hp: TrainHyperparams, dt: float) -> Compensator:
     """A compensator of the training's inputs that records its raw input (the normalisation runs carry it
     at k_lstm = 0); its network and constants are placeholders."""
     inputs = hp.input_names

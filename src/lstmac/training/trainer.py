@@ -42,9 +42,11 @@ from lstmac._threads import Watchdog, run_concurrently
 from lstmac.config.training import TrainHyperparams
 from lstmac.controllers.compensator import Compensator, input_widths
 from lstmac.controllers.networks import NETWORKS, RecurrentNetwork
+from lstmac.core.actuator import Actuator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import Component
 from lstmac.core.gradients import Detach, Truncate
+from lstmac.core.sensors import Sensors
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
 from lstmac.training.normalisation import Normalisation
@@ -115,10 +117,10 @@ class Trainer:
         hyperparams: TrainHyperparams,
         seeds: Sequence[int],
         *,
-        actuator: Any = None,
+        actuator: Actuator | None = None,
         dt: float = 0.01,
         init_from: Sequence[RecurrentNetwork] | None = None,
-        sensors: Any = None,
+        sensors: Sensors | None = None,
         sampling: str = "stage",
     ) -> None:
         self.design = design
