@@ -20,6 +20,7 @@ from typing import Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
+from numpy.typing import ArrayLike
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from lstmac._errors import ConfigError
@@ -161,8 +162,8 @@ class AdaptiveNN(Component):
         *,
         n_hidden: int = 4,
         activation: str = "sigmoid",
-        F: Any = 10.0,
-        G: Any = 10.0,
+        F: ArrayLike = 10.0,
+        G: ArrayLike = 10.0,
         kappa: float = 0.0,
         k_z: float = 0.0,
         W_M: float = 5.0,

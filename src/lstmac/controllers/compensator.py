@@ -35,6 +35,7 @@ from typing import Any, ClassVar, Literal, NamedTuple
 
 import equinox as eqx
 import numpy as np
+from numpy.typing import ArrayLike
 from pydantic import BaseModel, Field, field_validator
 
 from lstmac._errors import ConfigError
@@ -213,8 +214,8 @@ class Compensator(Component):
     def __init__(
         self,
         net: RecurrentNetwork,
-        e_min: Any,
-        e_max: Any,
+        e_min: ArrayLike,
+        e_max: ArrayLike,
         *,
         k_lstm: float = 1.0,
         period: int = 1,

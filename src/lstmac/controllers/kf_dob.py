@@ -52,6 +52,8 @@ from lstmac.controllers._observer import CurrentEstimator, Nominal
 from lstmac.core.component import BuildContext, LoopModel, check_step, require_design, validated
 
 if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
     from lstmac.core.baseline import ClosedLoopDesign
 
 __all__ = [
@@ -193,7 +195,7 @@ class KalmanDisturbanceObserver(CurrentEstimator):
         dt: float = 0.01,
         process_noise: float = 1.0,
         state_noise: float = 1e-4,
-        measurement_noise: Any = None,
+        measurement_noise: ArrayLike | None = None,
         position: str = "measured",
     ) -> None:
         design = require_design(design, "KalmanDisturbanceObserver")

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from lstmac._errors import DesignError, PlantError
 from lstmac.core.plant import MAX_ENTRY, LinearPlant, as_plant, numeric_array
@@ -185,10 +186,10 @@ class ClosedLoopDesign:
         cls,
         plant: Any,
         *,
-        Q_lqr: Any = 1.0,
-        R_lqr: Any = 1.0,
-        Q: Any = 1.0,
-        K: Any | None = None,
+        Q_lqr: ArrayLike = 1.0,
+        R_lqr: ArrayLike = 1.0,
+        Q: ArrayLike = 1.0,
+        K: ArrayLike | None = None,
     ) -> ClosedLoopDesign:
         """Design the baseline for a plant.
 

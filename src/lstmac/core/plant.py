@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lstmac._errors import PlantError
 from lstmac.core.expressions import CONSTANTS, FUNCTIONS
@@ -487,7 +488,7 @@ def get_plant(name: str) -> LinearPlant:
         raise PlantError(f"unknown plant preset {name!r}; available: {sorted(PLANT_PRESETS)}") from None
 
 
-def matching_gain(plant: LinearPlant, A_u: Any, *, tol: float = 1e-9) -> np.ndarray:
+def matching_gain(plant: LinearPlant, A_u: ArrayLike, *, tol: float = 1e-9) -> np.ndarray:
     """Matching gain K_u of the paper's Remark 1: ``A_p = A_u - B_p K_u``.
 
     A plant whose true state matrix ``A_u`` is unknown can be controlled with the

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lstmac._errors import ConfigError
 from lstmac._jax import Array, jnp
@@ -275,7 +276,7 @@ class Uncertainty:
         """The same schedule with another scale."""
         return Uncertainty(self.segments, scale=scale, name=self.name, m=self.m, linear=self.linear)
 
-    def plus_linear(self, K_u: Any) -> Uncertainty:
+    def plus_linear(self, K_u: ArrayLike) -> Uncertainty:
         """Add a matched linear term: ``f(x_p, t) + K_u x_p`` (paper Remark 1).
 
         The linear part is not multiplied by ``scale``.  ``K_u`` has shape (m, n_p).
