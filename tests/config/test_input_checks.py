@@ -165,14 +165,14 @@ def test_config_refuses_what_the_api_refuses(data, fragment):
 
 
 # ------------------------------------------------------------------ blame, sampling times, sizes
-def test_a_divergence_caused_by_sensor_noise_names_the_noise(b747_design):
+def test_a_divergence_caused_by_sensor_noise_names_the_noise(b747_design, short_schedule):
     sim = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)], sensors=L.Sensors([1e300, 1e300]))
     with pytest.raises(
         L.SimulationDiverged,
         match=r"the sensor noise \(noise_std = \[1e\+300, 1e\+300\]\) is the "
         "cause, not the uncertainty",
     ) as info:
-        sim.run(L.get_uncertainty("paper-test"), duration=3.0)
+        sim.run(short_schedule, duration=3.0)
     assert info.value.segment_label == "sensor noise"
 
 

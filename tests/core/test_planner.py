@@ -43,11 +43,11 @@ class _Ramp(L.Planner):
         return self.slope * np.arange(n + 1, dtype=float)[:, None] * model.dt, {"steps": n}
 
 
-def test_a_planner_plans_every_run_in_the_loop_and_its_player_sends_the_plan(b747_design):
+def test_a_planner_plans_every_run_in_the_loop_and_its_player_sends_the_plan(b747_design, short_schedule):
     planner = _Ramp(0.01)
     sim = L.Simulator(b747_design, [planner], dt=0.01)
     assert isinstance(sim.components[0], _Offsets) and not isinstance(planner, L.Component)
-    unc = L.get_uncertainty("paper-test")
+    unc = short_schedule
     traj, _ = sim.rollout([unc, unc], duration=0.5, seeds=[0, 1], record=("u_offset", "u_cmd", "u_bl"))
     assert [r["run"] for r in sim.plan_reports] == [0, 1] and sim.plan_reports[0]["steps"] == 50
     assert planner.models[0].dt == sim.dt and planner.models[0].design is b747_design

@@ -53,21 +53,21 @@ def test_lag_after_the_limiter_keeps_the_limits(b747_design):
     assert np.max(np.abs(np.diff(u))) / 0.01 <= lim.rate_max[0] * (1 + 1e-9)
 
 
-def test_command_delay_hands_the_actuator_the_command_of_d_steps_ago(b747_design):
+def test_command_delay_hands_the_actuator_the_command_of_d_steps_ago(b747_design, short_schedule):
     d_steps = 3
     sens = L.Sensors(delay=d_steps * 0.01, delay_on="command", n_p=2)
     sim = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)], sensors=sens)
-    recs, _ = sim.rollout(L.get_uncertainty("paper-test"), duration=3.0, record=("u", "u_cmd"))
+    recs, _ = sim.rollout(short_schedule, duration=3.0, record=("u", "u_cmd"))
     u, cmd = recs["u"][:, 0], recs["u_cmd"][:, 0]
     assert np.array_equal(u[d_steps:], cmd[:-d_steps])
     assert np.all(u[:d_steps] == 0.0)
 
 
-def test_measurement_delay_feeds_the_controller_the_delayed_plant_state(b747_design):
+def test_measurement_delay_feeds_the_controller_the_delayed_plant_state(b747_design, short_schedule):
     d_steps = 2
     sens = L.Sensors(delay=d_steps * 0.01, delay_on="measurement", n_p=2)
     sim = L.Simulator(b747_design, [], sensors=sens)
-    recs, _ = sim.rollout(L.get_uncertainty("paper-test"), duration=5.0, record=("x", "u_bl"))
+    recs, _ = sim.rollout(short_schedule, duration=5.0, record=("x", "u_bl"))
     x, u_bl = recs["x"], recs["u_bl"][:, 0]
     K = b747_design.K[0]
     expected = -(x[:-d_steps, :2] @ K[:2]) - x[d_steps:, 2] * K[2]
@@ -103,11 +103,11 @@ def test_noise_reaches_the_integrator_but_not_the_plant(b747_design):
     assert diff[2] > 0 and diff.max() < 0.05
 
 
-def test_perfect_sensors_change_nothing(b747_design):
+def test_perfect_sensors_change_nothing(b747_design, short_schedule):
     base = L.Simulator(b747_design, [])
     same = L.Simulator(b747_design, [], sensors=L.Sensors(n_p=2))
-    a, _ = base.rollout(L.get_uncertainty("paper-test"), duration=3.0, record=("x", "u", "e"))
-    b, _ = same.rollout(L.get_uncertainty("paper-test"), duration=3.0, record=("x", "u", "e"))
+    a, _ = base.rollout(short_schedule, duration=3.0, record=("x", "u", "e"))
+    b, _ = same.rollout(short_schedule, duration=3.0, record=("x", "u", "e"))
     assert all(np.array_equal(a[k], b[k]) for k in a)
 
 

@@ -198,12 +198,17 @@ def test_lyapunov_sentence_counts_segments():
     assert "does not decrease in any segment" in trace(0, 9).sentence()
 
 
+_ANALYSES: dict[str, object] = {}  # the design's analyses, made once: the prose is what these tests read
+
+
 def _stability(b747_design, runs):
     from lstmac.paper import StabilityStudy, theorem_configuration
     from lstmac.paper.stability import B747_CONSTANTS, analyse
 
-    paper = analyse(b747_design, kappa=0.0, k_z=0.0, constants=B747_CONSTANTS)
-    ok = theorem_configuration(b747_design, "sigmoid", 4, None, B747_CONSTANTS)
+    if not _ANALYSES:
+        _ANALYSES["paper"] = analyse(b747_design, kappa=0.0, k_z=0.0, constants=B747_CONSTANTS)
+        _ANALYSES["ok"] = theorem_configuration(b747_design, "sigmoid", 4, None, B747_CONSTANTS)
+    paper, ok = _ANALYSES["paper"], _ANALYSES["ok"]
     inside = ok["report"]
     z = np.zeros(2)
     trace = LyapunovTrace(

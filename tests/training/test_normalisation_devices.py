@@ -34,12 +34,12 @@ def _run(devices: int) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def test_batched_linalg_is_found_in_the_loops_that_call_lapack(b747_design):
+def test_batched_linalg_is_found_in_the_loops_that_call_lapack(b747_design, short_schedule):
     import lstmac as L
     from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
     from lstmac.core.rollout import batched_linalg
 
-    unc = L.get_uncertainty("paper-train")
+    unc = short_schedule  # the controllers' calls decide, not the schedule (three segments trace fast)
     found = {}
     for name, comp in (
         ("svd", ConcurrentLearningMRAC(b747_design, selection="svd")),
