@@ -175,7 +175,10 @@ def _sim_config(tmp_path, name, *args):
     import tomllib
 
     out = tmp_path / name
-    assert main(["simulate", "--duration", "0.5", "--no-figures", "--out", str(out), *args]) == 0
+    # no uncertainty: what these read is the resolved config, and a run without f compiles fast
+    assert (
+        main(["simulate", "--duration", "0.5", "--uncertainty", "none", "--no-figures", "--out", str(out), *args]) == 0
+    )
     return tomllib.loads((out / "config.toml").read_text())
 
 

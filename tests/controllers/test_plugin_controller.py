@@ -43,11 +43,24 @@ class PitchDamper(L.Component):
 L.register(PitchDamper)  # the registry line
 
 
+# two segments of f (a schedule compiles per segment; the plug-in's wiring is what this reads)
+SCHEDULE = (
+    '\n[[uncertainty.segments]]\nstart = 0.0\nend = 2.0\nexpr = "0"\n'
+    '\n[[uncertainty.segments]]\nstart = 2.0\nend = 6.0\nexpr = "-0.1*exp(x1*x2)"\n'
+)
+
+
+def exp_uncertainty(path):
+    import tomllib
+
+    return tomllib.loads(path.read_text())["uncertainty"]
+
+
 def test_plugin_runs_from_toml_through_simulate_and_metrics(tmp_path, capsys):
     cfg = tmp_path / "damper.toml"
     cfg.write_text(
         '[controller]\nkind = "ann+test-damper"\n\n[controller.test-damper]\ngain = 0.8\n\n'
-        "[simulation]\nduration = 6.0\n"
+        "[simulation]\nduration = 6.0\n" + SCHEDULE
     )
     assert main(["simulate", "--config", str(cfg), "--no-figures", "--out", str(tmp_path / "run")]) == 0
     met = json.loads((tmp_path / "run" / "metrics.json").read_text())
@@ -59,7 +72,7 @@ def test_plugin_runs_from_toml_through_simulate_and_metrics(tmp_path, capsys):
     res = exp.simulator.run(exp.uncertainty, duration=6.0)
     total = res["u_bl"] + res["u_ad"] + res["v"] + res["u_damp"]
     assert np.allclose(res["u_cmd"], total, rtol=0, atol=1e-15)
-    alone = L.build(L.load_config(None, {"simulation": {"duration": 6.0}}))
+    alone = L.build(L.load_config(None, {"simulation": {"duration": 6.0}, "uncertainty": exp_uncertainty(cfg)}))
     other = alone.simulator.run(alone.uncertainty, duration=6.0)
     assert np.max(np.abs(other["e"] - res["e"])) > 1e-4
     # a bad setting of the plug-in is named
