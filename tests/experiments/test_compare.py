@@ -497,6 +497,52 @@ def test_every_stage_of_a_chain_and_its_pretraining_train_at_the_chain_s_network
     assert {n for _, n in sizes} == {8}
 
 
+def test_a_chain_takes_another_chain_s_pretraining_of_the_same_config_and_seeds(tmp_path: Path, monkeypatch) -> None:
+    """Chains over one base law and network share their pretraining (the same config and seeds give the same
+    weights: measured, the ANN chains of campaigns/learned.toml); another network, other seeds or an
+    unfinished pretraining are trained, not taken."""
+    import json
+    from types import SimpleNamespace
+
+    from lstmac.config.schema import dump_config
+    from lstmac.experiments import chain as CH
+
+    trained: list[str] = []
+
+    def stand_in(cfg, folder, seeds, **_kw):  # writes what a finished training leaves
+        trained.append(folder.relative_to(tmp_path).as_posix())
+        folder.mkdir(parents=True, exist_ok=True)
+        if not (folder / "config.toml").exists():
+            dump_config(cfg, folder / "config.toml")
+            (folder / "run.json").write_text(json.dumps({"seeds": list(seeds), "seconds": 1.0}))
+            for s in seeds:
+                (folder / f"seed-{s}" / "model").mkdir(parents=True)
+                (folder / f"seed-{s}" / "model" / "model.json").write_text("{}")
+        return SimpleNamespace(out=folder, normalisation=None, model_dirs=[folder] * len(seeds)), [None] * len(seeds)
+
+    monkeypatch.setattr(CH, "_train", stand_in)
+    warm = dict(plant="b747", base="ann", method="warm", episodes=4, seeds=(0, 1), settings=("limits",))
+    CH.train_chain(CH.Chain(**warm), tmp_path / "a")
+    assert trained[0] == "a/ideal"
+    lines: list[str] = []
+    trained.clear()
+    others = [tmp_path / "c" / "ideal", tmp_path / "a" / "ideal"]  # c's does not exist: passed over
+    CH.train_chain(
+        CH.Chain(**{**warm, "method": "differentiable"}), tmp_path / "b", pretrained=others, log=lines.append
+    )
+    assert (tmp_path / "b" / "ideal" / "taken_from.json").exists() and "b/ideal" in trained  # taken back, not trained
+    assert (tmp_path / "b" / "ideal" / "config.toml").read_bytes() == (
+        tmp_path / "a" / "ideal" / "config.toml"
+    ).read_bytes()
+    assert any("taken from" in line for line in lines)
+    for other, name in ((dict(network="gru"), "g"), (dict(seeds=(0, 2)), "s")):
+        CH.train_chain(CH.Chain(**{**warm, **other}), tmp_path / name, pretrained=[tmp_path / "a" / "ideal"])
+        assert not (tmp_path / name / "ideal" / "taken_from.json").exists()
+    (tmp_path / "a" / "ideal" / "seed-1" / "model" / "model.json").unlink()  # an unfinished pretraining
+    CH.train_chain(CH.Chain(**{**warm, "method": "supervised"}), tmp_path / "u", pretrained=[tmp_path / "a" / "ideal"])
+    assert not (tmp_path / "u" / "ideal" / "taken_from.json").exists()
+
+
 @pytest.mark.parametrize("quick", [False, True])
 def test_the_saturation_study_trains_the_recipe_chain_s_limits_stage(tmp_path: Path, monkeypatch, quick) -> None:
     """One training chain: the reproduction's saturation study fine-tunes through the chain's limits stage
@@ -606,3 +652,20 @@ def test_two_learned_rows_of_one_kind_are_two_rows_of_the_table(tmp_path: Path, 
     saved = json.loads(path.read_text())
     assert list(saved["runs"]) == ["baseline", *labels]
     assert [saved["runs"][k]["peak_e_y"][0] for k in saved["runs"]] == [3.0, 2.0, 1.0]
+
+
+def test_a_campaign_starts_the_chains_that_share_a_pretraining_apart() -> None:
+    """The train stage takes the chains in turns over their pretraining groups, each group in its order."""
+    from lstmac.experiments.campaign import ChainSpec
+    from lstmac.experiments.compare import _pretraining_group, _spread
+
+    specs = [
+        ChainSpec(base="ann", method="supervised"),
+        ChainSpec(base="ann", method="warm", episodes=4),
+        ChainSpec(base="cl-mrac", method="supervised"),
+        ChainSpec(base="ann", network="gru"),
+        ChainSpec(base="cl-mrac", method="warm", episodes=4),
+        ChainSpec(base="ann", method="warm", episodes=4, train={"hidden_size": 32}),
+    ]
+    order = _spread(list(range(len(specs))), [_pretraining_group(s) for s in specs])
+    assert order == [0, 2, 3, 5, 1, 4]

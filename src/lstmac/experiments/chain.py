@@ -223,6 +223,40 @@ def _train(
     return run, nets
 
 
+def _take_pretraining(
+    cfg: Config, folder: Path, seeds: Sequence[int], pretrained: Sequence[str | Path], log: Callable[[str], None] | None
+) -> Path | None:
+    """Copy into ``folder`` a finished pretraining of ``pretrained`` whose resolved config and seeds are this
+    one's (another chain's over the same base law and network): the same training, so the same weights to
+    the bit.  Returns the folder copied, or None (``folder`` already started, or none is the same)."""
+    import shutil
+
+    from lstmac.config.schema import config_to_dict
+    from lstmac.store.io import toml_text
+
+    if folder.exists() or not pretrained:
+        return None
+    mine = toml_text(config_to_dict(cfg))
+    for cand in map(Path, pretrained):
+        try:
+            same = (cand / "config.toml").read_text() == mine and json.loads((cand / "run.json").read_text())[
+                "seeds"
+            ] == list(seeds)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if not same or not all((cand / f"seed-{s}" / "model" / "model.json").exists() for s in seeds):
+            continue
+        part = folder.with_name(folder.name + ".taking")
+        shutil.rmtree(part, ignore_errors=True)
+        shutil.copytree(cand, part)
+        (part / "taken_from.json").write_text(json.dumps({"folder": str(cand)}) + "\n")
+        part.replace(folder)  # whole or not at all: run_training then takes it back, its fingerprint checked
+        if log is not None:
+            log(f"pretraining {folder} taken from {cand} (the same config and seeds)")
+        return cand
+    return None
+
+
 def recipe_stage(
     ideal_cfg: Config,
     preset: str,
@@ -280,7 +314,12 @@ def recipe_stage(
 
 
 def train_chain(
-    chain: Chain, root: str | Path, *, progress: bool = False, log: Callable[[str], None] | None = None
+    chain: Chain,
+    root: str | Path,
+    *,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+    pretrained: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """Train one chain (or take its finished stages back) under ``root``.
 
@@ -290,6 +329,8 @@ def train_chain(
             of two stages).
         progress: show each training's progress bar.
         log: called with a line as each stage finishes.
+        pretrained: other chains' pretraining folders (``<chain>/ideal``): one whose resolved config and
+            seeds are this chain's pretraining's is copied instead of trained again (the same weights).
 
     Returns:
         ``{"models": {setting: [model folder per seed]}, "seconds": {stage: seconds}}``.
@@ -300,7 +341,7 @@ def train_chain(
     seconds: dict[str, float] = {}
     extra_train = dict(chain.train or {})
     if chain.method == "supervised" and chain.episodes is None:
-        return _recipe_chain(chain, root, presets, progress=progress, log=log)
+        return _recipe_chain(chain, root, presets, progress=progress, log=log, pretrained=pretrained)
     # the network's shape is the chain's in every stage, the pretraining's too (a stage warm-starts from it)
     shape = {k: extra_train[k] for k in NETWORK_SHAPE if k in extra_train}
     ideal_over = {
@@ -308,6 +349,7 @@ def train_chain(
         **_controller_layer(chain, "limits"),
     }
     cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
+    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log)
     ideal, ideal_nets = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
     seconds["ideal"] = training_seconds(ideal.out)
     out: dict[str, list[str]] = {}
@@ -375,7 +417,13 @@ def train_chain(
 
 
 def _recipe_chain(
-    chain: Chain, root: Path, presets: Mapping[str, str], *, progress: bool, log: Callable[[str], None] | None
+    chain: Chain,
+    root: Path,
+    presets: Mapping[str, str],
+    *,
+    progress: bool,
+    log: Callable[[str], None] | None,
+    pretrained: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """The presets' recipe: the reproduction's training (ideal), then each setting's training preset
     rate-informed, warm-started from the previous stage (limits keeps the ideal training's ANN; real its
@@ -386,6 +434,7 @@ def _recipe_chain(
         over["train"]["base"] = chain.base
     over.update(_controller_layer(chain, "limits"))
     cfg = load_config(None, over, base=experiment_defaults(presets["ideal"]))
+    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log)
     ideal, prev = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
     out = {"ideal": [str(d) for d in ideal.model_dirs]}
     seconds = {"ideal": training_seconds(ideal.out)}

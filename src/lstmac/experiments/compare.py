@@ -41,6 +41,7 @@ from lstmac.experiments.campaign import (
     HORIZON_BOUNDS,
     Campaign,
     CaseSpec,
+    ChainSpec,
     identity,
     load_campaign,
 )
@@ -61,11 +62,32 @@ Log = Callable[[str], None]
 
 
 # ------------------------------------------------------------------ the units (module-level: they go to workers)
-def unit_train(campaign: dict[str, Any], index: int, root: str) -> dict[str, Any]:
-    """Train the campaign's ``index``-th chain under ``root`` (``DIR/models/<plant>/<label>``)."""
+def unit_train(campaign: dict[str, Any], index: int, root: str, pretrained: Sequence[str] = ()) -> dict[str, Any]:
+    """Train the campaign's ``index``-th chain under ``root`` (``DIR/models/<plant>/<label>``); a finished
+    pretraining of ``pretrained`` (the other chains') that is this chain's is copied, not trained again."""
     c = Campaign.model_validate(campaign)
     spec = c.chain[index]
-    return train_chain(spec.chain(tuple(c.settings), quick=_quick(c)), root)
+    return train_chain(spec.chain(tuple(c.settings), quick=_quick(c)), root, pretrained=pretrained)
+
+
+def _pretraining_group(spec: ChainSpec) -> tuple[Any, ...]:
+    """What a chain's pretraining depends on besides the budget: chains of one group train the same one."""
+    shape = tuple(sorted((k, str(v)) for k, v in spec.train.items() if k in ("hidden_size", "precision")))
+    return (spec.plant, spec.base, spec.network, tuple(spec.inputs), shape)
+
+
+def _spread(units: list[Any], groups: Sequence[Any]) -> list[Any]:
+    """The units in turns over their groups (each group's order kept): chains that share a pretraining
+    start apart, so that the later ones find it finished and copy it."""
+    by: dict[Any, list[Any]] = {}
+    for unit, group in zip(units, groups):
+        by.setdefault(group, []).append(unit)
+    out: list[Any] = []
+    while any(by.values()):
+        for queue in by.values():
+            if queue:
+                out.append(queue.pop(0))
+    return out
 
 
 def _quick(c: Campaign) -> bool:
@@ -440,8 +462,11 @@ class CampaignRun:
         for i, spec in enumerate(c.chain):
             label = spec.chain(tuple(c.settings)).label
             root = c.chain_folder(i, self.out)
-            units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root))))
-        done = self._stage("train", units)
+            # the other chains' pretrainings: one chain per base law and network trains it, where the
+            # chains do not start at once (the same config and seeds give the same weights)
+            others = [str(c.chain_folder(j, self.out) / "ideal") for j in range(len(c.chain)) if j != i]
+            units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root), others)))
+        done = self._stage("train", _spread(units, [_pretraining_group(spec) for spec in c.chain]))
         models: dict[str, dict[str, dict[str, list[str]]]] = {}
         for (u, _, _), spec in zip(units, c.chain):
             label = u.split("/", 2)[2]
