@@ -51,6 +51,7 @@ def test_float32_loop_metrics_within_one_percent_of_float64(paper_test_runs):
     for key in (*METRICS, "rms_u_lstm", "rms_u"):
         assert m32[key] == pytest.approx(m64[key], rel=0.01), key
     # and so in every metrics window (the whole run and the per-switch peaks)
+    assert len(m64["switches"]) >= 5 and len(m32["switches"]) == len(m64["switches"])
     for sw32, sw64 in zip(m32["switches"], m64["switches"]):
         assert sw32["peak_e_q"] == pytest.approx(sw64["peak_e_q"], rel=0.01)
     # not the float64 run again: the float32 network rounds differently

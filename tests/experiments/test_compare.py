@@ -515,6 +515,8 @@ def test_a_chain_takes_another_chain_s_pretraining_of_the_same_config_and_seeds(
         if not (folder / "config.toml").exists():
             dump_config(cfg, folder / "config.toml")
             (folder / "run.json").write_text(json.dumps({"seeds": list(seeds), "seconds": 1.0}))
+            (folder / "checkpoint").mkdir()
+            (folder / "checkpoint" / "state.json").write_text(json.dumps({"episode": cfg.train.episodes}))
             for s in seeds:
                 (folder / f"seed-{s}" / "model").mkdir(parents=True)
                 (folder / f"seed-{s}" / "model" / "model.json").write_text("{}")
@@ -538,9 +540,11 @@ def test_a_chain_takes_another_chain_s_pretraining_of_the_same_config_and_seeds(
     for other, name in ((dict(network="gru"), "g"), (dict(seeds=(0, 2)), "s")):
         CH.train_chain(CH.Chain(**{**warm, **other}), tmp_path / name, pretrained=[tmp_path / "a" / "ideal"])
         assert not (tmp_path / name / "ideal" / "taken_from.json").exists()
-    (tmp_path / "a" / "ideal" / "seed-1" / "model" / "model.json").unlink()  # an unfinished pretraining
+    state = tmp_path / "a" / "ideal" / "checkpoint" / "state.json"
+    state.write_text(json.dumps({"episode": 1}))  # an unfinished pretraining
     CH.train_chain(CH.Chain(**{**warm, "method": "supervised"}), tmp_path / "u", pretrained=[tmp_path / "a" / "ideal"])
     assert not (tmp_path / "u" / "ideal" / "taken_from.json").exists()
+    assert not [p for p in tmp_path.rglob(".ideal.taking-*")]  # no copy in progress left behind
 
 
 @pytest.mark.parametrize("quick", [False, True])

@@ -342,6 +342,14 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert again.episodes_run == 0 and again.model_dirs == [out / "model"]
     assert (out / "model" / "weights.eqx").stat().st_mtime_ns == stamp
     assert again.best_score == done.best_score and again.best_episode == done.best_episode
+    # a finished run's folder copied elsewhere (a campaign's chain taking another's pretraining) is taken
+    # back there as it is: no episode, the same models
+    import shutil
+
+    shutil.copytree(out, tmp_path / "copy")
+    taken = run_training(tiny_cfg, tmp_path / "copy", resume=True, progress=False)
+    assert taken.episodes_run == 0 and taken.model_dirs == [tmp_path / "copy" / "model"]
+    assert (tmp_path / "copy" / "model" / "weights.eqx").read_bytes() == (out / "model" / "weights.eqx").read_bytes()
     rows = again.logs[tiny_cfg.seed]
     assert len(rows) == 4 and all(isinstance(r["val_score"], float) for r in rows)  # NaN, not JSON's null
 

@@ -223,13 +223,22 @@ def _train(
     return run, nets
 
 
+def _files(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``folder``: its size and modification time (what a write would change)."""
+    return {
+        str(f.relative_to(folder)): (f.stat().st_size, f.stat().st_mtime_ns) for f in folder.rglob("*") if f.is_file()
+    }
+
+
 def _take_pretraining(
     cfg: Config, folder: Path, seeds: Sequence[int], pretrained: Sequence[str | Path], log: Callable[[str], None] | None
 ) -> Path | None:
     """Copy into ``folder`` a finished pretraining of ``pretrained`` whose resolved config and seeds are this
     one's (another chain's over the same base law and network): the same training, so the same weights to
-    the bit.  Returns the folder copied, or None (``folder`` already started, or none is the same)."""
+    the bit.  Returns the folder copied, or None (``folder`` already started, none is the same, or the one
+    that is changed while it was copied: then this chain trains its own)."""
     import shutil
+    import tempfile
 
     from lstmac.config.schema import config_to_dict
     from lstmac.store.io import toml_text
@@ -239,18 +248,28 @@ def _take_pretraining(
     mine = toml_text(config_to_dict(cfg))
     for cand in map(Path, pretrained):
         try:
-            same = (cand / "config.toml").read_text() == mine and json.loads((cand / "run.json").read_text())[
-                "seeds"
-            ] == list(seeds)
+            same = (
+                (cand / "config.toml").read_text() == mine
+                and json.loads((cand / "run.json").read_text())["seeds"] == list(seeds)
+                and json.loads((cand / "checkpoint" / "state.json").read_text())["episode"] >= cfg.train.episodes
+                and all((cand / f"seed-{s}" / "model" / "model.json").exists() for s in seeds)
+            )
         except (OSError, ValueError, KeyError, TypeError):
             continue
-        if not same or not all((cand / f"seed-{s}" / "model" / "model.json").exists() for s in seeds):
+        if not same:
             continue
-        part = folder.with_name(folder.name + ".taking")
-        shutil.rmtree(part, ignore_errors=True)
-        shutil.copytree(cand, part)
-        (part / "taken_from.json").write_text(json.dumps({"folder": str(cand)}) + "\n")
-        part.replace(folder)  # whole or not at all: run_training then takes it back, its fingerprint checked
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        part = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.taking-"))
+        try:
+            before = _files(cand)
+            shutil.copytree(cand, part, dirs_exist_ok=True)
+            if _files(cand) != before:  # written to meanwhile (its training extended): not a finished copy
+                raise OSError(f"{cand} changed while it was copied")
+            (part / "taken_from.json").write_text(json.dumps({"folder": str(cand)}) + "\n")
+            part.rename(folder)  # whole or not at all; run_training takes it back, its fingerprint checked
+        except (OSError, shutil.Error):
+            shutil.rmtree(part, ignore_errors=True)
+            continue
         if log is not None:
             log(f"pretraining {folder} taken from {cand} (the same config and seeds)")
         return cand
@@ -272,7 +291,8 @@ def recipe_stage(
     progress: bool = False,
 ) -> tuple[Config, TrainingRun, list[Any]]:
     """A stage of the presets' recipe after the ideal training: the training preset ``preset``
-    rate-informed, at the ideal training's network size and precision, warm-started from its networks.
+    rate-informed, at the ideal training's network size and precision, warm-started from its networks
+    (``train`` over all three).
 
     The chain's limits and real stages (:func:`train_chain`), and the reproduction's saturation study
     (:func:`lstmac.paper.saturation.saturation_study`), train through it.
@@ -297,8 +317,8 @@ def recipe_stage(
         "train": {
             "hidden_size": ideal_cfg.train.hidden_size,
             "precision": ideal_cfg.train.precision,
-            **dict(train or {}),
             "rate_info": True,
+            **dict(train or {}),
         },
         **dict(controller or {}),
     }

@@ -71,7 +71,8 @@ def unit_train(campaign: dict[str, Any], index: int, root: str, pretrained: Sequ
 
 
 def _pretraining_group(spec: ChainSpec) -> tuple[Any, ...]:
-    """What a chain's pretraining depends on besides the budget: chains of one group train the same one."""
+    """A chain's pretraining group (its plant, base law, network, inputs and network shape): chains of one
+    group mostly pretrain the same way (whether they do is the config's and seeds' to say, at the copy)."""
     shape = tuple(sorted((k, str(v)) for k, v in spec.train.items() if k in ("hidden_size", "precision")))
     return (spec.plant, spec.base, spec.network, tuple(spec.inputs), shape)
 
