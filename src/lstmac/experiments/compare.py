@@ -45,7 +45,7 @@ from lstmac.experiments.campaign import (
     identity,
     load_campaign,
 )
-from lstmac.experiments.chain import train_chain
+from lstmac.experiments.chain import NETWORK_SHAPE, train_chain
 from lstmac.experiments.tuned import tuned_tables
 from lstmac.store.io import run_metadata, write_json
 from lstmac.store.runfolder import RunFolder, RunFolderError, read_units
@@ -73,7 +73,7 @@ def unit_train(campaign: dict[str, Any], index: int, root: str, pretrained: Sequ
 def _pretraining_group(spec: ChainSpec) -> tuple[Any, ...]:
     """A chain's pretraining group (its plant, base law, network, inputs and network shape): chains of one
     group mostly pretrain the same way (whether they do is the config's and seeds' to say, at the copy)."""
-    shape = tuple(sorted((k, str(v)) for k, v in spec.train.items() if k in ("hidden_size", "precision")))
+    shape = tuple(sorted((k, str(v)) for k, v in spec.train.items() if k in NETWORK_SHAPE))
     return (spec.plant, spec.base, spec.network, tuple(spec.inputs), shape)
 
 
