@@ -673,3 +673,30 @@ def test_a_campaign_starts_the_chains_that_share_a_pretraining_apart() -> None:
     ]
     order = _spread(list(range(len(specs))), [_pretraining_group(s) for s in specs])
     assert order == [0, 2, 3, 5, 1, 4]
+
+
+def test_the_training_cost_counts_a_resumed_stage_s_whole_time_and_not_a_taken_one(tmp_path: Path) -> None:
+    import json
+
+    from lstmac.experiments.compare_report import training_cost
+
+    campaign, _ = load_campaign(
+        _write(tmp_path, TINY + '\n[[chain]]\nbase = "baseline"\nmethod = "warm"\nepisodes = 4\n')
+    )
+    root = campaign.chain_folder(0, tmp_path / "out")
+    stages = {
+        "ideal": ({"episodes": 4, "seconds": 30.0}, False),
+        "limits": ({"episodes": 4, "seconds": 50.0, "seconds_before_resume_measured": False}, False),
+        "real": ({"episodes": 2, "seconds": 70.0}, True),
+    }
+    for name, (run, taken) in stages.items():
+        (root / name).mkdir(parents=True)
+        (root / name / "run.json").write_text(json.dumps(run))
+        (root / name / "config.toml").write_text('[train]\nmethod = "warm"\n')
+        if taken:
+            (root / name / "taken_from.json").write_text("{}")
+    rows = {
+        line.split("|")[2].strip(): line for line in training_cost(tmp_path / "out", campaign) if line.startswith("| `")
+    }
+    assert "| 30 |" in rows["ideal"] and "| >= 50 |" in rows["limits"] and "0 (taken)" in rows["real"]
+    assert "**80**" in rows["**all**"]  # the taken stage's time is the other chain's

@@ -318,8 +318,14 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert part.model_dirs == [] and (out / "checkpoint" / "state.json").exists()
     with pytest.raises(L.CheckpointError, match="already holds a training run"):
         run_training(tiny_cfg, out, progress=False)
+    before_s = json.loads((out / "checkpoint" / "state.json").read_text())["seconds"]
+    assert 0 < before_s <= part.seconds
     done = run_training(tiny_cfg, out, resume=True, progress=False)
     assert done.episodes_run == 2 and done.model_dirs == [out / "model"]
+    # the resumed run's time is the whole training's: the checkpoint's time before the resume and its own
+    run = json.loads((out / "run.json").read_text())
+    assert run["resumed_from"] == 2 and run["seconds_before_resume_measured"] is True
+    assert run["seconds"] == pytest.approx(before_s + run["seconds_this_invocation"]) and done.seconds == run["seconds"]
     loaded = load_model(out, design=b747_design, dt=0.01)
     assert loaded.meta["training"]["episodes"] == 4 and loaded.component.net.hidden_size == 8
     # --resume with nothing to resume starts fresh: the uninterrupted run, which the resumed one equals
@@ -352,6 +358,15 @@ def test_run_training_writes_model_and_resumes(tmp_path, tiny_cfg, b747_design):
     assert (tmp_path / "copy" / "model" / "weights.eqx").read_bytes() == (out / "model" / "weights.eqx").read_bytes()
     rows = again.logs[tiny_cfg.seed]
     assert len(rows) == 4 and all(isinstance(r["val_score"], float) for r in rows)  # NaN, not JSON's null
+
+
+def test_a_checkpoint_without_its_time_gives_its_episodes_time_as_a_lower_bound():
+    from lstmac.store.model import checkpoint_seconds
+
+    log = [{"seed": 3, "seconds": 1.5}, {"seed": 4, "seconds": 9.0}, {"seed": 3, "seconds": 2.25}]
+    assert checkpoint_seconds({"log": log}) == 3.75  # the first seed's episodes: the seeds ran batched
+    assert checkpoint_seconds({"log": log, "seconds": 12.0}) == 12.0
+    assert checkpoint_seconds({}) == 0.0
 
 
 @pytest.mark.slow  # whole commands, interrupts and resumes: the end-to-end tier

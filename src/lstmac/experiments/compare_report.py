@@ -297,8 +297,8 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
 
 def training_cost(out: Path, campaign: Campaign) -> list[str]:
     """The report's "Training cost" section: per chain and stage folder (``DIR/models/<plant>/<row>/``), its
-    method, episodes, seconds (its run.json: the first run's, the seeds batched together) and seconds per
-    episode; each chain's total."""
+    method, episodes, seconds (its run.json: over every invocation, the seeds batched together; none for a
+    stage taken from another chain) and seconds per episode; each chain's total."""
     import tomllib
 
     rows = []
@@ -316,10 +316,14 @@ def training_cost(out: Path, campaign: Campaign) -> list[str]:
             stage = meta.parent.relative_to(root).as_posix()
             method = str(cfg.get("train", {}).get("method", ""))
             method = "supervised" if method == "recipe" else method  # the paper's target, -f_tilde
+            shown = f"{seconds:.0f}"
+            if (meta.parent / "taken_from.json").exists():  # another chain's finished pretraining, copied
+                rows.append([f"`{label}`", stage, method, str(episodes), "0 (taken)", ""])
+                continue
+            if run.get("seconds_before_resume_measured") is False:  # resumed from a checkpoint without its time
+                shown = f">= {seconds:.0f}"
             total += seconds
-            rows.append(
-                [f"`{label}`", stage, method, str(episodes), f"{seconds:.0f}", fmt(seconds / max(episodes, 1), 2)]
-            )
+            rows.append([f"`{label}`", stage, method, str(episodes), shown, fmt(seconds / max(episodes, 1), 2)])
         if total:
             rows.append([f"`{label}`", "**all**", "", "", f"**{total:.0f}**", ""])
     if not rows:
@@ -328,7 +332,9 @@ def training_cost(out: Path, campaign: Campaign) -> list[str]:
         "## Training cost",
         "",
         "Per chain and stage folder: the training method, its episodes, its seconds (the seeds batched in one "
-        "run; the first run's, whichever process took it back) and the seconds per episode.",
+        "run, over every invocation of a resumed stage; `>=`: resumed from a checkpoint that did not carry its "
+        "time, so the time before the resume is its episodes' only) and the seconds per episode. A stage "
+        "`taken` copied another chain's finished pretraining of the same config and seeds.",
         "",
         *markdown_table(["chain", "stage", "method", "episodes", "seconds", "s / episode"], rows),
         "",

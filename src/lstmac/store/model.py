@@ -42,6 +42,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "read_checkpoint_meta",
+    "checkpoint_seconds",
     "MODEL_FORMAT",
     "resolve_model_dir",
     "trained_base",
@@ -344,6 +345,7 @@ def save_checkpoint(folder: str | Path, state: Any, *, fingerprint: dict[str, An
         "best_episode": [int(x) for x in state.best_episode],
         "fingerprint": fingerprint,
         "log": state.log,
+        "seconds": float(getattr(state, "seconds", 0.0)),
     }
     write_json(folder / "state.json", meta)
     for old in folder.glob("state-*.eqx"):
@@ -408,4 +410,18 @@ def load_checkpoint(folder: str | Path, template: Any, *, fingerprint: dict[str,
     template.best_score = np.array([np.inf if x is None else x for x in meta["best_score"]], dtype=float)
     template.best_episode = np.array(meta["best_episode"], dtype=int)
     template.log = list(meta.get("log", []))
+    template.seconds = checkpoint_seconds(meta)
     return template
+
+
+def checkpoint_seconds(meta: dict[str, Any]) -> float:
+    """The wall-clock seconds a checkpoint's training took up to it.
+
+    A checkpoint written before it carried its time gives the sum of its first seed's episode times
+    instead: a lower bound, which leaves out the normalisation, the validations and the compiling.
+    """
+    if isinstance(meta.get("seconds"), (int, float)):
+        return float(meta["seconds"])
+    log = [row for row in meta.get("log", []) if isinstance(row, dict)]
+    first = log[0].get("seed") if log else None
+    return float(sum(float(row.get("seconds") or 0.0) for row in log if row.get("seed") == first))

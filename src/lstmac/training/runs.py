@@ -382,11 +382,17 @@ def _run_training(
     write_json(nrm_path, {**normalisation.to_dict(), "settings": nrm_settings})
     dump_config(cfg, out / "config.toml")
     start_episode = state.episode
+    # the time before a resume is the checkpoint's; one written before checkpoints carried their time
+    # gives the sum of its episodes' times, a lower bound
+    before_s = state.seconds
+    before_measured = not resume or "seconds" in read_checkpoint_meta(ckpt, fingerprint=fingerprint)
 
     def on_checkpoint(st: Any) -> None:
+        st.seconds = before_s + time.perf_counter() - t_start
         save_checkpoint(ckpt, st, fingerprint=fingerprint)
 
     state = trainer.train(state, progress=progress, on_checkpoint=on_checkpoint, stop_after=stop_after)
+    state.seconds = before_s + time.perf_counter() - t_start
     save_checkpoint(ckpt, state, fingerprint=fingerprint)
     logs = {sd: [r for r in state.log if r["seed"] == sd] for sd in seeds}
     model_dirs = []
@@ -417,7 +423,11 @@ def _run_training(
                 training=training,
             )
             model_dirs.append(folder / "model")
-    seconds = time.perf_counter() - t_start
+    this_s = time.perf_counter() - t_start
+    seconds = before_s + this_s
+    timing: dict[str, Any] = {"seconds": seconds}
+    if resume:  # seconds: the whole training's, over every invocation
+        timing.update(seconds_this_invocation=this_s, seconds_before_resume_measured=before_measured)
     write_json(
         out / "run.json",
         run_metadata(
@@ -425,7 +435,7 @@ def _run_training(
             seeds=seeds,
             episodes=state.episode,
             resumed_from=start_episode if resume else None,
-            seconds=seconds,
+            **timing,
         ),
     )
     return TrainingRun(

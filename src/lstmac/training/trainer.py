@@ -690,3 +690,6 @@ class TrainState:
     best_episode: np.ndarray
     log: list[dict] = field(default_factory=list)
     average: list = field(default_factory=list)
+    #: wall-clock seconds the training has taken to reach this state, over every invocation (a
+    #: resumed run adds its own time to what its checkpoint carried)
+    seconds: float = 0.0
