@@ -19,6 +19,7 @@ import numpy as np
 import lstmac as L
 from lstmac.config.assembly import build
 from lstmac.controllers.cl_mrac import ConcurrentLearningMRAC
+from lstmac.core.metrics import shown
 from lstmac.experiments.setup import controller_config, run_metrics
 
 STACKS = (("fifo", False), ("svd", False), ("svd", True))
@@ -40,7 +41,8 @@ def tuned_runs() -> None:
             m = run_metrics(rec, np.array([-1]), design=exp.design, dt=0.01)
             print(
                 f"{plant} {schedule} {setting}: selection {selection}, rank check {rank}: peak e_y "
-                f"{m['peak_e_y'][0]:.4f}, RMS {m['rms_e_y'][0]:.4f}, TV u {m['tv_u'][0]:.1f}",
+                f"{m[shown('peak_e_y', m)][0]:.4f}, RMS {m[shown('rms_e_y', m)][0]:.4f}, "
+                f"TV u {m[shown('total_variation_u', m)][0]:.1f}",
                 flush=True,
             )
 

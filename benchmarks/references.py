@@ -40,6 +40,7 @@ from lstmac.config.assembly import build
 from lstmac.controllers import Oracle
 from lstmac.controllers.registry import build_component
 from lstmac.core.component import BuildContext
+from lstmac.core.metrics import shown
 from lstmac.experiments.benchmark import run_benchmark
 from lstmac.experiments.cluster import Cluster
 from lstmac.experiments.common import markdown_table
@@ -115,8 +116,8 @@ def one_case(
             )
         rows.append(row)
         print(
-            f"  {plant} {schedule} x {scale:g} {setting}: {name}: peak {met['peak_e_y']:.4f}, RMS "
-            f"{met['rms_e_y']:.4f}, {secs:.1f} s",
+            f"  {plant} {schedule} x {scale:g} {setting}: {name}: peak {met[shown('peak_e_y', met)]:.4f}, RMS "
+            f"{met[shown('rms_e_y', met)]:.4f}, {secs:.1f} s",
             flush=True,
         )
         if name.startswith("oracle (") and setting != "ideal":
@@ -156,7 +157,9 @@ def case_markdown(case: dict) -> list[str]:
         "seconds",
         "verified (error mismatch / peak)",
     ]
-    state = [k for k in case["rows"][0] if k.startswith("peak_e_") and k != "peak_e_y"]
+    first = case["rows"][0]
+    names = [k for k in first if k.startswith("peak_e_") and not k.startswith("peak_e_y") and not k.endswith("_deg")]
+    state = [shown(k, first) for k in names]
     body = []
     for r in case["rows"]:
         if "failed" in r:
@@ -173,11 +176,11 @@ def case_markdown(case: dict) -> list[str]:
         body.append(
             [
                 r["controller"],
-                f"{r['peak_e_y']:.4f}",
-                f"{r['rms_e_y']:.4f}",
+                f"{r[shown('peak_e_y', r)]:.4f}",
+                f"{r[shown('rms_e_y', r)]:.4f}",
                 f"{r[state[0]]:.4f}" if state else "",
-                f"{r['tv_u']:.1f}",
-                f"{r['rate_sat']:.3f}",
+                f"{r[shown('total_variation_u', r)]:.1f}",
+                f"{r['frac_rate_sat']:.3f}",
                 f"{r['seconds']:.1f}",
                 ver,
             ]

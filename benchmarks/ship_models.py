@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from lstmac.experiments.benchmark_result import BOUNDS
+from lstmac.experiments.benchmark_result import BOUNDS, stat_of
 from lstmac.experiments.campaign import Campaign
 from lstmac.experiments.compare_report import is_learned_row, results
 from lstmac.store.runfolder import read_units
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         res = results(args.folder / mc.name).get(setting)
         rows = {r["controller"]: r for r in (res.summary() if res is not None else [])}
         peers = [r for k, r in rows.items() if not is_learned_row(k) and k not in BOUNDS]
-        best = min(peers, key=lambda r: r["peak_e_y_median"]) if peers else None
+        best = min(peers, key=lambda r: stat_of(r, "peak_e_y")) if peers else None
         worst_share = best["diverged"] / best["runs"] if best else 1.0
         if best is not None:
             print(f"{setting}: the best peer {best['controller']} diverged on {best['diverged']}/{best['runs']}")
@@ -66,9 +66,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             r = rows[label]
             share = r["diverged"] / r["runs"]
-            print(f", median peak {r['peak_e_y_median']:.4g}, RMS {r['rms_e_y_median']:.4g}, diverged {share:.1%}")
+            print(f", median peak {stat_of(r, 'peak_e_y'):.4g}, RMS {stat_of(r, 'rms_e_y'):.4g}, diverged {share:.1%}")
             if kb <= args.max_kb and share <= worst_share:
-                fits.append((r["peak_e_y_median"], r["rms_e_y_median"], label, dirs))
+                fits.append((stat_of(r, "peak_e_y"), stat_of(r, "rms_e_y"), label, dirs))
         if not fits:
             print(f"{setting}: no learned row fits {args.max_kb:g} kB and the best peer's divergences: nothing shipped")
             continue

@@ -66,7 +66,7 @@ def test_clairvoyant_is_verified_in_the_plain_loop_and_beats_the_causal_bounds(l
     (report,) = sim.plan_reports
     assert report["verified"] and report["error_mismatch_relative"] < 1e-7 and report["rate_excess"] <= 1e-15
     assert best["rms_e_y"] < 0.5 * limits_runs["mpc"][0]["rms_e_y"]
-    assert np.isclose(report["value"], (best["rms_e_y"] * np.pi / 180) ** 2, rtol=1e-6)
+    assert np.isclose(report["value"], best["rms_e_y"] ** 2, rtol=1e-6)  # SI, as the planner optimises
     accepted = [h["objective"] for h in report["history"] if h["accepted"]]
     assert accepted == sorted(accepted, reverse=True) and len(accepted) >= 2
     # the peak objective (its exact epigraph form) lowers the peak below the RMS optimum's

@@ -97,3 +97,23 @@ def test_to_dataframe_and_plots(b747_design, short_schedule):
     assert len(figs["errors"].axes) >= 2
     for fig in figs.values():
         plt.close(fig)
+
+
+def test_a_run_s_metrics_and_its_batch_metrics_share_names_units_and_values(b747_design, short_schedule):
+    """One set of names: every key the batch metrics (the tables') share with a run's metrics.json holds the
+    same quantity in the same unit (SI bare, degrees under ``_deg``)."""
+    from lstmac.core.metrics import run_metrics, shown
+
+    act = L.SaturatingActuator.from_limits(b747_design.plant.limits)
+    res = L.Simulator(b747_design, [L.AdaptiveNN(b747_design)], actuator=act).run(short_schedule, duration=8.0)
+    one = res.metrics(windows=[])
+    batch = run_metrics(res.signals, np.array([-1]), design=b747_design, dt=res.dt)
+    shared = sorted(set(one) & set(batch))
+    expected = {f"{k}{u}" for k in ("peak_e_alpha", "rms_e_alpha", "peak_e_q", "rms_e_q") for u in ("", "_deg")}
+    expected |= {f"{k}{u}" for k in ("peak_rate_u", "total_variation_u") for u in ("", "_deg")} | {"frac_rate_sat"}
+    assert expected <= set(shared)
+    for key in shared:
+        assert batch[key][0] == pytest.approx(one[key], rel=1e-12, abs=1e-15), key
+    assert one["frac_rate_sat"] > 0  # the limits bind: the rate share is compared on something
+    # the tracked output (q) under its own name, and the shown column its degrees
+    assert batch["peak_e_y"][0] == batch["peak_e_q"][0] and shown("peak_e_y", batch) == "peak_e_y_deg"

@@ -70,21 +70,29 @@ def test_batch_metrics_by_hand():
         sig, np.array([-1, -1]), dt=0.1, C_out=C, state_names=("a", "q"), state_units=("rad", "rad/s"), input_unit="rad"
     )
     r2d = 180 / math.pi
-    assert math.isclose(m["peak_e_y"][0], 0.2 * r2d)
-    assert math.isclose(m["rms_e_y"][0], math.sqrt(0.06 / 5) * r2d)
-    assert math.isclose(m["peak_dudt"][0], 2.0 * r2d)  # |0.2 - 0.0| / 0.1
-    assert math.isclose(m["tv_u"][0], 0.4 * r2d)
-    assert m["diverged"].tolist() == [0.0, 1.0] and math.isinf(m["peak_e_y"][1])
+    # the names and units of compute_metrics: SI, and each angle's degrees under _deg
+    assert math.isclose(m["peak_e_y"][0], 0.2) and math.isclose(m["peak_e_y_deg"][0], 0.2 * r2d)
+    assert math.isclose(m["rms_e_y"][0], math.sqrt(0.06 / 5))
+    assert math.isclose(m["rms_e_y_deg"][0], math.sqrt(0.06 / 5) * r2d)
+    assert math.isclose(m["peak_rate_u"][0], 2.0) and math.isclose(m["peak_rate_u_deg"][0], 2.0 * r2d)  # 0.2 / 0.1
+    assert math.isclose(m["total_variation_u"][0], 0.4) and math.isclose(m["total_variation_u_deg"][0], 0.4 * r2d)
+    assert math.isclose(m["peak_e_q"][0], 0.2) and "peak_e_a_deg" in m and m["frac_rate_sat"][0] == 0.0
+    assert m["diverged"].tolist() == [0.0, 1.0] and math.isinf(m["peak_e_y"][1]) and math.isinf(m["peak_e_y_deg"][1])
+    metres = batch_metrics(
+        sig, np.array([-1, -1]), dt=0.1, C_out=C, state_names=("a", "q"), state_units=("m", "m/s"), input_unit="N"
+    )
+    assert not any(k.endswith("_deg") for k in metres) and metres["peak_e_y"][0] == m["peak_e_y"][0]
 
 
 def test_benchmark_runs_every_controller_on_the_same_schedules(tmp_path):
     res = run_benchmark(controllers=["baseline", "ann", "oracle"], setting="limits", n=3, seed=1, duration=8.0)
     rows = {r["controller"]: r for r in res.summary()}
     assert rows["oracle"]["peak_e_y_x_oracle"] in (None, pytest.approx(1.0))  # None where it is exact
-    assert rows["oracle"]["peak_e_y_median"] < rows["baseline"]["peak_e_y_median"]
+    assert rows["oracle"]["peak_e_y_deg_median"] < rows["baseline"]["peak_e_y_deg_median"]
+    assert res.shown("peak_e_y") == "peak_e_y_deg" and res.shown("frac_rate_sat") == "frac_rate_sat"
     assert all(r["runs"] == 3 for r in rows.values())
     assert res.rate_limit == pytest.approx(37.0)
-    assert rows["oracle"]["peak_dudt_p90"] <= 37.0 + 1e-6
+    assert rows["oracle"]["peak_rate_u_deg_p90"] <= 37.0 + 1e-6  # deg/s, as the rate limit is given
     report = save_benchmark([res], tmp_path)
     text = report.read_text()
     assert "`oracle`" in text and "seed 1" in text
@@ -283,7 +291,7 @@ def test_a_search_at_a_smaller_step_widens_the_rates_by_the_same_factor():
 
 
 def _result(setting, rows):
-    """A hand-made benchmark result: ``rows`` is {kind: (peak_e_y runs, tv_u runs)}."""
+    """A hand-made benchmark result: ``rows`` is {kind: (peak_e_y runs, total_variation_u runs)}."""
     from lstmac.experiments.benchmark import BenchmarkResult, ControllerRuns
 
     runs = []
@@ -292,9 +300,9 @@ def _result(setting, rows):
         met = {
             "peak_e_y": peak,
             "rms_e_y": peak / 3,
-            "peak_dudt": tv / 10,
-            "tv_u": tv,
-            "rate_sat": 0 * tv,
+            "peak_rate_u": tv / 10,
+            "total_variation_u": tv,
+            "frac_rate_sat": 0 * tv,
             "diverged": np.isinf(peak).astype(float),
         }
         runs.append(ControllerRuns(kind, met, 1.0))

@@ -90,4 +90,7 @@ def test_the_benchmarks_fixed_schedule_equals_the_saturation_studys_evaluation(s
     ev = evaluate_models(b747_design, ann, {"m": comp}, actuator=act, scales={"large": 1.0}, duration=DURATION, seed=0)
     peak = ev.lstm["m"]["large"].metrics([(0.0, DURATION)])["windows"][f"0-{DURATION:g}"]["peak_e_q"]
     assert seeded.run_seeds == [0]
-    assert seeded.get("ann+lstm").metrics["peak_e_y"][0] == pytest.approx(np.degrees(peak), rel=1e-12)
+    # one name, one unit: the benchmark's peak_e_q is the evaluation's (rad/s), peak_e_y (q) the same
+    met = seeded.get("ann+lstm").metrics
+    assert met["peak_e_q"][0] == pytest.approx(peak, rel=1e-12) and met["peak_e_y"][0] == met["peak_e_q"][0]
+    assert met["peak_e_q_deg"][0] == pytest.approx(np.degrees(peak), rel=1e-12)

@@ -18,15 +18,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 #: a b747 run's metrics, as a stand-in row's runs carry them (the table's, and each state's error)
 RUN_METRICS = (
-    "peak_e_y",
-    "rms_e_y",
-    "peak_e_alpha",
-    "rms_e_alpha",
-    "peak_e_q",
-    "rms_e_q",
-    "peak_dudt",
-    "tv_u",
-    "rate_sat",
+    *(
+        f"{name}{unit}"
+        for name in ("peak_e_y", "rms_e_y", "peak_e_alpha", "rms_e_alpha", "peak_e_q", "rms_e_q")
+        + ("peak_rate_u", "total_variation_u")
+        for unit in ("", "_deg")
+    ),
+    "frac_rate_sat",
 )
 
 TINY = """

@@ -178,7 +178,7 @@ def test_the_cells_of_each_axis_kind_differ(tmp_path, head, axis):
 
     text = head + "[axes]\n" + axis + '\n[[evaluate]]\nkind = "paper-test"\nduration = 10.0\n'
     res = run_sweep(load_sweep(_write(tmp_path, text)), tmp_path / "out")
-    a, b = (c["metrics"]["paper-test-x1"]["peak_e_y"] for c in res.cells)
+    a, b = (c["metrics"]["paper-test-x1"]["peak_e_y_deg"] for c in res.cells)
     assert a != b
 
 
@@ -195,7 +195,15 @@ def test_result_tables_and_figures(tmp_path, monkeypatch):
                 "name": c.name,
                 "setting": "ideal",
                 "controller": "ann+lstm",
-                "metrics": {"paper-test-x1": {"peak_e_y": v, "rms_e_y": v / 10, "tv_u": 1.0, "diverged": 0, "runs": 1}},
+                "metrics": {
+                    "paper-test-x1": {
+                        "peak_e_y": v,
+                        "rms_e_y": v / 10,
+                        "total_variation_u": 1.0,
+                        "diverged": 0,
+                        "runs": 1,
+                    }
+                },
                 "train": {"seconds": 1.0, "episodes": 3, "best_score": 0.5, "best_episode": 2},
             }
         )

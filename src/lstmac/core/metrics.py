@@ -19,12 +19,14 @@ Per run and per time window:
   (Welch periodogram without detrending, so the mean counts as low frequency).
 
 and, for a batch of runs at once (the benchmark's and the tuning's tables), :func:`batch_metrics`: the
-same definitions vectorised over the runs, in display units, under the tables' short names.
+same definitions under the same names, vectorised over the runs, with ``peak_e_y`` / ``rms_e_y`` for the
+tracked output's error.  One rule names every metric: the bare name is in SI units, ``_deg`` the same in
+degrees (angular quantities only); the tables show the degrees (:func:`shown`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -45,6 +47,7 @@ __all__ = [
     "tracking_error",
     "welch",
     "window_label",
+    "shown",
 ]
 
 
@@ -243,10 +246,10 @@ def batch_metrics(
 ) -> dict[str, np.ndarray]:
     """Per-run metrics of a batch of records (arrays with a leading run axis).
 
-    The definitions are :func:`compute_metrics`', vectorised over the runs, under the benchmark's
-    short names: ``peak_e_y`` / ``rms_e_y`` (the tracked output's error), ``peak_e_<state>`` /
-    ``rms_e_<state>``, ``peak_dudt`` (``peak_rate_u``), ``tv_u`` (``total_variation_u``), ``rate_sat``
-    (``frac_rate_sat``), in display units.
+    The definitions and names are :func:`compute_metrics`', vectorised over the runs: ``peak_e_y`` /
+    ``rms_e_y`` (the tracked output's error, ``C^T e``), ``peak_e_<state>`` / ``rms_e_<state>``,
+    ``peak_rate_u``, ``total_variation_u`` in SI, each with its ``_deg`` companion where it is an angle,
+    ``frac_rate_sat`` and ``diverged`` (1.0 for a run that diverged, whose other metrics are inf).
     """
     missing = [name for name in METRIC_SIGNALS if name not in sig]
     if "e" in sig and "x" in missing and "x_m" in missing:  # the error itself stands in for x - x_m
@@ -263,23 +266,33 @@ def batch_metrics(
     bad = np.asarray(diverged) >= 0
     bad = bad | ~np.all(np.isfinite(e), axis=(1, 2)) | ~np.all(np.isfinite(u), axis=1)
     out_unit = state_units[int(np.argmax(np.abs(C_out[: len(state_units), 0])))]
-    conv = lambda unit: RAD2DEG if unit.startswith("rad") else 1.0  # noqa: E731
+    res: dict[str, np.ndarray] = {}
+
+    def put(name: str, value: np.ndarray, unit: str) -> None:  # SI, and in degrees where angular
+        res[name] = value
+        if is_angle(unit):
+            res[f"{name}_deg"] = value * RAD2DEG
+
     with np.errstate(invalid="ignore", over="ignore"):
-        res: dict[str, np.ndarray] = {
-            "peak_e_y": np.max(np.abs(y), axis=1) * conv(out_unit),
-            "rms_e_y": np.sqrt(np.mean(y * y, axis=1)) * conv(out_unit),
-        }
+        put("peak_e_y", np.max(np.abs(y), axis=1), out_unit)
+        put("rms_e_y", np.sqrt(np.mean(y * y, axis=1)), out_unit)
         for i, (name, unit) in enumerate(zip(state_names, state_units)):
-            res[f"peak_e_{name}"] = np.max(np.abs(e[..., i]), axis=1) * conv(unit)
-            res[f"rms_e_{name}"] = np.sqrt(np.mean(e[..., i] ** 2, axis=1)) * conv(unit)
+            put(f"peak_e_{name}", np.max(np.abs(e[..., i]), axis=1), unit)
+            put(f"rms_e_{name}", np.sqrt(np.mean(e[..., i] ** 2, axis=1)), unit)
         du = np.diff(u, axis=1)
-        res["peak_dudt"] = np.max(np.abs(du), axis=1) / dt * conv(input_unit)
-        res["tv_u"] = np.sum(np.abs(du), axis=1) * conv(input_unit)
-        res["rate_sat"] = np.mean(np.asarray(sig["rate_sat"])[..., 0] != 0, axis=1)
+        put("peak_rate_u", np.max(np.abs(du), axis=1) / dt, input_unit)
+        put("total_variation_u", np.sum(np.abs(du), axis=1), input_unit)
+        res["frac_rate_sat"] = np.mean(np.asarray(sig["rate_sat"])[..., 0] != 0, axis=1)
     for key in res:
         res[key] = np.where(bad | ~np.isfinite(res[key]), np.inf, res[key])
     res["diverged"] = bad.astype(float)
     return res
+
+
+def shown(name: str, keys: Collection[str]) -> str:
+    """The name under which a metric is shown: its degrees (``name_deg``) where ``keys`` hold them, else
+    ``name`` (SI)."""
+    return f"{name}_deg" if f"{name}_deg" in keys else name
 
 
 def run_metrics(

@@ -7,12 +7,15 @@ folders), runs all its schedules as one batch through the public loop
 per run:
 
 * ``peak_e_y``, ``rms_e_y``: peak and RMS of the tracked output's error (q on the b747,
-  phi on wing rock), display units;
+  phi on wing rock);
 * ``peak_e_<state>``, ``rms_e_<state>`` for every plant state;
-* ``peak_dudt``: peak ``|du/dt|`` of the applied input (finite differences of the samples);
-* ``tv_u``: total variation of the applied input;
-* ``rate_sat``: fraction of steps in rate saturation;
+* ``peak_rate_u``: peak ``|du/dt|`` of the applied input (finite differences of the samples);
+* ``total_variation_u``: total variation of the applied input;
+* ``frac_rate_sat``: fraction of steps in rate saturation;
 * ``diverged``: the run produced inf or NaN (its metrics are then inf).
+
+(:func:`lstmac.core.metrics.batch_metrics`: in SI units, each angle with its ``_deg`` companion, the
+column the tables show.)
 
 :class:`BenchmarkResult` holds the per-run numbers and renders itself: the table of the
 median and the 90th percentile of each metric with the ratio of the medians to the

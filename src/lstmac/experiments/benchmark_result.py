@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from lstmac.core.metrics import shown
 from lstmac.core.plots import plt, save_figure
 from lstmac.experiments.common import fmt as _fmt
 from lstmac.experiments.common import markdown_table
@@ -41,8 +42,9 @@ RATIO_BOUNDS = {"oracle": "oracle", "mpc": "mpc", "mpc-measured": "measured", "c
 #: noise); a preset schedule's run i uses ``seed + i``, as ``lstmac simulate --seed`` and the studies do
 RANDOM_RUN_SEED_BASE = 10_000
 
-#: the metrics of the table: key -> (label, unit kind); unit kind "y", a state name, "u" or "".
-METRICS = ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")
+#: the metrics of the table (:func:`lstmac.core.metrics.batch_metrics`' names; the tables show an angle's
+#: ``_deg`` companion, :meth:`BenchmarkResult.shown`)
+METRICS = ("peak_e_y", "rms_e_y", "peak_rate_u", "total_variation_u", "frac_rate_sat")
 
 
 @dataclass
@@ -168,6 +170,11 @@ class BenchmarkResult:
             self.key,
         )
 
+    def shown(self, metric: str) -> str:
+        """The name of the column the tables show ``metric`` (a bare name, SI) in: its degrees
+        (``metric_deg``) where it is an angle, else itself."""
+        return shown(metric, self.controllers[0].metrics if self.controllers else ())
+
     def get(self, kind: str) -> ControllerRuns | None:
         return next((c for c in self.controllers if c.kind == kind), None)
 
@@ -196,8 +203,8 @@ class BenchmarkResult:
                     row[f"{key}_seed_min"], row[f"{key}_seed_max"] = spread
             for name, ref_runs in refs:
                 for key in ("peak_e_y", "rms_e_y"):
-                    ref = ref_runs.stat(key, 0.5)
-                    val = c.stat(key, 0.5)
+                    ref = ref_runs.stat(self.shown(key), 0.5)
+                    val = c.stat(self.shown(key), 0.5)
                     # without limits the canceller is exact (round-off): no ratio is meaningful
                     row[f"{key}_x_{name}"] = (
                         None
@@ -231,7 +238,8 @@ class BenchmarkResult:
                 continue
             row: dict[str, Any] = {"controller": c.kind}
             for key, name in (("peak_e_y", "peak"), ("rms_e_y", "rms")):
-                mine, base = np.asarray(c.metrics[key], dtype=float), np.asarray(ref.metrics[key], dtype=float)
+                col = self.shown(key)
+                mine, base = np.asarray(c.metrics[col], dtype=float), np.asarray(ref.metrics[col], dtype=float)
                 if mine.size % base.size:
                     raise ValueError(f"{c.kind}'s {mine.size} runs are not {reference}'s {base.size} per model")
                 theirs = np.tile(base, mine.size // base.size)  # a learned row: each model's runs in turn
@@ -354,14 +362,15 @@ class BenchmarkResult:
         if seeded:
             header.append(f"models: peak / RMS e_{self.output} over the models (min-max of their medians)")
         rows = []
+        pk, rms, rate, tv = (self.shown(k) for k in ("peak_e_y", "rms_e_y", "peak_rate_u", "total_variation_u"))
         for r in self.summary():
             row = [
                 f"`{r['controller']}`",
-                f"{fmt(r['peak_e_y_median'])} / {fmt(r['peak_e_y_p90'])}",
-                f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])}",
-                f"{fmt(r['peak_dudt_median'], 1)} / {fmt(r['peak_dudt_p90'], 1)}",
-                fmt(r["tv_u_median"], 1),
-                fmt(r["rate_sat_median"]),
+                f"{fmt(r[f'{pk}_median'])} / {fmt(r[f'{pk}_p90'])}",
+                f"{fmt(r[f'{rms}_median'])} / {fmt(r[f'{rms}_p90'])}",
+                f"{fmt(r[f'{rate}_median'], 1)} / {fmt(r[f'{rate}_p90'], 1)}",
+                fmt(r[f"{tv}_median"], 1),
+                fmt(r["frac_rate_sat_median"]),
                 f"{r['diverged']}/{r['runs']}",
             ]
             row[3:3] = [fmt(r.get(f"{key}_x_{name}"), 2) for name in refs for key in ("peak_e_y", "rms_e_y")]
@@ -369,8 +378,8 @@ class BenchmarkResult:
                 row.append(
                     ""
                     if "models" not in r
-                    else f"{r['models']}: {fmt(r['peak_e_y_seed_min'])}-{fmt(r['peak_e_y_seed_max'])} / "
-                    f"{fmt(r['rms_e_y_seed_min'])}-{fmt(r['rms_e_y_seed_max'])}"
+                    else f"{r['models']}: {fmt(r[f'{pk}_seed_min'])}-{fmt(r[f'{pk}_seed_max'])} / "
+                    f"{fmt(r[f'{rms}_seed_min'])}-{fmt(r[f'{rms}_seed_max'])}"
                 )
             rows.append(row)
         return "\n".join(markdown_table(header, rows))
@@ -438,10 +447,11 @@ class BenchmarkResult:
             (
                 ("peak_e_y", f"peak |e_{self.output}| ({self.units['y']})"),
                 ("rms_e_y", f"RMS e_{self.output} ({self.units['y']})"),
-                ("tv_u", f"total variation of u ({self.units['u']})"),
+                ("total_variation_u", f"total variation of u ({self.units['u']})"),
             ),
         ):
-            data = [np.asarray(c.metrics[key])[np.isfinite(c.metrics[key])] for c in self.controllers]
+            col = self.shown(key)
+            data = [np.asarray(c.metrics[col])[np.isfinite(c.metrics[col])] for c in self.controllers]
             floor = _floor([v for d in data for v in d])
             # an exact zero (the canceller without limits) is drawn on the floor line, marked
             ax.boxplot([np.maximum(d, floor) if d.size else [np.nan] for d in data], showfliers=True)
@@ -476,6 +486,13 @@ class BenchmarkResult:
         return {"boxes": Path(boxes).name, "tradeoff": Path(trade).name}
 
 
+def stat_of(row: Mapping[str, Any], metric: str, stat: str = "median") -> Any:
+    """A :meth:`BenchmarkResult.summary` row's ``stat`` (``median``, ``p90``, ``seed_min``, ...) of
+    ``metric`` (a bare name) in the units the tables show: its degrees where the row has them."""
+    key = f"{metric}_deg_{stat}"
+    return row[key] if key in row else row[f"{metric}_{stat}"]
+
+
 def _floor(values: Sequence[float]) -> float:
     """Where an exact zero is drawn on a log axis: a third of the smallest value above
     :data:`ORACLE_FLOOR` (1e-3 if there is none)."""
@@ -503,7 +520,8 @@ def tradeoff_figure(
     separates them; the total variation of u, the input's whole travel, still does.  A median at
     or below :data:`ORACLE_FLOOR` (the exact canceller without limits) is drawn on a marked floor
     line instead of at its round-off value; a diverged median is not drawn and is named in its
-    panel.  ``extra``: more points (dicts with ``label``, ``peak_e_y`` and ``tv_u``), in grey.
+    panel.  ``extra``: more points (dicts with ``label``, ``peak_e_y`` and ``total_variation_u``, in the
+    units shown), in grey.
     """
     settings = list(results)
     kinds = list(dict.fromkeys(c.kind for r in results.values() for c in r.controllers))
@@ -512,8 +530,8 @@ def tradeoff_figure(
     for ax, setting in zip(axes[0], settings):
         res = results[setting]
         rows = res.summary()
-        xs = [r["tv_u_median"] for r in rows]
-        ys = [r["peak_e_y_median"] for r in rows]
+        xs = [r[f"{res.shown('total_variation_u')}_median"] for r in rows]
+        ys = [r[f"{res.shown('peak_e_y')}_median"] for r in rows]
         x_floor, y_floor = _floor(xs), _floor(ys)
         hidden = []
         for r, x, y in zip(rows, xs, ys):
@@ -545,7 +563,7 @@ def tradeoff_figure(
             )
         for pt in extra:
             if pt.get("setting", setting) == setting:
-                ax.scatter([pt["tv_u"]], [pt["peak_e_y"]], marker=".", color="0.6", s=14, zorder=2)
+                ax.scatter([pt["total_variation_u"]], [pt["peak_e_y"]], marker=".", color="0.6", s=14, zorder=2)
         if hidden:
             ax.annotate(
                 "median diverged: " + ", ".join(hidden),

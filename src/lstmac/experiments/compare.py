@@ -235,13 +235,8 @@ def unit_effort(campaign: dict[str, Any], setting: str, omega: float) -> dict[st
         tuned={"l1": {"l1": values}},
     )
     row = res.summary()[0]
-    return {
-        "omega": float(omega),
-        "peak_dudt": row["peak_dudt_median"],
-        "peak_e_y": row["peak_e_y_median"],
-        "rms_e_y": row["rms_e_y_median"],
-        "l1_settings": values,
-    }
+    medians = [f"{res.shown(k)}_median" for k in ("peak_rate_u", "peak_e_y", "rms_e_y")]
+    return {"omega": float(omega), **{k: row[k] for k in medians}, "l1_settings": values}
 
 
 def unit_sweep(setting: str) -> dict[str, Any]:

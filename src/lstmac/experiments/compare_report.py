@@ -16,6 +16,7 @@ from typing import Any
 
 from lstmac.config.settings import SETTINGS
 from lstmac.experiments.benchmark import BenchmarkResult, fmt, save_benchmark
+from lstmac.experiments.benchmark_result import stat_of
 from lstmac.experiments.campaign import Campaign
 from lstmac.experiments.common import markdown_table
 from lstmac.store.io import atomic_write_text
@@ -71,9 +72,9 @@ def compact_table(tables: list[BenchmarkResult]) -> list[str]:
                 continue
             ratio = srow.get("peak_e_y_x_measured", srow.get("peak_e_y_x_mpc", srow.get("peak_e_y_x_oracle")))
             row.append(
-                f"{fmt(srow['peak_e_y_median'])}"
+                f"{fmt(stat_of(srow, 'peak_e_y'))}"
                 + (f" [{fmt(ratio, 2)}]" if ratio is not None else "")
-                + f" @ {fmt(srow['peak_dudt_median'], 1)}, {srow['diverged']}/{srow['runs']}"
+                + f" @ {fmt(stat_of(srow, 'peak_rate_u'), 1)}, {srow['diverged']}/{srow['runs']}"
             )
         rows.append(row)
     return markdown_table(header, rows)
@@ -94,7 +95,7 @@ def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_na
 
     L, M, S = rows_of(large), rows_of(mc), rows_of(sub)
     names = list(dict.fromkeys(list(L) + list(S)))
-    names.sort(key=lambda k: (M[k]["peak_e_y_median"] if k in M else math.inf, k))
+    names.sort(key=lambda k: (stat_of(M[k], "peak_e_y") if k in M else math.inf, k))
 
     def ratio(r: dict, key: str, *refs: str) -> str:
         xs = [r.get(f"{key}_x_{ref}") for ref in refs]
@@ -123,18 +124,19 @@ def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_na
             ["", "", ""]
             if a is None
             else [
-                fmt(a["peak_e_y_median"]) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
-                fmt(a["rms_e_y_median"]) + ratio(a, "rms_e_y", "measured", "mpc"),
-                fmt(a["tv_u_median"], 0),
+                fmt(stat_of(a, "peak_e_y")) + ratio(a, "peak_e_y", "measured", "mpc") + spread(a, "peak_e_y"),
+                fmt(stat_of(a, "rms_e_y")) + ratio(a, "rms_e_y", "measured", "mpc"),
+                fmt(stat_of(a, "total_variation_u"), 0),
             ]
         )
         row += (
             ["", "", "", ""]
             if b is None
             else [
-                f"{fmt(b['peak_e_y_median'])} / {fmt(b['peak_e_y_p90'])}" + ratio(b, "peak_e_y", "oracle"),
-                f"{fmt(b['rms_e_y_median'])} / {fmt(b['rms_e_y_p90'])}" + ratio(b, "rms_e_y", "oracle"),
-                fmt(b["tv_u_median"], 0),
+                f"{fmt(stat_of(b, 'peak_e_y'))} / {fmt(stat_of(b, 'peak_e_y', 'p90'))}"
+                + ratio(b, "peak_e_y", "oracle"),
+                f"{fmt(stat_of(b, 'rms_e_y'))} / {fmt(stat_of(b, 'rms_e_y', 'p90'))}" + ratio(b, "rms_e_y", "oracle"),
+                fmt(stat_of(b, "total_variation_u"), 0),
                 f"{b['diverged']}/{b['runs']}",
             ]
         )
@@ -142,8 +144,8 @@ def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_na
             ["", ""]
             if c is None
             else [
-                fmt(c["peak_e_y_median"]) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
-                fmt(c["rms_e_y_median"]) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant"),
+                fmt(stat_of(c, "peak_e_y")) + ratio(c, "peak_e_y", "measured", "mpc", "clairvoyant"),
+                fmt(stat_of(c, "rms_e_y")) + ratio(c, "rms_e_y", "measured", "mpc", "clairvoyant"),
             ]
         )
         rows.append(row)
@@ -193,14 +195,14 @@ def gap_table(out: Path, cases: list[str]) -> list[str]:
     )
 
 
-def _gap_closed(row: dict | None, key: str, limit: dict | None, peers: list[dict]) -> str:
-    """The share of the gap between the lowest peer's ``key`` and the limit's that ``row`` closes."""
+def _gap_closed(row: dict | None, metric: str, limit: dict | None, peers: list[dict]) -> str:
+    """The share of the gap between the lowest peer's median ``metric`` and the limit's that ``row`` closes."""
     if row is None or limit is None or not peers:
         return ""
-    top = min(r[key] for r in peers)
-    if top - limit[key] <= 0.01 * abs(limit[key]):  # the lowest peer is at the limit: no gap to close
+    top, lim = min(stat_of(r, metric) for r in peers), stat_of(limit, metric)
+    if top - lim <= 0.01 * abs(lim):  # the lowest peer is at the limit: no gap to close
         return "no gap"
-    return fmt((top - row[key]) / (top - limit[key]), 2)
+    return fmt((top - stat_of(row, metric)) / (top - lim), 2)
 
 
 def against_peers(out: Path, campaign: Campaign) -> list[str]:
@@ -224,14 +226,13 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
             if res is None:
                 continue
             rows = res.summary()
-            learned = sorted((r for r in rows if is_learned_row(r["controller"])), key=lambda r: r["peak_e_y_median"])
+            learned = sorted((r for r in rows if is_learned_row(r["controller"])), key=lambda r: stat_of(r, "peak_e_y"))
             peers = [r for r in rows if not is_learned_row(r["controller"]) and r["controller"] not in BOUNDS]
             if not learned or not peers:
                 continue
-            best = min(peers, key=lambda r: r["peak_e_y_median"])
+            best = min(peers, key=lambda r: stat_of(r, "peak_e_y"))
             low = {
-                k: min(r[k] for r in peers)
-                for k in ("peak_e_y_median", "peak_e_y_p90", "rms_e_y_median", "rms_e_y_p90")
+                (k, q): min(stat_of(r, k, q) for r in peers) for k in ("peak_e_y", "rms_e_y") for q in ("median", "p90")
             }
             sub = results(out / mc.name, "refs").get(setting)
             srows = {} if sub is None else {r["controller"]: r for r in sub.summary()}
@@ -243,7 +244,7 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
                 "learned row",
                 "peak median / p90 [x lowest peer's]",
                 "RMS median / p90 [x lowest peer's]",
-                f"TV u (best peer `{best['controller']}`: {fmt(best['tv_u_median'], 0)})",
+                f"TV u (best peer `{best['controller']}`: {fmt(stat_of(best, 'total_variation_u'), 0)})",
                 f"diverged (best peer: {best['diverged']}/{best['runs']})",
                 "gap to mpc-measured closed: peak / RMS (subset)",
                 *[f"{c.name}: peak / RMS x measured" for c in fixed],
@@ -252,14 +253,14 @@ def against_peers(out: Path, campaign: Campaign) -> list[str]:
             for r in learned:
                 cells = [
                     f"`{r['controller']}`",
-                    f"{fmt(r['peak_e_y_median'])} / {fmt(r['peak_e_y_p90'])} "
-                    f"[{fmt(r['peak_e_y_median'] / low['peak_e_y_median'], 2)}, {fmt(r['peak_e_y_p90'] / low['peak_e_y_p90'], 2)}]",
-                    f"{fmt(r['rms_e_y_median'])} / {fmt(r['rms_e_y_p90'])} "
-                    f"[{fmt(r['rms_e_y_median'] / low['rms_e_y_median'], 2)}, {fmt(r['rms_e_y_p90'] / low['rms_e_y_p90'], 2)}]",
-                    fmt(r["tv_u_median"], 0),
+                    f"{fmt(stat_of(r, 'peak_e_y'))} / {fmt(stat_of(r, 'peak_e_y', 'p90'))} "
+                    f"[{fmt(stat_of(r, 'peak_e_y') / low['peak_e_y', 'median'], 2)}, {fmt(stat_of(r, 'peak_e_y', 'p90') / low['peak_e_y', 'p90'], 2)}]",
+                    f"{fmt(stat_of(r, 'rms_e_y'))} / {fmt(stat_of(r, 'rms_e_y', 'p90'))} "
+                    f"[{fmt(stat_of(r, 'rms_e_y') / low['rms_e_y', 'median'], 2)}, {fmt(stat_of(r, 'rms_e_y', 'p90') / low['rms_e_y', 'p90'], 2)}]",
+                    fmt(stat_of(r, "total_variation_u"), 0),
                     f"{r['diverged']}/{r['runs']}",
-                    f"{_gap_closed(srows.get(r['controller']), 'peak_e_y_median', limit, speers)} / "
-                    f"{_gap_closed(srows.get(r['controller']), 'rms_e_y_median', limit, speers)}",
+                    f"{_gap_closed(srows.get(r['controller']), 'peak_e_y', limit, speers)} / "
+                    f"{_gap_closed(srows.get(r['controller']), 'rms_e_y', limit, speers)}",
                 ]
                 for c in fixed:
                     fr = fixed_res.get(c.name)
@@ -344,12 +345,12 @@ def training_cost(out: Path, campaign: Campaign) -> list[str]:
 def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
     """The lowest L1 peak error among the bandwidths whose peak |du/dt| is within the target's (+1 %)."""
     ok = [
-        p["peak_e_y"]
+        stat_of(p, "peak_e_y")
         for p in points
-        if p["peak_e_y"] is not None
-        and p["peak_dudt"] is not None
-        and math.isfinite(p["peak_e_y"])
-        and p["peak_dudt"] <= target_dudt * 1.01
+        if stat_of(p, "peak_e_y") is not None
+        and stat_of(p, "peak_rate_u") is not None
+        and math.isfinite(stat_of(p, "peak_e_y"))
+        and stat_of(p, "peak_rate_u") <= target_dudt * 1.01
     ]
     return min(ok) if ok else None
 
@@ -357,12 +358,12 @@ def l1_best_within(points: list[dict], target_dudt: float) -> float | None:
 def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
     """The sentence on the best LSTM-based controller against L1 at the same peak |du/dt|."""
     l1p = l1_best_within(eff["points"], eff["target_dudt"])
-    o = oracle["peak_e_y_median"]
+    o = stat_of(oracle, "peak_e_y")
     text = (
-        f"- {setting}: `{best['controller']}` peak e_y {best['peak_e_y_median']:.3f} at peak |du/dt| "
-        f"{best['peak_dudt_median']:.1f}"
+        f"- {setting}: `{best['controller']}` peak e_y {stat_of(best, 'peak_e_y'):.3f} at peak |du/dt| "
+        f"{stat_of(best, 'peak_rate_u'):.1f}"
         + (
-            f" ({best['peak_e_y_median'] / o:.2f}x the canceller's {o:.3f}); "
+            f" ({stat_of(best, 'peak_e_y') / o:.2f}x the canceller's {o:.3f}); "
             if o > 1e-9
             else " (the canceller is exact here); "
         )
@@ -370,11 +371,11 @@ def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
     if l1p is None:
         text += "no L1 bandwidth stays within that peak |du/dt|"
     else:
-        verdict = "the LSTM-based controller is lower" if best["peak_e_y_median"] < l1p else "L1 is lower"
+        verdict = "the LSTM-based controller is lower" if stat_of(best, "peak_e_y") < l1p else "L1 is lower"
         ratio = f" ({l1p / o:.2f}x the canceller)" if o > 1e-9 else ""
         text += (
             f"the best L1 within the same peak |du/dt| (over its bandwidths): {l1p:.3f}{ratio}; {verdict} by "
-            f"{abs(best['peak_e_y_median'] - l1p) / max(l1p, best['peak_e_y_median']) * 100:.0f} %."
+            f"{abs(stat_of(best, 'peak_e_y') - l1p) / max(l1p, stat_of(best, 'peak_e_y')) * 100:.0f} %."
         )
 
     def show(x: float | None, d: int) -> str:
@@ -384,7 +385,7 @@ def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
         text
         + "\n  L1 sweep: "
         + "; ".join(
-            f"omega {p['omega']:g}: peak |du/dt| {show(p['peak_dudt'], 1)}, peak e_y {show(p['peak_e_y'], 3)}"
+            f"omega {p['omega']:g}: peak |du/dt| {show(stat_of(p, 'peak_rate_u'), 1)}, peak e_y {show(stat_of(p, 'peak_e_y'), 3)}"
             for p in eff["points"]
         )
     )
@@ -512,9 +513,9 @@ def render(
             oracle = next((r for r in rows if r["controller"] == "oracle"), None)
             if oracle is None:
                 continue
-            for row in sorted(learned, key=lambda r: r["peak_e_y_median"]):
+            for row in sorted(learned, key=lambda r: stat_of(r, "peak_e_y")):
                 lines.append(
-                    effort_text(setting, row, oracle, {"points": points, "target_dudt": row["peak_dudt_median"]})
+                    effort_text(setting, row, oracle, {"points": points, "target_dudt": stat_of(row, "peak_rate_u")})
                 )
         lines.append("")
     lines += training_cost(out, campaign)

@@ -12,13 +12,16 @@ from typing import Any
 import numpy as np
 
 from lstmac.config.assembly import build
-from lstmac.core.metrics import energy_shares
+from lstmac.core.metrics import energy_shares, shown
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.common import fmt, markdown_table
 from lstmac.experiments.setup import (
     controller_config,
     run_metrics,
 )
+
+#: the metrics a row holds (each under the name of the units it is shown in: ``peak_e_y_deg``, ...)
+SHOWN = ("peak_e_y", "rms_e_y", "peak_rate_u", "total_variation_u")
 
 
 # ------------------------------------------------------------------ ANN high-gain sweep
@@ -65,10 +68,10 @@ class GainSweep:
         rows = [
             [
                 f"{r['rate']:g}",
-                "diverged" if r["diverged"] else fmt(r["peak_e_y"]),
-                "" if r["diverged"] else fmt(r["rms_e_y"]),
-                "" if r["diverged"] else fmt(r["peak_dudt"], 1),
-                "" if r["diverged"] else fmt(r["tv_u"], 1),
+                "diverged" if r["diverged"] else fmt(r[shown("peak_e_y", r)]),
+                "" if r["diverged"] else fmt(r[shown("rms_e_y", r)]),
+                "" if r["diverged"] else fmt(r[shown("peak_rate_u", r)], 1),
+                "" if r["diverged"] else fmt(r[shown("total_variation_u", r)], 1),
                 "" if r["diverged"] else fmt(r["hf_share"]),
             ]
             for r in self.rows
@@ -127,14 +130,11 @@ def gain_sweep(
             {
                 "rate": float(rate),
                 "diverged": diverged,
-                "peak_e_y": float(met["peak_e_y"][0]),
-                "rms_e_y": float(met["rms_e_y"][0]),
-                "peak_dudt": float(met["peak_dudt"][0]),
-                "tv_u": float(met["tv_u"][0]),
+                **{k: float(met[k][0]) for k in (shown(m, met) for m in SHOWN)},
                 "hf_share": hf,
             }
         )
-    ref = next((r["peak_e_y"] for r in rows if r["rate"] == 10.0 and not r["diverged"]), None)
+    ref = next((r[shown("peak_e_y", r)] for r in rows if r["rate"] == 10.0 and not r["diverged"]), None)
     for r in rows:
-        r["unstable"] = bool(r["diverged"] or (ref is not None and r["peak_e_y"] > 10 * ref))
+        r["unstable"] = bool(r["diverged"] or (ref is not None and r[shown("peak_e_y", r)] > 10 * ref))
     return GainSweep([float(r) for r in rates], rows, setting, f"{schedule} x {scale:g}", threshold)

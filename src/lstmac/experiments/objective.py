@@ -12,6 +12,7 @@ import numpy as np
 from lstmac._errors import ConfigError
 from lstmac._jax import jax
 from lstmac.config.assembly import build
+from lstmac.core.metrics import shown
 from lstmac.core.simulator import Simulator, execute
 from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.gain_sweep import (  # noqa: F401
@@ -138,7 +139,9 @@ class Objective:
         self.design = base.design
         self.base_metrics = self._run(base)
         bm = self.base_metrics
-        if not (np.all(np.isfinite(bm["rms_e_y"])) and np.all(bm["rms_e_y"] > 0) and np.all(bm["peak_e_y"] > 0)):
+        # the ratios are taken in the units the tables show (the same bits as the tables' numbers)
+        self.rms, self.peak = shown("rms_e_y", bm), shown("peak_e_y", bm)
+        if not (np.all(np.isfinite(bm[self.rms])) and np.all(bm[self.rms] > 0) and np.all(bm[self.peak] > 0)):
             raise ConfigError(
                 f"the LQR baseline diverged (or is exact) on {self.schedule}"
                 + "".join(f" x {', '.join(f'{s:g}' for s in self.scales)}" for _ in self.scales[:1])
@@ -182,7 +185,7 @@ class Objective:
         if np.any(met["diverged"] > 0):
             return DIVERGED_J, met
         b = self.base_metrics
-        j = 0.5 * (met["rms_e_y"] / b["rms_e_y"] + met["peak_e_y"] / b["peak_e_y"])
+        j = 0.5 * (met[self.rms] / b[self.rms] + met[self.peak] / b[self.peak])
         return float(np.mean(j)), met
 
 

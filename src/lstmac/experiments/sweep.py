@@ -76,8 +76,9 @@ __all__ = [
 
 #: plant -> its test schedule (the evaluation ``paper-test``)
 TEST_SCHEDULES = {"b747": "paper-test", "wing-rock": "wing-rock-test"}
-#: the metrics each evaluation records (display units: deg, deg/s for the b747)
-CELL_METRICS = ("peak_e_y", "rms_e_y", "tv_u")
+#: the metrics each evaluation records, each under the name of the units it is shown in (``peak_e_y_deg``:
+#: degrees per second for the b747; a bare name: SI)
+CELL_METRICS = ("peak_e_y", "rms_e_y", "total_variation_u")
 
 
 class AxisRange(StrictModel):
@@ -438,7 +439,7 @@ def _evaluate(spec: SweepSpec, plan: CellPlan, ev: Evaluation, models: dict[str,
         )
     row = res.controllers[0]
     out: dict[str, Any] = {"diverged": row.n_diverged, "runs": len(row.metrics["diverged"])}
-    for key in CELL_METRICS:
+    for key in (res.shown(k) for k in CELL_METRICS):
         if ev.kind == "benchmark":
             out[f"{key}_median"] = row.stat(key, 0.5)
             out[f"{key}_p90"] = row.stat(key, 0.9)
@@ -628,7 +629,7 @@ class SweepResult:
             f"{self.spec.mode}; {self.workers} worker(s), {self.seconds:.0f} s.",
             "",
             "Each metric: the median over the seeds [lowest, highest]; peak and RMS of e_y and the total "
-            "variation of u in the plant's display units (deg, deg/s).",
+            "variation of u, in degrees (deg, deg/s) where the name ends in `_deg`, else in SI units.",
             "",
             "| " + " | ".join(self.axes) + " | " + " | ".join(metrics) + " |",
             "|" + " --- |" * (len(self.axes) + len(metrics)),

@@ -39,6 +39,8 @@ from lstmac._jax import jax
 from lstmac.config.assembly import build
 from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import check_seed
+from lstmac.core.metrics import shown
+from lstmac.experiments.benchmark_result import METRICS
 from lstmac.experiments.gain_sweep import (  # noqa: F401
     GainSweep,
     gain_sweep,
@@ -319,7 +321,7 @@ def _record(params: Mapping[str, Any], value: float, met: Mapping[str, np.ndarra
     return {
         "params": dict(params),
         "J": value,
-        **{f"{k}_large": float(met[k][-1]) for k in ("peak_e_y", "rms_e_y", "peak_dudt", "tv_u", "rate_sat")},
+        **{f"{k}_large": float(met[k][-1]) for k in (shown(m, met) for m in METRICS)},
     }
 
 

@@ -62,7 +62,21 @@ __all__ = [
 
 MANIFEST = "manifest.json"
 UNITS = "units"
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2
+
+#: what each earlier manifest format's units hold that this lstmac does not read
+_OLD_FORMATS = {
+    1: "its units hold the metrics under their names before one set of names (peak_dudt, tv_u, rate_sat, "
+    "angles in degrees under the bare names; CHANGELOG.md)",
+}
+
+
+def _format_hint(manifest: Any) -> str:
+    fmt = manifest.get("format") if isinstance(manifest, dict) else None
+    if fmt in _OLD_FORMATS:
+        return f" (format {fmt}, this lstmac reads {MANIFEST_FORMAT}: {_OLD_FORMATS[fmt]})"
+    return ""
+
 
 #: folders this process holds: resolved path -> [file descriptor, count]
 _HELD: dict[Path, list[int]] = {}
@@ -200,7 +214,7 @@ def read_units(folder: str | os.PathLike, command: str) -> tuple[dict[str, Any],
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise RunFolderError(f"{manifest_path} is corrupt ({exc})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
-        raise RunFolderError(f"{manifest_path} is not a manifest this lstmac reads")
+        raise RunFolderError(f"{manifest_path} is not a manifest this lstmac reads{_format_hint(manifest)}")
     if manifest.get("command") != command:
         raise RunFolderError(
             f"{folder} holds the output of `lstmac {manifest.get('command')}`, not of `lstmac {command}`"
@@ -314,8 +328,8 @@ class RunFolder:
             if self.overwrite:
                 return {"files": [], "units": []}
             raise RunFolderError(
-                f"{path} is not a manifest this lstmac reads: pass --overwrite to replace the "
-                "folder's run, or choose another --out"
+                f"{path} is not a manifest this lstmac reads{_format_hint(data)}: pass --overwrite to replace "
+                "the folder's run, or choose another --out"
             )
         return data
 
