@@ -112,6 +112,17 @@ def test_benchmark_runs_every_controller_on_the_same_schedules(tmp_path):
 
     again = BenchmarkResult.from_dict(data)  # a saved result renders the same table
     assert again.table_markdown() == res.table_markdown()
+    # a file of the names before one set of names (degrees under the bare names, peak_dudt, tv_u,
+    # rate_sat) is read under the names now and renders the same table
+    rename = {"peak_rate_u": "peak_dudt", "total_variation_u": "tv_u", "frac_rate_sat": "rate_sat"}
+    old = json.loads(json.dumps(data))
+    for kind, met in old["runs"].items():
+        old["runs"][kind] = {rename.get(k, k): met.get(f"{k}_deg", met[k]) for k in met if not k.endswith("_deg")}
+    assert "peak_dudt" in old["runs"]["ann"] and "peak_e_y_deg" not in old["runs"]["ann"]
+    before = BenchmarkResult.from_dict(old)
+    assert before.table_markdown() == res.table_markdown()
+    assert list(before.get("ann").metrics) == list(res.get("ann").metrics)
+    np.testing.assert_allclose(before.get("ann").metrics["peak_e_q"], res.get("ann").metrics["peak_e_q"], rtol=1e-15)
 
 
 def test_no_ratio_to_an_exact_canceller():

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from lstmac._errors import LstmacError
 from lstmac.core.metrics import shown
 from lstmac.core.plots import plt, save_figure
 from lstmac.experiments.common import fmt as _fmt
@@ -288,13 +289,14 @@ class BenchmarkResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BenchmarkResult:
-        """A result back from its :meth:`to_dict` (benchmark_*.json), to render it again."""
+        """A result back from its :meth:`to_dict` (benchmark_*.json), to render it again.  A file written
+        under the metric names before one set of names (:func:`upgrade_metrics`) is read under the new."""
         configs = data.get("config") or {}
         members = data.get("members") or {}
         runs = [
             ControllerRuns(
                 kind,
-                {k: floats(v) for k, v in met.items()},
+                upgrade_metrics({k: floats(v) for k, v in met.items()}, data["plant"], data["units"]),
                 next(r["seconds"] for r in data["summary"] if r["controller"] == kind),
                 configs.get(kind, {}),
                 list(members.get(kind, {}).get("labels", [])),
@@ -484,6 +486,44 @@ class BenchmarkResult:
         trade = save_figure(fig, fig_dir / f"tradeoff_{tag}.png")
         plt.close(fig)
         return {"boxes": Path(boxes).name, "tradeoff": Path(trade).name}
+
+
+#: the batch metrics' names before one set of names -> their names now (CHANGELOG.md)
+OLD_NAMES = {"peak_dudt": "peak_rate_u", "tv_u": "total_variation_u", "rate_sat": "frac_rate_sat"}
+
+
+def upgrade_metrics(met: dict[str, np.ndarray], plant: str, units: Mapping[str, str]) -> dict[str, np.ndarray]:
+    """Per-run metrics stored under the names before one set of names, under the names now.
+
+    Those files held ``peak_dudt``, ``tv_u`` and ``rate_sat``, and angles in degrees under the bare
+    names.  The degrees become the ``_deg`` columns, to the bit, which the tables show; the bare (SI)
+    columns are derived from them (``/ RAD2DEG``: the SI a fresh run gives to within a rounding).  A
+    state's error is an angle where the plant preset's unit for it is (a plant that is no longer known:
+    the state columns keep their numbers under the bare names).  Metrics under the names now pass
+    through unchanged.
+    """
+    if not any(k in met for k in OLD_NAMES):
+        return met
+    from lstmac.core.plant import get_plant
+    from lstmac.core.units import RAD2DEG
+
+    angular = {"peak_e_y": units.get("y", ""), "rms_e_y": units.get("y", "")}
+    angular |= {"peak_dudt": units.get("u", ""), "tv_u": units.get("u", "")}
+    try:
+        pl = get_plant(plant)
+        for name, unit in zip(pl.state_names, pl.state_units):
+            angular[f"peak_e_{name}"] = angular[f"rms_e_{name}"] = "deg" if unit.startswith("rad") else unit
+    except LstmacError:
+        pass
+    out: dict[str, np.ndarray] = {}
+    for key, values in met.items():
+        name = OLD_NAMES.get(key, key)
+        if angular.get(key, "").startswith("deg"):
+            out[name] = np.asarray(values, dtype=float) / RAD2DEG
+            out[f"{name}_deg"] = values
+        else:
+            out[name] = values
+    return out
 
 
 def stat_of(row: Mapping[str, Any], metric: str, stat: str = "median") -> Any:
