@@ -62,7 +62,9 @@ from lstmac.experiments.benchmark_result import (  # noqa: F401
     floats,
     fmt,
     quantile,
+    stat_of,
     tradeoff_figure,
+    upgrade_metrics,
 )
 from lstmac.experiments.setup import (
     METRIC_SIGNALS,
@@ -94,6 +96,8 @@ __all__ = [
     "run_metrics",
     "tuned_tables",
     "tradeoff_figure",
+    "stat_of",
+    "upgrade_metrics",
     "parse_model_specs",
     "expand_model_dirs",
     "models_for",
