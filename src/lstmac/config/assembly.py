@@ -11,7 +11,7 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,9 @@ from lstmac.core.solvers import SOLVERS
 from lstmac.core.uncertainty import Uncertainty, get_uncertainty
 from lstmac.store.model import load_model
 
+if TYPE_CHECKING:
+    from lstmac.core.result import SimulationResult
+
 __all__ = [
     "Experiment",
     "build",
@@ -71,7 +74,8 @@ class Experiment:
     duration: float
     K_u: np.ndarray | None = None
 
-    def run(self) -> Any:
+    def run(self) -> SimulationResult:
+        """The experiment's run: its uncertainty over its duration, at its seed."""
         return self.simulator.run(
             self.uncertainty, duration=self.duration, seed=self.config.seed, config=config_to_dict(self.config)
         )

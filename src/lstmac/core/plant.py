@@ -14,13 +14,16 @@ import math
 import re
 import unicodedata
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from lstmac._errors import PlantError
 from lstmac.core.expressions import CONSTANTS, FUNCTIONS
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "ActuatorLimits",
@@ -355,7 +358,7 @@ class LinearPlant:
         kwargs.setdefault("name", getattr(sys, "name", None) or "plant")
         return cls(A, B, C.T, **kwargs)
 
-    def to_statespace(self) -> Any:
+    def to_statespace(self) -> control.StateSpace:
         """The plant as a ``control.StateSpace`` (needs python-control)."""
         import control  # noqa: PLC0415
 

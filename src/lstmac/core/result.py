@@ -6,7 +6,7 @@ import json
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,6 +19,10 @@ from lstmac.core.reference import Reference
 from lstmac.core.signals import LOOP_SIGNALS, Role
 from lstmac.core.uncertainty import Uncertainty
 from lstmac.store.io import atomic_write, run_metadata, write_json, write_toml
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
 
 __all__ = ["SimulationResult", "BatchResult", "OUTPUTS_MANIFEST"]
 
@@ -152,7 +156,7 @@ class SimulationResult:
         return t0, t1
 
     # ------------------------------------------------------------- exports
-    def to_dataframe(self) -> Any:
+    def to_dataframe(self) -> pd.DataFrame:
         """All signals as a pandas DataFrame, one column per named component (SI units)."""
         plant = self.design.plant
         names_for = {
@@ -187,7 +191,7 @@ class SimulationResult:
         compare: Mapping[str, SimulationResult] | None = None,
         window: tuple[float, float] | None = None,
         zoom: tuple[float, float] | None = None,
-    ) -> Any:
+    ) -> Figure | dict[str, Figure]:
         """Figures in the style of the paper's Figs 4-6.
 
         Arguments:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +24,9 @@ from lstmac.core.uncertainty import get_uncertainty
 from lstmac.experiments.benchmark_result import display_unit
 from lstmac.experiments.setup import controller_config
 from lstmac.experiments.tuned import tuned_tables
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["EstimateResult", "SwitchPeaks", "estimates_after_switches", "peaks_after_switches"]
 
@@ -76,7 +79,7 @@ class EstimateResult:
             lines.append(f"| `{label}` | " + " | ".join("-" if v is None else f"{v:.2f}" for v in row) + " |")
         return "\n".join(lines) + "\n"
 
-    def plot(self, path: str | Path | None = None) -> Any:
+    def plot(self, path: str | Path | None = None) -> Figure:
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, len(self.switches), figsize=(4.2 * len(self.switches), 3.4), squeeze=False)

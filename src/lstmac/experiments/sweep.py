@@ -60,6 +60,8 @@ from lstmac.core.budget import MAX_SEED
 from lstmac.store.io import atomic_write_text, read_json, run_metadata, to_jsonable, write_json
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from lstmac.experiments.cluster import Cluster
 
 __all__ = [
@@ -526,7 +528,7 @@ class SweepResult:
     def axes(self) -> list[str]:
         return list(self.spec.axes)
 
-    def to_dataframe(self) -> Any:
+    def to_dataframe(self) -> pd.DataFrame:
         """One row per cell: the axes, the seed, each evaluation's metrics (``<evaluation>.<metric>``),
         the training's episodes, best validation score and seconds."""
         import pandas as pd
@@ -549,7 +551,7 @@ class SweepResult:
         names = tuple(f"{ev.name}." for ev in self.spec.evaluate)
         return [c for c in df.columns if c.startswith(names) and not c.endswith((".runs", ".diverged"))]
 
-    def summary(self) -> Any:
+    def summary(self) -> pd.DataFrame:
         """One row per point of the axes: the median over the seeds of each metric, and its lowest and
         highest value over the seeds."""
         df = self.to_dataframe()
