@@ -192,6 +192,12 @@ def test_a_campaign_killed_mid_run_and_resumed_gives_the_tables_of_an_uninterrup
     report = (tmp_path / "cut" / "report.md").read_text()
     assert "SHA-256" in report and "mpc-measured" in report
     assert "| row |" in report  # the wall-time table, per unit type
+    # the wall-time table counts the killed run's finished units too: every unit once, as the whole run's
+    counted = [
+        re.search(r"^\| all units \| (\d+) \|", r, re.M)
+        for r in (report, (tmp_path / "whole" / "report.md").read_text())
+    ]
+    assert counted[0] and counted[1] and counted[0].group(1) == counted[1].group(1)
 
 
 @pytest.mark.slow

@@ -290,7 +290,20 @@ class CampaignRun:
         #: per unit type (row, pick, bound, sweep, effort, train), the units run now: their count, seconds and
         #: compile seconds (:func:`run_unit`); per stage (``stage rows``, ...) its wall seconds
         self.clocks: dict[str, dict[str, float]] = {}
+        #: the timings the folder's earlier runs saved (a resumed run adds its own to them)
+        self.before = stage_timings(folder.unit("timings"))
         self.cache = compilation_cache_dir(out)
+
+    def save_timings(self) -> dict[str, dict[str, float]]:
+        """Save the folder's ``timings`` unit, the earlier runs' and this run's clocks summed, and return it.
+        Saved after every unit, so that a run killed mid-stage keeps its finished units' seconds and its
+        stage's wall time up to its last finished unit."""
+        timings = {k: dict(v) for k, v in self.before.items()}
+        for k, clock in self.clocks.items():
+            for field, v in clock.items():
+                timings.setdefault(k, {})[field] = timings.get(k, {}).get(field, 0.0) + v
+        self.folder.save_unit("timings", timings)
+        return timings
 
     def _stage(
         self,
@@ -311,12 +324,16 @@ class CampaignRun:
         if len(todo) < len(units):
             self.log(f"{name}: {len(units) - len(todo)} of {len(units)} unit(s) taken back")
         t0 = time.perf_counter()
+        stage = self.clocks.setdefault(f"stage {name}", {}) if todo else {}
+        wall0 = stage.get("wall", 0.0)
 
         def saved(u: str, ran: dict[str, Any], i: int) -> None:
             self.folder.save_unit(u, ran["data"])
             found[u] = ran["data"]
             clock = ran["clock"]
             add_clock(self.clocks.setdefault(u.split("/")[0], {}), clock)  # per unit type: row, pick, bound, ...
+            stage["wall"] = wall0 + time.perf_counter() - t0
+            self.save_timings()
             self.log(
                 f"{name}: {u} done ({i}/{len(todo)}, {clock['seconds']:.0f} s, "
                 f"{clock.get('trace', 0.0) + clock.get('lower', 0.0) + clock.get('compile', 0.0):.0f} s compiling)"
@@ -340,8 +357,7 @@ class CampaignRun:
             for i, (u, fn, args) in enumerate(todo, 1):
                 saved(u, run_unit(fn, self.cache, args), i)
         if todo:
-            stage = self.clocks.setdefault(f"stage {name}", {})
-            stage["wall"] = stage.get("wall", 0.0) + time.perf_counter() - t0
+            stage["wall"] = wall0 + time.perf_counter() - t0
         return found
 
     def adopt(self, sources: Sequence[str | Path]) -> list[dict[str, Any]]:
@@ -717,11 +733,7 @@ def compare(
         for u, d in done.items():
             if u.startswith("effort/"):
                 effort.setdefault(u.split("/")[1], []).append(d)
-        timings = stage_timings(folder.unit("timings"))
-        for k, clock in run.clocks.items():
-            for field, v in clock.items():
-                timings.setdefault(k, {})[field] = timings.get(k, {}).get(field, 0.0) + v
-        folder.save_unit("timings", timings)
+        timings = run.save_timings()
         report = render(
             campaign,
             out,

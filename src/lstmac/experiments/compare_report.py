@@ -533,8 +533,9 @@ def timing_lines(timings: Mapping[str, Mapping[str, float]]) -> list[str]:
     lines = [
         "## Wall time",
         "",
-        "Summed over the runs that made this folder, each saving its seconds at its end (a run killed before "
-        "its end adds none for the units it finished; its resumed run adds the units it ran).  Per unit "
+        "Summed over the runs that made this folder, each saving its seconds as each unit finishes (a run "
+        "killed mid-stage keeps its finished units' seconds and its stage's wall time up to its last finished "
+        "unit; its resumed run adds the units it ran).  Per unit "
         "type: the units' own seconds, and of them the compile time (JAX's compile events: tracing, lowering "
         "to MLIR, XLA's compilation or the read from the compilation cache `DIR/jax-cache/`).  Per stage: "
         "its wall time.",
