@@ -394,3 +394,20 @@ def test_a_sweep_on_an_existing_cluster_started_from_the_dask_command_line(undis
                     p.wait(timeout=30)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def test_a_finished_cell_of_the_old_metric_names_is_read_under_the_new():
+    from lstmac.experiments.sweep import upgrade_cell
+
+    fixed = {"peak_e_y": 2.0, "rms_e_y": 0.2, "tv_u": 30.0, "diverged": 0, "runs": 1}
+    old = {"name": "c", "metrics": {"paper-test-x1": fixed, "random": {"peak_e_y_median": 1.0, "tv_u_p90": 3.0}}}
+    new = upgrade_cell(old, "b747")
+    assert new["metrics"]["paper-test-x1"] == {
+        "peak_e_y_deg": 2.0,
+        "rms_e_y_deg": 0.2,
+        "total_variation_u_deg": 30.0,
+        "diverged": 0,
+        "runs": 1,
+    }
+    assert new["metrics"]["random"] == {"peak_e_y_deg_median": 1.0, "total_variation_u_deg_p90": 3.0}
+    assert upgrade_cell(new, "b747") == new and new["name"] == "c"  # the names now pass through

@@ -51,7 +51,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from lstmac._errors import ConfigError
+from lstmac._errors import ConfigError, LstmacError
 from lstmac._strict import StrictModel, format_errors
 from lstmac.config.schema import TRAIN_COMMANDS
 from lstmac.config.settings import SETTINGS
@@ -81,6 +81,37 @@ TEST_SCHEDULES = {"b747": "paper-test", "wing-rock": "wing-rock-test"}
 #: the metrics each evaluation records, each under the name of the units it is shown in (``peak_e_y_deg``:
 #: degrees per second for the b747; a bare name: SI)
 CELL_METRICS = ("peak_e_y", "rms_e_y", "total_variation_u")
+
+
+def upgrade_cell(result: dict[str, Any], plant: str) -> dict[str, Any]:
+    """A finished cell's result as it is read back: one written under the metric names before one set of
+    names (``peak_e_y`` in degrees, ``tv_u``) under the names now (``peak_e_y_deg``,
+    ``total_variation_u_deg``: the same numbers), so that a resumed sweep's cells share their columns."""
+    from lstmac.core.plant import get_plant
+    from lstmac.core.units import is_angle
+
+    old = {"tv_u": "total_variation_u"}
+    metrics = result.get("metrics")
+    if not isinstance(metrics, dict) or not any(
+        isinstance(m, dict) and any(k.startswith("tv_u") for k in m) for m in metrics.values()
+    ):
+        return result
+    try:
+        pl = get_plant(plant)
+        out_unit = pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))]
+        angle = {"peak_e_y": is_angle(out_unit), "rms_e_y": is_angle(out_unit), "tv_u": is_angle(pl.input_units[0])}
+    except LstmacError:  # a plant no longer known: its cells keep their numbers under the bare names
+        angle = {}
+
+    def rename(key: str) -> str:
+        for name in ("peak_e_y", "rms_e_y", "tv_u"):
+            if key == name or key.startswith(f"{name}_"):
+                new = old.get(name, name) + ("_deg" if angle.get(name) else "")
+                return new + key[len(name) :]
+        return key
+
+    upgraded = {ev: {rename(k): v for k, v in m.items()} if isinstance(m, dict) else m for ev, m in metrics.items()}
+    return {**result, "metrics": upgraded}
 
 
 class AxisRange(StrictModel):
@@ -474,7 +505,7 @@ def run_cell(
     folder = Path(out)
     done = folder / "result.json"
     if done.exists():
-        return read_json(done)
+        return upgrade_cell(read_json(done), spec.plant)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with lock_folder(folder):
@@ -724,7 +755,11 @@ def run_sweep(
             if source:
                 atomic_write_text(out / "sweep.toml", source)
         todo = [c for c in cells if not (out / "cells" / c.name / "result.json").exists()]
-        results = {c.name: read_json(out / "cells" / c.name / "result.json") for c in cells if c not in todo}
+        results = {
+            c.name: upgrade_cell(read_json(out / "cells" / c.name / "result.json"), spec.plant)
+            for c in cells
+            if c not in todo
+        }
         finished = len(results)
         if progress is not None and finished:
             progress(finished, len(cells), "(finished before)")
