@@ -168,9 +168,10 @@ def test_a_grid_too_large_is_refused_by_its_size_before_it_is_built(tmp_path):
 @pytest.mark.parametrize(
     "head, axis",
     [
-        (PEER, '"controller.cl-mrac.gamma" = [10.0, 3000.0]'),
-        ('controller = "cl-mrac"\n', '"setting" = ["ideal", "limits"]'),
-        ('setting = "limits"\n', '"controller" = ["mrac", "cl-mrac"]'),
+        # MRAC, whose loop compiles in a third of CL-MRAC's time: a controller's table, the setting, the controller
+        ('controller = "mrac"\nsetting = "limits"\n', '"controller.mrac.gamma" = [10.0, 3000.0]'),
+        ('controller = "mrac"\n', '"setting" = ["ideal", "limits"]'),
+        ('setting = "limits"\n', '"controller" = ["mrac", "ann"]'),
     ],
 )
 def test_the_cells_of_each_axis_kind_differ(tmp_path, head, axis):

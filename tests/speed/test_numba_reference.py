@@ -8,8 +8,8 @@ import pytest
 numba = pytest.importorskip("numba")
 
 import lstmac as L  # noqa: E402
-from lstmac.speed import _numba_loop as nr  # noqa: E402
 from lstmac.core.uncertainty import PAPER_TEST  # noqa: E402
+from lstmac.speed import _numba_loop as nr  # noqa: E402
 from lstmac.speed._numpy_loop import numpy_ann_rollout  # noqa: E402
 
 
