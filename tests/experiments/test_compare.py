@@ -704,3 +704,33 @@ def test_the_training_cost_counts_a_resumed_stage_s_whole_time_and_not_a_taken_o
     }
     assert "| 30 |" in rows["ideal"] and "| >= 50 |" in rows["limits"] and "0 (taken)" in rows["real"]
     assert "**80**" in rows["**all**"]  # the taken stage's time is the other chain's
+
+
+def test_the_headline_shows_a_learned_row_s_seed_spread_in_the_units_of_its_median(tmp_path: Path) -> None:
+    """The headline's seeds' spread reads the columns its median does: the degrees, not the SI."""
+    import json
+
+    import numpy as np
+
+    from lstmac.core.units import RAD2DEG
+    from lstmac.experiments.benchmark_result import BenchmarkResult, ControllerRuns
+    from lstmac.experiments.compare_report import headline
+
+    def runs(kind: str, peaks: list[float], members: list[str] = ()) -> ControllerRuns:
+        deg = np.asarray(peaks)
+        m = {"peak_e_y": deg / RAD2DEG, "peak_e_y_deg": deg, "rms_e_y": deg / RAD2DEG, "rms_e_y_deg": deg}
+        m |= {"total_variation_u": deg, "diverged": np.zeros(deg.size)}
+        index = None if not members else np.arange(len(members))
+        return ControllerRuns(kind, m, 1.0, {}, list(members), index)
+
+    def save(folder: str, rows: list[ControllerRuns]) -> None:
+        res = BenchmarkResult("b747", "limits", "x", 1, 0, [0], 60.0, 0.01, "q", {"y": "deg/s", "u": "deg"}, rows, None)
+        (tmp_path / folder).mkdir(exist_ok=True)
+        (tmp_path / folder / "benchmark_b747_limits.json").write_text(json.dumps(res.to_dict()))
+
+    learned = runs("ann+lstm", [2.0, 4.0, 3.0], ["a", "b", "c"])
+    save("large", [runs("mpc", [1.0]), runs("mpc-measured", [1.5]), learned])
+    save("mc", [runs("oracle", [1.0]), learned])
+    lines = headline(tmp_path, "limits", large_case="large", mc_case="mc", large_name="large")
+    row = next(line for line in lines if line.startswith("| `ann+lstm`"))
+    assert row.split("|")[2].strip().startswith("3.000") and "(2.000-4.000)" in row  # the median, the spread: deg/s

@@ -102,7 +102,9 @@ def headline(out: Path, setting: str, *, large_case: str, mc_case: str, large_na
         return "" if all(x is None for x in xs) else " [" + ", ".join(fmt(x, 2) for x in xs) + "]"
 
     def spread(r: dict, key: str) -> str:
-        return "" if f"{key}_seed_min" not in r else f" ({fmt(r[key + '_seed_min'])}-{fmt(r[key + '_seed_max'])})"
+        if f"{key}_seed_min" not in r:
+            return ""
+        return f" ({fmt(stat_of(r, key, 'seed_min'))}-{fmt(stat_of(r, key, 'seed_max'))})"
 
     header = [
         "controller",
