@@ -734,3 +734,20 @@ def test_the_headline_shows_a_learned_row_s_seed_spread_in_the_units_of_its_medi
     lines = headline(tmp_path, "limits", large_case="large", mc_case="mc", large_name="large")
     row = next(line for line in lines if line.startswith("| `ann+lstm`"))
     assert row.split("|")[2].strip().startswith("3.000") and "(2.000-4.000)" in row  # the median, the spread: deg/s
+
+
+def test_the_effort_text_reads_l1_s_points_in_the_units_of_the_learned_row() -> None:
+    """L1's bandwidth points (``unit_effort``: the summary's shown medians) against a learned row at the same
+    peak |du/dt|: only the bandwidths within it (+1 %) count, in the degrees both are stored in."""
+    from lstmac.experiments.compare_report import effort_text, l1_best_within
+
+    def point(omega: float, rate: float, peak: float) -> dict:
+        return {"omega": omega, "peak_rate_u_deg_median": rate, "peak_e_y_deg_median": peak, "rms_e_y_deg_median": 0.1}
+
+    points = [point(10.0, 30.0, 0.5), point(100.0, 50.0, 0.2), point(1000.0, float("inf"), float("inf"))]
+    assert l1_best_within(points, 35.0) == 0.5 and l1_best_within(points, 50.0) == 0.2
+    assert l1_best_within(points, 20.0) is None
+    best = {"controller": "ann+lstm", "peak_e_y_deg_median": 0.4, "peak_rate_u_deg_median": 35.0}
+    text = effort_text("limits", best, {"peak_e_y_deg_median": 0.1}, {"points": points, "target_dudt": 35.0})
+    assert "peak e_y 0.400 at peak |du/dt| 35.0 (4.00x the canceller's 0.100)" in text
+    assert "lower by 20 %" in text and "omega 1000: peak |du/dt| diverged" in text
