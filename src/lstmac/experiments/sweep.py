@@ -89,8 +89,8 @@ def upgrade_cell(result: dict[str, Any], plant: str) -> dict[str, Any]:
     ``total_variation_u_deg``: the same numbers), so that a resumed sweep's cells share their columns."""
     from lstmac.core.plant import get_plant
     from lstmac.core.units import is_angle
+    from lstmac.experiments.benchmark_result import OLD_NAMES
 
-    old = {"tv_u": "total_variation_u"}
     metrics = result.get("metrics")
     if not isinstance(metrics, dict) or not any(
         isinstance(m, dict) and any(k.startswith("tv_u") for k in m) for m in metrics.values()
@@ -106,7 +106,7 @@ def upgrade_cell(result: dict[str, Any], plant: str) -> dict[str, Any]:
     def rename(key: str) -> str:
         for name in ("peak_e_y", "rms_e_y", "tv_u"):
             if key == name or key.startswith(f"{name}_"):
-                new = old.get(name, name) + ("_deg" if angle.get(name) else "")
+                new = OLD_NAMES.get(name, name) + ("_deg" if angle.get(name) else "")
                 return new + key[len(name) :]
         return key
 

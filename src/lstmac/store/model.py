@@ -411,6 +411,7 @@ def load_checkpoint(folder: str | Path, template: Any, *, fingerprint: dict[str,
     template.best_episode = np.array(meta["best_episode"], dtype=int)
     template.log = list(meta.get("log", []))
     template.seconds = checkpoint_seconds(meta)
+    template.seconds_measured = isinstance(meta.get("seconds"), (int, float))
     return template
 
 

@@ -382,10 +382,8 @@ def _run_training(
     write_json(nrm_path, {**normalisation.to_dict(), "settings": nrm_settings})
     dump_config(cfg, out / "config.toml")
     start_episode = state.episode
-    # the time before a resume is the checkpoint's; one written before checkpoints carried their time
-    # gives the sum of its episodes' times, a lower bound
-    before_s = state.seconds
-    before_measured = not resume or "seconds" in read_checkpoint_meta(ckpt, fingerprint=fingerprint)
+    # the time before a resume is the checkpoint's (a lower bound where it did not carry its time)
+    before_s, before_measured = state.seconds, state.seconds_measured
 
     def on_checkpoint(st: Any) -> None:
         st.seconds = before_s + time.perf_counter() - t_start

@@ -693,3 +693,6 @@ class TrainState:
     #: wall-clock seconds the training has taken to reach this state, over every invocation (a
     #: resumed run adds its own time to what its checkpoint carried)
     seconds: float = 0.0
+    #: whether ``seconds`` was measured: false where it came from a checkpoint written before checkpoints
+    #: carried their time (then it is the checkpoint's episodes' time, a lower bound)
+    seconds_measured: bool = True
