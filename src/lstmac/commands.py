@@ -27,6 +27,7 @@ from lstmac.config.schema import (
 )
 from lstmac.config.settings import SETTINGS
 from lstmac.controllers.registry import model_kinds, parse_kind
+from lstmac.core.units import display_unit, is_angle
 from lstmac.experiments.benchmark import (
     BENCHMARK_OUTPUTS,
     DEFAULT_PEERS,
@@ -238,9 +239,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     for label, win in met["windows"].items():
         parts = []
         for name, unit in zip(plant.error_names[: plant.n_p], plant.error_units):
-            key = f"peak_e_{name}_deg" if unit.startswith("rad") else f"peak_e_{name}"
+            key = f"peak_e_{name}_deg" if is_angle(unit) else f"peak_e_{name}"
             rkey = key.replace("peak", "rms")
-            u = "deg" + unit[3:] if unit.startswith("rad") else unit
+            u = display_unit(unit)[1]
             parts.append(f"e_{name}: peak {_fmt(win[key])} rms {_fmt(win[rkey])} {u}")
         print(f"  {label} s: " + "; ".join(parts))
     print(f"wrote {out}/metrics.json, trajectory.csv" + ("" if args.no_figures else ", figures"))

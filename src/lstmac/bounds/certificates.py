@@ -33,7 +33,7 @@ from lstmac.bounds._trajopt import optimal_inputs, schedule_of
 from lstmac.core.component import LoopModel
 from lstmac.core.simulator import Simulator
 from lstmac.core.uncertainty import Uncertainty
-from lstmac.core.units import RAD2DEG
+from lstmac.core.units import display_unit
 
 __all__ = ["PeakCertificate", "peak_certificates", "authority_bound", "segment_steps"]
 
@@ -106,7 +106,7 @@ def peak_certificates(
     design, dt = simulator.design, simulator.dt
     pl = design.plant
     unit = output_unit or pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))]
-    conv = RAD2DEG if unit.startswith("rad") else 1.0
+    conv = display_unit(unit)[0]
     model = LoopModel(
         design, simulator.actuator, simulator.reference, simulator.solver, simulator.sensors, dt, simulator.sampling
     )

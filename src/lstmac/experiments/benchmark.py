@@ -49,7 +49,7 @@ from lstmac.core.generator import ScheduleGenerator
 from lstmac.core.plots import plt, save_figure
 from lstmac.core.simulator import execute, steps_for
 from lstmac.core.uncertainty import get_uncertainty
-from lstmac.core.units import RAD2DEG
+from lstmac.core.units import display_unit
 from lstmac.experiments.benchmark_result import (  # noqa: F401
     BOUNDS,
     METRICS,
@@ -58,10 +58,10 @@ from lstmac.experiments.benchmark_result import (  # noqa: F401
     RATIO_BOUNDS,
     BenchmarkResult,
     ControllerRuns,
-    display_unit,
     floats,
     fmt,
     quantile,
+    shown_unit,
     stat_of,
     tradeoff_figure,
     upgrade_metrics,
@@ -208,7 +208,7 @@ def run_benchmark(
         raise ConfigError(f"{len(run_seeds)} run seeds for {len(schedules)} schedules")
     pl = first.plant
     out_idx = int(np.argmax(np.abs(pl.C_p[:, 0])))
-    units = {"y": display_unit(pl.state_units[out_idx]), "u": display_unit(pl.input_units[0])}
+    units = {"y": shown_unit(pl.state_units[out_idx]), "u": shown_unit(pl.input_units[0])}
     act = first.actuator
     rate = None
     runs = []
@@ -243,7 +243,7 @@ def run_benchmark(
             on_controller(runs[-1])
     rate_max = getattr(act, "rate_max", None)
     if rate_max is not None and np.all(np.isfinite(np.asarray(rate_max))):
-        rate = float(np.asarray(rate_max)[0]) * (RAD2DEG if pl.input_units[0].startswith("rad") else 1.0)
+        rate = float(np.asarray(rate_max)[0]) * display_unit(pl.input_units[0])[0]
     summ = [] if not schedule_name.startswith("random") else [u.summary() for u in schedules[:5]]
     return BenchmarkResult(
         plant,

@@ -18,6 +18,7 @@ import numpy as np
 from lstmac._errors import LstmacError
 from lstmac.core.metrics import shown
 from lstmac.core.plots import plt, save_figure
+from lstmac.core.units import RAD2DEG, display_unit
 from lstmac.experiments.common import fmt as _fmt
 from lstmac.experiments.common import markdown_table
 from lstmac.store.io import to_jsonable
@@ -505,14 +506,13 @@ def upgrade_metrics(met: dict[str, np.ndarray], plant: str, units: Mapping[str, 
     if not any(k in met for k in OLD_NAMES):
         return met
     from lstmac.core.plant import get_plant
-    from lstmac.core.units import RAD2DEG
 
     angular = {"peak_e_y": units.get("y", ""), "rms_e_y": units.get("y", "")}
     angular |= {"peak_dudt": units.get("u", ""), "tv_u": units.get("u", "")}
     try:
         pl = get_plant(plant)
         for name, unit in zip(pl.state_names, pl.state_units):
-            angular[f"peak_e_{name}"] = angular[f"rms_e_{name}"] = "deg" if unit.startswith("rad") else unit
+            angular[f"peak_e_{name}"] = angular[f"rms_e_{name}"] = shown_unit(unit)
     except LstmacError:
         pass
     out: dict[str, np.ndarray] = {}
@@ -628,8 +628,9 @@ def tradeoff_figure(
     return fig
 
 
-def display_unit(unit: str) -> str:
-    return "deg" + unit[3:] if unit.startswith("rad") else unit
+def shown_unit(unit: str) -> str:
+    """The unit a table shows a signal of ``unit`` in (:func:`lstmac.core.units.display_unit`)."""
+    return display_unit(unit)[1]
 
 
 def quantile(vals: np.ndarray, q: float) -> float:

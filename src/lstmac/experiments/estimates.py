@@ -21,7 +21,7 @@ from lstmac._errors import ConfigError
 from lstmac.config.assembly import build, default_duration
 from lstmac.controllers.registry import model_kinds, parse_kind
 from lstmac.core.uncertainty import get_uncertainty
-from lstmac.experiments.benchmark_result import display_unit
+from lstmac.experiments.benchmark_result import shown_unit
 from lstmac.experiments.setup import controller_config
 from lstmac.experiments.tuned import tuned_tables
 
@@ -252,7 +252,7 @@ def peaks_after_switches(
             key = next(k for k in switches[0] if k.startswith("peak_e_") and k.endswith("_deg")) if switches else ""
             key = key or next(k for k in switches[0] if k.startswith("peak_e_"))
             pl = exp.plant
-            unit = display_unit(pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))])
+            unit = shown_unit(pl.state_units[int(np.argmax(np.abs(pl.C_p[:, 0])))])
             output = f"{key[len('peak_') :].removesuffix('_deg')} ({unit})"
             times = [float(sw["t"]) for sw in switches]
             rows.append([float(sw[key]) for sw in switches])
