@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import equinox as eqx
 import numpy as np
+from numpy.typing import ArrayLike
 from pydantic import BaseModel, Field, field_validator, model_validator
 from tqdm.auto import tqdm
 
@@ -58,6 +59,7 @@ from lstmac.core.component import BuildContext, Component, Context, LoopModel, r
 from lstmac.core.planner import Planner
 from lstmac.core.signals import Role
 from lstmac.core.simulator import Simulator, execute, steps_for
+from lstmac.core.uncertainty import Uncertainty
 
 if TYPE_CHECKING:
     from lstmac.core.baseline import ClosedLoopDesign
@@ -212,7 +214,14 @@ class Clairvoyant(Planner):
 
     # ------------------------------------------------------------------ the plan
     def plan(
-        self, model: LoopModel, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
+        self,
+        model: LoopModel,
+        uncertainty: Uncertainty,
+        *,
+        duration: float,
+        key: Array,
+        x_p0: ArrayLike | None,
+        u0: ArrayLike | None,
     ) -> tuple[tuple[Array, Array], dict[str, Any]]:
         t_start = time.perf_counter()
         cfg = self.config

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
+from numpy.typing import ArrayLike
 from pydantic import BaseModel
 
 from lstmac._jax import Array
 from lstmac.core.component import BuildContext, Component, LoopModel
+from lstmac.core.uncertainty import Uncertainty
 
 __all__ = ["Planner"]
 
@@ -39,7 +41,14 @@ class Planner:
         raise NotImplementedError(f"{type(self).__name__} has no player")
 
     def plan(
-        self, model: LoopModel, uncertainty: Any, *, duration: float, key: Array, x_p0: Any, u0: Any
+        self,
+        model: LoopModel,
+        uncertainty: Uncertainty,
+        *,
+        duration: float,
+        key: Array,
+        x_p0: ArrayLike | None,
+        u0: ArrayLike | None,
     ) -> tuple[PyTree, dict[str, Any]]:
         """``(the player's discrete state, report)`` of one run in ``model``'s loop, computed before the run."""
         raise NotImplementedError(f"{type(self).__name__} has no plan")

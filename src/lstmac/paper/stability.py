@@ -44,6 +44,7 @@ from lstmac._errors import ConfigError
 from lstmac._jax import jax, jnp
 from lstmac.controllers.ann import ACTIVATION_BOUNDS, ACTIVATIONS
 from lstmac.core.baseline import ClosedLoopDesign
+from lstmac.core.result import SimulationResult
 
 __all__ = [
     "StabilityConstants",
@@ -349,7 +350,7 @@ def fit_ideal_weights(
 
 
 def lyapunov_function(
-    result: Any,
+    result: SimulationResult,
     *,
     F: float | np.ndarray = 10.0,
     G: float | np.ndarray = 10.0,

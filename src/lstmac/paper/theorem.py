@@ -17,7 +17,7 @@ import numpy as np
 
 from lstmac._errors import SimulationDiverged
 from lstmac.config import Config, build_ann
-from lstmac.controllers import Compensator
+from lstmac.controllers import ANNConfig, Compensator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.plots import plot_lyapunov, save_figure
 from lstmac.core.result import SimulationResult
@@ -267,7 +267,7 @@ def theorem_configuration(
 
 
 def theorem_run(
-    cfg: Config, ann_config: Any, extra: Sequence[Any] = (), *, dt: float | None = None, duration: float = 60.0
+    cfg: Config, ann_config: ANNConfig, extra: Sequence[Any] = (), *, dt: float | None = None, duration: float = 60.0
 ) -> dict[str, Any]:
     """f_test x 1 with the ANN of ``ann_config`` (from the factory) and ``extra`` components, no limits.
 

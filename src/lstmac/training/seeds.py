@@ -15,6 +15,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
+import jax
 import numpy as np
 
 __all__ = ["SeedPool", "SeedTrainer"]
@@ -27,9 +28,9 @@ class SeedTrainer(Protocol):
 
     def devices(self) -> list: ...
 
-    def device_for(self, i: int) -> Any: ...
+    def device_for(self, i: int) -> jax.Device: ...
 
-    def seed_episode(self, state: Any, i: int, ep: int, device: Any) -> dict: ...
+    def seed_episode(self, state: Any, i: int, ep: int, device: jax.Device) -> dict: ...
 
 
 class SeedPool:

@@ -46,6 +46,7 @@ from lstmac.core.actuator import Actuator
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.component import Component
 from lstmac.core.gradients import Detach, Truncate
+from lstmac.core.rollout import Trajectory
 from lstmac.core.sensors import Sensors
 from lstmac.core.simulator import Simulator, execute, steps_for
 from lstmac.core.uncertainty import Uncertainty
@@ -255,7 +256,7 @@ class Trainer:
 
     def episode_trajectory(
         self, params: RecurrentNetwork, key: Array, scale: Array, k: Array, schedule: Array | int = 0
-    ) -> Any:
+    ) -> Trajectory:
         """The training rollout of one episode (a :class:`~lstmac.Trajectory`) on schedule ``schedule``
         of ``train_uncertainties`` (0: the training schedule); jittable and differentiable."""
         k_ann, k_lstm = jax.random.split(key)
@@ -389,7 +390,7 @@ class Trainer:
             return _Kernels(episode=eqx.filter_jit(self._differentiable_episode()))
         return _Kernels(episode=eqx.filter_jit(episode))
 
-    def tracking_cost(self, traj: Any) -> Array:
+    def tracking_cost(self, traj: Trajectory) -> Array:
         """The differentiable method's cost of one closed-loop trajectory (lower is better):
 
         ``mean_k |e_p,k / s|^2 + w_peak * P^2 + w_rate * mean_k |du_k / (R dt)|^2`` where ``s`` is the
@@ -466,7 +467,7 @@ class Trainer:
         """One worker thread per CPU device (one per core) trains the seeds concurrently."""
         return batch_devices()
 
-    def device_for(self, i: int) -> Any:
+    def device_for(self, i: int) -> jax.Device:
         """Every seed computes on the one task device (its threads run concurrently whichever
         device they compute on, and one device compiles each kernel once: ``task_device``)."""
         return task_device()
@@ -528,7 +529,7 @@ class Trainer:
         state.episode = ep + 1
         return {key: np.stack([np.asarray(o[3][key]) for o in outs]) for key in outs[0][3]}
 
-    def validation_score(self, params: RecurrentNetwork, *, device: Any = None) -> float:
+    def validation_score(self, params: RecurrentNetwork, *, device: jax.Device | None = None) -> float:
         """One seed's validation score: the mean over validation runs and plant states of RMS and
         peak |e|, each divided by its ANN-only value (1 = as good as the ANN alone; lower is
         better; inf if a run diverged).
@@ -618,7 +619,7 @@ class Trainer:
             if stop_after is not None and state.episode - first >= stop_after:
                 break
 
-    def seed_episode(self, state: TrainState, i: int, ep: int, device: Any) -> dict:
+    def seed_episode(self, state: TrainState, i: int, ep: int, device: jax.Device) -> dict:
         """Episode ``ep`` of seed i (and its validation when due) on ``device`` (None: seed i's own
         device, the validation spread over all); updates seed i's entries of ``state`` and
         returns its log row."""
