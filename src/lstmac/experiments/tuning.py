@@ -40,6 +40,7 @@ from lstmac.config.assembly import build
 from lstmac.controllers.registry import config_for, model_kinds, parse_kind
 from lstmac.core.budget import check_seed
 from lstmac.core.metrics import shown
+from lstmac.core.plant import LinearPlant
 from lstmac.experiments.benchmark_result import METRICS
 from lstmac.experiments.gain_sweep import (  # noqa: F401
     GainSweep,
@@ -106,7 +107,7 @@ MAX_TRIALS = 10_000
 TUNE_OUTPUTS = ("tuned.toml", "trials_*.json", "report.md", "run.json")
 
 
-def feature_sets(plant: Any) -> dict[str, list[str]]:
+def feature_sets(plant: LinearPlant) -> dict[str, list[str]]:
     """Candidate MRAC regressor features for a plant: none, every quadratic term, and (wing rock)
     the model's own structure, which is what the wing-rock literature gives its MRAC."""
     names = list(plant.state_names)

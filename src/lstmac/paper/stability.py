@@ -42,6 +42,7 @@ import scipy.linalg as sla
 
 from lstmac._errors import ConfigError
 from lstmac._jax import jax, jnp
+from lstmac.config.schema import Config
 from lstmac.controllers.ann import ACTIVATION_BOUNDS, ACTIVATIONS
 from lstmac.core.baseline import ClosedLoopDesign
 from lstmac.core.result import SimulationResult
@@ -74,7 +75,7 @@ class StabilityConstants:
     C_m: float | None = None
 
     @classmethod
-    def from_config(cls, cfg: Any) -> StabilityConstants:
+    def from_config(cls, cfg: Config) -> StabilityConstants:
         """From a :class:`lstmac.config.Config`: W_M, V_M of the ANN, the rest from ``[stability]``."""
         return cls(
             eps_N=cfg.stability.eps_N,
