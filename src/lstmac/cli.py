@@ -41,6 +41,7 @@ from lstmac.experiments.benchmark import (
     DEFAULT_PEERS,
 )
 from lstmac.experiments.tuned import DEFAULT_TUNED
+from lstmac.store.io import git_revision
 
 __all__ = ["main", "build_parser"]
 
@@ -441,9 +442,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _process_setup() -> None:
     """What the command line sets for its process (the library never does it on import):
-    one XLA CPU device per core, and matplotlib's file-only backend."""
+    one XLA CPU device per core, matplotlib's file-only backend, and the git revision its run
+    folders record, read before any work (:func:`lstmac.store.io.git_revision`)."""
     matplotlib.use("Agg")
     configure_cpu_devices()
+    git_revision()
 
 
 def _check_out(args: argparse.Namespace) -> None:

@@ -216,3 +216,25 @@ def test_a_job_without_progress_says_where_it_stands_and_one_that_progresses_is_
             busy.beat(f"step {i}")
             time.sleep(0.02)
     assert busy.reports == 0 and "busy" not in capsys.readouterr().err
+
+
+def test_the_git_revision_is_read_once_and_the_processes_it_starts_inherit_it(monkeypatch):
+    # a commit made while a long campaign runs must not change the revision its later units record
+    from lstmac.store import io
+
+    monkeypatch.delenv(io.GIT_REVISION_ENV, raising=False)
+    answers = iter(["aaaaaaa", "bbbbbbb"])
+    monkeypatch.setattr(io, "_read_git_revision", lambda: next(answers))
+    assert io.git_revision() == "aaaaaaa"
+    assert io.git_revision() == "aaaaaaa"  # the tree moved on; the process keeps the revision it started from
+    assert io.run_metadata()["git_revision"] == "aaaaaaa"
+    child = subprocess.run(
+        [sys.executable, "-c", "from lstmac.store.io import git_revision; print(git_revision())"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=os.environ.copy(),
+    )
+    assert child.stdout.strip() == "aaaaaaa"
+    monkeypatch.setenv(io.GIT_REVISION_ENV, "")  # read and found none: None, not read again
+    assert io.git_revision() is None

@@ -120,8 +120,28 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.load(fh)
 
 
+#: where :func:`git_revision` keeps the revision it read first, for this process and the processes it starts
+GIT_REVISION_ENV = "LSTMAC_GIT_REVISION"
+
+
 def git_revision() -> str | None:
-    """The git revision of the source tree lstmac runs from (with ``-dirty``), or None."""
+    """The git revision of the source tree lstmac runs from (with ``-dirty``), or None.
+
+    It is read once per process tree: the first call reads git and keeps the answer in the environment
+    (``LSTMAC_GIT_REVISION``), which this process's later calls and the worker processes it starts (a
+    local Dask cluster's) read back.  A run folder thus names the revision its command started from,
+    even when the tree moves on (a commit) while a long campaign runs; the command line reads it
+    before any work.
+    """
+    kept = os.environ.get(GIT_REVISION_ENV)
+    if kept is not None:
+        return kept or None
+    rev = _read_git_revision()
+    os.environ[GIT_REVISION_ENV] = rev or ""
+    return rev
+
+
+def _read_git_revision() -> str | None:
     here = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
