@@ -662,6 +662,62 @@ def test_two_learned_rows_of_one_kind_are_two_rows_of_the_table(tmp_path: Path, 
     assert [saved["runs"][k]["peak_e_y"][0] for k in saved["runs"]] == [3.0, 2.0, 1.0]
 
 
+def test_the_chains_train_beside_the_units_that_need_no_model_and_the_learned_rows_follow(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """On a cluster the chains' training units come first in the stage that holds every peer's row and bound,
+    so that a worker a long chain leaves free runs those meanwhile; the learned rows run after it on the
+    models trained.  A resumed run takes every unit back and runs none."""
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    maps: list[list[str]] = []
+
+    class Recording(_HereCluster):
+        def map(self, fn, args, *, keys, progress):
+            maps.append(list(keys))
+            return super().map(fn, args, keys=keys, progress=progress)
+
+    def train(_c, index, root, _others):
+        return {"models": {"limits": [f"{root}/model-{index}"]}}
+
+    got: dict[str, object] = {}
+
+    def row(_c, case, setting, kind, models):
+        got[kind] = models
+        return {"kind": kind, "metrics": {"peak_e_y": [0.0]}, "seconds": 0.0, "config": {}}
+
+    monkeypatch.setattr(C, "unit_train", train)
+    monkeypatch.setattr(C, "unit_row", row)
+    monkeypatch.setattr(C.CampaignRun, "_current", lambda self, u, d, a: True)
+    chains = (
+        '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "warm"\nepisodes = 4\n'
+        '\n[[chain]]\nplant = "b747"\nbase = "ann"\nmethod = "supervised"\nepisodes = 4\n'
+    )
+    text = TINY.replace('bounds = ["oracle", "mpc-measured"]', 'bounds = ["oracle"]')
+    campaign, _ = load_campaign(_write(tmp_path, text + chains))
+    labels = campaign.learned_labels("b747")
+    for resume in (False, True):
+        maps.clear()
+        got.clear()
+        with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign), resume=resume) as folder:
+            run = C.CampaignRun(campaign, folder, tmp_path / "out", cluster=Recording())
+            done = run.tables(train=run.train_units())
+        models = run.models_of(done)
+        assert sorted(models["b747"]["limits"]) == sorted(labels)
+        if resume:
+            assert maps == [] and got == {}
+            continue
+        first, *later = maps
+        assert [k.split("-")[0] for k in first[:2]] == ["train", "train"]
+        assert {k for k in first if k.startswith("row-")} == {
+            C._key(f"row/rand/limits/{r}") for r in ["baseline", "ann", "oracle"]
+        }
+        assert later == [[C._key(f"row/rand/limits/{label}") for label in labels]]
+        for label in labels:  # each learned row runs on its own chain's models
+            assert got[label] == {"lstm": models["b747"]["limits"][label]}
+
+
 def test_a_campaign_starts_the_chains_that_share_a_pretraining_apart() -> None:
     """The train stage takes the chains in turns over their pretraining groups, each group in its order."""
     from lstmac.experiments.campaign import ChainSpec

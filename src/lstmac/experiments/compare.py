@@ -467,8 +467,8 @@ class CampaignRun:
             bool(rows) or "skipped" in data
         )
 
-    def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:
-        """Stage 1: every chain; ``{plant: {setting: {label: [model folders]}}}``."""
+    def train_units(self) -> list[tuple[str, Callable[..., Any], tuple[Any, ...]]]:
+        """The chains' training units, those that share a pretraining apart (:func:`_spread`)."""
         c = self.campaign
         units = []
         for i, spec in enumerate(c.chain):
@@ -478,23 +478,49 @@ class CampaignRun:
             # chains do not start at once (the same config and seeds give the same weights)
             others = [str(c.chain_folder(j, self.out) / "ideal") for j in range(len(c.chain)) if j != i]
             units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root), others)))
-        done = self._stage("train", _spread(units, [_pretraining_group(spec) for spec in c.chain]))
+        return _spread(units, [_pretraining_group(spec) for spec in c.chain])
+
+    def models_of(self, done: Mapping[str, Any]) -> dict[str, dict[str, dict[str, list[str]]]]:
+        """The chains' models from their finished training units: ``{plant: {setting: {label: [folders]}}}``."""
         models: dict[str, dict[str, dict[str, list[str]]]] = {}
-        for (u, _, _), spec in zip(units, c.chain):
-            label = u.split("/", 2)[2]
-            for setting, dirs in done[u]["models"].items():
+        for spec in self.campaign.chain:
+            label = spec.chain(tuple(self.campaign.settings)).label
+            for setting, dirs in done[f"train/{spec.plant}/{label}"]["models"].items():
                 models.setdefault(spec.plant, {}).setdefault(setting, {})[label] = dirs
         return models
 
-    def tables(self, models: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-        """Stage 2: every row, the clairvoyant's schedules, the sweeps and, with a cluster, the horizon bounds
+    def train(self) -> dict[str, dict[str, dict[str, list[str]]]]:
+        """Every chain, in a stage of its own; ``{plant: {setting: {label: [model folders]}}}``."""
+        return self.models_of(self._stage("train", self.train_units()))
+
+    def tables(
+        self,
+        models: Mapping[str, Any] | None = None,
+        *,
+        train: Sequence[tuple[str, Callable[..., Any], tuple[Any, ...]]] = (),
+    ) -> dict[str, dict[str, Any]]:
+        """Every row, the clairvoyant's schedules, the sweeps and, with a cluster, the horizon bounds
         (``mpc`` on the first ``bound_runs`` schedules, which are the clairvoyant's unless its start diverges on
         one), in one stage, the longest units first; then the schedules that replace those passed over, and
-        the bounds on the schedules chosen (with a cluster only those that ran on others)."""
+        the bounds on the schedules chosen (with a cluster only those that ran on others).
+
+        Arguments:
+            models: the chains' trained models (:meth:`train`), or None with ``train``.
+            train: the chains' training units (:meth:`train_units`): they run first in the same stage as every
+                unit that needs no model, so that a worker a long chain leaves free runs the peers and the
+                bounds meanwhile; the learned rows then run in a stage of their own, on the models trained.
+                Each unit computes what it computes alone (the same numbers); only the order differs.
+
+        Returns:
+            Every unit's data by name (the training units' too, with ``train``).
+        """
         c = self.campaign
+        deferred = models is None
+        models = models or {}
         rows: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
         picks: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
         bounds: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+        learned_rows: list[tuple[str, str, str]] = []  # (case, setting, row) to run once the chains trained
         chosen: dict[str, dict[str, Any]] = {}  # pick/<case>/<setting>: its schedules, once decided
         open_picks: list[tuple[CaseSpec, str]] = []
         for case in c.case:
@@ -508,6 +534,9 @@ class CampaignRun:
                 chains = c.learned_labels(case.plant)
                 for row in every:
                     unit_models: dict[str, list[str]] = {}
+                    if row in chains and deferred:
+                        learned_rows.append((case.name, setting, row))
+                        continue
                     if row in chains:
                         if row not in learned:
                             continue  # its chain trains no model of this setting
@@ -557,9 +586,26 @@ class CampaignRun:
         unit_args: dict[str, tuple[Any, ...]] = {u: a for u, _, a in [*units, *bounds]}
 
         def current(u: str, d: Any) -> bool:
-            return self._current(u, d, unit_args[u])
+            return u.startswith("train/") or self._current(u, d, unit_args[u])
 
-        done = self._stage("tables", units, current=current)
+        done = self._stage("train and tables" if train else "tables", [*train, *units], current=current)
+        if deferred and learned_rows:
+            trained = self.models_of(done)
+            after: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
+            for case_name, in_setting, row in learned_rows:
+                learned = trained.get(_case(c, case_name).plant, {}).get(in_setting, {})
+                if row not in learned:
+                    continue  # its chain trains no model of this setting
+                unit = f"row/{case_name}/{in_setting}/{row}"
+                unit_args[unit] = (
+                    self.data,
+                    case_name,
+                    in_setting,
+                    row,
+                    {row.split(" (")[0].split("+")[-1]: learned[row]},
+                )
+                after.append((unit, unit_row, unit_args[unit]))
+            done.update(self._stage("learned rows", after, current=current))
         while open_picks:  # a schedule passed over: the next ones in its place
             more = []
             for case, where in list(open_picks):
@@ -725,8 +771,8 @@ def compare(
         if taken:
             folder.save_unit("reused", [*reused, *taken])
             reused += taken
-        models = run.train()
-        done = run.tables(models)
+        done = run.tables(train=run.train_units())
+        models = run.models_of(done)
         written = run.assemble(done)
         sweeps = {u.split("/", 1)[1]: d for u, d in done.items() if u.startswith("sweep/")}
         effort: dict[str, list[dict[str, Any]]] = {}
