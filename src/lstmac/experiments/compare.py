@@ -1,16 +1,18 @@
 """``lstmac compare CAMPAIGN.toml --out DIR``: a whole comparison campaign, resumable, on one machine or a cluster.
 
 A campaign (:mod:`lstmac.experiments.campaign`) is split into independent **units**, each saved in the
-run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes:
+run folder (:class:`~lstmac.store.runfolder.RunFolder`) the moment it finishes, and run in stages:
 
-1. ``train/<plant>/<label>``: a training chain (:func:`lstmac.experiments.chain.train_chain`), its model
-   folders under ``DIR/models/<plant>/<label>/`` (a chain stopped mid-training resumes its episodes from
-   its checkpoint);
-2. ``row/<case>/<setting>/<kind>``: one controller on every schedule of a case in a setting (a learned
-   row over each of its seeds' models); ``pick/<case>/<setting>/<i>``: on a random case, the clairvoyant
-   on schedule ``i`` (the bounds' schedules are the first ``bound_runs`` on which its start holds);
-   ``bound/<case>/<setting>/<kind>``: with a cluster, ``mpc`` and ``mpc-measured`` at once on the first
-   ``bound_runs`` schedules; ``sweep/<setting>``: the ANN's high-gain sweep;
+1. ``train and tables``: first ``train/<plant>/<label>``, each training chain
+   (:func:`lstmac.experiments.chain.train_chain`), its model folders under ``DIR/models/<plant>/<label>/``
+   (a chain stopped mid-training resumes its episodes from its checkpoint); then every unit that needs no
+   trained model, so that a worker a long chain leaves free runs them meanwhile:
+   ``row/<case>/<setting>/<kind>``, one peer or bound on every schedule of a case in a setting;
+   ``pick/<case>/<setting>/<i>``: on a random case, the clairvoyant on schedule ``i`` (the bounds'
+   schedules are the first ``bound_runs`` on which its start holds); ``bound/<case>/<setting>/<kind>``:
+   with a cluster, ``mpc`` and ``mpc-measured`` at once on the first ``bound_runs`` schedules;
+   ``sweep/<setting>``: the ANN's high-gain sweep; ``effort/<setting>/<omega>``;
+2. ``learned rows``: ``row/<case>/<setting>/<label>``, each chain's models on every schedule;
 3. where the clairvoyant's start diverges on a schedule: the next schedules in its place; then the bounds
    on the schedules chosen (with a cluster, only those that ran on other schedules: none where no schedule
    is passed over).
