@@ -116,3 +116,26 @@ def test_a_tuning_search_on_the_cluster_shares_one_study(cluster, tmp_path):
     assert (tmp_path / "s.journal").stat().st_size > 0
     assert seen and seen[-1][0] == 5 and seen[-1][2] == res.best_value
     json.dumps(res.to_dict())
+
+
+def _sleepy(seconds):
+    import time
+
+    time.sleep(seconds)
+    return seconds
+
+
+def test_a_stalled_map_names_the_tasks_on_the_workers_before_those_queued():
+    where = Cluster._where
+    waiting = ["train-a", "row-b", "row-c", "row-d"]
+    assert where(waiting, ["train-a", "row-b"]) == "running: row-b, train-a; 2 more queued"
+    assert where(waiting[:2], ["train-a", "row-b"]) == "running: row-b, train-a"
+    assert where(waiting, []) == "waiting on train-a, row-b, row-c, row-d"  # the scheduler could not say
+
+
+@pytest.mark.slow
+def test_a_stalled_map_on_the_cluster_says_which_tasks_run(cluster, capsys, monkeypatch):
+    monkeypatch.setattr(cluster, "stall", 0.5)
+    assert cluster.map(_sleepy, [(2.0,), (2.0,)]) == [2.0, 2.0]
+    err = capsys.readouterr().err
+    assert "no task has finished for 0.5 s on 2 worker(s); running: _sleepy-" in err and "waiting on" not in err

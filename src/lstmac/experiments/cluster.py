@@ -169,6 +169,26 @@ class Cluster:
         """The workers the scheduler knows now."""
         return len(self.client.scheduler_info()["workers"]) if self.client is not None else 0
 
+    def _on_workers(self) -> list[str]:
+        """The keys of the tasks the workers hold now (running, or next on a worker); [] where the scheduler
+        cannot say."""
+        try:
+            return [k for held in self.client.processing().values() for k in held]  # type: ignore[union-attr]
+        except Exception:  # an old scheduler, or one that has gone: the message names the waiting tasks only
+            return []
+
+    @staticmethod
+    def _where(waiting: Sequence[str], running: Sequence[str]) -> str:
+        """Where a stalled map stands: the tasks on the workers, then the count of those queued behind them."""
+
+        def names(items: Sequence[str]) -> str:
+            return ", ".join(items[:5]) + (f" and {len(items) - 5} more" if len(items) > 5 else "")
+
+        if not running:
+            return f"waiting on {names(list(waiting))}"
+        queued = len(waiting) - len(running)
+        return f"running: {names(sorted(running))}" + (f"; {queued} more queued" if queued > 0 else "")
+
     @property
     def address(self) -> str:
         return self.client.scheduler.address if self.client is not None else ""
@@ -229,10 +249,9 @@ class Cluster:
                     last = time.monotonic()
                 elif time.monotonic() - last >= self.stall:
                     stalled = sorted(keys[where[f.key]] for f in pending)
-                    shown = ", ".join(stalled[:5]) + (f" and {len(stalled) - 5} more" if len(stalled) > 5 else "")
                     print(
-                        f"lstmac: no task has finished for {self.stall:.0f} s on {self.n_workers} worker(s); "
-                        f"waiting on {shown}",
+                        f"lstmac: no task has finished for {self.stall:g} s on {self.n_workers} worker(s); "
+                        + self._where(stalled, [keys[where[k]] for k in self._on_workers() if k in where]),
                         file=sys.stderr,
                         flush=True,
                     )
