@@ -507,7 +507,8 @@ class CampaignRun:
         the bounds on the schedules chosen (with a cluster only those that ran on others).
 
         Arguments:
-            models: the chains' trained models (:meth:`train`), or None with ``train``.
+            models: the chains' trained models (:meth:`train`), or None with ``train`` (None without it: no
+                learned rows).
             train: the chains' training units (:meth:`train_units`): they run first in the same stage as every
                 unit that needs no model, so that a worker a long chain leaves free runs the peers and the
                 bounds meanwhile; the learned rows then run in a stage of their own, on the models trained.
@@ -517,7 +518,7 @@ class CampaignRun:
             Every unit's data by name (the training units' too, with ``train``).
         """
         c = self.campaign
-        deferred = models is None
+        deferred = models is None and bool(train)  # the learned rows wait for the chains of this stage
         models = models or {}
         rows: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
         picks: list[tuple[str, Callable[..., Any], tuple[Any, ...]]] = []
