@@ -139,3 +139,24 @@ def test_a_stalled_map_on_the_cluster_says_which_tasks_run(cluster, capsys, monk
     assert cluster.map(_sleepy, [(2.0,), (2.0,)]) == [2.0, 2.0]
     err = capsys.readouterr().err
     assert "no task has finished for 0.5 s on 2 worker(s); running: _sleepy-" in err and "waiting on" not in err
+
+
+def _started(seconds):
+    import time
+
+    t = time.monotonic()
+    time.sleep(seconds)
+    return t
+
+
+def test_a_map_starts_its_tasks_in_order_each_on_the_next_free_worker():
+    # a scheduler given every task at once places them up front: a worker busy with the first, long task
+    # kept its share of the later ones waiting while the other worker ran the rest out of order
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as local,
+        Cluster(local.scheduler_address, workers=2, timeout=30) as cluster,
+    ):
+        started = cluster.map(_started, [(1.5,)] + [(0.1,)] * 7)
+    assert all(b >= a - 0.05 for a, b in zip(started, started[1:])), started
+    assert started[-1] - started[0] < 1.4  # the short tasks ran beside the long one (1.5 s), not after it

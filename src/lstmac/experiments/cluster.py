@@ -169,6 +169,14 @@ class Cluster:
         """The workers the scheduler knows now."""
         return len(self.client.scheduler_info()["workers"]) if self.client is not None else 0
 
+    def _threads(self) -> int:
+        """The worker threads the scheduler knows now (at least 1: tasks handed to a cluster without workers
+        wait for one)."""
+        try:
+            return max(1, sum(self.client.nthreads().values()))  # type: ignore[union-attr]
+        except Exception:  # a scheduler that has gone: the wait below says so
+            return 1
+
     def _on_workers(self) -> list[str]:
         """The keys of the tasks the workers hold now (running, or next on a worker); [] where the scheduler
         cannot say."""
@@ -206,6 +214,11 @@ class Cluster:
     ) -> list[Any]:
         """Run ``fn(*args[i], **kwargs[i])`` for every ``i`` on the workers; their results, in order.
 
+        The tasks start in the order given: the cluster holds at most one task per worker thread, and the
+        next is handed over as one finishes, so a free worker always takes the first task not yet started
+        (a scheduler given every task at once places them on the workers up front, and a worker busy with a
+        long task keeps its share waiting while another runs the later ones).
+
         Arguments:
             fn: a module-level function (it is pickled to the workers).
             args, kwargs: the calls' arguments.
@@ -219,22 +232,32 @@ class Cluster:
         """
         if self.client is None:
             raise RuntimeError("Cluster.map outside its with block")
+        client = self.client
         kwargs = list(kwargs) if kwargs is not None else [{} for _ in args]
         keys = list(keys) if keys is not None else [f"{getattr(fn, '__name__', 'task')}-{i}" for i in range(len(args))]
         if not (len(kwargs) == len(args) == len(keys)):
             raise ValueError("args, kwargs and keys differ in length")
         distributed = _distributed()
         stamp = f"{time.time_ns():x}"
-        futures = [
-            self.client.submit(_call, fn, tuple(a), dict(k), key=f"lstmac-{key}-{stamp}", pure=False)
-            for a, k, key in zip(args, kwargs, keys)
-        ]
-        where = {f.key: i for i, f in enumerate(futures)}
-        out: list[Any] = [None] * len(futures)
-        pending = set(futures)
+        futures: list[Any] = []
+        where: dict[str, int] = {}
+        out: list[Any] = [None] * len(args)
+        pending: set[Any] = set()
+
+        def hand_over() -> None:  # the next tasks, one per free worker thread
+            while len(futures) < len(args) and len(pending) < self._threads():
+                i = len(futures)
+                fut = client.submit(
+                    _call, fn, tuple(args[i]), dict(kwargs[i]), key=f"lstmac-{keys[i]}-{stamp}", pure=False
+                )
+                futures.append(fut)
+                where[fut.key] = i
+                pending.add(fut)
+
         n = 0
         last = time.monotonic()
         try:
+            hand_over()
             while pending:
                 try:
                     done, pending = distributed.wait(
@@ -248,10 +271,10 @@ class Cluster:
                 if done:
                     last = time.monotonic()
                 elif time.monotonic() - last >= self.stall:
-                    stalled = sorted(keys[where[f.key]] for f in pending)
+                    stalled = [keys[where[f.key]] for f in pending] + keys[len(futures) :]
                     print(
                         f"lstmac: no task has finished for {self.stall:g} s on {self.n_workers} worker(s); "
-                        + self._where(stalled, [keys[where[k]] for k in self._on_workers() if k in where]),
+                        + self._where(sorted(stalled), [keys[where[k]] for k in self._on_workers() if k in where]),
                         file=sys.stderr,
                         flush=True,
                     )
@@ -260,13 +283,13 @@ class Cluster:
                             f"every worker has left the cluster at {self.address}; {len(stalled)} task(s) wait: "
                             "start workers, then run the same command with --resume"
                         )
-                    last = time.monotonic()
                 for fut in sorted(done, key=lambda f: where[f.key]):
                     i = where[fut.key]
                     out[i] = fut.result()
                     n += 1
                     if progress is not None:
-                        progress(n, len(futures), keys[i], out[i])
+                        progress(n, len(args), keys[i], out[i])
+                hand_over()
                 if poll is not None:
                     poll()
         except BaseException:
