@@ -61,7 +61,7 @@ nav:
       - "The measured limit: certificates": references_measured_results.md
       - "Both samplings: b747": sampling_b747_limits_results.md
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
-      - Every learned row: learned_summary_results.md
+      - "The training methods over the base laws": methods_results.md
       - "The residual input: b747": residual_b747_results.md
       - "The residual input: wing rock": residual_wing_rock_results.md
       - The cluster: cluster_results.md
@@ -70,6 +70,6 @@ nav:
       - Python API: api.md
       - Config reference: reference/config.md
       - Command line: reference/cli.md
-# the per-run pages of the learned comparisons: build artefacts under learned_summary_results.md
+# the pages of the learned comparisons before lstmac compare (learned.py): build artefacts, not in the navigation
 not_in_nav: |
   /learned_*_results.md
