@@ -160,3 +160,15 @@ def test_a_map_starts_its_tasks_in_order_each_on_the_next_free_worker():
         started = cluster.map(_started, [(1.5,)] + [(0.1,)] * 7)
     assert all(b >= a - 0.05 for a, b in zip(started, started[1:])), started
     assert started[-1] - started[0] < 1.4  # the short tasks ran beside the long one (1.5 s), not after it
+
+
+def test_a_stalled_map_says_so_once_per_silence_even_when_it_polls(capsys):
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as local,
+        Cluster(local.scheduler_address, workers=1, timeout=30) as cluster,
+    ):
+        cluster.stall = 0.5
+        cluster.map(_sleepy, [(1.6,)], poll=lambda: None, poll_every=0.05)
+    lines = capsys.readouterr().err.count("no task has finished for 0.5 s")
+    assert 1 <= lines <= 3, lines  # at 0.5, 1.0 and 1.5 s; not at every poll

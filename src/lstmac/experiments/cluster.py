@@ -283,6 +283,7 @@ class Cluster:
                             f"every worker has left the cluster at {self.address}; {len(stalled)} task(s) wait: "
                             "start workers, then run the same command with --resume"
                         )
+                    last = time.monotonic()  # the next line after another such silence, not at every poll
                 for fut in sorted(done, key=lambda f: where[f.key]):
                     i = where[fut.key]
                     out[i] = fut.result()
