@@ -73,3 +73,4 @@ nav:
 # the pages of the learned comparisons before lstmac compare (learned.py): build artefacts, not in the navigation
 not_in_nav: |
   /learned_*_results.md
+  /learned_history.md
