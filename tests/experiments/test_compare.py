@@ -678,7 +678,7 @@ def test_the_chains_train_beside_the_units_that_need_no_model_and_the_learned_ro
             maps.append(list(keys))
             return super().map(fn, args, keys=keys, progress=progress)
 
-    def train(_c, index, root, _others):
+    def train(_c, index, root, _others, _waiting):
         return {"models": {"limits": [f"{root}/model-{index}"]}}
 
     got: dict[str, object] = {}
@@ -733,6 +733,86 @@ def test_a_campaign_starts_the_chains_that_share_a_pretraining_apart() -> None:
     ]
     order = _spread(list(range(len(specs))), [_pretraining_group(s) for s in specs])
     assert order == [0, 2, 3, 5, 1, 4]
+
+
+def test_a_chain_waits_for_the_pretraining_an_earlier_chain_of_its_group_trains(tmp_path: Path) -> None:
+    """Two chains of one group started at once: the later one waits while the earlier one trains the same
+    pretraining and copies it when it is finished, instead of training the same weights beside it.  It gives
+    up (and trains its own) on a folder that never appears or stops changing."""
+    import json
+    import threading
+    import time
+
+    from lstmac.config.schema import config_to_dict, load_config
+    from lstmac.experiments import chain as CH
+    from lstmac.store.io import toml_text
+
+    cfg = load_config(None, {"train": {"episodes": 3}})
+    first = tmp_path / "a" / "ideal"
+
+    def train_slowly() -> None:  # what the earlier chain's training writes, episode by episode
+        first.mkdir(parents=True)
+        (first / "config.toml").write_text(toml_text(config_to_dict(cfg)))
+        (first / "run.json").write_text(json.dumps({"seeds": [0]}))
+        (first / "checkpoint").mkdir()
+        for episode in range(1, 4):
+            time.sleep(0.6)  # the waiting chain polls once a second: it sees the training at least once
+            (first / "checkpoint" / "state.json").write_text(json.dumps({"episode": episode}))
+        (first / "seed-0" / "model").mkdir(parents=True)
+        (first / "seed-0" / "model" / "model.json").write_text("{}")
+        (first / "checkpoint" / "state.json").write_text(json.dumps({"episode": 3}))  # the models, then the end
+
+    writer = threading.Thread(target=train_slowly)
+    writer.start()
+    lines: list[str] = []
+    try:
+        taken = CH._take_pretraining(cfg, tmp_path / "b" / "ideal", [0], [first], lines.append, waiting=[first])
+    finally:
+        writer.join()
+    assert taken == first and (tmp_path / "b" / "ideal" / "taken_from.json").exists()
+    assert any("waiting for the pretraining" in line for line in lines), lines
+    # without the wait the same start finds nothing finished and trains its own
+    (tmp_path / "c").mkdir()
+    unfinished = tmp_path / "c" / "ideal"
+    import shutil
+
+    shutil.copytree(first, unfinished)
+    (unfinished / "checkpoint" / "state.json").write_text(json.dumps({"episode": 1}))
+    assert CH._take_pretraining(cfg, tmp_path / "d" / "ideal", [0], [unfinished], None) is None
+    # a folder that stopped changing, or never appears, is given up within the bounds
+    t0 = time.monotonic()
+    CH._await_pretraining(toml_text(config_to_dict(cfg)), [0], 3, [unfinished], None, quiet=0.0, poll=0.05)
+    CH._await_pretraining("", [0], 3, [tmp_path / "none"], None, appear=0.2, poll=0.05)
+    assert time.monotonic() - t0 < 5.0
+    assert CH._pretraining_state(unfinished, "another config", [0], 3) == "other"
+
+
+def test_a_campaign_s_chain_waits_only_for_the_earlier_chains_of_its_group(tmp_path: Path) -> None:
+    from lstmac.experiments import compare as C
+    from lstmac.store.runfolder import RunFolder
+
+    chains = "".join(
+        f'\n[[chain]]\nbase = "{base}"\nmethod = "{method}"\nepisodes = 4\n'
+        for base, method in (
+            ("ann", "supervised"),
+            ("cl-mrac", "supervised"),
+            ("ann", "warm"),
+            ("ann", "differentiable"),
+        )
+    )
+    campaign, _ = load_campaign(_write(tmp_path, TINY + chains))
+    with RunFolder(tmp_path / "out", command="compare", identity=C.identity(campaign)) as folder:
+        units = C.CampaignRun(campaign, folder, tmp_path / "out").train_units()
+    waits = {name.split("/")[-1]: [Path(w).parent.name for w in args[4]] for name, _, args in units}
+    assert waits == {
+        "ann+lstm (supervised)": [],
+        "cl-mrac+lstm (supervised)": [],
+        "ann+lstm (warm)": [campaign.chain_folder(0, tmp_path / "out").name],
+        "ann+lstm (differentiable)": [
+            campaign.chain_folder(0, tmp_path / "out").name,
+            campaign.chain_folder(2, tmp_path / "out").name,
+        ],
+    }
 
 
 def test_the_training_cost_counts_a_resumed_stage_s_whole_time_and_not_a_taken_one(tmp_path: Path) -> None:

@@ -230,13 +230,97 @@ def _files(folder: Path) -> dict[str, tuple[int, int]]:
     }
 
 
+def _pretraining_state(cand: Path, mine: str, seeds: Sequence[int], episodes: int) -> str:
+    """Where another chain's pretraining folder stands against this chain's (its resolved config ``mine``):
+    ``"finished"``, ``"training"`` (the same config and seeds, not finished yet), ``"other"`` (another
+    config or other seeds) or ``"absent"`` (no config written yet)."""
+    try:
+        config = (cand / "config.toml").read_text()
+    except OSError:
+        return "absent"
+    if config != mine:
+        return "other"
+    try:
+        if json.loads((cand / "run.json").read_text())["seeds"] != list(seeds):
+            return "other"
+        done = json.loads((cand / "checkpoint" / "state.json").read_text())["episode"] >= episodes and all(
+            (cand / f"seed-{s}" / "model" / "model.json").exists() for s in seeds
+        )
+    except (OSError, ValueError, KeyError, TypeError):  # written as it starts: not yet there
+        return "training"
+    return "finished" if done else "training"
+
+
+def _last_change(folder: Path) -> float:
+    """The latest modification time of ``folder`` and the files under it (0 where none can be read)."""
+    import os
+
+    latest = 0.0
+    for where, _dirs, files in os.walk(folder):
+        for name in (".", *files):
+            try:
+                latest = max(latest, os.stat(os.path.join(where, name)).st_mtime)
+            except OSError:
+                continue
+    return latest
+
+
+def _await_pretraining(
+    mine: str,
+    seeds: Sequence[int],
+    episodes: int,
+    waiting: Sequence[str | Path],
+    log: Callable[[str], None] | None,
+    *,
+    appear: float = 120.0,
+    quiet: float | None = None,
+    poll: float = 1.0,
+) -> None:
+    """Wait while an earlier chain of this chain's pretraining group trains the pretraining this chain would
+    (its folder in ``waiting``), so that this chain copies it when it is finished instead of training the same
+    weights beside it.  A folder is given up (and this chain trains its own, as without the wait) when it
+    has not appeared within ``appear`` seconds, holds another config or other seeds, or has not changed for
+    ``quiet`` seconds (default: the stall time, ``LSTMAC_STALL_SECONDS``)."""
+    import time
+
+    from lstmac._threads import stall_seconds
+
+    quiet = stall_seconds() if quiet is None else quiet
+    for cand in map(Path, waiting):
+        start = time.monotonic()
+        said = False
+        while True:
+            state = _pretraining_state(cand, mine, seeds, episodes)
+            if state in ("finished", "other"):
+                break
+            now = time.monotonic()
+            if state == "absent" and now - start > appear:
+                break
+            if state == "training":
+                if time.time() - _last_change(cand) > quiet:
+                    if log is not None:
+                        log(f"the pretraining in {cand} has not changed for {quiet:.0f} s: training this chain's own")
+                    break
+                if not said and log is not None:
+                    log(f"waiting for the pretraining in {cand} (another chain's, the same config and seeds)")
+                    said = True
+            time.sleep(poll)
+
+
 def _take_pretraining(
-    cfg: Config, folder: Path, seeds: Sequence[int], pretrained: Sequence[str | Path], log: Callable[[str], None] | None
+    cfg: Config,
+    folder: Path,
+    seeds: Sequence[int],
+    pretrained: Sequence[str | Path],
+    log: Callable[[str], None] | None,
+    waiting: Sequence[str | Path] = (),
 ) -> Path | None:
     """Copy into ``folder`` a finished pretraining of ``pretrained`` whose resolved config and seeds are this
     one's (another chain's over the same base law and network): the same training, so the same weights to
-    the bit.  Returns the folder copied, or None (``folder`` already started, none is the same, or the one
-    that is changed while it was copied: then this chain trains its own)."""
+    the bit.  Those of ``waiting`` (the earlier chains of this chain's group, started before it) are waited
+    for while they train (:func:`_await_pretraining`).  Returns the folder copied, or None (``folder``
+    already started, none is the same, or the one that is changed while it was copied: then this chain
+    trains its own)."""
     import shutil
     import tempfile
 
@@ -246,17 +330,10 @@ def _take_pretraining(
     if folder.exists() or not pretrained:
         return None
     mine = toml_text(config_to_dict(cfg))
+    if waiting:
+        _await_pretraining(mine, seeds, cfg.train.episodes, waiting, log)
     for cand in map(Path, pretrained):
-        try:
-            same = (
-                (cand / "config.toml").read_text() == mine
-                and json.loads((cand / "run.json").read_text())["seeds"] == list(seeds)
-                and json.loads((cand / "checkpoint" / "state.json").read_text())["episode"] >= cfg.train.episodes
-                and all((cand / f"seed-{s}" / "model" / "model.json").exists() for s in seeds)
-            )
-        except (OSError, ValueError, KeyError, TypeError):
-            continue
-        if not same:
+        if _pretraining_state(cand, mine, seeds, cfg.train.episodes) != "finished":
             continue
         folder.parent.mkdir(parents=True, exist_ok=True)
         part = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.taking-"))
@@ -340,6 +417,7 @@ def train_chain(
     progress: bool = False,
     log: Callable[[str], None] | None = None,
     pretrained: Sequence[str | Path] = (),
+    waiting: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """Train one chain (or take its finished stages back) under ``root``.
 
@@ -351,6 +429,8 @@ def train_chain(
         log: called with a line as each stage finishes.
         pretrained: other chains' pretraining folders (``<chain>/ideal``): one whose resolved config and
             seeds are this chain's pretraining's is copied instead of trained again (the same weights).
+        waiting: those of ``pretrained`` that earlier chains train, started before this one: while one of
+            them trains this chain's pretraining, the chain waits for it and copies it.
 
     Returns:
         ``{"models": {setting: [model folder per seed]}, "seconds": {stage: seconds}}``.
@@ -361,7 +441,7 @@ def train_chain(
     seconds: dict[str, float] = {}
     extra_train = dict(chain.train or {})
     if chain.method == "supervised" and chain.episodes is None:
-        return _recipe_chain(chain, root, presets, progress=progress, log=log, pretrained=pretrained)
+        return _recipe_chain(chain, root, presets, progress=progress, log=log, pretrained=pretrained, waiting=waiting)
     # the network's shape is the chain's in every stage, the pretraining's too (a stage warm-starts from it)
     shape = {k: extra_train[k] for k in NETWORK_SHAPE if k in extra_train}
     ideal_over = {
@@ -369,7 +449,7 @@ def train_chain(
         **_controller_layer(chain, "limits"),
     }
     cfg = load_config(None, ideal_over, base=experiment_defaults(presets["ideal"]))
-    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log)
+    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log, waiting)
     ideal, ideal_nets = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
     seconds["ideal"] = training_seconds(ideal.out)
     out: dict[str, list[str]] = {}
@@ -444,6 +524,7 @@ def _recipe_chain(
     progress: bool,
     log: Callable[[str], None] | None,
     pretrained: Sequence[str | Path] = (),
+    waiting: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """The presets' recipe: the reproduction's training (ideal), then each setting's training preset
     rate-informed, warm-started from the previous stage (limits keeps the ideal training's ANN; real its
@@ -454,7 +535,7 @@ def _recipe_chain(
         over["train"]["base"] = chain.base
     over.update(_controller_layer(chain, "limits"))
     cfg = load_config(None, over, base=experiment_defaults(presets["ideal"]))
-    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log)
+    _take_pretraining(cfg, root / "ideal", chain.seeds, pretrained, log, waiting)
     ideal, prev = _train(cfg, root / "ideal", chain.seeds, normalisation=None, init_from=None, progress=progress)
     out = {"ideal": [str(d) for d in ideal.model_dirs]}
     seconds = {"ideal": training_seconds(ideal.out)}

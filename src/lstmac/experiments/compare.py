@@ -64,12 +64,15 @@ Log = Callable[[str], None]
 
 
 # ------------------------------------------------------------------ the units (module-level: they go to workers)
-def unit_train(campaign: dict[str, Any], index: int, root: str, pretrained: Sequence[str] = ()) -> dict[str, Any]:
+def unit_train(
+    campaign: dict[str, Any], index: int, root: str, pretrained: Sequence[str] = (), waiting: Sequence[str] = ()
+) -> dict[str, Any]:
     """Train the campaign's ``index``-th chain under ``root`` (``DIR/models/<plant>/<label>``); a finished
-    pretraining of ``pretrained`` (the other chains') that is this chain's is copied, not trained again."""
+    pretraining of ``pretrained`` (the other chains') that is this chain's is copied, not trained again, and
+    one of ``waiting`` (the earlier chains of its group) that is training it is waited for."""
     c = Campaign.model_validate(campaign)
     spec = c.chain[index]
-    return train_chain(spec.chain(tuple(c.settings), quick=_quick(c)), root, pretrained=pretrained)
+    return train_chain(spec.chain(tuple(c.settings), quick=_quick(c)), root, pretrained=pretrained, waiting=waiting)
 
 
 def _pretraining_group(spec: ChainSpec) -> tuple[Any, ...]:
@@ -472,6 +475,7 @@ class CampaignRun:
     def train_units(self) -> list[tuple[str, Callable[..., Any], tuple[Any, ...]]]:
         """The chains' training units, those that share a pretraining apart (:func:`_spread`)."""
         c = self.campaign
+        groups = [_pretraining_group(spec) for spec in c.chain]
         units = []
         for i, spec in enumerate(c.chain):
             label = spec.chain(tuple(c.settings)).label
@@ -479,8 +483,11 @@ class CampaignRun:
             # the other chains' pretrainings: one chain per base law and network trains it, where the
             # chains do not start at once (the same config and seeds give the same weights)
             others = [str(c.chain_folder(j, self.out) / "ideal") for j in range(len(c.chain)) if j != i]
-            units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root), others)))
-        return _spread(units, [_pretraining_group(spec) for spec in c.chain])
+            # the earlier chains of its group start before it (the order below): it waits for the one that trains
+            # its pretraining rather than train the same weights beside it
+            earlier = [str(c.chain_folder(j, self.out) / "ideal") for j in range(i) if groups[j] == groups[i]]
+            units.append((f"train/{spec.plant}/{label}", unit_train, (self.data, i, str(root), others, earlier)))
+        return _spread(units, groups)
 
     def models_of(self, done: Mapping[str, Any]) -> dict[str, dict[str, dict[str, list[str]]]]:
         """The chains' models from their finished training units: ``{plant: {setting: {label: [folders]}}}``."""
