@@ -62,6 +62,7 @@ nav:
       - "Both samplings: b747": sampling_b747_limits_results.md
       - "Both samplings: wing rock": sampling_wing-rock_limits_results.md
       - "The training methods over the base laws": methods_results.md
+      - "The training methods on wing rock": methods_wing_rock_results.md
       - "The residual input: b747": residual_b747_results.md
       - "The residual input: wing rock": residual_wing_rock_results.md
       - The cluster: cluster_results.md
