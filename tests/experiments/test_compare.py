@@ -887,3 +887,15 @@ def test_the_effort_text_reads_l1_s_points_in_the_units_of_the_learned_row() -> 
     text = effort_text("limits", best, {"peak_e_y_deg_median": 0.1}, {"points": points, "target_dudt": 35.0})
     assert "peak e_y 0.400 at peak |du/dt| 35.0 (4.00x the canceller's 0.100)" in text
     assert "lower by 20 %" in text and "omega 1000: peak |du/dt| diverged" in text
+
+
+def test_a_report_describes_the_bounds_its_campaign_runs_and_no_other() -> None:
+    from lstmac.experiments.compare_report import bounds_text
+
+    every = bounds_text(["oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant"], 0.25)
+    page = (ROOT / "docs" / "methods_results.md").read_text().splitlines()  # a campaign of every bound wrote it
+    assert every in page
+    four = bounds_text(["mpc-measured", "oracle", "mpc", "oracle-measured"], 0.5)
+    assert "clairvoyant" not in four and "horizon 0.5 s" in four
+    assert four.index("`oracle`") < four.index("`mpc-measured`") and " and `mpc-measured`" in four
+    assert bounds_text(["oracle"], 0.25).startswith("Bounds: `oracle` (") and bounds_text([], 0.25) == ""

@@ -24,6 +24,10 @@ from lstmac.store.io import atomic_write_text
 __all__ = ["render", "results", "compact_table", "headline", "gap_table", "subset_label", "is_learned_row"]
 
 
+#: the bounds a report describes, in the order it names them
+BOUND_TEXT = ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
+
+
 def subset_label(idx: list[int], runs: int, note: str = "") -> str:
     """The bounds' subset of the Monte Carlo schedules, described."""
     return (
@@ -393,6 +397,28 @@ def effort_text(setting: str, best: dict, oracle: dict, eff: dict) -> str:
     )
 
 
+def bounds_text(bounds: Sequence[str], mpc_horizon: float) -> str:
+    """The report's sentence on the bounds: those of ``bounds`` it knows, each with what it is told ("" for none)."""
+    told = {
+        "oracle": "`oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once)",
+        "oracle-measured": "`oracle-measured` (the same told one sample late, as a measurement learns of a switch)",
+        "mpc": f"`mpc` (receding horizon {mpc_horizon:g} s with a perfect model told at once: the bound "
+        "on the information)",
+        "mpc-measured": "`mpc-measured` (the same told one sample late: the measured limit, the limit a "
+        "controller can reach; `x measured`)",
+        "clairvoyant": "`clairvoyant` (the best input sequence knowing f and r over the whole run; RMS objective)",
+    }
+    named = [told[b] for b in BOUND_TEXT if b in bounds]
+    if not named:
+        return ""
+    listed = named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1]
+    return (
+        f"Bounds: {listed}. "
+        'The real setting samples every controller once per step (`sampling = "step"`), '
+        "the ideal and limits settings at every solver stage."
+    )
+
+
 def render(
     campaign: Campaign,
     out: Path,
@@ -425,17 +451,9 @@ def render(
         ]
     else:
         lines += ["No learned rows: this campaign trains no compensator.", ""]
-    if campaign.bounds:
-        lines += [
-            "Bounds: `oracle` (the perfect-knowledge canceller u = -K x - f, told of each switch at once), "
-            "`oracle-measured` (the same told one sample late, as a measurement learns of a switch), `mpc` "
-            f"(receding horizon {campaign.mpc_horizon:g} s with a perfect model told at once: the bound on the "
-            "information), `mpc-measured` (the same told one sample late: the measured limit, the limit a "
-            "controller can reach; `x measured`) and `clairvoyant` (the best input sequence knowing f and r over "
-            'the whole run; RMS objective). The real setting samples every controller once per step (`sampling = "step"`), '
-            "the ideal and limits settings at every solver stage.",
-            "",
-        ]
+    said = bounds_text(campaign.bounds, campaign.mpc_horizon)
+    if said:
+        lines += [said, ""]
     for r in reused:
         rev = str(r.get("git_revision") or "unknown")[:7]
         made = f", made by `{r['campaign']}` (SHA-256 `{str(r.get('sha256'))[:8]}…`)" if r.get("campaign") else ""
