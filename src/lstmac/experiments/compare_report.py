@@ -21,7 +21,16 @@ from lstmac.experiments.campaign import Campaign
 from lstmac.experiments.common import markdown_table
 from lstmac.store.io import atomic_write_text
 
-__all__ = ["render", "results", "compact_table", "headline", "gap_table", "subset_label", "is_learned_row", "bounds_text"]
+__all__ = [
+    "render",
+    "results",
+    "compact_table",
+    "headline",
+    "gap_table",
+    "subset_label",
+    "is_learned_row",
+    "bounds_text",
+]
 
 
 #: the bounds a report describes, in the order it names them
