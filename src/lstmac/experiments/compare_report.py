@@ -17,7 +17,7 @@ from typing import Any
 from lstmac.config.settings import SETTINGS
 from lstmac.experiments.benchmark import BenchmarkResult, fmt, save_benchmark
 from lstmac.experiments.benchmark_result import stat_of
-from lstmac.experiments.campaign import Campaign
+from lstmac.experiments.campaign import ALL_BOUNDS, Campaign
 from lstmac.experiments.common import markdown_table
 from lstmac.store.io import atomic_write_text
 
@@ -31,10 +31,6 @@ __all__ = [
     "is_learned_row",
     "bounds_text",
 ]
-
-
-#: the bounds a report describes, in the order it names them
-BOUND_TEXT = ("oracle", "oracle-measured", "mpc", "mpc-measured", "clairvoyant")
 
 
 def subset_label(idx: list[int], runs: int, note: str = "") -> str:
@@ -417,7 +413,7 @@ def bounds_text(bounds: Sequence[str], mpc_horizon: float) -> str:
         "controller can reach; `x measured`)",
         "clairvoyant": "`clairvoyant` (the best input sequence knowing f and r over the whole run; RMS objective)",
     }
-    named = [told[b] for b in BOUND_TEXT if b in bounds]
+    named = [told[b] for b in ALL_BOUNDS if b in bounds]
     if not named:
         return ""
     listed = named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1]
