@@ -25,8 +25,8 @@ def group_of(unit: str, by: str) -> str:
     parts = unit.split("/")
     if by == "kind" or len(parts) < 3:
         return parts[0]
-    if by == "case":
-        return "/".join(parts[1:3]) if parts[0] != "train" else f"train/{parts[1]}"
+    if by == "case":  # a chain by its plant, an effort point by its setting
+        return "/".join(parts[1:3]) if parts[0] not in ("train", "effort") else f"{parts[0]}/{parts[1]}"
     return parts[3] if parts[0] in ("row", "bound") and len(parts) > 3 else parts[0]
 
 

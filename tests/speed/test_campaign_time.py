@@ -15,6 +15,8 @@ train and tables: bound/b747-random/limits/mpc-measured done (3/5, 149 s, 17 s c
 train and tables: pick/b747-random/limits/3 done (4/5, 242 s, 44 s compiling)
 a warning line
 learned rows: row/b747-large/limits/ann+lstm (supervised) done (1/1, 30 s, 10 s compiling)
+train and tables: effort/limits/15 done (1/2, 3 s, 3 s compiling)
+train and tables: effort/limits/70 done (2/2, 2 s, 1 s compiling)
 """
 
 
@@ -29,7 +31,8 @@ def test_the_units_are_summed_per_kind_with_their_compiling_and_their_share_of_t
     rows = {line.split(" | ")[0].strip("| "): line for line in _run(tmp_path).splitlines()[2:]}
     assert rows["row"] == "| row | 2 | 46 | 25 | 21 | 23 |"
     assert rows["train"] == "| train | 1 | 780 | 80 | 700 | 390 |"
-    assert rows["**all**"] == "| **all** | 5 | 1217 | 166 | 1051 | 608 |"
+    assert rows["effort"] == "| effort | 2 | 5 | 4 | 1 | 2 |"
+    assert rows["**all**"] == "| **all** | 7 | 1222 | 170 | 1052 | 611 |"
 
 
 def test_a_learned_row_is_its_own_row_and_a_case_groups_its_settings(tmp_path: Path) -> None:
@@ -37,7 +40,7 @@ def test_a_learned_row_is_its_own_row_and_a_case_groups_its_settings(tmp_path: P
     assert "| ann+lstm (supervised) | 1 | 30 |" in by_row and "| ann | 1 | 16 |" in by_row
     by_case = _run(tmp_path, "--by", "case", "--workers", "1")
     assert "| b747-random/limits | 2 | 391 | 61 | 330 | 391 |" in by_case
-    assert "| train/b747 | 1 | 780 |" in by_case
+    assert "| train/b747 | 1 | 780 |" in by_case and "| effort/limits | 2 | 5 |" in by_case
 
 
 def test_a_log_without_a_finished_unit_is_refused_by_name(tmp_path: Path) -> None:
