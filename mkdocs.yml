@@ -57,6 +57,7 @@ nav:
   - Performance: performance.md
   - Results:
       - Benchmark tables: benchmark_results.md
+      - "Benchmark tables with the learned rows": benchmark_campaign_results.md
       - Bounds: references_results.md
       - "The measured limit: certificates": references_measured_results.md
       - "Both samplings: b747": sampling_b747_limits_results.md
